@@ -1,0 +1,164 @@
+"""The command line, run as users run it: the installed `tetherlab` script."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+SHORT = {"duration_s = 120.0": "duration_s = 3.0"}
+
+
+def short_config(repo, tmp_path, name="simulation.toml"):
+    text = (repo / "configs" / name).read_text()
+    for a, b in SHORT.items():
+        text = text.replace(a, b)
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def margin_json(run_cli, *args):
+    res = run_cli("margin", *args, "--json")
+    assert res.returncode == 0, res.stderr
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def test_margin_json_golden(run_cli):
+    out = margin_json(
+        run_cli,
+        "--incl",
+        "60,60,60",
+        "--azim",
+        "0,120,-120",
+        "--uav-mass",
+        1,
+        "--thrust-max",
+        20,
+        "--payload-mass",
+        2,
+    )
+    assert out["t_max"] == pytest.approx([13.20088] * 3, abs=1e-4)
+    assert out["facets"] == 6 and out["feasible"] is True
+    # max_payload_accel is γ / m_p (eq. 21)
+    assert out["max_payload_accel"] == pytest.approx(out["capacity_margin"] / 2)
+
+
+def test_margin_planar_and_acceleration(run_cli):
+    rest = ("--uav-mass", 1, "--thrust-max", 20, "--payload-mass", 1, "--planar")
+    still = margin_json(run_cli, "--incl", "60,0,-60", *rest)
+    assert still["capacity_margin"] == pytest.approx(9.81 * np.sin(np.radians(60)), abs=1e-9)
+    assert still["t_max"] == pytest.approx([13.20088, 10.19, 13.20088], abs=1e-4)
+    moving = margin_json(run_cli, "--incl", "60,0,-60", "--accel", "2,0,0", *rest)
+    assert moving["capacity_margin"] < still["capacity_margin"]
+
+
+def test_margin_disturbance_uses_eq12(run_cli):
+    out = margin_json(
+        run_cli,
+        "--incl",
+        "30,30,30",
+        "--uav-mass",
+        1,
+        "--thrust-max",
+        20,
+        "--payload-mass",
+        0.5,
+        "--disturbance",
+        2,
+    )
+    assert out["t_max"] == pytest.approx([20 - (9.81 + 2)] * 3)
+    assert out["tension_model"] == "eq12-worst-case"
+
+
+def test_margin_single_tether_is_degenerate(run_cli):
+    out = margin_json(
+        run_cli, "--incl", "0", "--uav-mass", 1, "--thrust-max", 20, "--payload-mass", 0.5
+    )
+    assert out["capacity_margin"] == 0 and not out["feasible"] and "span" in out["reason"]
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--incl", "60,90"], "--incl '60,90'"),
+        (["--incl", "60,x"], "comma-separated numbers"),
+        (["--incl", "30,30", "--azim", "0"], "1 values for 2 inclinations"),
+        (["--incl", "30", "--thrust-max", "5"], "hover thrust"),
+    ],
+)
+def test_margin_bad_input(run_cli, args, needle):
+    base = {"--uav-mass": "1", "--thrust-max": "20", "--payload-mass": "1"}
+    for k in range(0, len(args), 2):
+        base[args[k]] = args[k + 1]
+    res = run_cli("margin", *[x for kv in base.items() for x in kv])
+    assert res.returncode == 2 and needle in res.stderr and "Traceback" not in res.stderr
+
+
+def test_plan_writes_documented_csv(run_cli, repo, tmp_path):
+    cfg = short_config(repo, tmp_path)
+    out = tmp_path / "plan"
+    res = run_cli("plan", cfg, "--out", out)
+    assert res.returncode == 0, res.stderr
+    doc = (out / "README.md").read_text()
+    with open(out / "uav1.csv") as f:
+        rows = list(csv.reader(f))
+    header = rows[0]
+    for col in header:
+        assert f"`{col}`" in doc  # every column is documented
+    data = np.array(rows[1:], dtype=float)
+    assert data.shape == (301, len(header))
+    col = {c: i for i, c in enumerate(header)}
+    payload = np.loadtxt(out / "payload.csv", delimiter=",", skiprows=1)
+    # r_id = r_pd + L q_i with L = 1 m
+    r = payload[:, 1:4] + data[:, [col["qx"], col["qy"], col["qz"]]]
+    np.testing.assert_allclose(data[:, [col["x_m"], col["y_m"], col["z_m"]]], r, atol=2e-9)
+    summary = json.loads((out / "plan.json").read_text())
+    assert summary["min_tether_angle_deg"] >= 60.0 - 1e-4
+
+
+def test_plan_infeasible_exits_nonzero(run_cli, repo, tmp_path):
+    cfg = short_config(repo, tmp_path)
+    (tmp_path / "heavy.toml").write_text('name = "heavy"\nmass_kg = 4.0\n')
+    cfg.write_text(
+        cfg.read_text().replace('[payload]\nprofile = "sim"', '[payload]\nprofile = "heavy.toml"')
+    )
+    res = run_cli("plan", cfg, "--out", tmp_path / "plan")
+    assert res.returncode == 1
+    assert "t = 0.000 s" in res.stderr and "capacity margin" in res.stderr
+
+
+def test_analyze_writes_figures_and_summary(run_cli, repo, tmp_path):
+    cfg = short_config(repo, tmp_path)
+    out = tmp_path / "analysis"
+    res = run_cli("analyze", cfg, "--out", out)
+    assert res.returncode == 0, res.stderr
+    pngs = sorted(p.name for p in out.glob("*.png"))
+    assert pngs == [
+        "case1_planar.png",
+        "case2_3d.png",
+        "case3_wrench_sets.png",
+        "case4_acceleration.png",
+        "fig7_margin_vs_inclination.png",
+        "fig8_best_inclination.png",
+        "plan_margin.png",
+    ]
+    for p in out.glob("*.png"):
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 10_000
+    md = (out / "summary.md").read_text()
+    for p in pngs:
+        assert f"({p})" in md
+    s = json.loads((out / "summary.json").read_text())
+    # The paper's non-monotonic margin against mass, in the written summary.
+    m = np.array(s["best_inclination"]["margin_n"])
+    k = int(np.argmax(m))
+    assert 0 < k < m.size - 1 and m[0] < m[k] > m[-1]
+    assert s["plan"]["feasible"] and s["plan"]["min_capacity_margin_n"] > 0
+
+
+def test_bench_lists_benchmarks(run_cli):
+    res = run_cli("bench")
+    assert res.returncode == 0
+    assert {line.split()[0] for line in res.stdout.splitlines()} == {"margin", "plan"}
+    res = run_cli("bench", "nope")
+    assert res.returncode == 2 and "unknown" in res.stderr

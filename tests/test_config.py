@@ -1,0 +1,118 @@
+"""Configuration: the shipped scenarios load; bad input names file, key and value."""
+
+from pathlib import Path
+
+import pytest
+
+from tetherlab.config import ConfigError, load_config
+
+CONFIGS = Path(__file__).parents[1] / "configs"
+GOOD = (CONFIGS / "simulation.toml").read_text()
+
+
+def write(tmp_path, text, name="scenario.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def error_of(path) -> str:
+    with pytest.raises(ConfigError) as err:
+        load_config(path)
+    return str(err.value)
+
+
+@pytest.mark.parametrize("name", ["simulation.toml", "outdoor.toml"])
+def test_shipped_scenarios_load(name):
+    cfg = load_config(CONFIGS / name)
+    assert cfg.n_uavs == len(cfg.scenario.tethers.length_m)
+
+
+def test_simulation_is_the_papers():
+    cfg = load_config(CONFIGS / "simulation.toml")
+    assert (cfg.uav.mass_kg, cfg.uav.thrust_max_n, cfg.payload.mass_kg) == (1.0, 20.0, 0.5)
+    assert cfg.uav.inertia_kg_m2 == [3.32e-3, 3.32e-3, 5.0e-3]
+    assert cfg.uav.arm_length_m == [0.15, 0.15] and cfg.scenario.tethers.length_m == [1.0] * 3
+
+
+def test_profiles_ship_with_sources():
+    from tetherlab.config import PROFILE_DIR, load_uav_profile
+
+    for name, mass in (("qdrone", 1.121), ("m210", 4.91), ("sim", 1.0)):
+        prof = load_uav_profile(PROFILE_DIR / "uav" / f"{name}.toml")
+        assert prof.mass_kg == mass and prof.source
+
+
+def test_unknown_key(tmp_path):
+    p = write(tmp_path, GOOD.replace("[tethers]", "[tethers]\nstiffness = 3"))
+    msg = error_of(p)
+    assert str(p) in msg and "unknown key 'tethers.stiffness'" in msg
+
+
+def test_missing_key(tmp_path):
+    p = write(tmp_path, GOOD.replace("count = 3\n", ""))
+    assert "missing key 'uav.count'" in error_of(p)
+
+
+def test_wrong_type(tmp_path):
+    p = write(tmp_path, GOOD.replace("tension_min_n = 0.5", 'tension_min_n = "0.5"'))
+    msg = error_of(p)
+    assert "key 'tethers.tension_min_n' = '0.5'" in msg and "number" in msg
+
+
+def test_negative_length(tmp_path):
+    p = write(tmp_path, GOOD.replace("length_m = [1.0, 1.0, 1.0]", "length_m = [1.0, -1.0, 1.0]"))
+    assert "key 'tethers.length_m[1]' = -1.0" in error_of(p)
+
+
+def test_mismatched_lengths(tmp_path):
+    p = write(tmp_path, GOOD.replace("length_m = [1.0, 1.0, 1.0]", "length_m = [1.0, 1.0]"))
+    msg = error_of(p)
+    assert "tethers.length_m" in msg and "2 entries" in msg and "uav.count is 3" in msg
+
+
+def test_inclination_at_90(tmp_path):
+    text = GOOD.replace("inclination_deg = [35.26438968275465,", "inclination_deg = [90.0,")
+    assert "key 'formation.inclination_deg[0]' = 90.0" in error_of(write(tmp_path, text))
+
+
+def test_negative_mass_in_profile_file(tmp_path):
+    prof = write(
+        tmp_path,
+        'name = "x"\nmass_kg = -1.0\nthrust_max_n = 20.0\n'
+        "inertia_kg_m2 = [0.01, 0.01, 0.02]\narm_length_m = [0.1, 0.1]\n",
+        "x.toml",
+    )
+    p = write(tmp_path, GOOD.replace('profile = "sim"\ncount', 'profile = "x.toml"\ncount'))
+    msg = error_of(p)
+    assert str(prof) in msg and "key 'mass_kg' = -1.0" in msg
+
+
+def test_thrust_below_hover(tmp_path):
+    prof = write(
+        tmp_path,
+        'name = "x"\nmass_kg = 2.0\nthrust_max_n = 15.0\n'
+        "inertia_kg_m2 = [0.01, 0.01, 0.02]\narm_length_m = [0.1, 0.1]\n",
+        "x.toml",
+    )
+    p = write(tmp_path, GOOD.replace('profile = "sim"\ncount', 'profile = "x.toml"\ncount'))
+    msg = error_of(p)
+    assert str(prof) in msg and "'thrust_max_n' = 15.0" in msg and "hover" in msg
+
+
+def test_unknown_profile_name(tmp_path):
+    p = write(tmp_path, GOOD.replace('profile = "sim"\ncount', 'profile = "qdrome"\ncount'))
+    msg = error_of(p)
+    assert "key 'uav.profile' = 'qdrome'" in msg and "qdrone" in msg
+
+
+def test_bad_toml_and_missing_file(tmp_path):
+    assert "not valid TOML" in error_of(write(tmp_path, "name = \n"))
+    assert "no such file" in error_of(tmp_path / "nope.toml")
+
+
+def test_cli_reports_config_error_without_traceback(tmp_path, run_cli):
+    p = write(tmp_path, GOOD.replace("[tethers]", "[tethers]\nstiffness = 3"))
+    res = run_cli("plan", p, "--out", tmp_path / "out")
+    assert res.returncode == 2
+    assert "unknown key 'tethers.stiffness'" in res.stderr and "Traceback" not in res.stderr

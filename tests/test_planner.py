@@ -1,0 +1,183 @@
+"""Tension distribution (section 3): residuals, bounds, statics by hand, continuity."""
+
+import numpy as np
+import pytest
+from scipy.optimize import approx_fprime
+
+from tetherlab.config import load_config
+from tetherlab.model.formation import tether_directions
+from tetherlab.model.planner import (
+    FormationLimits,
+    PlanInfeasible,
+    _Sample,
+    plan_tensions,
+)
+from tetherlab.model.tension import GRAVITY_VEC_M_S2
+from tetherlab.model.trajectory import Sinusoid
+from tetherlab.scenario import formation_limits, initial_directions, payload_trajectory
+
+CONFIGS = __import__("pathlib").Path(__file__).parents[1] / "configs"
+
+
+def limits(n=3, mp=0.5, beta_deg=60.0, t_min=0.5, f_max=20.0, d=None):
+    return FormationLimits(
+        np.full(n, 1.0),
+        np.full(n, f_max),
+        np.full(n, t_min),
+        np.full(n, 1.0),
+        mp,
+        np.radians(beta_deg),
+        d,
+    )
+
+
+def hover(z=1.0):
+    return Sinusoid(np.zeros(3), np.zeros(3), np.zeros(3), np.array([0.0, 0.0, z]))
+
+
+Q0 = tether_directions(np.full(3, np.radians(30.0)), np.radians([90, 210, 330]))
+
+
+def check_plan(plan, lim):
+    omega = lim.payload_mass_kg * (plan.payload.acc_m_s2 - GRAVITY_VEC_M_S2)
+    wt = np.einsum("tni,tn->ti", plan.directions, plan.tension_n)
+    assert np.abs(wt - omega).max() < 1e-6  # Σ T_i q_i = ω_p
+    assert plan.tension_n.min() >= lim.tension_min_n.min() - 1e-6
+    tvec = plan.directions * plan.tension_n[:, :, None]
+    # thrust limit with the acceleration the planner used (the payload's), i.e. T <= T_max
+    f_used = np.linalg.norm(
+        lim.uav_mass_kg[None, :, None] * (plan.payload.acc_m_s2[:, None, :] - GRAVITY_VEC_M_S2)
+        + tvec,
+        axis=2,
+    )
+    assert f_used.max() <= lim.thrust_max_n.max() + 1e-6
+    n = lim.n
+    for a in range(n):
+        for b in range(a + 1, n):
+            cos = np.einsum("tk,tk->t", plan.directions[:, a], plan.directions[:, b])
+            assert np.degrees(np.arccos(cos.max())) >= np.degrees(lim.min_tether_angle_rad) - 1e-4
+
+
+def test_static_hover_tensions_by_hand():
+    # β = 60°, three tethers: the least-tension formation has pairwise angles of exactly 60°,
+    # i.e. inclination acos(sqrt(2/3)), and T_i = m_p g / (3 cos θ) = 0.5 * 9.81 / (3 sqrt(2/3)).
+    lim = limits()
+    plan = plan_tensions(hover().sample(np.arange(5) * 0.01), lim, Q0)
+    np.testing.assert_allclose(plan.tension_n, 0.5 * 9.81 / (3 * np.sqrt(2 / 3)), rtol=1e-6)
+    np.testing.assert_allclose(plan.directions[:, :, 2], np.sqrt(2 / 3), atol=1e-6)
+    check_plan(plan, lim)
+
+
+def test_without_angle_constraint_tethers_hang_vertical():
+    lim = limits(beta_deg=0.0)
+    plan = plan_tensions(hover().sample(np.arange(3) * 0.01), lim, Q0)
+    np.testing.assert_allclose(plan.tension_n, 0.5 * 9.81 / 3, rtol=1e-5)
+    np.testing.assert_allclose(plan.directions[:, :, 2], 1.0, atol=1e-5)
+
+
+def test_heading_kept_in_hover():
+    # Rotating a hover formation about z costs nothing; the plan keeps the configured heading.
+    lim = limits()
+    plan = plan_tensions(hover().sample(np.arange(50) * 0.01), lim, Q0)
+    az = np.degrees(np.arctan2(plan.directions[:, :, 1], plan.directions[:, :, 0]))
+    np.testing.assert_allclose(az, np.broadcast_to([90.0, -150.0, -30.0], az.shape), atol=1e-4)
+
+
+def test_paper_figure_eight_plan():
+    cfg = load_config(CONFIGS / "simulation.toml")
+    lim = formation_limits(cfg)
+    t = np.arange(0, 40.0 + 1e-9, 0.01)  # one full period of the figure-eight
+    plan = plan_tensions(payload_trajectory(cfg).sample(t), lim, initial_directions(cfg))
+    check_plan(plan, lim)
+    dt = 0.01
+    # Continuity: samples move no further than the speed allows, derivatives agree.
+    step = np.linalg.norm(np.diff(plan.uav_pos_m, axis=0), axis=2)
+    speed = np.linalg.norm(plan.uav_vel_m_s, axis=2)
+    assert step.max() <= 1.05 * speed.max() * dt
+    np.testing.assert_allclose(
+        np.diff(plan.uav_pos_m, axis=0) / dt,
+        (plan.uav_vel_m_s[1:] + plan.uav_vel_m_s[:-1]) / 2,
+        atol=2e-4,
+    )
+    np.testing.assert_allclose(
+        np.diff(plan.uav_vel_m_s, axis=0) / dt,
+        (plan.uav_acc_m_s2[1:] + plan.uav_acc_m_s2[:-1]) / 2,
+        atol=2e-3,
+    )
+    # r̈_id is continuous: no jump bigger than a few times the payload's own change per step.
+    jump = np.abs(np.diff(plan.uav_acc_m_s2, axis=0)).max(axis=(1, 2))
+    assert jump.max() < 0.05  # the first samples settle onto the optimum
+    assert jump[100:].max() < 5 * np.abs(np.diff(plan.payload.acc_m_s2, axis=0)).max()
+    # Tethers stay taut and UAVs above the payload; the true thrust stays below f_max.
+    assert plan.directions[:, :, 2].min() > 0.5
+    assert plan.thrust_n.max() < cfg.uav.thrust_max_n
+    # Spline evaluation between samples agrees with the samples.
+    traj = payload_trajectory(cfg)
+    k = 1234
+    r, v, a = plan.uav_reference(plan.t_s[k], traj.sample([plan.t_s[k]]))
+    np.testing.assert_allclose(r, plan.uav_pos_m[k], atol=1e-12)
+    np.testing.assert_allclose(a, plan.uav_acc_m_s2[k], atol=1e-9)
+    t_mid = (plan.t_s[k] + plan.t_s[k + 1]) / 2  # between samples: second-order close
+    r, v, a = plan.uav_reference(t_mid, traj.sample([t_mid]))
+    np.testing.assert_allclose(r, (plan.uav_pos_m[k] + plan.uav_pos_m[k + 1]) / 2, atol=1e-4)
+
+
+def test_outdoor_pair_keeps_separation():
+    cfg = load_config(CONFIGS / "outdoor.toml")
+    lim = formation_limits(cfg)
+    t = np.arange(0, 10.0 + 1e-9, 0.02)
+    plan = plan_tensions(payload_trajectory(cfg).sample(t), lim, initial_directions(cfg))
+    check_plan(plan, lim)
+    sep = np.linalg.norm(plan.uav_pos_m[:, 0] - plan.uav_pos_m[:, 1], axis=1)
+    assert sep.min() >= 15.0 - 1e-3
+
+
+def test_infeasible_sample_names_time_constraint_and_margin():
+    lim = limits(mp=5.0)  # three 20 N UAVs lift at most 3.1 kg
+    with pytest.raises(PlanInfeasible) as err:
+        plan_tensions(hover().sample(np.arange(3) * 0.01), lim, Q0)
+    e = err.value
+    assert e.t_s == 0.0
+    assert "thrust" in e.constraint or "T_min" in e.constraint
+    assert e.capacity_margin_n < 0
+    assert "t = 0.000 s" in str(e) and "capacity margin" in str(e)
+
+
+def test_infeasible_later_in_the_trajectory():
+    # A payload that accelerates harder and harder upward: fine at first, then too much.
+    lim = limits(mp=1.5, beta_deg=40.0)
+    traj = Sinusoid(
+        np.array([0.0, 0.0, 2.0]),
+        np.array([0.0, 0.0, 3.0]),
+        np.array([0.0, 0.0, np.pi]),
+        np.zeros(3),
+    )  # z = -2 sin 3t: a_z = 18 sin 3t
+    with pytest.raises(PlanInfeasible) as err:
+        plan_tensions(traj.sample(np.arange(0, 1.0, 0.01)), lim, Q0)
+    assert 0.0 < err.value.t_s < 0.6
+    assert err.value.capacity_margin_n < 0.05
+
+
+def test_worst_case_disturbance_bound_is_enforced():
+    lim = limits(mp=1.0, d=2.0)
+    plan = plan_tensions(hover().sample(np.arange(3) * 0.01), lim, Q0)
+    assert plan.tension_n.max() <= 20.0 - (9.81 + 2.0) + 1e-6
+    with pytest.raises(PlanInfeasible, match="eq. 12"):
+        plan_tensions(hover().sample(np.arange(3) * 0.01), limits(mp=2.5, d=5.0), Q0)
+
+
+@pytest.mark.parametrize("d", [None, 1.5])
+def test_analytic_gradients(d):
+    lim = limits(n=4, d=d)
+    prob = _Sample(lim)
+    rng = np.random.default_rng(0)
+    x = (tether_directions(rng.uniform(0.2, 0.8, 4), rng.uniform(-3, 3, 4)) * 2.0).ravel()
+    prob.set(np.array([0.3, -0.2, 5.0]), np.array([0.5, 0.1, -0.2]), x + 0.1)
+    h = 1e-7
+    np.testing.assert_allclose(prob.grad(x), approx_fprime(x, prob.fun, h), atol=1e-5)
+    num = np.array(
+        [approx_fprime(x, lambda y, i=i: prob.ineq(y)[i], h) for i in range(prob.ineq(x).size)]
+    )
+    np.testing.assert_allclose(prob.ineq_grad(x), num, atol=1e-4)
+    num_eq = np.array([approx_fprime(x, lambda y, i=i: prob.eq(y)[i], h) for i in range(3)])
+    np.testing.assert_allclose(prob.eq_grad(x), num_eq, atol=1e-6)

@@ -1,0 +1,242 @@
+"""The `tetherlab` command: one subcommand per tool, each a thin wrapper over a library call."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from .config import ConfigError, load_config
+
+
+class UsageError(Exception):
+    """Bad command-line input; str() names the option and the value."""
+
+
+def _floats(option: str, text: str) -> list[float]:
+    try:
+        vals = [float(v) for v in text.split(",") if v.strip() != ""]
+    except ValueError:
+        raise UsageError(f"{option} {text!r}: expected comma-separated numbers") from None
+    if not vals or not all(math.isfinite(v) for v in vals):
+        raise UsageError(f"{option} {text!r}: expected finite comma-separated numbers")
+    return vals
+
+
+def _json_num(v: float):
+    return None if not math.isfinite(v) else v
+
+
+# ---- margin -------------------------------------------------------------------------------
+
+
+def cmd_margin(args) -> int:
+    from .model.formation import analyze_formation, planar_tether_directions, tether_directions
+
+    incl = _floats("--incl", args.incl)
+    n = len(incl)
+    if args.uav_mass <= 0:
+        raise UsageError(f"--uav-mass {args.uav_mass}: must be positive")
+    if args.payload_mass <= 0:
+        raise UsageError(f"--payload-mass {args.payload_mass}: must be positive")
+    if args.tension_min < 0:
+        raise UsageError(f"--tension-min {args.tension_min}: must not be negative")
+    if args.disturbance is not None and args.disturbance < 0:
+        raise UsageError(f"--disturbance {args.disturbance}: must not be negative")
+    hover = args.uav_mass * 9.81
+    if args.thrust_max <= hover:
+        raise UsageError(
+            f"--thrust-max {args.thrust_max}: below the hover thrust m g = {hover:.3f} N"
+        )
+    accel = np.zeros(3) if args.accel is None else np.array(_floats("--accel", args.accel))
+    if accel.shape != (3,):
+        raise UsageError(f"--accel {args.accel!r}: expected AX,AY,AZ")
+    if args.planar:
+        if args.azim is not None:
+            raise UsageError("--azim is not used with --planar (inclinations are signed)")
+        if accel[1] != 0.0:
+            raise UsageError(f"--accel {args.accel!r}: the planar task space has no y")
+        if any(abs(v) >= 90 for v in incl):
+            raise UsageError(f"--incl {args.incl!r}: each must be within (-90, 90) degrees")
+        q = planar_tether_directions(np.radians(incl))
+        azim = None
+    else:
+        if any(v < 0 or v >= 90 for v in incl):
+            raise UsageError(f"--incl {args.incl!r}: each must be in [0, 90) degrees")
+        azim = (
+            [360.0 * i / n for i in range(n)] if args.azim is None else _floats("--azim", args.azim)
+        )
+        if len(azim) != n:
+            raise UsageError(f"--azim {args.azim!r}: {len(azim)} values for {n} inclinations")
+        q = tether_directions(np.radians(incl), np.radians(azim))
+    fa = analyze_formation(
+        q,
+        args.uav_mass,
+        args.thrust_max,
+        args.payload_mass,
+        args.tension_min,
+        accel_m_s2=accel,
+        disturbance_bound_m_s2=args.disturbance,
+        planar=args.planar,
+    )
+    result = {
+        "n": n,
+        "task_space": "planar-xz" if args.planar else "3d",
+        "inclination_deg": incl,
+        "azimuth_deg": azim,
+        "t_min": fa.tension_min_n.tolist(),
+        "t_max": [_json_num(v) for v in fa.tension_max_n.tolist()],
+        "tension_model": "eq12-worst-case" if args.disturbance is not None else "eq7",
+        "wrench_point": fa.wrench_point_n.tolist(),
+        "capacity_margin": _json_num(fa.capacity_margin_n),
+        "max_payload_accel": fa.max_payload_accel_m_s2,
+        "facets": fa.n_facets,
+        "feasible": fa.feasible,
+        "reason": fa.reason,
+    }
+    if args.json:
+        print(json.dumps(result))
+        return 0
+    model = "eq. 12 (worst-case disturbance)" if args.disturbance is not None else "eq. 7"
+    print(f"{n} tether(s), {'planar x-z' if args.planar else '3-D'} task space, T_max by {model}")
+    print("  i   incl deg   azim deg   T_min N   T_max N")
+    for i in range(n):
+        az = "-" if azim is None else f"{azim[i]:.2f}"
+        print(
+            f"{i + 1:3d} {incl[i]:10.2f} {az:>10} {fa.tension_min_n[i]:9.3f} "
+            f"{fa.tension_max_n[i]:9.3f}"
+        )
+    print(f"wrench point m_p (r̈_p - g): {np.round(fa.wrench_point_n, 4).tolist()} N")
+    if fa.reason:
+        print(f"wrench set: {fa.reason}")
+    else:
+        print(f"wrench set: {fa.n_facets} facets")
+    print(
+        f"capacity margin γ: {fa.capacity_margin_n:.4f} N "
+        f"({'feasible' if fa.feasible else 'NOT feasible'})"
+    )
+    print(f"max payload acceleration in every direction: {fa.max_payload_accel_m_s2:.4f} m/s²")
+    return 0
+
+
+# ---- plan / analyze -----------------------------------------------------------------------
+
+
+def cmd_plan(args) -> int:
+    from .model.planner import PlanInfeasible
+    from .plan_files import write_plan
+    from .scenario import plan_scenario
+
+    cfg = load_config(args.config)
+    try:
+        plan = plan_scenario(cfg)
+    except PlanInfeasible as err:
+        print(f"tetherlab plan: {args.config}: infeasible at {err}", file=sys.stderr)
+        return 1
+    files = write_plan(plan, Path(args.out), cfg.scenario.name)
+    print(
+        f"{plan.t_s.size} samples, tensions {plan.tension_n.min():.3f}..."
+        f"{plan.tension_n.max():.3f} N, largest thrust {plan.thrust_n.max():.3f} N"
+    )
+    for f in files:
+        print(f"wrote {f}")
+    return 0
+
+
+def cmd_analyze(args) -> int:
+    from .analysis.report import run_analysis
+
+    cfg = load_config(args.config)
+    out = Path(args.out)
+    summary = run_analysis(cfg, out)
+    print(f"wrote {out / 'summary.md'} and {len(list(out.glob('*.png')))} figures")
+    plan = summary["plan"]
+    if plan["feasible"]:
+        print(
+            f"plan: feasible, smallest capacity margin {plan['min_capacity_margin_n']:.3f} N "
+            f"at t = {plan['min_capacity_margin_t_s']:.1f} s"
+        )
+        return 0
+    print(f"plan: INFEASIBLE: {plan['error']}", file=sys.stderr)
+    return 1
+
+
+# ---- bench --------------------------------------------------------------------------------
+
+
+def cmd_bench(args) -> int:
+    from . import bench
+
+    if args.name is None:
+        for name, desc in bench.describe():
+            print(f"{name:10s} {desc}")
+        return 0
+    if args.name not in bench.NAMES:
+        raise UsageError(f"bench {args.name!r}: unknown; known: {', '.join(bench.NAMES)}")
+    print(json.dumps(bench.run(args.name)))
+    return 0
+
+
+# ---- entry --------------------------------------------------------------------------------
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="tetherlab", description=__doc__)
+    sub = p.add_subparsers(dest="command", required=True)
+
+    m = sub.add_parser("margin", help="available tensions, wrench set and capacity margin")
+    m.add_argument(
+        "--incl",
+        required=True,
+        metavar="DEG,...",
+        help="tether inclinations from the vertical (signed toward +x if --planar)",
+    )
+    m.add_argument("--azim", metavar="DEG,...", help="azimuths from +x (default: evenly spaced)")
+    m.add_argument("--uav-mass", type=float, required=True, metavar="KG")
+    m.add_argument("--thrust-max", type=float, required=True, metavar="N")
+    m.add_argument("--payload-mass", type=float, required=True, metavar="KG")
+    m.add_argument("--tension-min", type=float, default=0.0, metavar="N")
+    m.add_argument(
+        "--accel", metavar="AX,AY,AZ", help="common acceleration of UAVs and payload, m/s², z up"
+    )
+    m.add_argument(
+        "--disturbance",
+        type=float,
+        metavar="M_S2",
+        help="bound d̃ on ||d_i / m_i||: use eq. 12's worst case for T_max",
+    )
+    m.add_argument("--planar", action="store_true", help="vertical x-z task space")
+    m.add_argument("--json", action="store_true", help="print one JSON object")
+    m.set_defaults(func=cmd_margin)
+
+    pl = sub.add_parser("plan", help="tension distribution and UAV trajectories as CSV")
+    pl.add_argument("config")
+    pl.add_argument("--out", required=True, metavar="DIR")
+    pl.set_defaults(func=cmd_plan)
+
+    an = sub.add_parser("analyze", help="the paper's configuration cases and the plan: figures")
+    an.add_argument("config")
+    an.add_argument("--out", required=True, metavar="DIR")
+    an.set_defaults(func=cmd_analyze)
+
+    b = sub.add_parser("bench", help="list benchmarks, or run one")
+    b.add_argument("name", nargs="?")
+    b.set_defaults(func=cmd_bench)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ConfigError, UsageError) as err:
+        print(f"tetherlab {args.command}: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

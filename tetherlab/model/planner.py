@@ -1,0 +1,316 @@
+"""Tension distribution and UAV trajectory generation (paper section 3).
+
+For each sample of the payload plan r_pd(t) we find tether tension vectors t_i = T_i q_i with
+
+    sum_i t_i = ω_p = m_p (r̈_pd - g)                       (eqs. 22-23)
+    ||m_i (r̈_i - g) + t_i|| <= f_max                        (T_i <= T_max(q_i): eq. 5, so eq. 7)
+    ||t_i|| <= f_max - m_i (||g - r̈_i|| + d̃)               (eq. 12, only if a bound d̃ is set)
+    ||t_i|| >= T_min                                          (eq. 4)
+    q_i . q_j <= cos β  for i < j                             (collision avoidance, section 3)
+
+and minimise sum_i ||t_i||^2 = sum_i T_i^2.
+
+Decisions, and why:
+- Objective. The paper's ||W T|| equals ||ω_p|| on the feasible set (its own equality
+  constraint), so it selects nothing. sum T_i^2 is the usual minimum-tension choice of
+  cable-robot tension distribution: it is smooth, strictly convex in t, and spreads the load.
+- Variables are the tension vectors t_i (3N numbers) rather than (T_i, q_i): the balance is
+  then linear, the objective quadratic and the thrust limit a convex quadratic, with exact
+  gradients everywhere ||t_i|| > 0 (guaranteed by T_min > 0).
+- The thrust limit is written on the UAV's thrust (eq. 5) instead of T_i <= T_max(q_i): the two
+  are the same set (eq. 7 is the larger root of eq. 6), and this one is smooth.
+- The UAV's acceleration r̈_i in the thrust limit is taken as the payload's r̈_pd (the
+  formation's common acceleration, as in case four): r̈_i = r̈_pd + L_i q̈_i, and q̈_i is only
+  known after planning. Plan.thrust_n reports the thrust with the true r̈_i.
+- Heading. Rotating a hover formation about the vertical changes nothing, so the optimum is not
+  unique. SLSQP is warm-started at a linear prediction from the two previous samples, and a
+  proximal term ε sum ||t_i - t_i,pred||^2 (ε = 0.1) makes each sample's optimum unique and
+  nearest that prediction: the formation's heading is continuous. Centring the proximal term
+  on the prediction rather than on the previous sample removes its lag along smooth motion.
+- Smoothness. q_i(t) is fitted with a C² cubic spline; ṙ_id, r̈_id come from its derivatives,
+  so r̈_id, which eq. 37 feeds forward, is continuous.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.interpolate import CubicSpline
+from scipy.optimize import minimize
+
+from .formation import analyze_formation
+from .tension import GRAVITY_VEC_M_S2
+from .trajectory import TrajectorySample
+
+PROXIMAL_WEIGHT = 0.1
+# A constraint is "violated" beyond this (N or N², the constraints' own units).
+FEASIBILITY_TOL = 1e-6
+
+
+class PlanInfeasible(Exception):
+    """A sample of the payload plan cannot be held by the formation."""
+
+    def __init__(self, t_s: float, constraint: str, capacity_margin_n: float):
+        self.t_s, self.constraint, self.capacity_margin_n = t_s, constraint, capacity_margin_n
+        super().__init__(
+            f"t = {t_s:.3f} s: {constraint}; capacity margin there {capacity_margin_n:.4g} N"
+        )
+
+
+@dataclass(frozen=True)
+class FormationLimits:
+    """What the planner must respect, per UAV arrays of length N."""
+
+    uav_mass_kg: np.ndarray
+    thrust_max_n: np.ndarray
+    tension_min_n: np.ndarray
+    tether_length_m: np.ndarray
+    payload_mass_kg: float
+    min_tether_angle_rad: float
+    disturbance_bound_m_s2: float | None = None
+
+    @property
+    def n(self) -> int:
+        return self.uav_mass_kg.shape[0]
+
+
+@dataclass(frozen=True)
+class Plan:
+    """Planned tensions and UAV trajectories. Arrays are (T, N, ...) in F0, z up."""
+
+    payload: TrajectorySample
+    tension_n: np.ndarray  # (T, N)
+    directions: np.ndarray  # (T, N, 3) q_i
+    uav_pos_m: np.ndarray  # (T, N, 3) r_id
+    uav_vel_m_s: np.ndarray  # (T, N, 3) ṙ_id
+    uav_acc_m_s2: np.ndarray  # (T, N, 3) r̈_id
+    thrust_n: np.ndarray  # (T, N) ||m_i (r̈_id - g) + T_i q_i||
+    iterations: np.ndarray  # (T,) SLSQP iterations per sample
+    _q_spline: CubicSpline  # q(t), for evaluating between samples
+    tether_length_m: np.ndarray
+
+    @property
+    def t_s(self) -> np.ndarray:
+        return self.payload.t_s
+
+    def uav_reference(self, t_s: float, payload_ref: TrajectorySample) -> tuple:
+        """(r_id, ṙ_id, r̈_id), each (N, 3), at time t from the spline and the payload's
+        reference at that time (for agents sampling at their own rate)."""
+        L = self.tether_length_m[:, None]
+        q = self._q_spline(t_s)
+        dq = self._q_spline(t_s, 1)
+        ddq = self._q_spline(t_s, 2)
+        return (
+            payload_ref.pos_m[0] + L * q,
+            payload_ref.vel_m_s[0] + L * dq,
+            payload_ref.acc_m_s2[0] + L * ddq,
+        )
+
+
+class _Sample:
+    """Objective and constraints of one sample, with analytic gradients."""
+
+    def __init__(self, lim: FormationLimits):
+        self.lim = lim
+        n = lim.n
+        self.n = n
+        self.i, self.j = np.triu_indices(n, k=1)
+        self.cos_beta = np.cos(lim.min_tether_angle_rad)
+        self.eq_jac = np.tile(np.eye(3), (1, n))
+        self.omega = np.zeros(3)
+        self.prev = np.zeros(3 * n)
+        self.uav_load = np.zeros((n, 3))  # m_i (r̈_i - g)
+        self.t_abs_max = None
+        self.thrust_max_sq = lim.thrust_max_n**2
+        self.tension_min_sq = lim.tension_min_n**2
+        rows = 2 * n + self.i.shape[0] + (n if lim.disturbance_bound_m_s2 is not None else 0)
+        self._ineq_out = np.empty(rows)
+        self._jac = np.zeros((rows, n, 3))
+
+    def set(self, omega: np.ndarray, uav_acc: np.ndarray, prev: np.ndarray) -> None:
+        lim = self.lim
+        self.omega = omega
+        self.prev = prev
+        self.uav_load = lim.uav_mass_kg[:, None] * (uav_acc - GRAVITY_VEC_M_S2)
+        if lim.disturbance_bound_m_s2 is not None:
+            a = np.linalg.norm(GRAVITY_VEC_M_S2 - uav_acc)
+            self.t_abs_max = lim.thrust_max_n - lim.uav_mass_kg * (a + lim.disturbance_bound_m_s2)
+
+    def fun(self, x):
+        d = x - self.prev
+        return x @ x + PROXIMAL_WEIGHT * (d @ d)
+
+    def grad(self, x):
+        return 2.0 * x + 2.0 * PROXIMAL_WEIGHT * (x - self.prev)
+
+    def eq(self, x):
+        return x.reshape(-1, 3).sum(axis=0) - self.omega
+
+    def eq_grad(self, x):
+        return self.eq_jac
+
+    def ineq(self, x):
+        t = x.reshape(-1, 3)
+        f = t + self.uav_load
+        tt = (t * t).sum(axis=1)
+        nrm = np.sqrt(tt)
+        n, m = self.n, self.i.shape[0]
+        out = self._ineq_out
+        out[:n] = self.thrust_max_sq - (f * f).sum(axis=1)
+        out[n : 2 * n] = tt - self.tension_min_sq
+        out[2 * n : 2 * n + m] = self.cos_beta * nrm[self.i] * nrm[self.j] - (
+            t[self.i] * t[self.j]
+        ).sum(axis=1)
+        if self.t_abs_max is not None:
+            out[2 * n + m :] = self.t_abs_max**2 - tt
+        return out.copy()
+
+    def ineq_grad(self, x):
+        # Rows: n thrust limits, n T_min, m tether pairs, (n eq. 12 limits); columns 3N.
+        n, m = self.n, self.i.shape[0]
+        t = x.reshape(-1, 3)
+        nrm = np.sqrt((t * t).sum(axis=1))
+        jac = self._jac  # (rows, n, 3); the zero pattern never changes
+        diag = np.arange(n)
+        jac[diag, diag] = -2.0 * (t + self.uav_load)
+        jac[n + diag, diag] = 2.0 * t
+        ti, tj = t[self.i], t[self.j]
+        ni, nj = nrm[self.i][:, None], nrm[self.j][:, None]
+        k = 2 * n + np.arange(m)
+        jac[k, self.i] = self.cos_beta * nj * ti / ni - tj
+        jac[k, self.j] = self.cos_beta * ni * tj / nj - ti
+        if self.t_abs_max is not None:
+            jac[2 * n + m + diag, diag] = -2.0 * t
+        return jac.reshape(jac.shape[0], 3 * n).copy()
+
+    def worst_violation(self, x) -> tuple[float, str]:
+        """The most violated constraint (amount in the constraint's own units) and its name."""
+        lim = self.lim
+        t = x.reshape(-1, 3)
+        tension = np.linalg.norm(t, axis=1)
+        thrust = np.linalg.norm(t + self.uav_load, axis=1)
+        cands = []
+        for a in range(self.n):
+            cands.append(
+                (
+                    thrust[a] - lim.thrust_max_n[a],
+                    f"UAV {a + 1} needs {thrust[a]:.3f} N of thrust, f_max is "
+                    f"{lim.thrust_max_n[a]:.3f} N (T_max of eq. 7 exceeded)",
+                )
+            )
+            cands.append(
+                (
+                    lim.tension_min_n[a] - tension[a],
+                    f"tether {a + 1} tension {tension[a]:.3f} N below T_min "
+                    f"{lim.tension_min_n[a]:.3f} N",
+                )
+            )
+            if self.t_abs_max is not None:
+                cands.append(
+                    (
+                        tension[a] - self.t_abs_max[a],
+                        f"tether {a + 1} tension {tension[a]:.3f} N above eq. 12's worst-case "
+                        f"T_max {self.t_abs_max[a]:.3f} N",
+                    )
+                )
+        q = t / np.maximum(tension, 1e-12)[:, None]
+        for a, b in zip(self.i, self.j, strict=True):
+            ang = np.degrees(np.arccos(np.clip(q[a] @ q[b], -1, 1)))
+            beta = np.degrees(self.lim.min_tether_angle_rad)
+            cands.append(
+                (
+                    np.radians(beta - ang),
+                    f"tethers {a + 1} and {b + 1} are {ang:.2f}° apart, below β = {beta:.2f}°",
+                )
+            )
+        err = np.linalg.norm(self.eq(x))
+        cands.append((err, f"tensions cannot balance the payload (residual {err:.3g} N)"))
+        return max(cands, key=lambda c: c[0])
+
+
+def initial_tension_vectors(directions: np.ndarray, omega: np.ndarray) -> np.ndarray:
+    """Least-norm tensions along fixed directions with W T = ω (the warm start)."""
+    T = np.linalg.lstsq(directions.T, omega, rcond=None)[0]
+    return directions * T[:, None]
+
+
+def plan_tensions(
+    payload: TrajectorySample, limits: FormationLimits, initial_directions: np.ndarray
+) -> Plan:
+    """Solve the tension distribution at every sample of `payload`, warm-started along it.
+
+    Raises PlanInfeasible naming the first sample that cannot be held.
+    """
+    lim = limits
+    n_t, n = payload.t_s.shape[0], lim.n
+    prob = _Sample(lim)
+    omega_all = lim.payload_mass_kg * (payload.acc_m_s2 - GRAVITY_VEC_M_S2)
+    x = initial_tension_vectors(np.asarray(initial_directions, float), omega_all[0]).ravel()
+    out = np.empty((n_t, n, 3))
+    iters = np.empty(n_t, dtype=int)
+    cons = (
+        {"type": "eq", "fun": prob.eq, "jac": prob.eq_grad},
+        {"type": "ineq", "fun": prob.ineq, "jac": prob.ineq_grad},
+    )
+    for k in range(n_t):
+        # At the first two samples (before there is a prediction) repeat the proximal step
+        # until it stops moving: the plan starts at an optimum, not on the way to one.
+        repeats = 50 if k < 2 else 1
+        if k >= 2:  # predict linearly along the trajectory: fewer iterations, less lag
+            x = (2.0 * out[k - 1] - out[k - 2]).ravel()
+        for _ in range(repeats):
+            prob.set(omega_all[k], payload.acc_m_s2[k], x.copy())
+            res = minimize(
+                prob.fun,
+                x,
+                jac=prob.grad,
+                constraints=cons,
+                method="SLSQP",
+                options={"ftol": 1e-10, "maxiter": 200},
+            )
+            # The balance is linear: put its tiny SLSQP residual back evenly (exact).
+            xk = (res.x.reshape(-1, 3) - prob.eq(res.x) / n).ravel()
+            moved = np.abs(xk - x).max()
+            x = xk
+            if moved < 1e-10:
+                break
+        if not res.success or prob.ineq(x).min() < -FEASIBILITY_TOL:
+            raise _infeasible(payload, lim, k, x, prob.worst_violation(x)[1])
+        out[k] = x.reshape(n, 3)
+        iters[k] = res.nit
+    return _assemble(payload, lim, out, iters)
+
+
+def _infeasible(payload, lim, k, x, what) -> PlanInfeasible:
+    t = x.reshape(-1, 3)
+    q = t / np.maximum(np.linalg.norm(t, axis=1), 1e-12)[:, None]
+    fa = analyze_formation(
+        q,
+        lim.uav_mass_kg,
+        lim.thrust_max_n,
+        lim.payload_mass_kg,
+        lim.tension_min_n,
+        accel_m_s2=payload.acc_m_s2[k],
+        disturbance_bound_m_s2=lim.disturbance_bound_m_s2,
+    )
+    return PlanInfeasible(float(payload.t_s[k]), what, fa.capacity_margin_n)
+
+
+def _assemble(payload: TrajectorySample, lim: FormationLimits, tvec, iters) -> Plan:
+    tension = np.linalg.norm(tvec, axis=2)
+    q = tvec / tension[:, :, None]
+    L = lim.tether_length_m[None, :, None]
+    if payload.t_s.shape[0] >= 2:
+        spline = CubicSpline(payload.t_s, q, axis=0)
+        dq, ddq = spline(payload.t_s, 1), spline(payload.t_s, 2)
+    else:  # one sample: a constant formation
+        spline = CubicSpline([payload.t_s[0], payload.t_s[0] + 1.0], np.stack([q[0], q[0]]))
+        dq = ddq = np.zeros_like(q)
+    pos = payload.pos_m[:, None, :] + L * q
+    vel = payload.vel_m_s[:, None, :] + L * dq
+    acc = payload.acc_m_s2[:, None, :] + L * ddq
+    thrust = np.linalg.norm(
+        lim.uav_mass_kg[None, :, None] * (acc - GRAVITY_VEC_M_S2) + tvec, axis=2
+    )
+    return Plan(payload, tension, q, pos, vel, acc, thrust, iters, spline, lim.tether_length_m)

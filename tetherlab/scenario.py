@@ -1,0 +1,48 @@
+"""Model objects built from a loaded Config: the glue between configuration and pure math."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .config import Config
+from .model.formation import tether_directions
+from .model.planner import FormationLimits, Plan, plan_tensions
+from .model.trajectory import Sinusoid, TrajectorySample
+
+
+def formation_limits(cfg: Config) -> FormationLimits:
+    n = cfg.n_uavs
+    sc = cfg.scenario
+    return FormationLimits(
+        uav_mass_kg=np.full(n, cfg.uav.mass_kg),
+        thrust_max_n=np.full(n, cfg.uav.thrust_max_n),
+        tension_min_n=np.full(n, sc.tethers.tension_min_n),
+        tether_length_m=np.asarray(sc.tethers.length_m, dtype=float),
+        payload_mass_kg=cfg.payload.mass_kg,
+        min_tether_angle_rad=float(np.radians(sc.formation.min_tether_angle_deg)),
+        disturbance_bound_m_s2=sc.formation.disturbance_bound_m_s2,
+    )
+
+
+def initial_directions(cfg: Config) -> np.ndarray:
+    f = cfg.scenario.formation
+    return tether_directions(np.radians(f.inclination_deg), np.radians(f.azimuth_deg))
+
+
+def payload_trajectory(cfg: Config) -> Sinusoid:
+    return Sinusoid.from_config(cfg.scenario.trajectory)
+
+
+def plan_times(cfg: Config) -> np.ndarray:
+    p = cfg.scenario.plan
+    n = int(round(p.duration_s * p.rate_hz)) + 1
+    return np.arange(n) / p.rate_hz
+
+
+def payload_samples(cfg: Config) -> TrajectorySample:
+    return payload_trajectory(cfg).sample(plan_times(cfg))
+
+
+def plan_scenario(cfg: Config) -> Plan:
+    """The tension distribution and UAV trajectories for the scenario's payload plan."""
+    return plan_tensions(payload_samples(cfg), formation_limits(cfg), initial_directions(cfg))
