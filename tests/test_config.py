@@ -32,7 +32,10 @@ def test_simulation_is_the_papers():
     cfg = load_config(CONFIGS / "simulation.toml")
     assert (cfg.uav.mass_kg, cfg.uav.thrust_max_n, cfg.payload.mass_kg) == (1.0, 20.0, 0.5)
     assert cfg.uav.inertia_kg_m2 == [3.32e-3, 3.32e-3, 5.0e-3]
-    assert cfg.uav.arm_length_m == [0.15, 0.15] and cfg.scenario.tethers.length_m == [1.0] * 3
+    assert (
+        cfg.uav.arm_length_m == pytest.approx([0.15 / 2**0.5] * 2)
+        and cfg.scenario.tethers.length_m == [1.0] * 3
+    )
 
 
 def test_profiles_ship_with_sources():
@@ -116,3 +119,34 @@ def test_cli_reports_config_error_without_traceback(tmp_path, run_cli):
     res = run_cli("plan", p, "--out", tmp_path / "out")
     assert res.returncode == 2
     assert "unknown key 'tethers.stiffness'" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_control_rate_must_divide_physics_rate(tmp_path):
+    p = write(tmp_path, GOOD + "\n[world]\ncontrol_rate_hz = 300\n")
+    assert "key 'world.control_rate_hz' = 300: must divide" in error_of(p)
+
+
+def test_scripted_uav_ids_checked(tmp_path):
+    p = write(tmp_path, GOOD + "\n[world.scripted]\nuavs = [1, 4]\n")
+    assert "key 'world.scripted.uavs' = [1, 4]" in error_of(p)
+
+
+def test_force_body_checked(tmp_path):
+    p = write(
+        tmp_path,
+        GOOD + '\n[[forces]]\nbody = "uav9"\nstart_s = 1.0\nduration_s = 1.0\n'
+        "force_n = [1.0, 0.0, 0.0]\n",
+    )
+    assert "key 'forces[0].body' = 'uav9'" in error_of(p)
+
+
+def test_sensor_kind_checked(tmp_path):
+    p = write(tmp_path, GOOD + '\n[sensors]\nimu = "rtk"\n')
+    assert "key 'sensors.imu' = 'rtk': a rtk sensor, expected imu" in error_of(p)
+
+
+def test_sensor_profile_bad_value(tmp_path):
+    (tmp_path / "s.toml").write_text('name = "s"\nkind = "uwb"\nrate_hz = 0\nnoise_m = 0.1\n')
+    p = write(tmp_path, GOOD + '\n[sensors]\npayload = ["s.toml"]\n')
+    msg = error_of(p)
+    assert "s.toml" in msg and "key 'rate_hz' = 0" in msg

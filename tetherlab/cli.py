@@ -165,6 +165,53 @@ def cmd_analyze(args) -> int:
     return 1
 
 
+# ---- world -------------------------------------------------------------------------------
+
+
+def _with_overrides(cfg, args):
+    """Command-line overrides of the scenario, applied to a validated copy."""
+    if getattr(args, "script", None) == "hold":
+        from .config import ScriptedSection
+
+        world = cfg.scenario.world.model_copy(
+            update={"scripted": ScriptedSection(uavs=list(range(1, cfg.n_uavs + 1)), kind="hold")}
+        )
+        cfg = type(cfg)(
+            cfg.path,
+            cfg.scenario.model_copy(update={"world": world}),
+            cfg.uav,
+            cfg.payload,
+            cfg.imu,
+            cfg.position_sensors,
+            cfg.payload_sensors,
+        )
+    return cfg
+
+
+def cmd_world(args) -> int:
+    from .world.process import run_world
+
+    cfg = _with_overrides(load_config(args.config), args)
+    if args.duration is not None and args.duration <= 0:
+        raise UsageError(f"--duration {args.duration}: must be positive")
+    try:
+        summary = run_world(
+            cfg,
+            run=args.run,
+            mode=args.mode,
+            seed=args.seed,
+            duration_s=args.duration,
+            record_dir=Path(args.record) if args.record else None,
+            endpoint=args.endpoint,
+            router=args.router,
+        )
+    except Exception as err:  # noqa: BLE001 - report why the world stopped, no traceback
+        print(f"tetherlab world: stopped: {type(err).__name__}: {err}", file=sys.stderr)
+        return 1
+    print("SUMMARY " + json.dumps(summary), flush=True)
+    return 0
+
+
 # ---- bench --------------------------------------------------------------------------------
 
 
@@ -222,6 +269,24 @@ def build_parser() -> argparse.ArgumentParser:
     an.add_argument("config")
     an.add_argument("--out", required=True, metavar="DIR")
     an.set_defaults(func=cmd_analyze)
+
+    w = sub.add_parser("world", help="run the world process: physics, sensors, Zenoh bus")
+    w.add_argument("config")
+    w.add_argument("--run", help="run name in the Zenoh key space (default: [bus] run)")
+    w.add_argument("--duration", type=float, metavar="S", help="sim time (default: plan's)")
+    mode = w.add_mutually_exclusive_group()
+    mode.add_argument("--lockstep", dest="mode", action="store_const", const="lockstep")
+    mode.add_argument("--realtime", dest="mode", action="store_const", const="realtime")
+    w.add_argument("--seed", type=int)
+    w.add_argument("--record", metavar="DIR", help="write truth.csv, events, summary here")
+    w.add_argument("--endpoint", help="Zenoh endpoint to listen on (default: [bus])")
+    w.add_argument("--router", help="connect to this zenohd endpoint instead (client mode)")
+    w.add_argument(
+        "--script",
+        choices=["hold"],
+        help="fly every UAV by the world's scripted source (no autopilots)",
+    )
+    w.set_defaults(func=cmd_world)
 
     b = sub.add_parser("bench", help="list benchmarks, or run one")
     b.add_argument("name", nargs="?")

@@ -46,8 +46,14 @@ class UavProfile(_Strict):
     thrust_max_n: Positive  # f_max: all rotors at full thrust
     thrust_min_n: NonNegative = 0.0
     inertia_kg_m2: Annotated[list[Positive], Field(min_length=3, max_length=3)]  # Ixx Iyy Izz
-    # l_phi, l_theta of eq. 26: half the roll and pitch motor-to-motor distances.
+    # l_phi, l_theta of eq. 26: half the roll and pitch motor-to-motor distances. The four
+    # rotors of the quad-X sit at (±l_theta, ±l_phi) in the body frame (x forward, y left).
     arm_length_m: Annotated[list[Positive], Field(min_length=2, max_length=2)]
+    rotor_time_constant_s: Positive = 0.02  # first-order lag of each rotor's speed
+    # Drag torque of a rotor per newton of its thrust (k_m / k_f).
+    rotor_yaw_torque_m: NonNegative = 0.016
+    drag_area_m2: NonNegative = 0.02  # C_d A of the airframe, for wind and motion drag
+    landing_gear_height_m: NonNegative = 0.1  # centre of mass above the ground when landed
 
     @property
     def hover_thrust_n(self) -> float:
@@ -59,6 +65,68 @@ class PayloadProfile(_Strict):
     description: str = ""
     source: str = ""
     mass_kg: Positive
+    drag_area_m2: NonNegative = 0.01  # C_d A
+
+
+class _SensorBase(_Strict):
+    name: str
+    description: str = ""
+    source: str = ""
+    rate_hz: Annotated[int, Field(ge=1)]
+    latency_s: NonNegative = 0.0  # from measurement to publication
+    dropout_prob: Annotated[float, Field(ge=0, lt=1)] = 0.0  # each sample lost independently
+
+
+class ImuProfile(_SensorBase):
+    kind: Literal["imu"]
+    accel_noise_m_s2: NonNegative  # σ per sample, each axis
+    gyro_noise_rad_s: NonNegative
+    accel_bias_m_s2: NonNegative = 0.0  # σ of the constant per-run bias, each axis
+    gyro_bias_rad_s: NonNegative = 0.0
+    accel_bias_walk_m_s2_sqrt_s: NonNegative = 0.0  # bias random walk
+    gyro_bias_walk_rad_s_sqrt_s: NonNegative = 0.0
+
+
+class OptiTrackProfile(_SensorBase):
+    kind: Literal["optitrack"]
+    position_noise_m: NonNegative  # σ, each axis
+    attitude_noise_rad: NonNegative  # σ of a small random rotation, each axis
+
+
+class RtkProfile(_SensorBase):
+    kind: Literal["rtk"]
+    # σ [horizontal, vertical] in each RTK state; "none" is a single-point GPS fix.
+    fix_noise_m: Annotated[list[NonNegative], Field(min_length=2, max_length=2)]
+    float_noise_m: Annotated[list[NonNegative], Field(min_length=2, max_length=2)]
+    none_noise_m: Annotated[list[NonNegative], Field(min_length=2, max_length=2)]
+    velocity_noise_m_s: NonNegative = 0.02
+    # Continuous-time transition rates of the fix -> float -> none chain, per second.
+    fix_to_float_per_s: NonNegative = 0.0
+    float_to_fix_per_s: NonNegative = 0.2
+    float_to_none_per_s: NonNegative = 0.0
+    none_to_float_per_s: NonNegative = 0.5
+
+
+class GpsProfile(_SensorBase):
+    kind: Literal["gps"]
+    noise_m: Annotated[list[NonNegative], Field(min_length=2, max_length=2)]  # white, [h, v]
+    bias_m: Annotated[list[NonNegative], Field(min_length=2, max_length=2)]  # Gauss-Markov σ
+    bias_time_constant_s: Positive = 60.0
+    velocity_noise_m_s: NonNegative = 0.1
+
+
+class UwbProfile(_SensorBase):
+    kind: Literal["uwb"]
+    noise_m: NonNegative  # σ, each axis
+
+
+SENSOR_KINDS = {
+    "imu": ImuProfile,
+    "optitrack": OptiTrackProfile,
+    "rtk": RtkProfile,
+    "gps": GpsProfile,
+    "uwb": UwbProfile,
+}
 
 
 # ---- scenario ---------------------------------------------------------------------------
@@ -115,6 +183,88 @@ class AnalysisSection(_Strict):
     tension_min_n: NonNegative = 0.0
 
 
+class GroundSection(_Strict):
+    enabled: bool = True
+    height_m: float = 0.0  # the ground plane's z in F0
+    contact_frequency_hz: Positive = 30.0  # natural frequency of a body on the contact spring
+    damping_ratio: NonNegative = 0.9
+    friction: NonNegative = 0.6  # Coulomb coefficient
+
+
+class ScriptedSection(_Strict):
+    """UAVs flown by a script inside the world instead of by an autopilot over the bus."""
+
+    uavs: list[Annotated[int, Field(ge=1)]]  # UAV ids, 1..N
+    kind: Literal["hold"] = "hold"  # hold the initial position (truth feedback: a test rig)
+
+
+class WorldSection(_Strict):
+    physics_rate_hz: Annotated[int, Field(ge=10, le=100_000)] = 1000
+    # The world takes one actuator command per UAV per control frame; divides physics_rate_hz.
+    control_rate_hz: Annotated[int, Field(ge=1)] = 500
+    integrator: Literal["rk4", "euler"] = "rk4"
+    baumgarte: bool = True
+    baumgarte_alpha_per_s: Positive = 20.0  # α of eq. 32
+    baumgarte_beta_per_s: Positive = 20.0  # β of eq. 32
+    air_density_kg_m3: Positive = 1.225
+    mode: Literal["lockstep", "realtime"] = "lockstep"
+    lockstep_timeout_s: Positive = 2.0  # per frame, once every autopilot has answered once
+    startup_timeout_s: Positive = 60.0  # for every autopilot's first answer
+    truth_rate_hz: Annotated[int, Field(ge=1)] = 100
+    ground: GroundSection = GroundSection()
+    scripted: ScriptedSection | None = None
+
+
+class InitialSection(_Strict):
+    """airborne: payload at payload_pos_m, UAVs at r_p + L_i q_i0 (the formation), taut,
+    hovering; ground: payload resting at payload_pos_m's x, y on the ground, each UAV landed
+    at the same horizontal offset L_i sin(θ_i) (tethers slack)."""
+
+    kind: Literal["airborne", "ground"] = "airborne"
+    payload_pos_m: Vec3 = [0.0, 0.0, 0.0]
+    yaw_deg: float = 0.0
+
+
+class GustSection(_Strict):
+    """A 1 - cos discrete gust (MIL-F-8785C shape) of peak velocity peak_m_s."""
+
+    start_s: NonNegative
+    duration_s: Positive
+    peak_m_s: Vec3
+
+
+class ForceSection(_Strict):
+    body: str  # "payload" or "uav<i>"
+    start_s: NonNegative
+    duration_s: Positive
+    force_n: Vec3  # F0
+
+
+class WindSection(_Strict):
+    steady_m_s: Vec3 = [0.0, 0.0, 0.0]
+    # Dryden turbulence (MIL-F-8785C, low altitude): wind speed at 20 ft, 0 = none.
+    turbulence_w20_m_s: NonNegative = 0.0
+    turbulence_rate_hz: Annotated[int, Field(ge=1)] = 100
+    gusts: list[GustSection] = []
+
+
+class SensorsSection(_Strict):
+    """Sensor profiles (built-in names or .toml paths). Each UAV carries `imu` and every
+    `position` sensor; `payload` sensors see the payload (validation only)."""
+
+    imu: str | None = "imu"
+    position: list[str] = ["rtk"]
+    payload: list[str] = ["uwb"]
+
+
+class BusSection(_Strict):
+    """Zenoh. Default: peers on loopback, the world listening, no multicast scouting."""
+
+    run: str = "default"  # the <run> of every key
+    world_endpoint: str = "tcp/127.0.0.1:7447"
+    router: str | None = None  # connect every process to this zenohd endpoint instead
+
+
 class Scenario(_Strict):
     name: str
     description: str = ""
@@ -126,6 +276,12 @@ class Scenario(_Strict):
     trajectory: SinusoidTrajectory
     plan: PlanSection = PlanSection()
     analysis: AnalysisSection = AnalysisSection()
+    world: WorldSection = WorldSection()
+    initial: InitialSection = InitialSection()
+    wind: WindSection = WindSection()
+    forces: list[ForceSection] = []
+    sensors: SensorsSection = SensorsSection()
+    bus: BusSection = BusSection()
 
 
 @dataclass(frozen=True)
@@ -136,6 +292,9 @@ class Config:
     scenario: Scenario
     uav: UavProfile
     payload: PayloadProfile
+    imu: ImuProfile | None = None
+    position_sensors: tuple = ()  # OptiTrackProfile | RtkProfile | GpsProfile
+    payload_sensors: tuple = ()  # UwbProfile
 
     @property
     def n_uavs(self) -> int:
@@ -223,6 +382,16 @@ def load_payload_profile(path: Path) -> PayloadProfile:
     return _validate(PayloadProfile, read_toml(path), path)
 
 
+def load_sensor_profile(path: Path):
+    data = read_toml(path)
+    kind = data.get("kind")
+    if kind not in SENSOR_KINDS:
+        raise ConfigError(
+            f"{path}: key 'kind' = {kind!r}: expected one of {', '.join(SENSOR_KINDS)}"
+        )
+    return _validate(SENSOR_KINDS[kind], data, path)
+
+
 def load_config(path: str | Path) -> Config:
     path = Path(path)
     data = read_toml(path)
@@ -256,8 +425,69 @@ def load_config(path: str | Path) -> Config:
             )
     if math.hypot(*sc.analysis.accel_direction) == 0.0:
         raise ConfigError(f"{path}: key 'analysis.accel_direction' = [0, 0, 0]: not a direction")
+    _check_world(sc, path)
     uav = load_uav_profile(_profile_path(sc.uav.profile, "uav", path, "uav.profile"))
     payload = load_payload_profile(
         _profile_path(sc.payload.profile, "payload", path, "payload.profile")
     )
-    return Config(path, sc, uav, payload)
+
+    def sensor(ref, key, kinds):
+        prof = load_sensor_profile(_profile_path(ref, "sensor", path, key))
+        if prof.kind not in kinds:
+            raise ConfigError(
+                f"{path}: key '{key}' = {ref!r}: a {prof.kind} sensor, "
+                f"expected {' or '.join(kinds)}"
+            )
+        if prof.rate_hz > sc.world.physics_rate_hz:
+            raise ConfigError(
+                f"{path}: key '{key}' = {ref!r}: rate {prof.rate_hz} Hz above "
+                f"world.physics_rate_hz {sc.world.physics_rate_hz}"
+            )
+        return prof
+
+    ss = sc.sensors
+    imu = None if ss.imu is None else sensor(ss.imu, "sensors.imu", ("imu",))
+    pos = tuple(
+        sensor(r, f"sensors.position[{k}]", ("optitrack", "rtk", "gps"))
+        for k, r in enumerate(ss.position)
+    )
+    pay = tuple(sensor(r, f"sensors.payload[{k}]", ("uwb",)) for k, r in enumerate(ss.payload))
+    kinds = [p.kind for p in pos]
+    if len(set(kinds)) != len(kinds):
+        raise ConfigError(
+            f"{path}: key 'sensors.position' = {list(ss.position)!r}: two sensors of one kind"
+        )
+    return Config(path, sc, uav, payload, imu, pos, pay)
+
+
+def _check_world(sc: Scenario, path: Path) -> None:
+    w = sc.world
+    if w.physics_rate_hz % w.control_rate_hz:
+        raise ConfigError(
+            f"{path}: key 'world.control_rate_hz' = {w.control_rate_hz}: must "
+            f"divide world.physics_rate_hz = {w.physics_rate_hz}"
+        )
+    if w.truth_rate_hz > w.physics_rate_hz:
+        raise ConfigError(
+            f"{path}: key 'world.truth_rate_hz' = {w.truth_rate_hz}: above "
+            f"world.physics_rate_hz = {w.physics_rate_hz}"
+        )
+    if w.scripted is not None:
+        ids = w.scripted.uavs
+        bad = [i for i in ids if i > sc.uav.count]
+        if bad or len(set(ids)) != len(ids):
+            raise ConfigError(
+                f"{path}: key 'world.scripted.uavs' = {ids!r}: ids must be "
+                f"distinct, 1..{sc.uav.count}"
+            )
+    for k, f in enumerate(sc.forces):
+        ok = f.body == "payload" or (
+            f.body.startswith("uav")
+            and f.body[3:].isdigit()
+            and 1 <= int(f.body[3:]) <= sc.uav.count
+        )
+        if not ok:
+            raise ConfigError(
+                f"{path}: key 'forces[{k}].body' = {f.body!r}: expected "
+                f"'payload' or 'uav1'..'uav{sc.uav.count}'"
+            )

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import importlib
 
-NAMES = ["margin", "plan"]
+NAMES = ["margin", "plan", "physics"]
 
 
 def describe() -> list[tuple[str, str]]:

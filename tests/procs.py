@@ -1,0 +1,101 @@
+"""Starting real tetherlab processes from tests: readiness by their READY line, never by
+sleeping, and always ended."""
+
+from __future__ import annotations
+
+import json
+import queue
+import signal
+import socket
+import subprocess
+import threading
+from contextlib import contextmanager
+from pathlib import Path
+
+from conftest import tetherlab_cmd
+
+REPO = Path(__file__).parents[1]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Proc:
+    def __init__(self, args, cwd=None):
+        self.p = subprocess.Popen(
+            args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=cwd
+        )
+        self.lines: queue.Queue = queue.Queue()
+        self.stdout: list[str] = []
+        self.stderr: list[str] = []
+        threading.Thread(
+            target=self._pump, args=(self.p.stdout, self.stdout, True), daemon=True
+        ).start()
+        threading.Thread(
+            target=self._pump, args=(self.p.stderr, self.stderr, False), daemon=True
+        ).start()
+
+    def _pump(self, stream, sink, notify):
+        for line in stream:
+            sink.append(line)
+            if notify:
+                self.lines.put(line)
+        if notify:
+            self.lines.put(None)
+
+    def wait_for(self, prefix: str, timeout: float = 120.0) -> str:
+        while True:
+            try:
+                line = self.lines.get(timeout=timeout)
+            except queue.Empty:
+                raise TimeoutError(
+                    f"no {prefix!r} line within {timeout} s; stderr: {''.join(self.stderr)[-2000:]}"
+                ) from None
+            if line is None:
+                raise RuntimeError(
+                    f"process exited ({self.p.wait()}) before {prefix!r}; "
+                    f"stderr: {''.join(self.stderr)[-2000:]}"
+                )
+            if line.startswith(prefix):
+                return line[len(prefix) :].strip()
+
+    def json_line(self, prefix: str, timeout: float = 120.0) -> dict:
+        return json.loads(self.wait_for(prefix, timeout))
+
+    def end(self) -> int:
+        if self.p.poll() is None:
+            self.p.send_signal(signal.SIGINT)
+            try:
+                self.p.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                self.p.kill()
+                self.p.wait()
+        return self.p.returncode
+
+
+@contextmanager
+def tetherlab(*args, cwd=None):
+    proc = Proc(tetherlab_cmd() + [str(a) for a in args], cwd=cwd)
+    try:
+        yield proc
+    finally:
+        proc.end()
+
+
+def scenario(
+    tmp_path: Path,
+    extra: str = "",
+    base: str = "simulation.toml",
+    name: str = "scenario.toml",
+    bus_extra: str = "",
+) -> tuple[Path, str]:
+    """A copy of a shipped scenario on a free port, with extra TOML appended; (path, endpoint)."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    text = (REPO / "configs" / base).read_text()
+    text += f'\n[bus]\nworld_endpoint = "{endpoint}"\nrun = "t{free_port()}"\n{bus_extra}' + extra
+    path = tmp_path / name
+    path.write_text(text)
+    return path, endpoint

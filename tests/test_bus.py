@@ -1,0 +1,102 @@
+"""Bus messages: binary round trips, and every kind of bad input rejected at the boundary."""
+
+import struct
+
+import numpy as np
+import pytest
+
+from tetherlab.bus import messages as m
+from tetherlab.bus.keys import actuator_key, key, world_key
+
+SAMPLES = [
+    m.Clock(7, 14, 1000),
+    m.Imu(2, 99, np.array([0.1, -0.2, 9.8]), np.array([0.01, 0.0, -0.03])),
+    m.Pose(1, 5, np.array([1.0, 2.0, 3.0]), np.array([1.0, 0.0, 0.0, 0.0])),
+    m.GnssFix(
+        3, 100, m.FIX_RTK_FIXED, np.array([1.0, 2.0, 3.0]), np.array([0.0, 0.1, 0.0]), 0.01, 0.02
+    ),
+    m.PayloadPosition(20, np.array([0.5, 0.5, -0.5])),
+    m.ActuatorCommand(1, 3, m.ACT_WRENCH, np.array([12.0, 0.01, -0.02, 0.0])),
+]
+
+
+def equal(a, b):
+    for f in m.field_names(type(a)):
+        x, y = getattr(a, f), getattr(b, f)
+        if not np.array_equal(np.asarray(x), np.asarray(y)):
+            return False
+    return True
+
+
+@pytest.mark.parametrize("msg", SAMPLES, ids=lambda x: type(x).__name__)
+def test_round_trip(msg):
+    data = msg.encode()
+    assert data[0] == m.SCHEMA_VERSION and data[1] == msg.TYPE_ID
+    assert equal(type(msg).decode(data), msg)
+    # compact: header + packed fields, no names
+    assert len(data) == 2 + type(msg)._struct.size
+
+
+def test_truth_round_trip():
+    rng = np.random.default_rng(0)
+    n = 4
+    t = m.Truth(
+        123,
+        rng.normal(size=(n, 3)),
+        rng.normal(size=(n, 3)),
+        rng.normal(size=(n, 4)),
+        rng.normal(size=(n, 3)),
+        rng.random(n),
+        rng.random(n),
+        rng.normal(size=3),
+        rng.normal(size=3),
+        rng.normal(size=3),
+    )
+    assert equal(m.Truth.decode(t.encode()), t)
+
+
+@pytest.mark.parametrize(
+    "mutate, needle",
+    [
+        (lambda d: d[:-1], "bytes"),
+        (lambda d: d[:1], "header"),
+        (lambda d: bytes([9]) + d[1:], "schema version 9"),
+        (lambda d: d[:1] + bytes([2]) + d[2:], "message type 2"),
+        (lambda d: d + b"\x00", "bytes"),
+    ],
+)
+def test_bad_actuator_bytes(mutate, needle):
+    good = m.ActuatorCommand(1, 3, m.ACT_ROTOR, np.full(4, 0.5)).encode()
+    with pytest.raises(m.DecodeError, match=needle):
+        m.ActuatorCommand.decode(mutate(good))
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_non_finite_rejected(bad):
+    data = m.ActuatorCommand(1, 3, m.ACT_ROTOR, np.array([0.5, bad, 0.5, 0.5])).encode()
+    with pytest.raises(m.DecodeError, match="non-finite"):
+        m.ActuatorCommand.decode(data)
+
+
+def test_unknown_actuator_kind_rejected():
+    body = struct.pack("<BQB4d", 1, 3, 7, 0.1, 0.1, 0.1, 0.1)
+    with pytest.raises(m.DecodeError, match="kind 7"):
+        m.ActuatorCommand.decode(bytes([m.SCHEMA_VERSION, m.ActuatorCommand.TYPE_ID]) + body)
+
+
+def test_random_garbage_never_raises_anything_else():
+    rng = np.random.default_rng(1)
+    for _ in range(2000):
+        data = rng.integers(0, 256, rng.integers(0, 60)).astype(np.uint8).tobytes()
+        for cls in (m.ActuatorCommand, m.Truth, m.Clock):
+            try:
+                cls.decode(data)
+            except m.DecodeError:
+                pass
+
+
+def test_keys():
+    assert world_key("r1", "imu", 2) == "tetherlab/r1/world/2/imu"
+    assert actuator_key("r1", 3) == "tetherlab/r1/autopilot/3/actuators"
+    with pytest.raises(ValueError):
+        key("r1", "world", 0, "nonsense")

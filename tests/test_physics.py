@@ -1,0 +1,316 @@
+"""World physics against physics: statics, a pendulum, energy, constraints, slack, ballistics."""
+
+import numpy as np
+import pytest
+
+from tetherlab.model.formation import tether_directions
+from tetherlab.model.tension import GRAVITY_M_S2
+from tetherlab.world.scripted import TrackingController
+from tetherlab.world.system import Physics, make_params, make_state
+
+G = GRAVITY_M_S2
+SIM_UAV = dict(
+    uav_mass_kg=1.0,
+    thrust_max_n=20.0,
+    inertia_kg_m2=[3.32e-3, 3.32e-3, 5e-3],
+    arm_length_m=[0.106, 0.106],
+)
+
+
+def formation(n, incl_deg, mp=0.5, **kw):
+    p = make_params(n, **SIM_UAV, tether_length_m=1.0, payload_mass_kg=mp, **kw)
+    q = tether_directions(np.full(n, np.radians(incl_deg)), np.linspace(0, 2 * np.pi, n + 1)[:-1])
+    rp = np.array([0.0, 0.0, 3.0])
+    return p, make_state(p, rp + q, rp)
+
+
+@pytest.mark.parametrize(("n", "incl"), [(3, 20.0), (3, 35.26), (4, 45.0), (6, 30.0)])
+def test_static_hover_tensions(n, incl):
+    p, s = formation(n, incl, ground=False)
+    phys = Physics(p, s)
+    cmd = phys.hover_command()
+    for _ in range(1000):  # 1 s, open loop at the equilibrium's rotor speeds
+        out = phys.step(cmd)
+    expect = 0.5 * G / (n * np.cos(np.radians(incl)))
+    np.testing.assert_allclose(out.tension_n, expect, rtol=0.005)
+    assert np.abs(s.payload_pos_m - [0, 0, 3.0]).max() < 1e-3
+
+
+def pendulum(amplitude_deg, length=1.0, baumgarte=True, integrator="rk4"):
+    # "UAV" 1 is an anchor held still (fixed), the payload swings below it on the tether.
+    p = make_params(
+        1,
+        **SIM_UAV,
+        tether_length_m=length,
+        payload_mass_kg=0.5,
+        ground=False,
+        fixed=1.0,
+        baumgarte=baumgarte,
+        integrator=integrator,
+    )
+    a = np.radians(amplitude_deg)
+    anchor = np.array([0.0, 0.0, 2.0])
+    s = make_state(
+        p,
+        anchor[None, :],
+        anchor + length * np.array([np.sin(a), 0, -np.cos(a)]),
+        engaged=np.array([True]),
+        hover_payload=False,
+    )
+    return p, s
+
+
+def test_pendulum_period():
+    L = 1.0
+    p, s = pendulum(5.0, L)
+    phys = Physics(p, s)
+    cmd = np.zeros((1, 4))
+    xs = []
+    for _ in range(10_000):  # 10 s
+        phys.step(cmd)
+        xs.append(s.payload_pos_m[0])
+    xs = np.array(xs)
+    t = (np.arange(xs.size) + 1) * p.dt_s
+    k = np.flatnonzero((xs[:-1] > 0) & (xs[1:] <= 0))  # downward zero crossings
+    tc = t[k] + xs[k] / (xs[k] - xs[k + 1]) * p.dt_s
+    period = np.mean(np.diff(tc))
+    assert period == pytest.approx(2 * np.pi * np.sqrt(L / G), rel=0.01)
+    # and with the finite-amplitude correction (1 + θ0²/16) it is closer still
+    assert period == pytest.approx(
+        2 * np.pi * np.sqrt(L / G) * (1 + np.radians(5) ** 2 / 16), rel=1e-3
+    )
+
+
+def test_pendulum_energy_conserved():
+    p, s = pendulum(5.0)
+    phys = Physics(p, s)
+    cmd = np.zeros((1, 4))
+    z_low = 2.0 - 1.0
+
+    def energy():
+        v = s.payload_vel_m_s
+        return 0.5 * 0.5 * v @ v + 0.5 * G * (s.payload_pos_m[2] - z_low)
+
+    e0 = energy()
+    es = []
+    for _ in range(10_000):
+        phys.step(cmd)
+        es.append(energy())
+    # 0.1 % of the swing's own energy (measured from the lowest point), not of m g z.
+    assert np.max(np.abs(np.array(es) - e0)) < 1e-3 * e0
+
+
+def manoeuvre(baumgarte: bool, integrator: str, seconds: float):
+    p, s = formation(3, 35.26, ground=False, baumgarte=baumgarte, integrator=integrator)
+    phys = Physics(p, s)
+    ctl = TrackingController(p)
+    start = s.uav_pos_m.copy()
+    tension = np.full(3, 0.5 * G / (3 * np.cos(np.radians(35.26))))
+    worst = 0.0
+    errs = []
+    for k in range(int(seconds * 1000)):
+        t = k * p.dt_s
+        if k % 2 == 0:  # 500 Hz control
+            # 1 - cos from rest: no step in the reference's velocity, a gentle one in acceleration
+            a, w = np.array([1.5, 1.0, 0.3]), np.array([0.5, 0.25, 0.5])
+            off = a * (1 - np.cos(w * t))
+            vel = np.broadcast_to(a * w * np.sin(w * t), (3, 3))
+            acc = np.broadcast_to(a * w * w * np.cos(w * t), (3, 3))
+            cmd = ctl.command(s, tension, start + off, vel, acc)
+        out = phys.step(cmd)
+        tension = out.tension_n
+        err = np.abs(np.linalg.norm(s.uav_pos_m - s.payload_pos_m, axis=1) - 1.0).max()
+        worst = max(worst, err)
+        errs.append(err)
+        assert s.engaged.all()  # taut throughout: this is about drift, not slack
+    return worst, np.array(errs)
+
+
+@pytest.fixture(scope="module")
+def drift_runs():
+    return {b: manoeuvre(b, "rk4", 60.0) for b in (True, False)}
+
+
+def test_constraint_drift_bounded_with_baumgarte(drift_runs):
+    worst, errs = drift_runs[True]
+    assert worst < 1e-4
+    assert errs[-1000:].mean() < 3 * errs[1000:2000].mean() + 1e-14  # no growth
+
+
+def test_constraint_drifts_without_baumgarte(drift_runs):
+    # RK4 at 1 kHz on Udwadia-Kalaba (exact at the acceleration level) drifts very slowly, but
+    # it drifts: without Baumgarte the error grows secularly over the 60 s; with it, it stays
+    # at the rounding floor.
+    off, errs = drift_runs[False]
+    assert errs[-1000:].mean() > 10 * errs[1000:2000].mean()
+    assert off > 20 * drift_runs[True][0]
+
+
+def lift_rig():
+    p = make_params(3, **SIM_UAV, tether_length_m=1.0, payload_mass_kg=0.5, ground=True)
+    q = tether_directions(np.full(3, np.radians(30.0)), np.radians([0.0, 120.0, 240.0]))
+    rp = np.array([0.0, 0.0, 0.0])  # payload resting on the ground
+    s = make_state(
+        p, rp + q * np.array([1, 1, 1.0]), rp, hover_payload=False, engaged=np.ones(3, bool)
+    )
+    return p, s, q
+
+
+def test_slack_on_descent_then_retaut_and_lift_off():
+    p, s, q = lift_rig()
+    phys = Physics(p, s)
+    ctl = TrackingController(p)
+    start = s.uav_pos_m.copy()
+    tension = np.zeros(3)
+    events = []
+    lifted = False
+    tensions_low = []
+    for k in range(8000):
+        t = k * p.dt_s
+        # descend 0.4 m over 2 s, hold, then climb to 1.5 m above the start
+        dz = -0.4 * min(t / 2, 1.0) if t < 3.0 else -0.4 + 1.9 * min((t - 3.0) / 3.0, 1.0)
+        ref = start + np.array([0, 0, dz])
+        if k % 2 == 0:
+            cmd = ctl.command(s, tension, ref)
+        out = phys.step(cmd)
+        tension = out.tension_n
+        for i in np.flatnonzero(out.slackened):
+            events.append((t, "slack", i))
+        for i in np.flatnonzero(out.tautened):
+            events.append((t, "taut", i))
+        if 1.5 < t < 3.0:
+            tensions_low.append(out.tension_n.copy())
+        if t > 3.0 and s.payload_pos_m[2] > 0.3:
+            lifted = True
+    assert {e[2] for e in events if e[1] == "slack" and e[0] < 2.0} == {0, 1, 2}
+    assert np.all(np.array(tensions_low) == 0.0)  # exactly zero while slack
+    assert {e[2] for e in events if e[1] == "taut" and e[0] > 3.0} == {0, 1, 2}
+    assert lifted and s.engaged.all()
+    # hanging under the formation again, at the static tension
+    np.testing.assert_allclose(tension, 0.5 * G / (3 * np.cos(np.radians(30.0))), rtol=0.02)
+
+
+def test_payload_thrown_up_flies_ballistic_until_taut():
+    p, s = formation(3, 30.0, ground=False)
+    phys = Physics(p, s)
+    ctl = TrackingController(p)
+    hold = s.uav_pos_m.copy()
+    v0 = np.array([0.3, -0.2, 4.0])  # far faster than the UAVs, who hold still
+    s.payload_vel_m_s[:] = v0
+    r0 = s.payload_pos_m.copy()
+    tension = np.zeros(3)
+    slack_seen = False
+    for k in range(1, 3000):
+        cmd = ctl.command(s, tension, hold)
+        out = phys.step(cmd)
+        tension = out.tension_n
+        t = k * p.dt_s
+        if not s.engaged.any():
+            slack_seen = True
+            expect = r0 + v0 * t + 0.5 * np.array([0, 0, -G]) * t * t
+            np.testing.assert_allclose(s.payload_pos_m, expect, atol=1e-6)
+            assert np.all(out.tension_n == 0.0)
+        if slack_seen and out.tautened.any():
+            break
+    else:
+        pytest.fail("the tethers never re-tautened")
+    assert slack_seen and t > 0.5  # up about 0.8 m and back down to length: a long free arc
+    # the inelastic jerk: after it, no tether is separating
+    d = s.uav_pos_m - s.payload_pos_m
+    qv = d / np.linalg.norm(d, axis=1, keepdims=True)
+    rel = np.einsum("ni,ni->n", qv, s.uav_vel_m_s - s.payload_vel_m_s)
+    assert np.all(rel[s.engaged] <= 1e-9)
+
+
+def test_landed_uav_settles_level_on_ground():
+    from tetherlab.frames import quat_from_euler
+
+    p = make_params(1, **SIM_UAV, tether_length_m=1.0, payload_mass_kg=0.5, ground=True)
+    s = make_state(
+        p,
+        [[0.0, 0.0, 0.1]],
+        [3.0, 0.0, 0.0],
+        hover_payload=False,
+        uav_quat=quat_from_euler(0.2, -0.15, 0.5)[None, :],
+        engaged=np.zeros(1, bool),
+    )
+    phys = Physics(p, s)
+    for _ in range(3000):
+        phys.step(np.zeros((1, 4)))
+    w, x, y, z = s.uav_quat[0]
+    assert 2 * np.hypot(x * w + y * z, y * w - x * z) < 1e-3  # tilt angle ~ 0
+    assert s.uav_pos_m[0, 2] == pytest.approx(0.1 - G / (2 * np.pi * 30) ** 2, abs=1e-4)
+
+
+def hanging(force=None, wind=None, drag_area=0.0, seconds=20.0):
+    """A payload on a fixed anchor, pushed by a steady force or wind until it settles."""
+    p = make_params(
+        1,
+        **SIM_UAV,
+        tether_length_m=1.0,
+        payload_mass_kg=0.5,
+        ground=False,
+        fixed=1.0,
+        payload_drag_area_m2=drag_area,
+    )
+    anchor = np.array([0.0, 0.0, 2.0])
+    s = make_state(
+        p, anchor[None, :], anchor - [0, 0, 1.0], engaged=np.array([True]), hover_payload=False
+    )
+    phys = Physics(p, s)
+    f = np.zeros((2, 3))
+    if force is not None:
+        f[1] = force
+    for k in range(int(seconds * 1000)):
+        # velocity damping on the payload lets it settle; the last tenth runs undamped
+        g = f.copy()
+        if k < seconds * 900:
+            g[1] -= 0.5 * s.payload_vel_m_s
+        phys.step(np.zeros((1, 4)), wind, g)
+    d = s.payload_pos_m - anchor
+    return np.degrees(np.arctan2(d[0], -d[2]))
+
+
+def test_external_force_tilts_the_pendulum():
+    # static balance: tan φ = F / (m g)
+    angle = hanging(force=[1.0, 0.0, 0.0])
+    assert angle == pytest.approx(np.degrees(np.arctan(1.0 / (0.5 * G))), abs=0.05)
+
+
+def test_steady_wind_drag_tilts_the_pendulum():
+    cda, v, rho = 0.02, 8.0, 1.225
+    angle = hanging(wind=np.array([v, 0.0, 0.0]), drag_area=cda)
+    drag = 0.5 * rho * cda * v * v
+    assert angle == pytest.approx(np.degrees(np.arctan(drag / (0.5 * G))), abs=0.05)
+
+
+def test_rotor_lag_and_torque_signs():
+    from tetherlab.world import physics as ph
+
+    p = make_params(1, **SIM_UAV, tether_length_m=1.0, payload_mass_kg=0.5, ground=False)
+    hover_t = G / 4
+    for axis in range(3):
+        s = make_state(p, [[0.0, 0.0, 5.0]], [10.0, 0.0, 0.0], engaged=np.zeros(1, bool))
+        phys = Physics(p, s)
+        torque = np.zeros((1, 3))
+        torque[0, axis] = 0.01
+        cmd = ph.rotor_command_from_wrench(
+            np.array([4 * hover_t]), torque, p.mix_inv, p.rotor_thrust_max_n
+        )
+        for _ in range(30):
+            phys.step(cmd)
+        w = s.uav_omega_rad_s[0]
+        assert w[axis] > 0 and np.all(np.abs(np.delete(w, axis)) < 1e-3 * abs(w[axis]))
+    # ArduPilot quad-X: motor 1 is front-right and spins CCW, so alone it rolls the UAV left
+    # (-x), pitches it nose up (-y) and yaws it clockwise seen from above (-z).
+    B = ph.mixer(0.106, 0.106, 0.016)
+    assert B[1, 0] < 0 and B[2, 0] < 0 and B[3, 0] < 0
+    # First-order lag: after one time constant the rotor is 63 % of the way.
+    s = make_state(
+        p, [[0.0, 0.0, 5.0]], [10.0, 0.0, 0.0], engaged=np.zeros(1, bool), hover_payload=False
+    )
+    s.rotor_speed[:] = 0.0
+    phys = Physics(p, s)
+    for _ in range(20):  # 20 ms = the profile's default time constant
+        phys.step(np.ones((1, 4)))
+    assert s.rotor_speed[0, 0] == pytest.approx(1 - np.exp(-1), abs=0.01)

@@ -1,0 +1,162 @@
+"""Sensor models: measured rates, noise, latency, dropouts and seeding match the profiles."""
+
+import numpy as np
+import pytest
+
+from tetherlab.bus import messages as m
+from tetherlab.config import (
+    PROFILE_DIR,
+    GpsProfile,
+    ImuProfile,
+    RtkProfile,
+    load_sensor_profile,
+)
+from tetherlab.frames import quat_from_euler
+from tetherlab.world.sensors import Snapshot, make_sensors
+
+RATE = 1000
+N = 2
+
+
+def snapshot(step, quat=None, accel=None):
+    q = np.broadcast_to(quat_from_euler(0.1, -0.2, 0.3) if quat is None else quat, (N, 4))
+    return Snapshot(
+        step,
+        np.array([[1.0, 2.0, 3.0], [-1.0, 0.5, 2.0]]),
+        np.zeros((N, 3)),
+        q.copy(),
+        np.array([[0.1, 0.0, -0.1], [0.0, 0.2, 0.0]]),
+        np.zeros((N, 3)) if accel is None else accel,
+        np.array([0.0, 0.0, 1.0]),
+    )
+
+
+def run_sensor(profile, seconds=20.0, seed=0, rate=RATE):
+    """Samples of a still scene over `seconds` at physics rate `rate` (step, message)."""
+    sensor = make_sensors([profile], rate, N, seed)[0]
+    out = []
+    snap = snapshot(0)
+    for step in range(int(seconds * rate)):
+        snap.step = step
+        if sensor.due(step):
+            sensor.sample(snap)
+        if sensor.queue:
+            out += [(step, msg) for msg in sensor.pop_due(step)]
+    return sensor, out
+
+
+@pytest.mark.parametrize("name", ["imu", "optitrack", "rtk", "gps", "uwb"])
+def test_rates_match_profile(name):
+    prof = load_sensor_profile(PROFILE_DIR / "sensor" / f"{name}.toml")
+    _, out = run_sensor(prof, 10.0)
+    per_body = 1 if name == "uwb" else N
+    rate = len(out) / per_body / 10.0
+    assert rate == pytest.approx(prof.rate_hz, rel=0.1)
+
+
+def test_latency_is_applied():
+    prof = load_sensor_profile(PROFILE_DIR / "sensor" / "rtk.toml")
+    _, out = run_sensor(prof, 2.0)
+    lags = {pub - msg.step for pub, msg in out}
+    assert lags == {int(round(prof.latency_s * RATE))}
+
+
+def test_imu_noise_and_specific_force():
+    prof = ImuProfile(
+        name="t", kind="imu", rate_hz=500, accel_noise_m_s2=0.05, gyro_noise_rad_s=0.003
+    )
+    _, out = run_sensor(prof, 20.0)
+    acc = np.array([msg.accel_flu_m_s2 for _, msg in out if msg.uav == 1])
+    gyr = np.array([msg.gyro_flu_rad_s for _, msg in out if msg.uav == 1])
+    np.testing.assert_allclose(acc.std(axis=0), 0.05, rtol=0.1)
+    np.testing.assert_allclose(gyr.std(axis=0), 0.003, rtol=0.1)
+    # At rest the accelerometer reads +g along the world's up, seen in the tilted body.
+    from tetherlab.frames import quat_to_rot
+
+    R = quat_to_rot(quat_from_euler(0.1, -0.2, 0.3))
+    np.testing.assert_allclose(acc.mean(axis=0), R.T @ [0, 0, 9.81], atol=0.01)
+    np.testing.assert_allclose(gyr.mean(axis=0), [0.1, 0.0, -0.1], atol=0.001)
+
+
+def test_imu_feels_tether_pull():
+    # Hovering with a tether pulling 2 N sideways: the IMU sees thrust/m, not g.
+    prof = ImuProfile(
+        name="t", kind="imu", rate_hz=1000, accel_noise_m_s2=0.0, gyro_noise_rad_s=0.0
+    )
+    s = make_sensors([prof], RATE, N, 0)[0]
+    s.sample(snapshot(0, quat=np.array([1.0, 0, 0, 0]), accel=np.zeros((N, 3))))
+    level = s.pop_due(0)[0].accel_flu_m_s2
+    np.testing.assert_allclose(level, [0, 0, 9.81], atol=1e-12)
+    a = np.array([[2.0, 0.0, 0.0]] * N)  # 2 m/s² of unbalanced pull on a 1 kg UAV
+    s.sample(snapshot(1, quat=np.array([1.0, 0, 0, 0]), accel=a))
+    np.testing.assert_allclose(s.pop_due(1)[0].accel_flu_m_s2, [2.0, 0, 9.81], atol=1e-12)
+
+
+def test_rtk_noise_per_state_and_chain():
+    prof = RtkProfile(
+        name="t",
+        kind="rtk",
+        rate_hz=10,
+        fix_noise_m=[0.01, 0.02],
+        float_noise_m=[0.2, 0.4],
+        none_noise_m=[1.5, 3.0],
+        fix_to_float_per_s=0.05,
+        float_to_fix_per_s=0.1,
+        float_to_none_per_s=0.05,
+        none_to_float_per_s=0.2,
+    )
+    _, out = run_sensor(prof, 2000.0, rate=10)
+    truth = np.array([1.0, 2.0, 3.0])
+    by = {}
+    for _, msg in out:
+        if msg.uav == 1:
+            by.setdefault(msg.fix_type, []).append(msg.pos_enu_m - truth)
+    assert set(by) == {m.FIX_RTK_FIXED, m.FIX_RTK_FLOAT, m.FIX_3D}
+    for fix, (h, v) in (
+        (m.FIX_RTK_FIXED, (0.01, 0.02)),
+        (m.FIX_RTK_FLOAT, (0.2, 0.4)),
+        (m.FIX_3D, (1.5, 3.0)),
+    ):
+        e = np.array(by[fix])
+        np.testing.assert_allclose(e.std(axis=0), [h, h, v], rtol=0.1)
+    # stationary shares of the fix / float / none chain
+    a, b, c, d = 0.05, 0.1, 0.05, 0.2  # fix->float, float->fix, float->none, none->float
+    pi = np.array([b * d, a * d, a * c])
+    pi /= pi.sum()
+    counts = np.array([len(by[m.FIX_RTK_FIXED]), len(by[m.FIX_RTK_FLOAT]), len(by[m.FIX_3D])])
+    np.testing.assert_allclose(counts / counts.sum(), pi, atol=0.05)
+
+
+def test_gps_bias_and_noise():
+    prof = GpsProfile(
+        name="t",
+        kind="gps",
+        rate_hz=10,
+        noise_m=[0.5, 1.0],
+        bias_m=[1.0, 2.0],
+        bias_time_constant_s=5.0,
+    )
+    _, out = run_sensor(prof, 3000.0, rate=10)
+    e = np.array([msg.pos_enu_m for _, msg in out if msg.uav == 1]) - [1.0, 2.0, 3.0]
+    np.testing.assert_allclose(e.std(axis=0), np.hypot([0.5, 0.5, 1.0], [1.0, 1.0, 2.0]), rtol=0.1)
+    # the bias is correlated over its time constant: lag-1 s autocorrelation e^-(1/5)
+    x = e[:, 0] - e[:, 0].mean()
+    lag = 10
+    rho = (x[:-lag] @ x[lag:]) / (x @ x)
+    assert rho == pytest.approx(np.exp(-1 / 5) * 1.0 / (1.0 + 0.25), abs=0.05)
+
+
+def test_dropouts():
+    prof = load_sensor_profile(PROFILE_DIR / "sensor" / "uwb.toml").model_copy(
+        update={"dropout_prob": 0.3}
+    )
+    _, out = run_sensor(prof, 100.0, rate=50)
+    assert len(out) / (100.0 * 50) == pytest.approx(0.7, abs=0.03)
+
+
+def test_seeding():
+    prof = load_sensor_profile(PROFILE_DIR / "sensor" / "uwb.toml")
+    a = [msg.pos_enu_m for _, msg in run_sensor(prof, 1.0, seed=1)[1]]
+    b = [msg.pos_enu_m for _, msg in run_sensor(prof, 1.0, seed=1)[1]]
+    c = [msg.pos_enu_m for _, msg in run_sensor(prof, 1.0, seed=2)[1]]
+    assert np.array_equal(a, b) and not np.array_equal(a, c)

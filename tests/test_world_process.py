@@ -1,0 +1,219 @@
+"""The world as an OS process on real Zenoh: streams, rates, lockstep, determinism, bad input."""
+
+import csv
+import json
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+from procs import scenario, tetherlab
+
+from tetherlab.bus import messages as m
+from tetherlab.bus.keys import actuator_key, world_key
+from tetherlab.bus.session import open_session
+from tetherlab.config import load_config
+from tetherlab.world.system import initial_state, params_from_config
+
+SCRIPT_23 = "\n[world.scripted]\nuavs = [2, 3]\n"
+
+
+class Responder:
+    """Plays UAV 1's autopilot: answers every Clock with a fixed rotor command (the initial
+    static hover), optionally preceded by bad messages."""
+
+    def __init__(self, session, run, cfg_path, garbage=(), answer=True):
+        cfg = load_config(cfg_path)
+        p = params_from_config(cfg)
+        self.hover = initial_state(cfg, p).rotor_speed[0].copy()
+        self.pub = session.declare_publisher(actuator_key(run, 1))
+        self.garbage = list(garbage)
+        self.answer = answer
+        self.frames = 0
+        self.sub = session.declare_subscriber(world_key(run, "clock"), self.on_clock)
+
+    def on_clock(self, sample):
+        clock = m.Clock.decode(sample.payload.to_bytes())
+        for g in self.garbage:
+            self.pub.put(g(clock.frame))
+        if self.answer or clock.frame == 0:
+            self.pub.put(m.ActuatorCommand(1, clock.frame, m.ACT_ROTOR, self.hover).encode())
+        self.frames = max(self.frames, clock.frame)
+
+
+class Recorder:
+    """Collects decoded messages of some streams (in this, another OS process)."""
+
+    def __init__(self, session, run, streams):
+        self.lock = threading.Lock()
+        self.got = {s: [] for s in streams}
+        self.subs = []
+        for stream, uav, cls in streams:
+            self.subs.append(
+                session.declare_subscriber(
+                    world_key(run, stream, uav), lambda s, k=(stream, uav, cls): self._on(k, s)
+                )
+            )
+
+    def _on(self, k, sample):
+        msg = k[2].decode(sample.payload.to_bytes())
+        with self.lock:
+            self.got[k].append(msg)
+
+
+def run_world(
+    tmp_path,
+    extra="",
+    duration=3.0,
+    seed=None,
+    garbage=(),
+    name="scenario.toml",
+    streams=(),
+    record=None,
+    answer=True,
+):
+    path, endpoint = scenario(tmp_path, extra + SCRIPT_23, name=name)
+    cfg = load_config(path)
+    run = cfg.scenario.bus.run
+    args = ["world", path, "--duration", duration]
+    if seed is not None:
+        args += ["--seed", seed]
+    if record:
+        args += ["--record", record]
+    with open_session(endpoint, listen=False) as session:
+        rec = Recorder(session, run, streams)
+        resp = Responder(session, run, path, garbage, answer)
+        with tetherlab(*args) as proc:
+            ready = proc.json_line("READY ")
+            summary = proc.json_line("SUMMARY ")
+            assert proc.p.wait(timeout=30) == 0
+    return ready, summary, rec, resp
+
+
+def test_streams_arrive_at_their_rates_in_another_process(tmp_path):
+    streams = [
+        ("imu", 1, m.Imu),
+        ("rtk", 2, m.GnssFix),
+        ("uwb", 0, m.PayloadPosition),
+        ("truth", 0, m.Truth),
+        ("clock", 0, m.Clock),
+    ]
+    ready, summary, rec, _ = run_world(tmp_path, duration=4.0, streams=streams)
+    assert ready["bus_uavs"] == [1]
+    assert summary["stop_reason"] == "duration reached" and summary["sim_time_s"] == 4.0
+    rate = ready["physics_rate_hz"]
+    cfg = load_config(tmp_path / "scenario.toml")
+    expect = {
+        "imu": cfg.imu.rate_hz,
+        "rtk": cfg.position_sensors[0].rate_hz,
+        "uwb": cfg.payload_sensors[0].rate_hz,
+        "truth": cfg.scenario.world.truth_rate_hz,
+        "clock": cfg.scenario.world.control_rate_hz,
+    }
+    for (stream, _, _), msgs in rec.got.items():
+        steps = np.array([x.step for x in msgs])
+        if stream == "clock":  # frame 0 is re-announced until the partner answers
+            steps = steps[np.flatnonzero(steps > 0)[0] - 1 :]
+        assert len(steps) > 10, stream
+        assert np.all(np.diff(steps) > 0), f"{stream}: out of order or repeated"
+        measured = (len(steps) - 1) / ((steps[-1] - steps[0]) / rate)
+        assert measured == pytest.approx(expect[stream], rel=0.1), stream
+    # the lockstep partner answered every frame: no timeouts
+    assert summary["lockstep_timeouts"] == {"1": 0}
+    # the world held the formation: hovering payload near its start
+    last = rec.got[("truth", 0, m.Truth)][-1]
+    assert np.linalg.norm(last.payload_pos_m - [3.0, 4.8, 0.0]) < 0.3
+
+
+def test_lockstep_is_deterministic_and_seeded(tmp_path):
+    streams = [("rtk", 1, m.GnssFix)]
+    runs = {}
+    for label, seed in (("a", 5), ("b", 5), ("c", 6)):
+        d = tmp_path / label
+        d.mkdir()
+        _, summary, rec, _ = run_world(
+            d, duration=2.0, seed=seed, streams=streams, record=d / "rec"
+        )
+        runs[label] = (
+            (d / "rec" / "truth.csv").read_text(),
+            [x.pos_enu_m.tolist() for x in rec.got[("rtk", 1, m.GnssFix)]],
+        )
+        assert summary["seed"] == seed
+    assert runs["a"][0] == runs["b"][0]  # identical truth, byte for byte
+    assert runs["a"][1] == runs["b"][1]  # identical sensor noise
+    assert runs["a"][1] != runs["c"][1]  # another seed: other noise
+    rows = list(csv.reader(runs["a"][0].splitlines()))
+    assert rows[0][:3] == ["t_s", "step", "uav1_x_m"] and len(rows) == 2 * 100 + 2
+
+
+def test_bad_actuator_messages_are_dropped_counted_and_survived(tmp_path):
+    good = m.ActuatorCommand(1, 0, m.ACT_ROTOR, np.full(4, 0.5)).encode()
+    garbage = [
+        lambda f: b"\x00\x01\x02",  # truncated
+        lambda f: bytes([9]) + good[1:],  # wrong schema version
+        lambda f: m.ActuatorCommand(
+            1, f, m.ACT_ROTOR, np.array([0.5, np.nan, 0.5, 0.5])
+        ).encode(),  # non-finite
+        lambda f: m.ActuatorCommand(2, f, m.ACT_ROTOR, np.full(4, 0.5)).encode(),  # wrong UAV
+        lambda f: m.ActuatorCommand(1, f, m.ACT_ROTOR, np.full(4, 7.0)).encode(),  # range
+    ]
+    _, summary, _, resp = run_world(tmp_path, duration=1.0, garbage=garbage)
+    frames = summary["frames"]
+    d = summary["dropped_commands"]
+    # every frame's garbage was dropped (the startup barrier may have seen a few more)
+    assert d["malformed"] >= 3 * frames and d["wrong_uav"] >= frames
+    assert d["out_of_range"] >= frames
+    assert summary["stop_reason"] == "duration reached"
+    assert summary["lockstep_timeouts"] == {"1": 0}  # the good command still counted
+
+
+def test_lockstep_timeout_is_counted_and_last_command_held(tmp_path):
+    extra = "\n[world]\nlockstep_timeout_s = 0.01\n"
+    # UAV 1's partner answers frame 0 only, then falls silent.
+    _, summary, _, _ = run_world(tmp_path, extra=extra, duration=0.2, answer=False)
+    assert summary["lockstep_timeouts"]["1"] == summary["frames"] - 1
+    assert summary["stop_reason"] == "duration reached"
+
+
+def test_realtime_is_paced(tmp_path):
+    path, _ = scenario(tmp_path, "\n[world.scripted]\nuavs = [1, 2, 3]\n")
+    with tetherlab("world", path, "--realtime", "--duration", 1.0) as proc:
+        proc.wait_for("READY ")
+        s = proc.json_line("SUMMARY ")
+    assert s["mode"] == "realtime" and s["real_time_factor"] < 1.05
+
+
+def test_world_stops_cleanly_on_sigint_and_keeps_its_recording(tmp_path):
+    path, _ = scenario(tmp_path, "\n[world.scripted]\nuavs = [1, 2, 3]\n")
+    rec = tmp_path / "rec"
+    with tetherlab("world", path, "--realtime", "--duration", 600, "--record", rec) as proc:
+        proc.wait_for("READY ")
+        code = proc.end()
+        summary = json.loads("".join(proc.stdout).split("SUMMARY ", 1)[1])
+    assert code == 0 and summary["stop_reason"] == "signal SIGINT"
+    saved = json.loads((rec / "world_summary.json").read_text())
+    assert saved["stop_reason"] == "signal SIGINT" and (rec / "truth.csv").exists()
+
+
+def test_through_a_zenoh_router(tmp_path):
+    import sys
+
+    from procs import Proc, free_port
+
+    router = f"tcp/127.0.0.1:{free_port()}"
+    path, _ = scenario(tmp_path, SCRIPT_23, bus_extra=f'router = "{router}"\n')
+    cfg = load_config(path)
+    run = cfg.scenario.bus.run
+    rproc = Proc([sys.executable, str(Path(__file__).parent / "zenoh_router.py"), router])
+    try:
+        rproc.wait_for("READY")
+        with open_session("unused", listen=False, router=router) as session:
+            rec = Recorder(session, run, [("uwb", 0, m.PayloadPosition)])
+            Responder(session, run, path)
+            with tetherlab("world", path, "--duration", 1.0) as proc:
+                proc.wait_for("READY ")
+                summary = proc.json_line("SUMMARY ")
+        assert summary["stop_reason"] == "duration reached"
+        assert len(rec.got[("uwb", 0, m.PayloadPosition)]) >= 40  # 50 Hz for 1 s, latency
+    finally:
+        rproc.end()

@@ -1,0 +1,23 @@
+"""A Zenoh router for tests (a Python session in router mode works as zenohd does).
+
+usage: python zenoh_router.py ENDPOINT   -- prints READY once listening, runs until SIGINT/TERM
+"""
+
+import json
+import signal
+import sys
+import threading
+
+import zenoh
+
+done = threading.Event()
+for s in (signal.SIGINT, signal.SIGTERM):
+    signal.signal(s, lambda *_: done.set())
+conf = {
+    "mode": "router",
+    "listen": {"endpoints": [sys.argv[1]]},
+    "scouting": {"multicast": {"enabled": False}},
+}
+with zenoh.open(zenoh.Config.from_json5(json.dumps(conf))):
+    print("READY", flush=True)
+    done.wait()

@@ -1,0 +1,71 @@
+"""World physics: the step time for N = 3 and N = 8, and the world process's real-time factor
+alone (scripted hover, sensors and Zenoh publishing on, no autopilot to wait for)."""
+
+from __future__ import annotations
+
+import socket
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..model.formation import tether_directions
+from ..world.system import Physics, make_params, make_state
+
+DESCRIPTION = "physics step time (µs) for N = 3 and 8, world real-time factor for N = 3"
+
+
+def _step_us(n: int, steps: int = 20_000) -> float:
+    p = make_params(
+        n,
+        1.0,
+        20.0,
+        [3.32e-3, 3.32e-3, 5e-3],
+        [0.106, 0.106],
+        1.0,
+        0.5,
+        ground=True,
+        ground_height_m=-5.0,
+    )
+    q = tether_directions(np.full(n, np.radians(35.0)), np.linspace(0, 2 * np.pi, n + 1)[:-1])
+    rp = np.array([0.0, 0.0, 2.0])
+    phys = Physics(p, make_state(p, rp + q, rp))
+    cmd = phys.hover_command()
+    wind = np.array([1.0, 0.5, 0.0])
+    phys.step(cmd, wind)  # compile / load the cached kernels
+    best = np.inf
+    for _ in range(3):
+        t = time.perf_counter()
+        for _ in range(steps):
+            phys.step(cmd, wind)
+        best = min(best, (time.perf_counter() - t) / steps)
+    return best * 1e6
+
+
+def _world_rtf(seconds: float = 20.0) -> float:
+    from ..cli import _with_overrides
+    from ..config import load_config
+    from ..world.process import World
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    cfg_path = Path(__file__).parents[2] / "configs" / "simulation.toml"
+
+    class Args:
+        script = "hold"
+
+    cfg = _with_overrides(load_config(cfg_path), Args)
+    world = World(cfg, duration_s=seconds, endpoint=f"tcp/127.0.0.1:{port}", run="bench")
+    return world.run()["real_time_factor"]
+
+
+def run() -> dict:
+    n3 = _step_us(3)
+    print(f"step N=3: {n3:.2f} µs", file=sys.stderr)
+    n8 = _step_us(8)
+    print(f"step N=8: {n8:.2f} µs", file=sys.stderr)
+    rtf = _world_rtf()
+    print(f"world RTF N=3: {rtf:.1f}", file=sys.stderr)
+    return {"step_us_n3": round(n3, 2), "step_us_n8": round(n8, 2), "rtf_world_n3": round(rtf, 2)}

@@ -1,0 +1,270 @@
+"""Typed bus messages and their binary encoding.
+
+Every message starts with a 2-byte header: schema version (SCHEMA_VERSION) and a type id.
+The body is little-endian struct data: fixed layouts, plus one counted variable section for
+Truth (N UAVs). Vectors are in the world frame ENU (body FLU for the IMU), SI units; `step`
+is the world's physics step at which the quantity was measured (time = step / physics rate).
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass, fields
+from typing import ClassVar
+
+import numpy as np
+
+SCHEMA_VERSION = 1
+_HEADER = struct.Struct("<BB")
+
+
+class DecodeError(ValueError):
+    """A message that is not what its key says: wrong size, version, type, or non-finite."""
+
+
+def _floats_ok(values) -> bool:
+    return all(math.isfinite(v) for v in values)
+
+
+@dataclass(frozen=True)
+class Message:
+    """Base: subclasses declare TYPE_ID and LAYOUT [(field, struct code, count)]."""
+
+    TYPE_ID: ClassVar[int]
+    LAYOUT: ClassVar[list[tuple[str, str, int]]]
+    _struct: ClassVar[struct.Struct]
+
+    def __init_subclass__(cls, **kw):
+        super().__init_subclass__(**kw)
+        if "LAYOUT" in cls.__dict__:
+            cls._struct = struct.Struct(
+                "<" + "".join(f"{k}{c}" if k > 1 else c for _, c, k in cls.LAYOUT)
+            )
+
+    def encode(self) -> bytes:
+        vals = []
+        for name, _, k in self.LAYOUT:
+            v = getattr(self, name)
+            if k > 1:
+                vals.extend(np.asarray(v, dtype=float).ravel().tolist())
+            else:
+                vals.append(v)
+        return _HEADER.pack(SCHEMA_VERSION, self.TYPE_ID) + self._struct.pack(*vals)
+
+    @classmethod
+    def decode(cls, data: bytes):
+        data = bytes(data)
+        _check_header(data, cls.TYPE_ID)
+        if len(data) != _HEADER.size + cls._struct.size:
+            raise DecodeError(
+                f"{cls.__name__}: {len(data)} bytes, expected {_HEADER.size + cls._struct.size}"
+            )
+        raw = cls._struct.unpack_from(data, _HEADER.size)
+        out, i = {}, 0
+        for name, code, k in cls.LAYOUT:
+            if k > 1:
+                vals = raw[i : i + k]
+                if code == "d" and not _floats_ok(vals):
+                    raise DecodeError(f"{cls.__name__}.{name}: non-finite value")
+                out[name] = np.array(vals)
+            else:
+                v = raw[i]
+                if code == "d" and not math.isfinite(v):
+                    raise DecodeError(f"{cls.__name__}.{name}: non-finite value")
+                out[name] = v
+            i += k
+        return cls(**out)
+
+
+def _check_header(data: bytes, type_id: int) -> None:
+    if len(data) < _HEADER.size:
+        raise DecodeError(f"{len(data)} bytes: shorter than the header")
+    version, tid = _HEADER.unpack_from(data)
+    if version != SCHEMA_VERSION:
+        raise DecodeError(f"schema version {version}, expected {SCHEMA_VERSION}")
+    if tid != type_id:
+        raise DecodeError(f"message type {tid}, expected {type_id}")
+
+
+@dataclass(frozen=True)
+class Clock(Message):
+    """The world's clock at the start of control frame `frame` (lockstep: answer it)."""
+
+    TYPE_ID = 1
+    LAYOUT = [("frame", "Q", 1), ("step", "Q", 1), ("physics_rate_hz", "I", 1)]
+    frame: int
+    step: int
+    physics_rate_hz: int
+
+    @property
+    def time_s(self) -> float:
+        return self.step / self.physics_rate_hz
+
+
+@dataclass(frozen=True)
+class Imu(Message):
+    """Specific force (it includes the tether's pull) and angular rate, body FLU."""
+
+    TYPE_ID = 2
+    LAYOUT = [
+        ("uav", "B", 1),
+        ("step", "Q", 1),
+        ("accel_flu_m_s2", "d", 3),
+        ("gyro_flu_rad_s", "d", 3),
+    ]
+    uav: int
+    step: int
+    accel_flu_m_s2: np.ndarray
+    gyro_flu_rad_s: np.ndarray
+
+
+@dataclass(frozen=True)
+class Pose(Message):
+    """Motion capture: position ENU and attitude (body FLU -> ENU quaternion [w, x, y, z])."""
+
+    TYPE_ID = 3
+    LAYOUT = [("uav", "B", 1), ("step", "Q", 1), ("pos_enu_m", "d", 3), ("quat", "d", 4)]
+    uav: int
+    step: int
+    pos_enu_m: np.ndarray
+    quat: np.ndarray
+
+
+FIX_NONE, FIX_3D, FIX_RTK_FLOAT, FIX_RTK_FIXED = 1, 3, 5, 6  # GPS_RAW_INT's fix_type values
+
+
+@dataclass(frozen=True)
+class GnssFix(Message):
+    """A GNSS (plain or RTK) solution in local ENU metres from the world origin. fix_type is
+    MAVLink's GPS_FIX_TYPE (1 no fix, 3 3-D, 5 RTK float, 6 RTK fixed); accuracies are 1 σ."""
+
+    TYPE_ID = 4
+    LAYOUT = [
+        ("uav", "B", 1),
+        ("step", "Q", 1),
+        ("fix_type", "B", 1),
+        ("pos_enu_m", "d", 3),
+        ("vel_enu_m_s", "d", 3),
+        ("h_acc_m", "d", 1),
+        ("v_acc_m", "d", 1),
+    ]
+    uav: int
+    step: int
+    fix_type: int
+    pos_enu_m: np.ndarray
+    vel_enu_m_s: np.ndarray
+    h_acc_m: float
+    v_acc_m: float
+
+
+@dataclass(frozen=True)
+class PayloadPosition(Message):
+    """UWB position of the payload, ENU (validation only: never for agents)."""
+
+    TYPE_ID = 5
+    LAYOUT = [("step", "Q", 1), ("pos_enu_m", "d", 3)]
+    step: int
+    pos_enu_m: np.ndarray
+
+
+ACT_ROTOR = 0  # values: normalised rotor speed commands 0..1, ArduPilot quad-X order
+ACT_WRENCH = 1  # values: collective thrust N, body FLU torques N m
+
+
+@dataclass(frozen=True)
+class ActuatorCommand(Message):
+    """A UAV's actuator command for control frame `frame`."""
+
+    TYPE_ID = 6
+    LAYOUT = [("uav", "B", 1), ("frame", "Q", 1), ("kind", "B", 1), ("values", "d", 4)]
+    uav: int
+    frame: int
+    kind: int
+    values: np.ndarray
+
+    @classmethod
+    def decode(cls, data: bytes):
+        msg = super().decode(data)
+        if msg.kind not in (ACT_ROTOR, ACT_WRENCH):
+            raise DecodeError(f"ActuatorCommand.kind {msg.kind}: unknown")
+        return msg
+
+
+@dataclass(frozen=True)
+class Truth(Message):
+    """Ground truth of every body, for recording only."""
+
+    TYPE_ID = 7
+    step: int
+    uav_pos_m: np.ndarray  # (N, 3)
+    uav_vel_m_s: np.ndarray  # (N, 3)
+    uav_quat: np.ndarray  # (N, 4)
+    uav_omega_rad_s: np.ndarray  # (N, 3) body FLU
+    tension_n: np.ndarray  # (N,)
+    thrust_n: np.ndarray  # (N,) collective rotor thrust
+    payload_pos_m: np.ndarray  # (3,)
+    payload_vel_m_s: np.ndarray  # (3,)
+    wind_m_s: np.ndarray  # (3,)
+
+    _HEAD = struct.Struct("<QB")
+    _PER_UAV = 3 + 3 + 4 + 3 + 1 + 1
+    _TAIL = 9
+
+    def encode(self) -> bytes:
+        n = self.tension_n.shape[0]
+        per = np.hstack(
+            [
+                self.uav_pos_m,
+                self.uav_vel_m_s,
+                self.uav_quat,
+                self.uav_omega_rad_s,
+                self.tension_n[:, None],
+                self.thrust_n[:, None],
+            ]
+        )
+        tail = np.concatenate([self.payload_pos_m, self.payload_vel_m_s, self.wind_m_s])
+        body = np.concatenate([per.ravel(), tail]).astype("<f8")
+        return (
+            _HEADER.pack(SCHEMA_VERSION, self.TYPE_ID)
+            + self._HEAD.pack(self.step, n)
+            + body.tobytes()
+        )
+
+    @classmethod
+    def decode(cls, data: bytes):
+        data = bytes(data)
+        _check_header(data, cls.TYPE_ID)
+        if len(data) < _HEADER.size + cls._HEAD.size:
+            raise DecodeError("Truth: truncated")
+        step, n = cls._HEAD.unpack_from(data, _HEADER.size)
+        start = _HEADER.size + cls._HEAD.size
+        want = 8 * (n * cls._PER_UAV + cls._TAIL)
+        if len(data) - start != want:
+            raise DecodeError(f"Truth: {len(data) - start} body bytes for {n} UAVs, want {want}")
+        vals = np.frombuffer(data, dtype="<f8", offset=start)
+        if not np.all(np.isfinite(vals)):
+            raise DecodeError("Truth: non-finite value")
+        per = vals[: n * cls._PER_UAV].reshape(n, cls._PER_UAV)
+        tail = vals[n * cls._PER_UAV :]
+        return cls(
+            step,
+            per[:, 0:3].copy(),
+            per[:, 3:6].copy(),
+            per[:, 6:10].copy(),
+            per[:, 10:13].copy(),
+            per[:, 13].copy(),
+            per[:, 14].copy(),
+            tail[0:3].copy(),
+            tail[3:6].copy(),
+            tail[6:9].copy(),
+        )
+
+
+MESSAGE_TYPES = {
+    c.TYPE_ID: c for c in (Clock, Imu, Pose, GnssFix, PayloadPosition, ActuatorCommand, Truth)
+}
+
+
+def field_names(cls) -> list[str]:
+    return [f.name for f in fields(cls)]

@@ -1,0 +1,45 @@
+"""Zenoh sessions as tetherlab configures them.
+
+Default: peer mode on loopback with explicit endpoints and no multicast scouting. The world
+listens on the configured endpoint and every other process connects to it; gossip is on so
+that peers in that star also find each other (FIELD-NOTES: without it they only hear the hub).
+With `router` set, every process is a client of that zenohd instead.
+"""
+
+from __future__ import annotations
+
+import json
+
+import zenoh
+
+
+def session_config(world_endpoint: str, listen: bool, router: str | None = None) -> zenoh.Config:
+    if router:
+        conf = {
+            "mode": "client",
+            "connect": {"endpoints": [router]},
+            "scouting": {"multicast": {"enabled": False}},
+        }
+    else:
+        conf = {
+            "mode": "peer",
+            "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}},
+            "listen": {"endpoints": [world_endpoint] if listen else []},
+            "connect": {"endpoints": [] if listen else [world_endpoint]},
+        }
+    return zenoh.Config.from_json5(json.dumps(conf))
+
+
+def open_session(world_endpoint: str, listen: bool, router: str | None = None) -> zenoh.Session:
+    return zenoh.open(session_config(world_endpoint, listen, router))
+
+
+def declare_publisher(session: zenoh.Session, key: str):
+    # Reliable and blocking: a sample is never dropped under a burst (FIELD-NOTES: DROP lost
+    # a quarter of a burst).
+    return session.declare_publisher(
+        key,
+        congestion_control=zenoh.CongestionControl.BLOCK,
+        priority=zenoh.Priority.DATA,
+        reliability=zenoh.Reliability.RELIABLE,
+    )

@@ -1,0 +1,509 @@
+"""The world process: steps the physics, publishes clock, sensors and truth over Zenoh, and
+takes each UAV's actuator commands (or flies it by script).
+
+Time. Sim time is an integer count of physics steps. The world advances in control frames
+of physics_rate / control_rate steps. At the start of frame k (step s) it publishes Clock(k),
+after every sensor sample due at or before s; each bus-driven UAV answers with its
+ActuatorCommand for frame k. Lockstep: the world waits for every answer (up to
+lockstep_timeout_s, then holds the last command and counts a timeout), so a run is a pure
+function of its configuration and seed. Realtime: frames are paced to the wall clock, the
+latest command is used, and a frame started late is a deadline miss.
+
+Robustness. A malformed, wrong-version or non-finite command, or one for another UAV, is
+dropped, counted and logged; the last good command is held. Nothing received can raise in
+the loop. A run that stops early (signal, error) still writes its recording and summary.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..bus import messages as m
+from ..bus.keys import actuator_key, world_key
+from ..bus.session import declare_publisher, open_session
+from ..config import Config
+from . import physics as ph
+from .scripted import TrackingController
+from .sensors import Snapshot, make_sensors
+from .system import Physics, initial_state, params_from_config
+from .wind import DrydenTurbulence, gust_velocity
+
+log = logging.getLogger("tetherlab.world")
+
+
+@dataclass
+class Counters:
+    frames: int = 0
+    lockstep_timeouts: dict = field(default_factory=dict)  # uav -> count
+    deadline_misses: int = 0
+    dropped_commands: dict = field(default_factory=dict)  # reason -> count
+    stale_commands: int = 0
+
+
+class _Inbox:
+    """Latest good actuator command per UAV, filled from Zenoh callbacks."""
+
+    def __init__(self, uavs: list[int], counters: Counters):
+        self.cond = threading.Condition()
+        self.latest: dict[int, m.ActuatorCommand] = {}
+        self.uavs = uavs
+        self.counters = counters
+
+    def _drop(self, reason: str, detail: str) -> None:
+        with self.cond:
+            self.counters.dropped_commands[reason] = (
+                self.counters.dropped_commands.get(reason, 0) + 1
+            )
+        log.warning("dropped actuator message: %s", detail)
+
+    def on_sample(self, uav: int, payload: bytes) -> None:
+        try:
+            msg = m.ActuatorCommand.decode(payload)
+        except m.DecodeError as err:
+            self._drop("malformed", f"uav {uav}: {err}")
+            return
+        except Exception as err:  # noqa: BLE001 - nothing received may crash the world
+            self._drop("malformed", f"uav {uav}: {type(err).__name__}: {err}")
+            return
+        if msg.uav != uav:
+            self._drop("wrong_uav", f"key of uav {uav} carried uav {msg.uav}")
+            return
+        v = msg.values
+        if msg.kind == m.ACT_ROTOR and (np.any(v < -1e-6) or np.any(v > 1 + 1e-6)):
+            self._drop("out_of_range", f"uav {uav}: rotor command {msg.values.tolist()}")
+            return
+        with self.cond:
+            old = self.latest.get(uav)
+            if old is None or msg.frame >= old.frame:
+                self.latest[uav] = msg
+            self.cond.notify_all()
+
+    def wait_for_frame(self, frame: int, deadline: float) -> list[int]:
+        """Block until every UAV has a command for `frame` or later; the missing ones."""
+        with self.cond:
+            while True:
+                missing = [
+                    u for u in self.uavs if u not in self.latest or self.latest[u].frame < frame
+                ]
+                if not missing:
+                    return []
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return missing
+                self.cond.wait(left)
+
+    def snapshot(self) -> dict[int, m.ActuatorCommand]:
+        with self.cond:
+            return dict(self.latest)
+
+
+class World:
+    """One run of the world. `run()` returns its summary (also on early stop)."""
+
+    def __init__(
+        self,
+        cfg: Config,
+        *,
+        run: str | None = None,
+        mode: str | None = None,
+        seed: int | None = None,
+        duration_s: float | None = None,
+        record_dir: Path | None = None,
+        endpoint: str | None = None,
+        router: str | None = None,
+    ):
+        sc = cfg.scenario
+        self.cfg = cfg
+        self.run_name = run or sc.bus.run
+        self.mode = mode or sc.world.mode
+        self.seed = sc.seed if seed is None else seed
+        self.duration_s = duration_s if duration_s is not None else sc.plan.duration_s
+        self.record_dir = record_dir
+        self.endpoint = endpoint or sc.bus.world_endpoint
+        self.router = router if router is not None else sc.bus.router
+        w = sc.world
+        self.rate = w.physics_rate_hz
+        self.frame_steps = w.physics_rate_hz // w.control_rate_hz
+        self.params = params_from_config(cfg)
+        self.physics = Physics(self.params, initial_state(cfg, self.params))
+        n = self.params.n
+        self.n = n
+        profiles = (
+            ([cfg.imu] if cfg.imu else []) + list(cfg.position_sensors) + list(cfg.payload_sensors)
+        )
+        self.sensors = make_sensors(profiles, self.rate, n, self.seed)
+        self.imu_sensors = [s for s in self.sensors if s.needs_accel]
+        scripted = set(w.scripted.uavs) if w.scripted else set()
+        self.scripted_mask = np.array([i + 1 in scripted for i in range(n)])
+        self.bus_uavs = [i + 1 for i in range(n) if i + 1 not in scripted]
+        self.controller = TrackingController(self.params) if scripted else None
+        self.hold_pos = self.physics.state.uav_pos_m.copy()
+        self.counters = Counters(lockstep_timeouts={u: 0 for u in self.bus_uavs})
+        self.inbox = _Inbox(self.bus_uavs, self.counters)
+        self.rotor_cmd = self.physics.hover_command()
+        self.wind_rng = np.random.default_rng(np.random.SeedSequence([self.seed, 1]))
+        wc = sc.wind
+        self.steady_wind = np.asarray(wc.steady_m_s, float)
+        self.turbulence = None
+        if wc.turbulence_w20_m_s > 0:
+            alt = float(np.mean(self.hold_pos[:, 2]) - w.ground.height_m)
+            self.turbulence = DrydenTurbulence(
+                wc.turbulence_w20_m_s,
+                max(alt, 3.0),
+                self.steady_wind,
+                1.0 / wc.turbulence_rate_hz,
+                self.wind_rng,
+            )
+        self.turb_every = max(1, self.rate // wc.turbulence_rate_hz)
+        self.turb_now = np.zeros(3)
+        self.truth_every = max(1, self.rate // w.truth_rate_hz)
+        self.forces = [(self._body_index(f.body), f) for f in sc.forces]
+        self.events: list[dict] = []
+        self.contact = np.zeros(n + 1, dtype=bool)
+        self.stop_reason: str | None = None
+        self._stop = threading.Event()
+
+    def _body_index(self, body: str) -> int:
+        return self.n if body == "payload" else int(body[3:]) - 1
+
+    # ---- inputs -------------------------------------------------------------------------
+
+    def wind_at(self, step: int) -> np.ndarray:
+        if self.turbulence is not None and step % self.turb_every == 0:
+            self.turb_now = self.turbulence.step()
+        t = step / self.rate
+        return self.steady_wind + self.turb_now + gust_velocity(t, self.cfg.scenario.wind.gusts)
+
+    def forces_at(self, step: int) -> np.ndarray:
+        f = np.zeros((self.n + 1, 3))
+        t = step / self.rate
+        for idx, fs in self.forces:
+            if fs.start_s <= t < fs.start_s + fs.duration_s:
+                f[idx] += fs.force_n
+        return f
+
+    def _apply_commands(self, cmds: dict[int, m.ActuatorCommand]) -> None:
+        for uav, c in cmds.items():
+            i = uav - 1
+            if c.kind == m.ACT_ROTOR:
+                self.rotor_cmd[i] = c.values
+            else:
+                self.rotor_cmd[i] = ph.rotor_command_from_wrench(
+                    np.array([max(c.values[0], 0.0)]),
+                    c.values[None, 1:4],
+                    self.params.mix_inv[i : i + 1],
+                    self.params.rotor_thrust_max_n[i : i + 1],
+                )[0]
+
+    def _scripted_commands(self, tension: np.ndarray) -> None:
+        if self.controller is None:
+            return
+        cmd = self.controller.command(self.physics.state, tension, self.hold_pos)
+        self.rotor_cmd[self.scripted_mask] = cmd[self.scripted_mask]
+
+    # ---- outputs ------------------------------------------------------------------------
+
+    def _event(self, step: int, kind: str, body: str, **detail) -> None:
+        ev = {"t_s": step / self.rate, "step": step, "kind": kind, "body": body, **detail}
+        self.events.append(ev)
+        self.pub_events.put(json.dumps(ev))
+        if self.events_file:
+            self.events_file.write(json.dumps(ev) + "\n")
+
+    def _sample_sensors(self, step: int, wind, force) -> None:
+        s = self.physics.state
+        due = [x for x in self.sensors if x.due(step)]
+        if due:
+            accel = None
+            if any(x.needs_accel for x in due):
+                accel = self.physics.evaluate(self.rotor_cmd, wind, force).accel_m_s2[: self.n]
+            snap = Snapshot(
+                step,
+                s.uav_pos_m,
+                s.uav_vel_m_s,
+                s.uav_quat,
+                s.uav_omega_rad_s,
+                accel,
+                s.payload_pos_m,
+            )
+            for x in due:
+                x.sample(snap)
+        for x in self.sensors:
+            if x.queue and x.queue[0][0] <= step:
+                for msg in x.pop_due(step):
+                    self.sensor_pubs[(x.stream, getattr(msg, "uav", 0))].put(msg.encode())
+
+    def _truth(self, step: int, tension, wind) -> None:
+        s = self.physics.state
+        thrust = self.params.rotor_thrust_max_n[:, None] * s.rotor_speed**2
+        msg = m.Truth(
+            step,
+            s.uav_pos_m,
+            s.uav_vel_m_s,
+            s.uav_quat,
+            s.uav_omega_rad_s,
+            tension,
+            thrust.sum(axis=1),
+            s.payload_pos_m,
+            s.payload_vel_m_s,
+            wind,
+        )
+        self.pub_truth.put(msg.encode())
+        if self.truth_writer:
+            row = [step / self.rate, step]
+            for i in range(self.n):
+                row += [
+                    *s.uav_pos_m[i],
+                    *s.uav_vel_m_s[i],
+                    *s.uav_quat[i],
+                    *s.uav_omega_rad_s[i],
+                    tension[i],
+                    thrust[i].sum(),
+                ]
+            row += [*s.payload_pos_m, *s.payload_vel_m_s, *wind]
+            self.truth_writer.writerow([f"{v:.10g}" for v in row])
+
+    def truth_header(self) -> list[str]:
+        cols = ["t_s", "step"]
+        for i in range(1, self.n + 1):
+            cols += [
+                f"uav{i}_{c}"
+                for c in (
+                    "x_m",
+                    "y_m",
+                    "z_m",
+                    "vx_m_s",
+                    "vy_m_s",
+                    "vz_m_s",
+                    "qw",
+                    "qx",
+                    "qy",
+                    "qz",
+                    "wx_rad_s",
+                    "wy_rad_s",
+                    "wz_rad_s",
+                    "tension_n",
+                    "thrust_n",
+                )
+            ]
+        cols += [
+            "payload_x_m",
+            "payload_y_m",
+            "payload_z_m",
+            "payload_vx_m_s",
+            "payload_vy_m_s",
+            "payload_vz_m_s",
+            "wind_x_m_s",
+            "wind_y_m_s",
+            "wind_z_m_s",
+        ]
+        return cols
+
+    def summary(self, wall_s: float) -> dict:
+        steps = self.physics.step_count
+        return {
+            "run": self.run_name,
+            "scenario": self.cfg.scenario.name,
+            "mode": self.mode,
+            "seed": self.seed,
+            "steps": steps,
+            "sim_time_s": steps / self.rate,
+            "wall_time_s": wall_s,
+            "real_time_factor": (steps / self.rate) / max(wall_s, 1e-9),
+            "frames": self.counters.frames,
+            "lockstep_timeouts": self.counters.lockstep_timeouts,
+            "deadline_misses": self.counters.deadline_misses,
+            "dropped_commands": self.counters.dropped_commands,
+            "events": len(self.events),
+            "stop_reason": self.stop_reason,
+        }
+
+    # ---- the loop -----------------------------------------------------------------------
+
+    def stop(self, reason: str) -> None:
+        self.stop_reason = reason
+        self._stop.set()
+
+    def _open(self, session) -> None:
+        run = self.run_name
+        self.pub_clock = declare_publisher(session, world_key(run, "clock"))
+        self.pub_truth = declare_publisher(session, world_key(run, "truth"))
+        self.pub_events = declare_publisher(session, world_key(run, "events"))
+        self.pub_status = declare_publisher(session, world_key(run, "status"))
+        self.sensor_pubs = {}
+        for x in self.sensors:
+            ids = [0] if x.stream == "uwb" else range(1, self.n + 1)
+            for i in ids:
+                self.sensor_pubs[(x.stream, i)] = declare_publisher(
+                    session, world_key(run, x.stream, i)
+                )
+        self.subs = [
+            session.declare_subscriber(
+                actuator_key(run, u),
+                lambda sample, u=u: self.inbox.on_sample(u, sample.payload.to_bytes()),
+            )
+            for u in self.bus_uavs
+        ]
+
+    def run(self, ready=None) -> dict:
+        """Run until duration_s of sim time, a stop(), or a fatal error. `ready(info)` is
+        called once the session is up."""
+        self.truth_writer = None
+        self.events_file = None
+        truth_file = None
+        if self.record_dir:
+            self.record_dir.mkdir(parents=True, exist_ok=True)
+            truth_file = open(self.record_dir / "truth.csv", "w", newline="")  # noqa: SIM115
+            self.truth_writer = csv.writer(truth_file)
+            self.truth_writer.writerow(self.truth_header())
+            self.events_file = open(self.record_dir / "world_events.jsonl", "w")  # noqa: SIM115
+        wall0 = time.monotonic()
+        try:
+            with open_session(
+                self.endpoint, listen=self.router is None, router=self.router
+            ) as session:
+                self._open(session)
+                if ready:
+                    ready(
+                        {
+                            "run": self.run_name,
+                            "endpoint": self.endpoint,
+                            "mode": self.mode,
+                            "bus_uavs": self.bus_uavs,
+                            "physics_rate_hz": self.rate,
+                        }
+                    )
+                wall0 = time.monotonic()
+                self._loop(wall0)
+        except Exception as err:
+            self.stop_reason = f"error: {type(err).__name__}: {err}"
+            raise
+        finally:
+            wall = time.monotonic() - wall0
+            summary = self.summary(wall)
+            if truth_file:
+                truth_file.close()
+                self.events_file.close()
+                (self.record_dir / "world_summary.json").write_text(
+                    json.dumps(summary, indent=1) + "\n"
+                )
+        return summary
+
+    def _loop(self, wall0: float) -> None:
+        total = int(round(self.duration_s * self.rate))
+        lockstep = self.mode == "lockstep"
+        timeout = self.cfg.scenario.world.lockstep_timeout_s
+        first = self.physics.evaluate(self.rotor_cmd)
+        tension = first.tension_n.copy()
+        step = 0
+        self.contact = first.contact_n > 0
+        wind = self.wind_at(0)
+        force = self.forces_at(0)
+        self._sample_sensors(0, wind, force)
+        self._truth(0, tension, wind)
+        if lockstep and self.bus_uavs:
+            self._startup_barrier()
+        last_status = time.monotonic()
+        frame = 0
+        while step < total and not self._stop.is_set():
+            self.pub_clock.put(m.Clock(frame, step, self.rate).encode())
+            if self.bus_uavs:
+                if lockstep:
+                    missing = self.inbox.wait_for_frame(frame, time.monotonic() + timeout)
+                    for u in missing:
+                        self.counters.lockstep_timeouts[u] += 1
+                        log.warning(
+                            "lockstep timeout: no command from UAV %d for frame %d", u, frame
+                        )
+                else:
+                    target = wall0 + step / self.rate
+                    lag = time.monotonic() - target
+                    if lag > 1.0 / self.cfg.scenario.world.control_rate_hz:
+                        self.counters.deadline_misses += 1
+                    elif lag < 0:
+                        time.sleep(-lag)
+                self._apply_commands(self.inbox.snapshot())
+            elif not lockstep:
+                lag = wall0 + step / self.rate - time.monotonic()
+                if lag > 0:
+                    time.sleep(lag)
+                elif -lag > 1.0 / self.cfg.scenario.world.control_rate_hz:
+                    self.counters.deadline_misses += 1
+            self._scripted_commands(tension)
+            for _ in range(self.frame_steps):
+                wind = self.wind_at(step)
+                force = self.forces_at(step)
+                out = self.physics.step(self.rotor_cmd, wind, force)
+                tension = out.tension_n.copy()
+                step += 1
+                if out.slackened.any() or out.tautened.any():
+                    for i in np.flatnonzero(out.slackened):
+                        self._event(step, "tether_slack", f"uav{i + 1}")
+                    for i in np.flatnonzero(out.tautened):
+                        self._event(step, "tether_taut", f"uav{i + 1}")
+                contact = out.contact_n > 0
+                if (contact != self.contact).any():
+                    for i in np.flatnonzero(contact != self.contact):
+                        body = "payload" if i == self.n else f"uav{i + 1}"
+                        self._event(step, "touchdown" if contact[i] else "liftoff", body)
+                self.contact = contact
+                self._sample_sensors(step, wind, force)
+                if step % self.truth_every == 0:
+                    self._truth(step, out.tension_n, wind)
+            self._check_finite(step)
+            frame += 1
+            self.counters.frames = frame
+            now = time.monotonic()
+            if now - last_status > 1.0:
+                last_status = now
+                self.pub_status.put(json.dumps(self.summary(now - wall0)))
+        if self.stop_reason is None:
+            self.stop_reason = "duration reached"
+
+    def _startup_barrier(self) -> None:
+        """Re-announce frame 0 until every bus UAV has answered once."""
+        limit = time.monotonic() + self.cfg.scenario.world.startup_timeout_s
+        while not self._stop.is_set():
+            self.pub_clock.put(m.Clock(0, 0, self.rate).encode())
+            missing = self.inbox.wait_for_frame(0, min(time.monotonic() + 0.05, limit))
+            if not missing:
+                return
+            if time.monotonic() >= limit:
+                raise RuntimeError(
+                    f"no actuator command from UAV(s) {missing} within "
+                    f"{self.cfg.scenario.world.startup_timeout_s} s of start (is each "
+                    "autopilot running on this run name and endpoint?)"
+                )
+
+    def _check_finite(self, step: int) -> None:
+        if not np.all(np.isfinite(self.physics.state.y)):
+            raise FloatingPointError(f"the state became non-finite at step {step}")
+
+
+def run_world(cfg: Config, *, ready_stream=sys.stdout, **kw) -> dict:
+    """`tetherlab world`: run one world until done; SIGINT / SIGTERM stop it cleanly."""
+    world = World(cfg, **kw)
+
+    def handle(signum, _frame):
+        world.stop(f"signal {signal.Signals(signum).name}")
+
+    old = {s: signal.signal(s, handle) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+
+        def ready(info):
+            print("READY " + json.dumps(info), file=ready_stream, flush=True)
+
+        return world.run(ready)
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)

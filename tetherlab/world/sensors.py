@@ -1,0 +1,230 @@
+"""Sensor models: each with its own rate, noise, bias, latency, dropouts and seeded RNG.
+
+A sensor samples the truth at the steps its rate falls on (step s is due when s * rate //
+physics_rate changes: exact average rate for any integer rate, jitter under one step), and
+its sample is published latency_s later. Every random draw comes from the sensor's own
+generator, so adding a sensor never changes another one's noise.
+"""
+
+from __future__ import annotations
+
+import zlib
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..bus import messages as m
+from ..config import GpsProfile, ImuProfile, RtkProfile
+from ..frames import rotate_to_body
+from ..model.tension import GRAVITY_VEC_M_S2
+
+
+@dataclass
+class Snapshot:
+    """What the sensors see at one step: the truth (views into the state)."""
+
+    step: int
+    uav_pos_m: np.ndarray  # (N, 3)
+    uav_vel_m_s: np.ndarray
+    uav_quat: np.ndarray  # (N, 4)
+    uav_omega_rad_s: np.ndarray  # (N, 3) body
+    uav_accel_m_s2: np.ndarray | None  # (N, 3) world; only when an IMU is due
+    payload_pos_m: np.ndarray  # (3,)
+
+
+def _small_rotation_quat(rotvec: np.ndarray) -> np.ndarray:
+    angle = np.linalg.norm(rotvec, axis=-1, keepdims=True)
+    half = 0.5 * angle
+    axis = np.divide(rotvec, angle, out=np.zeros_like(rotvec), where=angle > 0)
+    return np.concatenate([np.cos(half), np.sin(half) * axis], axis=-1)
+
+
+def _quat_mul(a, b):
+    w1, x1, y1, z1 = np.moveaxis(a, -1, 0)
+    w2, x2, y2, z2 = np.moveaxis(b, -1, 0)
+    return np.stack(
+        [
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        ],
+        axis=-1,
+    )
+
+
+class Sensor:
+    """Scheduling, dropouts and latency; subclasses measure."""
+
+    stream: str
+    needs_accel = False
+
+    def __init__(self, profile, physics_rate_hz: int, n_uavs: int, rng: np.random.Generator):
+        self.profile = profile
+        self.rate_hz = profile.rate_hz
+        self.physics_rate_hz = physics_rate_hz
+        self.n = n_uavs
+        self.rng = rng
+        self.latency_steps = int(round(profile.latency_s * physics_rate_hz))
+        self.queue: deque = deque()
+        self.dt_s = 1.0 / profile.rate_hz
+
+    def due(self, step: int) -> bool:
+        r, p = self.rate_hz, self.physics_rate_hz
+        return step == 0 or (step * r) // p != ((step - 1) * r) // p
+
+    def sample(self, snap: Snapshot) -> None:
+        """Measure (if due), queue for publication after the latency, dropping some."""
+        if not self.due(snap.step):
+            return
+        msgs = self.measure(snap)
+        keep = self.rng.random(len(msgs)) >= self.profile.dropout_prob
+        for msg, k in zip(msgs, keep, strict=True):
+            if k:
+                self.queue.append((snap.step + self.latency_steps, msg))
+
+    def pop_due(self, step: int) -> list:
+        out = []
+        while self.queue and self.queue[0][0] <= step:
+            out.append(self.queue.popleft()[1])
+        return out
+
+    def measure(self, snap: Snapshot) -> list:
+        raise NotImplementedError
+
+
+class ImuSensor(Sensor):
+    stream = "imu"
+    needs_accel = True
+
+    def __init__(self, profile: ImuProfile, physics_rate_hz, n_uavs, rng):
+        super().__init__(profile, physics_rate_hz, n_uavs, rng)
+        self.accel_bias = rng.normal(0.0, profile.accel_bias_m_s2, (n_uavs, 3))
+        self.gyro_bias = rng.normal(0.0, profile.gyro_bias_rad_s, (n_uavs, 3))
+
+    def measure(self, snap: Snapshot) -> list:
+        p = self.profile
+        sq = np.sqrt(self.dt_s)
+        self.accel_bias += self.rng.normal(0.0, p.accel_bias_walk_m_s2_sqrt_s * sq, (self.n, 3))
+        self.gyro_bias += self.rng.normal(0.0, p.gyro_bias_walk_rad_s_sqrt_s * sq, (self.n, 3))
+        # specific force = R^T (a - g): what an accelerometer reads, tether pull included
+        sf = rotate_to_body(snap.uav_quat, snap.uav_accel_m_s2 - GRAVITY_VEC_M_S2)
+        acc = sf + self.accel_bias + self.rng.normal(0.0, p.accel_noise_m_s2, (self.n, 3))
+        gyr = (
+            snap.uav_omega_rad_s
+            + self.gyro_bias
+            + self.rng.normal(0.0, p.gyro_noise_rad_s, (self.n, 3))
+        )
+        return [m.Imu(i + 1, snap.step, acc[i], gyr[i]) for i in range(self.n)]
+
+
+class OptiTrackSensor(Sensor):
+    stream = "optitrack"
+
+    def measure(self, snap: Snapshot) -> list:
+        p = self.profile
+        pos = snap.uav_pos_m + self.rng.normal(0.0, p.position_noise_m, (self.n, 3))
+        dq = _small_rotation_quat(self.rng.normal(0.0, p.attitude_noise_rad, (self.n, 3)))
+        quat = _quat_mul(snap.uav_quat, dq)
+        return [m.Pose(i + 1, snap.step, pos[i], quat[i]) for i in range(self.n)]
+
+
+RTK_FIX, RTK_FLOAT, RTK_NONE = 0, 1, 2
+_RTK_FIX_TYPE = {RTK_FIX: m.FIX_RTK_FIXED, RTK_FLOAT: m.FIX_RTK_FLOAT, RTK_NONE: m.FIX_3D}
+
+
+class RtkSensor(Sensor):
+    """A fix / float / none (single-point) Markov chain per UAV, each with its own noise."""
+
+    stream = "rtk"
+
+    def __init__(self, profile: RtkProfile, physics_rate_hz, n_uavs, rng):
+        super().__init__(profile, physics_rate_hz, n_uavs, rng)
+        self.state = np.full(n_uavs, RTK_FIX)
+        p = profile
+        dt = self.dt_s
+        up = lambda rate: 1.0 - np.exp(-rate * dt)  # noqa: E731
+        # per-sample transition probabilities out of each state: (to worse, to better)
+        self.p_worse = np.array([up(p.fix_to_float_per_s), up(p.float_to_none_per_s), 0.0])
+        self.p_better = np.array([0.0, up(p.float_to_fix_per_s), up(p.none_to_float_per_s)])
+        self.noise = np.array([p.fix_noise_m, p.float_noise_m, p.none_noise_m])  # (3, 2)
+
+    def measure(self, snap: Snapshot) -> list:
+        u = self.rng.random(self.n)
+        worse = u < self.p_worse[self.state]
+        better = (~worse) & (u > 1.0 - self.p_better[self.state])
+        self.state = np.clip(self.state + worse.astype(int) - better.astype(int), 0, 2)
+        sig = self.noise[self.state]  # (N, 2): h, v
+        std = np.stack([sig[:, 0], sig[:, 0], sig[:, 1]], axis=1)
+        pos = snap.uav_pos_m + self.rng.standard_normal((self.n, 3)) * std
+        vel = snap.uav_vel_m_s + self.rng.normal(0.0, self.profile.velocity_noise_m_s, (self.n, 3))
+        return [
+            m.GnssFix(
+                i + 1,
+                snap.step,
+                _RTK_FIX_TYPE[int(self.state[i])],
+                pos[i],
+                vel[i],
+                float(sig[i, 0]),
+                float(sig[i, 1]),
+            )
+            for i in range(self.n)
+        ]
+
+
+class GpsSensor(Sensor):
+    """White noise on a Gauss-Markov bias (exact discretisation of its first-order process)."""
+
+    stream = "gps"
+
+    def __init__(self, profile: GpsProfile, physics_rate_hz, n_uavs, rng):
+        super().__init__(profile, physics_rate_hz, n_uavs, rng)
+        b = np.array([profile.bias_m[0], profile.bias_m[0], profile.bias_m[1]])
+        self.bias_sigma = b
+        self.bias = rng.standard_normal((n_uavs, 3)) * b
+        self.decay = np.exp(-self.dt_s / profile.bias_time_constant_s)
+        w = profile.noise_m
+        self.white = np.array([w[0], w[0], w[1]])
+
+    def measure(self, snap: Snapshot) -> list:
+        p = self.profile
+        self.bias = self.decay * self.bias + np.sqrt(
+            1 - self.decay**2
+        ) * self.bias_sigma * self.rng.standard_normal((self.n, 3))
+        pos = snap.uav_pos_m + self.bias + self.rng.standard_normal((self.n, 3)) * self.white
+        vel = snap.uav_vel_m_s + self.rng.normal(0.0, p.velocity_noise_m_s, (self.n, 3))
+        h = float(np.hypot(p.noise_m[0], p.bias_m[0]))
+        v = float(np.hypot(p.noise_m[1], p.bias_m[1]))
+        return [m.GnssFix(i + 1, snap.step, m.FIX_3D, pos[i], vel[i], h, v) for i in range(self.n)]
+
+
+class UwbSensor(Sensor):
+    stream = "uwb"
+
+    def measure(self, snap: Snapshot) -> list:
+        pos = snap.payload_pos_m + self.rng.normal(0.0, self.profile.noise_m, 3)
+        return [m.PayloadPosition(snap.step, pos)]
+
+
+SENSOR_CLASSES = {
+    "imu": ImuSensor,
+    "optitrack": OptiTrackSensor,
+    "rtk": RtkSensor,
+    "gps": GpsSensor,
+    "uwb": UwbSensor,
+}
+
+
+def make_sensors(profiles, physics_rate_hz: int, n_uavs: int, seed: int) -> list[Sensor]:
+    """One Sensor per profile. Each generator is seeded by (run seed, sensor kind): adding or
+    removing one sensor does not change another's noise."""
+    return [
+        SENSOR_CLASSES[p.kind](
+            p,
+            physics_rate_hz,
+            n_uavs,
+            np.random.default_rng(np.random.SeedSequence([seed, zlib.crc32(p.kind.encode())])),
+        )
+        for p in profiles
+    ]

@@ -1,0 +1,312 @@
+"""The physical system of a scenario: parameters, initial state, and a stepper around the
+kernels of physics.py. Still no I/O: the world process drives it."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..config import Config
+from ..frames import quat_from_euler, rot_to_quat
+from ..model.tension import GRAVITY_M_S2
+from ..scenario import initial_directions
+from . import physics as ph
+
+
+@dataclass
+class SystemParams:
+    n: int
+    dt_s: float
+    U: np.ndarray  # (N, NU) per-UAV parameters, columns physics.U_*
+    G: np.ndarray  # (NG,) global parameters, physics.G_*
+    integrator: str = "rk4"
+    mix_inv: np.ndarray = field(default=None)  # (N, 4, 4) wrench -> rotor thrusts
+
+    @property
+    def rotor_thrust_max_n(self) -> np.ndarray:
+        return self.U[:, ph.U_TROTOR]
+
+    @property
+    def uav_mass_kg(self) -> np.ndarray:
+        return self.U[:, ph.U_MASS]
+
+    @property
+    def payload_mass_kg(self) -> float:
+        return float(self.G[ph.G_MP])
+
+    @property
+    def tether_length_m(self) -> np.ndarray:
+        return self.U[:, ph.U_LEN]
+
+
+def make_params(
+    n: int,
+    uav_mass_kg,
+    thrust_max_n,
+    inertia_kg_m2,
+    arm_length_m,
+    tether_length_m,
+    payload_mass_kg: float,
+    *,
+    dt_s: float = 1e-3,
+    rotor_time_constant_s=0.02,
+    rotor_yaw_torque_m=0.016,
+    uav_drag_area_m2=0.0,
+    landing_gear_height_m=0.1,
+    payload_drag_area_m2=0.0,
+    air_density_kg_m3=1.225,
+    ground: bool = True,
+    ground_height_m=0.0,
+    ground_frequency_hz=30.0,
+    ground_damping_ratio=0.9,
+    ground_friction=0.6,
+    baumgarte: bool = True,
+    baumgarte_alpha=20.0,
+    baumgarte_beta=20.0,
+    fixed=None,
+    integrator: str = "rk4",
+) -> SystemParams:
+    """Parameters from plain numbers (scalars broadcast over the N UAVs)."""
+    U = np.zeros((n, ph.NU))
+    b = lambda v: np.broadcast_to(np.asarray(v, float), (n,))  # noqa: E731
+    inertia = np.broadcast_to(np.asarray(inertia_kg_m2, float), (n, 3))
+    arms = np.broadcast_to(np.asarray(arm_length_m, float), (n, 2))
+    U[:, ph.U_MASS] = b(uav_mass_kg)
+    U[:, ph.U_JX : ph.U_JZ + 1] = inertia
+    U[:, ph.U_TROTOR] = b(thrust_max_n) / 4.0
+    U[:, ph.U_TAU] = b(rotor_time_constant_s)
+    U[:, ph.U_KYAW] = b(rotor_yaw_torque_m)
+    U[:, ph.U_DRAG] = b(uav_drag_area_m2)
+    U[:, ph.U_GEAR] = b(landing_gear_height_m)
+    U[:, ph.U_LEN] = b(tether_length_m)
+    U[:, ph.U_LPHI] = arms[:, 0]
+    U[:, ph.U_LTH] = arms[:, 1]
+    U[:, ph.U_FIXED] = 0.0 if fixed is None else b(fixed)
+    G = np.zeros(ph.NG)
+    G[ph.G_MP] = payload_mass_kg
+    G[ph.G_PDRAG] = payload_drag_area_m2
+    G[ph.G_RHO] = air_density_kg_m3
+    G[ph.G_GRAV] = GRAVITY_M_S2
+    G[ph.G_GROUND_ON] = 1.0 if ground else 0.0
+    G[ph.G_GROUND_Z] = ground_height_m
+    G[ph.G_GROUND_W] = 2 * np.pi * ground_frequency_hz
+    G[ph.G_GROUND_ZETA] = ground_damping_ratio
+    G[ph.G_MU] = ground_friction
+    G[ph.G_ALPHA] = baumgarte_alpha
+    G[ph.G_BETA] = baumgarte_beta
+    G[ph.G_BAUMGARTE] = 1.0 if baumgarte else 0.0
+    mix_inv = np.stack(
+        [
+            np.linalg.inv(ph.mixer(U[i, ph.U_LPHI], U[i, ph.U_LTH], U[i, ph.U_KYAW]))
+            for i in range(n)
+        ]
+    )
+    return SystemParams(n, dt_s, U, G, integrator, mix_inv)
+
+
+def params_from_config(cfg: Config) -> SystemParams:
+    sc, w, u = cfg.scenario, cfg.scenario.world, cfg.uav
+    return make_params(
+        cfg.n_uavs,
+        u.mass_kg,
+        u.thrust_max_n,
+        u.inertia_kg_m2,
+        u.arm_length_m,
+        sc.tethers.length_m,
+        cfg.payload.mass_kg,
+        dt_s=1.0 / w.physics_rate_hz,
+        rotor_time_constant_s=u.rotor_time_constant_s,
+        rotor_yaw_torque_m=u.rotor_yaw_torque_m,
+        uav_drag_area_m2=u.drag_area_m2,
+        landing_gear_height_m=u.landing_gear_height_m,
+        payload_drag_area_m2=cfg.payload.drag_area_m2,
+        air_density_kg_m3=w.air_density_kg_m3,
+        ground=w.ground.enabled,
+        ground_height_m=w.ground.height_m,
+        ground_frequency_hz=w.ground.contact_frequency_hz,
+        ground_damping_ratio=w.ground.damping_ratio,
+        ground_friction=w.ground.friction,
+        baumgarte=w.baumgarte,
+        baumgarte_alpha=w.baumgarte_alpha_per_s,
+        baumgarte_beta=w.baumgarte_beta_per_s,
+        integrator=w.integrator,
+    )
+
+
+class State:
+    """The continuous state y (physics.layout) and the tethers' discrete modes. The named
+    attributes are views into y."""
+
+    def __init__(self, y: np.ndarray, engaged: np.ndarray, n: int):
+        self.y, self.engaged, self.n = y, engaged, n
+        lay = ph.layout(n)
+        self.uav_pos_m = y[lay["pos"]].reshape(n, 3)
+        self.uav_vel_m_s = y[lay["vel"]].reshape(n, 3)
+        self.uav_quat = y[lay["quat"]].reshape(n, 4)
+        self.uav_omega_rad_s = y[lay["omega"]].reshape(n, 3)  # body FLU
+        self.rotor_speed = y[lay["rotor"]].reshape(n, 4)  # normalised, 0..1
+        self.payload_pos_m = y[lay["payload_pos"]]
+        self.payload_vel_m_s = y[lay["payload_vel"]]
+
+    def copy(self) -> State:
+        return State(self.y.copy(), self.engaged.copy(), self.n)
+
+
+def make_state(
+    p: SystemParams,
+    uav_pos_m,
+    payload_pos_m,
+    uav_vel_m_s=None,
+    payload_vel_m_s=None,
+    uav_quat=None,
+    engaged=None,
+    hover_payload: bool = True,
+) -> State:
+    """A state; rotors spinning at what holds each UAV (and, if hover_payload and its tether
+    is engaged, its share of the payload) in a static hover, level."""
+    n = p.n
+    s = State(np.zeros(17 * n + 6), np.zeros(n, dtype=bool), n)
+    s.uav_pos_m[:] = uav_pos_m
+    s.payload_pos_m[:] = payload_pos_m
+    if uav_vel_m_s is not None:
+        s.uav_vel_m_s[:] = uav_vel_m_s
+    if payload_vel_m_s is not None:
+        s.payload_vel_m_s[:] = payload_vel_m_s
+    s.uav_quat[:] = [1.0, 0.0, 0.0, 0.0] if uav_quat is None else uav_quat
+    d = np.linalg.norm(s.uav_pos_m - s.payload_pos_m, axis=1)
+    s.engaged[:] = d >= p.tether_length_m - 1e-9 if engaged is None else engaged
+    if hover_payload:
+        # Static hover: each UAV's thrust vector cancels its weight and its tether's pull,
+        # f_i R_i e3 = m_i g e3 + T_i q_i, so the attitude tilts b3 along it.
+        q = (s.uav_pos_m - s.payload_pos_m) / np.maximum(d, 1e-12)[:, None]
+        tens = static_tensions(q, s.engaged, p.payload_mass_kg)
+        f_vec = (p.uav_mass_kg * GRAVITY_M_S2)[:, None] * np.array([0, 0, 1.0]) + tens[:, None] * q
+        thrust = np.linalg.norm(f_vec, axis=1)
+        for i in range(n):
+            yaw = np.arctan2(*_yaw_sin_cos(s.uav_quat[i]))
+            s.uav_quat[i] = rot_to_quat(attitude_from_thrust_dir(f_vec[i] / thrust[i], yaw))
+        s.rotor_speed[:] = np.sqrt(np.clip(thrust / 4 / p.rotor_thrust_max_n, 0, 1))[:, None]
+    return s
+
+
+def _yaw_sin_cos(quat):
+    w, x, y, z = quat
+    return 2 * (w * z + x * y), 1 - 2 * (y * y + z * z)
+
+
+def attitude_from_thrust_dir(b3: np.ndarray, yaw_rad: float) -> np.ndarray:
+    """The rotation with body z along b3 and heading yaw (body x in the plane of yaw)."""
+    b1c = np.array([np.cos(yaw_rad), np.sin(yaw_rad), 0.0])
+    b2 = np.cross(b3, b1c)
+    b2 /= np.linalg.norm(b2)
+    return np.stack([np.cross(b2, b3), b2, b3], axis=1)
+
+
+def static_tensions(q: np.ndarray, engaged: np.ndarray, payload_mass_kg: float) -> np.ndarray:
+    """Least-norm tensions along q holding the payload still (W T = -m_p g)."""
+    t = np.zeros(q.shape[0])
+    idx = np.flatnonzero(engaged)
+    if idx.size == 0:
+        return t
+    w = np.array([0.0, 0.0, payload_mass_kg * GRAVITY_M_S2])
+    t[idx] = np.linalg.lstsq(q[idx].T, w, rcond=None)[0]
+    return t
+
+
+def initial_state(cfg: Config, p: SystemParams) -> State:
+    """The scenario's initial conditions ([initial]), see config.InitialSection."""
+    ini = cfg.scenario.initial
+    q = initial_directions(cfg)
+    L = p.tether_length_m[:, None]
+    quat = quat_from_euler(0.0, 0.0, np.radians(ini.yaw_deg))
+    rp = np.asarray(ini.payload_pos_m, float)
+    if ini.kind == "airborne":
+        return make_state(p, rp + L * q, rp, uav_quat=np.broadcast_to(quat, (p.n, 4)))
+    g = cfg.scenario.world.ground.height_m
+    rp = np.array([rp[0], rp[1], g])
+    horizontal = q.copy()
+    horizontal[:, 2] = 0.0
+    pos = rp + L * horizontal
+    pos[:, 2] = g + p.U[:, ph.U_GEAR]
+    s = make_state(
+        p,
+        pos,
+        rp,
+        uav_quat=np.broadcast_to(quat, (p.n, 4)),
+        engaged=np.zeros(p.n, bool),
+        hover_payload=False,
+    )
+    s.rotor_speed[:] = 0.0
+    return s
+
+
+class Physics:
+    """Steps a State with inputs held over the step; reports tensions, accelerations,
+    contacts and the tethers' transitions."""
+
+    def __init__(self, p: SystemParams, state: State):
+        self.p = p
+        self.state = state
+        self.step_count = 0
+        self._kernel = {"rk4": ph.step_rk4, "euler": ph.step_euler}[p.integrator]
+        n = p.n
+        self._tension = np.zeros(n)
+        self._accel = np.zeros((n + 1, 3))
+        self._contact = np.zeros(n + 1)
+        self._dropped = np.zeros(n, dtype=bool)
+        self._engaged_now = np.zeros(n, dtype=bool)
+        self._no_force = np.zeros((n + 1, 3))
+        self._no_wind = np.zeros(3)
+        # Reused every step: valid until the next call (copy what you keep).
+        self._outputs = ph.StepOutputs(
+            self._tension, self._accel, self._contact, self._dropped, self._engaged_now
+        )
+
+    def step(self, rotor_cmd: np.ndarray, wind_m_s=None, force_n=None) -> ph.StepOutputs:
+        p, s = self.p, self.state
+        self._kernel(
+            s.y,
+            p.dt_s,
+            p.n,
+            p.U,
+            p.G,
+            rotor_cmd,
+            self._no_wind if wind_m_s is None else wind_m_s,
+            self._no_force if force_n is None else force_n,
+            s.engaged,
+            self._tension,
+            self._accel,
+            self._contact,
+        )
+        ph.engage_tethers(
+            s.y, p.n, p.U, p.G, s.engaged, self._tension, self._dropped, self._engaged_now
+        )
+        self.step_count += 1
+        return self._outputs
+
+    def evaluate(self, rotor_cmd: np.ndarray, wind_m_s=None, force_n=None) -> ph.StepOutputs:
+        """Tensions, accelerations and contacts at the current state (no step)."""
+        p, s = self.p, self.state
+        dy = np.empty_like(s.y)
+        t, a, c = np.zeros(p.n), np.zeros((p.n + 1, 3)), np.zeros(p.n + 1)
+        ph.derivative(
+            s.y,
+            p.n,
+            p.U,
+            p.G,
+            rotor_cmd,
+            self._no_wind if wind_m_s is None else wind_m_s,
+            self._no_force if force_n is None else force_n,
+            s.engaged,
+            dy,
+            t,
+            a,
+            c,
+        )
+        z = np.zeros(p.n, dtype=bool)
+        return ph.StepOutputs(t, a, c, z, z.copy())
+
+    def hover_command(self) -> np.ndarray:
+        """The rotor command that keeps the current rotor speeds (open-loop hold)."""
+        return self.state.rotor_speed.copy()
