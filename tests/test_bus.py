@@ -10,7 +10,9 @@ from tetherlab.bus.keys import actuator_key, key, world_key
 
 SAMPLES = [
     m.Clock(7, 14, 1000),
-    m.Imu(2, 99, np.array([0.1, -0.2, 9.8]), np.array([0.01, 0.0, -0.03])),
+    m.Imu(
+        2, 99, np.array([0.1, -0.2, 9.8]), np.array([0.01, 0.0, -0.03]), np.array([0.2, 0.0, -0.4])
+    ),
     m.Pose(1, 5, np.array([1.0, 2.0, 3.0]), np.array([1.0, 0.0, 0.0, 0.0])),
     m.GnssFix(
         3, 100, m.FIX_RTK_FIXED, np.array([1.0, 2.0, 3.0]), np.array([0.0, 0.1, 0.0]), 0.01, 0.02

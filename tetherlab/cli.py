@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import signal
 import sys
 from pathlib import Path
 
@@ -123,7 +124,15 @@ def cmd_margin(args) -> int:
     return 0
 
 
-# ---- plan / analyze -----------------------------------------------------------------------
+# ---- plan / analyze ----
+
+
+def _needs_payload(cfg, what: str):
+    if cfg.payload is None:
+        raise ConfigError(
+            f"{cfg.path}: key 'payload.profile' = 'none': no payload, nothing to {what}"
+        )
+    return cfg
 
 
 def cmd_plan(args) -> int:
@@ -131,7 +140,7 @@ def cmd_plan(args) -> int:
     from .plan_files import write_plan
     from .scenario import plan_scenario
 
-    cfg = load_config(args.config)
+    cfg = _needs_payload(load_config(args.config), "plan")
     try:
         plan = plan_scenario(cfg)
     except PlanInfeasible as err:
@@ -150,7 +159,7 @@ def cmd_plan(args) -> int:
 def cmd_analyze(args) -> int:
     from .analysis.report import run_analysis
 
-    cfg = load_config(args.config)
+    cfg = _needs_payload(load_config(args.config), "analyze")
     out = Path(args.out)
     summary = run_analysis(cfg, out)
     print(f"wrote {out / 'summary.md'} and {len(list(out.glob('*.png')))} figures")
@@ -210,6 +219,88 @@ def cmd_world(args) -> int:
         return 1
     print("SUMMARY " + json.dumps(summary), flush=True)
     return 0
+
+
+# ---- autopilot / sitl ----------------------------------------------------------------------
+
+
+def cmd_autopilot(args) -> int:
+    from .autopilot.process import run_autopilot
+
+    cfg = load_config(args.config)
+    if not 1 <= args.id <= cfg.n_uavs:
+        raise UsageError(f"--id {args.id}: the scenario has UAVs 1..{cfg.n_uavs}")
+    try:
+        summary = run_autopilot(
+            cfg,
+            args.id,
+            run=args.run,
+            endpoint=args.endpoint,
+            router=args.router,
+            dialect=args.dialect,
+            tcp_port=args.port,
+        )
+    except Exception as err:  # noqa: BLE001
+        print(f"tetherlab autopilot: stopped: {type(err).__name__}: {err}", file=sys.stderr)
+        return 1
+    print("SUMMARY " + json.dumps(summary), flush=True)
+    return 0
+
+
+def cmd_sitl(args) -> int:
+    import threading
+
+    from .gcs.launcher import ProcessGroup, tetherlab_argv
+
+    cfg = load_config(args.config)
+    run = args.run or cfg.scenario.bus.run
+    group = ProcessGroup(Path(args.logs) if args.logs else None)
+    stop = threading.Event()
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, lambda *_: stop.set())
+    try:
+        world = group.start(
+            "world",
+            tetherlab_argv(
+                "world",
+                args.config,
+                "--realtime",
+                "--run",
+                run,
+                "--duration",
+                args.duration,
+                "--speedup",
+                args.speedup,
+            ),
+        )
+        group.wait_ready(world)
+        aps = []
+        for i in range(1, cfg.n_uavs + 1):
+            extra = ["--dialect", args.dialect] if args.dialect else []
+            aps.append(
+                group.start(
+                    f"autopilot{i}",
+                    tetherlab_argv("autopilot", args.config, "--id", i, "--run", run, *extra),
+                )
+            )
+        for c in aps:
+            info = group.wait_ready(c)
+            print(
+                f"UAV {info['uav']}: MAVLink {info['mavlink']} (system id {info['sysid']}, "
+                f"{info['dialect']})",
+                flush=True,
+            )
+        print("READY " + json.dumps({"run": run, "uavs": [c.info for c in aps]}), flush=True)
+        ended = group.first_exit(stop=stop)
+        if ended is not None and ended.name != "world":
+            print(f"tetherlab sitl: {group.describe_exit(ended)}", file=sys.stderr)
+            return 1
+        return 0
+    except RuntimeError as err:
+        print(f"tetherlab sitl: {err}", file=sys.stderr)
+        return 1
+    finally:
+        group.stop_all()
 
 
 # ---- bench --------------------------------------------------------------------------------
@@ -287,6 +378,27 @@ def build_parser() -> argparse.ArgumentParser:
         help="fly every UAV by the world's scripted source (no autopilots)",
     )
     w.set_defaults(func=cmd_world)
+
+    w.add_argument("--speedup", type=float, help="realtime: sim seconds per wall second")
+
+    a = sub.add_parser("autopilot", help="the built-in SITL autopilot of one UAV (MAVLink)")
+    a.add_argument("config")
+    a.add_argument("--id", type=int, required=True, help="UAV id, 1..N")
+    a.add_argument("--run")
+    a.add_argument("--endpoint", help="the world's Zenoh endpoint (default: [bus])")
+    a.add_argument("--router", help="connect through this zenohd endpoint")
+    a.add_argument("--dialect", choices=["ardupilot", "px4"])
+    a.add_argument("--port", type=int, help="TCP port (default 5760 + 10 (id - 1))")
+    a.set_defaults(func=cmd_autopilot)
+
+    si = sub.add_parser("sitl", help="world + every UAV's autopilot in realtime, no agents")
+    si.add_argument("config")
+    si.add_argument("--run")
+    si.add_argument("--dialect", choices=["ardupilot", "px4"])
+    si.add_argument("--speedup", type=float, default=1.0)
+    si.add_argument("--duration", type=float, default=3600.0, metavar="S")
+    si.add_argument("--logs", metavar="DIR", help="write each process's output here")
+    si.set_defaults(func=cmd_sitl)
 
     b = sub.add_parser("bench", help="list benchmarks, or run one")
     b.add_argument("name", nargs="?")

@@ -85,6 +85,7 @@ class ImuProfile(_SensorBase):
     gyro_bias_rad_s: NonNegative = 0.0
     accel_bias_walk_m_s2_sqrt_s: NonNegative = 0.0  # bias random walk
     gyro_bias_walk_rad_s_sqrt_s: NonNegative = 0.0
+    mag_noise_gauss: NonNegative = 0.003  # σ per sample, each axis
 
 
 class OptiTrackProfile(_SensorBase):
@@ -208,6 +209,7 @@ class WorldSection(_Strict):
     baumgarte_beta_per_s: Positive = 20.0  # β of eq. 32
     air_density_kg_m3: Positive = 1.225
     mode: Literal["lockstep", "realtime"] = "lockstep"
+    speedup: Positive = 1.0  # realtime mode: sim seconds per wall second
     lockstep_timeout_s: Positive = 2.0  # per frame, once every autopilot has answered once
     startup_timeout_s: Positive = 60.0  # for every autopilot's first answer
     truth_rate_hz: Annotated[int, Field(ge=1)] = 100
@@ -265,15 +267,35 @@ class BusSection(_Strict):
     router: str | None = None  # connect every process to this zenohd endpoint instead
 
 
+class AutopilotSection(_Strict):
+    """The built-in autopilot: dialect, MAVLink endpoints, geodetic origin, parameters."""
+
+    dialect: Literal["ardupilot", "px4"] = "ardupilot"
+    bind: str = "127.0.0.1"
+    # UAV I serves MAVLink on TCP tcp_base_port + 10 (I - 1), as ArduPilot SITL -I{I-1};
+    # 0 = no TCP server.
+    tcp_base_port: Annotated[int, Field(ge=0, le=65000)] = 5760
+    # Further peers, "HOST:PORT", sent to from UAV I at PORT + 10 (I - 1) (e.g. a GCS on 14550).
+    udp_out: list[str] = []
+    # The world's ENU origin on the globe (ArduPilot SITL's default home, CMAC).
+    origin_lat_deg: Annotated[float, Field(ge=-90, le=90)] = -35.363261
+    origin_lon_deg: Annotated[float, Field(ge=-180, le=180)] = 149.165230
+    origin_alt_m: float = 584.0
+    signing_key_hex: str | None = None  # 32-byte MAVLink 2 signing key, 64 hex digits
+    position_source: Literal["auto", "optitrack", "rtk", "gps"] = "auto"
+    params: dict[str, float] = {}
+
+
 class Scenario(_Strict):
     name: str
     description: str = ""
     seed: int = 0
     uav: UavSection
-    payload: PayloadSection
-    tethers: TethersSection
-    formation: FormationSection
-    trajectory: SinusoidTrajectory
+    payload: PayloadSection  # profile = "none": UAVs without tethers or payload
+    # Required with a payload, absent without one:
+    tethers: TethersSection | None = None
+    formation: FormationSection | None = None
+    trajectory: SinusoidTrajectory | None = None
     plan: PlanSection = PlanSection()
     analysis: AnalysisSection = AnalysisSection()
     world: WorldSection = WorldSection()
@@ -282,6 +304,7 @@ class Scenario(_Strict):
     forces: list[ForceSection] = []
     sensors: SensorsSection = SensorsSection()
     bus: BusSection = BusSection()
+    autopilot: AutopilotSection = AutopilotSection()
 
 
 @dataclass(frozen=True)
@@ -291,7 +314,7 @@ class Config:
     path: Path
     scenario: Scenario
     uav: UavProfile
-    payload: PayloadProfile
+    payload: PayloadProfile | None  # None: no payload, no tethers
     imu: ImuProfile | None = None
     position_sensors: tuple = ()  # OptiTrackProfile | RtkProfile | GpsProfile
     payload_sensors: tuple = ()  # UwbProfile
@@ -397,21 +420,20 @@ def load_config(path: str | Path) -> Config:
     data = read_toml(path)
     sc: Scenario = _validate(Scenario, data, path)
     n = sc.uav.count
-    for key, values in (
-        ("tethers.length_m", sc.tethers.length_m),
-        ("formation.inclination_deg", sc.formation.inclination_deg),
-        ("formation.azimuth_deg", sc.formation.azimuth_deg),
-    ):
-        if len(values) != n:
+    has_payload = sc.payload.profile != "none"
+    for section in ("tethers", "formation", "trajectory"):
+        if has_payload and getattr(sc, section) is None:
             raise ConfigError(
-                f"{path}: key '{key}' = {values!r}: has {len(values)} entries, uav.count is {n}"
+                f"{path}: missing key '{section}' (needed with a payload; "
+                'payload.profile = "none" flies UAVs alone)'
             )
-    for i, incl in enumerate(sc.formation.inclination_deg):
-        if incl >= 90.0:
+        if not has_payload and getattr(sc, section) is not None:
             raise ConfigError(
-                f"{path}: key 'formation.inclination_deg[{i}]' = {incl}: a tether at or "
-                "beyond 90° from the vertical cannot hold the payload up"
+                f"{path}: key '{section}': no payload (payload.profile = "
+                '"none"), so no tethers, formation or payload trajectory'
             )
+    if has_payload:
+        _check_formation(sc, path, n)
     for i, incl in enumerate(sc.analysis.inclinations_deg):
         if incl >= 90.0:
             raise ConfigError(
@@ -427,8 +449,12 @@ def load_config(path: str | Path) -> Config:
         raise ConfigError(f"{path}: key 'analysis.accel_direction' = [0, 0, 0]: not a direction")
     _check_world(sc, path)
     uav = load_uav_profile(_profile_path(sc.uav.profile, "uav", path, "uav.profile"))
-    payload = load_payload_profile(
-        _profile_path(sc.payload.profile, "payload", path, "payload.profile")
+    payload = (
+        None
+        if not has_payload
+        else load_payload_profile(
+            _profile_path(sc.payload.profile, "payload", path, "payload.profile")
+        )
     )
 
     def sensor(ref, key, kinds):
@@ -451,7 +477,11 @@ def load_config(path: str | Path) -> Config:
         sensor(r, f"sensors.position[{k}]", ("optitrack", "rtk", "gps"))
         for k, r in enumerate(ss.position)
     )
-    pay = tuple(sensor(r, f"sensors.payload[{k}]", ("uwb",)) for k, r in enumerate(ss.payload))
+    pay = (
+        tuple(sensor(r, f"sensors.payload[{k}]", ("uwb",)) for k, r in enumerate(ss.payload))
+        if has_payload
+        else ()
+    )
     kinds = [p.kind for p in pos]
     if len(set(kinds)) != len(kinds):
         raise ConfigError(
@@ -460,7 +490,52 @@ def load_config(path: str | Path) -> Config:
     return Config(path, sc, uav, payload, imu, pos, pay)
 
 
+def _check_formation(sc: Scenario, path: Path, n: int) -> None:
+    for key, values in (
+        ("tethers.length_m", sc.tethers.length_m),
+        ("formation.inclination_deg", sc.formation.inclination_deg),
+        ("formation.azimuth_deg", sc.formation.azimuth_deg),
+    ):
+        if len(values) != n:
+            raise ConfigError(
+                f"{path}: key '{key}' = {values!r}: has {len(values)} entries, uav.count is {n}"
+            )
+    for i, incl in enumerate(sc.formation.inclination_deg):
+        if incl >= 90.0:
+            raise ConfigError(
+                f"{path}: key 'formation.inclination_deg[{i}]' = {incl}: a tether at or "
+                "beyond 90° from the vertical cannot hold the payload up"
+            )
+
+
+def _check_autopilot(sc: Scenario, path: Path) -> None:
+    from .autopilot.params import Params
+
+    ap = sc.autopilot
+    key = ap.signing_key_hex
+    if key is not None:
+        try:
+            ok = len(bytes.fromhex(key)) == 32
+        except ValueError:
+            ok = False
+        if not ok:
+            raise ConfigError(
+                f"{path}: key 'autopilot.signing_key_hex' = {key!r}: expected "
+                "64 hexadecimal digits (a 32-byte key)"
+            )
+    for k, ep in enumerate(ap.udp_out):
+        host, _, port = ep.rpartition(":")
+        if not host or not port.isdigit():
+            raise ConfigError(f"{path}: key 'autopilot.udp_out[{k}]' = {ep!r}: expected HOST:PORT")
+    for name, value in ap.params.items():
+        try:
+            Params({name: value})
+        except ValueError as err:
+            raise ConfigError(f"{path}: key 'autopilot.params.{name}' = {value!r}: {err}") from None
+
+
 def _check_world(sc: Scenario, path: Path) -> None:
+    _check_autopilot(sc, path)
     w = sc.world
     if w.physics_rate_hz % w.control_rate_hz:
         raise ConfigError(

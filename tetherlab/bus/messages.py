@@ -104,7 +104,8 @@ class Clock(Message):
 
 @dataclass(frozen=True)
 class Imu(Message):
-    """Specific force (it includes the tether's pull) and angular rate, body FLU."""
+    """Specific force (it includes the tether's pull), angular rate and magnetic field, in
+    body FLU."""
 
     TYPE_ID = 2
     LAYOUT = [
@@ -112,11 +113,13 @@ class Imu(Message):
         ("step", "Q", 1),
         ("accel_flu_m_s2", "d", 3),
         ("gyro_flu_rad_s", "d", 3),
+        ("mag_flu_gauss", "d", 3),
     ]
     uav: int
     step: int
     accel_flu_m_s2: np.ndarray
     gyro_flu_rad_s: np.ndarray
+    mag_flu_gauss: np.ndarray
 
 
 @dataclass(frozen=True)

@@ -121,11 +121,13 @@ class World:
         record_dir: Path | None = None,
         endpoint: str | None = None,
         router: str | None = None,
+        speedup: float | None = None,
     ):
         sc = cfg.scenario
         self.cfg = cfg
         self.run_name = run or sc.bus.run
         self.mode = mode or sc.world.mode
+        self.speedup = speedup or sc.world.speedup
         self.seed = sc.seed if seed is None else seed
         self.duration_s = duration_s if duration_s is not None else sc.plan.duration_s
         self.record_dir = record_dir
@@ -315,6 +317,7 @@ class World:
             "run": self.run_name,
             "scenario": self.cfg.scenario.name,
             "mode": self.mode,
+            "speedup": self.speedup if self.mode == "realtime" else None,
             "seed": self.seed,
             "steps": steps,
             "sim_time_s": steps / self.rate,
@@ -417,28 +420,15 @@ class World:
         frame = 0
         while step < total and not self._stop.is_set():
             self.pub_clock.put(m.Clock(frame, step, self.rate).encode())
-            if self.bus_uavs:
-                if lockstep:
-                    missing = self.inbox.wait_for_frame(frame, time.monotonic() + timeout)
-                    for u in missing:
-                        self.counters.lockstep_timeouts[u] += 1
-                        log.warning(
-                            "lockstep timeout: no command from UAV %d for frame %d", u, frame
-                        )
-                else:
-                    target = wall0 + step / self.rate
-                    lag = time.monotonic() - target
-                    if lag > 1.0 / self.cfg.scenario.world.control_rate_hz:
-                        self.counters.deadline_misses += 1
-                    elif lag < 0:
-                        time.sleep(-lag)
-                self._apply_commands(self.inbox.snapshot())
+            if lockstep and self.bus_uavs:
+                missing = self.inbox.wait_for_frame(frame, time.monotonic() + timeout)
+                for u in missing:
+                    self.counters.lockstep_timeouts[u] += 1
+                    log.warning("lockstep timeout: no command from UAV %d for frame %d", u, frame)
             elif not lockstep:
-                lag = wall0 + step / self.rate - time.monotonic()
-                if lag > 0:
-                    time.sleep(lag)
-                elif -lag > 1.0 / self.cfg.scenario.world.control_rate_hz:
-                    self.counters.deadline_misses += 1
+                self._pace(step, wall0)
+            if self.bus_uavs:
+                self._apply_commands(self.inbox.snapshot())
             self._scripted_commands(tension)
             for _ in range(self.frame_steps):
                 wind = self.wind_at(step)
@@ -469,6 +459,15 @@ class World:
                 self.pub_status.put(json.dumps(self.summary(now - wall0)))
         if self.stop_reason is None:
             self.stop_reason = "duration reached"
+
+    def _pace(self, step: int, wall0: float) -> None:
+        """Realtime: sleep until the frame's wall time; a frame started more than one
+        control period late is a deadline miss."""
+        lag = time.monotonic() - (wall0 + step / (self.rate * self.speedup))
+        if lag < 0:
+            time.sleep(-lag)
+        elif lag > 1.0 / self.cfg.scenario.world.control_rate_hz:
+            self.counters.deadline_misses += 1
 
     def _startup_barrier(self) -> None:
         """Re-announce frame 0 until every bus UAV has answered once."""

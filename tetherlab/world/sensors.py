@@ -94,7 +94,13 @@ class Sensor:
         raise NotImplementedError
 
 
+# Earth's field in ENU, gauss: a mid-latitude northern field, no declination.
+EARTH_FIELD_ENU_GAUSS = np.array([0.0, 0.21, -0.42])
+
+
 class ImuSensor(Sensor):
+    """Accelerometer, gyroscope and magnetometer of the flight controller."""
+
     stream = "imu"
     needs_accel = True
 
@@ -116,7 +122,9 @@ class ImuSensor(Sensor):
             + self.gyro_bias
             + self.rng.normal(0.0, p.gyro_noise_rad_s, (self.n, 3))
         )
-        return [m.Imu(i + 1, snap.step, acc[i], gyr[i]) for i in range(self.n)]
+        mag = rotate_to_body(snap.uav_quat, np.broadcast_to(EARTH_FIELD_ENU_GAUSS, (self.n, 3)))
+        mag = mag + self.rng.normal(0.0, p.mag_noise_gauss, (self.n, 3))
+        return [m.Imu(i + 1, snap.step, acc[i], gyr[i], mag[i]) for i in range(self.n)]
 
 
 class OptiTrackSensor(Sensor):

@@ -105,6 +105,12 @@ def make_params(
     return SystemParams(n, dt_s, U, G, integrator, mix_inv)
 
 
+# Without a payload the physics keeps a placeholder body resting on the ground, tied to no
+# UAV (its tethers are too long ever to tighten): one code path for both kinds of scenario.
+NO_PAYLOAD_MASS_KG = 1.0
+NO_TETHER_LENGTH_M = 1e9
+
+
 def params_from_config(cfg: Config) -> SystemParams:
     sc, w, u = cfg.scenario, cfg.scenario.world, cfg.uav
     return make_params(
@@ -113,14 +119,14 @@ def params_from_config(cfg: Config) -> SystemParams:
         u.thrust_max_n,
         u.inertia_kg_m2,
         u.arm_length_m,
-        sc.tethers.length_m,
-        cfg.payload.mass_kg,
+        sc.tethers.length_m if cfg.payload else NO_TETHER_LENGTH_M,
+        cfg.payload.mass_kg if cfg.payload else NO_PAYLOAD_MASS_KG,
         dt_s=1.0 / w.physics_rate_hz,
         rotor_time_constant_s=u.rotor_time_constant_s,
         rotor_yaw_torque_m=u.rotor_yaw_torque_m,
         uav_drag_area_m2=u.drag_area_m2,
         landing_gear_height_m=u.landing_gear_height_m,
-        payload_drag_area_m2=cfg.payload.drag_area_m2,
+        payload_drag_area_m2=cfg.payload.drag_area_m2 if cfg.payload else 0.0,
         air_density_kg_m3=w.air_density_kg_m3,
         ground=w.ground.enabled,
         ground_height_m=w.ground.height_m,
@@ -217,13 +223,30 @@ def static_tensions(q: np.ndarray, engaged: np.ndarray, payload_mass_kg: float) 
 def initial_state(cfg: Config, p: SystemParams) -> State:
     """The scenario's initial conditions ([initial]), see config.InitialSection."""
     ini = cfg.scenario.initial
-    q = initial_directions(cfg)
-    L = p.tether_length_m[:, None]
     quat = quat_from_euler(0.0, 0.0, np.radians(ini.yaw_deg))
     rp = np.asarray(ini.payload_pos_m, float)
+    g = cfg.scenario.world.ground.height_m
+    if cfg.payload is None:
+        # UAVs 2 m apart along +x from payload_pos_m (the origin of the row); the placeholder
+        # payload rests 5 m behind them.
+        pos = rp + np.arange(p.n)[:, None] * np.array([2.0, 0.0, 0.0])
+        if ini.kind == "ground":
+            pos[:, 2] = g + p.U[:, ph.U_GEAR]
+        s = make_state(
+            p,
+            pos,
+            [rp[0] - 5.0, rp[1], g],
+            uav_quat=np.broadcast_to(quat, (p.n, 4)),
+            engaged=np.zeros(p.n, bool),
+            hover_payload=ini.kind == "airborne",
+        )
+        if ini.kind == "ground":
+            s.rotor_speed[:] = 0.0
+        return s
+    q = initial_directions(cfg)
+    L = p.tether_length_m[:, None]
     if ini.kind == "airborne":
         return make_state(p, rp + L * q, rp, uav_quat=np.broadcast_to(quat, (p.n, 4)))
-    g = cfg.scenario.world.ground.height_m
     rp = np.array([rp[0], rp[1], g])
     horizontal = q.copy()
     horizontal[:, 2] = 0.0

@@ -1,0 +1,605 @@
+"""The autopilot process: the world link (Zenoh), the vehicle, and MAVLink service.
+
+One thread does the work, in arrival order: sensor samples into the estimator, each Clock
+into one control step and an ActuatorCommand back (lockstep: the world waits for it), MAVLink
+bytes into messages and their answers. Zenoh and sockets only feed its inbox. Telemetry is
+scheduled in sim time. Frames: the world is ENU/FLU, MAVLink NED/FRD; tetherlab.frames converts.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import queue
+import signal
+import sys
+import time
+
+import numpy as np
+
+from .. import frames
+from ..bus import messages as m
+from ..bus.keys import PREFIX, actuator_key
+from ..bus.session import declare_publisher, open_session
+from ..config import Config
+from ..dialects import DIALECTS, MAV_TYPE_QUADROTOR
+from ..mavlink import mavlink2 as ml
+from .estimator import Estimator
+from .link import Link, Peer
+from .params import Params
+from .vehicle import SEV_WARNING, Target, Vehicle
+
+EARTH_RADIUS_M = 6378137.0
+CAPABILITIES = (
+    ml.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    | ml.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+    | ml.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+    | ml.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | ml.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+)
+# Default stream intervals, s of sim time (ArduPilot SITL streams about these to a GCS).
+DEFAULT_INTERVALS = {
+    "HEARTBEAT": 1.0,
+    "SYS_STATUS": 1.0,
+    "SYSTEM_TIME": 1.0,
+    "EXTENDED_SYS_STATE": 1.0,
+    "ATTITUDE": 0.1,
+    "ATTITUDE_QUATERNION": 0.1,
+    "LOCAL_POSITION_NED": 0.1,
+    "GLOBAL_POSITION_INT": 0.1,
+    "GPS_RAW_INT": 0.5,
+    "HOME_POSITION": 2.0,
+}
+MSG_IDS = {
+    name: getattr(ml, f"MAVLINK_MSG_ID_{name}")
+    for name in [*DEFAULT_INTERVALS, "AUTOPILOT_VERSION"]
+}
+# REQUEST_DATA_STREAM groups (MAV_DATA_STREAM) -> messages.
+DATA_STREAMS = {
+    ml.MAV_DATA_STREAM_EXTENDED_STATUS: ["SYS_STATUS", "GPS_RAW_INT", "EXTENDED_SYS_STATE"],
+    ml.MAV_DATA_STREAM_POSITION: ["GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"],
+    ml.MAV_DATA_STREAM_EXTRA1: ["ATTITUDE", "ATTITUDE_QUATERNION"],
+}
+FORCE_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: force
+
+
+def _bits(mask: int, *bits: int) -> bool:
+    """ArduPilot's rule: any ignore bit of a group ignores the whole group."""
+    return any(mask & (1 << b) for b in bits)
+
+
+class Autopilot:
+    def __init__(
+        self,
+        cfg: Config,
+        uav_id: int,
+        *,
+        run: str | None = None,
+        endpoint: str | None = None,
+        router: str | None = None,
+        dialect: str | None = None,
+        tcp_port: int | None = None,
+        signing_key_hex: str | None = None,
+    ):
+        sc = cfg.scenario
+        ap = sc.autopilot
+        if not 1 <= uav_id <= cfg.n_uavs:
+            raise ValueError(f"--id {uav_id}: the scenario has UAVs 1..{cfg.n_uavs}")
+        self.cfg, self.id = cfg, uav_id
+        self.run_name = run or sc.bus.run
+        self.endpoint = endpoint or sc.bus.world_endpoint
+        self.router = router if router is not None else sc.bus.router
+        self.dialect = DIALECTS[dialect or ap.dialect]
+        self.params = Params(ap.params)
+        self.est = Estimator(self.params)
+        self.vehicle = Vehicle(
+            self.dialect, cfg.uav.mass_kg, cfg.uav.inertia_kg_m2, cfg.uav.thrust_max_n, self.params
+        )
+        self.dt = 1.0 / sc.world.control_rate_hz
+        self.rate = sc.world.physics_rate_hz
+        base = ap.tcp_base_port if tcp_port is None else tcp_port
+        self.tcp_port = (base + 10 * (uav_id - 1)) if base else None
+        if tcp_port is not None:
+            self.tcp_port = tcp_port
+        udp = []
+        for ep in ap.udp_out:
+            host, _, port = ep.rpartition(":")
+            udp.append((host, int(port) + 10 * (uav_id - 1)))
+        key_hex = signing_key_hex or ap.signing_key_hex
+        self.inbox: queue.Queue = queue.Queue()
+        self.link = Link(
+            uav_id,
+            1,
+            ap.bind,
+            self.tcp_port,
+            udp,
+            self.inbox,
+            bytes.fromhex(key_hex) if key_hex else None,
+        )
+        kinds = {p.kind for p in cfg.position_sensors}
+        src = ap.position_source
+        if src == "auto":
+            src = next((k for k in ("optitrack", "rtk", "gps") if k in kinds), None)
+        elif src not in kinds:
+            raise ValueError(
+                f"autopilot.position_source = {src!r}: the scenario's sensors carry {sorted(kinds)}"
+            )
+        self.position_source = src
+        self.origin = (ap.origin_lat_deg, ap.origin_lon_deg, ap.origin_alt_m)
+        self.t = 0.0
+        self.intervals = dict(DEFAULT_INTERVALS)
+        self.next_due = dict.fromkeys(self.intervals, 0.0)
+        self.last_gnss: m.GnssFix | None = None
+        self.counters = {
+            "bad_frames": 0,
+            "rejected_signature": 0,
+            "commands": 0,
+            "frames": 0,
+            "rejected_targets": 0,
+        }
+        self.frame = -1
+        self.boot_wall = time.time()
+        self._stop = False
+        self.stop_reason: str | None = None
+
+    # ---- geodesy ------------------------------------------------------------------------
+
+    def to_global(self, pos_enu) -> tuple[int, int, int]:
+        lat0, lon0, alt0 = self.origin
+        lat = lat0 + math.degrees(pos_enu[1] / EARTH_RADIUS_M)
+        lon = lon0 + math.degrees(pos_enu[0] / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
+        return int(round(lat * 1e7)), int(round(lon * 1e7)), int(round((alt0 + pos_enu[2]) * 1e3))
+
+    # ---- the world ----------------------------------------------------------------------
+
+    def on_world(self, key: str, data: bytes) -> None:
+        parts = key.split("/")
+        uav, stream = int(parts[3]), parts[4]
+        try:
+            if stream == "clock":
+                self.on_clock(m.Clock.decode(data))
+            elif uav != self.id:
+                return
+            elif stream == "imu":
+                msg = m.Imu.decode(data)
+                self.est.on_imu(msg, msg.step / self.rate)
+            elif stream == self.position_source:
+                t = None
+                if stream == "optitrack":
+                    msg = m.Pose.decode(data)
+                    t = msg.step / self.rate
+                    self.est.on_position(msg.pos_enu_m, t, 0.001, 0.001, quat=msg.quat)
+                else:
+                    msg = m.GnssFix.decode(data)
+                    self.last_gnss = msg
+                    self.est.on_position(
+                        msg.pos_enu_m,
+                        msg.step / self.rate,
+                        msg.h_acc_m,
+                        msg.v_acc_m,
+                        vel_enu=msg.vel_enu_m_s,
+                        fix_type=msg.fix_type,
+                    )
+            elif stream in ("rtk", "gps"):
+                self.last_gnss = m.GnssFix.decode(data)
+        except m.DecodeError as err:
+            print(f"autopilot {self.id}: dropped {stream}: {err}", file=sys.stderr)
+
+    def on_clock(self, clock: m.Clock) -> None:
+        if clock.frame <= self.frame and clock.frame != 0:
+            return
+        self.frame = clock.frame
+        self.t = clock.time_s
+        est = self.est.estimate(self.t)
+        out = self.vehicle.update(est, self.dt)
+        if out.armed and out.thrust_n > 0:
+            cmd = m.ActuatorCommand(
+                self.id, clock.frame, m.ACT_WRENCH, np.array([out.thrust_n, *out.torque_nm])
+            )
+        else:
+            cmd = m.ActuatorCommand(self.id, clock.frame, m.ACT_ROTOR, np.zeros(4))
+        self.pub_act.put(cmd.encode())
+        self.counters["frames"] += 1
+        self._telemetry(est)
+        for sev, text in self.vehicle.texts:
+            self.statustext(sev, text)
+        self.vehicle.texts.clear()
+
+    # ---- telemetry ----------------------------------------------------------------------
+
+    def statustext(self, severity: int, text: str) -> None:
+        self.link.send(ml.MAVLink_statustext_message(severity, text.encode()[:50]))
+
+    def _telemetry(self, est) -> None:
+        for name, interval in self.intervals.items():
+            if interval <= 0 or self.t < self.next_due[name]:
+                continue
+            self.next_due[name] = self.t + interval
+            msg = self.build(name, est)
+            if msg is not None:
+                self.link.send(msg)
+
+    def heartbeat(self):
+        v = self.vehicle
+        base = (
+            ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            | ml.MAV_MODE_FLAG_GUIDED_ENABLED
+            | ml.MAV_MODE_FLAG_STABILIZE_ENABLED
+        )
+        if v.armed:
+            base |= ml.MAV_MODE_FLAG_SAFETY_ARMED
+        status = ml.MAV_STATE_ACTIVE if v.armed else ml.MAV_STATE_STANDBY
+        return ml.MAVLink_heartbeat_message(
+            MAV_TYPE_QUADROTOR, self.dialect.autopilot, base, v.custom_mode, status, 3
+        )
+
+    def build(self, name: str, est):
+        boot_ms = int(self.t * 1000)
+        v = self.vehicle
+        r_ned = frames.rot_enu_flu_to_ned_frd(frames.quat_to_rot(est.quat))
+        q_ned = frames.rot_to_quat(r_ned)
+        roll, pitch, yaw = frames.euler_from_quat(q_ned)
+        rates = frames.flu_to_frd(est.rates_flu_rad_s)
+        pos_ned = frames.enu_to_ned(est.pos_enu_m)
+        vel_ned = frames.enu_to_ned(est.vel_enu_m_s)
+        if name == "HEARTBEAT":
+            return self.heartbeat()
+        if name == "SYS_STATUS":
+            S = ml
+            present = (
+                S.MAV_SYS_STATUS_SENSOR_3D_GYRO
+                | S.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+                | S.MAV_SYS_STATUS_SENSOR_3D_MAG
+                | S.MAV_SYS_STATUS_SENSOR_GPS
+                | S.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+                | S.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+                | S.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+                | S.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+                | S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+            )
+            health = present if est.healthy else present & ~S.MAV_SYS_STATUS_SENSOR_GPS
+            errors = min(self.counters["bad_frames"] + self.counters["rejected_signature"], 65535)
+            return ml.MAVLink_sys_status_message(
+                present, present, health, 100, 12600, -1, 100, 0, errors, 0, 0, 0, 0
+            )
+        if name == "SYSTEM_TIME":
+            return ml.MAVLink_system_time_message(int(time.time() * 1e6), boot_ms)
+        if name == "EXTENDED_SYS_STATE":
+            return ml.MAVLink_extended_sys_state_message(
+                ml.MAV_VTOL_STATE_UNDEFINED, v.landed_state
+            )
+        if name == "ATTITUDE":
+            return ml.MAVLink_attitude_message(boot_ms, roll, pitch, yaw, *rates)
+        if name == "ATTITUDE_QUATERNION":
+            return ml.MAVLink_attitude_quaternion_message(boot_ms, *q_ned, *rates)
+        if name == "LOCAL_POSITION_NED":
+            return ml.MAVLink_local_position_ned_message(boot_ms, *pos_ned, *vel_ned)
+        if name == "GLOBAL_POSITION_INT":
+            lat, lon, alt = self.to_global(est.pos_enu_m)
+            home_z = v.home[2] if v.home is not None else 0.0
+            hdg = int(round(math.degrees(yaw) % 360 * 100))
+            return ml.MAVLink_global_position_int_message(
+                boot_ms,
+                lat,
+                lon,
+                alt,
+                int(round((est.pos_enu_m[2] - home_z) * 1000)),
+                *(int(round(c * 100)) for c in vel_ned),
+                hdg,
+            )
+        if name == "GPS_RAW_INT":
+            g = self.last_gnss
+            if g is None:
+                return ml.MAVLink_gps_raw_int_message(
+                    boot_ms * 1000, ml.GPS_FIX_TYPE_NO_GPS, 0, 0, 0, 65535, 65535, 65535, 65535, 0
+                )
+            lat, lon, alt = self.to_global(g.pos_enu_m)
+            vn = frames.enu_to_ned(g.vel_enu_m_s)
+            return ml.MAVLink_gps_raw_int_message(
+                int(g.step / self.rate * 1e6),
+                g.fix_type,
+                lat,
+                lon,
+                alt,
+                int(min(g.h_acc_m * 100, 65535)),
+                int(min(g.v_acc_m * 100, 65535)),
+                int(round(np.hypot(vn[0], vn[1]) * 100)),
+                int(round(math.degrees(math.atan2(vn[1], vn[0])) % 360 * 100)),
+                20,
+                h_acc=int(g.h_acc_m * 1000),
+                v_acc=int(g.v_acc_m * 1000),
+            )
+        if name == "HOME_POSITION":
+            if v.home is None:
+                return None
+            lat, lon, alt = self.to_global(v.home)
+            hn = frames.enu_to_ned(v.home)
+            return ml.MAVLink_home_position_message(lat, lon, alt, *hn, [1.0, 0, 0, 0], 0, 0, 0)
+        if name == "AUTOPILOT_VERSION":
+            ver = (
+                (4 << 24) | (5 << 16) | (0 << 8) | 255
+                if self.dialect.name == "ardupilot"
+                else (1 << 24) | (15 << 16) | (0 << 8) | 255
+            )
+            return ml.MAVLink_autopilot_version_message(
+                CAPABILITIES, ver, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, self.id
+            )
+        return None
+
+    # ---- MAVLink in ---------------------------------------------------------------------
+
+    def on_bytes(self, peer: Peer, data: bytes) -> None:
+        try:
+            msgs = peer.parser.parse_buffer(data) or []
+        except Exception:  # noqa: BLE001 - garbage must never stop the autopilot
+            self.counters["bad_frames"] += 1
+            peer.parser.buf = bytearray()
+            peer.parser.buf_index = 0
+            return
+        for msg in msgs:
+            if msg.get_type() == "BAD_DATA":
+                reason = str(getattr(msg, "reason", ""))
+                key = "rejected_signature" if "signature" in reason.lower() else "bad_frames"
+                self.counters[key] += 1
+                continue
+            try:
+                self.handle(peer, msg)
+            except Exception as err:  # noqa: BLE001
+                self.counters["bad_frames"] += 1
+                print(f"autopilot {self.id}: {msg.get_type()}: {err}", file=sys.stderr)
+
+    def _for_me(self, msg) -> bool:
+        ts = getattr(msg, "target_system", 0)
+        return ts in (0, self.id)
+
+    def ack(self, peer: Peer, command: int, result: int, text: str | None = None) -> None:
+        if text:
+            self.statustext(SEV_WARNING, text)
+        self.link.send(ml.MAVLink_command_ack_message(command, result), only=peer)
+
+    def handle(self, peer: Peer, msg) -> None:
+        t = msg.get_type()
+        if not self._for_me(msg):
+            return
+        if t in ("COMMAND_LONG", "COMMAND_INT"):
+            self.counters["commands"] += 1
+            p = [msg.param1, msg.param2, msg.param3, msg.param4]
+            if t == "COMMAND_LONG":
+                p += [msg.param5, msg.param6, msg.param7]
+            else:
+                p += [msg.x / 1e7, msg.y / 1e7, msg.z]
+            self.command(peer, msg.command, p)
+        elif t == "SET_MODE":
+            reason = self.vehicle.set_mode(msg.custom_mode)
+            if reason:
+                self.statustext(SEV_WARNING, reason)
+        elif t == "SET_POSITION_TARGET_LOCAL_NED":
+            self.position_target(msg)
+        elif t == "SET_ATTITUDE_TARGET":
+            self.attitude_target(msg)
+        elif t == "PARAM_REQUEST_LIST":
+            names = self.params.names
+            for i, n in enumerate(names):
+                self.link.send(self._param_value(n, i), only=peer)
+        elif t == "PARAM_REQUEST_READ":
+            names = self.params.names
+            name = (
+                msg.param_id.rstrip("\x00")
+                if isinstance(msg.param_id, str)
+                else msg.param_id.decode().rstrip("\x00")
+            )
+            if msg.param_index >= 0 and msg.param_index < len(names):
+                name = names[msg.param_index]
+            if name in names:
+                self.link.send(self._param_value(name, names.index(name)), only=peer)
+        elif t == "PARAM_SET":
+            name = (
+                msg.param_id.rstrip("\x00")
+                if isinstance(msg.param_id, str)
+                else msg.param_id.decode().rstrip("\x00")
+            )
+            err = self.params.set(name, float(msg.param_value))
+            if err:
+                self.statustext(SEV_WARNING, f"Param refused: {err}")
+            if name in self.params.names:
+                self.vehicle.set_gains()
+                self.link.send(self._param_value(name, self.params.names.index(name)))
+        elif t == "REQUEST_DATA_STREAM":
+            for name in (
+                DATA_STREAMS.get(msg.req_stream_id, [])
+                if msg.req_stream_id
+                else [n for g in DATA_STREAMS.values() for n in g]
+            ):
+                rate = msg.req_message_rate
+                self.intervals[name] = (1.0 / rate) if (msg.start_stop and rate > 0) else -1
+                self.next_due[name] = self.t
+        elif t == "TIMESYNC":
+            if msg.tc1 == 0:
+                self.link.send(ml.MAVLink_timesync_message(int(self.t * 1e9), msg.ts1), only=peer)
+
+    def _param_value(self, name: str, index: int):
+        return ml.MAVLink_param_value_message(
+            name.encode(),
+            self.params[name],
+            ml.MAV_PARAM_TYPE_REAL32,
+            len(self.params.names),
+            index,
+        )
+
+    def command(self, peer: Peer, cmd: int, p: list[float]) -> None:
+        v = self.vehicle
+        ok, denied, failed, unsup = (
+            ml.MAV_RESULT_ACCEPTED,
+            ml.MAV_RESULT_DENIED,
+            ml.MAV_RESULT_FAILED,
+            ml.MAV_RESULT_UNSUPPORTED,
+        )
+        est = self.est.estimate(self.t)
+        v.last_est = est
+        if cmd == ml.MAV_CMD_COMPONENT_ARM_DISARM:
+            force = int(p[1]) == FORCE_MAGIC
+            reason = v.arm(est, force) if p[0] >= 0.5 else v.disarm(force)
+            self.ack(peer, cmd, failed if reason else ok, reason)
+        elif cmd == ml.MAV_CMD_DO_SET_MODE:
+            if not int(p[0]) & ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                self.ack(peer, cmd, unsup, "Set mode: only custom modes")
+                return
+            reason = v.set_mode(self.dialect.custom_mode_from_command(p[1], p[2]))
+            self.ack(peer, cmd, denied if reason else ok, reason)
+        elif cmd == ml.MAV_CMD_NAV_TAKEOFF:
+            alt = p[6]
+            if self.dialect.name == "px4" and math.isfinite(alt):
+                alt = alt - self.origin[2] - (v.home[2] if v.home is not None else 0.0)
+            reason = v.takeoff(alt if math.isfinite(alt) else None)
+            self.ack(peer, cmd, denied if reason else ok, reason)
+        elif cmd == ml.MAV_CMD_NAV_LAND:
+            reason = v.land()
+            self.ack(peer, cmd, denied if reason else ok, reason)
+        elif cmd == ml.MAV_CMD_SET_MESSAGE_INTERVAL:
+            name = next((n for n, i in MSG_IDS.items() if i == int(p[0])), None)
+            if name is None or name == "AUTOPILOT_VERSION":
+                self.ack(peer, cmd, unsup)
+                return
+            us = p[1]
+            self.intervals[name] = (
+                DEFAULT_INTERVALS[name] if us == 0 else (-1 if us < 0 else us / 1e6)
+            )
+            self.next_due[name] = self.t
+            self.ack(peer, cmd, ok)
+        elif cmd in (ml.MAV_CMD_REQUEST_MESSAGE, ml.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
+            mid = int(p[0]) if cmd == ml.MAV_CMD_REQUEST_MESSAGE else MSG_IDS["AUTOPILOT_VERSION"]
+            name = next((n for n, i in MSG_IDS.items() if i == mid), None)
+            reply = self.build(name, est) if name else None
+            if reply is None:
+                self.ack(peer, cmd, unsup)
+                return
+            self.ack(peer, cmd, ok)
+            self.link.send(reply, only=peer)
+        else:
+            self.ack(peer, cmd, unsup)
+
+    def _reject(self, reason: str) -> None:
+        self.counters["rejected_targets"] += 1
+        self.statustext(SEV_WARNING, reason)
+
+    def position_target(self, msg) -> None:
+        mask = msg.type_mask
+        frame = msg.coordinate_frame
+        if frame not in (
+            ml.MAV_FRAME_LOCAL_NED,
+            ml.MAV_FRAME_LOCAL_OFFSET_NED,
+            ml.MAV_FRAME_BODY_NED,
+            ml.MAV_FRAME_BODY_OFFSET_NED,
+        ):
+            self._reject(f"Target rejected: frame {frame}")
+            return
+        groups = [
+            None if _bits(mask, *bits) else np.array(v, dtype=float)
+            for bits, v in (
+                ((0, 1, 2), (msg.x, msg.y, msg.z)),
+                ((3, 4, 5), (msg.vx, msg.vy, msg.vz)),
+                ((6, 7, 8), (msg.afx, msg.afy, msg.afz)),
+            )
+        ]
+        if all(g is None for g in groups) and _bits(mask, 10) and _bits(mask, 11):
+            return
+        scalars = [x for b, x in ((10, msg.yaw), (11, msg.yaw_rate)) if not _bits(mask, b)]
+        if any(g is not None and not np.all(np.isfinite(g)) for g in groups) or not all(
+            math.isfinite(x) for x in scalars
+        ):
+            self._reject("Target rejected: non-finite value")
+            return
+        est = self.est.estimate(self.t)
+        if frame in (ml.MAV_FRAME_BODY_NED, ml.MAV_FRAME_BODY_OFFSET_NED):
+            # forward-right-down axes turned by the heading: rotate into NED
+            yaw_ned = math.pi / 2 - est.euler[2]
+            c, s = math.cos(yaw_ned), math.sin(yaw_ned)
+            groups = [
+                None if g is None else np.array([c * g[0] - s * g[1], s * g[0] + c * g[1], g[2]])
+                for g in groups
+            ]
+        pos, vel, acc = (None if g is None else frames.ned_to_enu(g) for g in groups)
+        if (
+            frame in (ml.MAV_FRAME_LOCAL_OFFSET_NED, ml.MAV_FRAME_BODY_OFFSET_NED)
+            and pos is not None
+        ):
+            pos = est.pos_enu_m + pos
+        yaw = None if _bits(mask, 10) else math.pi / 2 - msg.yaw
+        yaw_rate = None if _bits(mask, 11) else -msg.yaw_rate
+        reason = self.vehicle.set_target(
+            Target(self.t, pos=pos, vel=vel, acc=acc, yaw=yaw, yaw_rate=yaw_rate)
+        )
+        if reason:
+            self._reject(reason)
+
+    def attitude_target(self, msg) -> None:
+        mask = msg.type_mask
+        quat = None
+        if not mask & ml.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE:
+            q = np.asarray(msg.q, float)
+            if not np.all(np.isfinite(q)) or abs(np.linalg.norm(q) - 1) > 1e-3:
+                self._reject("Target rejected: attitude quaternion not unit")
+                return
+            r = frames.rot_enu_flu_to_ned_frd(frames.quat_to_rot(q))  # involution: NED->ENU
+            quat = frames.rot_to_quat(r)
+        thrust = None if mask & ml.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE else msg.thrust
+        reason = self.vehicle.set_target(Target(self.t, att_quat=quat, thrust=thrust))
+        if reason:
+            self._reject(reason)
+
+    # ---- the loop -----------------------------------------------------------------------
+
+    def stop(self, reason: str) -> None:
+        self.stop_reason = reason
+        self._stop = True
+        self.inbox.put(("stop", None, b""))
+
+    def run(self, ready=None) -> dict:
+        self.link.start()
+        try:
+            with open_session(self.endpoint, listen=False, router=self.router) as session:
+                self.pub_act = declare_publisher(session, actuator_key(self.run_name, self.id))
+                # one subscriber for all world streams: one ordered callback stream, so every
+                # sample published before a Clock is handled before it (lockstep determinism)
+                sub = session.declare_subscriber(
+                    f"{PREFIX}/{self.run_name}/world/**",
+                    lambda s: self.inbox.put(("world", str(s.key_expr), s.payload.to_bytes())),
+                )
+                if ready:
+                    ready(
+                        {
+                            "uav": self.id,
+                            "dialect": self.dialect.name,
+                            "mavlink": f"tcp:127.0.0.1:{self.tcp_port}" if self.tcp_port else None,
+                            "sysid": self.id,
+                            "run": self.run_name,
+                            "position_source": self.position_source,
+                        }
+                    )
+                while not self._stop:
+                    try:
+                        kind, who, data = self.inbox.get(timeout=0.5)
+                    except queue.Empty:
+                        continue
+                    if kind == "world":
+                        self.on_world(who, data)
+                    elif kind == "mav":
+                        self.on_bytes(who, data)
+                sub.undeclare()
+        finally:
+            self.link.close()
+        return {"uav": self.id, "stop_reason": self.stop_reason, **self.counters}
+
+
+def run_autopilot(cfg: Config, uav_id: int, **kw) -> dict:
+    ap = Autopilot(cfg, uav_id, **kw)
+
+    def handle(signum, _frame):
+        ap.stop(f"signal {signal.Signals(signum).name}")
+
+    old = {s: signal.signal(s, handle) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        return ap.run(lambda info: print("READY " + json.dumps(info), flush=True))
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)

@@ -1,0 +1,400 @@
+"""The flight logic of the built-in autopilot: modes, arming, take-off, landing, targets and
+failsafes. Pure: it takes estimates and requests, returns actuator commands and messages.
+
+Behaviours (dialects.BEHAVIOURS) and what each dialect calls them: offboard (ArduPilot
+GUIDED, PX4 OFFBOARD), hold (LOITER / AUTO.LOITER), land (LAND / AUTO.LAND), takeoff
+(ArduPilot: NAV_TAKEOFF in GUIDED; PX4: AUTO.TAKEOFF), stabilize (STABILIZE / STABILIZED:
+level, hover thrust unless an attitude target streams).
+
+Failsafes, as ArduPilot's: in offboard, velocity / acceleration / attitude targets older
+than GUID_TIMEOUT -> brake and hold (position targets are held indefinitely, as ArduPilot
+does), and after FS_GUID_LAND_S more without a target -> land; position estimate lost for
+EK_LOSS_S while flying -> land; landed -> disarm; armed on the ground DISARM_DELAY without
+taking off -> disarm. Non-finite or out-of-envelope targets are refused (and said why).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..dialects import Dialect
+from ..frames import euler_from_quat
+from .control import G, PositionLoop, attitude_torques, limit_tilt, thrust_and_attitude
+from .estimator import Estimate
+
+ON_GROUND, IN_AIR, TAKEOFF, LANDING = 1, 2, 3, 4  # MAV_LANDED_STATE
+SEV_CRITICAL, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 4, 5, 6  # MAV_SEVERITY
+
+
+@dataclass
+class Target:
+    """A GUIDED / OFFBOARD setpoint in ENU (None: that group is not given)."""
+
+    t_s: float
+    pos: np.ndarray | None = None
+    vel: np.ndarray | None = None
+    acc: np.ndarray | None = None
+    yaw: float | None = None
+    yaw_rate: float | None = None
+    att_quat: np.ndarray | None = None  # attitude target (body FLU -> ENU)
+    thrust: float | None = None  # 0..1
+
+    @property
+    def times_out(self) -> bool:
+        return self.pos is None
+
+
+@dataclass
+class Output:
+    """What to send the world: rotor speeds all zero (disarmed) or a wrench."""
+
+    armed: bool
+    thrust_n: float = 0.0
+    torque_nm: np.ndarray | None = None
+
+
+class Vehicle:
+    def __init__(
+        self, dialect: Dialect, mass_kg: float, inertia_kg_m2, thrust_max_n: float, params
+    ):
+        self.dialect = dialect
+        self.mass = mass_kg
+        self.inertia = np.asarray(inertia_kg_m2, float)
+        self.thrust_max = thrust_max_n
+        self.params = params
+        self.armed = False
+        self.behaviour = "stabilize" if dialect.name == "ardupilot" else "hold"
+        self.custom_mode = dialect.custom_mode(self.behaviour)
+        self.landed_state = ON_GROUND
+        self.loop = PositionLoop()
+        self.target: Target | None = None
+        self.hold_pos: np.ndarray | None = None
+        self.hold_yaw = 0.0
+        self.home: np.ndarray | None = None
+        self.takeoff_z: float | None = None
+        self.texts: list[tuple[int, str]] = []
+        self.t = 0.0
+        self.armed_t = 0.0
+        self.stale_since: float | None = None
+        self.est_lost_since: float | None = None
+        self.low_thrust_since: float | None = None
+        self.last_thrust = 0.0
+        self.last_est: Estimate | None = None
+        self.set_gains()
+
+    def say(self, severity: int, text: str) -> None:
+        self.texts.append((severity, text[:50]))
+
+    def set_gains(self) -> None:
+        p, lp = self.params, self.loop
+        lp.kp_xy, lp.kv_xy, lp.ki_xy = p["PSC_POSXY_P"], p["PSC_VELXY_P"], p["PSC_VELXY_I"]
+        lp.kp_z, lp.kv_z, lp.ki_z = p["PSC_POSZ_P"], p["PSC_VELZ_P"], p["PSC_VELZ_I"]
+        lp.v_xy_max = p["WPNAV_SPEED"] / 100
+        lp.v_up_max = p["WPNAV_SPEED_UP"] / 100
+        lp.v_dn_max = p["WPNAV_SPEED_DN"] / 100
+        lp.a_xy_max = p["WPNAV_ACCEL"] / 100
+
+    @property
+    def flying(self) -> bool:
+        return self.armed and self.landed_state != ON_GROUND
+
+    @property
+    def mode_name(self) -> str:
+        return self.dialect.mode_name(self.custom_mode)
+
+    # ---- requests (each returns None if accepted, else the reason) ----------------------
+
+    def _enter(self, behaviour: str, custom_mode: int | None = None) -> None:
+        self.behaviour = behaviour
+        self.custom_mode = (
+            self.dialect.custom_mode(behaviour) if custom_mode is None else custom_mode
+        )
+        est = self.last_est
+        if est is not None:
+            self.hold_pos = est.pos_enu_m.copy()
+            self.hold_yaw = est.euler[2]
+        self.target = None
+        self.stale_since = None
+        if behaviour == "land" and self.flying:
+            self.landed_state = LANDING
+
+    def set_mode(self, custom_mode: int) -> str | None:
+        behaviour = self.dialect.behaviour(custom_mode)
+        if behaviour is None:
+            return f"mode {self.dialect.mode_name(custom_mode)} not supported"
+        if behaviour == "takeoff":
+            return self.takeoff(None)
+        self._enter(behaviour, custom_mode)
+        self.say(SEV_INFO, f"Mode {self.mode_name}")
+        return None
+
+    def arm(self, est: Estimate, force: bool = False) -> str | None:
+        if self.armed:
+            return None
+        if not force:
+            if not est.attitude_ok:
+                return "PreArm: attitude estimate not settled"
+            if not est.healthy:
+                return "PreArm: need position estimate"
+            if self.behaviour == "land":
+                return "PreArm: mode LAND does not arm"
+        self.armed = True
+        self.armed_t = self.t
+        self.home = est.pos_enu_m.copy() if self.home is None else self.home
+        self.landed_state = ON_GROUND if not self._in_air_guess(est) else IN_AIR
+        self.hold_pos = est.pos_enu_m.copy()
+        self.hold_yaw = est.euler[2]
+        self.loop.reset()
+        self.say(SEV_INFO, "Arming motors")
+        return None
+
+    def _in_air_guess(self, est: Estimate) -> bool:
+        return self.home is not None and est.pos_enu_m[2] - self.home[2] > 0.5
+
+    def disarm(self, force: bool = False) -> str | None:
+        if self.flying and not force:
+            return "Disarm: still flying (land first or force)"
+        self.armed = False
+        self.landed_state = ON_GROUND
+        self.takeoff_z = None
+        self.say(SEV_INFO, "Disarming motors")
+        return None
+
+    def takeoff(self, alt_rel_m: float | None) -> str | None:
+        """Climb alt_rel_m above home (None: the dialect's default altitude)."""
+        if not self.armed:
+            return "Takeoff: not armed"
+        if self.dialect.name == "ardupilot" and self.behaviour not in ("offboard", "takeoff"):
+            return "Takeoff: need GUIDED"
+        if self.landed_state not in (ON_GROUND, TAKEOFF):
+            return "Takeoff: already flying"
+        p = self.params
+        if alt_rel_m is None or not np.isfinite(alt_rel_m) or alt_rel_m <= 0:
+            alt_rel_m = (
+                p["PILOT_TKOFF_ALT"] / 100
+                if self.dialect.name == "ardupilot"
+                else p["MIS_TAKEOFF_ALT"]
+            )
+            alt_rel_m = max(alt_rel_m, 0.5)
+        if alt_rel_m > p["FENCE_ALT_MAX"]:
+            return f"Takeoff: {alt_rel_m:.1f} m above FENCE_ALT_MAX"
+        est = self.last_est
+        base = self.home[2] if self.home is not None else est.pos_enu_m[2]
+        cm = self.custom_mode if self.dialect.name == "ardupilot" else None
+        self._enter("takeoff", cm)
+        self.takeoff_z = base + alt_rel_m
+        self.landed_state = TAKEOFF
+        self.loop.reset()
+        self.say(SEV_INFO, f"Takeoff to {alt_rel_m:.2f} m")
+        return None
+
+    def land(self) -> str | None:
+        if not self.armed:
+            return "Land: not armed"
+        self._enter("land")
+        self.say(SEV_INFO, "Landing")
+        return None
+
+    def set_target(self, tgt: Target) -> str | None:
+        """A SET_POSITION_TARGET / SET_ATTITUDE_TARGET setpoint (already in ENU)."""
+        for name in ("pos", "vel", "acc", "att_quat"):
+            v = getattr(tgt, name)
+            if v is not None and not np.all(np.isfinite(v)):
+                return f"Target rejected: non-finite {name}"
+        for name in ("yaw", "yaw_rate", "thrust"):
+            v = getattr(tgt, name)
+            if v is not None and not np.isfinite(v):
+                return f"Target rejected: non-finite {name}"
+        p = self.params
+        home = self.home if self.home is not None else np.zeros(3)
+        if tgt.pos is not None:
+            if np.hypot(*(tgt.pos[:2] - home[:2])) > p["FENCE_RADIUS"]:
+                return "Target rejected: beyond FENCE_RADIUS"
+            if tgt.pos[2] - home[2] > p["FENCE_ALT_MAX"]:
+                return "Target rejected: above FENCE_ALT_MAX"
+        if tgt.vel is not None and np.linalg.norm(tgt.vel) > 20.0:
+            return "Target rejected: speed over 20 m/s"
+        if tgt.acc is not None and np.linalg.norm(tgt.acc) > 20.0:
+            return "Target rejected: acceleration over 20 m/s2"
+        if tgt.thrust is not None and not 0.0 <= tgt.thrust <= 1.0:
+            return "Target rejected: thrust outside 0..1"
+        if tgt.att_quat is not None:
+            nq = np.linalg.norm(tgt.att_quat)
+            if abs(nq - 1.0) > 1e-3:
+                return "Target rejected: attitude quaternion not unit"
+        # Kept in any mode (PX4 clients stream setpoints before switching to OFFBOARD); flown
+        # only in offboard.
+        self.target = tgt
+        self.stale_since = None
+        return None
+
+    # ---- the control step ---------------------------------------------------------------
+
+    def update(self, est: Estimate, dt: float) -> Output:
+        self.t = est.t_s
+        self.last_est = est
+        p = self.params
+        if not self.armed:
+            return Output(False)
+        # failsafe: position estimate lost while flying
+        if not est.healthy and self.flying:
+            if self.est_lost_since is None:
+                self.est_lost_since = self.t
+            if self.behaviour != "land":
+                self._enter("land")
+                self.say(SEV_CRITICAL, "EKF failsafe: position lost, landing")
+        else:
+            self.est_lost_since = None
+        if self.landed_state == ON_GROUND:
+            px4_offboard_go = (
+                self.dialect.name == "px4"
+                and self.behaviour == "offboard"
+                and self.target is not None
+                and self.target.pos is not None
+                and self.target.pos[2] > est.pos_enu_m[2] + 0.3
+            )
+            if px4_offboard_go:
+                self.landed_state = TAKEOFF
+            else:
+                if p["DISARM_DELAY"] > 0 and self.t - self.armed_t > p["DISARM_DELAY"]:
+                    self.disarm()
+                    self.say(SEV_INFO, "Auto disarm: not flying")
+                    return Output(False)
+                return Output(True, 0.0, np.zeros(3))
+        pos, vel = est.pos_enu_m, est.vel_enu_m_s
+        yaw_sp = self.hold_yaw
+        acc_ff = np.zeros(3)
+        vel_ff = np.zeros(3)
+        pos_sp: np.ndarray | None = self.hold_pos if self.hold_pos is not None else pos
+        vel_sp: np.ndarray | None = None
+        acc_sp: np.ndarray | None = None
+        att = None
+        b = self.behaviour
+        if b == "takeoff":
+            pos_sp = np.array([self.hold_pos[0], self.hold_pos[1], self.takeoff_z])
+            above = pos[2] - (self.home[2] if self.home is not None else 0.0)
+            done = abs(pos[2] - self.takeoff_z) < 0.1
+            # ArduPilot flies a GUIDED target that arrives during the take-off at once.
+            retarget = self.dialect.name == "ardupilot" and self.target is not None
+            if done or (retarget and above > 0.3):
+                self.landed_state = IN_AIR
+                if self.dialect.name == "ardupilot":
+                    self.behaviour = "offboard"  # GUIDED: hold the take-off point, or go on
+                    self.hold_pos = pos_sp.copy()
+                    if self.target is None:
+                        self.target = Target(self.t, pos=pos_sp.copy())
+                else:
+                    self._enter("hold")
+                    self.hold_pos = pos_sp.copy()
+                self.say(SEV_INFO, "Takeoff complete")
+        elif b == "offboard":
+            tgt = self.target
+            if tgt is not None and tgt.times_out and self.t - tgt.t_s > p["GUID_TIMEOUT"]:
+                self.hold_pos = pos.copy()
+                self.hold_yaw = est.euler[2]
+                self.target = None
+                self.stale_since = self.t
+                self.say(SEV_WARNING, "Guided timeout: braking, holding")
+                tgt = None
+            if (
+                tgt is None
+                and self.stale_since is not None
+                and p["FS_GUID_LAND_S"] > 0
+                and self.t - self.stale_since > p["FS_GUID_LAND_S"]
+            ):
+                self._enter("land")
+                self.say(SEV_CRITICAL, "Guided failsafe: no targets, landing")
+                return self.update(est, 0.0)
+            if tgt is not None:
+                if tgt.yaw is not None:
+                    yaw_sp = tgt.yaw
+                    self.hold_yaw = tgt.yaw
+                elif tgt.yaw_rate is not None:
+                    self.hold_yaw += tgt.yaw_rate * dt
+                    yaw_sp = self.hold_yaw
+                if tgt.att_quat is not None:
+                    att = tgt
+                elif tgt.pos is not None:
+                    pos_sp = tgt.pos
+                    self.hold_pos = tgt.pos.copy()
+                    vel_ff = tgt.vel if tgt.vel is not None else np.zeros(3)
+                    acc_ff = tgt.acc if tgt.acc is not None else np.zeros(3)
+                elif tgt.vel is not None:
+                    pos_sp = None
+                    vel_sp = tgt.vel
+                    acc_ff = tgt.acc if tgt.acc is not None else np.zeros(3)
+                    self.hold_pos = pos.copy()
+                elif tgt.acc is not None:
+                    pos_sp = None
+                    acc_sp = tgt.acc
+                    self.hold_pos = pos.copy()
+        elif b == "land":
+            xy = self.hold_pos if self.hold_pos is not None else pos
+            pos_sp = None
+            kp = p["PSC_POSXY_P"]
+            vel_sp = np.array(
+                [kp * (xy[0] - pos[0]), kp * (xy[1] - pos[1]), -p["LAND_SPEED"] / 100]
+            )
+            if self.landed_state != ON_GROUND:
+                self.landed_state = LANDING
+            if self._touched_down(vel):
+                self.landed_state = ON_GROUND
+                self.say(SEV_INFO, "Land complete")
+                self.disarm(force=True)
+                return Output(False)
+        elif b == "stabilize":
+            att = Target(self.t, thrust=0.5 if self.dialect.name == "ardupilot" else None)
+        # cascade
+        euler = est.euler
+        if att is not None:
+            roll_d, pitch_d = 0.0, 0.0
+            if att.att_quat is not None:
+                roll_d, pitch_d, yaw_sp = euler_from_quat(att.att_quat)
+            thrust = self._attitude_thrust(att.thrust, vel, roll_d, pitch_d, dt)
+        else:
+            if acc_sp is None:
+                if vel_sp is None:
+                    vel_sp = self.loop.velocity_setpoint(pos, pos_sp, vel_ff)
+                acc_sp = self.loop.acceleration_setpoint(vel, vel_sp, acc_ff, dt)
+            acc_sp = limit_tilt(acc_sp, np.radians(p["ANGLE_MAX"] / 100))
+            thrust, roll_d, pitch_d = thrust_and_attitude(acc_sp, yaw_sp, self.mass)
+        thrust = float(np.clip(thrust, 0.0, self.thrust_max))
+        k3 = [p["ATC_RAT_RLL_K3"], p["ATC_RAT_PIT_K3"], p["ATC_RAT_YAW_K3"]]
+        k4 = [p["ATC_ANG_RLL_K4"], p["ATC_ANG_PIT_K4"], p["ATC_ANG_YAW_K4"]]
+        torque = attitude_torques(
+            euler, (roll_d, pitch_d, yaw_sp), est.rates_flu_rad_s, self.inertia, k3, k4
+        )
+        self.last_thrust = thrust
+        return Output(True, thrust, torque)
+
+    def _attitude_thrust(
+        self, thr: float | None, vel, roll: float, pitch: float, dt: float
+    ) -> float:
+        """Thrust under an attitude target. PX4: thr is the normalised thrust. ArduPilot
+        (GUID_OPTIONS bit 3 clear): thr is a climb-rate demand, 0.5 holds altitude."""
+        if self.dialect.name == "px4":
+            return (thr if thr is not None else self.mass * G / self.thrust_max) * self.thrust_max
+        p = self.params
+        demand = 0.5 if thr is None else thr
+        vz = (
+            (demand - 0.5)
+            * 2.0
+            * (p["WPNAV_SPEED_UP"] if demand >= 0.5 else p["WPNAV_SPEED_DN"])
+            / 100
+        )
+        vel_sp = np.array([vel[0], vel[1], vz])
+        az = self.loop.acceleration_setpoint(vel, vel_sp, np.zeros(3), dt)[2]
+        return self.mass * max(az + G, 0.0) / max(np.cos(roll) * np.cos(pitch), 0.3)
+
+    def _touched_down(self, vel) -> bool:
+        """Descending was asked for but the UAV no longer sinks and needs little thrust."""
+        sinking = vel[2] < -0.1
+        low = self.last_thrust < 0.6 * self.mass * G
+        if not sinking and low:
+            if self.low_thrust_since is None:
+                self.low_thrust_since = self.t
+            return self.t - self.low_thrust_since > 1.0
+        self.low_thrust_since = None
+        return False

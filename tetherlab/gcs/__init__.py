@@ -1,0 +1,1 @@
+"""The ground station side: launching and supervising the processes of a run."""
