@@ -118,9 +118,10 @@ class Dialect:
         return 1.0, float(main), float(sub)
 
     def custom_mode_from_command(self, p2: float, p3: float) -> int:
+        i = lambda x: int(x) if x == x and abs(x) < 2**31 else 0  # noqa: E731 (NaN -> 0)
         if self.name == "ardupilot":
-            return int(p2)
-        return px4_custom_mode(int(p2), int(p3))
+            return i(p2)
+        return px4_custom_mode(i(p2), i(p3))
 
 
 ARDUPILOT = Dialect("ardupilot", MAV_AUTOPILOT_ARDUPILOTMEGA)

@@ -14,6 +14,7 @@ measurement arrived within EK_LOSS_S.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,6 +26,23 @@ from ..world.sensors import EARTH_FIELD_ENU_GAUSS
 
 E3 = np.array([0.0, 0.0, 1.0])
 G = 9.81
+
+
+def _rot(q) -> np.ndarray:
+    w, x, y, z = q
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def _cross(a, b) -> np.ndarray:
+    return np.array(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
 
 
 def _quat_mul(a, b):
@@ -91,40 +109,40 @@ class Estimator:
         self.imu_count += 1
         p = self.params
         gyro = np.asarray(msg.gyro_flu_rad_s) - self.gyro_bias
-        R = quat_to_rot(self.q)
-        # expected specific force direction in the body: R^T (â + g e3)
+        R = _rot(self.q)
+        # Mahony correction: measured vs expected specific-force direction, R^T (â + g e3)
         f_exp = R.T @ (self.acc_world_lp + G * E3)
         f_meas = np.asarray(msg.accel_flu_m_s2)
-        err = np.zeros(3)
-        nf, ne = np.linalg.norm(f_meas), np.linalg.norm(f_exp)
-        if nf > 0.5 * G and ne > 0.5 * G:
-            err += np.cross(f_meas / nf, f_exp / ne)
+        nf, ne = math.sqrt(f_meas @ f_meas), math.sqrt(f_exp @ f_exp)
+        err = _cross(f_meas / nf, f_exp / ne) if nf > 0.5 * G and ne > 0.5 * G else np.zeros(3)
         mag_w = R @ np.asarray(msg.mag_flu_gauss)
-        if np.hypot(mag_w[0], mag_w[1]) > 1e-6:
+        if abs(mag_w[0]) + abs(mag_w[1]) > 1e-6:
             # yaw only: the angle δ from the reference field to the measured one, both
             # horizontal in the world; undo it as a world rotation about z.
             ref = EARTH_FIELD_ENU_GAUSS
-            delta = np.arctan2(
+            delta = math.atan2(
                 ref[0] * mag_w[1] - ref[1] * mag_w[0], ref[0] * mag_w[0] + ref[1] * mag_w[1]
             )
-            err += R.T @ (-delta * E3)
+            err = err - delta * R[2]  # R^T (-δ e3) = -δ (third row of R)
         self.gyro_bias -= p["AHRS_KI"] * err * dt
-        w = gyro + p["AHRS_KP"] * err
         self.rates = gyro
-        self._integrate(w, dt)
-        # position filter prediction with the world acceleration
-        acc_w = quat_to_rot(self.q) @ f_meas - G * E3
-        F = np.eye(6)
-        F[:3, 3:] = np.eye(3) * dt
-        B = np.vstack([np.eye(3) * 0.5 * dt * dt, np.eye(3) * dt])
-        q = p["EK_ACC_NOISE"] ** 2
-        self.kf.predict(u=acc_w, B=B, F=F, Q=B @ B.T * q)
+        self._integrate(gyro + p["AHRS_KP"] * err, dt)
+        # position filter: predict with the world acceleration R f - g e3
+        acc_w = _rot(self.q) @ f_meas - G * E3
+        if self._dt_cache != dt:
+            self._dt_cache = dt
+            F = np.eye(6)
+            F[:3, 3:] = np.eye(3) * dt
+            B = np.vstack([np.eye(3) * 0.5 * dt * dt, np.eye(3) * dt])
+            self.kf.F, self.kf.B = F, B
+            self._bbt = B @ B.T
+        self.kf.Q = self._bbt * p["EK_ACC_NOISE"] ** 2
+        self.kf.predict(u=acc_w)
         # low-passed acceleration of the estimated velocity (tau 0.5 s) for the AHRS reference
         vel = self.kf.x[3:6]
         a_est = (vel - self.prev_vel) / dt
         self.prev_vel = vel.copy()
-        alpha = dt / (0.5 + dt)
-        self.acc_world_lp += alpha * (np.clip(a_est, -20, 20) - self.acc_world_lp)
+        self.acc_world_lp += dt / (0.5 + dt) * (np.clip(a_est, -20, 20) - self.acc_world_lp)
 
     def _init_attitude(self, msg: m.Imu) -> None:
         """Level from the accelerometer, heading from the magnetometer (at rest)."""
@@ -141,12 +159,12 @@ class Estimator:
         self.q = quat_from_euler(roll, pitch, yaw)
 
     def _integrate(self, w: np.ndarray, dt: float) -> None:
-        ang = np.linalg.norm(w) * dt
-        if ang > 0:
-            axis = w / np.linalg.norm(w)
-            dq = np.concatenate([[np.cos(ang / 2)], np.sin(ang / 2) * axis])
-            self.q = _quat_mul(self.q, dq)
-            self.q /= np.linalg.norm(self.q)
+        wn = math.sqrt(w @ w)
+        if wn > 0:
+            half = 0.5 * wn * dt
+            sn = math.sin(half) / wn
+            q = _quat_mul(self.q, (math.cos(half), w[0] * sn, w[1] * sn, w[2] * sn))
+            self.q = q / math.sqrt(q @ q)
 
     def on_position(
         self,

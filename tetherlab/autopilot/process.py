@@ -63,6 +63,11 @@ DATA_STREAMS = {
 FORCE_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: force
 
 
+def _int(x: float) -> int:
+    """A command parameter as an integer (NaN, which clients send for unused, is 0)."""
+    return int(x) if math.isfinite(x) else 0
+
+
 def _bits(mask: int, *bits: int) -> bool:
     """ArduPilot's rule: any ignore bit of a group ignores the whole group."""
     return any(mask & (1 << b) for b in bits)
@@ -138,6 +143,7 @@ class Autopilot:
             "rejected_targets": 0,
         }
         self.frame = -1
+        self._sender: tuple[int, int] | None = None  # who sent the message being handled
         self.boot_wall = time.time()
         self._stop = False
         self.stop_reason: str | None = None
@@ -355,10 +361,14 @@ class Autopilot:
     def ack(self, peer: Peer, command: int, result: int, text: str | None = None) -> None:
         if text:
             self.statustext(SEV_WARNING, text)
-        self.link.send(ml.MAVLink_command_ack_message(command, result), only=peer)
+        sender = self._sender or (0, 0)
+        self.link.send(
+            ml.MAVLink_command_ack_message(command, result, 0, 0, sender[0], sender[1]), only=peer
+        )
 
     def handle(self, peer: Peer, msg) -> None:
         t = msg.get_type()
+        self._sender = (msg.get_srcSystem(), msg.get_srcComponent())
         if not self._for_me(msg):
             return
         if t in ("COMMAND_LONG", "COMMAND_INT"):
@@ -368,7 +378,10 @@ class Autopilot:
                 p += [msg.param5, msg.param6, msg.param7]
             else:
                 p += [msg.x / 1e7, msg.y / 1e7, msg.z]
-            self.command(peer, msg.command, p)
+            try:
+                self.command(peer, msg.command, p)
+            except Exception as err:  # noqa: BLE001 - answer, never crash
+                self.ack(peer, msg.command, ml.MAV_RESULT_FAILED, f"Command failed: {err}")
         elif t == "SET_MODE":
             reason = self.vehicle.set_mode(msg.custom_mode)
             if reason:
@@ -437,11 +450,11 @@ class Autopilot:
         est = self.est.estimate(self.t)
         v.last_est = est
         if cmd == ml.MAV_CMD_COMPONENT_ARM_DISARM:
-            force = int(p[1]) == FORCE_MAGIC
+            force = _int(p[1]) == FORCE_MAGIC
             reason = v.arm(est, force) if p[0] >= 0.5 else v.disarm(force)
             self.ack(peer, cmd, failed if reason else ok, reason)
         elif cmd == ml.MAV_CMD_DO_SET_MODE:
-            if not int(p[0]) & ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            if not _int(p[0]) & ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
                 self.ack(peer, cmd, unsup, "Set mode: only custom modes")
                 return
             reason = v.set_mode(self.dialect.custom_mode_from_command(p[1], p[2]))
@@ -456,7 +469,7 @@ class Autopilot:
             reason = v.land()
             self.ack(peer, cmd, denied if reason else ok, reason)
         elif cmd == ml.MAV_CMD_SET_MESSAGE_INTERVAL:
-            name = next((n for n, i in MSG_IDS.items() if i == int(p[0])), None)
+            name = next((n for n, i in MSG_IDS.items() if i == _int(p[0])), None)
             if name is None or name == "AUTOPILOT_VERSION":
                 self.ack(peer, cmd, unsup)
                 return
@@ -467,7 +480,7 @@ class Autopilot:
             self.next_due[name] = self.t
             self.ack(peer, cmd, ok)
         elif cmd in (ml.MAV_CMD_REQUEST_MESSAGE, ml.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
-            mid = int(p[0]) if cmd == ml.MAV_CMD_REQUEST_MESSAGE else MSG_IDS["AUTOPILOT_VERSION"]
+            mid = _int(p[0]) if cmd == ml.MAV_CMD_REQUEST_MESSAGE else MSG_IDS["AUTOPILOT_VERSION"]
             name = next((n for n, i in MSG_IDS.items() if i == mid), None)
             reply = self.build(name, est) if name else None
             if reply is None:
