@@ -159,6 +159,11 @@ def test_analyze_writes_figures_and_summary(run_cli, repo, tmp_path):
 def test_bench_lists_benchmarks(run_cli):
     res = run_cli("bench")
     assert res.returncode == 0
-    assert {line.split()[0] for line in res.stdout.splitlines()} == {"margin", "plan", "physics"}
+    assert {line.split()[0] for line in res.stdout.splitlines()} == {
+        "margin",
+        "plan",
+        "physics",
+        "mavlink",
+    }
     res = run_cli("bench", "nope")
     assert res.returncode == 2 and "unknown" in res.stderr

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import importlib
 
-NAMES = ["margin", "plan", "physics"]
+NAMES = ["margin", "plan", "physics", "mavlink"]
 
 
 def describe() -> list[tuple[str, str]]:

@@ -1,0 +1,152 @@
+"""The autopilot's pure parts: eq. 27, eq. 38, dialect tables, vehicle logic, parameters."""
+
+import numpy as np
+import pytest
+
+from tetherlab import frames
+from tetherlab.autopilot.control import attitude_torques, limit_tilt, thrust_and_attitude
+from tetherlab.autopilot.estimator import Estimate
+from tetherlab.autopilot.params import Params
+from tetherlab.autopilot.vehicle import IN_AIR, LANDING, ON_GROUND, Target, Vehicle
+from tetherlab.dialects import ARDUPILOT, PX4, px4_custom_mode
+
+G = 9.81
+
+
+@pytest.mark.parametrize(
+    "acc, yaw", [([1.0, -0.5, 0.3], 0.4), ([-2.0, 1.0, -1.0], -2.0), ([0.0, 0.0, 0.0], 1.0)]
+)
+def test_eq27_gives_the_commanded_thrust_vector(acc, yaw):
+    f, roll, pitch = thrust_and_attitude(np.array(acc), yaw, 1.3)
+    R = frames.quat_to_rot(frames.quat_from_euler(roll, pitch, yaw))
+    np.testing.assert_allclose(f * R[:, 2], 1.3 * (np.array(acc) + [0, 0, G]), atol=1e-9)
+
+
+def test_tilt_limit():
+    a = limit_tilt(np.array([20.0, 0.0, 0.0]), np.radians(30))
+    assert np.degrees(np.arctan2(a[0], a[2] + G)) == pytest.approx(30.0)
+
+
+def test_eq38_closes_the_paper_error_dynamics():
+    # With eq. 26's dynamics the torques give ë = -k3 ė - k4 e (eq. 43) on every axis.
+    J = np.array([0.01, 0.0082, 0.0148])
+    k3, k4 = np.array([45.0, 40.0, 14.0]), np.array([625.0, 500.0, 64.0])
+    euler, euler_d = np.array([0.1, -0.05, 0.3]), np.array([0.0, 0.02, 0.25])
+    rates = np.array([0.4, -0.2, 0.1])
+    tau = attitude_torques(euler, euler_d, rates, J, k3, k4)
+    p, q, r = rates
+    acc = np.array(
+        [
+            (tau[0] + q * r * (J[1] - J[2])) / J[0],
+            (tau[1] + p * r * (J[2] - J[0])) / J[1],
+            (tau[2] + p * q * (J[0] - J[1])) / J[2],
+        ]
+    )
+    np.testing.assert_allclose(acc, -k3 * rates - k4 * (euler - euler_d), rtol=1e-12)
+
+
+def test_px4_custom_modes():
+    # px4_custom_mode.h: OFFBOARD main 6; AUTO main 4 with LOITER 3, TAKEOFF 2, LAND 6
+    assert PX4.custom_mode("offboard") == 6 << 16 == 393216
+    assert PX4.custom_mode("hold") == (4 << 16) | (3 << 24) == 50593792
+    assert PX4.custom_mode("takeoff") == 33816576
+    assert PX4.custom_mode("land") == 100925440
+    assert PX4.behaviour(px4_custom_mode(4, 6)) == "land"
+    assert PX4.do_set_mode_params("offboard") == (1.0, 6.0, 0.0)
+    assert PX4.mode_name(PX4.custom_mode("hold")) == "AUTO.LOITER"
+    assert ARDUPILOT.custom_mode("offboard") == 4 and ARDUPILOT.custom_mode("land") == 9
+    assert ARDUPILOT.behaviour(5) == "hold" and ARDUPILOT.behaviour(1) is None
+
+
+def est(t, pos=(0.0, 0.0, 0.1), healthy=True, vel=(0.0, 0.0, 0.0)):
+    return Estimate(
+        t,
+        np.array(pos, float),
+        np.array(vel, float),
+        np.array([1.0, 0, 0, 0]),
+        np.zeros(3),
+        healthy,
+        True,
+        6,
+    )
+
+
+def flying_vehicle(params=None):
+    v = Vehicle(ARDUPILOT, 1.0, [0.01, 0.01, 0.02], 20.0, params or Params())
+    v.update(est(0.0), 0.002)
+    assert v.set_mode(4) is None
+    assert v.arm(est(0.0)) is None
+    assert v.takeoff(1.0) is None
+    v.landed_state = IN_AIR
+    v.behaviour = "offboard"
+    return v
+
+
+def test_prearm_needs_a_position():
+    v = Vehicle(ARDUPILOT, 1.0, [0.01, 0.01, 0.02], 20.0, Params())
+    assert "PreArm" in v.arm(est(0.0, healthy=False))
+    assert not v.armed
+
+
+def test_velocity_target_timeout_brakes_then_lands():
+    p = Params({"GUID_TIMEOUT": 1.0, "FS_GUID_LAND_S": 2.0})
+    v = flying_vehicle(p)
+    assert v.set_target(Target(1.0, vel=np.array([0.5, 0, 0]))) is None
+    t = 1.0
+    while t < 2.1:
+        v.update(est(t, (0, 0, 1.1)), 0.002)
+        t += 0.002
+    assert v.target is None and any("Guided timeout" in s for _, s in v.texts)
+    while t < 4.2:
+        v.update(est(t, (0, 0, 1.1)), 0.002)
+        t += 0.002
+    assert v.behaviour == "land" and v.landed_state == LANDING
+    assert v.mode_name == "LAND"
+
+
+def test_position_target_does_not_time_out():
+    v = flying_vehicle(Params({"GUID_TIMEOUT": 1.0}))
+    v.set_target(Target(0.0, pos=np.array([1.0, 0, 1.0])))
+    for k in range(3000):
+        v.update(est(k * 0.002, (0, 0, 1.0)), 0.002)
+    assert v.behaviour == "offboard" and v.target is not None
+
+
+def test_position_loss_lands_and_landing_disarms():
+    v = flying_vehicle()
+    v.update(est(0.5, (0, 0, 1.0), healthy=False), 0.002)
+    assert v.behaviour == "land" and any("EKF failsafe" in s for _, s in v.texts)
+    # on the ground: no sink, little thrust for over a second -> landed, disarmed
+    t = 0.5
+    while v.armed and t < 5:
+        out = v.update(est(t, (0, 0, 0.1)), 0.002)
+        v.last_thrust = 0.2 * G  # what a landed UAV needs
+        t += 0.002
+    assert not v.armed and v.landed_state == ON_GROUND and not out.armed
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        Target(0.0, pos=np.array([np.nan, 0.0, 1.0])),
+        Target(0.0, pos=np.array([900.0, 0.0, 1.0])),
+        Target(0.0, pos=np.array([0.0, 0.0, 500.0])),
+        Target(0.0, vel=np.array([30.0, 0.0, 0.0])),
+        Target(0.0, att_quat=np.array([1.0, 1.0, 0.0, 0.0])),
+    ],
+)
+def test_bad_targets_refused_and_not_applied(bad):
+    v = flying_vehicle()
+    good = Target(0.0, pos=np.array([1.0, 0.0, 1.0]))
+    v.set_target(good)
+    assert v.set_target(bad) is not None
+    assert v.target is good
+
+
+def test_params_ranges():
+    p = Params()
+    assert p.set("LAND_SPEED", 5.0) is not None and p["LAND_SPEED"] == 50.0
+    assert p.set("NOPE", 1.0) is not None
+    assert p.set("GUID_TIMEOUT", float("nan")) is not None
+    with pytest.raises(ValueError):
+        Params({"ANGLE_MAX": 1.0})

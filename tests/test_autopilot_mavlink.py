@@ -1,0 +1,194 @@
+"""The autopilot's MAVLink service against real clients: parameters, stream rates, failsafes,
+signing, garbage, and MAVProxy routing with its .tlog."""
+
+import os
+import shutil
+import socket
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mav import Companion, ml
+from procs import Proc, free_port
+from test_autopilot_flight import sitl_config, start_sitl
+
+from tetherlab.autopilot.params import TABLE
+
+
+def param_value(c, name, timeout=10):
+    return c.wait(lambda p: p.param_id == name, ["PARAM_VALUE"], timeout)
+
+
+def test_params_stream_rates_and_garbage(tmp_path):
+    path, port = sitl_config(tmp_path)
+    with start_sitl(path) as sitl:
+        sitl.json_line("READY ")
+        c = Companion(f"tcp:127.0.0.1:{port}")
+        # the whole table, then one read, one good set, one refused set
+        c.m.mav.param_request_list_send(1, 1)
+        seen = set()
+        limit = time.monotonic() + 30
+        while len(seen) < len(TABLE) and time.monotonic() < limit:
+            p = c.recv(["PARAM_VALUE"], 5)
+            if p is not None:
+                seen.add(p.param_id)
+                assert p.param_count == len(TABLE)
+        assert seen == set(TABLE)
+        c.m.mav.param_set_send(1, 1, b"GUID_TIMEOUT", 2.5, ml.MAV_PARAM_TYPE_REAL32)
+        assert param_value(c, "GUID_TIMEOUT").param_value == pytest.approx(2.5)
+        c.m.mav.param_set_send(1, 1, b"GUID_TIMEOUT", 1e6, ml.MAV_PARAM_TYPE_REAL32)
+        assert param_value(c, "GUID_TIMEOUT").param_value == pytest.approx(2.5)  # kept
+        assert any("Param refused" in t for t in c.texts) or c.wait(
+            lambda s: "Param refused" in s.text, ["STATUSTEXT"], 5
+        )
+        c.m.mav.param_request_read_send(1, 1, b"LAND_SPEED", -1)
+        assert param_value(c, "LAND_SPEED").param_value == pytest.approx(50.0)
+        # SET_MESSAGE_INTERVAL: ATTITUDE at 50 Hz of sim time, measured by time_boot_ms
+        assert (
+            c.command(ml.MAV_CMD_SET_MESSAGE_INTERVAL, ml.MAVLINK_MSG_ID_ATTITUDE, 20000)
+            == ml.MAV_RESULT_ACCEPTED
+        )
+        c.wait(lambda a: True, ["ATTITUDE"], 5)
+        stamps = []
+        while len(stamps) < 150:
+            a = c.recv(["ATTITUDE"], 5)
+            assert a is not None
+            stamps.append(a.time_boot_ms)
+        rate = (len(stamps) - 1) / ((stamps[-1] - stamps[0]) / 1000)
+        assert rate == pytest.approx(50, rel=0.1)
+        # AUTOPILOT_VERSION on request
+        assert c.command(ml.MAV_CMD_REQUEST_MESSAGE, ml.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == 0
+        ver = c.wait(lambda v: True, ["AUTOPILOT_VERSION"], 10)
+        assert ver.capabilities & ml.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+        # unknown command: UNSUPPORTED, not silence
+        assert c.command(ml.MAV_CMD_DO_FLIGHTTERMINATION, 1) == ml.MAV_RESULT_UNSUPPORTED
+        # garbage: random bytes, truncated frames, bad CRCs, on a second connection
+        rng = np.random.default_rng(0)
+        good = ml.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(
+            ml.MAVLink(None, srcSystem=250, srcComponent=1)
+        )
+        with socket.create_connection(("127.0.0.1", port)) as s:
+            for k in range(3000):
+                kind = k % 3
+                if kind == 0:
+                    data = rng.integers(0, 256, int(rng.integers(1, 300))).astype(np.uint8)
+                    data = data.tobytes()
+                elif kind == 1:
+                    data = good[: int(rng.integers(1, len(good)))]
+                else:
+                    b = bytearray(good)
+                    b[-1] ^= 0xFF  # bad CRC
+                    data = bytes(b)
+                s.sendall(data)
+        # still serving: a command round trip, and the errors counted in SYS_STATUS
+        assert c.command(ml.MAV_CMD_REQUEST_MESSAGE, ml.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == 0
+        st = c.wait(lambda s: s.errors_comm > 100, ["SYS_STATUS"], 20)
+        assert st is not None
+        c.close()
+    assert sitl.p.returncode in (0, None) or sitl.p.returncode == 0
+
+
+def test_guided_timeout_brakes_then_lands(tmp_path):
+    path, port = sitl_config(tmp_path)
+    with start_sitl(path) as sitl:
+        sitl.json_line("READY ")
+        c = Companion(f"tcp:127.0.0.1:{port}")
+        for name, value in (("GUID_TIMEOUT", 1.0), ("FS_GUID_LAND_S", 2.0)):
+            c.m.mav.param_set_send(1, 1, name.encode(), value, ml.MAV_PARAM_TYPE_REAL32)
+            assert param_value(c, name).param_value == pytest.approx(value)
+        assert c.command(ml.MAV_CMD_DO_SET_MODE, 1, 4) == 0
+        assert c.arm() == 0
+        assert c.command(ml.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 1.0) == 0
+        assert c.wait(
+            lambda e: e.landed_state == ml.MAV_LANDED_STATE_IN_AIR, ["EXTENDED_SYS_STATE"], 60
+        )
+        # stream velocity targets (north 0.5 m/s) for a while, then stop
+        mask = 0b111 | (0b111 << 6) | (1 << 10) | (1 << 11)
+        for _ in range(20):
+            c.m.mav.set_position_target_local_ned_send(
+                0, 1, 1, ml.MAV_FRAME_LOCAL_NED, mask, 0, 0, 0, 0.5, 0, 0, 0, 0, 0, 0, 0
+            )
+            c.recv(["LOCAL_POSITION_NED"], 2)
+        brake = c.wait(lambda s: "Guided timeout" in s.text, ["STATUSTEXT"], 60)
+        assert brake is not None, c.texts
+        land = c.wait(lambda s: "landing" in s.text.lower(), ["STATUSTEXT"], 60)
+        assert land is not None, c.texts
+        assert c.wait(lambda h: h.custom_mode == 9, ["HEARTBEAT"], 10)  # LAND
+        assert c.wait(
+            lambda h: not h.base_mode & ml.MAV_MODE_FLAG_SAFETY_ARMED, ["HEARTBEAT"], 90
+        ), c.texts
+        # and an out-of-envelope or non-finite target is refused and said so
+        c.position_target(float("nan"), 0, -1)
+        assert c.wait(lambda s: "rejected" in s.text, ["STATUSTEXT"], 10)
+        c.close()
+
+
+def test_signing_rejects_unsigned(tmp_path):
+    key = bytes(range(32))
+    path, port = sitl_config(tmp_path)
+    path.write_text(path.read_text() + f'signing_key_hex = "{key.hex()}"\n')
+    with start_sitl(path) as sitl:
+        sitl.json_line("READY ")
+        plain = Companion(f"tcp:127.0.0.1:{port}")  # hears the (signed) heartbeats
+        assert plain.command(ml.MAV_CMD_DO_SET_MODE, 1, 4, timeout=5) is None  # no ACK
+        signed = Companion(f"tcp:127.0.0.1:{port}")
+        signed.m.setup_signing(key, sign_outgoing=True)
+        assert signed.command(ml.MAV_CMD_DO_SET_MODE, 1, 4) == ml.MAV_RESULT_ACCEPTED
+        wrong = Companion(f"tcp:127.0.0.1:{port}")
+        wrong.m.setup_signing(bytes(32), sign_outgoing=True)
+        assert wrong.command(ml.MAV_CMD_DO_SET_MODE, 1, 5, timeout=5) is None
+        hb = signed.wait(lambda h: True, ["HEARTBEAT"], 5)
+        assert hb.custom_mode == 4  # the wrongly signed LOITER never applied
+        for c in (plain, signed, wrong):
+            c.close()
+
+
+MAVPROXY = shutil.which("mavproxy.py", path=str(Path(sys.executable).parent)) or shutil.which(
+    "mavproxy.py"
+)
+
+
+@pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy comes with the [test] extra")
+def test_mavproxy_routes_and_logs(tmp_path):
+    path, port = sitl_config(tmp_path)
+    out_port = free_port()
+    log = tmp_path / "mavproxy"
+    log.mkdir()
+    with start_sitl(path) as sitl:
+        sitl.json_line("READY ")
+        proxy = Proc(
+            [
+                sys.executable,
+                MAVPROXY,
+                f"--master=tcp:127.0.0.1:{port}",
+                f"--out=udpout:127.0.0.1:{out_port}",
+                "--daemon",
+                "--non-interactive",
+                "--logfile=run.tlog",
+            ],
+            cwd=str(log),
+        )
+        try:
+            # readiness: the routed heartbeat reaching the second client
+            c = Companion(f"udpin:127.0.0.1:{out_port}", timeout=90)
+            assert c.hb.get_srcSystem() == 1
+            assert c.command(ml.MAV_CMD_DO_SET_MODE, 1, 5) == ml.MAV_RESULT_ACCEPTED  # LOITER
+            assert c.wait(lambda h: h.custom_mode == 5, ["HEARTBEAT"], 20)
+            c.close()
+        finally:
+            proxy.end()
+    tlog = log / "run.tlog"
+    assert tlog.exists()
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink import mavutil
+
+    reader = mavutil.mavlink_connection(str(tlog))
+    types = set()
+    while True:
+        msg = reader.recv_match()
+        if msg is None:
+            break
+        types.add(msg.get_type())
+    assert {"HEARTBEAT", "COMMAND_ACK", "ATTITUDE", "GLOBAL_POSITION_INT"} <= types
