@@ -14,11 +14,16 @@ ml = mavutil.mavlink
 class Companion:
     def __init__(self, url: str, sysid: int = 1, timeout: float = 60.0, **kw):
         self.m = mavutil.mavlink_connection(url, source_system=245, source_component=190, **kw)
+        if hasattr(self.m, "handle_eof"):
+            self.m.handle_eof = self._peer_gone  # pymavlink would print and spin on EOF
         self.sysid = sysid
         self.hb = self.m.wait_heartbeat(timeout=timeout)
         if self.hb is None:
             raise TimeoutError(f"no HEARTBEAT on {url}")
         self.texts: list[str] = []
+
+    def _peer_gone(self):
+        raise ConnectionError("the autopilot closed the MAVLink connection")
 
     def recv(self, types, timeout: float = 10.0):
         msg = self.m.recv_match(type=types, blocking=True, timeout=timeout)

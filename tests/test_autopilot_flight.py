@@ -21,7 +21,8 @@ def sitl_config(tmp_path, dialect="ardupilot", extra="", name="single.toml"):
 
 
 def start_sitl(path, speedup=SPEEDUP):
-    return tetherlab("sitl", path, "--speedup", speedup)
+    """`tetherlab sitl` with each process's output kept beside the scenario (read on failure)."""
+    return tetherlab("sitl", path, "--speedup", speedup, "--logs", path.parent / "logs")
 
 
 def test_pymavlink_companion_flow(tmp_path):

@@ -141,6 +141,7 @@ class Autopilot:
             "commands": 0,
             "frames": 0,
             "rejected_targets": 0,
+            "skipped_clocks": 0,
         }
         self.frame = -1
         self._sender: tuple[int, int] | None = None  # who sent the message being handled
@@ -562,6 +563,25 @@ class Autopilot:
 
     # ---- the loop -----------------------------------------------------------------------
 
+    def _process(self, batch: list) -> None:
+        """Handle queued items in order. Only the newest Clock of a batch is answered: in
+        realtime a backlog of clocks means this process fell behind, and answering stale
+        frames would only add latency (lockstep never queues more than one)."""
+        clocks = [
+            k
+            for k, (kind, who, _) in enumerate(batch)
+            if kind == "world" and who.endswith("/clock")
+        ]
+        skip = set(clocks[:-1])
+        self.counters["skipped_clocks"] += len(skip)
+        for k, (kind, who, data) in enumerate(batch):
+            if k in skip:
+                continue
+            if kind == "world":
+                self.on_world(who, data)
+            elif kind == "mav":
+                self.on_bytes(who, data)
+
     def stop(self, reason: str) -> None:
         self.stop_reason = reason
         self._stop = True
@@ -591,13 +611,15 @@ class Autopilot:
                     )
                 while not self._stop:
                     try:
-                        kind, who, data = self.inbox.get(timeout=0.5)
+                        batch = [self.inbox.get(timeout=0.5)]
                     except queue.Empty:
                         continue
-                    if kind == "world":
-                        self.on_world(who, data)
-                    elif kind == "mav":
-                        self.on_bytes(who, data)
+                    while True:  # take all that is waiting
+                        try:
+                            batch.append(self.inbox.get_nowait())
+                        except queue.Empty:
+                            break
+                    self._process(batch)
                 sub.undeclare()
         finally:
             self.link.close()

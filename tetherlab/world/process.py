@@ -39,6 +39,7 @@ from .system import Physics, initial_state, params_from_config
 from .wind import DrydenTurbulence, gust_velocity
 
 log = logging.getLogger("tetherlab.world")
+STALL_S = 0.25
 
 
 @dataclass
@@ -48,6 +49,7 @@ class Counters:
     deadline_misses: int = 0
     dropped_commands: dict = field(default_factory=dict)  # reason -> count
     stale_commands: int = 0
+    stalls: int = 0  # realtime: pacing restarted after falling behind by over STALL_S
 
 
 class _Inbox:
@@ -153,6 +155,7 @@ class World:
         self.counters = Counters(lockstep_timeouts={u: 0 for u in self.bus_uavs})
         self.inbox = _Inbox(self.bus_uavs, self.counters)
         self.rotor_cmd = self.physics.hover_command()
+        self._warm_up()
         self.wind_rng = np.random.default_rng(np.random.SeedSequence([self.seed, 1]))
         wc = sc.wind
         self.steady_wind = np.asarray(wc.steady_m_s, float)
@@ -174,6 +177,15 @@ class World:
         self.contact = np.zeros(n + 1, dtype=bool)
         self.stop_reason: str | None = None
         self._stop = threading.Event()
+
+    def _warm_up(self) -> None:
+        """Compile (or load from the cache) every numba kernel now, on a copy of the state,
+        so that READY means ready to step at full speed."""
+        trial = Physics(self.params, self.physics.state.copy())
+        trial.step(self.rotor_cmd)
+        trial.evaluate(self.rotor_cmd)
+        if self.controller is not None:
+            self.controller.command(trial.state, np.zeros(self.n), self.hold_pos)
 
     def _body_index(self, body: str) -> int:
         return self.n if body == "payload" else int(body[3:]) - 1
@@ -326,6 +338,7 @@ class World:
             "frames": self.counters.frames,
             "lockstep_timeouts": self.counters.lockstep_timeouts,
             "deadline_misses": self.counters.deadline_misses,
+            "stalls": self.counters.stalls,
             "dropped_commands": self.counters.dropped_commands,
             "events": len(self.events),
             "stop_reason": self.stop_reason,
@@ -387,6 +400,7 @@ class World:
                         }
                     )
                 wall0 = time.monotonic()
+                self.wall0 = wall0  # the pacing base (moves forward after a stall)
                 self._loop(wall0)
         except Exception as err:
             self.stop_reason = f"error: {type(err).__name__}: {err}"
@@ -426,7 +440,7 @@ class World:
                     self.counters.lockstep_timeouts[u] += 1
                     log.warning("lockstep timeout: no command from UAV %d for frame %d", u, frame)
             elif not lockstep:
-                self._pace(step, wall0)
+                self._pace(step)
             if self.bus_uavs:
                 self._apply_commands(self.inbox.snapshot())
             self._scripted_commands(tension)
@@ -460,14 +474,19 @@ class World:
         if self.stop_reason is None:
             self.stop_reason = "duration reached"
 
-    def _pace(self, step: int, wall0: float) -> None:
+    def _pace(self, step: int) -> None:
         """Realtime: sleep until the frame's wall time; a frame started more than one
-        control period late is a deadline miss."""
-        lag = time.monotonic() - (wall0 + step / (self.rate * self.speedup))
+        control period late is a deadline miss. After a stall of over STALL_S the pacing
+        restarts from now instead of racing to catch up (a burst of sim time no real-time
+        partner could follow); stalls are counted."""
+        lag = time.monotonic() - (self.wall0 + step / (self.rate * self.speedup))
         if lag < 0:
             time.sleep(-lag)
         elif lag > 1.0 / self.cfg.scenario.world.control_rate_hz:
             self.counters.deadline_misses += 1
+            if lag > STALL_S:
+                self.counters.stalls += 1
+                self.wall0 += lag
 
     def _startup_barrier(self) -> None:
         """Re-announce frame 0 until every bus UAV has answered once."""
