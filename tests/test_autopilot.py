@@ -150,3 +150,21 @@ def test_params_ranges():
     assert p.set("GUID_TIMEOUT", float("nan")) is not None
     with pytest.raises(ValueError):
         Params({"ANGLE_MAX": 1.0})
+
+
+def test_attitude_target_thrust_semantics():
+    # ArduPilot (GUID_OPTIONS bit 3 clear): thrust is a climb-rate demand, 0.5 holds altitude.
+    v = flying_vehicle()
+    q = frames.quat_from_euler(0.1, 0.0, 0.0)
+    assert v.set_target(Target(0.0, att_quat=q, thrust=0.5)) is None
+    out = v.update(est(0.01, (0, 0, 1.0)), 0.002)
+    assert out.thrust_n == pytest.approx(1.0 * G / np.cos(0.1), rel=0.01)
+    v.set_target(Target(0.02, att_quat=q, thrust=0.9))
+    assert v.update(est(0.03, (0, 0, 1.0)), 0.002).thrust_n > 1.2 * G
+    # PX4: normalised thrust of f_max
+    p = Vehicle(PX4, 1.0, [0.01, 0.01, 0.02], 20.0, Params())
+    p.update(est(0.0), 0.002)
+    p.arm(est(0.0))
+    p.landed_state, p.behaviour = IN_AIR, "offboard"
+    p.set_target(Target(0.0, att_quat=q, thrust=0.6))
+    assert p.update(est(0.01, (0, 0, 1.0)), 0.002).thrust_n == pytest.approx(12.0)

@@ -197,28 +197,38 @@ def _with_overrides(cfg, args):
     return cfg
 
 
+def _serve(name: str, run) -> int:
+    """Run a process body; its summary as a SUMMARY line, or why it stopped (exit 1)."""
+    try:
+        summary = run()
+    except Exception as err:  # noqa: BLE001 - say why the process stopped, no traceback
+        print(f"tetherlab {name}: stopped: {type(err).__name__}: {err}", file=sys.stderr)
+        return 1
+    print("SUMMARY " + json.dumps(summary), flush=True)
+    return 0
+
+
 def cmd_world(args) -> int:
     from .world.process import run_world
 
     cfg = _with_overrides(load_config(args.config), args)
     if args.duration is not None and args.duration <= 0:
         raise UsageError(f"--duration {args.duration}: must be positive")
-    try:
-        summary = run_world(
+    record = Path(args.record) if args.record else None
+    return _serve(
+        "world",
+        lambda: run_world(
             cfg,
             run=args.run,
             mode=args.mode,
             seed=args.seed,
             duration_s=args.duration,
-            record_dir=Path(args.record) if args.record else None,
+            record_dir=record,
             endpoint=args.endpoint,
             router=args.router,
-        )
-    except Exception as err:  # noqa: BLE001 - report why the world stopped, no traceback
-        print(f"tetherlab world: stopped: {type(err).__name__}: {err}", file=sys.stderr)
-        return 1
-    print("SUMMARY " + json.dumps(summary), flush=True)
-    return 0
+            speedup=args.speedup,
+        ),
+    )
 
 
 # ---- autopilot / sitl ----------------------------------------------------------------------
@@ -230,8 +240,9 @@ def cmd_autopilot(args) -> int:
     cfg = load_config(args.config)
     if not 1 <= args.id <= cfg.n_uavs:
         raise UsageError(f"--id {args.id}: the scenario has UAVs 1..{cfg.n_uavs}")
-    try:
-        summary = run_autopilot(
+    return _serve(
+        "autopilot",
+        lambda: run_autopilot(
             cfg,
             args.id,
             run=args.run,
@@ -239,12 +250,8 @@ def cmd_autopilot(args) -> int:
             router=args.router,
             dialect=args.dialect,
             tcp_port=args.port,
-        )
-    except Exception as err:  # noqa: BLE001
-        print(f"tetherlab autopilot: stopped: {type(err).__name__}: {err}", file=sys.stderr)
-        return 1
-    print("SUMMARY " + json.dumps(summary), flush=True)
-    return 0
+        ),
+    )
 
 
 def cmd_sitl(args) -> int:
