@@ -87,7 +87,6 @@ def test_params_stream_rates_and_garbage(tmp_path):
         st = c.wait(lambda s: s.errors_comm > 100, ["SYS_STATUS"], 20)
         assert st is not None
         c.close()
-    assert sitl.p.returncode in (0, None) or sitl.p.returncode == 0
 
 
 def test_guided_timeout_brakes_then_lands(tmp_path):

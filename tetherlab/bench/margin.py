@@ -35,6 +35,8 @@ def run() -> dict:
     rng = np.random.default_rng(7)
     margin_ms, hull_ms = {}, {}
     hull_on = True
+    for n in range(3, 17):  # warm-up: first calls pay for imports and caches
+        analyze_formation(_formation(n, rng), 1.0, 20.0, 0.2 * n, 0.5)
     for n in range(3, 17):
         q = _formation(n, rng)
         mp = 0.2 * n
