@@ -75,7 +75,7 @@ class Estimate:
 
 
 class Estimator:
-    def __init__(self, params, pos_sigma_m: float = 0.05):
+    def __init__(self, params):
         self.params = params
         self.q = np.array([1.0, 0.0, 0.0, 0.0])
         self.gyro_bias = np.zeros(3)
@@ -92,7 +92,6 @@ class Estimator:
         self.have_pos = False
         self.fix_type = 0
         self.imu_count = 0
-        self.default_pos_sigma = pos_sigma_m
         self._dt_cache = None
 
     # ---- inputs -------------------------------------------------------------------------

@@ -35,7 +35,3 @@ def world_key(run: str, stream: str, uav: int = 0) -> str:
 
 def actuator_key(run: str, uav: int) -> str:
     return key(run, "autopilot", uav, "actuators")
-
-
-def run_wildcard(run: str) -> str:
-    return f"{PREFIX}/{run}/**"

@@ -264,10 +264,5 @@ class Truth(Message):
         )
 
 
-MESSAGE_TYPES = {
-    c.TYPE_ID: c for c in (Clock, Imu, Pose, GnssFix, PayloadPosition, ActuatorCommand, Truth)
-}
-
-
 def field_names(cls) -> list[str]:
     return [f.name for f in fields(cls)]

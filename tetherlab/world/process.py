@@ -48,7 +48,6 @@ class Counters:
     lockstep_timeouts: dict = field(default_factory=dict)  # uav -> count
     deadline_misses: int = 0
     dropped_commands: dict = field(default_factory=dict)  # reason -> count
-    stale_commands: int = 0
     stalls: int = 0  # realtime: pacing restarted after falling behind by over STALL_S
 
 
