@@ -64,9 +64,10 @@ def draw_wrench_set_2d(ax, fa: FormationAnalysis, balls):
     ax.grid(alpha=0.3)
 
 
-def tension_space_box(ax, t_min, t_max):
-    """The tension space of eq. 4 for three tethers: a box."""
-    lo, hi = np.asarray(t_min), np.asarray(t_max)
+def space_box(ax, lo, hi, symbol: str, color: str, title: str):
+    """An orthotope in three coordinates: the thrust space H (eq. 3) or the tension space
+    T (eq. 4) of three UAVs."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
     corners = np.array(
         [
             [lo[0], lo[1], lo[2]],
@@ -81,16 +82,36 @@ def tension_space_box(ax, t_min, t_max):
     )
     faces = [[0, 1, 2, 3], [4, 5, 6, 7], [0, 1, 5, 4], [2, 3, 7, 6], [1, 2, 6, 5], [0, 3, 7, 4]]
     ax.add_collection3d(
-        Poly3DCollection(
-            [corners[f] for f in faces], facecolor="tab:green", edgecolor="k", alpha=0.15
-        )
+        Poly3DCollection([corners[f] for f in faces], facecolor=color, edgecolor="k", alpha=0.15)
     )
     ax.set_xlim(0, hi.max())
     ax.set_ylim(0, hi.max())
     ax.set_zlim(0, hi.max())
-    ax.set_xlabel("$T_1$ (N)")
-    ax.set_ylabel("$T_2$ (N)")
-    ax.set_zlabel("$T_3$ (N)")
+    ax.set_xlabel(f"${symbol}_1$ (N)")
+    ax.set_ylabel(f"${symbol}_2$ (N)")
+    ax.set_zlabel(f"${symbol}_3$ (N)")
+    ax.set_title(title)
+
+
+def spaces_h_t(fig, cols: int, fa, thrust_min_n: float, thrust_max_n: float) -> None:
+    """Subplots 1 and 2 of a `cols`-wide row: H and T of a three-tether formation."""
+    n = fa.tension_max_n.shape[0]
+    space_box(
+        fig.add_subplot(1, cols, 1, projection="3d"),
+        np.full(n, thrust_min_n),
+        np.full(n, thrust_max_n),
+        "f",
+        "tab:orange",
+        "thrust space H (eq. 3)",
+    )
+    space_box(
+        fig.add_subplot(1, cols, 2, projection="3d"),
+        fa.tension_min_n,
+        fa.tension_max_n,
+        "T",
+        "tab:green",
+        "tension space T (eq. 4)",
+    )
 
 
 def save(fig, path: Path) -> Path:

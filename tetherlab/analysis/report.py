@@ -46,12 +46,11 @@ def run_analysis(cfg: Config, out: Path) -> dict:
 
     # Case one (Fig. 3): planar.
     pl = [cases.case_one(uav, an.planar_inclinations_deg, m, t_min) for m in masses]
-    fig = figures.figure(figsize=(10, 4.5))
-    if len(an.planar_inclinations_deg) == 3:
-        figures.tension_space_box(
-            fig.add_subplot(1, 2, 1, projection="3d"), pl[0].tension_min_n, pl[0].tension_max_n
-        )
-    ax = fig.add_subplot(1, 2, 2)
+    three = len(an.planar_inclinations_deg) == 3
+    fig = figures.figure(figsize=(15 if three else 6, 4.5))
+    if three:
+        figures.spaces_h_t(fig, 3, pl[0], cfg.uav.thrust_min_n, cfg.uav.thrust_max_n)
+    ax = fig.add_subplot(1, 3 if three else 1, 3 if three else 1)
     figures.draw_wrench_set_2d(ax, pl[0], [(f.wrench_point_n, f.capacity_margin_n) for f in pl])
     ax.set_title(f"case one: planar, inclinations {an.planar_inclinations_deg}°")
     figures.save(fig, out / "case1_planar.png")
@@ -61,7 +60,7 @@ def run_analysis(cfg: Config, out: Path) -> dict:
         "margins_n": {str(m): f.capacity_margin_n for m, f in zip(masses, pl, strict=True)},
     }
     md += [
-        "## Case one: planar (Fig. 3)",
+        "## Case one: planar (Fig. 3: thrust, tension and wrench spaces)",
         "",
         "![case one](case1_planar.png)",
         "",
@@ -79,12 +78,11 @@ def run_analysis(cfg: Config, out: Path) -> dict:
     th0 = an.inclinations_deg[0]
     q0 = cases.symmetric_formation(np.radians(th0), np.radians(az))
     c2 = [analyze_formation(q0, uav.mass_kg, uav.thrust_max_n, m, t_min) for m in masses]
-    fig = figures.figure(figsize=(10, 4.5))
-    if len(az) == 3:
-        figures.tension_space_box(
-            fig.add_subplot(1, 2, 1, projection="3d"), c2[0].tension_min_n, c2[0].tension_max_n
-        )
-    ax = fig.add_subplot(1, 2, 2, projection="3d")
+    three = len(az) == 3
+    fig = figures.figure(figsize=(15 if three else 6, 4.5))
+    if three:
+        figures.spaces_h_t(fig, 3, c2[0], cfg.uav.thrust_min_n, cfg.uav.thrust_max_n)
+    ax = fig.add_subplot(1, 3 if three else 1, 3 if three else 1, projection="3d")
     figures.draw_wrench_set_3d(ax, c2[0], [(f.wrench_point_n, f.capacity_margin_n) for f in c2])
     ax.set_title(f"case two: inclination {th0}°, azimuths {az}°")
     figures.save(fig, out / "case2_3d.png")
@@ -95,7 +93,7 @@ def run_analysis(cfg: Config, out: Path) -> dict:
         "facets": c2[0].n_facets,
     }
     md += [
-        "## Case two: 3-D (Fig. 4)",
+        "## Case two: 3-D (Fig. 4: thrust, tension and wrench spaces)",
         "",
         "![case two](case2_3d.png)",
         "",
