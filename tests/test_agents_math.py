@@ -1,0 +1,112 @@
+"""The agents' observer (eq. 35) and controllers (eq. 37, PID) on a double integrator
+r̈ = u + ξ (eq. 34) integrated at 1 kHz, sampled at the agent's 10 Hz with u held."""
+
+import numpy as np
+import pytest
+
+from tetherlab.agents.control import Pid, eso_output_feedback
+from tetherlab.agents.observer import EsoGains, FixedTimeEso, sig
+
+PERIOD = 0.1
+CONST = np.array([0.8, -0.5, -4.9])  # a tether pulling down and sideways, per unit mass
+
+
+def test_section5_gains_satisfy_condition_36():
+    g = EsoGains()
+    assert g.hurwitz()
+    assert (g.a21, g.a22, g.a32) == pytest.approx((0.8, 1.2, 1.3))
+    assert not EsoGains(g12=1.0, g22=1.0, g32=5.0).hurwitz()  # Routh: 1 * 1 < 5
+    with pytest.raises(ValueError, match="Hurwitz"):
+        FixedTimeEso(EsoGains(g12=1.0, g22=1.0, g32=5.0), PERIOD)
+
+
+def test_sig():
+    np.testing.assert_allclose(sig(np.array([-4.0, 0.0, 9.0]), 0.5), [-2.0, 0.0, 3.0])
+
+
+def simulate(xi_fn, seconds=30.0, controller="eso", k1=1.0, k2=2.0, observer=None):
+    """Truth at 1 kHz; at each 10 Hz sample the observer takes r and the u held since the
+    last sample, then the controller sets the next u. Desired: a slow circle."""
+    eso = observer or FixedTimeEso(EsoGains(), PERIOD)
+    pid = Pid()
+    r, v, u = np.array([0.5, 0.0, 1.0]), np.zeros(3), np.zeros(3)
+    w, dt, log = 0.3, 1e-3, []
+    for k in range(int(seconds / PERIOD)):
+        t = k * PERIOD
+        rd = np.array([0.5 * np.cos(w * t), 0.5 * np.sin(w * t), 1.0])
+        vd = np.array([-0.5 * w * np.sin(w * t), 0.5 * w * np.cos(w * t), 0.0])
+        ad = np.array([-0.5 * w * w * np.cos(w * t), -0.5 * w * w * np.sin(w * t), 0.0])
+        eso.update(t, r, u)
+        if controller == "eso":
+            u = eso_output_feedback(r, eso.velocity, eso.xi, rd, vd, ad, k1, k2)
+        elif controller == "eso_without_xi":
+            u = eso_output_feedback(r, eso.velocity, np.zeros(3), rd, vd, ad, k1, k2)
+        elif controller == "pid":
+            u = pid(r, v, rd, vd, ad, PERIOD)
+        else:  # open loop: a known excitation
+            u = np.array([np.sin(0.5 * t), np.cos(0.3 * t), 0.2 * np.sin(t)])
+        log.append((t, np.linalg.norm(r - rd), eso.xi.copy(), xi_fn(t), eso.velocity, v.copy()))
+        for j in range(100):
+            v = v + dt * (u + xi_fn(t + j * dt))
+            r = r + dt * v
+    return log
+
+
+def tail(log, seconds):
+    return log[-int(seconds / PERIOD) :]
+
+
+@pytest.mark.parametrize("controller", ["open", "eso"])
+def test_constant_pull_is_estimated(controller):
+    log = simulate(lambda t: CONST, controller=controller)
+    for _, _, xi_hat, xi, v_hat, v in tail(log, 20):
+        assert np.linalg.norm(xi_hat - xi) < 0.01 * np.linalg.norm(xi)
+        assert np.linalg.norm(v_hat - v) < 0.01
+
+
+def test_varying_pull_within_ten_percent():
+    xi_fn = lambda t: CONST * (1 + 0.2 * np.sin(0.5 * t))  # noqa: E731 - tension ±20 %
+    for _, _, xi_hat, xi, _, _ in tail(simulate(xi_fn, 40.0), 30):
+        assert np.linalg.norm(xi_hat - xi) < 0.1 * np.linalg.norm(xi)
+
+
+class ExplicitEso(FixedTimeEso):
+    """The naive discretisation, for comparison: one forward-Euler step per sample."""
+
+    def update(self, t_s, measured_pos, u_held):
+        r = np.asarray(measured_pos, float)
+        if self.x is None:
+            self.reset(r, t_s)
+            return
+        g, T = self.g, t_s - self.t
+        e = self.x - r
+        th = self.t >= g.t_u_s
+        dx = self.v - (g.g11 * sig(e, g.a11) if th else g.g12 * sig(e, g.a12))
+        dv = u_held + self.xi - (g.g21 * sig(e, g.a21) if th else g.g22 * sig(e, g.a22))
+        dxi = -(g.g31 * np.sign(e) if th else g.g32 * sig(e, g.a32))
+        self.x, self.v, self.xi = self.x + T * dx, self.v + T * dv, self.xi + T * dxi
+        self.t, self._u, self._T = t_s, np.asarray(u_held, float), T
+
+
+def test_implicit_scheme_does_not_chatter():
+    def ripple(observer):
+        with np.errstate(all="ignore"):
+            log = simulate(lambda t: CONST, 30.0, controller="open", observer=observer)
+        xi = np.array([x[2] for x in tail(log, 10)])
+        return float(np.max(np.ptp(xi, axis=0))) if np.all(np.isfinite(xi)) else np.inf
+
+    implicit = ripple(FixedTimeEso(EsoGains(), PERIOD))
+    explicit = ripple(ExplicitEso(EsoGains(), PERIOD))
+    assert implicit < 0.1  # m/s²
+    assert explicit > 1.0  # chatters by about γ31 T = 5 m/s², or diverges
+
+
+def test_compensation_removes_the_tether_offset():
+    def mean_err(controller):
+        return np.mean([x[1] for x in tail(simulate(lambda t: CONST, controller=controller), 10)])
+
+    with_xi, without, pid = mean_err("eso"), mean_err("eso_without_xi"), mean_err("pid")
+    assert with_xi < 0.01
+    # without ξ̂, eq. 37 settles where k2 e balances the pull: |e| = |ξ| / k2
+    assert without == pytest.approx(np.linalg.norm(CONST) / 2.0, rel=0.1)
+    assert pid < 0.05  # the integral removes it too
