@@ -254,6 +254,27 @@ def cmd_autopilot(args) -> int:
     )
 
 
+def cmd_agent(args) -> int:
+    from .agents.process import run_agent
+
+    cfg = load_config(args.config)
+    if not 1 <= args.id <= cfg.n_uavs:
+        raise UsageError(f"--id {args.id}: the scenario has UAVs 1..{cfg.n_uavs}")
+    if cfg.scenario.uav_trajectories is None:
+        raise ConfigError(f"{cfg.path}: the agent needs [[uav_trajectories]] for now")
+    return _serve(
+        "agent",
+        lambda: run_agent(
+            cfg,
+            args.id,
+            run=args.run,
+            endpoint=args.endpoint,
+            router=args.router,
+            mavlink_url=args.mavlink,
+        ),
+    )
+
+
 def cmd_sitl(args) -> int:
     import threading
 
@@ -397,6 +418,15 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--dialect", choices=["ardupilot", "px4"])
     a.add_argument("--port", type=int, help="TCP port (default 5760 + 10 (id - 1))")
     a.set_defaults(func=cmd_autopilot)
+
+    ag = sub.add_parser("agent", help="UAV I's onboard computer: ESO + eq. 37 over MAVLink")
+    ag.add_argument("config")
+    ag.add_argument("--id", type=int, required=True, help="UAV id, 1..N")
+    ag.add_argument("--run")
+    ag.add_argument("--endpoint", help="the world's Zenoh endpoint (default: [bus])")
+    ag.add_argument("--router")
+    ag.add_argument("--mavlink", metavar="URL", help="the autopilot (pymavlink string)")
+    ag.set_defaults(func=cmd_agent)
 
     si = sub.add_parser("sitl", help="world + every UAV's autopilot in realtime, no agents")
     si.add_argument("config")

@@ -286,6 +286,37 @@ class AutopilotSection(_Strict):
     params: dict[str, float] = {}
 
 
+class EsoSection(_Strict):
+    """Eq. 35's gains; defaults are section 5's (exponents: see agents/observer.py)."""
+
+    g11: Positive = 5.0
+    g21: Positive = 20.0
+    g31: Positive = 50.0
+    g12: Positive = 5.0
+    g22: Positive = 20.0
+    g32: Positive = 50.0
+    a11: Annotated[float, Field(gt=0.5, lt=1)] = 0.9
+    a12: Annotated[float, Field(gt=1, lt=2)] = 1.1
+    t_u_s: NonNegative = 1.0  # θ switches at t_u after tracking starts
+
+
+class AgentSection(_Strict):
+    """The onboard computer: rate, controller, and its MAVLink link."""
+
+    rate_hz: Annotated[int, Field(ge=1, le=100)] = 10
+    controller: Literal["eso", "pid"] = "eso"
+    k1: Positive = 1.0  # eq. 37 (section 5)
+    k2: Positive = 2.0
+    eso: EsoSection = EsoSection()
+    pid_kp: Positive = 2.0
+    pid_kd: Positive = 1.5
+    pid_ki: NonNegative = 0.5
+    # pymavlink connection string of UAV I's autopilot; {port} is 5760 + 10 (I - 1) (or the
+    # autopilot's tcp_base_port + 10 (I - 1)).
+    mavlink_url: str = "tcp:127.0.0.1:{port}"
+    track_s: Positive = 60.0  # how long to track before landing
+
+
 class Scenario(_Strict):
     name: str
     description: str = ""
@@ -296,6 +327,9 @@ class Scenario(_Strict):
     tethers: TethersSection | None = None
     formation: FormationSection | None = None
     trajectory: SinusoidTrajectory | None = None
+    # Desired UAV trajectories given directly (the indoor experiment), one per UAV. Without
+    # them the agents derive r_id from the payload trajectory and the formation.
+    uav_trajectories: list[SinusoidTrajectory] | None = None
     plan: PlanSection = PlanSection()
     analysis: AnalysisSection = AnalysisSection()
     world: WorldSection = WorldSection()
@@ -305,6 +339,7 @@ class Scenario(_Strict):
     sensors: SensorsSection = SensorsSection()
     bus: BusSection = BusSection()
     autopilot: AutopilotSection = AutopilotSection()
+    agent: AgentSection = AgentSection()
 
 
 @dataclass(frozen=True)
@@ -434,6 +469,11 @@ def load_config(path: str | Path) -> Config:
             )
     if has_payload:
         _check_formation(sc, path, n)
+    if sc.uav_trajectories is not None and len(sc.uav_trajectories) != n:
+        raise ConfigError(
+            f"{path}: key 'uav_trajectories': {len(sc.uav_trajectories)} "
+            f"trajectories, uav.count is {n}"
+        )
     for i, incl in enumerate(sc.analysis.inclinations_deg):
         if incl >= 90.0:
             raise ConfigError(

@@ -221,7 +221,9 @@ class Autopilot:
         for name, interval in self.intervals.items():
             if interval <= 0 or self.t < self.next_due[name]:
                 continue
-            self.next_due[name] = self.t + interval
+            # keep the phase (a skipped clock must not lower the rate); resync if far behind
+            due = self.next_due[name] + interval
+            self.next_due[name] = due if due > self.t - interval else self.t + interval
             msg = self.build(name, est)
             if msg is not None:
                 self.link.send(msg)
