@@ -197,10 +197,15 @@ def _with_overrides(cfg, args):
     return cfg
 
 
-def _serve(name: str, run) -> int:
-    """Run a process body; its summary as a SUMMARY line, or why it stopped (exit 1)."""
+def _serve(name: str, make) -> int:
+    """Build a process body and serve it (tetherlab.serve); its summary as a SUMMARY line,
+    or why it stopped (exit 1). Bad input still ends with exit 2 in main()."""
+    from .serve import serve
+
     try:
-        summary = run()
+        summary = serve(make())
+    except (ConfigError, UsageError):
+        raise
     except Exception as err:  # noqa: BLE001 - say why the process stopped, no traceback
         print(f"tetherlab {name}: stopped: {type(err).__name__}: {err}", file=sys.stderr)
         return 1
@@ -208,8 +213,19 @@ def _serve(name: str, run) -> int:
     return 0
 
 
+def _uav_config(args):
+    cfg = load_config(args.config)
+    if not 1 <= args.id <= cfg.n_uavs:
+        raise UsageError(f"--id {args.id}: the scenario has UAVs 1..{cfg.n_uavs}")
+    return cfg
+
+
+def _links(args) -> dict:
+    return {"run": args.run, "endpoint": args.endpoint, "router": args.router}
+
+
 def cmd_world(args) -> int:
-    from .world.process import run_world
+    from .world.process import World
 
     cfg = _with_overrides(load_config(args.config), args)
     if args.duration is not None and args.duration <= 0:
@@ -217,62 +233,36 @@ def cmd_world(args) -> int:
     record = Path(args.record) if args.record else None
     return _serve(
         "world",
-        lambda: run_world(
+        lambda: World(
             cfg,
-            run=args.run,
             mode=args.mode,
             seed=args.seed,
             duration_s=args.duration,
             record_dir=record,
-            endpoint=args.endpoint,
-            router=args.router,
             speedup=args.speedup,
+            **_links(args),
         ),
     )
 
 
-# ---- autopilot / sitl ----------------------------------------------------------------------
+# ---- autopilot / agent / sitl --------------------------------------------------------------
 
 
 def cmd_autopilot(args) -> int:
-    from .autopilot.process import run_autopilot
+    from .autopilot.process import Autopilot
 
-    cfg = load_config(args.config)
-    if not 1 <= args.id <= cfg.n_uavs:
-        raise UsageError(f"--id {args.id}: the scenario has UAVs 1..{cfg.n_uavs}")
+    cfg = _uav_config(args)
     return _serve(
         "autopilot",
-        lambda: run_autopilot(
-            cfg,
-            args.id,
-            run=args.run,
-            endpoint=args.endpoint,
-            router=args.router,
-            dialect=args.dialect,
-            tcp_port=args.port,
-        ),
+        lambda: Autopilot(cfg, args.id, dialect=args.dialect, tcp_port=args.port, **_links(args)),
     )
 
 
 def cmd_agent(args) -> int:
-    from .agents.process import run_agent
+    from .agents.process import Agent
 
-    cfg = load_config(args.config)
-    if not 1 <= args.id <= cfg.n_uavs:
-        raise UsageError(f"--id {args.id}: the scenario has UAVs 1..{cfg.n_uavs}")
-    if cfg.scenario.uav_trajectories is None:
-        raise ConfigError(f"{cfg.path}: the agent needs [[uav_trajectories]] for now")
-    return _serve(
-        "agent",
-        lambda: run_agent(
-            cfg,
-            args.id,
-            run=args.run,
-            endpoint=args.endpoint,
-            router=args.router,
-            mavlink_url=args.mavlink,
-        ),
-    )
+    cfg = _uav_config(args)
+    return _serve("agent", lambda: Agent(cfg, args.id, mavlink_url=args.mavlink, **_links(args)))
 
 
 def cmd_sitl(args) -> int:

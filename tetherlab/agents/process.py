@@ -14,9 +14,7 @@ formation planner's r_id is issue 5's next step.
 
 from __future__ import annotations
 
-import json
 import queue
-import signal
 import time
 
 import numpy as np
@@ -25,7 +23,7 @@ from .. import frames
 from ..bus import messages as m
 from ..bus.keys import world_key
 from ..bus.session import open_session
-from ..config import Config
+from ..config import Config, ConfigError
 from ..dialects import dialect_of_heartbeat
 from ..mavlink import mavlink2 as ml
 from ..mavlink import mavutil
@@ -50,7 +48,7 @@ class Agent:
     ):
         sc = cfg.scenario
         if sc.uav_trajectories is None:
-            raise ValueError(
+            raise ConfigError(
                 f"{cfg.path}: the agent needs [[uav_trajectories]] (planning "
                 "r_id from the payload plan on board is not there yet)"
             )
@@ -247,17 +245,3 @@ class Agent:
     def stop(self, reason: str) -> None:
         self.stop_reason = reason
         self._stop = True
-
-
-def run_agent(cfg: Config, uav_id: int, **kw) -> dict:
-    agent = Agent(cfg, uav_id, **kw)
-
-    def handle(signum, _frame):
-        agent.stop(f"signal {signal.Signals(signum).name}")
-
-    old = {s: signal.signal(s, handle) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        return agent.run(lambda info: print("READY " + json.dumps(info), flush=True))
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)

@@ -8,10 +8,8 @@ scheduled in sim time. Frames: the world is ENU/FLU, MAVLink NED/FRD; tetherlab.
 
 from __future__ import annotations
 
-import json
 import math
 import queue
-import signal
 import sys
 import time
 
@@ -21,7 +19,7 @@ from .. import frames
 from ..bus import messages as m
 from ..bus.keys import PREFIX, actuator_key
 from ..bus.session import declare_publisher, open_session
-from ..config import Config
+from ..config import Config, ConfigError
 from ..dialects import DIALECTS, MAV_TYPE_QUADROTOR
 from ..mavlink import mavlink2 as ml
 from .estimator import Estimator
@@ -126,8 +124,9 @@ class Autopilot:
         if src == "auto":
             src = next((k for k in ("optitrack", "rtk", "gps") if k in kinds), None)
         elif src not in kinds:
-            raise ValueError(
-                f"autopilot.position_source = {src!r}: the scenario's sensors carry {sorted(kinds)}"
+            raise ConfigError(
+                f"{cfg.path}: key 'autopilot.position_source' = {src!r}: the scenario's "
+                f"sensors carry {sorted(kinds)}"
             )
         self.position_source = src
         self.origin = (ap.origin_lat_deg, ap.origin_lon_deg, ap.origin_alt_m)
@@ -626,17 +625,3 @@ class Autopilot:
         finally:
             self.link.close()
         return {"uav": self.id, "stop_reason": self.stop_reason, **self.counters}
-
-
-def run_autopilot(cfg: Config, uav_id: int, **kw) -> dict:
-    ap = Autopilot(cfg, uav_id, **kw)
-
-    def handle(signum, _frame):
-        ap.stop(f"signal {signal.Signals(signum).name}")
-
-    old = {s: signal.signal(s, handle) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        return ap.run(lambda info: print("READY " + json.dumps(info), flush=True))
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)

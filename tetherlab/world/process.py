@@ -19,8 +19,6 @@ from __future__ import annotations
 import csv
 import json
 import logging
-import signal
-import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -505,22 +503,3 @@ class World:
     def _check_finite(self, step: int) -> None:
         if not np.all(np.isfinite(self.physics.state.y)):
             raise FloatingPointError(f"the state became non-finite at step {step}")
-
-
-def run_world(cfg: Config, *, ready_stream=sys.stdout, **kw) -> dict:
-    """`tetherlab world`: run one world until done; SIGINT / SIGTERM stop it cleanly."""
-    world = World(cfg, **kw)
-
-    def handle(signum, _frame):
-        world.stop(f"signal {signal.Signals(signum).name}")
-
-    old = {s: signal.signal(s, handle) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-
-        def ready(info):
-            print("READY " + json.dumps(info), file=ready_stream, flush=True)
-
-        return world.run(ready)
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
