@@ -9,9 +9,11 @@ import signal
 import socket
 import subprocess
 import threading
+import tomllib
 from contextlib import contextmanager
 from pathlib import Path
 
+import tomli_w
 from conftest import tetherlab_cmd
 
 REPO = Path(__file__).parents[1]
@@ -85,6 +87,18 @@ def tetherlab(*args, cwd=None):
         proc.end()
 
 
+def merge_toml(base: str, extra: str) -> str:
+    """`extra`'s tables merged into `base`'s, key by key (TOML itself allows a table once,
+    so appending text cannot change a section the scenario already has)."""
+
+    def merge(a: dict, b: dict) -> dict:
+        for k, v in b.items():
+            a[k] = merge(a[k], v) if isinstance(v, dict) and isinstance(a.get(k), dict) else v
+        return a
+
+    return tomli_w.dumps(merge(tomllib.loads(base), tomllib.loads(extra)))
+
+
 def scenario(
     tmp_path: Path,
     extra: str = "",
@@ -92,10 +106,11 @@ def scenario(
     name: str = "scenario.toml",
     bus_extra: str = "",
 ) -> tuple[Path, str]:
-    """A copy of a shipped scenario on a free port, with extra TOML appended; (path, endpoint)."""
+    """A copy of a shipped scenario on a free port with `extra` TOML merged in; (path,
+    endpoint)."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     text = (REPO / "configs" / base).read_text()
-    text += f'\n[bus]\nworld_endpoint = "{endpoint}"\nrun = "t{free_port()}"\n{bus_extra}' + extra
+    bus = f'\n[bus]\nworld_endpoint = "{endpoint}"\nrun = "t{free_port()}"\n{bus_extra}'
     path = tmp_path / name
-    path.write_text(text)
+    path.write_text(merge_toml(text, bus + extra))
     return path, endpoint

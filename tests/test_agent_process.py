@@ -1,31 +1,44 @@
-"""The agent as a process: world + built-in autopilot (`tetherlab sitl`) + `tetherlab agent`,
-real Zenoh and real MAVLink, flying the scenario's UAV trajectory with the ESO controller."""
+"""The agent as a process, in both dialects of the built-in autopilot: `tetherlab run` on the
+one-QDrone scenario (world, autopilot, ground station, agent: separate processes, real Zenoh,
+real MAVLink), flying the scenario's UAV circle with the ESO controller from the ground."""
+
+import json
 
 import pytest
-from procs import tetherlab
-from test_autopilot_flight import sitl_config, start_sitl
-
-from tetherlab.config import load_config
+from procs import free_port, scenario, tetherlab
 
 
 @pytest.mark.parametrize("dialect", ["ardupilot", "px4"])
-def test_agent_tracks_its_trajectory_and_lands(tmp_path, dialect):
-    path, _ = sitl_config(tmp_path, dialect)
-    path.write_text(path.read_text() + "\n[agent]\ntrack_s = 20.0\n")
-    cfg = load_config(path)
-    run = cfg.scenario.bus.run
-    with start_sitl(path, speedup=2.0) as sitl:
-        sitl.json_line("READY ")
-        with tetherlab("agent", path, "--id", 1) as agent:
-            ready = agent.json_line("READY ")
-            summary = agent.json_line("SUMMARY ", timeout=300)
-            assert agent.p.wait(timeout=30) == 0
-    assert ready["dialect"] == dialect
-    # it listens to the clock and its own position sensor, and nothing else: no payload
-    # (uwb), no truth, no other UAV
-    assert sorted(ready["subscriptions"]) == sorted(
-        [f"tetherlab/{run}/world/0/clock", f"tetherlab/{run}/world/1/optitrack"]
+def test_agent_takes_off_tracks_its_circle_and_lands(tmp_path, dialect):
+    extra = (
+        f'\n[autopilot]\ndialect = "{dialect}"\ntcp_base_port = {free_port()}\n'
+        "\n[mission]\ntrack_at_s = 8.0\ntrack_s = 20.0\n\n[report]\nsettle_s = 10.0\n"
     )
-    assert summary["stop_reason"] == "landed" and abs(summary["ticks"] - 200) <= 1  # 20 s, 10 Hz
-    # the second half of the 0.5 m circle, tracked through the autopilot at 10 Hz
-    assert summary["mean_error_m"] < 0.15 and summary["max_error_m"] < 0.4
+    path, _ = scenario(tmp_path, extra, base="single.toml")
+    out = tmp_path / "run"
+    with tetherlab("run", path, "--out", out) as run:
+        assert run.p.wait(timeout=400) == 0, "".join(run.stderr)[-3000:]
+    info = json.loads((out / "run.json").read_text())
+    assert info["status"] == "completed"
+    ready = json.loads(
+        next(
+            line[6:]
+            for line in (out / "logs" / "agent1.log").read_text().splitlines()
+            if line.startswith("READY ")
+        )
+    )
+    assert ready["dialect"] == dialect
+    run_name = info["run"]
+    # its own streams and the mission, nothing else: no payload (uwb), no truth, no other UAV
+    assert sorted(ready["subscriptions"]) == sorted(
+        [f"tetherlab/{run_name}/gcs/0/mission", f"tetherlab/{run_name}/world/1/*"]
+    )
+    report = json.loads((out / "report.json").read_text())
+    (uav,) = report["uavs"]
+    assert uav["samples"] == 101  # 10 s of window at 10 Hz, both ends
+    # the 0.5 m circle at 0.3 rad/s, tracked through the autopilot at 10 Hz from OptiTrack
+    assert uav["mean_error_m"] < 0.05 and uav["max_error_m"] < 0.15
+    phases = [e["phase"] for e in report["events"] if e["kind"] == "phase"]
+    assert phases == ["mission", "takeoff", "formation", "track", "land", "done"]
+    assert any(e["kind"] == "touchdown" for e in report["events"])
+    assert (out / "vehicle1.tlog").stat().st_size > 1000

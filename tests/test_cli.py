@@ -164,6 +164,7 @@ def test_bench_lists_benchmarks(run_cli):
         "plan",
         "physics",
         "mavlink",
+        "rehearsal",
     }
     res = run_cli("bench", "nope")
     assert res.returncode == 2 and "unknown" in res.stderr

@@ -10,6 +10,19 @@ CONFIGS = Path(__file__).parents[1] / "configs"
 GOOD = (CONFIGS / "simulation.toml").read_text()
 
 
+def with_line(text: str, section: str, line: str) -> str:
+    """`line` in `[section]`: inserted under its header when the scenario has one (TOML
+    allows a table once), else a new table at the end. A key already there is replaced."""
+    header = f"\n[{section}]\n"
+    if header not in text:
+        return text + header + line + "\n"
+    head, tail = text.split(header, 1)
+    key = line.split("=")[0].strip()
+    body, rest = (tail.split("\n[", 1) + [""])[:2]
+    kept = [b for b in body.split("\n") if b.split("=")[0].strip() != key]
+    return head + header + line + "\n" + "\n".join(kept) + ("\n[" + rest if rest else "")
+
+
 def write(tmp_path, text, name="scenario.toml"):
     p = tmp_path / name
     p.write_text(text)
@@ -122,7 +135,7 @@ def test_cli_reports_config_error_without_traceback(tmp_path, run_cli):
 
 
 def test_control_rate_must_divide_physics_rate(tmp_path):
-    p = write(tmp_path, GOOD + "\n[world]\ncontrol_rate_hz = 300\n")
+    p = write(tmp_path, with_line(GOOD, "world", "control_rate_hz = 300"))
     assert "key 'world.control_rate_hz' = 300: must divide" in error_of(p)
 
 
@@ -141,12 +154,36 @@ def test_force_body_checked(tmp_path):
 
 
 def test_sensor_kind_checked(tmp_path):
-    p = write(tmp_path, GOOD + '\n[sensors]\nimu = "rtk"\n')
+    p = write(tmp_path, with_line(GOOD, "sensors", 'imu = "rtk"'))
     assert "key 'sensors.imu' = 'rtk': a rtk sensor, expected imu" in error_of(p)
 
 
 def test_sensor_profile_bad_value(tmp_path):
     (tmp_path / "s.toml").write_text('name = "s"\nkind = "uwb"\nrate_hz = 0\nnoise_m = 0.1\n')
-    p = write(tmp_path, GOOD + '\n[sensors]\npayload = ["s.toml"]\n')
+    p = write(tmp_path, with_line(GOOD, "sensors", 'payload = ["s.toml"]'))
     msg = error_of(p)
     assert "s.toml" in msg and "key 'rate_hz' = 0" in msg
+
+
+def test_mission_window_and_rates_checked(tmp_path):
+    p = write(tmp_path, with_line(GOOD, "report", "settle_s = 80.0"))
+    assert "key 'report.settle_s' = 80.0: leaves no steady-state window" in error_of(p)
+    p = write(tmp_path, with_line(GOOD, "agent", "rate_hz = 30"))
+    assert "key 'agent.rate_hz' = 30: must divide world.physics_rate_hz 1000" in error_of(p)
+    p = write(tmp_path, with_line(GOOD, "sensors", "imu_rate_hz = 2000"))
+    assert "key 'sensors.imu_rate_hz' = 2000: above world.physics_rate_hz 1000" in error_of(p)
+
+
+def test_imu_rate_override_applies():
+    from tetherlab.config import load_config
+
+    assert load_config(CONFIGS / "simulation.toml").imu.rate_hz == 200
+
+
+def test_tracking_longer_than_the_payload_plan_is_refused(run_cli, tmp_path):
+    p = write(tmp_path, with_line(GOOD, "plan", "duration_s = 60.0"))
+    res = run_cli("run", p, "--out", tmp_path / "run")
+    assert res.returncode == 2 and "key 'mission.track_s' = 80.0: longer than" in res.stderr
+    res = run_cli("run", CONFIGS / "simulation.toml", "--duration", "10", "--out", tmp_path / "r")
+    assert res.returncode == 2 and "--duration 10.0: not longer than" in res.stderr
+    assert not (tmp_path / "run").exists() and not (tmp_path / "r").exists()

@@ -16,6 +16,7 @@ from tetherlab.config import load_config
 from tetherlab.world.system import initial_state, params_from_config
 
 SCRIPT_23 = "\n[world.scripted]\nuavs = [2, 3]\n"
+RTK = '\n[sensors]\nposition = ["rtk"]\n'  # simulation.toml flies motion capture
 
 
 class Responder:
@@ -98,7 +99,7 @@ def test_streams_arrive_at_their_rates_in_another_process(tmp_path):
         ("truth", 0, m.Truth),
         ("clock", 0, m.Clock),
     ]
-    ready, summary, rec, _ = run_world(tmp_path, duration=4.0, streams=streams)
+    ready, summary, rec, _ = run_world(tmp_path, extra=RTK, duration=4.0, streams=streams)
     assert ready["bus_uavs"] == [1]
     assert summary["stop_reason"] == "duration reached" and summary["sim_time_s"] == 4.0
     rate = ready["physics_rate_hz"]
@@ -132,7 +133,7 @@ def test_lockstep_is_deterministic_and_seeded(tmp_path):
         d = tmp_path / label
         d.mkdir()
         _, summary, rec, _ = run_world(
-            d, duration=2.0, seed=seed, streams=streams, record=d / "rec"
+            d, extra=RTK, duration=2.0, seed=seed, streams=streams, record=d / "rec"
         )
         runs[label] = (
             (d / "rec" / "truth.csv").read_text(),

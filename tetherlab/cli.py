@@ -185,15 +185,7 @@ def _with_overrides(cfg, args):
         world = cfg.scenario.world.model_copy(
             update={"scripted": ScriptedSection(uavs=list(range(1, cfg.n_uavs + 1)), kind="hold")}
         )
-        cfg = type(cfg)(
-            cfg.path,
-            cfg.scenario.model_copy(update={"world": world}),
-            cfg.uav,
-            cfg.payload,
-            cfg.imu,
-            cfg.position_sensors,
-            cfg.payload_sensors,
-        )
+        cfg = cfg.with_scenario(world=world)
     return cfg
 
 
@@ -254,7 +246,14 @@ def cmd_autopilot(args) -> int:
     cfg = _uav_config(args)
     return _serve(
         "autopilot",
-        lambda: Autopilot(cfg, args.id, dialect=args.dialect, tcp_port=args.port, **_links(args)),
+        lambda: Autopilot(
+            cfg,
+            args.id,
+            dialect=args.dialect,
+            tcp_port=args.port,
+            gate_agent=args.gate_agent,
+            **_links(args),
+        ),
     )
 
 
@@ -262,7 +261,94 @@ def cmd_agent(args) -> int:
     from .agents.process import Agent
 
     cfg = _uav_config(args)
-    return _serve("agent", lambda: Agent(cfg, args.id, mavlink_url=args.mavlink, **_links(args)))
+    return _serve(
+        "agent",
+        lambda: Agent(
+            cfg, args.id, mavlink_url=args.mavlink, controller=args.controller, **_links(args)
+        ),
+    )
+
+
+def cmd_gcs(args) -> int:
+    from .gcs.station import GroundStation
+
+    cfg = load_config(args.config)
+    if args.track_s is not None and args.track_s <= 0:
+        raise UsageError(f"--track-s {args.track_s}: must be positive")
+    return _serve(
+        "gcs",
+        lambda: GroundStation(
+            cfg,
+            Path(args.out),
+            mode=args.mode,
+            track_s=args.track_s,
+            tlog=not args.no_tlog,
+            **_links(args),
+        ),
+    )
+
+
+def cmd_run(args) -> int:
+    from .gcs.rehearsal import Progress, default_out, rehearse, resolve
+    from .gcs.report import build_report
+
+    if args.duration is not None and args.duration <= 0:
+        raise UsageError(f"--duration {args.duration}: must be positive")
+    cfg = resolve(
+        args.config,
+        mode=args.mode,
+        seed=args.seed,
+        track_s=args.duration,
+        controller=args.controller,
+    )
+    out = Path(args.out) if args.out else default_out(cfg)
+    info = rehearse(cfg, out, Progress())
+    try:
+        report = build_report(out)
+    except Exception as err:  # noqa: BLE001 - the run's data stays; say why no report
+        print(f"tetherlab run: no report from {out}: {type(err).__name__}: {err}", file=sys.stderr)
+        report = None
+    if info["status"] != "completed":
+        print(f"tetherlab run: {info['status']}: {info['reason']}", file=sys.stderr)
+    if report is not None:
+        print(_report_lines(report))
+        print(f"report: {out / 'report.md'}")
+    return 0 if info["status"] == "completed" else 1
+
+
+def _report_lines(r: dict) -> str:
+    lines = [f"{r['scenario']} ({r['mode']}, seed {r['seed']}): window {r['window_s']} s"]
+    for u in r["uavs"]:
+        lines.append(
+            f"  UAV {u['id']}: mean {u['mean_error_m']:.4f} m, std {u['std_error_m']:.4f} m, "
+            f"max {u['max_error_m']:.4f} m, max thrust {u['max_thrust_n']:.2f} N"
+        )
+    p = r.get("payload")
+    if p:
+        lines.append(
+            f"  payload: mean {p['mean_error_m']:.4f} m, std {p['std_error_m']:.4f} m, "
+            f"max {p['max_error_m']:.4f} m (UWB mean {p['uwb']['mean_error_m']:.4f} m)"
+        )
+    return "\n".join(lines)
+
+
+def cmd_report(args) -> int:
+    from .gcs.report import build_report
+
+    out = Path(args.dir)
+    if not (out / "config.json").is_file():
+        raise UsageError(f"{out}: not a run directory (no config.json)")
+    print(_report_lines(build_report(out)))
+    print(f"report: {out / 'report.md'}")
+    return 0
+
+
+def cmd_compare(args) -> int:
+    from .gcs.report import compare_table, load_report
+
+    a, b = Path(args.a), Path(args.b)
+    print(compare_table(load_report(a), load_report(b), a.name, b.name))
+    return 0
 
 
 def cmd_sitl(args) -> int:
@@ -407,6 +493,11 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--router", help="connect through this zenohd endpoint")
     a.add_argument("--dialect", choices=["ardupilot", "px4"])
     a.add_argument("--port", type=int, help="TCP port (default 5760 + 10 (id - 1))")
+    a.add_argument(
+        "--gate-agent",
+        action="store_true",
+        help="lockstep with the agent: answer no clock past the agent's released step",
+    )
     a.set_defaults(func=cmd_autopilot)
 
     ag = sub.add_parser("agent", help="UAV I's onboard computer: ESO + eq. 37 over MAVLink")
@@ -416,7 +507,43 @@ def build_parser() -> argparse.ArgumentParser:
     ag.add_argument("--endpoint", help="the world's Zenoh endpoint (default: [bus])")
     ag.add_argument("--router")
     ag.add_argument("--mavlink", metavar="URL", help="the autopilot (pymavlink string)")
+    ag.add_argument("--controller", choices=["eso", "pid"], help="default: [agent] controller")
     ag.set_defaults(func=cmd_agent)
+
+    g = sub.add_parser(
+        "gcs", help="the ground station: mission, recording (tetherlab run starts it)"
+    )
+    g.add_argument("config")
+    g.add_argument("--out", required=True, metavar="DIR")
+    g.add_argument("--run")
+    g.add_argument("--endpoint", help="the world's Zenoh endpoint (default: [bus])")
+    g.add_argument("--router")
+    g.add_argument("--mode", choices=["lockstep", "realtime"])
+    g.add_argument("--track-s", type=float, metavar="S", help="default: [mission] track_s")
+    g.add_argument("--no-tlog", action="store_true", help="do not record MAVLink .tlog files")
+    g.set_defaults(func=cmd_gcs)
+
+    r = sub.add_parser("run", help="rehearse a scenario: every process, the mission, the report")
+    r.add_argument("config")
+    r.add_argument("--out", metavar="DIR", help="run directory (default: runs/<name>-<time>)")
+    rmode = r.add_mutually_exclusive_group()
+    rmode.add_argument("--lockstep", dest="mode", action="store_const", const="lockstep")
+    rmode.add_argument("--realtime", dest="mode", action="store_const", const="realtime")
+    r.add_argument("--seed", type=int)
+    r.add_argument(
+        "--duration", type=float, metavar="S", help="tracking time (default: [mission] track_s)"
+    )
+    r.add_argument("--controller", choices=["eso", "pid"])
+    r.set_defaults(func=cmd_run)
+
+    rp = sub.add_parser("report", help="rebuild a run's report from its recorded data")
+    rp.add_argument("dir")
+    rp.set_defaults(func=cmd_report)
+
+    c = sub.add_parser("compare", help="Table 2 of two runs side by side (↓: A is better)")
+    c.add_argument("a", metavar="DIR_A")
+    c.add_argument("b", metavar="DIR_B")
+    c.set_defaults(func=cmd_compare)
 
     si = sub.add_parser("sitl", help="world + every UAV's autopilot in realtime, no agents")
     si.add_argument("config")

@@ -7,6 +7,7 @@ names it. Every error is a ConfigError naming the file, the key and the value.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import tomllib
 from dataclasses import dataclass
@@ -250,11 +251,20 @@ class WindSection(_Strict):
     gusts: list[GustSection] = []
 
 
+class DisturbanceSection(_Strict):
+    """d_i of eqs. 2 and 34 on every UAV: a Gauss-Markov force per axis (world/disturbance.py)."""
+
+    uav_force_sigma_n: NonNegative = 0.0
+    correlation_time_s: Positive = 1.0
+    rate_hz: Annotated[int, Field(ge=1)] = 100
+
+
 class SensorsSection(_Strict):
     """Sensor profiles (built-in names or .toml paths). Each UAV carries `imu` and every
     `position` sensor; `payload` sensors see the payload (validation only)."""
 
     imu: str | None = "imu"
+    imu_rate_hz: Annotated[int, Field(ge=1)] | None = None  # overrides the IMU profile's rate
     position: list[str] = ["rtk"]
     payload: list[str] = ["uwb"]
 
@@ -311,10 +321,39 @@ class AgentSection(_Strict):
     pid_kp: Positive = 2.0
     pid_kd: Positive = 1.5
     pid_ki: NonNegative = 0.5
+    # What the autopilot can fly: both controllers' commands are saturated to this, and the
+    # ESO is fed the saturated command (it would otherwise take the shortfall for a
+    # disturbance and wind up). Horizontal norm; vertical either way.
+    accel_max_xy_m_s2: Positive = 5.0
+    accel_max_z_m_s2: Positive = 5.0
+    # The autopilot's lag from an acceleration target to the acceleration (its tilt loop):
+    # the ESO is fed the command through this first-order lag, so that it does not take the
+    # lag for a disturbance and oscillate with it at 10 Hz (docs/agents.md). 0: no lag model.
+    autopilot_lag_s: NonNegative = 0.1
     # pymavlink connection string of UAV I's autopilot; {port} is 5760 + 10 (I - 1) (or the
     # autopilot's tcp_base_port + 10 (I - 1)).
     mavlink_url: str = "tcp:127.0.0.1:{port}"
-    track_s: Positive = 60.0  # how long to track before landing
+    # Where the agent's own position comes from: the world's stream of that sensor ("auto":
+    # the scenario's motion capture, RTK or GPS, in that order), or "mavlink": the autopilot's
+    # LOCAL_POSITION_NED (a real vehicle; the agent then keeps wall-clock time).
+    position_source: Literal["auto", "optitrack", "rtk", "gps", "mavlink"] = "auto"
+
+
+class MissionSection(_Strict):
+    """What the ground station sequences, in sim time: take off (a ground start) and fly to
+    the formation's start, hold it, track for track_s, land, disarm. An airborne start (the
+    paper's simulation) is already in formation: tracking starts at track_at_s."""
+
+    track_at_s: NonNegative = 15.0  # tracking starts here (the payload plan's t = 0)
+    track_s: Positive = 60.0  # then tracks this long, then lands
+    land_timeout_s: Positive = 60.0  # sim time allowed from the land command to disarmed
+
+
+class ReportSection(_Strict):
+    """The steady-state window of the report (eqs. 48-49, Table 2): from settle_s after
+    tracking starts to the end of tracking."""
+
+    settle_s: NonNegative = 10.0
 
 
 class Scenario(_Strict):
@@ -335,11 +374,14 @@ class Scenario(_Strict):
     world: WorldSection = WorldSection()
     initial: InitialSection = InitialSection()
     wind: WindSection = WindSection()
+    disturbance: DisturbanceSection = DisturbanceSection()
     forces: list[ForceSection] = []
     sensors: SensorsSection = SensorsSection()
     bus: BusSection = BusSection()
     autopilot: AutopilotSection = AutopilotSection()
     agent: AgentSection = AgentSection()
+    mission: MissionSection = MissionSection()
+    report: ReportSection = ReportSection()
 
 
 @dataclass(frozen=True)
@@ -357,6 +399,26 @@ class Config:
     @property
     def n_uavs(self) -> int:
         return self.scenario.uav.count
+
+    def resolved(self) -> dict:
+        """Everything the run used, profiles included, as plain JSON data."""
+
+        def dump(x):
+            return None if x is None else x.model_dump(mode="json")
+
+        return {
+            "path": str(self.path),
+            "scenario": dump(self.scenario),
+            "uav": dump(self.uav),
+            "payload": dump(self.payload),
+            "imu": dump(self.imu),
+            "position_sensors": [dump(p) for p in self.position_sensors],
+            "payload_sensors": [dump(p) for p in self.payload_sensors],
+        }
+
+    def with_scenario(self, **update) -> Config:
+        """A copy with top-level scenario sections replaced (already validated values)."""
+        return dataclasses.replace(self, scenario=self.scenario.model_copy(update=update))
 
 
 # ---- loading ----------------------------------------------------------------------------
@@ -488,6 +550,7 @@ def load_config(path: str | Path) -> Config:
     if math.hypot(*sc.analysis.accel_direction) == 0.0:
         raise ConfigError(f"{path}: key 'analysis.accel_direction' = [0, 0, 0]: not a direction")
     _check_world(sc, path)
+    _check_mission(sc, path)
     uav = load_uav_profile(_profile_path(sc.uav.profile, "uav", path, "uav.profile"))
     payload = (
         None
@@ -513,6 +576,13 @@ def load_config(path: str | Path) -> Config:
 
     ss = sc.sensors
     imu = None if ss.imu is None else sensor(ss.imu, "sensors.imu", ("imu",))
+    if imu is not None and ss.imu_rate_hz is not None:
+        if ss.imu_rate_hz > sc.world.physics_rate_hz:
+            raise ConfigError(
+                f"{path}: key 'sensors.imu_rate_hz' = {ss.imu_rate_hz}: above "
+                f"world.physics_rate_hz {sc.world.physics_rate_hz}"
+            )
+        imu = imu.model_copy(update={"rate_hz": ss.imu_rate_hz})
     pos = tuple(
         sensor(r, f"sensors.position[{k}]", ("optitrack", "rtk", "gps"))
         for k, r in enumerate(ss.position)
@@ -528,6 +598,30 @@ def load_config(path: str | Path) -> Config:
             f"{path}: key 'sensors.position' = {list(ss.position)!r}: two sensors of one kind"
         )
     return Config(path, sc, uav, payload, imu, pos, pay)
+
+
+def _check_mission(sc: Scenario, path: Path) -> None:
+    rate, agent = sc.world.physics_rate_hz, sc.agent.rate_hz
+    if rate % agent:
+        raise ConfigError(
+            f"{path}: key 'agent.rate_hz' = {agent}: must divide world.physics_rate_hz {rate}"
+        )
+    if sc.report.settle_s >= sc.mission.track_s:
+        raise ConfigError(
+            f"{path}: key 'report.settle_s' = {sc.report.settle_s}: leaves no steady-state "
+            f"window in mission.track_s = {sc.mission.track_s}"
+        )
+
+
+def check_mission_fits_plan(cfg: Config) -> None:
+    """Tracking the payload plan must not outlast it (checked where a mission is flown)."""
+    sc = cfg.scenario
+    if sc.uav_trajectories is None and sc.trajectory is not None:
+        if sc.mission.track_s > sc.plan.duration_s:
+            raise ConfigError(
+                f"{cfg.path}: key 'mission.track_s' = {sc.mission.track_s}: longer than the "
+                f"payload plan (plan.duration_s = {sc.plan.duration_s})"
+            )
 
 
 def _check_formation(sc: Scenario, path: Path, n: int) -> None:

@@ -20,6 +20,17 @@ def eso_output_feedback(r_meas, v_hat, xi_hat, r_d, v_d, a_d, k1: float, k2: flo
     )
 
 
+def saturate(u, xy_max: float, z_max: float) -> np.ndarray:
+    """The command the autopilot can fly: horizontal norm at most xy_max (its tilt limit),
+    vertical within ±z_max. Direction is kept horizontally."""
+    u = np.array(u, dtype=float)
+    h = float(np.hypot(u[0], u[1]))
+    if h > xy_max:
+        u[:2] *= xy_max / h
+    u[2] = min(max(u[2], -z_max), z_max)
+    return u
+
+
 @dataclass
 class Pid:
     """u = r̈_d + kp (r_d − r) + kd (ṙ_d − ṙ) + ki ∫ (r_d − r), with ṙ measured (the PID needs

@@ -1,19 +1,30 @@
 """The agent process: UAV I's onboard computer.
 
-Inputs: its own position stream from the world (the configured position sensor: RTK-GPS,
-OptiTrack or GPS) and the world clock, over Zenoh; nothing else (no payload, no truth, no other
-UAV: `subscriptions` lists every key it listens to). Output: MAVLink to its autopilot, which
+Inputs: its own position (the world's stream of the configured sensor: OptiTrack, RTK-GPS or
+GPS; or, for a real vehicle, the autopilot's LOCAL_POSITION_NED), the world's agent-rate tick,
+and the ground station's mission, over Zenoh; nothing else: no payload, no truth, no other
+UAV (`subscriptions` lists every key it listens to). Output: MAVLink to its autopilot, which
 may be the built-in one, ArduPilot or PX4 (dialect from the HEARTBEAT, tables in
-tetherlab.dialects): offboard mode, arm, take off, fly to the trajectory's start, then at the
-agent rate the ESO (eq. 35) and eq. 37 (or the PID baseline) as acceleration targets, then land.
+tetherlab.dialects), and its state (AgentStatus: phase, measured and desired position,
+ESO estimates, command) over Zenoh for the ground station.
 
-Time is the world's sim time (from the clock); the agent ticks when it crosses k / rate_hz.
-So far the agent flies UAV trajectories given in the scenario ([[uav_trajectories]]); the
-formation planner's r_id is issue 5's next step.
+The flight, in sim time: wait for the mission; on the ground, offboard mode, arm, take off
+and fly to the trajectory's start; hold it until the mission's track_at_s; track for track_s
+at the agent rate with the ESO (eq. 35) and eq. 37 (or the PID baseline) as acceleration-only
+targets; land; wait for the disarm. An airborne start (armed, in the air) skips the take-off.
+
+Lockstep. The agent publishes its state when it is about to wait for its next tick, with
+release_step = that tick's step and mav_sent = MAVLink messages sent so far; an autopilot
+started with gate_agent answers no clock past release_step before it has handled mav_sent
+messages from the agent. So every target lands on a determined control frame, commands and
+their ACKs happen while sim time stands still, and a run is a function of its seed
+(docs/agents.md).
 """
 
 from __future__ import annotations
 
+import collections
+import json
 import queue
 import time
 
@@ -21,18 +32,25 @@ import numpy as np
 
 from .. import frames
 from ..bus import messages as m
-from ..bus.keys import world_key
-from ..bus.session import open_session
-from ..config import Config, ConfigError
+from ..bus.keys import agent_key, mission_key, world_key
+from ..bus.session import declare_publisher, open_session
+from ..config import Config
 from ..dialects import dialect_of_heartbeat
 from ..mavlink import mavlink2 as ml
 from ..mavlink import mavutil
-from ..model.trajectory import Sinusoid
-from .control import Pid, eso_output_feedback
+from .control import Pid, eso_output_feedback, saturate
 from .observer import EsoGains, FixedTimeEso
+from .reference import reference_for
 
 ACC_ONLY = (0b111 << 0) | (0b111 << 3) | (1 << 10) | (1 << 11)
 POS_ONLY = (0b111 << 3) | (0b111 << 6) | (1 << 10) | (1 << 11)
+COMPANION_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
+RELEASE_ALL = 2**63 - 1  # the gate of an agent that is done
+IN_AIR = 2  # MAV_LANDED_STATE_IN_AIR
+
+
+class AgentFailed(RuntimeError):
+    pass
 
 
 class Agent:
@@ -45,94 +63,211 @@ class Agent:
         endpoint: str | None = None,
         router: str | None = None,
         mavlink_url: str | None = None,
+        controller: str | None = None,
     ):
         sc = cfg.scenario
-        if sc.uav_trajectories is None:
-            raise ConfigError(
-                f"{cfg.path}: the agent needs [[uav_trajectories]] (planning "
-                "r_id from the payload plan on board is not there yet)"
-            )
+        if not 1 <= uav_id <= cfg.n_uavs:
+            raise ValueError(f"--id {uav_id}: the scenario has UAVs 1..{cfg.n_uavs}")
         self.cfg, self.id = cfg, uav_id
         self.run_name = run or sc.bus.run
         self.endpoint = endpoint or sc.bus.world_endpoint
         self.router = router if router is not None else sc.bus.router
         a = sc.agent
+        self.controller = controller or a.controller
         port = sc.autopilot.tcp_base_port + 10 * (uav_id - 1)
         self.mavlink_url = (mavlink_url or a.mavlink_url).format(port=port)
-        self.period = 1.0 / a.rate_hz
-        self.traj = Sinusoid.from_config(sc.uav_trajectories[uav_id - 1])
+        self.rate = sc.world.physics_rate_hz
+        self.tick_steps = self.rate // a.rate_hz
+        self.period = self.tick_steps / self.rate
+        self.ref = reference_for(cfg, uav_id)  # on board: plans now, before READY
         kinds = [p.kind for p in cfg.position_sensors]
-        self.source = next(k for k in ("optitrack", "rtk", "gps") if k in kinds)
+        src = a.position_source
+        if src == "auto":
+            src = next(k for k in ("optitrack", "rtk", "gps") if k in kinds)
+        elif src != "mavlink" and src not in kinds:
+            from ..config import ConfigError
+
+            raise ConfigError(
+                f"{cfg.path}: key 'agent.position_source' = {src!r}: the scenario's "
+                f"sensors carry {sorted(kinds)}"
+            )
+        self.source = src
+        self.wall_clock = src == "mavlink"  # a real vehicle: no world tick
         e = a.eso
         self.gains = EsoGains(e.g11, e.g21, e.g31, e.g12, e.g22, e.g32, e.a11, e.a12, e.t_u_s)
         self.pid = Pid(a.pid_kp, a.pid_kd, a.pid_ki)
-        self.rate = sc.world.physics_rate_hz
+        self.k1, self.k2 = a.k1, a.k2
+        self.accel_max = (a.accel_max_xy_m_s2, a.accel_max_z_m_s2)
         self.inbox: queue.Queue = queue.Queue()
+        self.pending: collections.deque = collections.deque()
         self.subscriptions: list[str] = []
+        self.mission: dict | None = None
         self.pos: np.ndarray | None = None  # latest measured position, ENU
         self.vel: np.ndarray | None = None  # measured velocity (GNSS) for the PID baseline
-        self.t = 0.0
-        self.errors: list[float] = []  # ||r - r_d|| at each tracking tick
+        self.step = 0  # the current tick's world step
+        self.phase = m.PHASE["start"]
+        self.mav_sent = 0
+        self.hb = None
+        self.landed_state: int | None = None
+        self.last_text = ""
+        self.last_hb_step = -(10**9)
+        self.log = {
+            "pos_des_m": np.zeros(3),
+            "vel_des_m_s": np.zeros(3),
+            "vel_est_m_s": np.zeros(3),
+            "xi_est_m_s2": np.zeros(3),
+            "accel_cmd_m_s2": np.zeros(3),
+        }
+        self.errors: list[float] = []  # ||r_meas - r_d|| at each tracking tick
+        self.tick_wall: list[float] = []  # wall time of each tracking tick (jitter, realtime)
         self.stop_reason: str | None = None
         self._stop = False
 
-    def _subscribe(self, session, key: str):
+    @property
+    def t(self) -> float:
+        return self.step / self.rate
+
+    def _subscribe(self, session, key: str, handler):
         """Every subscription goes through here, so `subscriptions` is the whole truth."""
         self.subscriptions.append(key)
-        return session.declare_subscriber(
-            key, lambda s: self.inbox.put((str(s.key_expr), s.payload.to_bytes()))
+        return session.declare_subscriber(key, handler)
+
+    # ---- the tick and the gate ----------------------------------------------------------
+
+    def _publish_state(self, release_step: int) -> None:
+        pos = self.pos if self.pos is not None else np.zeros(3)
+        msg = m.AgentStatus(
+            self.id, self.phase, self.step, release_step, self.mav_sent, pos, **self.log
         )
+        self.last_state = msg.encode()
+        self.last_state_wall = time.monotonic()
+        self.pub_state.put(self.last_state)
 
-    # ---- inputs -------------------------------------------------------------------------
+    def _keepalive(self) -> None:
+        """While waiting, repeat the last state now and then: a sample published before a
+        new subscriber's route exists is lost, and the gate must not stay shut for that."""
+        if time.monotonic() - self.last_state_wall > 0.2:
+            self.last_state_wall = time.monotonic()
+            self.pub_state.put(self.last_state)
 
-    def _drain(self, timeout: float = 0.05) -> None:
+    def _take(self, item) -> m.Clock | None:
+        """Handle one inbox item in arrival order; a tick is returned, not handled."""
+        key, data = item
+        stream = key.rsplit("/", 1)[1]
         try:
-            items = [self.inbox.get(timeout=timeout)]
-        except queue.Empty:
-            return
-        while True:
-            try:
-                items.append(self.inbox.get_nowait())
-            except queue.Empty:
-                break
-        for key, data in items:
-            try:
-                if key.endswith("/clock"):
-                    self.t = max(self.t, m.Clock.decode(data).time_s)
-                elif key.endswith("/optitrack"):
-                    self.pos = m.Pose.decode(data).pos_enu_m
-                else:
-                    fix = m.GnssFix.decode(data)
-                    if fix.fix_type >= m.FIX_3D:
-                        self.pos, self.vel = fix.pos_enu_m, fix.vel_enu_m_s
-            except m.DecodeError:
-                continue
+            if stream == "tick":
+                return m.Clock.decode(data)
+            if stream != self.source:
+                return None  # its IMU: the autopilot's business
+            if stream == "optitrack":
+                self.pos = m.Pose.decode(data).pos_enu_m
+            else:
+                fix = m.GnssFix.decode(data)
+                if fix.fix_type >= m.FIX_3D:
+                    self.pos, self.vel = fix.pos_enu_m, fix.vel_enu_m_s
+        except m.DecodeError:
+            pass
+        return None
 
-    def _wait_sim(self, t_s: float) -> None:
-        while self.t < t_s and not self._stop:
-            self._drain()
+    def _next_tick(self) -> None:
+        """Release the world up to the next tick and wait for it. Items are handled strictly
+        in arrival order up to that tick: what the world sent after it waits for the next
+        one (in lockstep, which samples an agent sees at a tick is then fixed)."""
+        target = self.step + self.tick_steps
+        if self.wall_clock:
+            self._publish_state(target)
+            self._wall_tick(target)
+            return
+        self._publish_state(target)
+        while not self._stop:
+            if not self.pending:
+                try:
+                    self.pending.append(self.inbox.get(timeout=0.05))
+                except queue.Empty:
+                    self._pump()
+                    self._keepalive()
+                    continue
+            tick = self._take(self.pending.popleft())
+            if tick is not None and tick.step >= target:
+                self.step = tick.step
+                break
+        self._pump()
+        self._companion_heartbeat()
+        if self._stop:
+            raise AgentFailed(self.stop_reason or "stopped")
+
+    def _wall_tick(self, target: int) -> None:
+        """A real vehicle: ticks on this computer's clock, position from MAVLink."""
+        due = self.wall0 + target / self.rate
+        while time.monotonic() < due and not self._stop:
             self._pump()
+            time.sleep(min(0.002, max(due - time.monotonic(), 0)))
+        self.step = target
+        self._pump()
+        self._companion_heartbeat()
+
+    def _wait_for(self, what: str, cond, timeout_s: float) -> None:
+        limit = self.t + timeout_s
+        while not cond():
+            if self.t > limit:
+                raise AgentFailed(f"{what} not within {timeout_s:.0f} s of sim time")
+            self._next_tick()
 
     # ---- MAVLink ------------------------------------------------------------------------
 
-    def _pump(self):
+    def _count_sent(self, _msg) -> None:
+        self.mav_sent += 1
+
+    def _pump(self) -> None:
         while True:
             msg = self.mav.recv_match(blocking=False)
             if msg is None:
                 return
-            if msg.get_type() == "HEARTBEAT" and msg.get_srcSystem() == self.id:
-                self.hb = msg
+            self._on_mav(msg)
+
+    def _on_mav(self, msg) -> None:
+        if msg.get_srcSystem() != self.id:
+            return
+        t = msg.get_type()
+        if t == "HEARTBEAT" and msg.get_srcComponent() == 1:
+            self.hb = msg
+        elif t == "EXTENDED_SYS_STATE":
+            self.landed_state = msg.landed_state
+        elif t == "LOCAL_POSITION_NED" and self.wall_clock:
+            self.pos = frames.ned_to_enu([msg.x, msg.y, msg.z])
+            self.vel = frames.ned_to_enu([msg.vx, msg.vy, msg.vz])
+        elif t == "STATUSTEXT":
+            self.last_text = msg.text
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.hb and self.hb.base_mode & ml.MAV_MODE_FLAG_SAFETY_ARMED)
+
+    def _companion_heartbeat(self) -> None:
+        if self.step - self.last_hb_step >= self.rate:  # 1 Hz of sim time
+            self.last_hb_step = self.step
+            self.mav.mav.heartbeat_send(
+                ml.MAV_TYPE_ONBOARD_CONTROLLER, ml.MAV_AUTOPILOT_INVALID, 0, 0, ml.MAV_STATE_ACTIVE
+            )
 
     def _command(self, cmd: int, *p: float, timeout: float = 10.0) -> int | None:
+        """COMMAND_LONG and its ACK, in wall time (in lockstep sim time stands still)."""
         p = list(p) + [0.0] * (7 - len(p))
         self.mav.mav.command_long_send(self.id, 1, cmd, 0, *p)
         limit = time.monotonic() + timeout
         while time.monotonic() < limit:
-            ack = self.mav.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.2)
-            self._drain(0.0)
-            if ack is not None and ack.command == cmd:
-                return ack.result
+            msg = self.mav.recv_match(blocking=True, timeout=0.05)
+            self._keepalive()
+            if msg is None:
+                continue
+            if msg.get_type() == "COMMAND_ACK" and msg.command == cmd:
+                return msg.result
+            self._on_mav(msg)
         return None
+
+    def _refused(self, what: str) -> AgentFailed:
+        said = f" (it said: {self.last_text})" if self.last_text else ""
+        return AgentFailed(f"the autopilot refused {what}{said}")
 
     def _target(self, mask: int, pos=(0.0, 0.0, 0.0), acc=(0.0, 0.0, 0.0)) -> None:
         p, a = frames.enu_to_ned(pos), frames.enu_to_ned(acc)
@@ -140,107 +275,197 @@ class Agent:
             int(self.t * 1000), self.id, 1, ml.MAV_FRAME_LOCAL_NED, mask, *p, 0, 0, 0, *a, 0, 0
         )
 
-    def _offboard_and_arm(self, start_enu: np.ndarray) -> None:
-        d = self.dialect
-        if d.name == "px4":  # PX4 wants setpoints streaming before OFFBOARD
-            for _ in range(5):
-                self._target(POS_ONLY, pos=self.pos)
-        if self._command(ml.MAV_CMD_DO_SET_MODE, *d.do_set_mode_params("offboard")) != 0:
-            raise RuntimeError("the autopilot refused the offboard (GUIDED/OFFBOARD) mode")
+    def _connect(self) -> None:
+        self.mav = mavutil.mavlink_connection(
+            self.mavlink_url, source_system=self.id, source_component=COMPANION_COMPID
+        )
+        self.mav.mav.set_send_callback(self._count_sent)
         limit = time.monotonic() + 60
-        while self._command(ml.MAV_CMD_COMPONENT_ARM_DISARM, 1) != 0:
+        while self.hb is None:
             if time.monotonic() > limit:
-                raise RuntimeError("the autopilot refused to arm for 60 s")
-            self._wait_sim(self.t + 0.5)
-        alt = start_enu[2] - self.pos[2]
-        if d.name == "ardupilot":
-            if self._command(ml.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt) != 0:
-                raise RuntimeError("the autopilot refused the take-off")
-        else:  # PX4 in OFFBOARD takes off by following the setpoint up
-            pass
-
-    def _fly_to(self, target_enu: np.ndarray, tol: float = 0.1, timeout_s: float = 60.0):
-        limit = self.t + timeout_s
-        while not self._stop and self.t < limit:
-            self._target(POS_ONLY, pos=target_enu)
-            self._wait_sim(self.t + self.period)
-            if self.pos is not None and np.linalg.norm(self.pos - target_enu) < tol:
-                return
-        raise RuntimeError(f"did not reach the trajectory's start {target_enu.tolist()}")
+                raise AgentFailed(f"no HEARTBEAT from system {self.id} on {self.mavlink_url}")
+            self.mav.select(0.05)
+            self._pump()
+            self._keepalive()
+        self.dialect = dialect_of_heartbeat(self.hb.autopilot)
+        if self.wall_clock:  # LOCAL_POSITION_NED at twice the agent rate
+            self._command(
+                ml.MAV_CMD_SET_MESSAGE_INTERVAL,
+                ml.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                self.period * 0.5e6,
+            )
 
     # ---- the flight ---------------------------------------------------------------------
 
     def run(self, ready=None) -> dict:
-        a = self.cfg.scenario.agent
-        with open_session(self.endpoint, listen=False, router=self.router) as session:
-            subs = [
-                self._subscribe(session, world_key(self.run_name, "clock")),
-                self._subscribe(session, world_key(self.run_name, self.source, self.id)),
-            ]
-            self.mav = mavutil.mavlink_connection(
-                self.mavlink_url, source_system=self.id, source_component=191
+        try:
+            with open_session(self.endpoint, listen=False, router=self.router) as session:
+                return self._run(session, ready)
+        finally:
+            if hasattr(self, "mav"):
+                self.mav.close()
+
+    def _run(self, session, ready) -> dict:
+        self.pub_state = declare_publisher(session, agent_key(self.run_name, self.id))
+        put = self.inbox.put
+        subs = [
+            self._subscribe(
+                session, mission_key(self.run_name), lambda s: self._on_mission(s.payload)
             )
-            self.hb = self.mav.wait_heartbeat(timeout=60)
-            if self.hb is None:
-                raise RuntimeError(f"no HEARTBEAT on {self.mavlink_url}")
-            self.dialect = dialect_of_heartbeat(self.hb.autopilot)
-            if ready:
-                ready(
-                    {
-                        "uav": self.id,
-                        "mavlink": self.mavlink_url,
-                        "dialect": self.dialect.name,
-                        "subscriptions": self.subscriptions,
-                    }
+        ]
+        if not self.wall_clock:
+            # UAV I's own streams only (its tick, IMU, positioning), on one subscriber: one
+            # ordered callback stream, so each sample published before a tick comes before it
+            own = world_key(self.run_name, "tick", self.id).rsplit("/", 1)[0] + "/*"
+            subs.append(
+                self._subscribe(
+                    session, own, lambda s: put((str(s.key_expr), s.payload.to_bytes()))
                 )
-            while self.pos is None and not self._stop:
-                self._drain()
-            start = self.traj.sample([0.0]).pos_m[0]
-            self._offboard_and_arm(start)
-            self._fly_to(start)
-            self._track(a)
-            self._command(ml.MAV_CMD_NAV_LAND)
-            limit = time.monotonic() + 120
-            while self.hb.base_mode & ml.MAV_MODE_FLAG_SAFETY_ARMED and not self._stop:
-                self._wait_sim(self.t + 0.5)
-                if time.monotonic() > limit:
-                    break
+            )
+        self._publish_state(0)  # the gate: nothing past step 0 without this agent
+        self._connect()
+        self.wall0 = time.monotonic()
+        if ready:
+            ready(
+                {
+                    "uav": self.id,
+                    "mavlink": self.mavlink_url,
+                    "dialect": self.dialect.name,
+                    "controller": self.controller,
+                    "position_source": self.source,
+                    "subscriptions": self.subscriptions,
+                }
+            )
+        try:
+            self._fly()
+            self.phase = m.PHASE["done"]
+        except Exception as err:
+            self.phase = m.PHASE["failed"]
+            self.stop_reason = self.stop_reason or f"{type(err).__name__}: {err}"
+            raise
+        finally:
+            self._publish_state(RELEASE_ALL)  # done or failed: never hold the world
             for s in subs:
                 s.undeclare()
-        err = np.array(self.errors) if self.errors else np.zeros(1)
-        last = err[len(err) // 2 :]  # the steady second half
-        return {
-            "uav": self.id,
-            "controller": a.controller,
-            "ticks": len(self.errors),
-            "mean_error_m": float(last.mean()),
-            "std_error_m": float(last.std(ddof=1)) if last.size > 1 else 0.0,
-            "max_error_m": float(last.max()),
-            "stop_reason": self.stop_reason or "landed",
-        }
+        return self.summary()
 
-    def _track(self, a) -> None:
+    def _on_mission(self, payload) -> None:
+        try:
+            mission = json.loads(payload.to_bytes())
+            float(mission["track_at_s"]), float(mission["track_s"])
+        except (ValueError, KeyError, TypeError):
+            return
+        if self.mission is None:
+            self.mission = mission
+
+    def _set_phase(self, name: str) -> None:
+        self.phase = m.PHASE[name]
+
+    def _fly(self) -> None:
+        self._set_phase("mission")
+        self._publish_state(self.step)
+        while self.mission is None:  # sim time stands still (lockstep) until the mission
+            if self._stop:
+                raise AgentFailed(self.stop_reason or "stopped")
+            time.sleep(0.01)
+            self._pump()
+            self._keepalive()
+        ms = self.mission
+        track_at, track_s = float(ms["track_at_s"]), float(ms["track_s"])
+        self._wait_for("a position measurement", lambda: self.pos is not None, 30.0)
+        start, _, _ = self.ref.sample(0.0)
+        airborne = self.armed and self.landed_state in (None, IN_AIR)
+        if self._command(ml.MAV_CMD_DO_SET_MODE, *self.dialect.do_set_mode_params("offboard")) != 0:
+            raise self._refused("the offboard (GUIDED/OFFBOARD) mode")
+        if not airborne:
+            self._set_phase("takeoff")
+            self._arm()
+            self._takeoff(start)
+        self._set_phase("formation")
+        while self.t + 1e-9 < track_at:
+            self.log["pos_des_m"] = start
+            self._target(POS_ONLY, pos=start)
+            self._next_tick()
+        self._set_phase("track")
+        self._track(track_at, track_s)
+        self._set_phase("land")
+        if self._command(ml.MAV_CMD_NAV_LAND) != 0:
+            raise self._refused("to land")
+        self._wait_for(
+            "landed and disarmed", lambda: not self.armed, float(ms.get("land_timeout_s", 60))
+        )
+
+    def _arm(self) -> None:
+        limit = self.t + 30.0
+        while not self.armed:
+            if self._command(ml.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0:
+                break
+            if self.t > limit:
+                raise self._refused("to arm for 30 s")
+            for _ in range(5):
+                self._next_tick()
+
+    def _takeoff(self, start: np.ndarray) -> None:
+        alt = float(start[2] - self.pos[2])
+        if self.dialect.name == "ardupilot":
+            if self._command(ml.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt) != 0:
+                raise self._refused("the take-off")
+            self._wait_for("the take-off", lambda: self.pos[2] > start[2] - 0.3, 60.0)
+        # both dialects: a position target to the start (PX4 OFFBOARD climbs to it)
+        self._target(POS_ONLY, pos=start)
+
+    def _track(self, track_at: float, track_s: float) -> None:
         eso = FixedTimeEso(self.gains, self.period)
-        t0 = self.t
         u = np.zeros(3)
-        k = 0
-        while not self._stop and self.t - t0 < a.track_s:
-            tk = t0 + k * self.period
-            self._wait_sim(tk)
-            ref = self.traj.sample([self.t - t0])
-            rd, vd, ad = ref.pos_m[0], ref.vel_m_s[0], ref.acc_m_s2[0]
+        delivered = np.zeros(3)  # the acceleration the autopilot delivered: u through its lag
+        lag = self.cfg.scenario.agent.autopilot_lag_s
+        alpha = 1.0 - np.exp(-self.period / lag) if lag > 0 else 1.0
+        while True:
+            tau = self.t - track_at
+            if tau > track_s + 1e-9:
+                return
+            rd, vd, ad = self.ref.sample(tau)
             r = self.pos.copy()
-            eso.update(self.t - t0, r, u)
-            if a.controller == "eso":
-                u = eso_output_feedback(r, eso.velocity, eso.xi, rd, vd, ad, a.k1, a.k2)
+            delivered += alpha * (u - delivered)
+            eso.update(tau, r, delivered)
+            if self.controller == "eso":
+                u = eso_output_feedback(r, eso.velocity, eso.xi, rd, vd, ad, self.k1, self.k2)
             else:
                 v = self.vel if self.vel is not None else eso.velocity
                 u = self.pid(r, v, rd, vd, ad, self.period)
             if not np.all(np.isfinite(u)):
                 raise FloatingPointError("the controller produced a non-finite command")
+            u = saturate(u, self.accel_max[0], self.accel_max[1])  # and so the ESO's input
             self._target(ACC_ONLY, acc=u)
+            self.log.update(
+                pos_des_m=rd,
+                vel_des_m_s=vd,
+                vel_est_m_s=eso.velocity,
+                xi_est_m_s2=eso.xi,
+                accel_cmd_m_s2=u,
+            )
             self.errors.append(float(np.linalg.norm(r - rd)))
-            k += 1
+            self.tick_wall.append(time.monotonic())
+            self._next_tick()
+
+    def summary(self) -> dict:
+        err = np.array(self.errors) if self.errors else np.zeros(1)
+        # tick-to-tick wall intervals against their median: in realtime, the loop's jitter
+        gaps = np.diff(self.tick_wall)
+        jitter_ms = np.abs(gaps - np.median(gaps)) * 1e3 if gaps.size > 2 else np.zeros(1)
+        return {
+            "tick_interval_ms_median": float(np.median(gaps) * 1e3) if gaps.size else None,
+            "jitter_ms_p50": float(np.percentile(jitter_ms, 50)),
+            "jitter_ms_p99": float(np.percentile(jitter_ms, 99)),
+            "uav": self.id,
+            "controller": self.controller,
+            "ticks": len(self.errors),
+            "phase": m.PHASES[self.phase],
+            "mav_sent": self.mav_sent,
+            "mean_error_m": float(err.mean()),
+            "max_error_m": float(err.max()),
+            "stop_reason": self.stop_reason or "landed",
+        }
 
     def stop(self, reason: str) -> None:
         self.stop_reason = reason

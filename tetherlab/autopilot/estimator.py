@@ -98,6 +98,11 @@ class Estimator:
 
     def on_imu(self, msg: m.Imu, t_s: float) -> None:
         if self.t_imu is None:
+            # level from the first sample that looks like rest (|f| within 20 % of g): a
+            # landed UAV's first samples can read free fall while its gear settles
+            f = np.asarray(msg.accel_flu_m_s2, float)
+            if abs(math.sqrt(f @ f) - G) > 0.2 * G:
+                return
             self.t_imu = t_s
             self._init_attitude(msg)
             return

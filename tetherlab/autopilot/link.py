@@ -113,6 +113,7 @@ class Link:
             peer = Peer(f"tcp:{addr[0]}:{addr[1]}", conn.sendall, self.signing_key)
             with self.lock:
                 self.peers.append(peer)
+            self.inbox.put(("peer_open", peer, b""))
             threading.Thread(target=self._tcp_reader, args=(conn, peer), daemon=True).start()
 
     def _tcp_reader(self, conn: socket.socket, peer: Peer) -> None:

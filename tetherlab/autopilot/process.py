@@ -17,7 +17,7 @@ import numpy as np
 
 from .. import frames
 from ..bus import messages as m
-from ..bus.keys import PREFIX, actuator_key
+from ..bus.keys import PREFIX, actuator_key, agent_key
 from ..bus.session import declare_publisher, open_session
 from ..config import Config, ConfigError
 from ..dialects import DIALECTS, MAV_TYPE_QUADROTOR
@@ -58,6 +58,7 @@ DATA_STREAMS = {
     ml.MAV_DATA_STREAM_POSITION: ["GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"],
     ml.MAV_DATA_STREAM_EXTRA1: ["ATTITUDE", "ATTITUDE_QUATERNION"],
 }
+COMPANION_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER: the agent
 FORCE_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: force
 
 
@@ -83,6 +84,7 @@ class Autopilot:
         dialect: str | None = None,
         tcp_port: int | None = None,
         signing_key_hex: str | None = None,
+        gate_agent: bool = False,
     ):
         sc = cfg.scenario
         ap = sc.autopilot
@@ -98,6 +100,8 @@ class Autopilot:
         self.vehicle = Vehicle(
             self.dialect, cfg.uav.mass_kg, cfg.uav.inertia_kg_m2, cfg.uav.thrust_max_n, self.params
         )
+        if sc.initial.kind == "airborne":
+            self.vehicle.start_airborne(sc.world.ground.height_m)
         self.dt = 1.0 / sc.world.control_rate_hz
         self.rate = sc.world.physics_rate_hz
         base = ap.tcp_base_port if tcp_port is None else tcp_port
@@ -143,6 +147,12 @@ class Autopilot:
             "skipped_clocks": 0,
         }
         self.frame = -1
+        self.gate_agent = gate_agent
+        self.gate: tuple[int, int] | None = None  # the agent's (release_step, mav_sent)
+        self.companion_msgs = 0
+        self.pending_clock: m.Clock | None = None
+        self.last_cmd: bytes | None = None
+        self.clock_est = None
         self._sender: tuple[int, int] | None = None  # who sent the message being handled
         self.boot_wall = time.time()
         self._stop = False
@@ -163,7 +173,8 @@ class Autopilot:
         uav, stream = int(parts[3]), parts[4]
         try:
             if stream == "clock":
-                self.on_clock(m.Clock.decode(data))
+                self.pending_clock = m.Clock.decode(data)  # a newer clock replaces a held one
+                self._try_clock()
             elif uav != self.id:
                 return
             elif stream == "imu":
@@ -192,11 +203,16 @@ class Autopilot:
             print(f"autopilot {self.id}: dropped {stream}: {err}", file=sys.stderr)
 
     def on_clock(self, clock: m.Clock) -> None:
-        if clock.frame <= self.frame and clock.frame != 0:
+        if clock.frame == self.frame and self.last_cmd is not None:
+            # the world re-announces a frame (its start-up barrier): the same answer again,
+            # not a second control step (lockstep runs must not depend on how often)
+            self.pub_act.put(self.last_cmd)
+            return
+        if clock.frame < self.frame and clock.frame != 0:
             return
         self.frame = clock.frame
         self.t = clock.time_s
-        est = self.est.estimate(self.t)
+        est = self.clock_est = self.est.estimate(self.t)
         out = self.vehicle.update(est, self.dt)
         if out.armed and out.thrust_n > 0:
             cmd = m.ActuatorCommand(
@@ -204,12 +220,45 @@ class Autopilot:
             )
         else:
             cmd = m.ActuatorCommand(self.id, clock.frame, m.ACT_ROTOR, np.zeros(4))
-        self.pub_act.put(cmd.encode())
-        self.counters["frames"] += 1
+        # telemetry first: it is on its way to the agent before the world can go on
         self._telemetry(est)
         for sev, text in self.vehicle.texts:
             self.statustext(sev, text)
         self.vehicle.texts.clear()
+        self.last_cmd = cmd.encode()
+        self.pub_act.put(self.last_cmd)
+        self.counters["frames"] += 1
+
+    def _est(self):
+        """The estimate of the last control step: what MAVLink requests act on. (The live
+        estimator may already hold samples of the next frame, depending on arrival timing.)"""
+        return self.clock_est if self.clock_est is not None else self.est.estimate(self.t)
+
+    # ---- the agent gate (lockstep with the onboard computer) -----------------------------
+
+    def on_agent(self, data: bytes) -> None:
+        try:
+            st = m.AgentStatus.decode(data)
+        except m.DecodeError as err:
+            print(f"autopilot {self.id}: dropped agent state: {err}", file=sys.stderr)
+            return
+        if st.uav == self.id:
+            self.gate = (st.release_step, st.mav_sent)
+
+    def _gate_open(self, clock: m.Clock) -> bool:
+        """With gate_agent, a clock is answered only once the agent has released its step
+        and every MAVLink message it sent before releasing has been handled here."""
+        if not self.gate_agent:
+            return True
+        if self.gate is None:
+            return False
+        release, sent = self.gate
+        return clock.step <= release and self.companion_msgs >= sent
+
+    def _try_clock(self) -> None:
+        if self.pending_clock is not None and self._gate_open(self.pending_clock):
+            clock, self.pending_clock = self.pending_clock, None
+            self.on_clock(clock)
 
     # ---- telemetry ----------------------------------------------------------------------
 
@@ -345,6 +394,8 @@ class Autopilot:
             peer.parser.buf_index = 0
             return
         for msg in msgs:
+            if (msg.get_srcSystem(), msg.get_srcComponent()) == (self.id, COMPANION_COMPID):
+                self.companion_msgs += 1
             if msg.get_type() == "BAD_DATA":
                 reason = str(getattr(msg, "reason", ""))
                 key = "rejected_signature" if "signature" in reason.lower() else "bad_frames"
@@ -449,7 +500,7 @@ class Autopilot:
             ml.MAV_RESULT_FAILED,
             ml.MAV_RESULT_UNSUPPORTED,
         )
-        est = self.est.estimate(self.t)
+        est = self._est()
         v.last_est = est
         if cmd == ml.MAV_CMD_COMPONENT_ARM_DISARM:
             force = _int(p[1]) == FORCE_MAGIC
@@ -524,7 +575,7 @@ class Autopilot:
         ):
             self._reject("Target rejected: non-finite value")
             return
-        est = self.est.estimate(self.t)
+        est = self._est()
         if frame in (ml.MAV_FRAME_BODY_NED, ml.MAV_FRAME_BODY_OFFSET_NED):
             # forward-right-down axes turned by the heading: rotate into NED
             yaw_ned = math.pi / 2 - est.euler[2]
@@ -582,6 +633,13 @@ class Autopilot:
                 self.on_world(who, data)
             elif kind == "mav":
                 self.on_bytes(who, data)
+                self._try_clock()
+            elif kind == "agent":
+                self.on_agent(data)
+                self._try_clock()
+            elif kind == "peer_open":
+                # a new client hears a HEARTBEAT at once, even while sim time stands still
+                self.link.send(self.heartbeat(), only=who)
 
     def stop(self, reason: str) -> None:
         self.stop_reason = reason
@@ -593,16 +651,27 @@ class Autopilot:
         try:
             with open_session(self.endpoint, listen=False, router=self.router) as session:
                 self.pub_act = declare_publisher(session, actuator_key(self.run_name, self.id))
-                # one subscriber for all world streams: one ordered callback stream, so every
-                # sample published before a Clock is handled before it (lockstep determinism)
-                sub = session.declare_subscriber(
-                    f"{PREFIX}/{self.run_name}/world/**",
-                    lambda s: self.inbox.put(("world", str(s.key_expr), s.payload.to_bytes())),
-                )
+                # one subscriber for its own world streams (clock, IMU, positioning): one
+                # ordered callback stream, so every sample published before a Clock is
+                # handled before it (lockstep determinism)
+                subs = [
+                    session.declare_subscriber(
+                        f"{PREFIX}/{self.run_name}/world/{self.id}/*",
+                        lambda s: self.inbox.put(("world", str(s.key_expr), s.payload.to_bytes())),
+                    )
+                ]
+                if self.gate_agent:
+                    subs.append(
+                        session.declare_subscriber(
+                            agent_key(self.run_name, self.id),
+                            lambda s: self.inbox.put(("agent", None, s.payload.to_bytes())),
+                        )
+                    )
                 if ready:
                     ready(
                         {
                             "uav": self.id,
+                            "gate_agent": self.gate_agent,
                             "dialect": self.dialect.name,
                             "mavlink": f"tcp:127.0.0.1:{self.tcp_port}" if self.tcp_port else None,
                             "sysid": self.id,
@@ -621,7 +690,8 @@ class Autopilot:
                         except queue.Empty:
                             break
                     self._process(batch)
-                sub.undeclare()
+                for sub in subs:
+                    sub.undeclare()
         finally:
             self.link.close()
         return {"uav": self.id, "stop_reason": self.stop_reason, **self.counters}

@@ -82,7 +82,29 @@ class Vehicle:
         self.low_thrust_since: float | None = None
         self.last_thrust = 0.0
         self.last_est: Estimate | None = None
+        self.awaiting_estimate = False  # airborne start, before the first good estimate
+        self.ground_z = 0.0
         self.set_gains()
+
+    def start_airborne(self, ground_z_m: float) -> None:
+        """Boot flying (the paper's simulation starts in the air): armed, in the offboard
+        mode, holding where the first good estimate puts it, home on the ground below. Until
+        that estimate, hover level on the model's thrust."""
+        self.armed = True
+        self.behaviour = "offboard"
+        self.custom_mode = self.dialect.custom_mode("offboard")
+        self.landed_state = IN_AIR
+        self.awaiting_estimate = True
+        self.ground_z = ground_z_m
+
+    def _first_estimate(self, est: Estimate) -> None:
+        self.awaiting_estimate = False
+        self.hold_pos = est.pos_enu_m.copy()
+        self.hold_yaw = est.euler[2]
+        self.home = np.array([est.pos_enu_m[0], est.pos_enu_m[1], self.ground_z])
+        self.target = Target(self.t, pos=self.hold_pos.copy())
+        self.loop.reset()
+        self.say(SEV_INFO, "Airborne start: holding")
 
     def say(self, severity: int, text: str) -> None:
         self.texts.append((severity, text[:50]))
@@ -238,6 +260,11 @@ class Vehicle:
         p = self.params
         if not self.armed:
             return Output(False)
+        if self.awaiting_estimate:
+            if not (est.healthy and est.attitude_ok):
+                att = Target(self.t, thrust=None)
+                return self._cascade(est, None, None, None, np.zeros(3), att, est.euler[2], dt)
+            self._first_estimate(est)
         # failsafe: position estimate lost while flying
         if not est.healthy and self.flying:
             if self.est_lost_since is None:
@@ -346,7 +373,14 @@ class Vehicle:
                 return Output(False)
         elif b == "stabilize":
             att = Target(self.t, thrust=0.5 if self.dialect.name == "ardupilot" else None)
-        # cascade
+        return self._cascade(est, pos_sp, vel_sp, acc_sp, vel_ff, att, yaw_sp, dt, acc_ff)
+
+    def _cascade(self, est, pos_sp, vel_sp, acc_sp, vel_ff, att, yaw_sp, dt, acc_ff=None):
+        """Position -> velocity -> acceleration (or an attitude target) -> thrust and
+        attitude (eq. 27) -> torques (eq. 38)."""
+        p = self.params
+        pos, vel = est.pos_enu_m, est.vel_enu_m_s
+        acc_ff = np.zeros(3) if acc_ff is None else acc_ff
         euler = est.euler
         if att is not None:
             roll_d, pitch_d = 0.0, 0.0

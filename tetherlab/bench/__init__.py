@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import importlib
 
-NAMES = ["margin", "plan", "physics", "mavlink"]
+NAMES = ["margin", "plan", "physics", "mavlink", "rehearsal"]
 
 
 def describe() -> list[tuple[str, str]]:

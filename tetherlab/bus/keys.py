@@ -1,7 +1,8 @@
 """The Zenoh key space: tetherlab/<run>/<role>/<id>/<stream>.
 
 role/id is the publisher: the world publishes what it measures of UAV i under world/<i>
-(world/0 for what belongs to no UAV); autopilot i publishes its commands under autopilot/<i>.
+(world/0 for what belongs to no UAV); autopilot i publishes its commands under autopilot/<i>;
+agent i its status under agent/<i>; the ground station its mission under gcs/0.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ PREFIX = "tetherlab"
 # stream -> message type name, for the docs and for tools that list the key space
 STREAMS = {
     "clock": "Clock",
+    "tick": "Clock",  # world/<i>/tick: the clock at the agents' rate, for agent i
     "truth": "Truth",
     "uwb": "PayloadPosition",
     "events": "JSON",
@@ -20,6 +22,8 @@ STREAMS = {
     "rtk": "GnssFix",
     "gps": "GnssFix",
     "actuators": "ActuatorCommand",
+    "state": "AgentStatus",
+    "mission": "JSON",
 }
 
 
@@ -35,3 +39,11 @@ def world_key(run: str, stream: str, uav: int = 0) -> str:
 
 def actuator_key(run: str, uav: int) -> str:
     return key(run, "autopilot", uav, "actuators")
+
+
+def agent_key(run: str, uav: int) -> str:
+    return key(run, "agent", uav, "state")
+
+
+def mission_key(run: str) -> str:
+    return key(run, "gcs", 0, "mission")

@@ -264,5 +264,51 @@ class Truth(Message):
         )
 
 
+# AgentStatus.phase
+PHASES = ("start", "mission", "takeoff", "formation", "track", "land", "done", "failed")
+PHASE = {name: k for k, name in enumerate(PHASES)}
+
+
+@dataclass(frozen=True)
+class AgentStatus(Message):
+    """Agent I at its tick `step`: phase, what it measured and wanted, its observer's
+    estimates, its command. ENU, SI. Also the lockstep gate: the agent's autopilot may answer
+    clocks up to `release_step` once it has received `mav_sent` MAVLink messages from it
+    (tetherlab.autopilot.process, docs/agents.md)."""
+
+    TYPE_ID = 8
+    LAYOUT = [
+        ("uav", "B", 1),
+        ("phase", "B", 1),
+        ("step", "Q", 1),
+        ("release_step", "Q", 1),
+        ("mav_sent", "Q", 1),
+        ("pos_meas_m", "d", 3),
+        ("pos_des_m", "d", 3),
+        ("vel_des_m_s", "d", 3),
+        ("vel_est_m_s", "d", 3),
+        ("xi_est_m_s2", "d", 3),
+        ("accel_cmd_m_s2", "d", 3),
+    ]
+    uav: int
+    phase: int
+    step: int
+    release_step: int
+    mav_sent: int
+    pos_meas_m: np.ndarray
+    pos_des_m: np.ndarray
+    vel_des_m_s: np.ndarray
+    vel_est_m_s: np.ndarray
+    xi_est_m_s2: np.ndarray  # ξ̂ of eq. 35: the tether's pull and disturbances per unit mass
+    accel_cmd_m_s2: np.ndarray  # u of eq. 34 / 37, sent as the acceleration target
+
+    @classmethod
+    def decode(cls, data: bytes):
+        msg = super().decode(data)
+        if msg.phase >= len(PHASES):
+            raise DecodeError(f"AgentStatus.phase {msg.phase}: unknown")
+        return msg
+
+
 def field_names(cls) -> list[str]:
     return [f.name for f in fields(cls)]

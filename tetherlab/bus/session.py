@@ -24,10 +24,19 @@ def session_config(world_endpoint: str, listen: bool, router: str | None = None)
         conf = {
             "mode": "peer",
             "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}},
-            "listen": {"endpoints": [world_endpoint] if listen else []},
+            # every peer listens (an ephemeral port for all but the world), so that gossip
+            # can connect peers that talk to each other directly (agent -> autopilot)
+            "listen": {"endpoints": [world_endpoint if listen else _ephemeral(world_endpoint)]},
             "connect": {"endpoints": [] if listen else [world_endpoint]},
         }
     return zenoh.Config.from_json5(json.dumps(conf))
+
+
+def _ephemeral(endpoint: str) -> str:
+    """The same protocol and host as the world's endpoint, on a port the OS picks."""
+    proto, _, addr = endpoint.partition("/")
+    host = addr.rsplit(":", 1)[0]
+    return f"{proto}/{host}:0"
 
 
 def open_session(world_endpoint: str, listen: bool, router: str | None = None) -> zenoh.Session:

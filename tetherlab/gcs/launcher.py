@@ -110,11 +110,13 @@ class ProcessGroup:
                 return json.loads(line[8:])
         return None
 
-    def first_exit(self, poll_s: float = 0.2, stop: threading.Event | None = None):
-        """Block until a child exits (returns it) or `stop` is set (returns None)."""
+    def first_exit(self, poll_s: float = 0.2, stop: threading.Event | None = None, may_finish=()):
+        """Block until a child exits (returns it) or `stop` is set (returns None). Children
+        named in `may_finish` that exit with code 0 are done, not returned."""
         while stop is None or not stop.is_set():
             for c in self.children:
-                if c.proc.poll() is not None:
+                code = c.proc.poll()
+                if code is not None and not (code == 0 and c.name in may_finish):
                     return c
             time.sleep(poll_s)
         return None

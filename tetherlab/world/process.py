@@ -31,6 +31,7 @@ from ..bus.keys import actuator_key, world_key
 from ..bus.session import declare_publisher, open_session
 from ..config import Config
 from . import physics as ph
+from .disturbance import GaussMarkovForce
 from .scripted import TrackingController
 from .sensors import Snapshot, make_sensors
 from .system import Physics, initial_state, params_from_config
@@ -169,6 +170,18 @@ class World:
         self.turb_every = max(1, self.rate // wc.turbulence_rate_hz)
         self.turb_now = np.zeros(3)
         self.truth_every = max(1, self.rate // w.truth_rate_hz)
+        dc = sc.disturbance
+        self.disturbance = None
+        if dc.uav_force_sigma_n > 0:
+            self.disturbance = GaussMarkovForce(
+                n,
+                dc.uav_force_sigma_n,
+                dc.correlation_time_s,
+                1.0 / dc.rate_hz,
+                np.random.default_rng(np.random.SeedSequence([self.seed, 2])),
+            )
+        self.dist_every = max(1, self.rate // dc.rate_hz)
+        self.tick_steps = self.rate // sc.agent.rate_hz
         self.forces = [(self._body_index(f.body), f) for f in sc.forces]
         self.events: list[dict] = []
         self.contact = np.zeros(n + 1, dtype=bool)
@@ -197,6 +210,10 @@ class World:
 
     def forces_at(self, step: int) -> np.ndarray:
         f = np.zeros((self.n + 1, 3))
+        if self.disturbance is not None:
+            if step % self.dist_every == 0 and step > 0:
+                self.disturbance.step()
+            f[: self.n] += self.disturbance.force_n
         t = step / self.rate
         for idx, fs in self.forces:
             if fs.start_s <= t < fs.start_s + fs.duration_s:
@@ -349,7 +366,17 @@ class World:
 
     def _open(self, session) -> None:
         run = self.run_name
-        self.pub_clock = declare_publisher(session, world_key(run, "clock"))
+        # the clock once for observers (world/0) and once per UAV, under its own key, so
+        # that autopilot I hears its clock and its sensors on one subscriber (world/I/*),
+        # in the order they were published
+        self.pub_clocks = [
+            declare_publisher(session, world_key(run, "clock", i)) for i in range(self.n + 1)
+        ]
+        # one tick per UAV, under its own key: agent I hears its tick and its sensors on
+        # one subscriber (world/I/*), so in the order they were published
+        self.pub_ticks = [
+            declare_publisher(session, world_key(run, "tick", i)) for i in range(1, self.n + 1)
+        ]
         self.pub_truth = declare_publisher(session, world_key(run, "truth"))
         self.pub_events = declare_publisher(session, world_key(run, "events"))
         self.pub_status = declare_publisher(session, world_key(run, "status"))
@@ -423,14 +450,15 @@ class World:
         self.contact = first.contact_n > 0
         wind = self.wind_at(0)
         force = self.forces_at(0)
+        if self.bus_uavs:  # both modes: an airborne start must not fall before anyone flies it
+            self._startup_barrier()
+        # after the barrier, so that every process is listening to the first samples
         self._sample_sensors(0, wind, force)
         self._truth(0, tension, wind)
-        if lockstep and self.bus_uavs:
-            self._startup_barrier()
         last_status = time.monotonic()
         frame = 0
         while step < total and not self._stop.is_set():
-            self.pub_clock.put(m.Clock(frame, step, self.rate).encode())
+            self._publish_clock(m.Clock(frame, step, self.rate))
             if lockstep and self.bus_uavs:
                 missing = self.inbox.wait_for_frame(frame, time.monotonic() + timeout)
                 for u in missing:
@@ -438,6 +466,12 @@ class World:
                     log.warning("lockstep timeout: no command from UAV %d for frame %d", u, frame)
             elif not lockstep:
                 self._pace(step)
+            if step % self.tick_steps == 0:
+                # after every autopilot answered this frame (and sent its telemetry for it),
+                # so an agent's tick sees all of it (docs/agents.md, lockstep)
+                tick = m.Clock(frame, step, self.rate).encode()
+                for pub in self.pub_ticks:
+                    pub.put(tick)
             if self.bus_uavs:
                 self._apply_commands(self.inbox.snapshot())
             self._scripted_commands(tension)
@@ -485,11 +519,16 @@ class World:
                 self.counters.stalls += 1
                 self.wall0 += lag
 
+    def _publish_clock(self, clock: m.Clock) -> None:
+        data = clock.encode()
+        for pub in self.pub_clocks:
+            pub.put(data)
+
     def _startup_barrier(self) -> None:
         """Re-announce frame 0 until every bus UAV has answered once."""
         limit = time.monotonic() + self.cfg.scenario.world.startup_timeout_s
         while not self._stop.is_set():
-            self.pub_clock.put(m.Clock(0, 0, self.rate).encode())
+            self._publish_clock(m.Clock(0, 0, self.rate))
             missing = self.inbox.wait_for_frame(0, min(time.monotonic() + 0.05, limit))
             if not missing:
                 return

@@ -1,0 +1,192 @@
+"""Whole rehearsals: `tetherlab run` starts the world, the autopilots, the ground station and
+the agents as separate processes (real Zenoh, real MAVLink) and writes the report; checked
+against the paper (section 5, Table 2), the planner and physics."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+from conftest import tetherlab_cmd
+from procs import Proc, free_port, scenario, tetherlab
+
+from tetherlab.bus.keys import world_key
+from tetherlab.bus.session import open_session
+from tetherlab.config import load_config
+from tetherlab.scenario import plan_scenario
+
+VOLATILE = ("wall_time_s", "real_time_factor")  # wall-clock figures: never equal twice
+
+
+def _config(tmp_path, base, name="scenario.toml"):
+    extra = f"\n[autopilot]\ntcp_base_port = {free_port()}\n"
+    path, _ = scenario(tmp_path, extra, base=base, name=name)
+    return path
+
+
+def _rehearse(path, out, *args, timeout=600):
+    with tetherlab("run", path, "--out", out, *args) as run:
+        code = run.p.wait(timeout=timeout)
+        assert code == 0, "".join(run.stderr)[-3000:]
+        stdout = "".join(run.stdout)
+    assert f"report: {out / 'report.md'}" in stdout
+    return json.loads((out / "report.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def simulation(tmp_path_factory):
+    """The paper's 3-UAV simulation, twice with the same seed."""
+    tmp = tmp_path_factory.mktemp("simulation")
+    path = _config(tmp, "simulation.toml")
+    return path, [_rehearse(path, tmp / f"run{k}") for k in (1, 2)], tmp
+
+
+def test_simulation_converges_within_the_paper_s_limits(simulation):
+    path, (report, _), _ = simulation
+    cfg = load_config(path)
+    assert report["status"] == "completed" and report["mode"] == "lockstep"
+    assert report["window_s"] == [20.0, 80.0]  # the last 60 s of tracking
+    assert report["payload"]["mean_error_m"] < 0.1
+    assert report["payload"]["uwb"]["samples"] > 2500  # 50 Hz over 60 s
+    plan = plan_scenario(cfg)
+    for u in report["uavs"]:
+        assert u["thrust_within_f_max"] and u["max_thrust_n"] <= cfg.uav.thrust_max_n
+        # the true tension against the planner's (an independent computation)
+        planned = float(plan.tension_n[:, u["id"] - 1].mean())
+        assert abs(u["tension_n"]["mean"] - planned) < 0.05 * planned
+        # the ESO's estimate m ||ξ̂|| of the tether force, after convergence
+        assert u["tension_estimate"]["mean_abs_error_n"] < 0.1 * u["tension_n"]["mean"]
+        assert u["tension_n"]["min"] > 0.5 * cfg.scenario.tethers.tension_min_n
+    assert report["tether_slack_events_window"] == 0
+
+
+def test_same_seed_in_lockstep_gives_the_same_report(simulation):
+    _, (a, b), _ = simulation
+    for k in VOLATILE:
+        a.pop(k), b.pop(k)
+    assert a == b
+
+
+def test_report_rebuilt_from_the_run_directory_equals_the_one_written(simulation):
+    _, _, tmp = simulation
+    out = tmp / "run1"
+    written = (out / "report.json").read_text()
+    (out / "report.json").unlink()
+    with tetherlab("report", out) as rp:
+        assert rp.p.wait(timeout=120) == 0, "".join(rp.stderr)
+    assert (out / "report.json").read_text() == written
+    for name in ("fig09_3d.png", "fig10_payload_error.png", "fig11_tension.png"):
+        assert (out / "plots" / name).stat().st_size > 10_000
+    md = (out / "report.md").read_text()
+    assert "| 1 |" in md and "UWB" in md
+    for i in (1, 2, 3):
+        assert (out / f"vehicle{i}.tlog").stat().st_size > 10_000
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["scenario"]["name"] == "simulation" and cfg["uav"]["thrust_max_n"] == 20.0
+
+
+def test_indoor_proposed_controller_beats_pid_as_in_table_2(tmp_path):
+    path = _config(tmp_path, "indoor.toml")
+    eso = _rehearse(path, tmp_path / "eso", "--duration", "40")
+    pid = _rehearse(path, tmp_path / "pid", "--duration", "40", "--controller", "pid")
+    assert eso["controller"] == "eso" and pid["controller"] == "pid"
+    for e, p in zip(eso["uavs"], pid["uavs"], strict=True):
+        assert e["std_error_m"] < p["std_error_m"] and e["max_error_m"] < p["max_error_m"]
+        # centimetres, as Table 2 (0.04-0.05 m means, 0.06-0.08 m maxima)
+        assert 0.005 < e["mean_error_m"] < 0.1 and e["max_error_m"] < 0.3
+    with tetherlab("compare", tmp_path / "eso", tmp_path / "pid") as cmp:
+        assert cmp.p.wait(timeout=60) == 0
+        table = "".join(cmp.stdout)
+    assert table.count("(↓)") >= 4  # std and max of both UAVs at least
+
+
+def test_outdoor_flies_from_take_off_to_landing(tmp_path):
+    path = _config(tmp_path, "outdoor.toml")
+    report = _rehearse(path, tmp_path / "run", "--duration", "30")
+    assert report["status"] == "completed"
+    for i in (1, 2):
+        phases = [
+            e["phase"] for e in report["events"] if e["kind"] == "phase" and e["body"] == f"uav{i}"
+        ]
+        assert phases == ["mission", "takeoff", "formation", "track", "land", "done"]
+    assert {e["body"] for e in report["events"] if e["kind"] == "liftoff"} >= {"uav1", "uav2"}
+    assert {e["body"] for e in report["events"] if e["kind"] == "touchdown"} >= {"uav1", "uav2"}
+    for u in report["uavs"]:
+        assert np.isfinite(u["mean_error_m"]) and u["samples"] == 101
+    assert np.isfinite(report["payload"]["uwb"]["mean_error_m"])
+
+
+def test_agents_never_subscribe_to_payload_or_truth(tmp_path):
+    """Zenoh itself says which keys have a subscriber: publishers of truth, UWB and another
+    UAV's sensor must find none while agent 1 runs; its own sensor stream must find one."""
+    path = _config(tmp_path, "simulation.toml")
+    cfg = load_config(path)
+    run, endpoint = cfg.scenario.bus.run, cfg.scenario.bus.world_endpoint
+    with open_session(endpoint, listen=True) as session:  # this test is the Zenoh hub
+        pubs = {
+            name: session.declare_publisher(world_key(run, *key))
+            for name, key in {
+                "own optitrack": ("optitrack", 1),
+                "truth": ("truth",),
+                "uwb": ("uwb",),
+                "uav2 optitrack": ("optitrack", 2),
+                "uav2 tick": ("tick", 2),
+            }.items()
+        }
+        with tetherlab("autopilot", path, "--id", 1) as ap:
+            ap.json_line("READY ")
+            with tetherlab("agent", path, "--id", 1) as agent:
+                agent.json_line("READY ")
+                limit = time.monotonic() + 30
+                while not pubs["own optitrack"].matching_status.matching:
+                    assert time.monotonic() < limit, "the agent's subscription never showed"
+                    time.sleep(0.05)
+                for name in ("truth", "uwb", "uav2 optitrack", "uav2 tick"):
+                    assert not pubs[name].matching_status.matching, name
+
+
+def _pids_of(word: str, marker: str) -> list[int]:
+    pids = []
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                cmd = open(f"/proc/{d}/cmdline", "rb").read().split(b"\0")
+            except OSError:
+                continue
+            if word.encode() in cmd and any(marker.encode() in c for c in cmd):
+                pids.append(int(d))
+    return pids
+
+
+def test_a_process_that_dies_mid_run_is_named_and_the_data_kept(tmp_path):
+    path = _config(tmp_path, "indoor.toml")
+    out = tmp_path / "run"
+    run = Proc(tetherlab_cmd() + ["run", str(path), "--out", str(out)])
+    try:
+        # the launcher prints a progress line per 10 % when not on a terminal: wait for
+        # tracking to be under way, then kill UAV 2's autopilot
+        limit = time.monotonic() + 300
+        while "track" not in "".join(run.stderr):
+            assert time.monotonic() < limit and run.p.poll() is None, "".join(run.stderr)
+            time.sleep(0.2)
+        (pid,) = [p for p in _pids_of("autopilot", str(path)) if "2" in _argv(p)]
+        os.kill(pid, signal.SIGKILL)
+        assert run.p.wait(timeout=120) == 1
+    finally:
+        run.end()
+    info = json.loads((out / "run.json").read_text())
+    assert info["status"] == "failed" and info["reason"].startswith("autopilot2 exited")
+    assert "autopilot2 exited" in "".join(run.stderr)
+    truth = (out / "truth.csv").read_text().splitlines()
+    assert len(truth) > 1000  # recorded up to the failure, and kept
+    assert (out / "agent1.csv").stat().st_size > 1000
+    # every other process was stopped
+    assert not _pids_of("world", str(path)) and not _pids_of("agent", str(path))
+
+
+def _argv(pid: int) -> list[str]:
+    return open(f"/proc/{pid}/cmdline", "rb").read().decode().split("\0")

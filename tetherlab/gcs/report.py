@@ -1,0 +1,376 @@
+"""The run report, from a run directory's recorded data alone (never from a live process).
+
+Errors are eqs. 48-49: the mean d̄ and the standard deviation σ (n − 1) of ||r − r_d||, and
+its maximum, over the steady-state window [track_at + settle_s, track_at + track_s] of sim
+time. UAV I: the true position (truth.csv) at each of the agent's ticks against the r_id the
+agent flew to (agent<I>.csv), and the same with the agent's measured position. Payload: the
+true position (truth.csv) and the UWB one (uwb.csv) against r_pd(t − track_at). Thrust and
+tension come from truth.csv; the ESO's tether-force estimate is m_i ||ξ̂_i|| (ξ of eq. 34 is
+−T_i q_i / m_i plus the disturbance per unit mass).
+
+Writes report.json, report.md and plots/ (Figs. 9-12, 14-15 / 17-18, 19-20 of the paper).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..config import SinusoidTrajectory
+from ..model.trajectory import Sinusoid
+
+
+def _table(path: Path) -> dict[str, np.ndarray]:
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows:
+        raise ValueError(f"{path}: empty (no header)")
+    head, body = rows[0], rows[1:]
+    cols: dict[str, np.ndarray] = {}
+    for j, name in enumerate(head):
+        vals = [r[j] for r in body if len(r) == len(head)]
+        try:
+            cols[name] = np.array(vals, dtype=float)
+        except ValueError:
+            cols[name] = np.array(vals, dtype=object)
+    return cols
+
+
+def _stats(err: np.ndarray) -> dict:
+    if err.size == 0:
+        return {"mean_error_m": None, "std_error_m": None, "max_error_m": None, "samples": 0}
+    return {
+        "mean_error_m": float(err.mean()),
+        "std_error_m": float(err.std(ddof=1)) if err.size > 1 else 0.0,
+        "max_error_m": float(err.max()),
+        "samples": int(err.size),
+    }
+
+
+def _jsonl(path: Path) -> list[dict]:
+    if not path.is_file():
+        return []
+    out = []
+    for line in path.read_text().splitlines():
+        try:
+            out.append(json.loads(line))
+        except ValueError:
+            continue  # a line cut short by a crash
+    return out
+
+
+def _interp(t, tt, values):
+    return np.column_stack([np.interp(t, tt, values[:, k]) for k in range(values.shape[1])])
+
+
+def compute_report(run_dir: Path) -> tuple[dict, dict]:
+    """(report.json's content, the series the plots need)."""
+    d = Path(run_dir)
+    cfg = json.loads((d / "config.json").read_text())
+    sc = cfg["scenario"]
+    n = sc["uav"]["count"]
+    mission = (
+        json.loads((d / "mission.json").read_text())
+        if (d / "mission.json").is_file()
+        else {"track_at_s": sc["mission"]["track_at_s"], "track_s": sc["mission"]["track_s"]}
+    )
+    run = json.loads((d / "run.json").read_text()) if (d / "run.json").is_file() else {}
+    t0 = float(mission["track_at_s"])
+    w0, w1 = t0 + sc["report"]["settle_s"], t0 + float(mission["track_s"])
+    truth = _table(d / "truth.csv")
+    tt = truth["t_s"]
+    in_w = (tt >= w0 - 1e-9) & (tt <= w1 + 1e-9)
+    mass, f_max = cfg["uav"]["mass_kg"], cfg["uav"]["thrust_max_n"]
+    series: dict = {"t": tt, "window": (w0, w1), "track_at": t0, "f_max": f_max, "uavs": []}
+    uavs = []
+    for i in range(1, n + 1):
+        pos = np.column_stack([truth[f"uav{i}_{a}_m"] for a in "xyz"])
+        thrust, tension = truth[f"uav{i}_thrust_n"], truth[f"uav{i}_tension_n"]
+        ag = _table(d / f"agent{i}.csv")
+        track = (ag["phase"] == "track") if ag["t_s"].size else np.zeros(0, bool)
+        ta = ag["t_s"][track]
+        sel = (ta >= w0 - 1e-9) & (ta <= w1 + 1e-9)
+        des = np.column_stack([ag[f"pos_des_m_{a}"] for a in "xyz"])[track]
+        meas = np.column_stack([ag[f"pos_meas_m_{a}"] for a in "xyz"])[track]
+        xi = np.column_stack([ag[f"xi_est_m_s2_{a}"] for a in "xyz"])[track]
+        true_at = _interp(ta, tt, pos) if ta.size else np.zeros((0, 3))
+        err = np.linalg.norm(true_at - des, axis=1)
+        err_meas = np.linalg.norm(meas - des, axis=1)
+        t_true = np.interp(ta, tt, tension) if ta.size else np.zeros(0)
+        t_est = mass * np.linalg.norm(xi, axis=1)
+        rel = np.abs(t_est - t_true)[sel] / np.maximum(t_true[sel], 1e-6)
+        u = {
+            "id": i,
+            **{k: v for k, v in _stats(err[sel]).items()},
+            "measured": _stats(err_meas[sel]),
+            "max_thrust_n": float(thrust.max()),
+            "mean_thrust_n": float(thrust[in_w].mean()) if in_w.any() else None,
+            "thrust_within_f_max": bool(thrust.max() <= f_max + 1e-9),
+            "tension_n": {
+                "mean": float(tension[in_w].mean()) if in_w.any() else None,
+                "min": float(tension[in_w].min()) if in_w.any() else None,
+                "max": float(tension[in_w].max()) if in_w.any() else None,
+            },
+            "tension_estimate": {
+                "mean_abs_error_n": float(np.abs(t_est - t_true)[sel].mean())
+                if sel.any()
+                else None,
+                "mean_rel_error": float(rel.mean()) if rel.size else None,
+                "p95_rel_error": float(np.percentile(rel, 95)) if rel.size else None,
+            },
+        }
+        uavs.append(u)
+        series["uavs"].append(
+            {
+                "pos": pos,
+                "thrust": thrust,
+                "tension": tension,
+                "t_track": ta,
+                "des": des,
+                "err_vec": true_at - des,
+                "t_est": t_est,
+            }
+        )
+    # the mission ends at the agents' last state (sim time); the world may run on a little
+    # until the launcher stops it, and that tail is not part of the run's figures
+    end_s = max(float(_table(d / f"agent{i}.csv")["t_s"].max(initial=0.0)) for i in range(1, n + 1))
+    events = [e for e in _jsonl(d / "world_events.jsonl") if e.get("t_s", 0.0) <= end_s] + [
+        e
+        for e in _jsonl(d / "events.jsonl")
+        if e.get("kind") == "phase" and e.get("phase") != "start"  # "start" may be unheard
+    ]
+    events.sort(key=lambda e: (e.get("t_s", 0.0), e.get("kind", ""), e.get("body", "")))
+    slack = [e for e in events if e.get("kind") == "tether_slack"]
+    slack_window = [e for e in slack if w0 <= e["t_s"] <= w1]
+    report = {
+        "scenario": sc["name"],
+        "seed": sc["seed"],
+        "mode": sc["world"]["mode"],
+        "controller": sc["agent"]["controller"],
+        "status": run.get("status"),
+        "reason": run.get("reason"),
+        "sim_time_s": end_s,
+        "wall_time_s": run.get("wall_time_s"),
+        "real_time_factor": run.get("real_time_factor"),
+        "track_at_s": t0,
+        "window_s": [w0, w1],
+        "uavs": uavs,
+        "payload": None,
+        "tether_slack_events": len(slack),
+        "tether_slack_events_window": len(slack_window),
+        "events": events,
+    }
+    if sc.get("trajectory") is not None:
+        traj = Sinusoid.from_config(SinusoidTrajectory.model_validate(sc["trajectory"]))
+        p_true = np.column_stack([truth[f"payload_{a}_m"] for a in "xyz"])
+        p_des = traj.sample(np.maximum(tt - t0, 0.0)).pos_m
+        e_true = p_true - p_des
+        uwb = _table(d / "uwb.csv")
+        tu = uwb["t_s"]
+        p_uwb = np.column_stack([uwb[f"{a}_m"] for a in "xyz"]) if tu.size else np.zeros((0, 3))
+        e_uwb = p_uwb - traj.sample(np.maximum(tu - t0, 0.0)).pos_m if tu.size else p_uwb
+        sel_u = (tu >= w0 - 1e-9) & (tu <= w1 + 1e-9)
+        report["payload"] = {
+            **_stats(np.linalg.norm(e_true[in_w], axis=1)),
+            "uwb": _stats(np.linalg.norm(e_uwb[sel_u], axis=1)),
+        }
+        series.update(p_true=p_true, p_des=p_des, e_true=e_true, t_uwb=tu, e_uwb=e_uwb)
+    return report, series
+
+
+def _fmt(v, digits=4) -> str:
+    return "—" if v is None else f"{v:.{digits}f}"
+
+
+def report_markdown(r: dict) -> str:
+    lines = [
+        f"# {r['scenario']}: tracking report",
+        "",
+        f"Status **{r['status']}**" + (f" ({r['reason']})" if r.get("reason") else "") + ".",
+        f"Mode {r['mode']}, seed {r['seed']}, controller {r['controller']}; "
+        f"{r['sim_time_s']:.1f} s of sim time"
+        + (
+            f" in {r['wall_time_s']:.1f} s ({r['real_time_factor']:.2f}× real time)."
+            if r.get("wall_time_s") and r.get("real_time_factor")
+            else "."
+        ),
+        f"Tracking from {r['track_at_s']:.1f} s; steady-state window "
+        f"{r['window_s'][0]:.1f}–{r['window_s'][1]:.1f} s (eqs. 48–49, n − 1).",
+        "",
+        "| UAV | mean error (m) | std (m) | max error (m) | max thrust (N) | mean tension (N) "
+        "| ESO tension error (mean, %) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for u in r["uavs"]:
+        rel = u["tension_estimate"]["mean_rel_error"]
+        lines.append(
+            f"| {u['id']} | {_fmt(u['mean_error_m'])} | {_fmt(u['std_error_m'])} | "
+            f"{_fmt(u['max_error_m'])} | {u['max_thrust_n']:.2f} | "
+            f"{_fmt(u['tension_n']['mean'], 3)} | {_fmt(None if rel is None else 100 * rel, 1)} |"
+        )
+    p = r.get("payload")
+    if p:
+        lines += [
+            "",
+            "| payload | mean error (m) | std (m) | max error (m) |",
+            "|---|---|---|---|",
+            f"| true | {_fmt(p['mean_error_m'])} | {_fmt(p['std_error_m'])} | "
+            f"{_fmt(p['max_error_m'])} |",
+            f"| UWB | {_fmt(p['uwb']['mean_error_m'])} | {_fmt(p['uwb']['std_error_m'])} | "
+            f"{_fmt(p['uwb']['max_error_m'])} |",
+        ]
+    lines += [
+        "",
+        f"Tether slack events: {r['tether_slack_events']} "
+        f"({r['tether_slack_events_window']} in the window).",
+        "",
+        "UAV errors use the true position at each agent tick against the agent's r_id; "
+        "`report.json` also has them with the agent's measured position.",
+        "",
+        "Plots: " + ", ".join(f"[{p}](plots/{p})" for p in PLOTS),
+        "",
+    ]
+    return "\n".join(lines)
+
+
+PLOTS = [
+    "fig09_3d.png",
+    "fig10_payload_error.png",
+    "fig11_tension.png",
+    "fig12_thrust.png",
+    "fig14_tracks_xy.png",
+    "fig19_uav_errors.png",
+]
+
+
+def _plots(series: dict, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    t, uavs = series["t"], series["uavs"]
+    w0, w1 = series["window"]
+
+    def shade(ax):
+        ax.axvspan(w0, w1, color="0.92", zorder=0)
+
+    fig = plt.figure(figsize=(7, 6))
+    ax = fig.add_subplot(projection="3d")
+    for k, u in enumerate(uavs):
+        ax.plot(*u["pos"].T, lw=0.8, label=f"UAV {k + 1}")
+    if "p_true" in series:
+        ax.plot(*series["p_true"].T, "k", lw=1.0, label="payload")
+        ax.plot(*series["p_des"].T, "k--", lw=0.6, label="payload desired")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_zlabel("z (m)")
+    ax.legend(fontsize=7)
+    fig.savefig(out / "fig09_3d.png", dpi=110)
+    plt.close(fig)
+
+    fig, axs = plt.subplots(3, 1, figsize=(7, 6), sharex=True)
+    for k, a in enumerate("xyz"):
+        if "e_true" in series:
+            axs[k].plot(t, series["e_true"][:, k], lw=0.8, label="true")
+            if series["t_uwb"].size:
+                axs[k].plot(series["t_uwb"], series["e_uwb"][:, k], ".", ms=1, label="UWB")
+        axs[k].set_ylabel(f"e_{a} (m)")
+        shade(axs[k])
+    axs[0].legend(fontsize=7)
+    axs[-1].set_xlabel("t (s)")
+    fig.suptitle("Payload tracking error (Fig. 10)")
+    fig.savefig(out / "fig10_payload_error.png", dpi=110)
+    plt.close(fig)
+
+    fig, axs = plt.subplots(len(uavs), 1, figsize=(7, 2 + 1.6 * len(uavs)), sharex=True)
+    for k, u in enumerate(np.atleast_1d(axs)):
+        s = uavs[k]
+        u.plot(t, s["tension"], lw=0.8, label="tension (truth)")
+        u.plot(s["t_track"], s["t_est"], lw=0.8, label="m ||ξ̂|| (ESO)")
+        u.set_ylabel(f"UAV {k + 1} (N)")
+        shade(u)
+    np.atleast_1d(axs)[0].legend(fontsize=7)
+    fig.suptitle("Tether tension and its estimate (Fig. 11)")
+    fig.savefig(out / "fig11_tension.png", dpi=110)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    for k, u in enumerate(uavs):
+        ax.plot(t, u["thrust"], lw=0.8, label=f"UAV {k + 1}")
+    ax.axhline(series["f_max"], color="r", ls="--", lw=0.8, label="f_max")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("thrust (N)")
+    ax.legend(fontsize=7)
+    fig.savefig(out / "fig12_thrust.png", dpi=110)
+    plt.close(fig)
+
+    fig, axs = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
+    for k, a in enumerate("xy"):
+        for j, u in enumerate(uavs):
+            axs[k].plot(t, u["pos"][:, k], lw=0.8, label=f"UAV {j + 1}")
+            axs[k].plot(u["t_track"], u["des"][:, k], "--", lw=0.6, label=f"UAV {j + 1} desired")
+        axs[k].set_ylabel(f"{a} (m)")
+    axs[0].legend(fontsize=6, ncol=2)
+    axs[-1].set_xlabel("t (s)")
+    fig.suptitle("UAV tracks in x and y (Figs. 14-15, 17-18)")
+    fig.savefig(out / "fig14_tracks_xy.png", dpi=110)
+    plt.close(fig)
+
+    fig, axs = plt.subplots(3, 1, figsize=(7, 6), sharex=True)
+    for k, a in enumerate("xyz"):
+        for j, u in enumerate(uavs):
+            axs[k].plot(u["t_track"], u["err_vec"][:, k], lw=0.8, label=f"UAV {j + 1}")
+        axs[k].set_ylabel(f"e_{a} (m)")
+        shade(axs[k])
+    axs[0].legend(fontsize=7)
+    axs[-1].set_xlabel("t (s)")
+    fig.suptitle("UAV tracking errors (Fig. 19)")
+    fig.savefig(out / "fig19_uav_errors.png", dpi=110)
+    plt.close(fig)
+
+
+def build_report(run_dir: Path, plots: bool = True) -> dict:
+    run_dir = Path(run_dir)
+    report, series = compute_report(run_dir)
+    (run_dir / "report.json").write_text(json.dumps(report, indent=1) + "\n")
+    (run_dir / "report.md").write_text(report_markdown(report))
+    if plots:
+        _plots(series, run_dir / "plots")
+    return report
+
+
+def load_report(run_dir: Path) -> dict:
+    p = Path(run_dir) / "report.json"
+    if not p.is_file():
+        return build_report(run_dir, plots=False)
+    return json.loads(p.read_text())
+
+
+def compare_table(a: dict, b: dict, name_a: str = "A", name_b: str = "B") -> str:
+    """Table 2 of the paper for two runs: ↓ marks where A is better (smaller) than B."""
+
+    def cell(x, y):
+        if x is None:
+            return "—"
+        return f"{x:.4f}" + (" (↓)" if y is not None and x < y else "")
+
+    rows = [
+        f"{'UAV':<8} {'run':<24} {'mean error':>14} {'std error':>14} {'max error':>14}",
+    ]
+    pairs = [(f"{u['id']}", u, v) for u, v in zip(a["uavs"], b["uavs"], strict=False)]
+    if a.get("payload") and b.get("payload"):
+        pairs.append(("payload", a["payload"], b["payload"]))
+    for label, u, v in pairs:
+        keys = ("mean_error_m", "std_error_m", "max_error_m")
+        rows.append(
+            f"{label:<8} {name_a[:24]:<24} " + " ".join(f"{cell(u[k], v[k]):>14}" for k in keys)
+        )
+        rows.append(
+            f"{'':<8} {name_b[:24]:<24} " + " ".join(f"{cell(v[k], None):>14}" for k in keys)
+        )
+    return "\n".join(rows)

@@ -1,0 +1,328 @@
+"""The ground station process: sends the mission, watches the agents through it, records what
+reaches the ground, and says when the run is over.
+
+Mission. Once every agent reports that it waits for one, the station publishes (and repeats
+until each has taken it) the schedule in sim time: track_at_s, track_s, land_timeout_s.
+Agents hold sim time still while they wait (lockstep), so the schedule is the same every run.
+In realtime, track_at_s is pushed to at least 2 s after the latest agent's time.
+
+Recording, into the run directory (columns: docs/gcs.md):
+- agent<I>.csv: each agent's state at each of its ticks (AgentStatus): phase, measured and
+  desired position, desired velocity, the ESO's velocity and ξ̂, the command u;
+- uwb.csv: the payload's UWB positions (validation only: they never reach an agent);
+- events.jsonl: the world's events (tether slack / taut, touchdown, lift-off), every agent
+  phase change, and the station's own (mission sent, run over);
+- vehicle<I>.tlog: what autopilot I sends on MAVLink, as MAVProxy writes a .tlog (the station
+  is one more client on its TCP port).
+
+The run is over when every agent is done or has failed; the station prints its SUMMARY then.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import queue
+import sys
+import threading
+import time
+from pathlib import Path
+
+from ..bus import messages as m
+from ..bus.keys import PREFIX, agent_key, mission_key, world_key
+from ..bus.session import declare_publisher, open_session
+from ..config import Config
+from ..mavlink import mavutil
+
+AGENT_COLUMNS = ["t_s", "step", "phase"] + [
+    f"{name}_{axis}"
+    for name in (
+        "pos_meas_m",
+        "pos_des_m",
+        "vel_des_m_s",
+        "vel_est_m_s",
+        "xi_est_m_s2",
+        "accel_cmd_m_s2",
+    )
+    for axis in "xyz"
+]
+UWB_COLUMNS = ["t_s", "step", "x_m", "y_m", "z_m"]
+ENDED = (m.PHASE["done"], m.PHASE["failed"])
+
+
+class _TlogWriter:
+    """One more MAVLink client of an autopilot; every message it hears goes to a .tlog."""
+
+    def __init__(self, url: str, path: Path):
+        self.url, self.path = url, path
+        self.count = 0
+        self.error: str | None = None
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+
+    def start(self) -> None:
+        self.thread.start()
+
+    def _run(self) -> None:
+        try:
+            conn = mavutil.mavlink_connection(
+                self.url, source_system=255, source_component=190, autoreconnect=False
+            )
+        except OSError as err:
+            self.error = f"{self.url}: {err}"
+            return
+        conn.setup_logfile(str(self.path), mode="wb")
+        try:
+            while not self._stop.is_set():
+                msg = conn.recv_match(blocking=True, timeout=0.2)
+                if msg is not None:
+                    self.count += 1
+        except OSError as err:
+            self.error = f"{self.url}: {err}"
+        finally:
+            conn.close()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self.thread.join(timeout=5)
+
+
+class GroundStation:
+    def __init__(
+        self,
+        cfg: Config,
+        out_dir: Path,
+        *,
+        run: str | None = None,
+        endpoint: str | None = None,
+        router: str | None = None,
+        mode: str | None = None,
+        track_s: float | None = None,
+        tlog: bool = True,
+    ):
+        sc = cfg.scenario
+        self.cfg = cfg
+        self.out = Path(out_dir)
+        self.run_name = run or sc.bus.run
+        self.endpoint = endpoint or sc.bus.world_endpoint
+        self.router = router if router is not None else sc.bus.router
+        self.mode = mode or sc.world.mode
+        self.n = cfg.n_uavs
+        self.rate = sc.world.physics_rate_hz
+        ms = sc.mission
+        self.mission = {
+            "track_at_s": ms.track_at_s,
+            "track_s": ms.track_s if track_s is None else track_s,
+            "land_timeout_s": ms.land_timeout_s,
+        }
+        self.tlog = tlog
+        self.inbox: queue.Queue = queue.Queue()
+        self.phase = dict.fromkeys(range(1, self.n + 1))
+        self.agent_step = dict.fromkeys(range(1, self.n + 1), 0)
+        self.events: list[dict] = []
+        self.last_row: dict[int, tuple] = {}
+        self.last_status: dict = {}
+        self.stop_reason: str | None = None
+        self._stop = False
+
+    def stop(self, reason: str) -> None:
+        self.stop_reason = reason
+        self._stop = True
+
+    # ---- recording ----------------------------------------------------------------------
+
+    def _event(self, ev: dict) -> None:
+        self.events.append(ev)
+        self.events_file.write(json.dumps(ev) + "\n")
+        self.events_file.flush()
+
+    def _on_agent(self, data: bytes) -> None:
+        try:
+            st = m.AgentStatus.decode(data)
+        except m.DecodeError as err:
+            print(f"gcs: dropped agent state: {err}", file=sys.stderr)
+            return
+        if not 1 <= st.uav <= self.n:
+            return
+        key = (st.step, st.phase, st.release_step)
+        if key == self.last_row.get(st.uav):
+            return  # the agent repeats its state while it waits
+        self.last_row[st.uav] = key
+        row = [st.step / self.rate, st.step, m.PHASES[st.phase]]
+        for v in (
+            st.pos_meas_m,
+            st.pos_des_m,
+            st.vel_des_m_s,
+            st.vel_est_m_s,
+            st.xi_est_m_s2,
+            st.accel_cmd_m_s2,
+        ):
+            row += [f"{x:.10g}" for x in v]
+        self.agent_csv[st.uav].writerow(row)
+        self.agent_step[st.uav] = max(self.agent_step[st.uav], st.step)
+        if st.phase != self.phase[st.uav]:
+            self.phase[st.uav] = st.phase
+            self._event(
+                {
+                    "t_s": st.step / self.rate,
+                    "step": st.step,
+                    "kind": "phase",
+                    "body": f"uav{st.uav}",
+                    "phase": m.PHASES[st.phase],
+                }
+            )
+
+    def _on_uwb(self, data: bytes) -> None:
+        try:
+            p = m.PayloadPosition.decode(data)
+        except m.DecodeError:
+            return
+        self.uwb_csv.writerow([p.step / self.rate, p.step, *(f"{x:.10g}" for x in p.pos_enu_m)])
+
+    def _handle(self, kind: str, data: bytes) -> None:
+        if kind == "agent":
+            self._on_agent(data)
+        elif kind == "uwb":
+            self._on_uwb(data)
+        elif kind == "events":
+            try:
+                self._event(json.loads(data))
+            except ValueError:
+                pass
+        elif kind == "status":
+            try:
+                self.last_status = json.loads(data)
+            except ValueError:
+                pass
+
+    # ---- the run ------------------------------------------------------------------------
+
+    def _progress(self) -> None:
+        st = self.last_status
+        phases = [m.PHASES[p] if p is not None else "-" for p in self.phase.values()]
+        print(
+            "PROGRESS "
+            + json.dumps(
+                {
+                    "sim_time_s": st.get("sim_time_s", 0.0),
+                    "real_time_factor": st.get("real_time_factor", 0.0),
+                    "end_s": self.mission["track_at_s"] + self.mission["track_s"],
+                    "phases": phases,
+                }
+            ),
+            flush=True,
+        )
+
+    def run(self, ready=None) -> dict:
+        self.out.mkdir(parents=True, exist_ok=True)
+        files = []
+
+        def table(name, cols):
+            f = open(self.out / name, "w", newline="")  # noqa: SIM115
+            files.append(f)
+            w = csv.writer(f)
+            w.writerow(cols)
+            return w
+
+        self.agent_csv = {i: table(f"agent{i}.csv", AGENT_COLUMNS) for i in range(1, self.n + 1)}
+        self.uwb_csv = table("uwb.csv", UWB_COLUMNS)
+        self.events_file = open(self.out / "events.jsonl", "w")  # noqa: SIM115
+        files.append(self.events_file)
+        tlogs = []
+        wall0 = time.monotonic()
+        try:
+            with open_session(self.endpoint, listen=False, router=self.router) as session:
+                put = self.inbox.put
+                run = self.run_name
+                subs = [
+                    session.declare_subscriber(
+                        f"{PREFIX}/{run}/agent/*/state",
+                        lambda s: put(("agent", s.payload.to_bytes())),
+                    ),
+                    session.declare_subscriber(
+                        world_key(run, "uwb"), lambda s: put(("uwb", s.payload.to_bytes()))
+                    ),
+                    session.declare_subscriber(
+                        world_key(run, "events"), lambda s: put(("events", s.payload.to_bytes()))
+                    ),
+                    session.declare_subscriber(
+                        world_key(run, "status"), lambda s: put(("status", s.payload.to_bytes()))
+                    ),
+                ]
+                pub_mission = declare_publisher(session, mission_key(run))
+                if self.tlog:
+                    sc = self.cfg.scenario
+                    for i in range(1, self.n + 1):
+                        port = sc.autopilot.tcp_base_port + 10 * (i - 1)
+                        url = sc.agent.mavlink_url.format(port=port)
+                        w = _TlogWriter(url, self.out / f"vehicle{i}.tlog")
+                        w.start()
+                        tlogs.append(w)
+                if ready:
+                    ready({"run": run, "out": str(self.out), "agents": [agent_key(run, 1)]})
+                self._loop(pub_mission)
+                for s in subs:
+                    s.undeclare()
+        finally:
+            for w in tlogs:
+                w.stop()
+            self._event(
+                {
+                    "t_s": max(self.agent_step.values()) / self.rate,
+                    "kind": "gcs",
+                    "body": "gcs",
+                    "what": "run over",
+                    "reason": self.stop_reason,
+                }
+            )
+            for f in files:
+                f.close()
+        phases = {f"uav{i}": m.PHASES[p] if p is not None else None for i, p in self.phase.items()}
+        return {
+            "stop_reason": self.stop_reason,
+            "mission": self.mission,
+            "phases": phases,
+            "tlog_messages": {f"vehicle{i + 1}": w.count for i, w in enumerate(tlogs)},
+            "tlog_errors": [w.error for w in tlogs if w.error],
+            "wall_time_s": time.monotonic() - wall0,
+        }
+
+    def _loop(self, pub_mission) -> None:
+        sent = False
+        last_send = last_progress = 0.0
+        waiting = m.PHASE["mission"]
+        while not self._stop:
+            try:
+                kind, data = self.inbox.get(timeout=0.1)
+                self._handle(kind, data)
+            except queue.Empty:
+                pass
+            now = time.monotonic()
+            phases = list(self.phase.values())
+            if not sent and all(p == waiting for p in phases):
+                if self.mode == "realtime":
+                    latest = max(self.agent_step.values()) / self.rate
+                    self.mission["track_at_s"] = max(self.mission["track_at_s"], latest + 2.0)
+                sent = True
+                (self.out / "mission.json").write_text(json.dumps(self.mission, indent=1) + "\n")
+                self._event(
+                    {"t_s": 0.0, "kind": "gcs", "body": "gcs", "what": "mission", **self.mission}
+                )
+            if sent and any(p == waiting for p in phases) and now - last_send > 0.2:
+                last_send = now
+                pub_mission.put(json.dumps(self.mission))
+            if now - last_progress > 0.5:
+                last_progress = now
+                self._progress()
+            if all(p in ENDED for p in phases):
+                # what is still queued belongs to the run
+                while True:
+                    try:
+                        self._handle(*self.inbox.get_nowait())
+                    except queue.Empty:
+                        break
+                failed = [i for i, p in self.phase.items() if p == m.PHASE["failed"]]
+                self.stop_reason = (
+                    f"agent(s) {failed} failed" if failed else "every agent landed and disarmed"
+                )
+                return
