@@ -424,13 +424,12 @@ class World:
                         }
                     )
                 wall0 = time.monotonic()
-                self.wall0 = wall0  # the pacing base (moves forward after a stall)
-                self._loop(wall0)
+                self._loop()
         except Exception as err:
             self.stop_reason = f"error: {type(err).__name__}: {err}"
             raise
         finally:
-            wall = time.monotonic() - wall0
+            wall = time.monotonic() - getattr(self, "step_wall0", wall0)
             summary = self.summary(wall)
             if truth_file:
                 truth_file.close()
@@ -440,7 +439,7 @@ class World:
                 )
         return summary
 
-    def _loop(self, wall0: float) -> None:
+    def _loop(self) -> None:
         total = int(round(self.duration_s * self.rate))
         lockstep = self.mode == "lockstep"
         timeout = self.cfg.scenario.world.lockstep_timeout_s
@@ -452,6 +451,10 @@ class World:
         force = self.forces_at(0)
         if self.bus_uavs:  # both modes: an airborne start must not fall before anyone flies it
             self._startup_barrier()
+        # The real-time factor and realtime pacing count from here: the barrier waits for
+        # the other processes to start, which is not stepping.
+        self.step_wall0 = time.monotonic()
+        self.wall0 = self.step_wall0  # the pacing base (moves forward after a stall)
         # after the barrier, so that every process is listening to the first samples
         self._sample_sensors(0, wind, force)
         self._truth(0, tension, wind)
@@ -501,7 +504,7 @@ class World:
             now = time.monotonic()
             if now - last_status > 1.0:
                 last_status = now
-                self.pub_status.put(json.dumps(self.summary(now - wall0)))
+                self.pub_status.put(json.dumps(self.summary(now - self.step_wall0)))
         if self.stop_reason is None:
             self.stop_reason = "duration reached"
 
