@@ -153,7 +153,7 @@ def compute_report(run_dir: Path) -> tuple[dict, dict]:
         "status": run.get("status"),
         "reason": run.get("reason"),
         "sim_time_s": end_s,
-        "wall_time_s": run.get("wall_time_s"),
+        "wall_time_s": run.get("world_wall_time_s"),
         "real_time_factor": run.get("real_time_factor"),
         "track_at_s": t0,
         "window_s": [w0, w1],
