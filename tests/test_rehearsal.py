@@ -190,3 +190,43 @@ def test_a_process_that_dies_mid_run_is_named_and_the_data_kept(tmp_path):
 
 def _argv(pid: int) -> list[str]:
     return open(f"/proc/{pid}/cmdline", "rb").read().decode().split("\0")
+
+
+def test_ctrl_c_stops_every_process_and_keeps_the_run(tmp_path):
+    path = _config(tmp_path, "indoor.toml")
+    out = tmp_path / "run"
+    run = Proc(tetherlab_cmd() + ["run", str(path), "--out", str(out)])
+    try:
+        limit = time.monotonic() + 300
+        while "track" not in "".join(run.stderr):  # progress lines name the phases
+            assert time.monotonic() < limit and run.p.poll() is None, "".join(run.stderr)
+            time.sleep(0.2)
+        run.p.send_signal(signal.SIGINT)
+        assert run.p.wait(timeout=120) == 1
+    finally:
+        run.end()
+    info = json.loads((out / "run.json").read_text())
+    assert info["status"] == "failed" and info["reason"] == "interrupted (SIGINT)"
+    assert all(code is not None for code in info["exit_codes"].values())
+    assert info["summaries"]["world"]["stop_reason"] == "signal SIGINT"
+    assert len((out / "truth.csv").read_text().splitlines()) > 100
+    for word in ("world", "autopilot", "agent", "gcs"):
+        assert not _pids_of(word, str(path)), word
+
+
+def test_realtime_rehearsal_flies_on_the_wall_clock(tmp_path):
+    extra = "\n[mission]\ntrack_at_s = 8.0\ntrack_s = 12.0\n\n[report]\nsettle_s = 4.0\n"
+    path, _ = scenario(
+        tmp_path, extra + f"\n[autopilot]\ntcp_base_port = {free_port()}\n", base="single.toml"
+    )
+    out = tmp_path / "run"
+    t0 = time.monotonic()
+    report = _rehearse(path, out, "--realtime")
+    wall = time.monotonic() - t0
+    assert report["mode"] == "realtime" and report["status"] == "completed"
+    assert wall > 20.0  # 8 s to the start, 12 s of tracking, paced by the wall clock
+    assert report["real_time_factor"] == pytest.approx(1.0, abs=0.2)
+    (uav,) = report["uavs"]
+    assert uav["mean_error_m"] < 0.1
+    agent = json.loads((out / "run.json").read_text())["summaries"]["agent1"]
+    assert agent["tick_interval_ms_median"] == pytest.approx(100.0, abs=5.0)

@@ -344,7 +344,9 @@ class MissionSection(_Strict):
     the formation's start, hold it, track for track_s, land, disarm. An airborne start (the
     paper's simulation) is already in formation: tracking starts at track_at_s."""
 
-    track_at_s: NonNegative = 15.0  # tracking starts here (the payload plan's t = 0)
+    # tracking starts this long after the mission (the payload plan's t = 0); in lockstep
+    # the mission starts at sim time 0
+    track_at_s: NonNegative = 15.0
     track_s: Positive = 60.0  # then tracks this long, then lands
     land_timeout_s: Positive = 60.0  # sim time allowed from the land command to disarmed
 

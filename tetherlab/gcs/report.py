@@ -265,7 +265,8 @@ def _plots(series: dict, out: Path) -> None:
         ax.plot(*u["pos"].T, lw=0.8, label=f"UAV {k + 1}")
     if "p_true" in series:
         ax.plot(*series["p_true"].T, "k", lw=1.0, label="payload")
-        ax.plot(*series["p_des"].T, "k--", lw=0.6, label="payload desired")
+        tracking = (t >= series["track_at"]) & (t <= w1)  # r_pd is defined while tracking
+        ax.plot(*series["p_des"][tracking].T, "r--", lw=0.8, label="payload desired")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_zlabel("z (m)")

@@ -4,7 +4,7 @@ reaches the ground, and says when the run is over.
 Mission. Once every agent reports that it waits for one, the station publishes (and repeats
 until each has taken it) the schedule in sim time: track_at_s, track_s, land_timeout_s.
 Agents hold sim time still while they wait (lockstep), so the schedule is the same every run.
-In realtime, track_at_s is pushed to at least 2 s after the latest agent's time.
+In realtime sim time has run meanwhile: track_at_s counts from the world's time then.
 
 Recording, into the run directory (columns: docs/gcs.md):
 - agent<I>.csv: each agent's state at each of its ticks (AgentStatus): phase, measured and
@@ -301,8 +301,13 @@ class GroundStation:
             phases = list(self.phase.values())
             if not sent and all(p == waiting for p in phases):
                 if self.mode == "realtime":
-                    latest = max(self.agent_step.values()) / self.rate
-                    self.mission["track_at_s"] = max(self.mission["track_at_s"], latest + 2.0)
+                    # sim time has run while the processes started: the schedule counts from
+                    # now (the world's last status, or an agent's tick if later)
+                    now = max(
+                        max(self.agent_step.values()) / self.rate,
+                        float(self.last_status.get("sim_time_s", 0.0)),
+                    )
+                    self.mission["track_at_s"] += now
                 sent = True
                 (self.out / "mission.json").write_text(json.dumps(self.mission, indent=1) + "\n")
                 self._event(
