@@ -162,17 +162,24 @@ def _pids_of(word: str, marker: str) -> list[int]:
     return pids
 
 
+def _run_until_tracking(path, out) -> Proc:
+    """`tetherlab run` in the background, returned once its progress says "track" (off a
+    terminal it prints a progress line per 10 %, naming the agents' phases)."""
+    run = Proc(tetherlab_cmd() + ["run", str(path), "--out", str(out)])
+    limit = time.monotonic() + 300
+    while "track" not in "".join(run.stderr):
+        if time.monotonic() > limit or run.p.poll() is not None:
+            run.end()
+            raise AssertionError("".join(run.stderr)[-3000:])
+        time.sleep(0.2)
+    return run
+
+
 def test_a_process_that_dies_mid_run_is_named_and_the_data_kept(tmp_path):
     path = _config(tmp_path, "indoor.toml")
     out = tmp_path / "run"
-    run = Proc(tetherlab_cmd() + ["run", str(path), "--out", str(out)])
+    run = _run_until_tracking(path, out)
     try:
-        # the launcher prints a progress line per 10 % when not on a terminal: wait for
-        # tracking to be under way, then kill UAV 2's autopilot
-        limit = time.monotonic() + 300
-        while "track" not in "".join(run.stderr):
-            assert time.monotonic() < limit and run.p.poll() is None, "".join(run.stderr)
-            time.sleep(0.2)
         (pid,) = [p for p in _pids_of("autopilot", str(path)) if "2" in _argv(p)]
         os.kill(pid, signal.SIGKILL)
         assert run.p.wait(timeout=120) == 1
@@ -195,12 +202,8 @@ def _argv(pid: int) -> list[str]:
 def test_ctrl_c_stops_every_process_and_keeps_the_run(tmp_path):
     path = _config(tmp_path, "indoor.toml")
     out = tmp_path / "run"
-    run = Proc(tetherlab_cmd() + ["run", str(path), "--out", str(out)])
+    run = _run_until_tracking(path, out)
     try:
-        limit = time.monotonic() + 300
-        while "track" not in "".join(run.stderr):  # progress lines name the phases
-            assert time.monotonic() < limit and run.p.poll() is None, "".join(run.stderr)
-            time.sleep(0.2)
         run.p.send_signal(signal.SIGINT)
         assert run.p.wait(timeout=120) == 1
     finally:

@@ -274,19 +274,26 @@ def _plots(series: dict, out: Path) -> None:
     fig.savefig(out / "fig09_3d.png", dpi=110)
     plt.close(fig)
 
-    fig, axs = plt.subplots(3, 1, figsize=(7, 6), sharex=True)
-    for k, a in enumerate("xyz"):
+    def per_axis(axes: str, name: str, title: str, draw, unit: str = "e_{} (m)") -> None:
+        """One row per axis (x, y, z): draw(ax, k), the steady-state window shaded."""
+        fig, axs = plt.subplots(len(axes), 1, figsize=(7, 2 * len(axes)), sharex=True)
+        for k, a in enumerate(axes):
+            draw(axs[k], k)
+            axs[k].set_ylabel(unit.format(a))
+            shade(axs[k])
+        axs[0].legend(fontsize=6, ncol=2)
+        axs[-1].set_xlabel("t (s)")
+        fig.suptitle(title)
+        fig.savefig(out / name, dpi=110)
+        plt.close(fig)
+
+    def payload_error(ax, k):
         if "e_true" in series:
-            axs[k].plot(t, series["e_true"][:, k], lw=0.8, label="true")
+            ax.plot(t, series["e_true"][:, k], lw=0.8, label="true")
             if series["t_uwb"].size:
-                axs[k].plot(series["t_uwb"], series["e_uwb"][:, k], ".", ms=1, label="UWB")
-        axs[k].set_ylabel(f"e_{a} (m)")
-        shade(axs[k])
-    axs[0].legend(fontsize=7)
-    axs[-1].set_xlabel("t (s)")
-    fig.suptitle("Payload tracking error (Fig. 10)")
-    fig.savefig(out / "fig10_payload_error.png", dpi=110)
-    plt.close(fig)
+                ax.plot(series["t_uwb"], series["e_uwb"][:, k], ".", ms=1, label="UWB")
+
+    per_axis("xyz", "fig10_payload_error.png", "Payload tracking error (Fig. 10)", payload_error)
 
     fig, axs = plt.subplots(len(uavs), 1, figsize=(7, 2 + 1.6 * len(uavs)), sharex=True)
     for k, u in enumerate(np.atleast_1d(axs)):
@@ -310,29 +317,18 @@ def _plots(series: dict, out: Path) -> None:
     fig.savefig(out / "fig12_thrust.png", dpi=110)
     plt.close(fig)
 
-    fig, axs = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
-    for k, a in enumerate("xy"):
+    def track(ax, k):
         for j, u in enumerate(uavs):
-            axs[k].plot(t, u["pos"][:, k], lw=0.8, label=f"UAV {j + 1}")
-            axs[k].plot(u["t_track"], u["des"][:, k], "--", lw=0.6, label=f"UAV {j + 1} desired")
-        axs[k].set_ylabel(f"{a} (m)")
-    axs[0].legend(fontsize=6, ncol=2)
-    axs[-1].set_xlabel("t (s)")
-    fig.suptitle("UAV tracks in x and y (Figs. 14-15, 17-18)")
-    fig.savefig(out / "fig14_tracks_xy.png", dpi=110)
-    plt.close(fig)
+            ax.plot(t, u["pos"][:, k], lw=0.8, label=f"UAV {j + 1}")
+            ax.plot(u["t_track"], u["des"][:, k], "--", lw=0.6, label=f"UAV {j + 1} desired")
 
-    fig, axs = plt.subplots(3, 1, figsize=(7, 6), sharex=True)
-    for k, a in enumerate("xyz"):
+    per_axis("xy", "fig14_tracks_xy.png", "UAV tracks (Figs. 14-15, 17-18)", track, "{} (m)")
+
+    def uav_error(ax, k):
         for j, u in enumerate(uavs):
-            axs[k].plot(u["t_track"], u["err_vec"][:, k], lw=0.8, label=f"UAV {j + 1}")
-        axs[k].set_ylabel(f"e_{a} (m)")
-        shade(axs[k])
-    axs[0].legend(fontsize=7)
-    axs[-1].set_xlabel("t (s)")
-    fig.suptitle("UAV tracking errors (Fig. 19)")
-    fig.savefig(out / "fig19_uav_errors.png", dpi=110)
-    plt.close(fig)
+            ax.plot(u["t_track"], u["err_vec"][:, k], lw=0.8, label=f"UAV {j + 1}")
+
+    per_axis("xyz", "fig19_uav_errors.png", "UAV tracking errors (Fig. 19)", uav_error)
 
 
 def build_report(run_dir: Path, plots: bool = True) -> dict:
