@@ -1,0 +1,76 @@
+"""ArduPilot SITL's JSON protocol, the world's side (tetherlab/world/ardupilot_json.py):
+packets built as SIM_JSON.cpp sends them, replies checked by its parser's rules."""
+
+import json
+import re
+import struct
+
+import numpy as np
+import pytest
+
+from tetherlab.world import ardupilot_json as aj
+
+
+def servo_packet(count, pwm, magic=aj.MAGIC_16, rate=400):
+    n = 16 if magic == aj.MAGIC_16 else 32
+    pwm = list(pwm) + [0] * (n - len(pwm))
+    return struct.pack(f"<HHI{n}H", magic, rate, count, *pwm)
+
+
+def test_both_packet_kinds_parse():
+    p = aj.parse_servo_packet(servo_packet(7, [1500, 1600, 1700, 1800]))
+    assert (p.frame_rate_hz, p.frame_count, len(p.pwm)) == (400, 7, 16)
+    assert p.pwm[:4] == (1500, 1600, 1700, 1800) and len(servo_packet(1, [])) == 40
+    p32 = aj.parse_servo_packet(servo_packet(8, [1100] * 32, magic=aj.MAGIC_32))
+    assert len(p32.pwm) == 32 and p32.pwm[31] == 1100
+
+
+@pytest.mark.parametrize(
+    "data, needle",
+    [
+        (b"\x1a\x48", "shorter than its header"),
+        (struct.pack("<HHI", 1234, 400, 1) + bytes(32), "magic 1234"),
+        (servo_packet(1, [1500])[:-2], "38 bytes, expected 40"),
+    ],
+)
+def test_bad_packets_are_named(data, needle):
+    with pytest.raises(ValueError, match=needle):
+        aj.parse_servo_packet(data)
+
+
+def test_frame_count_semantics():
+    f = aj.FrameTracker()
+    seq = [f.classify(c) for c in (1, 2, 2, 3, 1, 2)]
+    assert seq == ["new", "new", "resend", "new", "restart", "new"]
+
+
+def test_ports_follow_sitl_instances():
+    assert [aj.port_for(i) for i in (1, 2, 3)] == [9002, 9012, 9022]
+
+
+def test_pwm_maps_to_linear_thrust():
+    c = aj.rotor_commands_from_pwm([1000, 1500, 2000, 0, 1700])
+    assert c.shape == (4,)
+    np.testing.assert_allclose(c**2, [0.0, 0.5, 1.0, 0.0])  # thrust ∝ c², linear in PWM
+
+
+def test_reply_is_one_compact_line_with_what_sitl_requires():
+    line = aj.sensor_reply(
+        12.5,
+        [0.01, -0.02, 0.0],
+        [0.1, 0.2, -9.81],
+        [1.0, 2.0, -3.0],
+        [0.0, 0.5, 0.0],
+        [1.0, 0.0, 0.0, 0.0],
+    )
+    text = line.decode()
+    assert text.endswith("\n") and text.count("\n") == 1 and " " not in text
+    msg = json.loads(text)
+    assert msg["timestamp"] == 12.5
+    assert msg["imu"]["accel_body"] == [0.1, 0.2, -9.81] and len(msg["quaternion"]) == 4
+    # SIM_JSON.cpp finds each key with strstr and reads the values with sscanf
+    for key in ('"timestamp":', '"gyro":[', '"accel_body":[', '"position":[', '"velocity":['):
+        assert key in text
+    assert re.search(r'"quaternion":\[1\.0,0\.0,0\.0,0\.0\]', text)
+    with pytest.raises(ValueError, match="non-finite position"):
+        aj.sensor_reply(0.0, [0] * 3, [0] * 3, [0, float("nan"), 0], [0] * 3, [1, 0, 0, 0])

@@ -1,0 +1,108 @@
+"""ArduPilot SITL's JSON physics protocol (libraries/SITL/SIM_JSON.cpp and
+libraries/SITL/examples/JSON/readme.md), as the world's side of it: pure functions, no
+sockets. The world's bridge (issue 6, not wired yet) serves one UDP port per UAV flown by
+ArduCopter: 9002 + 10 (I - 1) for UAV I, SITL instance -I{I-1}.
+
+In: a servo packet per SITL frame, little-endian: uint16 magic, uint16 frame_rate (Hz),
+uint32 frame_count, then 16 (magic 18458) or 32 (magic 29569, SERVO_32_ENABLE) uint16 PWM.
+frame_count goes up by one per frame; the same count again is a resend (answer again, do not
+step); a lower count is a restarted SITL (reset that vehicle).
+
+Out: one line of compact JSON (SITL's parser is strstr / sscanf: no spaces) with timestamp
+(s of sim time), imu.gyro (rad/s, body FRD), imu.accel_body (specific force, m/s², body FRD:
+with the tether's pull in it, as a real accelerometer has), position (m NED from home),
+velocity (m/s NED) and quaternion ([w, x, y, z], body FRD -> NED).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+from dataclasses import dataclass
+
+import numpy as np
+
+MAGIC_16 = 18458
+MAGIC_32 = 29569
+_HEAD = struct.Struct("<HHI")
+BASE_PORT = 9002
+
+
+def port_for(uav_id: int) -> int:
+    """UDP port of UAV I's bridge: SITL instance -I{I-1} sends to 9002 + 10 (I - 1)."""
+    return BASE_PORT + 10 * (uav_id - 1)
+
+
+@dataclass(frozen=True)
+class ServoPacket:
+    frame_rate_hz: int
+    frame_count: int
+    pwm: tuple[int, ...]
+
+
+def parse_servo_packet(data: bytes) -> ServoPacket:
+    """A servo packet, or ValueError saying what is wrong with it."""
+    if len(data) < _HEAD.size:
+        raise ValueError(f"servo packet of {len(data)} bytes: shorter than its header")
+    magic, rate, count = _HEAD.unpack_from(data)
+    channels = {MAGIC_16: 16, MAGIC_32: 32}.get(magic)
+    if channels is None:
+        raise ValueError(f"servo packet magic {magic}: expected {MAGIC_16} or {MAGIC_32}")
+    want = _HEAD.size + 2 * channels
+    if len(data) != want:
+        raise ValueError(f"servo packet magic {magic}: {len(data)} bytes, expected {want}")
+    pwm = struct.unpack_from(f"<{channels}H", data, _HEAD.size)
+    return ServoPacket(rate, count, pwm)
+
+
+class FrameTracker:
+    """One SITL instance's frame counter: what a packet means for the world."""
+
+    NEW, RESEND, RESTART = "new", "resend", "restart"
+
+    def __init__(self):
+        self.last: int | None = None
+
+    def classify(self, frame_count: int) -> str:
+        last, self.last = self.last, frame_count
+        if last is None or frame_count > last:
+            return self.NEW
+        if frame_count == last:
+            return self.RESEND
+        return self.RESTART
+
+
+def rotor_commands_from_pwm(
+    pwm, n_motors: int = 4, pwm_min: int = 1000, pwm_max: int = 2000
+) -> np.ndarray:
+    """Normalised rotor speeds 0..1 for the world from motor PWM (ArduPilot's motor order,
+    which the world's quad-X rotors follow). ArduPilot with MOT_THST_EXPO = 0 takes thrust
+    as linear in throttle; the world's rotor thrust is (f_max / 4) c², so c = sqrt(throttle).
+    Channels below pwm_min (0: not output) are stopped rotors."""
+    p = np.asarray(pwm[:n_motors], dtype=float)
+    throttle = np.clip((p - pwm_min) / (pwm_max - pwm_min), 0.0, 1.0)
+    return np.sqrt(throttle)
+
+
+def sensor_reply(timestamp_s: float, gyro_frd, accel_frd, pos_ned, vel_ned, quat_ned) -> bytes:
+    """The reply line. Non-finite values are refused (SITL would parse them as garbage)."""
+    fields = {
+        "gyro": gyro_frd,
+        "accel_body": accel_frd,
+        "position": pos_ned,
+        "velocity": vel_ned,
+        "quaternion": quat_ned,
+    }
+    vals = {k: [float(x) for x in v] for k, v in fields.items()}
+    bad = [k for k, v in vals.items() if not all(math.isfinite(x) for x in v)]
+    if bad or not math.isfinite(timestamp_s):
+        raise ValueError(f"JSON reply: non-finite {', '.join(bad) or 'timestamp'}")
+    msg = {
+        "timestamp": float(timestamp_s),
+        "imu": {"gyro": vals["gyro"], "accel_body": vals["accel_body"]},
+        "position": vals["position"],
+        "velocity": vals["velocity"],
+        "quaternion": vals["quaternion"],
+    }
+    return (json.dumps(msg, separators=(",", ":")) + "\n").encode()
