@@ -34,7 +34,7 @@ from .. import frames
 from ..bus import messages as m
 from ..bus.keys import agent_key, mission_key, world_key
 from ..bus.session import declare_publisher, open_session
-from ..config import Config
+from ..config import Config, ConfigError
 from ..dialects import dialect_of_heartbeat
 from ..mavlink import mavlink2 as ml
 from ..mavlink import mavutil
@@ -85,8 +85,6 @@ class Agent:
         if src == "auto":
             src = next(k for k in ("optitrack", "rtk", "gps") if k in kinds)
         elif src != "mavlink" and src not in kinds:
-            from ..config import ConfigError
-
             raise ConfigError(
                 f"{cfg.path}: key 'agent.position_source' = {src!r}: the scenario's "
                 f"sensors carry {sorted(kinds)}"
@@ -372,6 +370,10 @@ class Agent:
             self._keepalive()
         ms = self.mission
         track_at, track_s = float(ms["track_at_s"]), float(ms["track_s"])
+        if self.ref.plan is not None and track_s > self.ref.plan.t_s[-1] + 1e-9:
+            raise AgentFailed(
+                f"the mission tracks {track_s} s, the payload plan lasts {self.ref.plan.t_s[-1]} s"
+            )
         self._wait_for("a position measurement", lambda: self.pos is not None, 30.0)
         start, _, _ = self.ref.sample(0.0)
         airborne = self.armed and self.landed_state in (None, IN_AIR)
