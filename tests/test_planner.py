@@ -1,5 +1,8 @@
 """Tension distribution (section 3): residuals, bounds, statics by hand, continuity."""
 
+import dataclasses
+from pathlib import Path
+
 import numpy as np
 import pytest
 from scipy.optimize import approx_fprime
@@ -168,11 +171,11 @@ def test_worst_case_disturbance_bound_is_enforced():
 
 @pytest.mark.parametrize("d", [None, 1.5])
 def test_analytic_gradients(d):
-    lim = limits(n=4, d=d)
+    lim = dataclasses.replace(limits(n=4, d=d), hold_weight=0.7)
     prob = _Sample(lim)
     rng = np.random.default_rng(0)
     x = (tether_directions(rng.uniform(0.2, 0.8, 4), rng.uniform(-3, 3, 4)) * 2.0).ravel()
-    prob.set(np.array([0.3, -0.2, 5.0]), np.array([0.5, 0.1, -0.2]), x + 0.1)
+    prob.set(np.array([0.3, -0.2, 5.0]), np.array([0.5, 0.1, -0.2]), x + 0.1, x - 0.2)
     h = 1e-7
     np.testing.assert_allclose(prob.grad(x), approx_fprime(x, prob.fun, h), atol=1e-5)
     num = np.array(
@@ -181,3 +184,22 @@ def test_analytic_gradients(d):
     np.testing.assert_allclose(prob.ineq_grad(x), num, atol=1e-4)
     num_eq = np.array([approx_fprime(x, lambda y, i=i: prob.eq(y)[i], h) for i in range(3)])
     np.testing.assert_allclose(prob.eq_grad(x), num_eq, atol=1e-6)
+
+
+def test_hold_weight_keeps_a_pair_level():
+    """Two UAVs: Σ T² alone tilts the pair until one carries the payload (a lower Σ T²);
+    the hold term keeps the outdoor formation level, the tensions shared."""
+    from tetherlab.scenario import plan_scenario
+
+    cfg = load_config(Path(__file__).parents[1] / "configs" / "outdoor.toml")
+    held = plan_scenario(cfg)
+    loose = cfg.scenario.formation.model_copy(update={"hold_weight": 0.0})
+    free = plan_scenario(cfg.with_scenario(formation=loose))
+
+    def inclination(p):
+        return np.degrees(np.arccos(p.directions[..., 2]))
+
+    assert np.abs(inclination(held) - 48.59).max() < 1.0  # pulled down to β, level
+    assert np.abs(inclination(free) - 48.59).max() > 30.0
+    assert held.tension_n.min() > 0.8 * held.tension_n.max()  # shared
+    assert (free.tension_n**2).sum(axis=1).mean() < (held.tension_n**2).sum(axis=1).mean()

@@ -156,6 +156,8 @@ class FormationSection(_Strict):
     min_tether_angle_deg: Annotated[float, Field(ge=0, lt=180)] = 30.0  # β of section 3
     # d̃ of Assumption 1: if set, T_max is eq. 12's worst case instead of eq. 7.
     disturbance_bound_m_s2: NonNegative | None = None
+    # The planner's pull toward the nominal formation (w of w Σ ||T_i - T_i°||², 0 = off)
+    hold_weight: NonNegative = 0.0
 
 
 class SinusoidTrajectory(_Strict):

@@ -21,6 +21,7 @@ def formation_limits(cfg: Config) -> FormationLimits:
         payload_mass_kg=cfg.payload.mass_kg,
         min_tether_angle_rad=float(np.radians(sc.formation.min_tether_angle_deg)),
         disturbance_bound_m_s2=sc.formation.disturbance_bound_m_s2,
+        hold_weight=sc.formation.hold_weight,
     )
 
 

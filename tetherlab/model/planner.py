@@ -69,6 +69,10 @@ class FormationLimits:
     payload_mass_kg: float
     min_tether_angle_rad: float
     disturbance_bound_m_s2: float | None = None
+    # Weight w of w Σ ||T_i - T_i°||², T° the least-norm tensions along the nominal
+    # directions for the sample's wrench: it keeps the formation's shape. 0: Σ T² alone
+    # (which, for N = 2, tilts the pair until one UAV carries the payload).
+    hold_weight: float = 0.0
 
     @property
     def n(self) -> int:
@@ -128,21 +132,26 @@ class _Sample:
         self._ineq_out = np.empty(rows)
         self._jac = np.zeros((rows, n, 3))
 
-    def set(self, omega: np.ndarray, uav_acc: np.ndarray, prev: np.ndarray) -> None:
+    def set(self, omega: np.ndarray, uav_acc: np.ndarray, prev: np.ndarray, nominal=None) -> None:
         lim = self.lim
         self.omega = omega
         self.prev = prev
+        self.nominal = prev if nominal is None else nominal
         self.uav_load = lim.uav_mass_kg[:, None] * (uav_acc - GRAVITY_VEC_M_S2)
         if lim.disturbance_bound_m_s2 is not None:
             a = np.linalg.norm(GRAVITY_VEC_M_S2 - uav_acc)
             self.t_abs_max = lim.thrust_max_n - lim.uav_mass_kg * (a + lim.disturbance_bound_m_s2)
 
     def fun(self, x):
-        d = x - self.prev
-        return x @ x + PROXIMAL_WEIGHT * (d @ d)
+        d, h = x - self.prev, x - self.nominal
+        return x @ x + PROXIMAL_WEIGHT * (d @ d) + self.lim.hold_weight * (h @ h)
 
     def grad(self, x):
-        return 2.0 * x + 2.0 * PROXIMAL_WEIGHT * (x - self.prev)
+        return (
+            2.0 * x
+            + 2.0 * PROXIMAL_WEIGHT * (x - self.prev)
+            + 2.0 * self.lim.hold_weight * (x - self.nominal)
+        )
 
     def eq(self, x):
         return x.reshape(-1, 3).sum(axis=0) - self.omega
@@ -246,7 +255,8 @@ def plan_tensions(
     n_t, n = payload.t_s.shape[0], lim.n
     prob = _Sample(lim)
     omega_all = lim.payload_mass_kg * (payload.acc_m_s2 - GRAVITY_VEC_M_S2)
-    x = initial_tension_vectors(np.asarray(initial_directions, float), omega_all[0]).ravel()
+    q0 = np.asarray(initial_directions, float)
+    x = initial_tension_vectors(q0, omega_all[0]).ravel()
     out = np.empty((n_t, n, 3))
     iters = np.empty(n_t, dtype=int)
     cons = (
@@ -260,7 +270,8 @@ def plan_tensions(
         if k >= 2:  # predict linearly along the trajectory: fewer iterations, less lag
             x = (2.0 * out[k - 1] - out[k - 2]).ravel()
         for _ in range(repeats):
-            prob.set(omega_all[k], payload.acc_m_s2[k], x.copy())
+            nominal = initial_tension_vectors(q0, omega_all[k]).ravel()
+            prob.set(omega_all[k], payload.acc_m_s2[k], x.copy(), nominal)
             res = minimize(
                 prob.fun,
                 x,
