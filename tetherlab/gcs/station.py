@@ -259,7 +259,8 @@ class GroundStation:
                         w.start()
                         tlogs.append(w)
                 if ready:
-                    ready({"run": run, "out": str(self.out), "agents": [agent_key(run, 1)]})
+                    agents = [agent_key(run, i) for i in range(1, self.n + 1)]
+                    ready({"run": run, "out": str(self.out), "agents": agents})
                 self._loop(pub_mission)
                 for s in subs:
                     s.undeclare()
