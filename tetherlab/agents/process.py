@@ -23,7 +23,6 @@ their ACKs happen while sim time stands still, and a run is a function of its se
 
 from __future__ import annotations
 
-import collections
 import json
 import queue
 import time
@@ -97,7 +96,6 @@ class Agent:
         self.k1, self.k2 = a.k1, a.k2
         self.accel_max = (a.accel_max_xy_m_s2, a.accel_max_z_m_s2)
         self.inbox: queue.Queue = queue.Queue()
-        self.pending: collections.deque = collections.deque()
         self.subscriptions: list[str] = []
         self.mission: dict | None = None
         self.pos: np.ndarray | None = None  # latest measured position, ENU
@@ -172,20 +170,18 @@ class Agent:
         in arrival order up to that tick: what the world sent after it waits for the next
         one (in lockstep, which samples an agent sees at a tick is then fixed)."""
         target = self.step + self.tick_steps
+        self._publish_state(target)
         if self.wall_clock:
-            self._publish_state(target)
             self._wall_tick(target)
             return
-        self._publish_state(target)
         while not self._stop:
-            if not self.pending:
-                try:
-                    self.pending.append(self.inbox.get(timeout=0.05))
-                except queue.Empty:
-                    self._pump()
-                    self._keepalive()
-                    continue
-            tick = self._take(self.pending.popleft())
+            try:
+                item = self.inbox.get(timeout=0.05)
+            except queue.Empty:
+                self._pump()
+                self._keepalive()
+                continue
+            tick = self._take(item)
             if tick is not None and tick.step >= target:
                 self.step = tick.step
                 break

@@ -162,7 +162,7 @@ def rehearse(cfg: Config, out: Path, progress: Progress | None = None) -> dict:
             group.wait_ready(children[f"agent{i}"], timeout_s=180)
         agents = {f"agent{i}" for i in range(1, cfg.n_uavs + 1)}
         ended = group.first_exit(stop=stop, may_finish=agents)
-        if ended is None:
+        if ended is None or interrupted:  # a terminal's Ctrl-C reaches the children too
             reason = f"interrupted ({', '.join(interrupted)})"
         elif ended is children["gcs"] and ended.proc.returncode == 0:
             status, reason = "completed", None
