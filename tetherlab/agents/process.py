@@ -32,7 +32,7 @@ import numpy as np
 from .. import frames
 from ..bus import messages as m
 from ..bus.keys import agent_key, mission_key, world_key
-from ..bus.session import declare_publisher, open_session
+from ..bus.session import bus_links, declare_publisher, open_session
 from ..config import Config, ConfigError
 from ..dialects import dialect_of_heartbeat
 from ..mavlink import mavlink2 as ml
@@ -68,9 +68,7 @@ class Agent:
         if not 1 <= uav_id <= cfg.n_uavs:
             raise ValueError(f"--id {uav_id}: the scenario has UAVs 1..{cfg.n_uavs}")
         self.cfg, self.id = cfg, uav_id
-        self.run_name = run or sc.bus.run
-        self.endpoint = endpoint or sc.bus.world_endpoint
-        self.router = router if router is not None else sc.bus.router
+        self.run_name, self.endpoint, self.router = bus_links(sc.bus, run, endpoint, router)
         a = sc.agent
         self.controller = controller or a.controller
         port = sc.autopilot.tcp_base_port + 10 * (uav_id - 1)

@@ -18,7 +18,7 @@ import numpy as np
 from .. import frames
 from ..bus import messages as m
 from ..bus.keys import PREFIX, actuator_key, agent_key
-from ..bus.session import declare_publisher, open_session
+from ..bus.session import bus_links, declare_publisher, open_session
 from ..config import Config, ConfigError
 from ..dialects import DIALECTS, MAV_TYPE_QUADROTOR
 from ..mavlink import mavlink2 as ml
@@ -91,9 +91,7 @@ class Autopilot:
         if not 1 <= uav_id <= cfg.n_uavs:
             raise ValueError(f"--id {uav_id}: the scenario has UAVs 1..{cfg.n_uavs}")
         self.cfg, self.id = cfg, uav_id
-        self.run_name = run or sc.bus.run
-        self.endpoint = endpoint or sc.bus.world_endpoint
-        self.router = router if router is not None else sc.bus.router
+        self.run_name, self.endpoint, self.router = bus_links(sc.bus, run, endpoint, router)
         self.dialect = DIALECTS[dialect or ap.dialect]
         self.params = Params(ap.params)
         self.est = Estimator(self.params)

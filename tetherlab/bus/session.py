@@ -13,6 +13,16 @@ import json
 import zenoh
 
 
+def bus_links(bus, run=None, endpoint=None, router=None) -> tuple[str, str, str | None]:
+    """(run, world endpoint, router) of a process: the command line's, else the scenario's
+    `[bus]`. An explicit router "" means none."""
+    return (
+        run or bus.run,
+        endpoint or bus.world_endpoint,
+        router if router is not None else bus.router,
+    )
+
+
 def session_config(world_endpoint: str, listen: bool, router: str | None = None) -> zenoh.Config:
     if router:
         conf = {

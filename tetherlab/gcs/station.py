@@ -30,7 +30,7 @@ from pathlib import Path
 
 from ..bus import messages as m
 from ..bus.keys import PREFIX, agent_key, mission_key, world_key
-from ..bus.session import declare_publisher, open_session
+from ..bus.session import bus_links, declare_publisher, open_session
 from ..config import Config
 from ..mavlink import mavutil
 
@@ -103,9 +103,7 @@ class GroundStation:
         sc = cfg.scenario
         self.cfg = cfg
         self.out = Path(out_dir)
-        self.run_name = run or sc.bus.run
-        self.endpoint = endpoint or sc.bus.world_endpoint
-        self.router = router if router is not None else sc.bus.router
+        self.run_name, self.endpoint, self.router = bus_links(sc.bus, run, endpoint, router)
         self.mode = mode or sc.world.mode
         self.n = cfg.n_uavs
         self.rate = sc.world.physics_rate_hz

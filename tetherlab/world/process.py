@@ -28,7 +28,7 @@ import numpy as np
 
 from ..bus import messages as m
 from ..bus.keys import actuator_key, world_key
-from ..bus.session import declare_publisher, open_session
+from ..bus.session import bus_links, declare_publisher, open_session
 from ..config import Config
 from . import physics as ph
 from .disturbance import GaussMarkovForce
@@ -125,14 +125,12 @@ class World:
     ):
         sc = cfg.scenario
         self.cfg = cfg
-        self.run_name = run or sc.bus.run
+        self.run_name, self.endpoint, self.router = bus_links(sc.bus, run, endpoint, router)
         self.mode = mode or sc.world.mode
         self.speedup = speedup or sc.world.speedup
         self.seed = sc.seed if seed is None else seed
         self.duration_s = duration_s if duration_s is not None else sc.plan.duration_s
         self.record_dir = record_dir
-        self.endpoint = endpoint or sc.bus.world_endpoint
-        self.router = router if router is not None else sc.bus.router
         w = sc.world
         self.rate = w.physics_rate_hz
         self.frame_steps = w.physics_rate_hz // w.control_rate_hz
