@@ -42,3 +42,43 @@ def test_agent_takes_off_tracks_its_circle_and_lands(tmp_path, dialect):
     assert phases == ["mission", "takeoff", "formation", "track", "land", "done"]
     assert any(e["kind"] == "touchdown" for e in report["events"])
     assert (out / "vehicle1.tlog").stat().st_size > 1000
+
+
+def test_run_flies_autopilots_already_running_elsewhere(tmp_path):
+    """--autopilot mavlink:URL: the vehicle is someone else's (here a built-in SITL started
+    by hand, in realtime, on its own run name); the run starts no world and no autopilot,
+    and its agent flies by the vehicle's LOCAL_POSITION_NED on wall-clock time."""
+    port = free_port()
+    extra = (
+        f"\n[autopilot]\ntcp_base_port = {port}\n"
+        "\n[mission]\ntrack_at_s = 6.0\ntrack_s = 8.0\n\n[report]\nsettle_s = 3.0\n"
+    )
+    path, _ = scenario(tmp_path, extra, base="single.toml")
+    out = tmp_path / "run"
+    with tetherlab("sitl", path, "--run", f"elsewhere{port}") as sitl:
+        sitl.wait_for("READY ")
+        with tetherlab(
+            "run", path, "--autopilot", f"mavlink:tcp:127.0.0.1:{port}", "--out", out
+        ) as run:
+            assert run.p.wait(timeout=300) == 0, "".join(run.stderr)[-3000:]
+    info = json.loads((out / "run.json").read_text())
+    assert info["status"] == "completed" and info["autopilot"] == "mavlink"
+    assert set(info["exit_codes"]) == {"gcs", "agent1"}  # no world, no autopilot of its own
+    assert not (out / "truth.csv").exists()
+    ready = json.loads(
+        next(
+            line[6:]
+            for line in (out / "logs" / "agent1.log").read_text().splitlines()
+            if line.startswith("READY ")
+        )
+    )
+    assert ready["position_source"] == "mavlink"
+    assert ready["subscriptions"] == [f"tetherlab/{info['run']}/gcs/0/mission"]
+    report = json.loads((out / "report.json").read_text())
+    assert report["truth"].startswith("none")
+    (uav,) = report["uavs"]
+    # measured by the vehicle's own estimate: the circle within a few cm, no thrust known
+    assert uav["samples"] >= 40 and uav["mean_error_m"] < 0.08
+    assert uav["max_thrust_n"] is None and report["payload"] is None
+    phases = [e["phase"] for e in report["events"] if e["kind"] == "phase"]
+    assert phases == ["mission", "takeoff", "formation", "track", "land", "done"]

@@ -64,7 +64,9 @@ def test_reply_is_one_compact_line_with_what_sitl_requires():
         [1.0, 0.0, 0.0, 0.0],
     )
     text = line.decode()
-    assert text.endswith("\n") and text.count("\n") == 1 and " " not in text
+    # preceded and ended by a line end: SITL parses the text between its last two
+    assert text.startswith("\n") and text.endswith("\n") and text.count("\n") == 2
+    assert " " not in text
     msg = json.loads(text)
     assert msg["timestamp"] == 12.5
     assert msg["imu"]["accel_body"] == [0.1, 0.2, -9.81] and len(msg["quaternion"]) == 4
@@ -74,3 +76,37 @@ def test_reply_is_one_compact_line_with_what_sitl_requires():
     assert re.search(r'"quaternion":\[1\.0,0\.0,0\.0,0\.0\]', text)
     with pytest.raises(ValueError, match="non-finite position"):
         aj.sensor_reply(0.0, [0] * 3, [0] * 3, [0, float("nan"), 0], [0] * 3, [1, 0, 0, 0])
+
+
+def test_reply_from_state_is_in_sitl_frames():
+    """A UAV in the ENU world facing east (yaw 0), tilted 10° about its FLU x, climbing at
+    1 m/s, rolling at 0.1 rad/s, 2 m above the ground, 3 m north of home; gravity only."""
+    from tetherlab.frames import quat_from_euler
+
+    q = quat_from_euler(np.radians(10), 0.0, 0.0)
+    line = aj.reply_from_state(
+        1.5,
+        [0.0, 3.0, 0.0],
+        [0.0, 0.0, 1.0],
+        q,
+        [0.1, 0.0, 0.0],
+        [0.0, 0.0, -aj.GRAVITY_M_S2],
+        [0.0, 0.0, -2.0],
+    )
+    msg = json.loads(line)
+    np.testing.assert_allclose(msg["position"], [3.0, 0.0, -2.0])  # NED from home
+    np.testing.assert_allclose(msg["velocity"], [0.0, 0.0, -1.0])
+    np.testing.assert_allclose(msg["imu"]["gyro"], [0.1, 0.0, 0.0])  # roll about x, FRD too
+    np.testing.assert_allclose(msg["imu"]["accel_body"], [0.0, 0.0, 0.0], atol=1e-12)  # free fall
+    # facing east is a NED heading of 90°; a FLU roll of +10° is an FRD roll of +10°
+    from tetherlab.frames import euler_from_quat
+
+    roll, pitch, yaw = euler_from_quat(msg["quaternion"])
+    np.testing.assert_allclose(
+        [np.degrees(roll), pitch, np.degrees(yaw)], [10.0, 0.0, 90.0], atol=1e-9
+    )
+    # at rest, a real accelerometer reads the ground's push: -g on body z (FRD)
+    rest = json.loads(
+        aj.reply_from_state(0, [0] * 3, [0] * 3, [1, 0, 0, 0], [0] * 3, [0] * 3, [0] * 3)
+    )
+    np.testing.assert_allclose(rest["imu"]["accel_body"], [0.0, 0.0, -aj.GRAVITY_M_S2])

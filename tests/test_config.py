@@ -187,3 +187,62 @@ def test_tracking_longer_than_the_payload_plan_is_refused(run_cli, tmp_path):
     res = run_cli("run", CONFIGS / "simulation.toml", "--duration", "10", "--out", tmp_path / "r")
     assert res.returncode == 2 and "--duration 10.0: not longer than" in res.stderr
     assert not (tmp_path / "run").exists() and not (tmp_path / "r").exists()
+
+
+def test_set_overrides_are_validated_like_the_files_keys(tmp_path):
+    from tetherlab.config import parse_overrides
+
+    sets = parse_overrides(["world.control_rate_hz=400", 'initial.kind="ground"', "seed=7"])
+    assert sets == {"world.control_rate_hz": 400, "initial.kind": "ground", "seed": 7}
+    cfg = load_config(CONFIGS / "simulation.toml", {**sets, "world.physics_rate_hz": 1200})
+    sc = cfg.scenario
+    assert (sc.world.control_rate_hz, sc.initial.kind, sc.seed) == (400, "ground", 7)
+    assert cfg.resolved()["overrides"]["world.physics_rate_hz"] == 1200
+    with pytest.raises(ConfigError, match="must divide"):
+        load_config(CONFIGS / "simulation.toml", {"world.control_rate_hz": 300})
+    with pytest.raises(ConfigError, match="unknown key 'world.nope'"):
+        load_config(CONFIGS / "simulation.toml", {"world.nope": 1})
+    with pytest.raises(ConfigError, match="expected KEY=VALUE"):
+        parse_overrides(["world.mode"])
+    assert parse_overrides(["bus.run=abc"]) == {"bus.run": "abc"}  # a bare word is a string
+
+
+@pytest.mark.parametrize("name", ["simulation.toml", "indoor.toml", "outdoor.toml"])
+def test_ardupilot_param_file_matches_the_profiles(name):
+    """The hover throttle ArduCopter starts from is the UAV's share of the weight over its
+    thrust: the world's thrust is linear in throttle (MOT_THST_EXPO 0)."""
+    from tetherlab.gcs.rehearsal import ardupilot_param_file
+
+    cfg = load_config(CONFIGS / name)
+    params = {}
+    for line in ardupilot_param_file(cfg).read_text().splitlines():
+        words = line.split("#")[0].split()
+        if words:
+            params[words[0]] = float(words[1])
+    share_kg = cfg.uav.mass_kg + cfg.payload.mass_kg / cfg.n_uavs
+    assert params["MOT_THST_HOVER"] == pytest.approx(
+        share_kg * 9.81 / cfg.uav.thrust_max_n, abs=1e-3
+    )
+    assert params["MOT_THST_EXPO"] == 0 and params["FRAME_CLASS"] == 1 and params["FRAME_TYPE"] == 1
+    assert params["INITIAL_MODE"] == 4 and params["FLTMODE_CH"] == 0  # GUIDED, no mode switch
+
+
+def test_autopilot_choice_names_what_is_wrong(tmp_path):
+    from tetherlab.gcs.rehearsal import parse_autopilot, resolve
+
+    assert parse_autopilot(None, 3).kind == "builtin"
+    with pytest.raises(ConfigError, match="not an executable file"):
+        parse_autopilot(f"ardupilot:{tmp_path / 'arducopter'}", 3)
+    with pytest.raises(ConfigError, match="2 URL"):
+        parse_autopilot("mavlink:udpin:0.0.0.0:14550,udpin:0.0.0.0:14560", 3)
+    with pytest.raises(ConfigError, match="expected builtin"):
+        parse_autopilot("px4", 3)
+    exe = tmp_path / "arducopter"
+    exe.write_text("#!/bin/sh\n")
+    exe.chmod(0o755)
+    ap = parse_autopilot(f"ardupilot:{exe}", 3)
+    cfg = resolve(CONFIGS / "simulation.toml", autopilot=ap)
+    sc = cfg.scenario
+    # ArduCopter cannot start airborne, and flies frames at its loop rate or above
+    assert sc.initial.kind == "ground" and sc.world.control_rate_hz >= 400
+    assert sc.mission.track_at_s == pytest.approx(sc.ardupilot.arming_allowance_s)

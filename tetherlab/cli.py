@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import ConfigError, load_config
+from .config import ConfigError, load_config, parse_overrides
 
 
 class UsageError(Exception):
@@ -140,7 +140,7 @@ def cmd_plan(args) -> int:
     from .plan_files import write_plan
     from .scenario import plan_scenario
 
-    cfg = _needs_payload(load_config(args.config), "plan")
+    cfg = _needs_payload(_load(args), "plan")
     try:
         plan = plan_scenario(cfg)
     except PlanInfeasible as err:
@@ -159,7 +159,7 @@ def cmd_plan(args) -> int:
 def cmd_analyze(args) -> int:
     from .analysis.report import run_analysis
 
-    cfg = _needs_payload(load_config(args.config), "analyze")
+    cfg = _needs_payload(_load(args), "analyze")
     out = Path(args.out)
     summary = run_analysis(cfg, out)
     print(f"wrote {out / 'summary.md'} and {len(list(out.glob('*.png')))} figures")
@@ -205,8 +205,13 @@ def _serve(name: str, make) -> int:
     return 0
 
 
+def _load(args):
+    """The scenario of args.config with its --set overrides."""
+    return load_config(args.config, parse_overrides(getattr(args, "set", None)))
+
+
 def _uav_config(args):
-    cfg = load_config(args.config)
+    cfg = _load(args)
     if not 1 <= args.id <= cfg.n_uavs:
         raise UsageError(f"--id {args.id}: the scenario has UAVs 1..{cfg.n_uavs}")
     return cfg
@@ -219,7 +224,7 @@ def _links(args) -> dict:
 def cmd_world(args) -> int:
     from .world.process import World
 
-    cfg = _with_overrides(load_config(args.config), args)
+    cfg = _with_overrides(_load(args), args)
     if args.duration is not None and args.duration <= 0:
         raise UsageError(f"--duration {args.duration}: must be positive")
     record = Path(args.record) if args.record else None
@@ -232,9 +237,28 @@ def cmd_world(args) -> int:
             duration_s=args.duration,
             record_dir=record,
             speedup=args.speedup,
+            ardupilot_uavs=_uav_list(args.ardupilot, cfg.n_uavs, "--ardupilot"),
+            gate_agents=args.gate_agents,
+            json_capture=Path(args.json_capture) if args.json_capture else None,
             **_links(args),
         ),
     )
+
+
+def _uav_list(text: str | None, n: int, flag: str) -> list[int]:
+    """ "1,3" or "all" -> [1, 3]; names the flag and the value that is wrong."""
+    if not text:
+        return []
+    if text == "all":
+        return list(range(1, n + 1))
+    try:
+        uavs = [int(x) for x in text.split(",")]
+    except ValueError:
+        raise UsageError(f"{flag} {text!r}: expected UAV ids like 1,2,3 or 'all'") from None
+    bad = [u for u in uavs if not 1 <= u <= n]
+    if bad:
+        raise UsageError(f"{flag} {text!r}: UAV(s) {bad} not in the scenario's 1..{n}")
+    return uavs
 
 
 # ---- autopilot / agent / sitl --------------------------------------------------------------
@@ -264,7 +288,12 @@ def cmd_agent(args) -> int:
     return _serve(
         "agent",
         lambda: Agent(
-            cfg, args.id, mavlink_url=args.mavlink, controller=args.controller, **_links(args)
+            cfg,
+            args.id,
+            mavlink_url=args.mavlink,
+            controller=args.controller,
+            sim_time_waits=args.sim_time_waits,
+            **_links(args),
         ),
     )
 
@@ -272,7 +301,7 @@ def cmd_agent(args) -> int:
 def cmd_gcs(args) -> int:
     from .gcs.station import GroundStation
 
-    cfg = load_config(args.config)
+    cfg = _load(args)
     if args.track_s is not None and args.track_s <= 0:
         raise UsageError(f"--track-s {args.track_s}: must be positive")
     return _serve(
@@ -283,26 +312,31 @@ def cmd_gcs(args) -> int:
             mode=args.mode,
             track_s=args.track_s,
             tlog=not args.no_tlog,
+            tlog_port_offset=args.tlog_port_offset,
             **_links(args),
         ),
     )
 
 
 def cmd_run(args) -> int:
-    from .gcs.rehearsal import Progress, default_out, rehearse, resolve
+    from .gcs.rehearsal import Progress, default_out, parse_autopilot, rehearse, resolve
     from .gcs.report import build_report
 
     if args.duration is not None and args.duration <= 0:
         raise UsageError(f"--duration {args.duration}: must be positive")
+    sets = parse_overrides(args.set)
+    autopilot = parse_autopilot(args.autopilot, load_config(args.config, sets).n_uavs)
     cfg = resolve(
         args.config,
         mode=args.mode,
         seed=args.seed,
         track_s=args.duration,
         controller=args.controller,
+        sets=sets,
+        autopilot=autopilot,
     )
     out = Path(args.out) if args.out else default_out(cfg)
-    info = rehearse(cfg, out, Progress())
+    info = rehearse(cfg, out, Progress(), autopilot)
     try:
         report = build_report(out)
     except Exception as err:  # noqa: BLE001 - the run's data stays; say why no report
@@ -317,17 +351,20 @@ def cmd_run(args) -> int:
 
 
 def _report_lines(r: dict) -> str:
+    def m(x, unit="m", digits=4):  # a run that ended before the window has no figures
+        return "n/a" if x is None else f"{x:.{digits}f} {unit}"
+
     lines = [f"{r['scenario']} ({r['mode']}, seed {r['seed']}): window {r['window_s']} s"]
     for u in r["uavs"]:
         lines.append(
-            f"  UAV {u['id']}: mean {u['mean_error_m']:.4f} m, std {u['std_error_m']:.4f} m, "
-            f"max {u['max_error_m']:.4f} m, max thrust {u['max_thrust_n']:.2f} N"
+            f"  UAV {u['id']}: mean {m(u['mean_error_m'])}, std {m(u['std_error_m'])}, "
+            f"max {m(u['max_error_m'])}, max thrust {m(u['max_thrust_n'], 'N', 2)}"
         )
     p = r.get("payload")
     if p:
         lines.append(
-            f"  payload: mean {p['mean_error_m']:.4f} m, std {p['std_error_m']:.4f} m, "
-            f"max {p['max_error_m']:.4f} m (UWB mean {p['uwb']['mean_error_m']:.4f} m)"
+            f"  payload: mean {m(p['mean_error_m'])}, std {m(p['std_error_m'])}, "
+            f"max {m(p['max_error_m'])} (UWB mean {m(p['uwb']['mean_error_m'])})"
         )
     return "\n".join(lines)
 
@@ -356,7 +393,7 @@ def cmd_sitl(args) -> int:
 
     from .gcs.launcher import ProcessGroup, tetherlab_argv
 
-    cfg = load_config(args.config)
+    cfg = _load(args)
     run = args.run or cfg.scenario.bus.run
     group = ProcessGroup(Path(args.logs) if args.logs else None)
     stop = threading.Event()
@@ -426,6 +463,15 @@ def cmd_bench(args) -> int:
 # ---- entry --------------------------------------------------------------------------------
 
 
+def _add_set(p) -> None:
+    p.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override a scenario key (TOML value), e.g. --set world.control_rate_hz=400",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="tetherlab", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
@@ -457,16 +503,19 @@ def build_parser() -> argparse.ArgumentParser:
 
     pl = sub.add_parser("plan", help="tension distribution and UAV trajectories as CSV")
     pl.add_argument("config")
+    _add_set(pl)
     pl.add_argument("--out", required=True, metavar="DIR")
     pl.set_defaults(func=cmd_plan)
 
     an = sub.add_parser("analyze", help="the paper's configuration cases and the plan: figures")
     an.add_argument("config")
+    _add_set(an)
     an.add_argument("--out", required=True, metavar="DIR")
     an.set_defaults(func=cmd_analyze)
 
     w = sub.add_parser("world", help="run the world process: physics, sensors, Zenoh bus")
     w.add_argument("config")
+    _add_set(w)
     w.add_argument("--run", help="run name in the Zenoh key space (default: [bus] run)")
     w.add_argument("--duration", type=float, metavar="S", help="sim time (default: plan's)")
     mode = w.add_mutually_exclusive_group()
@@ -481,12 +530,28 @@ def build_parser() -> argparse.ArgumentParser:
         choices=["hold"],
         help="fly every UAV by the world's scripted source (no autopilots)",
     )
-    w.set_defaults(func=cmd_world)
-
     w.add_argument("--speedup", type=float, help="realtime: sim seconds per wall second")
+    w.add_argument(
+        "--ardupilot",
+        metavar="UAVS",
+        help="UAVs (1,2,3 or all) flown by ArduPilot SITL through its JSON physics backend "
+        "on udp 9002 + 10 (I - 1)",
+    )
+    w.add_argument(
+        "--gate-agents",
+        action="store_true",
+        help="lockstep: answer no SITL frame past what the UAV's agent has released",
+    )
+    w.add_argument(
+        "--json-capture",
+        metavar="FILE",
+        help=f"write the first {2000} JSON-backend frames of each UAV (hex, JSON lines)",
+    )
+    w.set_defaults(func=cmd_world)
 
     a = sub.add_parser("autopilot", help="the built-in SITL autopilot of one UAV (MAVLink)")
     a.add_argument("config")
+    _add_set(a)
     a.add_argument("--id", type=int, required=True, help="UAV id, 1..N")
     a.add_argument("--run")
     a.add_argument("--endpoint", help="the world's Zenoh endpoint (default: [bus])")
@@ -502,18 +567,26 @@ def build_parser() -> argparse.ArgumentParser:
 
     ag = sub.add_parser("agent", help="UAV I's onboard computer: ESO + eq. 37 over MAVLink")
     ag.add_argument("config")
+    _add_set(ag)
     ag.add_argument("--id", type=int, required=True, help="UAV id, 1..N")
     ag.add_argument("--run")
     ag.add_argument("--endpoint", help="the world's Zenoh endpoint (default: [bus])")
     ag.add_argument("--router")
     ag.add_argument("--mavlink", metavar="URL", help="the autopilot (pymavlink string)")
     ag.add_argument("--controller", choices=["eso", "pid"], help="default: [agent] controller")
+    ag.add_argument(
+        "--sim-time-waits",
+        action="store_true",
+        help="the autopilot is not gated on this agent (ArduPilot SITL): let sim time run "
+        "while waiting for it",
+    )
     ag.set_defaults(func=cmd_agent)
 
     g = sub.add_parser(
         "gcs", help="the ground station: mission, recording (tetherlab run starts it)"
     )
     g.add_argument("config")
+    _add_set(g)
     g.add_argument("--out", required=True, metavar="DIR")
     g.add_argument("--run")
     g.add_argument("--endpoint", help="the world's Zenoh endpoint (default: [bus])")
@@ -521,10 +594,19 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--mode", choices=["lockstep", "realtime"])
     g.add_argument("--track-s", type=float, metavar="S", help="default: [mission] track_s")
     g.add_argument("--no-tlog", action="store_true", help="do not record MAVLink .tlog files")
+    g.add_argument(
+        "--tlog-port-offset",
+        type=int,
+        default=0,
+        metavar="N",
+        help="record from the autopilot's port + N (ArduPilot SITL: 2, its SERIAL1; SERIAL0 "
+        "takes one client, the agent)",
+    )
     g.set_defaults(func=cmd_gcs)
 
     r = sub.add_parser("run", help="rehearse a scenario: every process, the mission, the report")
     r.add_argument("config")
+    _add_set(r)
     r.add_argument("--out", metavar="DIR", help="run directory (default: runs/<name>-<time>)")
     rmode = r.add_mutually_exclusive_group()
     rmode.add_argument("--lockstep", dest="mode", action="store_const", const="lockstep")
@@ -534,6 +616,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--duration", type=float, metavar="S", help="tracking time (default: [mission] track_s)"
     )
     r.add_argument("--controller", choices=["eso", "pid"])
+    r.add_argument(
+        "--autopilot",
+        metavar="KIND",
+        help="builtin (default); ardupilot:PATH (an arducopter SITL binary, one per UAV); "
+        "mavlink:URL,... (autopilots already running, one per UAV; no world)",
+    )
     r.set_defaults(func=cmd_run)
 
     rp = sub.add_parser("report", help="rebuild a run's report from its recorded data")
@@ -547,6 +635,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     si = sub.add_parser("sitl", help="world + every UAV's autopilot in realtime, no agents")
     si.add_argument("config")
+    _add_set(si)
     si.add_argument("--run")
     si.add_argument("--dialect", choices=["ardupilot", "px4"])
     si.add_argument("--speedup", type=float, default=1.0)

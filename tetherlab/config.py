@@ -298,6 +298,29 @@ class AutopilotSection(_Strict):
     params: dict[str, float] = {}
 
 
+class ArdupilotSection(_Strict):
+    """ArduPilot SITL flying the UAVs (`tetherlab run --autopilot ardupilot:PATH`): how the
+    rehearsal changes the scenario for it (gcs/rehearsal.py) and how it starts SITL."""
+
+    # SITL's frame rate is the world's control rate. ArduPilot wants it above its 400 Hz
+    # loop (SIM_RATE_HZ, 1200 by default): at 400 Hz frames its loop ran at 290 Hz and its
+    # pre-arm check refused ("Main loop slow"). One physics step per frame.
+    physics_rate_hz: Annotated[int, Field(ge=10, le=100_000)] = 1200
+    control_rate_hz: Annotated[int, Field(ge=100)] = 1200
+    # ArduCopter starts on the ground and needs sim time to boot, converge its EKF, arm and
+    # take off (about 45 s to arm from a wiped eeprom): added to mission.track_at_s.
+    arming_allowance_s: NonNegative = 75.0
+    # ArduCopter's lag from an acceleration target to the acceleration, for the agents' ESO
+    # (agent.autopilot_lag_s): longer than the built-in autopilot's (docs/agents.md).
+    autopilot_lag_s: NonNegative = 0.2
+    # The parameter file shipped for the UAV profile (tetherlab/profiles/ardupilot/<name>.parm)
+    # or a path; `params` then override single parameters.
+    param_file: str | None = None
+    params: dict[str, float] = {}
+    # Lockstep: SITL must not pace itself to the wall clock (the world paces, or not).
+    speedup: Positive = 100.0
+
+
 class EsoSection(_Strict):
     """Eq. 35's gains; defaults are section 5's (exponents: see agents/observer.py)."""
 
@@ -339,6 +362,9 @@ class AgentSection(_Strict):
     # the scenario's motion capture, RTK or GPS, in that order), or "mavlink": the autopilot's
     # LOCAL_POSITION_NED (a real vehicle; the agent then keeps wall-clock time).
     position_source: Literal["auto", "optitrack", "rtk", "gps", "mavlink"] = "auto"
+    # Sim time the autopilot may take to accept the offboard mode and arming (ArduPilot
+    # refuses both until its EKF has converged; ardupilot.arming_allowance_s sets this).
+    arm_timeout_s: Positive = 30.0
 
 
 class MissionSection(_Strict):
@@ -346,8 +372,8 @@ class MissionSection(_Strict):
     the formation's start, hold it, track for track_s, land, disarm. An airborne start (the
     paper's simulation) is already in formation: tracking starts at track_at_s."""
 
-    # tracking starts this long after the mission (the payload plan's t = 0); in lockstep
-    # the mission starts at sim time 0
+    # tracking starts this long after the mission (the payload plan's t = 0); the mission
+    # starts when every agent is ready (sim time 0 in lockstep with built-in autopilots)
     track_at_s: NonNegative = 15.0
     track_s: Positive = 60.0  # then tracks this long, then lands
     land_timeout_s: Positive = 60.0  # sim time allowed from the land command to disarmed
@@ -383,6 +409,7 @@ class Scenario(_Strict):
     sensors: SensorsSection = SensorsSection()
     bus: BusSection = BusSection()
     autopilot: AutopilotSection = AutopilotSection()
+    ardupilot: ArdupilotSection = ArdupilotSection()
     agent: AgentSection = AgentSection()
     mission: MissionSection = MissionSection()
     report: ReportSection = ReportSection()
@@ -399,6 +426,7 @@ class Config:
     imu: ImuProfile | None = None
     position_sensors: tuple = ()  # OptiTrackProfile | RtkProfile | GpsProfile
     payload_sensors: tuple = ()  # UwbProfile
+    overrides: dict = dataclasses.field(default_factory=dict)  # --set KEY=VALUE, applied
 
     @property
     def n_uavs(self) -> int:
@@ -412,6 +440,7 @@ class Config:
 
         return {
             "path": str(self.path),
+            "overrides": self.overrides,
             "scenario": dump(self.scenario),
             "uav": dump(self.uav),
             "payload": dump(self.payload),
@@ -516,9 +545,42 @@ def load_sensor_profile(path: Path):
     return _validate(SENSOR_KINDS[kind], data, path)
 
 
-def load_config(path: str | Path) -> Config:
+def parse_overrides(items) -> dict[str, Any]:
+    """`--set KEY=VALUE` items: KEY dotted (world.control_rate_hz), VALUE a TOML value
+    (400, "ground", [1, 2]) or else a bare string."""
+    out: dict[str, Any] = {}
+    for item in items or ():
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or not key or any(not part for part in key.split(".")):
+            raise ConfigError(f"--set {item!r}: expected KEY=VALUE, KEY like world.mode")
+        try:
+            value = tomllib.loads(f"v = {text.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = text.strip()
+        out[key] = value
+    return out
+
+
+def _apply_overrides(data: dict, overrides: dict[str, Any], path: Path) -> None:
+    for key, value in overrides.items():
+        *parents, last = key.split(".")
+        node = data
+        for i, part in enumerate(parents):
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise ConfigError(
+                    f"{path}: --set {key}: '{'.'.join(parents[: i + 1])}' is not a table"
+                )
+        node[last] = value
+
+
+def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> Config:
+    """The scenario file at `path`, with `overrides` (dotted keys, see parse_overrides)
+    applied before validation, so that an override is checked like the file's own keys."""
     path = Path(path)
     data = read_toml(path)
+    _apply_overrides(data, overrides or {}, path)
     sc: Scenario = _validate(Scenario, data, path)
     n = sc.uav.count
     has_payload = sc.payload.profile != "none"
@@ -601,7 +663,7 @@ def load_config(path: str | Path) -> Config:
         raise ConfigError(
             f"{path}: key 'sensors.position' = {list(ss.position)!r}: two sensors of one kind"
         )
-    return Config(path, sc, uav, payload, imu, pos, pay)
+    return Config(path, sc, uav, payload, imu, pos, pay, dict(overrides or {}))
 
 
 def _check_mission(sc: Scenario, path: Path) -> None:

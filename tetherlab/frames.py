@@ -8,6 +8,8 @@ Quaternions are [w, x, y, z], Hamilton, rotating body vectors into the world fra
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 # ENU <-> NED swaps x and y and negates z; FLU <-> FRD negates y and z. Both are involutions.
@@ -107,3 +109,24 @@ def euler_from_quat(q) -> tuple[float, float, float]:
 def rot_enu_flu_to_ned_frd(r) -> np.ndarray:
     """An attitude as body FLU -> world ENU, re-expressed as body FRD -> world NED."""
     return _ENU_NED @ np.asarray(r, dtype=float) @ _FLU_FRD
+
+
+# ---- the globe: flat earth about a geodetic origin (runs span metres to a few km) ------------
+
+EARTH_RADIUS_M = 6378137.0
+
+
+def enu_to_geodetic(origin, pos_enu) -> tuple[float, float, float]:
+    """World ENU (m) -> (lat deg, lon deg, alt m) about origin (lat0, lon0, alt0 of ENU 0)."""
+    lat0, lon0, alt0 = origin
+    lat = lat0 + math.degrees(pos_enu[1] / EARTH_RADIUS_M)
+    lon = lon0 + math.degrees(pos_enu[0] / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
+    return lat, lon, alt0 + float(pos_enu[2])
+
+
+def geodetic_to_enu(origin, lat_deg: float, lon_deg: float, alt_m: float) -> np.ndarray:
+    """The inverse of enu_to_geodetic."""
+    lat0, lon0, alt0 = origin
+    e = math.radians(lon_deg - lon0) * EARTH_RADIUS_M * math.cos(math.radians(lat0))
+    n = math.radians(lat_deg - lat0) * EARTH_RADIUS_M
+    return np.array([e, n, alt_m - alt0])

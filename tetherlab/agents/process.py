@@ -63,6 +63,7 @@ class Agent:
         router: str | None = None,
         mavlink_url: str | None = None,
         controller: str | None = None,
+        sim_time_waits: bool = False,
     ):
         sc = cfg.scenario
         if not 1 <= uav_id <= cfg.n_uavs:
@@ -88,6 +89,17 @@ class Agent:
             )
         self.source = src
         self.wall_clock = src == "mavlink"  # a real vehicle: no world tick
+        # An autopilot that is not gated on this agent (ArduPilot SITL) answers only as sim
+        # time runs: then every wait for it lets the world tick on (docs/agents.md).
+        self.sim_time_waits = sim_time_waits and not self.wall_clock
+        self.geo_origin = (
+            sc.autopilot.origin_lat_deg,
+            sc.autopilot.origin_lon_deg,
+            sc.autopilot.origin_alt_m,
+        )
+        self.local_origin_enu: np.ndarray | None = None  # the autopilot's local frame, ENU
+        self.acks: dict[int, int] = {}  # command -> its last final COMMAND_ACK result
+        self.hb_count = 0
         e = a.eso
         self.gains = EsoGains(e.g11, e.g21, e.g31, e.g12, e.g22, e.g32, e.a11, e.a12, e.t_u_s)
         self.pid = Pid(a.pid_kp, a.pid_kd, a.pid_ki)
@@ -223,13 +235,22 @@ class Agent:
         t = msg.get_type()
         if t == "HEARTBEAT" and msg.get_srcComponent() == 1:
             self.hb = msg
+            self.hb_count += 1
         elif t == "EXTENDED_SYS_STATE":
             self.landed_state = msg.landed_state
         elif t == "LOCAL_POSITION_NED" and self.wall_clock:
-            self.pos = frames.ned_to_enu([msg.x, msg.y, msg.z])
+            # the autopilot's local frame, moved to the world's once its origin is known
+            origin = self.local_origin_enu if self.local_origin_enu is not None else 0.0
+            self.pos = frames.ned_to_enu([msg.x, msg.y, msg.z]) + origin
             self.vel = frames.ned_to_enu([msg.vx, msg.vy, msg.vz])
         elif t == "STATUSTEXT":
             self.last_text = msg.text
+        elif t == "COMMAND_ACK" and msg.result != ml.MAV_RESULT_IN_PROGRESS:
+            self.acks[msg.command] = msg.result
+        elif t == "GPS_GLOBAL_ORIGIN":
+            self.local_origin_enu = frames.geodetic_to_enu(
+                self.geo_origin, msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3
+            )
 
     @property
     def armed(self) -> bool:
@@ -243,26 +264,47 @@ class Agent:
             )
 
     def _command(self, cmd: int, *p: float, timeout: float = 10.0) -> int | None:
-        """COMMAND_LONG and its ACK, in wall time (in lockstep sim time stands still)."""
+        """COMMAND_LONG and its ACK (None: no ACK within `timeout` s). In wall time, while
+        in lockstep sim time stands still; with sim_time_waits, in sim time, ticking on."""
         p = list(p) + [0.0] * (7 - len(p))
+        self.acks.pop(cmd, None)
         self.mav.mav.command_long_send(self.id, 1, cmd, 0, *p)
-        limit = time.monotonic() + timeout
-        while time.monotonic() < limit:
+        self._wait_autopilot(lambda: cmd in self.acks, timeout)
+        return self.acks.get(cmd)
+
+    def _wait_autopilot(self, cond, timeout_s: float) -> bool:
+        """Wait for something the autopilot sends; False at the timeout."""
+        if self.sim_time_waits:
+            limit = self.t + timeout_s
+            while not cond() and self.t <= limit:
+                self._next_tick()
+            return cond()
+        limit = time.monotonic() + timeout_s
+        while not cond() and time.monotonic() < limit:
             msg = self.mav.recv_match(blocking=True, timeout=0.05)
             self._keepalive()
-            if msg is None:
-                continue
-            if msg.get_type() == "COMMAND_ACK" and msg.command == cmd:
-                return msg.result
-            self._on_mav(msg)
-        return None
+            if msg is not None:
+                self._on_mav(msg)
+        return cond()
+
+    def _until_accepted(self, what: str, timeout_s: float, cmd: int, *p: float) -> None:
+        """Repeat a command until the autopilot accepts it (ArduPilot refuses GUIDED, arming
+        and take-off until its estimator is ready), for timeout_s of sim time."""
+        limit = self.t + timeout_s
+        while self._command(cmd, *p) != ml.MAV_RESULT_ACCEPTED:
+            if self.t > limit:
+                raise self._refused(f"{what} for {timeout_s:.0f} s")
+            for _ in range(5):
+                self._next_tick()
 
     def _refused(self, what: str) -> AgentFailed:
         said = f" (it said: {self.last_text})" if self.last_text else ""
         return AgentFailed(f"the autopilot refused {what}{said}")
 
     def _target(self, mask: int, pos=(0.0, 0.0, 0.0), acc=(0.0, 0.0, 0.0)) -> None:
-        p, a = frames.enu_to_ned(pos), frames.enu_to_ned(acc)
+        """A target in the autopilot's local NED frame (from its GPS_GLOBAL_ORIGIN)."""
+        origin = self.local_origin_enu if self.local_origin_enu is not None else np.zeros(3)
+        p, a = frames.enu_to_ned(np.asarray(pos, float) - origin), frames.enu_to_ned(acc)
         self.mav.mav.set_position_target_local_ned_send(
             int(self.t * 1000), self.id, 1, ml.MAV_FRAME_LOCAL_NED, mask, *p, 0, 0, 0, *a, 0, 0
         )
@@ -272,13 +314,16 @@ class Agent:
             self.mavlink_url, source_system=self.id, source_component=COMPANION_COMPID
         )
         self.mav.mav.set_send_callback(self._count_sent)
-        limit = time.monotonic() + 60
-        while self.hb is None:
-            if time.monotonic() > limit:
-                raise AgentFailed(f"no HEARTBEAT from system {self.id} on {self.mavlink_url}")
-            self.mav.select(0.05)
-            self._pump()
-            self._keepalive()
+        if self.sim_time_waits:
+            self._wait_autopilot(lambda: self.hb is not None, 60.0)
+        else:
+            limit = time.monotonic() + 60
+            while self.hb is None and time.monotonic() < limit:
+                self.mav.select(0.05)
+                self._pump()
+                self._keepalive()
+        if self.hb is None:
+            raise AgentFailed(f"no HEARTBEAT from system {self.id} on {self.mavlink_url}")
         self.dialect = dialect_of_heartbeat(self.hb.autopilot)
         if self.wall_clock:  # LOCAL_POSITION_NED at twice the agent rate
             self._command(
@@ -359,6 +404,9 @@ class Agent:
         while self.mission is None:  # sim time stands still (lockstep) until the mission
             if self._stop:
                 raise AgentFailed(self.stop_reason or "stopped")
+            if self.sim_time_waits:
+                self._next_tick()
+                continue
             time.sleep(0.01)
             self._pump()
             self._keepalive()
@@ -371,11 +419,15 @@ class Agent:
         self._wait_for("a position measurement", lambda: self.pos is not None, 30.0)
         start, _, _ = self.ref.sample(0.0)
         airborne = self.armed and self.landed_state in (None, IN_AIR)
-        if self._command(ml.MAV_CMD_DO_SET_MODE, *self.dialect.do_set_mode_params("offboard")) != 0:
-            raise self._refused("the offboard (GUIDED/OFFBOARD) mode")
+        ready_s = self.cfg.scenario.agent.arm_timeout_s
         if not airborne:
             self._set_phase("takeoff")
-            self._arm()
+        self._set_mode("offboard", ready_s)
+        if not airborne:
+            self._arm(ready_s)
+            self._set_mode("offboard", ready_s)  # still: arming may not have kept it
+        self._learn_local_origin()
+        if not airborne:
             self._takeoff(start)
         self._set_phase("formation")
         while self.t + 1e-9 < track_at:
@@ -391,21 +443,45 @@ class Agent:
             "landed and disarmed", lambda: not self.armed, float(ms.get("land_timeout_s", 60))
         )
 
-    def _arm(self) -> None:
-        limit = self.t + 30.0
-        while not self.armed:
-            if self._command(ml.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0:
-                break
-            if self.t > limit:
-                raise self._refused("to arm for 30 s")
-            for _ in range(5):
-                self._next_tick()
+    def _set_mode(self, behaviour: str, timeout_s: float) -> None:
+        """Ask for the mode until a HEARTBEAT shows it: an ArduCopter still initialising
+        accepts GUIDED, then applies its initial mode (STABILIZE) when its start-up ends."""
+        want = self.dialect.custom_mode(behaviour)
+        limit = self.t + timeout_s
+        while self.hb.custom_mode != want:
+            seen = self.hb_count  # a HEARTBEAT from after the request tells
+            self._until_accepted(
+                f"the {behaviour} mode ({self.dialect.mode_name(want)})",
+                max(limit - self.t, 0.0),
+                ml.MAV_CMD_DO_SET_MODE,
+                *self.dialect.do_set_mode_params(behaviour),
+            )
+            self._wait_autopilot(lambda s=seen: self.hb_count > s, 3.0)
+            if self.hb.custom_mode != want and self.t > limit:
+                raise self._refused(f"the {behaviour} mode for {timeout_s:.0f} s")
+
+    def _arm(self, timeout_s: float) -> None:
+        if not self.armed:
+            self._until_accepted("to arm", timeout_s, ml.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+
+    def _learn_local_origin(self) -> None:
+        """Where the autopilot's local NED frame starts, in the world (GPS_GLOBAL_ORIGIN
+        against [autopilot] origin_*): the built-in one's is the world origin, ArduPilot's is
+        where its EKF first had a position. Position targets are sent in that frame."""
+        self.local_origin_enu = None
+        self._command(ml.MAV_CMD_REQUEST_MESSAGE, ml.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
+        if not self._wait_autopilot(lambda: self.local_origin_enu is not None, 10.0):
+            raise AgentFailed(
+                "no GPS_GLOBAL_ORIGIN from the autopilot: position targets need the origin of "
+                "its local frame"
+            )
 
     def _takeoff(self, start: np.ndarray) -> None:
         alt = float(start[2] - self.pos[2])
         if self.dialect.name == "ardupilot":
-            if self._command(ml.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt) != 0:
-                raise self._refused("the take-off")
+            self._until_accepted(
+                "the take-off", 10.0, ml.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt
+            )
             self._wait_for("the take-off", lambda: self.pos[2] > start[2] - 0.3, 60.0)
         # both dialects: a position target to the start (PX4 OFFBOARD climbs to it)
         self._target(POS_ONLY, pos=start)

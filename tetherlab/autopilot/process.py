@@ -27,7 +27,6 @@ from .link import Link, Peer
 from .params import Params
 from .vehicle import SEV_WARNING, Target, Vehicle
 
-EARTH_RADIUS_M = 6378137.0
 CAPABILITIES = (
     ml.MAV_PROTOCOL_CAPABILITY_MAVLINK2
     | ml.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
@@ -50,7 +49,7 @@ DEFAULT_INTERVALS = {
 }
 MSG_IDS = {
     name: getattr(ml, f"MAVLINK_MSG_ID_{name}")
-    for name in [*DEFAULT_INTERVALS, "AUTOPILOT_VERSION"]
+    for name in [*DEFAULT_INTERVALS, "AUTOPILOT_VERSION", "GPS_GLOBAL_ORIGIN"]
 }
 # REQUEST_DATA_STREAM groups (MAV_DATA_STREAM) -> messages.
 DATA_STREAMS = {
@@ -159,10 +158,8 @@ class Autopilot:
     # ---- geodesy ------------------------------------------------------------------------
 
     def to_global(self, pos_enu) -> tuple[int, int, int]:
-        lat0, lon0, alt0 = self.origin
-        lat = lat0 + math.degrees(pos_enu[1] / EARTH_RADIUS_M)
-        lon = lon0 + math.degrees(pos_enu[0] / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
-        return int(round(lat * 1e7)), int(round(lon * 1e7)), int(round((alt0 + pos_enu[2]) * 1e3))
+        lat, lon, alt = frames.enu_to_geodetic(self.origin, pos_enu)
+        return int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1e3))
 
     # ---- the world ----------------------------------------------------------------------
 
@@ -364,6 +361,10 @@ class Autopilot:
                 h_acc=int(g.h_acc_m * 1000),
                 v_acc=int(g.v_acc_m * 1000),
             )
+        if name == "GPS_GLOBAL_ORIGIN":
+            # the local frame's origin: the world's origin (LOCAL_POSITION_NED is world NED)
+            lat, lon, alt = self.to_global(np.zeros(3))
+            return ml.MAVLink_gps_global_origin_message(lat, lon, alt)
         if name == "HOME_POSITION":
             if v.home is None:
                 return None
@@ -504,12 +505,16 @@ class Autopilot:
             force = _int(p[1]) == FORCE_MAGIC
             reason = v.arm(est, force) if p[0] >= 0.5 else v.disarm(force)
             self.ack(peer, cmd, failed if reason else ok, reason)
+            if not reason:  # the new state at once, also while sim time stands still
+                self.link.send(self.heartbeat())
         elif cmd == ml.MAV_CMD_DO_SET_MODE:
             if not _int(p[0]) & ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
                 self.ack(peer, cmd, unsup, "Set mode: only custom modes")
                 return
             reason = v.set_mode(self.dialect.custom_mode_from_command(p[1], p[2]))
             self.ack(peer, cmd, denied if reason else ok, reason)
+            if not reason:
+                self.link.send(self.heartbeat())
         elif cmd == ml.MAV_CMD_NAV_TAKEOFF:
             alt = p[6]
             if self.dialect.name == "px4" and math.isfinite(alt):

@@ -28,6 +28,7 @@ class Child:
     proc: subprocess.Popen
     lines: queue.Queue = field(default_factory=queue.Queue)
     stderr_tail: list[str] = field(default_factory=list)
+    stdout_tail: list[str] = field(default_factory=list)
     info: dict | None = None
 
 
@@ -39,16 +40,22 @@ class ProcessGroup:
         if log_dir:
             log_dir.mkdir(parents=True, exist_ok=True)
 
-    def start(self, name: str, argv: list[str]) -> Child:
+    def start(self, name: str, argv: list[str], cwd: Path | None = None) -> Child:
         env = dict(os.environ, PYTHONUNBUFFERED="1")
-        proc = subprocess.Popen(
-            argv,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-            env=env,
-            start_new_session=False,
-        )
+        try:
+            proc = subprocess.Popen(
+                argv,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                stdin=subprocess.DEVNULL,
+                text=True,
+                errors="replace",
+                env=env,
+                cwd=cwd,
+                start_new_session=False,
+            )
+        except OSError as err:
+            raise RuntimeError(f"{name}: cannot start {argv[0]}: {err}") from None
         child = Child(name, proc)
         log = open(self.log_dir / f"{name}.log", "w") if self.log_dir else None  # noqa: SIM115
         threading.Thread(target=self._pump_out, args=(child, log), daemon=True).start()
@@ -59,6 +66,7 @@ class ProcessGroup:
     def _pump_out(self, child: Child, log) -> None:
         for line in child.proc.stdout:
             child.lines.put(line)
+            child.stdout_tail = (child.stdout_tail + [line])[-40:]
             if log:
                 log.write(line)
                 log.flush()
@@ -73,7 +81,9 @@ class ProcessGroup:
                 log.write(line)
                 log.flush()
 
-    def wait_ready(self, child: Child, timeout_s: float = 120.0) -> dict:
+    def wait_ready(self, child: Child, timeout_s: float = 120.0, marker: str | None = None) -> dict:
+        """The child's READY line's info; or, for a program of someone else's that prints no
+        READY line (ArduPilot SITL), {} once it prints a line containing `marker`."""
         limit = time.monotonic() + timeout_s
         while True:
             try:
@@ -87,13 +97,16 @@ class ProcessGroup:
                 raise RuntimeError(
                     f"{child.name} exited with code {code} before it was ready{self._why(child)}"
                 )
-            if line.startswith("READY "):
+            if marker is not None and marker in line:
+                child.info = {}
+                return child.info
+            if marker is None and line.startswith("READY "):
                 child.info = json.loads(line[6:])
                 return child.info
 
     @staticmethod
     def _why(child: Child) -> str:
-        tail = "".join(child.stderr_tail[-8:]).strip()
+        tail = "".join((child.stderr_tail or child.stdout_tail)[-8:]).strip()
         return f": {tail}" if tail else ""
 
     def summary(self, child: Child, timeout_s: float = 30.0) -> dict | None:

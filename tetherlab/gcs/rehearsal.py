@@ -7,7 +7,14 @@ keeps what was recorded, run.json says how it ended, and the report is built fro
 Run directory: config.json (the resolved configuration), scenario.toml (the file as given),
 truth.csv, world_events.jsonl, world_summary.json (world), agent<I>.csv, uwb.csv,
 events.jsonl, mission.json, vehicle<I>.tlog (ground station), logs/<process>.log, run.json,
-and report.json, report.md, plots/ (tetherlab.gcs.report).
+and report.json, report.md, plots/ (tetherlab.gcs.report). With ArduPilot SITL:
+ardupilot<I>/ (SITL's working directory: eeprom.bin, its dataflash logs, sysid.parm) and
+ardupilot_json.jsonl (the first frames of each UAV's JSON-backend exchange).
+
+Autopilots (`--autopilot`): "builtin" (tetherlab's, one process per UAV); "ardupilot:PATH"
+(one ArduCopter SITL per UAV, physics through the world's JSON bridge); "mavlink:URL,..."
+(autopilots already running elsewhere, one URL per UAV: real vehicles or SITL started by
+hand; the world does not simulate them and the agents take their position from MAVLink).
 """
 
 from __future__ import annotations
@@ -19,11 +26,49 @@ import signal
 import sys
 import threading
 import time
+from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 
-from ..config import Config, ConfigError, check_mission_fits_plan, load_config
+from ..config import PROFILE_DIR, Config, ConfigError, check_mission_fits_plan, load_config
 from .launcher import ProcessGroup, tetherlab_argv
+
+SITL_READY = "Waiting for connection"  # SITL's line once it listens on its SERIAL0 port
+SITL_TLOG_PORT_OFFSET = 2  # the ground station records from SITL's SERIAL1
+
+
+@dataclass(frozen=True)
+class AutopilotChoice:
+    kind: str = "builtin"  # "builtin", "ardupilot" or "mavlink"
+    binary: Path | None = None  # ardupilot: the arducopter SITL binary
+    urls: tuple[str, ...] = ()  # mavlink: one per UAV
+
+
+def parse_autopilot(spec: str | None, n_uavs: int) -> AutopilotChoice:
+    """--autopilot builtin | ardupilot:PATH | mavlink:URL,URL,..."""
+    if spec in (None, "builtin"):
+        return AutopilotChoice()
+    kind, sep, rest = spec.partition(":")
+    if kind == "ardupilot" and sep and rest:
+        path = Path(rest).expanduser()
+        if not path.is_file() or not os.access(path, os.X_OK):
+            raise ConfigError(
+                f"--autopilot {spec}: {path} is not an executable file (build ArduCopter "
+                "SITL: ./waf configure --board sitl && ./waf copter, then give "
+                "build/sitl/bin/arducopter)"
+            )
+        return AutopilotChoice("ardupilot", binary=path.resolve())
+    if kind == "mavlink" and sep and rest:
+        urls = tuple(u.strip() for u in rest.split(","))
+        if len(urls) != n_uavs or not all(urls):
+            raise ConfigError(
+                f"--autopilot {spec}: {len(urls)} URL(s) for the scenario's {n_uavs} UAV(s); "
+                "give one per UAV, in UAV order"
+            )
+        return AutopilotChoice("mavlink", urls=urls)
+    raise ConfigError(
+        f"--autopilot {spec!r}: expected builtin, ardupilot:PATH or mavlink:URL,URL,..."
+    )
 
 
 def resolve(
@@ -33,27 +78,94 @@ def resolve(
     seed: int | None = None,
     track_s: float | None = None,
     controller: str | None = None,
+    sets: dict | None = None,
+    autopilot: AutopilotChoice | None = None,
 ) -> Config:
-    """The configuration with the command line's overrides applied."""
-    cfg = load_config(config_path)
-    sc = cfg.scenario
-    update = {}
+    """The configuration with the command line's overrides applied. Every override is a
+    dotted key (config.parse_overrides), so each process of the run can be given them."""
+    base = load_config(config_path, sets)
+    sc = base.scenario
+    over = dict(base.overrides)
     if mode is not None:
-        update["world"] = sc.world.model_copy(update={"mode": mode})
+        over["world.mode"] = mode
     if seed is not None:
-        update["seed"] = seed
+        over["seed"] = seed
     if track_s is not None:
         if track_s <= sc.report.settle_s:
             raise ConfigError(
                 f"--duration {track_s}: not longer than the report's settle time "
-                f"(report.settle_s = {sc.report.settle_s} in {cfg.path})"
+                f"(report.settle_s = {sc.report.settle_s} in {base.path})"
             )
-        update["mission"] = sc.mission.model_copy(update={"track_s": track_s})
+        over["mission.track_s"] = track_s
     if controller is not None:
-        update["agent"] = sc.agent.model_copy(update={"controller": controller})
-    cfg = cfg.with_scenario(**update) if update else cfg
+        over["agent.controller"] = controller
+    kind = (autopilot or AutopilotChoice()).kind
+    if kind == "ardupilot":
+        # ArduCopter starts on the ground, boots and arms on sim time, and wants frames
+        # at its loop rate or above (config.ArdupilotSection)
+        ap = sc.ardupilot
+        over["world.physics_rate_hz"] = ap.physics_rate_hz
+        over["world.control_rate_hz"] = ap.control_rate_hz
+        over["initial.kind"] = "ground"
+        over["mission.track_at_s"] = sc.mission.track_at_s + ap.arming_allowance_s
+        over["agent.arm_timeout_s"] = max(sc.agent.arm_timeout_s, ap.arming_allowance_s)
+        over["agent.autopilot_lag_s"] = ap.autopilot_lag_s
+    elif kind == "mavlink":
+        over["agent.position_source"] = "mavlink"  # no world: the vehicles' own estimates
+        over["world.mode"] = "realtime"
+    cfg = load_config(config_path, over)
     check_mission_fits_plan(cfg)
     return cfg
+
+
+def ardupilot_param_file(cfg: Config) -> Path:
+    """The ArduCopter parameter file for the UAV profile (or [ardupilot] param_file)."""
+    ap = cfg.scenario.ardupilot
+    if ap.param_file:
+        path = (cfg.path.parent / ap.param_file).resolve()
+    else:
+        path = PROFILE_DIR / "ardupilot" / f"{cfg.uav.name}.parm"
+    if not path.is_file():
+        raise ConfigError(
+            f"{cfg.path}: no ArduCopter parameter file {path} for UAV profile "
+            f"{cfg.uav.name!r} (set ardupilot.param_file)"
+        )
+    return path
+
+
+def sitl_argv(cfg: Config, binary: Path, uav: int, run_dir: Path) -> list[str]:
+    """ArduCopter SITL for UAV I: instance -I{I-1}, JSON physics on 9002 + 10 (I - 1), the
+    shared --home (the ground below the world's origin), a wiped eeprom loaded with the
+    profile's parameters, SYSID_THISMAV = I and [ardupilot] params."""
+    sc = cfg.scenario
+    a = sc.autopilot
+    params = {"SYSID_THISMAV": uav, **sc.ardupilot.params}
+    extra = run_dir / "sysid.parm"
+    extra.write_text("".join(f"{k} {v}\n" for k, v in params.items()))
+    home = f"{a.origin_lat_deg},{a.origin_lon_deg},{a.origin_alt_m + sc.world.ground.height_m},0"
+    speedup = sc.ardupilot.speedup if sc.world.mode == "lockstep" else sc.world.speedup
+    return [
+        str(binary),
+        "--model",
+        "JSON:127.0.0.1",
+        "-I",
+        str(uav - 1),
+        "--home",
+        home,
+        "--defaults",
+        f"{ardupilot_param_file(cfg)},{extra}",
+        "--wipe",
+        "--speedup",
+        str(speedup),
+    ]
+
+
+def _set_args(cfg: Config) -> list[str]:
+    """The run's overrides for a child's command line (JSON values are TOML values)."""
+    out = []
+    for key, value in cfg.overrides.items():
+        out += ["--set", f"{key}={json.dumps(value)}"]
+    return out
 
 
 class Progress:
@@ -86,9 +198,16 @@ class Progress:
             self.stream.flush()
 
 
-def rehearse(cfg: Config, out: Path, progress: Progress | None = None) -> dict:
+def rehearse(
+    cfg: Config,
+    out: Path,
+    progress: Progress | None = None,
+    autopilot: AutopilotChoice | None = None,
+) -> dict:
     """Run the rehearsal of `cfg` into `out`; returns run.json's content."""
+    ap = autopilot or AutopilotChoice()
     sc = cfg.scenario
+    n = cfg.n_uavs
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(cfg.resolved(), indent=1) + "\n")
     shutil.copyfile(cfg.path, out / "scenario.toml")
@@ -114,53 +233,54 @@ def rehearse(cfg: Config, out: Path, progress: Progress | None = None) -> dict:
         stop.set()
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    cfg_arg = str(cfg.path)
+    cfg_args = [str(cfg.path), *_set_args(cfg)]
+    links = ["--run", run]
     status, reason = "failed", None
     wall0 = time.monotonic()
     children = {}
     try:
-        children["world"] = group.start(
-            "world",
-            tetherlab_argv(
-                "world",
-                cfg_arg,
-                "--lockstep" if lockstep else "--realtime",
-                "--run",
-                run,
-                "--seed",
-                sc.seed,
-                "--duration",
-                world_s,
-                "--record",
-                out,
-            ),
-        )
-        group.wait_ready(children["world"])
-        gate = ["--gate-agent"] if lockstep else []
-        for i in range(1, cfg.n_uavs + 1):
-            children[f"autopilot{i}"] = group.start(
-                f"autopilot{i}",
-                tetherlab_argv("autopilot", cfg_arg, "--id", i, "--run", run, *gate),
-            )
-        for i in range(1, cfg.n_uavs + 1):
-            group.wait_ready(children[f"autopilot{i}"])
-        children["gcs"] = group.start(
-            "gcs",
-            tetherlab_argv(
-                "gcs", cfg_arg, "--run", run, "--out", out, "--mode", mode, "--track-s", ms.track_s
-            ),
-        )
+        if ap.kind != "mavlink":  # autopilots elsewhere fly vehicles the world does not
+            world = ["world", *cfg_args, *links, "--duration", world_s, "--record", out]
+            if ap.kind == "ardupilot":
+                world += ["--ardupilot", "all", "--json-capture", out / "ardupilot_json.jsonl"]
+                world += ["--gate-agents"] if lockstep else []
+            children["world"] = group.start("world", tetherlab_argv(*world))
+            group.wait_ready(children["world"])
+        if ap.kind == "builtin":
+            gate = ["--gate-agent"] if lockstep else []
+            for i in range(1, n + 1):
+                children[f"autopilot{i}"] = group.start(
+                    f"autopilot{i}",
+                    tetherlab_argv("autopilot", *cfg_args, "--id", i, *links, *gate),
+                )
+            for i in range(1, n + 1):
+                group.wait_ready(children[f"autopilot{i}"])
+        elif ap.kind == "ardupilot":
+            for i in range(1, n + 1):
+                cwd = out / f"ardupilot{i}"
+                cwd.mkdir(exist_ok=True)
+                children[f"ardupilot{i}"] = group.start(
+                    f"ardupilot{i}", sitl_argv(cfg, ap.binary, i, cwd), cwd=cwd
+                )
+            for i in range(1, n + 1):
+                group.wait_ready(children[f"ardupilot{i}"], marker=SITL_READY)
+        gcs = ["gcs", *cfg_args, *links, "--out", out]
+        if ap.kind == "ardupilot":
+            gcs += ["--tlog-port-offset", SITL_TLOG_PORT_OFFSET]
+        elif ap.kind == "mavlink":
+            gcs += ["--no-tlog"]  # a vehicle's link is the agent's
+        children["gcs"] = group.start("gcs", tetherlab_argv(*gcs))
         group.wait_ready(children["gcs"])
-        for i in range(1, cfg.n_uavs + 1):
-            children[f"agent{i}"] = group.start(
-                f"agent{i}",
-                tetherlab_argv(
-                    "agent", cfg_arg, "--id", i, "--run", run, "--controller", sc.agent.controller
-                ),
-            )
-        for i in range(1, cfg.n_uavs + 1):
+        for i in range(1, n + 1):
+            agent = ["agent", *cfg_args, "--id", i, *links]
+            if ap.kind == "ardupilot":
+                agent += ["--sim-time-waits"]
+            elif ap.kind == "mavlink":
+                agent += ["--mavlink", ap.urls[i - 1]]
+            children[f"agent{i}"] = group.start(f"agent{i}", tetherlab_argv(*agent))
+        for i in range(1, n + 1):
             group.wait_ready(children[f"agent{i}"], timeout_s=180)
-        agents = {f"agent{i}" for i in range(1, cfg.n_uavs + 1)}
+        agents = {f"agent{i}" for i in range(1, n + 1)}
         ended = group.first_exit(stop=stop, may_finish=agents)
         if ended is None or interrupted:  # a terminal's Ctrl-C reaches the children too
             reason = f"interrupted ({', '.join(interrupted)})"
@@ -188,6 +308,7 @@ def rehearse(cfg: Config, out: Path, progress: Progress | None = None) -> dict:
         "mode": mode,
         "seed": sc.seed,
         "controller": sc.agent.controller,
+        "autopilot": ap.kind if ap.binary is None else f"{ap.kind}:{ap.binary}",
         "run": run,
         "sim_time_s": world.get("sim_time_s"),
         "world_wall_time_s": world.get("wall_time_s"),

@@ -80,7 +80,8 @@ def compute_report(run_dir: Path) -> tuple[dict, dict]:
     run = json.loads((d / "run.json").read_text()) if (d / "run.json").is_file() else {}
     t0 = float(mission["track_at_s"])
     w0, w1 = t0 + sc["report"]["settle_s"], t0 + float(mission["track_s"])
-    truth = _table(d / "truth.csv")
+    has_truth = (d / "truth.csv").is_file()
+    truth = _table(d / "truth.csv") if has_truth else _measured_as_truth(d, n)
     tt = truth["t_s"]
     in_w = (tt >= w0 - 1e-9) & (tt <= w1 + 1e-9)
     mass, f_max = cfg["uav"]["mass_kg"], cfg["uav"]["thrust_max_n"]
@@ -106,20 +107,20 @@ def compute_report(run_dir: Path) -> tuple[dict, dict]:
             "id": i,
             **{k: v for k, v in _stats(err[sel]).items()},
             "measured": _stats(err_meas[sel]),
-            "max_thrust_n": float(thrust.max()),
-            "mean_thrust_n": float(thrust[in_w].mean()) if in_w.any() else None,
-            "thrust_within_f_max": bool(thrust.max() <= f_max + 1e-9),
+            "max_thrust_n": float(thrust.max()) if has_truth else None,
+            "mean_thrust_n": float(thrust[in_w].mean()) if has_truth and in_w.any() else None,
+            "thrust_within_f_max": bool(thrust.max() <= f_max + 1e-9) if has_truth else None,
             "tension_n": {
-                "mean": float(tension[in_w].mean()) if in_w.any() else None,
-                "min": float(tension[in_w].min()) if in_w.any() else None,
-                "max": float(tension[in_w].max()) if in_w.any() else None,
+                "mean": float(tension[in_w].mean()) if has_truth and in_w.any() else None,
+                "min": float(tension[in_w].min()) if has_truth and in_w.any() else None,
+                "max": float(tension[in_w].max()) if has_truth and in_w.any() else None,
             },
             "tension_estimate": {
                 "mean_abs_error_n": float(np.abs(t_est - t_true)[sel].mean())
-                if sel.any()
+                if has_truth and sel.any()
                 else None,
-                "mean_rel_error": float(rel.mean()) if rel.size else None,
-                "p95_rel_error": float(np.percentile(rel, 95)) if rel.size else None,
+                "mean_rel_error": float(rel.mean()) if has_truth and rel.size else None,
+                "p95_rel_error": float(np.percentile(rel, 95)) if has_truth and rel.size else None,
             },
         }
         uavs.append(u)
@@ -157,13 +158,15 @@ def compute_report(run_dir: Path) -> tuple[dict, dict]:
         "real_time_factor": run.get("real_time_factor"),
         "track_at_s": t0,
         "window_s": [w0, w1],
+        # no world (autopilots elsewhere): UAV errors are from the agents' own measurements
+        "truth": "world" if has_truth else "none: agents' measured positions",
         "uavs": uavs,
         "payload": None,
         "tether_slack_events": len(slack),
         "tether_slack_events_window": len(slack_window),
         "events": events,
     }
-    if sc.get("trajectory") is not None:
+    if sc.get("trajectory") is not None and has_truth:
         traj = Sinusoid.from_config(SinusoidTrajectory.model_validate(sc["trajectory"]))
         p_true = np.column_stack([truth[f"payload_{a}_m"] for a in "xyz"])
         p_des = traj.sample(np.maximum(tt - t0, 0.0)).pos_m
@@ -179,6 +182,22 @@ def compute_report(run_dir: Path) -> tuple[dict, dict]:
         }
         series.update(p_true=p_true, p_des=p_des, e_true=e_true, t_uwb=tu, e_uwb=e_uwb)
     return report, series
+
+
+def _measured_as_truth(d: Path, n: int) -> dict:
+    """Without a world there is no truth: the agents' measured positions on agent 1's ticks
+    stand in for the UAVs' (thrust, tension and the payload are unknown: NaN)."""
+    ags = [_table(d / f"agent{i}.csv") for i in range(1, n + 1)]
+    t = ags[0]["t_s"]
+    out = {"t_s": t}
+    for i, ag in enumerate(ags, start=1):
+        for a in "xyz":
+            out[f"uav{i}_{a}_m"] = (
+                np.interp(t, ag["t_s"], ag[f"pos_meas_m_{a}"]) if ag["t_s"].size else t * np.nan
+            )
+        out[f"uav{i}_thrust_n"] = np.full(t.shape, np.nan)
+        out[f"uav{i}_tension_n"] = np.full(t.shape, np.nan)
+    return out
 
 
 def _fmt(v, digits=4) -> str:
@@ -208,7 +227,7 @@ def report_markdown(r: dict) -> str:
         rel = u["tension_estimate"]["mean_rel_error"]
         lines.append(
             f"| {u['id']} | {_fmt(u['mean_error_m'])} | {_fmt(u['std_error_m'])} | "
-            f"{_fmt(u['max_error_m'])} | {u['max_thrust_n']:.2f} | "
+            f"{_fmt(u['max_error_m'])} | {_fmt(u['max_thrust_n'], 2)} | "
             f"{_fmt(u['tension_n']['mean'], 3)} | {_fmt(None if rel is None else 100 * rel, 1)} |"
         )
     p = r.get("payload")
@@ -227,8 +246,13 @@ def report_markdown(r: dict) -> str:
         f"Tether slack events: {r['tether_slack_events']} "
         f"({r['tether_slack_events_window']} in the window).",
         "",
-        "UAV errors use the true position at each agent tick against the agent's r_id; "
-        "`report.json` also has them with the agent's measured position.",
+        (
+            "UAV errors use the true position at each agent tick against the agent's r_id; "
+            "`report.json` also has them with the agent's measured position."
+            if r.get("truth", "world") == "world"
+            else "No world in this run: UAV errors use the agents' measured positions; "
+            "thrust, tension and the payload are unknown."
+        ),
         "",
         "Plots: " + ", ".join(f"[{p}](plots/{p})" for p in PLOTS),
         "",

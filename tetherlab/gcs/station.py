@@ -64,13 +64,19 @@ class _TlogWriter:
         self.thread.start()
 
     def _run(self) -> None:
-        try:
-            conn = mavutil.mavlink_connection(
-                self.url, source_system=255, source_component=190, autoreconnect=False
-            )
-        except OSError as err:
-            self.error = f"{self.url}: {err}"
-            return
+        # an autopilot may open this port only later (ArduPilot SITL opens SERIAL1 once its
+        # SERIAL0 client, the agent, has connected): retry until it does or the run ends
+        while True:
+            try:
+                conn = mavutil.mavlink_connection(
+                    self.url, source_system=255, source_component=190, autoreconnect=False
+                )
+                break
+            except OSError as err:
+                self.error = f"{self.url}: {err}"
+                if self._stop.wait(0.5):
+                    return
+        self.error = None
         conn.setup_logfile(str(self.path), mode="wb")
         try:
             while not self._stop.is_set():
@@ -99,6 +105,7 @@ class GroundStation:
         mode: str | None = None,
         track_s: float | None = None,
         tlog: bool = True,
+        tlog_port_offset: int = 0,
     ):
         sc = cfg.scenario
         self.cfg = cfg
@@ -114,6 +121,7 @@ class GroundStation:
             "land_timeout_s": ms.land_timeout_s,
         }
         self.tlog = tlog
+        self.tlog_port_offset = tlog_port_offset
         self.inbox: queue.Queue = queue.Queue()
         self.phase = dict.fromkeys(range(1, self.n + 1))
         self.agent_step = dict.fromkeys(range(1, self.n + 1), 0)
@@ -251,7 +259,7 @@ class GroundStation:
                 if self.tlog:
                     sc = self.cfg.scenario
                     for i in range(1, self.n + 1):
-                        port = sc.autopilot.tcp_base_port + 10 * (i - 1)
+                        port = sc.autopilot.tcp_base_port + 10 * (i - 1) + self.tlog_port_offset
                         url = sc.agent.mavlink_url.format(port=port)
                         w = _TlogWriter(url, self.out / f"vehicle{i}.tlog")
                         w.start()
@@ -299,14 +307,14 @@ class GroundStation:
             now = time.monotonic()
             phases = list(self.phase.values())
             if not sent and all(p == waiting for p in phases):
-                if self.mode == "realtime":
-                    # sim time has run while the processes started: the schedule counts from
-                    # now (the world's last status, or an agent's tick if later)
-                    now = max(
-                        max(self.agent_step.values()) / self.rate,
-                        float(self.last_status.get("sim_time_s", 0.0)),
-                    )
-                    self.mission["track_at_s"] += now
+                # The schedule counts from now: sim time has run while the processes started
+                # in realtime, and with ArduPilot SITL (which boots on sim time); in lockstep
+                # with built-in autopilots it stood still at 0. Now = the world's last
+                # status, or an agent's tick if later.
+                self.mission["track_at_s"] += max(
+                    max(self.agent_step.values()) / self.rate,
+                    float(self.last_status.get("sim_time_s", 0.0)),
+                )
                 sent = True
                 (self.out / "mission.json").write_text(json.dumps(self.mission, indent=1) + "\n")
                 self._event(

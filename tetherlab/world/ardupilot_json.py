@@ -1,14 +1,15 @@
 """ArduPilot SITL's JSON physics protocol (libraries/SITL/SIM_JSON.cpp and
 libraries/SITL/examples/JSON/readme.md), as the world's side of it: pure functions, no
-sockets. The world's bridge (issue 6, not wired yet) serves one UDP port per UAV flown by
-ArduCopter: 9002 + 10 (I - 1) for UAV I, SITL instance -I{I-1}.
+sockets (the world's bridge, json_bridge.py, does the I/O). It serves one UDP port per UAV
+flown by ArduCopter: 9002 + 10 (I - 1) for UAV I, SITL instance -I{I-1}.
 
 In: a servo packet per SITL frame, little-endian: uint16 magic, uint16 frame_rate (Hz),
 uint32 frame_count, then 16 (magic 18458) or 32 (magic 29569, SERVO_32_ENABLE) uint16 PWM.
 frame_count goes up by one per frame; the same count again is a resend (answer again, do not
 step); a lower count is a restarted SITL (reset that vehicle).
 
-Out: one line of compact JSON (SITL's parser is strstr / sscanf: no spaces) with timestamp
+Out: one line of compact JSON, preceded and ended by a newline (SITL parses the text between
+the last two line ends it has received, with strstr / sscanf: no spaces), with timestamp
 (s of sim time), imu.gyro (rad/s, body FRD), imu.accel_body (specific force, m/s², body FRD:
 with the tether's pull in it, as a real accelerometer has), position (m NED from home),
 velocity (m/s NED) and quaternion ([w, x, y, z], body FRD -> NED).
@@ -22,6 +23,9 @@ import struct
 from dataclasses import dataclass
 
 import numpy as np
+
+from .. import frames
+from ..model.tension import GRAVITY_M_S2
 
 MAGIC_16 = 18458
 MAGIC_32 = 29569
@@ -105,4 +109,23 @@ def sensor_reply(timestamp_s: float, gyro_frd, accel_frd, pos_ned, vel_ned, quat
         "velocity": vals["velocity"],
         "quaternion": vals["quaternion"],
     }
-    return (json.dumps(msg, separators=(",", ":")) + "\n").encode()
+    return ("\n" + json.dumps(msg, separators=(",", ":")) + "\n").encode()
+
+
+def reply_from_state(
+    timestamp_s: float, pos_enu_m, vel_enu_m_s, quat, omega_flu_rad_s, accel_enu_m_s2, home_enu_m
+) -> bytes:
+    """The reply for one UAV from the world's state (ENU world, FLU body; see frames.py):
+    position from `home_enu_m` (SITL's --home, on the ground), and as accel_body the specific
+    force R^T (a - g), which carries the tether's pull and the ground's push, as a real
+    accelerometer's reading does (≈ [0, 0, -9.81] FRD at rest)."""
+    specific_enu = np.asarray(accel_enu_m_s2, float) + np.array([0.0, 0.0, GRAVITY_M_S2])
+    accel_frd = frames.flu_to_frd(frames.rotate_to_body(quat, specific_enu))
+    return sensor_reply(
+        timestamp_s,
+        frames.flu_to_frd(omega_flu_rad_s),
+        accel_frd,
+        frames.enu_to_ned(np.asarray(pos_enu_m, float) - np.asarray(home_enu_m, float)),
+        frames.enu_to_ned(vel_enu_m_s),
+        frames.rot_to_quat(frames.rot_enu_flu_to_ned_frd(frames.quat_to_rot(quat))),
+    )

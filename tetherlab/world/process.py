@@ -9,6 +9,10 @@ lockstep_timeout_s, then holds the last command and counts a timeout), so a run 
 function of its configuration and seed. Realtime: frames are paced to the wall clock, the
 latest command is used, and a frame started late is a deadline miss.
 
+UAVs flown by ArduPilot SITL (`ardupilot_uavs`) answer through the JSON bridge instead: a new
+SITL frame per control frame, in both modes, and the world's reply carries the state at the
+frame's end (json_bridge.py; with gate_agents, not before the UAV's agent released it).
+
 Robustness. A malformed, wrong-version or non-finite command, or one for another UAV, is
 dropped, counted and logged; the last good command is held. Nothing received can raise in
 the loop. A run that stops early (signal, error) still writes its recording and summary.
@@ -27,11 +31,13 @@ from pathlib import Path
 import numpy as np
 
 from ..bus import messages as m
-from ..bus.keys import actuator_key, world_key
+from ..bus.keys import actuator_key, agent_key, world_key
 from ..bus.session import bus_links, declare_publisher, open_session
 from ..config import Config
+from . import ardupilot_json as aj
 from . import physics as ph
 from .disturbance import GaussMarkovForce
+from .json_bridge import JsonBridge
 from .scripted import TrackingController
 from .sensors import Snapshot, make_sensors
 from .system import Physics, initial_state, params_from_config
@@ -48,6 +54,8 @@ class Counters:
     deadline_misses: int = 0
     dropped_commands: dict = field(default_factory=dict)  # reason -> count
     stalls: int = 0  # realtime: pacing restarted after falling behind by over STALL_S
+    json_resends: dict = field(default_factory=dict)  # uav -> servo packets sent again
+    json_restarts: dict = field(default_factory=dict)  # uav -> SITL restarts (vehicle reset)
 
 
 class _Inbox:
@@ -58,6 +66,15 @@ class _Inbox:
         self.latest: dict[int, m.ActuatorCommand] = {}
         self.uavs = uavs
         self.counters = counters
+        self.bridge = None  # the JSON bridge of the UAVs flown by ArduPilot SITL, if any
+        # UAVs whose agent gates the world (their autopilot cannot): uav -> released step
+        self.release: dict[int, int] = {}
+        self.stopping = False  # set by World.stop: every wait ends
+
+    def wake_for_stop(self) -> None:
+        with self.cond:  # an RLock: safe from a signal handler in the waiting thread
+            self.stopping = True
+            self.cond.notify_all()
 
     def _drop(self, reason: str, detail: str) -> None:
         with self.cond:
@@ -88,14 +105,40 @@ class _Inbox:
                 self.latest[uav] = msg
             self.cond.notify_all()
 
-    def wait_for_frame(self, frame: int, deadline: float) -> list[int]:
-        """Block until every UAV has a command for `frame` or later; the missing ones."""
+    def on_agent(self, uav: int, payload: bytes) -> None:
+        try:
+            st = m.AgentStatus.decode(payload)
+        except m.DecodeError as err:
+            log.warning("dropped agent state of UAV %d: %s", uav, err)
+            return
+        if st.uav == uav:
+            with self.cond:
+                self.release[uav] = st.release_step
+                self.cond.notify_all()
+
+    def wait_for_frame(self, frame: int, deadline: float, commands: bool = True) -> list[int]:
+        """Block until every UAV has answered `frame`: a new SITL frame from each bridged
+        UAV and, with `commands`, a command for `frame` or later from each bus UAV. Returns
+        the UAVs still missing at the deadline."""
+        return self._wait(deadline, lambda: self._missing_answers(frame, commands))
+
+    def wait_released(self, step: int, deadline: float) -> list[int]:
+        """Block until every gating agent has released `step`; the ones that have not."""
+        return self._wait(deadline, lambda: [u for u, r in self.release.items() if step > r])
+
+    def _missing_answers(self, frame: int, commands: bool) -> list[int]:
+        missing = []
+        if commands:
+            missing = [u for u in self.uavs if u not in self.latest or self.latest[u].frame < frame]
+        if self.bridge is not None:
+            missing += self.bridge.missing()
+        return missing
+
+    def _wait(self, deadline: float, missing_now) -> list[int]:
         with self.cond:
             while True:
-                missing = [
-                    u for u in self.uavs if u not in self.latest or self.latest[u].frame < frame
-                ]
-                if not missing:
+                missing = missing_now()
+                if not missing or self.stopping:
                     return []
                 left = deadline - time.monotonic()
                 if left <= 0:
@@ -122,6 +165,9 @@ class World:
         endpoint: str | None = None,
         router: str | None = None,
         speedup: float | None = None,
+        ardupilot_uavs=(),
+        gate_agents: bool = False,
+        json_capture: Path | None = None,
     ):
         sc = cfg.scenario
         self.cfg = cfg
@@ -144,13 +190,26 @@ class World:
         self.sensors = make_sensors(profiles, self.rate, n, self.seed)
         self.imu_sensors = [s for s in self.sensors if s.needs_accel]
         scripted = set(w.scripted.uavs) if w.scripted else set()
+        self.json_uavs = sorted(set(ardupilot_uavs))
+        bad = [u for u in self.json_uavs if not 1 <= u <= n or u in scripted]
+        if bad:
+            raise ValueError(
+                f"--ardupilot {bad}: not UAVs of the scenario (1..{n}) flown by an autopilot"
+            )
         self.scripted_mask = np.array([i + 1 in scripted for i in range(n)])
-        self.bus_uavs = [i + 1 for i in range(n) if i + 1 not in scripted]
+        self.bus_uavs = [
+            i + 1 for i in range(n) if i + 1 not in scripted and i + 1 not in self.json_uavs
+        ]
+        self.gate_agents = gate_agents and self.mode == "lockstep"
+        self.json_capture = json_capture
         self.controller = TrackingController(self.params) if scripted else None
         self.hold_pos = self.physics.state.uav_pos_m.copy()
-        self.counters = Counters(lockstep_timeouts={u: 0 for u in self.bus_uavs})
+        self.counters = Counters(lockstep_timeouts={u: 0 for u in self.bus_uavs + self.json_uavs})
         self.inbox = _Inbox(self.bus_uavs, self.counters)
         self.rotor_cmd = self.physics.hover_command()
+        self.initial = self.physics.state.copy()  # what a restarted SITL's vehicle gets back
+        # SITL's --home: the ground below the world's origin; its NED positions count from it
+        self.json_home_enu = np.array([0.0, 0.0, w.ground.height_m])
         self._warm_up()
         self.wind_rng = np.random.default_rng(np.random.SeedSequence([self.seed, 1]))
         wc = sc.wind
@@ -352,6 +411,9 @@ class World:
             "deadline_misses": self.counters.deadline_misses,
             "stalls": self.counters.stalls,
             "dropped_commands": self.counters.dropped_commands,
+            "ardupilot_uavs": self.json_uavs,
+            "json_resends": self.counters.json_resends,
+            "json_restarts": self.counters.json_restarts,
             "events": len(self.events),
             "stop_reason": self.stop_reason,
         }
@@ -361,6 +423,7 @@ class World:
     def stop(self, reason: str) -> None:
         self.stop_reason = reason
         self._stop.set()
+        self.inbox.wake_for_stop()
 
     def _open(self, session) -> None:
         run = self.run_name
@@ -392,6 +455,15 @@ class World:
             )
             for u in self.bus_uavs
         ]
+        if self.gate_agents:
+            for u in self.json_uavs:
+                self.inbox.release[u] = 0  # nothing past step 0 before the agent says so
+                self.subs.append(
+                    session.declare_subscriber(
+                        agent_key(run, u),
+                        lambda sample, u=u: self.inbox.on_agent(u, sample.payload.to_bytes()),
+                    )
+                )
 
     def run(self, ready=None) -> dict:
         """Run until duration_s of sim time, a stop(), or a fatal error. `ready(info)` is
@@ -406,6 +478,9 @@ class World:
             self.truth_writer.writerow(self.truth_header())
             self.events_file = open(self.record_dir / "world_events.jsonl", "w")  # noqa: SIM115
         wall0 = time.monotonic()
+        if self.json_uavs:
+            self.inbox.bridge = JsonBridge(self.json_uavs, self.inbox.cond, self.counters)
+            self.inbox.bridge.start(self.json_capture)
         try:
             with open_session(
                 self.endpoint, listen=self.router is None, router=self.router
@@ -418,6 +493,9 @@ class World:
                             "endpoint": self.endpoint,
                             "mode": self.mode,
                             "bus_uavs": self.bus_uavs,
+                            "ardupilot_uavs": {
+                                u: f"udp:127.0.0.1:{aj.port_for(u)}" for u in self.json_uavs
+                            },
                             "physics_rate_hz": self.rate,
                         }
                     )
@@ -427,6 +505,8 @@ class World:
             self.stop_reason = f"error: {type(err).__name__}: {err}"
             raise
         finally:
+            if self.inbox.bridge is not None:
+                self.inbox.bridge.close()
             wall = time.monotonic() - getattr(self, "step_wall0", wall0)
             summary = self.summary(wall)
             if truth_file:
@@ -447,7 +527,8 @@ class World:
         self.contact = first.contact_n > 0
         wind = self.wind_at(0)
         force = self.forces_at(0)
-        if self.bus_uavs:  # both modes: an airborne start must not fall before anyone flies it
+        if self.bus_uavs or self.json_uavs:
+            # both modes: an airborne start must not fall before anyone flies it
             self._startup_barrier()
         # The real-time factor and realtime pacing count from here: the barrier waits for
         # the other processes to start, which is not stepping.
@@ -460,13 +541,16 @@ class World:
         frame = 0
         while step < total and not self._stop.is_set():
             self._publish_clock(m.Clock(frame, step, self.rate))
-            if lockstep and self.bus_uavs:
-                missing = self.inbox.wait_for_frame(frame, time.monotonic() + timeout)
+            if not lockstep:
+                self._pace(step)
+            if (lockstep and self.bus_uavs) or self.json_uavs:
+                # ArduPilot SITL blocks on its reply in both modes: its frames are lockstep
+                missing = self.inbox.wait_for_frame(
+                    frame, time.monotonic() + timeout, commands=lockstep
+                )
                 for u in missing:
                     self.counters.lockstep_timeouts[u] += 1
                     log.warning("lockstep timeout: no command from UAV %d for frame %d", u, frame)
-            elif not lockstep:
-                self._pace(step)
             if step % self.tick_steps == 0:
                 # after every autopilot answered this frame (and sent its telemetry for it),
                 # so an agent's tick sees all of it (docs/agents.md, lockstep)
@@ -475,6 +559,7 @@ class World:
                     pub.put(tick)
             if self.bus_uavs:
                 self._apply_commands(self.inbox.snapshot())
+            answered = self._take_sitl_frames(step) if self.json_uavs else []
             self._scripted_commands(tension)
             for _ in range(self.frame_steps):
                 wind = self.wind_at(step)
@@ -497,6 +582,8 @@ class World:
                 if step % self.truth_every == 0:
                     self._truth(step, out.tension_n, wind)
             self._check_finite(step)
+            if answered:
+                self._reply_sitl(answered, step, wind, force)
             frame += 1
             self.counters.frames = frame
             now = time.monotonic()
@@ -505,6 +592,56 @@ class World:
                 self.pub_status.put(json.dumps(self.summary(now - self.step_wall0)))
         if self.stop_reason is None:
             self.stop_reason = "duration reached"
+
+    # ---- ArduPilot SITL (JSON bridge) -------------------------------------------------------
+
+    def _take_sitl_frames(self, step: int) -> list[int]:
+        """Each bridged UAV's new frame: its motor PWM through the profile's motor model."""
+        answered = []
+        for u in self.json_uavs:
+            pkt, restarted = self.inbox.bridge.take(u)
+            if restarted:
+                self._reset_uav(u, step)
+            if pkt is not None:
+                self.rotor_cmd[u - 1] = aj.rotor_commands_from_pwm(pkt.pwm)
+                answered.append(u)
+        return answered
+
+    def _reset_uav(self, u: int, step: int) -> None:
+        """A restarted SITL gets its vehicle back as the run began: pose, rates, rotors."""
+        i, s, s0 = u - 1, self.physics.state, self.initial
+        for name in ("uav_pos_m", "uav_vel_m_s", "uav_quat", "uav_omega_rad_s", "rotor_speed"):
+            getattr(s, name)[i] = getattr(s0, name)[i]
+        s.engaged[i] = s0.engaged[i]
+        self.rotor_cmd[i] = s0.rotor_speed[i]
+        self._event(step, "autopilot_restart", f"uav{u}", what="ArduPilot SITL restarted")
+
+    def _reply_sitl(self, answered: list[int], step: int, wind, force) -> None:
+        """The state at `step` to each SITL that asked. Lockstep with agents: not before
+        the UAV's agent has released `step`, so what it sent SITL for this step is there
+        before SITL computes the next frame (docs/agents.md, the gate)."""
+        if self.gate_agents:
+            deadline = time.monotonic() + self.cfg.scenario.world.lockstep_timeout_s
+            for u in self.inbox.wait_released(step, deadline):
+                self.counters.lockstep_timeouts[u] += 1
+                log.warning("lockstep timeout: agent %d did not release step %d", u, step)
+        s = self.physics.state
+        accel = self.physics.evaluate(self.rotor_cmd, wind, force).accel_m_s2
+        t = step / self.rate
+        for u in answered:
+            i = u - 1
+            self.inbox.bridge.reply(
+                u,
+                aj.reply_from_state(
+                    t,
+                    s.uav_pos_m[i],
+                    s.uav_vel_m_s[i],
+                    s.uav_quat[i],
+                    s.uav_omega_rad_s[i],
+                    accel[i],
+                    self.json_home_enu,
+                ),
+            )
 
     def _pace(self, step: int) -> None:
         """Realtime: sleep until the frame's wall time; a frame started more than one

@@ -1,0 +1,73 @@
+"""Against a real ArduCopter SITL binary (never shipped; CI has none): set
+TETHERLAB_ARDUCOPTER to the path of one built from ArduPilot's source
+(./waf configure --board sitl && ./waf copter: build/sitl/bin/arducopter). Skipped otherwise.
+
+`tetherlab run configs/simulation.toml --autopilot ardupilot:PATH` flies the three UAVs and
+the payload from the ground; the errors are of the order of the built-in autopilot's."""
+
+import json
+import os
+import signal
+import time
+from pathlib import Path
+
+import pytest
+from procs import REPO, tetherlab
+
+ARDUCOPTER = os.environ.get("TETHERLAB_ARDUCOPTER")
+pytestmark = pytest.mark.skipif(
+    not ARDUCOPTER or not Path(ARDUCOPTER).is_file(),
+    reason="set TETHERLAB_ARDUCOPTER to an arducopter SITL binary",
+)
+
+
+def test_simulation_flown_by_arducopter(tmp_path):
+    out = tmp_path / "run"
+    with tetherlab(
+        "run",
+        REPO / "configs" / "simulation.toml",
+        "--autopilot",
+        f"ardupilot:{ARDUCOPTER}",
+        "--out",
+        out,
+    ) as run:
+        assert run.p.wait(timeout=1800) == 0, "".join(run.stderr)[-3000:]
+    report = json.loads((out / "report.json").read_text())
+    phases = [e["phase"] for e in report["events"] if e["kind"] == "phase" and e["body"] == "uav1"]
+    assert phases == ["mission", "takeoff", "formation", "track", "land", "done"]
+    for u in report["uavs"]:
+        assert u["mean_error_m"] < 0.5 and u["thrust_within_f_max"]
+    assert report["payload"]["mean_error_m"] < 0.5
+    world = json.loads((out / "world_summary.json").read_text())
+    assert world["json_restarts"] == {} and world["ardupilot_uavs"] == [1, 2, 3]
+    assert all((out / f"vehicle{i}.tlog").stat().st_size > 10_000 for i in (1, 2, 3))
+
+
+def test_a_sitl_that_dies_is_named_and_the_run_keeps_its_data(tmp_path):
+    out = tmp_path / "run"
+    with tetherlab(
+        "run",
+        REPO / "configs" / "simulation.toml",
+        "--autopilot",
+        f"ardupilot:{ARDUCOPTER}",
+        "--out",
+        out,
+    ) as run:
+        # kill instance 2 once the UAVs are up: the ground station records each phase
+        deadline = time.monotonic() + 900
+        events = out / "events.jsonl"
+        while not (events.is_file() and '"formation"' in events.read_text()):
+            assert time.monotonic() < deadline and run.p.poll() is None
+            time.sleep(0.5)
+        pid = next(
+            int(p.name)
+            for p in Path("/proc").iterdir()
+            if p.name.isdigit()
+            and b"-I\x001\x00" in (p / "cmdline").read_bytes()
+            and str(out).encode() in (p / "cmdline").read_bytes()
+        )
+        os.kill(pid, signal.SIGKILL)
+        assert run.p.wait(timeout=300) == 1
+    info = json.loads((out / "run.json").read_text())
+    assert info["status"] == "failed" and info["reason"].startswith("ardupilot2 exited")
+    assert (out / "truth.csv").stat().st_size > 0 and (out / "agent2.csv").stat().st_size > 0
