@@ -147,7 +147,14 @@ async def _mavsdk_flight(port: int, dialect: str) -> dict:
             return not await tel.armed()
 
         out["disarmed"] = bool(await until(disarmed, 90))
-        out["landed_state"] = LandedState(int(await tel.landed_state())).name
+
+        async def on_ground():
+            # EXTENDED_SYS_STATE comes at 1 Hz of its own: the landed state may follow the
+            # disarming HEARTBEAT by a message
+            state = LandedState(int(await tel.landed_state())).name
+            return state if state == "ON_GROUND" else None
+
+        out["landed_state"] = await until(on_ground, 5)
     return out
 
 

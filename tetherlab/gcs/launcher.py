@@ -135,7 +135,13 @@ class ProcessGroup:
         return None
 
     def describe_exit(self, child: Child) -> str:
-        return f"{child.name} exited with code {child.proc.returncode}{self._why(child)}"
+        code = child.proc.returncode
+        how = (
+            f" ({signal.Signals(-code).name})"
+            if code < 0 and -code in signal.valid_signals()
+            else ""
+        )
+        return f"{child.name} exited with code {code}{how}{self._why(child)}"
 
     def stop_all(self, timeout_s: float = 10.0) -> None:
         for c in reversed(self.children):
