@@ -246,3 +246,17 @@ def test_autopilot_choice_names_what_is_wrong(tmp_path):
     # ArduCopter cannot start airborne, and flies frames at its loop rate or above
     assert sc.initial.kind == "ground" and sc.world.control_rate_hz >= 400
     assert sc.mission.track_at_s == pytest.approx(sc.ardupilot.arming_allowance_s)
+
+
+def test_overrides_reach_child_processes_unchanged():
+    """tetherlab run hands its overrides to every process as --set KEY=JSON: JSON scalars
+    and lists are TOML values, so each child validates the same configuration."""
+    from tetherlab.config import parse_overrides
+    from tetherlab.gcs.rehearsal import _set_args
+
+    sets = {"initial.kind": "ground", "world.physics_rate_hz": 1200, "mission.track_at_s": 75.0}
+    cfg = load_config(CONFIGS / "simulation.toml", sets)
+    args = _set_args(cfg)
+    assert args[::2] == ["--set"] * 3
+    assert parse_overrides(args[1::2]) == sets
+    assert parse_overrides(["a.b=[1, 2.5]", "a.c=true"]) == {"a.b": [1, 2.5], "a.c": True}

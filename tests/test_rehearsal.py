@@ -186,7 +186,8 @@ def test_a_process_that_dies_mid_run_is_named_and_the_data_kept(tmp_path):
     finally:
         run.end()
     info = json.loads((out / "run.json").read_text())
-    assert info["status"] == "failed" and info["reason"].startswith("autopilot2 exited")
+    assert info["status"] == "failed"
+    assert info["reason"].startswith("autopilot2 exited with code -9 (SIGKILL)")
     assert "autopilot2 exited" in "".join(run.stderr)
     truth = (out / "truth.csv").read_text().splitlines()
     assert len(truth) > 1000  # recorded up to the failure, and kept

@@ -395,6 +395,7 @@ def cmd_sitl(args) -> int:
 
     cfg = _load(args)
     run = args.run or cfg.scenario.bus.run
+    sets = [x for kv in args.set or () for x in ("--set", kv)]  # the children's too
     group = ProcessGroup(Path(args.logs) if args.logs else None)
     stop = threading.Event()
     for s in (signal.SIGINT, signal.SIGTERM):
@@ -405,6 +406,7 @@ def cmd_sitl(args) -> int:
             tetherlab_argv(
                 "world",
                 args.config,
+                *sets,
                 "--realtime",
                 "--run",
                 run,
@@ -421,7 +423,9 @@ def cmd_sitl(args) -> int:
             aps.append(
                 group.start(
                     f"autopilot{i}",
-                    tetherlab_argv("autopilot", args.config, "--id", i, "--run", run, *extra),
+                    tetherlab_argv(
+                        "autopilot", args.config, *sets, "--id", i, "--run", run, *extra
+                    ),
                 )
             )
         for c in aps:
