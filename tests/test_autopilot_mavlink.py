@@ -175,6 +175,10 @@ def test_mavproxy_routes_and_logs(tmp_path):
             assert c.hb.get_srcSystem() == 1
             assert c.command(ml.MAV_CMD_DO_SET_MODE, 1, 5) == ml.MAV_RESULT_ACCEPTED  # LOITER
             assert c.wait(lambda h: h.custom_mode == 5, ["HEARTBEAT"], 20)
+            # MAVProxy writes its .tlog from a queue, in its own time: two more scheduled
+            # heartbeats through it, so the ACK is written before MAVProxy is stopped
+            for _ in range(2):
+                assert c.wait(lambda h: True, ["HEARTBEAT"], 20)
             c.close()
         finally:
             proxy.end()

@@ -35,6 +35,7 @@ from .launcher import ProcessGroup, tetherlab_argv
 
 SITL_READY = "Waiting for connection"  # SITL's line once it listens on its SERIAL0 port
 SITL_TLOG_PORT_OFFSET = 2  # the ground station records from SITL's SERIAL1
+SITL_TCP_BASE_PORT = 5760  # SITL -I{I-1} serves SERIAL0 on 5760 + 10 (I - 1)
 
 
 @dataclass(frozen=True)
@@ -110,6 +111,7 @@ def resolve(
         over["mission.track_at_s"] = sc.mission.track_at_s + ap.arming_allowance_s
         over["agent.arm_timeout_s"] = max(sc.agent.arm_timeout_s, ap.arming_allowance_s)
         over["agent.autopilot_lag_s"] = ap.autopilot_lag_s
+        over["autopilot.tcp_base_port"] = SITL_TCP_BASE_PORT  # where SITL -I0 serves SERIAL0
     elif kind == "mavlink":
         over["agent.position_source"] = "mavlink"  # no world: the vehicles' own estimates
         over["world.mode"] = "realtime"
