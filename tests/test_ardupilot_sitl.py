@@ -3,7 +3,8 @@ TETHERLAB_ARDUCOPTER to the path of one built from ArduPilot's source
 (./waf configure --board sitl && ./waf copter: build/sitl/bin/arducopter). Skipped otherwise.
 
 `tetherlab run configs/simulation.toml --autopilot ardupilot:PATH` flies the three UAVs and
-the payload from the ground; the errors are of the order of the built-in autopilot's."""
+the payload from the ground; the errors are of the order of the built-in autopilot's
+(centimetres: a few times what was measured, docs/gcs.md)."""
 
 import json
 import os
@@ -21,23 +22,28 @@ pytestmark = pytest.mark.skipif(
 )
 
 
-def test_simulation_flown_by_arducopter(tmp_path):
-    out = tmp_path / "run"
-    with tetherlab(
+def simulation_with_arducopter(out: Path):
+    return tetherlab(
         "run",
         REPO / "configs" / "simulation.toml",
         "--autopilot",
         f"ardupilot:{ARDUCOPTER}",
         "--out",
         out,
-    ) as run:
+    )
+
+
+def test_simulation_flown_by_arducopter(tmp_path):
+    out = tmp_path / "run"
+    with simulation_with_arducopter(out) as run:
         assert run.p.wait(timeout=1800) == 0, "".join(run.stderr)[-3000:]
     report = json.loads((out / "report.json").read_text())
     phases = [e["phase"] for e in report["events"] if e["kind"] == "phase" and e["body"] == "uav1"]
     assert phases == ["mission", "takeoff", "formation", "track", "land", "done"]
+    # measured: 12-13 mm (UAVs) and 12 mm (payload), against the built-in autopilot's 9 / 8
     for u in report["uavs"]:
-        assert u["mean_error_m"] < 0.5 and u["thrust_within_f_max"]
-    assert report["payload"]["mean_error_m"] < 0.5
+        assert u["mean_error_m"] < 0.05 and u["thrust_within_f_max"]
+    assert report["payload"]["mean_error_m"] < 0.05
     world = json.loads((out / "world_summary.json").read_text())
     assert world["json_restarts"] == {} and world["ardupilot_uavs"] == [1, 2, 3]
     assert all((out / f"vehicle{i}.tlog").stat().st_size > 10_000 for i in (1, 2, 3))
@@ -45,14 +51,7 @@ def test_simulation_flown_by_arducopter(tmp_path):
 
 def test_a_sitl_that_dies_is_named_and_the_run_keeps_its_data(tmp_path):
     out = tmp_path / "run"
-    with tetherlab(
-        "run",
-        REPO / "configs" / "simulation.toml",
-        "--autopilot",
-        f"ardupilot:{ARDUCOPTER}",
-        "--out",
-        out,
-    ) as run:
+    with simulation_with_arducopter(out) as run:
         # kill instance 2 once the UAVs are up: the ground station records each phase
         deadline = time.monotonic() + 900
         events = out / "events.jsonl"
