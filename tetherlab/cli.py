@@ -246,7 +246,7 @@ def cmd_world(args) -> int:
 
 
 def _uav_list(text: str | None, n: int, flag: str) -> list[int]:
-    """ "1,3" or "all" -> [1, 3]; names the flag and the value that is wrong."""
+    """UAV ids from "1,3" or "all"; an error names the flag and the value that is wrong."""
     if not text:
         return []
     if text == "all":
@@ -549,7 +549,7 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument(
         "--json-capture",
         metavar="FILE",
-        help=f"write the first {2000} JSON-backend frames of each UAV (hex, JSON lines)",
+        help="write the first 2000 JSON-backend frames of each UAV (hex, JSON lines)",
     )
     w.set_defaults(func=cmd_world)
 
