@@ -26,9 +26,14 @@ def free_port() -> int:
 
 
 class Proc:
-    def __init__(self, args, cwd=None):
+    def __init__(self, args, cwd=None, new_session=False):
         self.p = subprocess.Popen(
-            args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=cwd
+            args,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            cwd=cwd,
+            start_new_session=new_session,
         )
         self.lines: queue.Queue = queue.Queue()
         self.stdout: list[str] = []
@@ -79,8 +84,8 @@ class Proc:
 
 
 @contextmanager
-def tetherlab(*args, cwd=None):
-    proc = Proc(tetherlab_cmd() + [str(a) for a in args], cwd=cwd)
+def tetherlab(*args, cwd=None, new_session=False):
+    proc = Proc(tetherlab_cmd() + [str(a) for a in args], cwd=cwd, new_session=new_session)
     try:
         yield proc
     finally:

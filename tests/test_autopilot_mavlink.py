@@ -175,23 +175,30 @@ def test_mavproxy_routes_and_logs(tmp_path):
             assert c.hb.get_srcSystem() == 1
             assert c.command(ml.MAV_CMD_DO_SET_MODE, 1, 5) == ml.MAV_RESULT_ACCEPTED  # LOITER
             assert c.wait(lambda h: h.custom_mode == 5, ["HEARTBEAT"], 20)
-            # MAVProxy writes its .tlog from a queue, in its own time: two more scheduled
-            # heartbeats through it, so the ACK is written before MAVProxy is stopped
-            for _ in range(2):
+            # MAVProxy writes its .tlog from a queue, in its own time (slowly on a busy
+            # machine): wait until what the test checks is in the file, then stop it
+            want = {"HEARTBEAT", "COMMAND_ACK", "ATTITUDE", "GLOBAL_POSITION_INT"}
+            limit = time.monotonic() + 90
+            while not want <= (types := _tlog_types(log / "run.tlog")):
+                assert time.monotonic() < limit, types
                 assert c.wait(lambda h: True, ["HEARTBEAT"], 20)
             c.close()
         finally:
             proxy.end()
-    tlog = log / "run.tlog"
-    assert tlog.exists()
+    types = _tlog_types(log / "run.tlog")
+    assert {"HEARTBEAT", "COMMAND_ACK", "ATTITUDE", "GLOBAL_POSITION_INT"} <= types
+
+
+def _tlog_types(tlog) -> set[str]:
+    """The message types in a .tlog (empty while it does not exist yet)."""
+    if not tlog.exists():
+        return set()
     os.environ.setdefault("MAVLINK20", "1")
     from pymavlink import mavutil
 
     reader = mavutil.mavlink_connection(str(tlog))
     types = set()
-    while True:
-        msg = reader.recv_match()
-        if msg is None:
-            break
+    while (msg := reader.recv_match()) is not None:
         types.add(msg.get_type())
-    assert {"HEARTBEAT", "COMMAND_ACK", "ATTITUDE", "GLOBAL_POSITION_INT"} <= types
+    reader.close()
+    return types

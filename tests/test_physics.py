@@ -314,3 +314,35 @@ def test_rotor_lag_and_torque_signs():
     for _ in range(20):  # 20 ms = the profile's default time constant
         phys.step(np.ones((1, 4)))
     assert s.rotor_speed[0, 0] == pytest.approx(1 - np.exp(-1), abs=0.01)
+
+
+@pytest.mark.parametrize("seed", [0, 2, 5])
+def test_random_rotor_commands_crash_and_come_to_rest_without_blowing_up(seed):
+    """Issue 16's lost world: commands that arrive late or wrong (an autopilot that skips
+    clocks) flew UAVs into the ground at ~8 m/s; the levelling torque's rate damping, scaled
+    by the impact's hundreds of weights, was beyond RK4's stability and the rates overflowed
+    (ZeroDivisionError in the kernel). Random rotor speeds, then motors off: every body must
+    stay finite and come to rest on the ground, the payload at its static penetration g/ω²."""
+    from tetherlab.config import load_config
+    from tetherlab.world.system import initial_state, params_from_config
+
+    cfg = load_config("configs/simulation.toml")
+    p = params_from_config(cfg)
+    phys = Physics(p, initial_state(cfg, p))
+    rng = np.random.default_rng(seed)
+    cmd = phys.hover_command()
+    for k in range(2000):  # 2 s at 1 kHz: tumbling, slack and taut tethers, hard landings
+        if k % 5 == 0:
+            cmd = [rng.uniform(0, 1, cmd.shape), np.zeros_like(cmd), np.ones_like(cmd), cmd][
+                rng.integers(4)
+            ]
+        phys.step(cmd)
+        assert np.all(np.isfinite(phys.state.y)), k
+    for _ in range(4000):  # motors off: everything falls and settles
+        phys.step(np.zeros_like(cmd))
+    s = phys.state
+    assert np.all(np.isfinite(s.y))
+    ground = cfg.scenario.world.ground
+    w = 2 * np.pi * ground.contact_frequency_hz
+    assert s.payload_pos_m[2] == pytest.approx(ground.height_m - G / w**2, abs=2e-5)
+    assert np.abs(s.payload_vel_m_s).max() < 1e-3 and np.abs(s.uav_vel_m_s).max() < 1e-2

@@ -22,8 +22,8 @@ from tetherlab.scenario import plan_scenario
 VOLATILE = ("wall_time_s", "real_time_factor")  # wall-clock figures: never equal twice
 
 
-def _config(tmp_path, base, name="scenario.toml"):
-    extra = f"\n[autopilot]\ntcp_base_port = {free_port()}\n"
+def _config(tmp_path, base, name="scenario.toml", extra=""):
+    extra += f"\n[autopilot]\ntcp_base_port = {free_port()}\n"
     path, _ = scenario(tmp_path, extra, base=base, name=name)
     return path
 
@@ -41,8 +41,24 @@ def _rehearse(path, out, *args, timeout=600):
 def simulation(tmp_path_factory):
     """The paper's 3-UAV simulation, twice with the same seed."""
     tmp = tmp_path_factory.mktemp("simulation")
-    path = _config(tmp, "simulation.toml")
+    # A world start-up timeout far shorter than the start-up itself (every process starting,
+    # the agents planning): the launcher, not the world's clock, times a run's start-up.
+    path = _config(tmp, "simulation.toml", extra="\n[world]\nstartup_timeout_s = 0.1\n")
     return path, [_rehearse(path, tmp / f"run{k}") for k in (1, 2)], tmp
+
+
+def test_the_world_waits_for_a_start_up_longer_than_its_own_timeout(simulation):
+    """Issue 16's blocker: agents that plan for longer than world.startup_timeout_s (under
+    load: over 60 s) made the world give up; a run's start-up is now timed by the launcher
+    from the moment every process is ready, and waits for the planning's progress."""
+    _, reports, tmp = simulation
+    for k, report in zip((1, 2), reports, strict=True):
+        assert report["status"] == "completed"
+        log = (tmp / f"run{k}" / "logs" / "world.log").read_text().splitlines()
+        (stepping,) = [json.loads(x[9:]) for x in log if x.startswith("STEPPING ")]
+        assert stepping["waited_s"] > 0.1  # longer than the world alone would have waited
+        agent = (tmp / f"run{k}" / "logs" / "agent1.log").read_text()
+        assert '"what": "planning", "done": 12001, "of": 12001' in agent
 
 
 def test_simulation_converges_within_the_paper_s_limits(simulation):

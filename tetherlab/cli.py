@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from .config import ConfigError, load_config, parse_overrides
+from .serve import announce
 
 
 class UsageError(Exception):
@@ -201,7 +202,7 @@ def _serve(name: str, make) -> int:
     except Exception as err:  # noqa: BLE001 - say why the process stopped, no traceback
         print(f"tetherlab {name}: stopped: {type(err).__name__}: {err}", file=sys.stderr)
         return 1
-    print("SUMMARY " + json.dumps(summary), flush=True)
+    announce("SUMMARY", summary)
     return 0
 
 
@@ -240,6 +241,7 @@ def cmd_world(args) -> int:
             ardupilot_uavs=_uav_list(args.ardupilot, cfg.n_uavs, "--ardupilot"),
             gate_agents=args.gate_agents,
             json_capture=Path(args.json_capture) if args.json_capture else None,
+            supervised=args.supervised,
             **_links(args),
         ),
     )
@@ -389,33 +391,18 @@ def cmd_compare(args) -> int:
 
 
 def cmd_sitl(args) -> int:
-    import threading
-
     from .gcs.launcher import ProcessGroup, tetherlab_argv
 
     cfg = _load(args)
     run = args.run or cfg.scenario.bus.run
     sets = [x for kv in args.set or () for x in ("--set", kv)]  # the children's too
     group = ProcessGroup(Path(args.logs) if args.logs else None)
-    stop = threading.Event()
     for s in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(s, lambda *_: stop.set())
+        signal.signal(s, lambda *_: group.stopping.set())
+    world_argv = ["world", args.config, *sets, "--realtime", "--run", run]
+    world_argv += ["--duration", args.duration, "--speedup", args.speedup]
     try:
-        world = group.start(
-            "world",
-            tetherlab_argv(
-                "world",
-                args.config,
-                *sets,
-                "--realtime",
-                "--run",
-                run,
-                "--duration",
-                args.duration,
-                "--speedup",
-                args.speedup,
-            ),
-        )
+        world = group.start("world", tetherlab_argv(*world_argv))
         group.wait_ready(world)
         aps = []
         for i in range(1, cfg.n_uavs + 1):
@@ -435,15 +422,19 @@ def cmd_sitl(args) -> int:
                 f"{info['dialect']})",
                 flush=True,
             )
-        print("READY " + json.dumps({"run": run, "uavs": [c.info for c in aps]}), flush=True)
-        ended = group.first_exit(stop=stop)
-        if ended is not None and ended.name != "world":
-            print(f"tetherlab sitl: {group.describe_exit(ended)}", file=sys.stderr)
-            return 1
-        return 0
+        announce("READY", {"run": run, "uavs": [c.info for c in aps]})
+        ended = group.first_exit()
+        if ended is None:  # Ctrl-C or SIGTERM: the way to end it
+            return 0
+        if ended is world and ended.proc.returncode == 0:
+            print(f"tetherlab sitl: the world ran its {args.duration} s", file=sys.stderr)
+            return 0
+        # any other exit leaves vehicles without physics or without a controller: say so
+        print(f"tetherlab sitl: {group.describe_exit(ended)}", file=sys.stderr)
+        return 1
     except RuntimeError as err:
         print(f"tetherlab sitl: {err}", file=sys.stderr)
-        return 1
+        return 0 if group.stopping.is_set() else 1
     finally:
         group.stop_all()
 
@@ -550,6 +541,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--json-capture",
         metavar="FILE",
         help="write the first 2000 JSON-backend frames of each UAV (hex, JSON lines)",
+    )
+    w.add_argument(
+        "--supervised",
+        action="store_true",
+        help="started by a launcher that times the start-up: wait for every autopilot's "
+        "first answer with no limit of its own (world.startup_timeout_s)",
     )
     w.set_defaults(func=cmd_world)
 

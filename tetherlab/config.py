@@ -214,7 +214,9 @@ class WorldSection(_Strict):
     mode: Literal["lockstep", "realtime"] = "lockstep"
     speedup: Positive = 1.0  # realtime mode: sim seconds per wall second
     lockstep_timeout_s: Positive = 2.0  # per frame, once every autopilot has answered once
-    startup_timeout_s: Positive = 60.0  # for every autopilot's first answer
+    # for every autopilot's first answer: from the world's start when it runs alone; under
+    # `tetherlab run`, from the moment every process of the run is ready
+    startup_timeout_s: Positive = 60.0
     truth_rate_hz: Annotated[int, Field(ge=1)] = 100
     ground: GroundSection = GroundSection()
     scripted: ScriptedSection | None = None

@@ -44,6 +44,9 @@ def payload_samples(cfg: Config) -> TrajectorySample:
     return payload_trajectory(cfg).sample(plan_times(cfg))
 
 
-def plan_scenario(cfg: Config) -> Plan:
-    """The tension distribution and UAV trajectories for the scenario's payload plan."""
-    return plan_tensions(payload_samples(cfg), formation_limits(cfg), initial_directions(cfg))
+def plan_scenario(cfg: Config, progress=None) -> Plan:
+    """The tension distribution and UAV trajectories for the scenario's payload plan
+    (`progress(done, total)` after each sample, if given)."""
+    return plan_tensions(
+        payload_samples(cfg), formation_limits(cfg), initial_directions(cfg), progress
+    )

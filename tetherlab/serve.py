@@ -1,14 +1,60 @@
-"""Running one tetherlab process body (world, autopilot, agent) in the foreground.
+"""Running one tetherlab process body (world, autopilot, agent, gcs) in the foreground, and
+the control channel it reports on.
 
-Each body has run(ready) -> summary and stop(reason). Here it prints `READY {json}` once it is
-up (launchers and tests wait for that line, never for time), and SIGINT / SIGTERM stop it
-cleanly, so that it still writes what it recorded and returns its summary.
+Each body has run(ready) -> summary and stop(reason). Here it announces `READY {json}` once
+it is up (launchers and tests wait for that line, never for time), and SIGINT / SIGTERM stop
+it cleanly, so that it still writes what it recorded and returns its summary.
+
+The control channel. Protocol lines (READY, SUMMARY, PROGRESS, BUSY, STEPPING) go to the file
+descriptor named by TETHERLAB_CONTROL_FD when a launcher passes one, so that nothing else
+the process or a library prints (pymavlink writes connection errors to stdout without a
+newline) can break a line the launcher parses; run by hand, they go to stdout. BUSY lines say
+that a long start-up step is making progress (a launcher's start-up timeout restarts on each).
 """
 
 from __future__ import annotations
 
 import json
+import os
 import signal
+import sys
+import threading
+import time
+
+CONTROL_FD_ENV = "TETHERLAB_CONTROL_FD"
+_lock = threading.Lock()
+_stream = None
+
+
+def _control():
+    global _stream
+    if _stream is None:
+        fd = os.environ.get(CONTROL_FD_ENV)
+        _stream = os.fdopen(int(fd), "w", buffering=1, closefd=False) if fd else sys.stdout
+    return _stream
+
+
+def announce(kind: str, info=None) -> None:
+    """One protocol line, whole, on the control channel."""
+    line = kind if info is None else f"{kind} {json.dumps(info)}"
+    with _lock:
+        out = _control()
+        out.write(line + "\n")
+        out.flush()
+
+
+class BusyReporter:
+    """A progress callback for a long start-up step: a BUSY line at most every `every_s`."""
+
+    def __init__(self, what: str, every_s: float = 1.0):
+        self.what, self.every_s = what, every_s
+        self.last = 0.0
+
+    def __call__(self, done: int, total: int) -> None:
+        now = time.monotonic()
+        if now - self.last >= self.every_s or done == total:
+            self.last = now
+            announce("BUSY", {"what": self.what, "done": done, "of": total})
 
 
 def serve(process) -> dict:
@@ -17,7 +63,7 @@ def serve(process) -> dict:
 
     old = {s: signal.signal(s, handle) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        return process.run(lambda info: print("READY " + json.dumps(info), flush=True))
+        return process.run(lambda info: announce("READY", info))
     finally:
         for s, h in old.items():
             signal.signal(s, h)

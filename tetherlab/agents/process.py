@@ -37,6 +37,7 @@ from ..config import Config, ConfigError
 from ..dialects import dialect_of_heartbeat
 from ..mavlink import mavlink2 as ml
 from ..mavlink import mavutil
+from ..serve import BusyReporter
 from .control import Pid, eso_output_feedback, saturate
 from .observer import EsoGains, FixedTimeEso
 from .reference import reference_for
@@ -77,7 +78,9 @@ class Agent:
         self.rate = sc.world.physics_rate_hz
         self.tick_steps = self.rate // a.rate_hz
         self.period = self.tick_steps / self.rate
-        self.ref = reference_for(cfg, uav_id)  # on board: plans now, before READY
+        # on board: plans now, before READY, saying how far it is (the launcher's start-up
+        # timeout follows that progress, not the clock)
+        self.ref = reference_for(cfg, uav_id, BusyReporter("planning"))
         kinds = [p.kind for p in cfg.position_sensors]
         src = a.position_source
         if src == "auto":

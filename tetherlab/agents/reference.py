@@ -33,8 +33,10 @@ class UavReference:
         return r[i], v[i], a[i]
 
 
-def reference_for(cfg: Config, uav_id: int) -> UavReference:
+def reference_for(cfg: Config, uav_id: int, progress=None) -> UavReference:
+    """`progress(done, total)`: the planner's, if it plans."""
     sc = cfg.scenario
     if sc.uav_trajectories is not None:
         return UavReference(uav_id, direct=Sinusoid.from_config(sc.uav_trajectories[uav_id - 1]))
-    return UavReference(uav_id, plan=plan_scenario(cfg), payload=payload_trajectory(cfg))
+    plan = plan_scenario(cfg, progress)
+    return UavReference(uav_id, plan=plan, payload=payload_trajectory(cfg))

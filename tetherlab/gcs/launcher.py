@@ -1,11 +1,20 @@
 """Start tetherlab processes, wait for each one's READY line, supervise, stop them all.
 
 Every child is a separate OS process; the launcher stays their parent (ArduPilot SITL exits
-when its parent dies). Stopping sends SIGINT, waits, then kills.
+when its parent dies) and they die with it (PR_SET_PDEATHSIG). A tetherlab child reports on
+its own control pipe (tetherlab.serve: READY, BUSY, PROGRESS, SUMMARY), so that nothing it or
+a library prints on stdout can corrupt the protocol; stdout and stderr go to its log.
+A program of someone else's (ArduPilot SITL) is read from its stdout instead.
+
+Start-up waits follow the work: a child that is not ready yet fails only after `idle_s` with
+no sign of progress (a BUSY line, or any output of an external program), however long the
+whole start-up takes; and while one child is awaited, any other that exits is named at once.
+Stopping sends SIGINT, waits, then kills.
 """
 
 from __future__ import annotations
 
+import ctypes
 import json
 import os
 import queue
@@ -17,31 +26,62 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..serve import CONTROL_FD_ENV
+
+PR_SET_PDEATHSIG = 1
+IDLE_S = 60.0  # a starting child with no sign of progress for this long is stuck
+
 
 def tetherlab_argv(*args) -> list[str]:
     return [sys.executable, "-m", "tetherlab", *[str(a) for a in args]]
+
+
+def _die_with_parent() -> None:
+    """In the child, before exec: SIGTERM when the launcher dies (even by SIGKILL)."""
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    except (OSError, AttributeError):  # not Linux: children may outlive a killed launcher
+        pass
+
+
+class Interrupted(RuntimeError):
+    """A wait of the group ended by its `stopping` event (a signal to the launcher)."""
 
 
 @dataclass
 class Child:
     name: str
     proc: subprocess.Popen
+    control: bool  # a tetherlab process with a control pipe (else: lines are its stdout)
     lines: queue.Queue = field(default_factory=queue.Queue)
     stderr_tail: list[str] = field(default_factory=list)
     stdout_tail: list[str] = field(default_factory=list)
     info: dict | None = None
+    last_busy: str | None = None
 
 
 class ProcessGroup:
     def __init__(self, log_dir: Path | None = None, echo=None):
         self.children: list[Child] = []
         self.log_dir = log_dir
-        self.echo = echo  # callable(name, line) for child stdout, or None
+        self.echo = echo  # callable(name, kind, info) for a child's PROGRESS lines, or None
+        # set from a signal handler: every wait of the group ends (Interrupted from a wait
+        # for readiness, None from first_exit), so the launcher goes on to stop_all
+        self.stopping = threading.Event()
         if log_dir:
             log_dir.mkdir(parents=True, exist_ok=True)
 
-    def start(self, name: str, argv: list[str], cwd: Path | None = None) -> Child:
+    def start(
+        self, name: str, argv: list[str], cwd: Path | None = None, control: bool = True
+    ) -> Child:
+        """Start a child; `control`: a tetherlab process that reports on a control pipe."""
         env = dict(os.environ, PYTHONUNBUFFERED="1")
+        env.pop(CONTROL_FD_ENV, None)
+        fds: tuple[int, ...] = ()
+        if control:
+            read_fd, write_fd = os.pipe()
+            env[CONTROL_FD_ENV] = str(write_fd)
+            fds = (write_fd,)
         try:
             proc = subprocess.Popen(
                 argv,
@@ -52,57 +92,124 @@ class ProcessGroup:
                 errors="replace",
                 env=env,
                 cwd=cwd,
-                start_new_session=False,
+                pass_fds=fds,
+                preexec_fn=_die_with_parent,
             )
         except OSError as err:
             raise RuntimeError(f"{name}: cannot start {argv[0]}: {err}") from None
-        child = Child(name, proc)
+        finally:
+            for fd in fds:
+                os.close(fd)
+        child = Child(name, proc, control)
         log = open(self.log_dir / f"{name}.log", "w") if self.log_dir else None  # noqa: SIM115
-        threading.Thread(target=self._pump_out, args=(child, log), daemon=True).start()
-        threading.Thread(target=self._pump_err, args=(child, log), daemon=True).start()
+        lock = threading.Lock()
+        threading.Thread(target=self._pump_out, args=(child, log, lock), daemon=True).start()
+        threading.Thread(target=self._pump_err, args=(child, log, lock), daemon=True).start()
+        if control:
+            stream = os.fdopen(read_fd, "r", errors="replace")
+            threading.Thread(
+                target=self._pump_control, args=(child, stream, log, lock), daemon=True
+            ).start()
         self.children.append(child)
         return child
 
-    def _pump_out(self, child: Child, log) -> None:
-        for line in child.proc.stdout:
-            child.lines.put(line)
-            child.stdout_tail = (child.stdout_tail + [line])[-40:]
-            if log:
-                log.write(line)
+    @staticmethod
+    def _log(log, lock, line: str) -> None:
+        if log:
+            with lock:
+                log.write(line if line.endswith("\n") else line + "\n")
                 log.flush()
-            if self.echo and not line.startswith(("READY ", "SUMMARY ")):
-                self.echo(child.name, line.rstrip())
+
+    def _pump_control(self, child: Child, stream, log, lock) -> None:
+        for line in stream:
+            kind = line.split(" ", 1)[0].strip()
+            if kind == "PROGRESS":
+                if self.echo:
+                    try:
+                        self.echo(child.name, kind, json.loads(line[len(kind) + 1 :]))
+                    except ValueError:
+                        pass
+                continue  # progress is shown, not logged
+            self._log(log, lock, line)
+            child.lines.put(line)
         child.lines.put(None)
 
-    def _pump_err(self, child: Child, log) -> None:
+    def _pump_out(self, child: Child, log, lock) -> None:
+        for line in child.proc.stdout:
+            child.stdout_tail = (child.stdout_tail + [line])[-40:]
+            self._log(log, lock, line)
+            if not child.control:
+                child.lines.put(line)
+        if not child.control:
+            child.lines.put(None)
+
+    def _pump_err(self, child: Child, log, lock) -> None:
         for line in child.proc.stderr:
             child.stderr_tail = (child.stderr_tail + [line])[-40:]
-            if log:
-                log.write(line)
-                log.flush()
+            self._log(log, lock, line)
 
-    def wait_ready(self, child: Child, timeout_s: float = 120.0, marker: str | None = None) -> dict:
-        """The child's READY line's info; or, for a program of someone else's that prints no
-        READY line (ArduPilot SITL), {} once it prints a line containing `marker`."""
-        limit = time.monotonic() + timeout_s
+    def wait_ready(
+        self,
+        child: Child,
+        idle_s: float = IDLE_S,
+        marker: str | None = None,
+        kind: str = "READY",
+        restart_on_progress: bool = True,
+    ) -> dict:
+        """The info of the child's `kind` line (READY); or, for a program of someone else's
+        that prints none (ArduPilot SITL), {} once it prints a line containing `marker`.
+        Fails when the child has shown no progress for `idle_s` (with restart_on_progress
+        False: within `idle_s` at all), or when it or any other child exits first (naming
+        that one)."""
+        limit = time.monotonic() + idle_s
         while True:
-            try:
-                line = child.lines.get(timeout=max(limit - time.monotonic(), 0.01))
-            except queue.Empty:
+            if self.stopping.is_set():
+                raise Interrupted(f"interrupted while waiting for {child.name} to start")
+            self._check_others(child)
+            left = limit - time.monotonic()
+            if left <= 0:
+                busy = f" (last: {child.last_busy})" if child.last_busy else ""
+                what = "no progress for" if restart_on_progress else "not within"
                 raise RuntimeError(
-                    f"{child.name}: not ready within {timeout_s:.0f} s{self._why(child)}"
-                ) from None
+                    f"{child.name}: no {kind} line, {what} {idle_s:.0f} s{busy}{self._why(child)}"
+                )
+            try:
+                line = child.lines.get(timeout=min(left, 0.2))
+            except queue.Empty:
+                continue
             if line is None:
                 code = child.proc.wait()
                 raise RuntimeError(
-                    f"{child.name} exited with code {code} before it was ready{self._why(child)}"
+                    f"{child.name} exited with code {code}{self._signal(code)} before it was "
+                    f"ready{self._why(child)}"
                 )
-            if marker is not None and marker in line:
-                child.info = {}
-                return child.info
-            if marker is None and line.startswith("READY "):
-                child.info = json.loads(line[6:])
-                return child.info
+            if restart_on_progress:
+                limit = time.monotonic() + idle_s  # a line is a sign of progress
+            if marker is not None:
+                if marker in line:
+                    child.info = {}
+                    return child.info
+            elif line.startswith(kind + " ") or line.strip() == kind:
+                rest = line[len(kind) :].strip()
+                info = json.loads(rest) if rest else {}
+                if kind == "READY":
+                    child.info = info
+                return info
+            elif line.startswith("BUSY "):
+                child.last_busy = line[5:].strip()
+
+    def _check_others(self, awaited: Child) -> None:
+        for c in self.children:
+            if c is not awaited and c.proc.poll() is not None:
+                raise RuntimeError(
+                    f"{self.describe_exit(c)} (while waiting for {awaited.name} to start)"
+                )
+
+    @staticmethod
+    def _signal(code: int) -> str:
+        if code < 0 and -code in signal.valid_signals():
+            return f" ({signal.Signals(-code).name})"
+        return ""
 
     @staticmethod
     def _why(child: Child) -> str:
@@ -120,33 +227,35 @@ class ProcessGroup:
             if line is None:
                 return None
             if line.startswith("SUMMARY "):
-                return json.loads(line[8:])
+                try:
+                    return json.loads(line[8:])
+                except ValueError:
+                    return None
         return None
 
-    def first_exit(self, poll_s: float = 0.2, stop: threading.Event | None = None, may_finish=()):
-        """Block until a child exits (returns it) or `stop` is set (returns None). Children
-        named in `may_finish` that exit with code 0 are done, not returned."""
-        while stop is None or not stop.is_set():
+    def first_exit(self, poll_s: float = 0.2, may_finish=()):
+        """Block until a child exits (returns it) or the group is stopping (returns None).
+        Children named in `may_finish` that exit with code 0 are done, not returned."""
+        stop = self.stopping
+        while not stop.is_set():
             for c in self.children:
                 code = c.proc.poll()
                 if code is not None and not (code == 0 and c.name in may_finish):
                     return c
-            time.sleep(poll_s)
+            stop.wait(poll_s)
         return None
 
     def describe_exit(self, child: Child) -> str:
         code = child.proc.returncode
-        how = (
-            f" ({signal.Signals(-code).name})"
-            if code < 0 and -code in signal.valid_signals()
-            else ""
-        )
-        return f"{child.name} exited with code {code}{how}{self._why(child)}"
+        return f"{child.name} exited with code {code}{self._signal(code)}{self._why(child)}"
 
     def stop_all(self, timeout_s: float = 10.0) -> None:
         for c in reversed(self.children):
             if c.proc.poll() is None:
-                c.proc.send_signal(signal.SIGINT)
+                try:
+                    c.proc.send_signal(signal.SIGINT)
+                except ProcessLookupError:
+                    pass
         limit = time.monotonic() + timeout_s
         for c in reversed(self.children):
             try:

@@ -24,7 +24,6 @@ import os
 import shutil
 import signal
 import sys
-import threading
 import time
 from dataclasses import dataclass
 from datetime import datetime
@@ -219,20 +218,16 @@ def rehearse(
     ms = sc.mission
     world_s = ms.track_at_s + ms.track_s + ms.land_timeout_s + 30.0
 
-    def echo(name, line):
-        if line.startswith("PROGRESS ") and progress is not None:
-            try:
-                progress.show(json.loads(line[9:]))
-            except ValueError:
-                pass
+    def echo(name, kind, info):
+        if progress is not None:
+            progress.show(info)
 
     group = ProcessGroup(out / "logs", echo=echo)
-    stop = threading.Event()
     interrupted: list[str] = []
 
     def on_signal(signum, _frame):
         interrupted.append(signal.Signals(signum).name)
-        stop.set()
+        group.stopping.set()
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     cfg_args = [str(cfg.path), *_set_args(cfg)]
@@ -243,6 +238,7 @@ def rehearse(
     try:
         if ap.kind != "mavlink":  # autopilots elsewhere fly vehicles the world does not
             world = ["world", *cfg_args, *links, "--duration", world_s, "--record", out]
+            world += ["--supervised"]  # its start-up barrier is timed here
             if ap.kind == "ardupilot":
                 world += ["--ardupilot", "all", "--json-capture", out / "ardupilot_json.jsonl"]
                 world += ["--gate-agents"] if lockstep else []
@@ -262,7 +258,7 @@ def rehearse(
                 cwd = out / f"ardupilot{i}"
                 cwd.mkdir(exist_ok=True)
                 children[f"ardupilot{i}"] = group.start(
-                    f"ardupilot{i}", sitl_argv(cfg, ap.binary, i, cwd), cwd=cwd
+                    f"ardupilot{i}", sitl_argv(cfg, ap.binary, i, cwd), cwd=cwd, control=False
                 )
             for i in range(1, n + 1):
                 group.wait_ready(children[f"ardupilot{i}"], marker=SITL_READY)
@@ -281,9 +277,17 @@ def rehearse(
                 agent += ["--mavlink", ap.urls[i - 1]]
             children[f"agent{i}"] = group.start(f"agent{i}", tetherlab_argv(*agent))
         for i in range(1, n + 1):
-            group.wait_ready(children[f"agent{i}"], timeout_s=180)
+            group.wait_ready(children[f"agent{i}"])
+        if "world" in children:
+            # every process is up: now the world must start stepping soon
+            group.wait_ready(
+                children["world"],
+                sc.world.startup_timeout_s,
+                kind="STEPPING",
+                restart_on_progress=False,
+            )
         agents = {f"agent{i}" for i in range(1, n + 1)}
-        ended = group.first_exit(stop=stop, may_finish=agents)
+        ended = group.first_exit(may_finish=agents)
         if ended is None or interrupted:  # a terminal's Ctrl-C reaches the children too
             reason = f"interrupted ({', '.join(interrupted)})"
         elif ended is children["gcs"] and ended.proc.returncode == 0:
@@ -291,7 +295,7 @@ def rehearse(
         else:
             reason = group.describe_exit(ended)
     except RuntimeError as err:
-        reason = str(err)
+        reason = f"interrupted ({', '.join(interrupted)})" if interrupted else str(err)
     finally:
         group.stop_all()
         for s, h in old.items():

@@ -33,6 +33,7 @@ from ..bus.keys import PREFIX, agent_key, mission_key, world_key
 from ..bus.session import bus_links, declare_publisher, open_session
 from ..config import Config
 from ..mavlink import mavutil
+from ..serve import announce
 
 AGENT_COLUMNS = ["t_s", "step", "phase"] + [
     f"{name}_{axis}"
@@ -206,17 +207,14 @@ class GroundStation:
     def _progress(self) -> None:
         st = self.last_status
         phases = [m.PHASES[p] if p is not None else "-" for p in self.phase.values()]
-        print(
-            "PROGRESS "
-            + json.dumps(
-                {
-                    "sim_time_s": st.get("sim_time_s", 0.0),
-                    "real_time_factor": st.get("real_time_factor", 0.0),
-                    "end_s": self.mission["track_at_s"] + self.mission["track_s"],
-                    "phases": phases,
-                }
-            ),
-            flush=True,
+        announce(
+            "PROGRESS",
+            {
+                "sim_time_s": st.get("sim_time_s", 0.0),
+                "real_time_factor": st.get("real_time_factor", 0.0),
+                "end_s": self.mission["track_at_s"] + self.mission["track_s"],
+                "phases": phases,
+            },
         )
 
     def run(self, ready=None) -> dict:

@@ -245,9 +245,13 @@ def initial_tension_vectors(directions: np.ndarray, omega: np.ndarray) -> np.nda
 
 
 def plan_tensions(
-    payload: TrajectorySample, limits: FormationLimits, initial_directions: np.ndarray
+    payload: TrajectorySample,
+    limits: FormationLimits,
+    initial_directions: np.ndarray,
+    progress=None,
 ) -> Plan:
     """Solve the tension distribution at every sample of `payload`, warm-started along it.
+    `progress(done, total)`, if given, is called after each sample.
 
     Raises PlanInfeasible naming the first sample that cannot be held.
     """
@@ -290,6 +294,8 @@ def plan_tensions(
             raise _infeasible(payload, lim, k, x, prob.worst_violation(x)[1])
         out[k] = x.reshape(n, 3)
         iters[k] = res.nit
+        if progress is not None:
+            progress(k + 1, n_t)
     return _assemble(payload, lim, out, iters)
 
 

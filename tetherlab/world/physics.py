@@ -63,6 +63,12 @@ ROTOR_SPIN = np.array([-1.0, -1.0, 1.0, 1.0])  # 1, 2 CCW; 3, 4 CW
 
 _V_EPS = 0.01  # m/s: friction regularisation
 _LEVEL_W = 20.0  # rad/s: how briskly a landed UAV settles level
+# The levelling torque scales with the ground's push in weights, capped: a hard landing
+# pushes with hundreds of weights for a few ms, and a rate damping 2 _LEVEL_W s that large
+# is beyond any explicit step (RK4 at 1 kHz is stable to 2 _LEVEL_W s dt < 2.78, s < 69): the
+# body's rates then grew without bound and the state overflowed. The gear's torque is a
+# model of legs settling, not of the impact, so it saturates at this many weights.
+_LEVEL_MAX_WEIGHTS = 2.0
 
 
 def layout(n: int) -> dict[str, slice]:
@@ -163,7 +169,7 @@ def derivative(y, n, U, G, c_cmd, wind, f_ext, engaged, dy, tension, accel, cont
         force[i, 2] = r[2, 2] * thrust - m * g + kd * vr2 + f_ext[i, 2] + tmp[2]
         if fn > 0.0:
             # Level a landed UAV: torque along e3 x (R^T e3) with rate damping, as the gear would.
-            s = fn / (m * g)
+            s = min(fn / (m * g), _LEVEL_MAX_WEIGHTS)
             ex, ey = -r[2, 1], r[2, 0]  # e3 x (R^T e3): world up seen from the body
             tx += s * U[i, U_JX] * (_LEVEL_W * _LEVEL_W * ex - 2 * _LEVEL_W * wx)
             ty += s * U[i, U_JY] * (_LEVEL_W * _LEVEL_W * ey - 2 * _LEVEL_W * wy)

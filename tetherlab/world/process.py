@@ -34,6 +34,7 @@ from ..bus import messages as m
 from ..bus.keys import actuator_key, agent_key, world_key
 from ..bus.session import bus_links, declare_publisher, open_session
 from ..config import Config
+from ..serve import announce
 from . import ardupilot_json as aj
 from . import physics as ph
 from .disturbance import GaussMarkovForce
@@ -168,8 +169,12 @@ class World:
         ardupilot_uavs=(),
         gate_agents: bool = False,
         json_capture: Path | None = None,
+        supervised: bool = False,
     ):
         sc = cfg.scenario
+        # started by a launcher that watches the start-up itself: the barrier waits for
+        # every autopilot however long the others take to start (their planning, SITL boot)
+        self.supervised = supervised
         self.cfg = cfg
         self.run_name, self.endpoint, self.router = bus_links(sc.bus, run, endpoint, router)
         self.mode = mode or sc.world.mode
@@ -248,6 +253,7 @@ class World:
     def _warm_up(self) -> None:
         """Compile (or load from the cache) every numba kernel now, on a copy of the state,
         so that READY means ready to step at full speed."""
+        announce("BUSY", {"what": "compiling the physics"})
         trial = Physics(self.params, self.physics.state.copy())
         trial.step(self.rotor_cmd)
         trial.evaluate(self.rotor_cmd)
@@ -663,19 +669,44 @@ class World:
             pub.put(data)
 
     def _startup_barrier(self) -> None:
-        """Re-announce frame 0 until every bus UAV has answered once."""
-        limit = time.monotonic() + self.cfg.scenario.world.startup_timeout_s
+        """Re-announce frame 0 until every UAV has answered once (a bus autopilot's command,
+        a SITL's first frame). Alone, give up after startup_timeout_s; supervised, wait, and
+        say now and then what is missing (the launcher has the timeout)."""
+        timeout = self.cfg.scenario.world.startup_timeout_s
+        start = time.monotonic()
+        limit = float("inf") if self.supervised else start + timeout
+        said = start
         while not self._stop.is_set():
             self._publish_clock(m.Clock(0, 0, self.rate))
             missing = self.inbox.wait_for_frame(0, min(time.monotonic() + 0.05, limit))
             if not missing:
+                announce("STEPPING", {"waited_s": round(time.monotonic() - start, 3)})
                 return
-            if time.monotonic() >= limit:
-                raise RuntimeError(
-                    f"no actuator command from UAV(s) {missing} within "
-                    f"{self.cfg.scenario.world.startup_timeout_s} s of start (is each "
-                    "autopilot running on this run name and endpoint?)"
+            now = time.monotonic()
+            if now >= limit:
+                raise RuntimeError(f"{self._missing_text(missing)} within {timeout} s of start")
+            if now - said >= 5.0:
+                said = now
+                announce(
+                    "BUSY", {"what": "start-up barrier", "missing": self._missing_text(missing)}
                 )
+
+    def _missing_text(self, missing: list[int]) -> str:
+        """What the start-up barrier still waits for, by who should send it."""
+        bus = sorted(u for u in set(missing) if u in self.bus_uavs)
+        sitl = sorted(u for u in set(missing) if u in self.json_uavs)
+        parts = []
+        if bus:
+            gated = (
+                " (in lockstep an autopilot gated on its agent answers once the agent has "
+                "released step 0)"
+                if self.mode == "lockstep"
+                else ""
+            )
+            parts.append(f"no actuator command from autopilot(s) {bus}{gated}")
+        if sitl:
+            parts.append(f"no JSON frame from ArduPilot SITL of UAV(s) {sitl}")
+        return "; ".join(parts) + f" on run {self.run_name!r}, endpoint {self.endpoint}"
 
     def _check_finite(self, step: int) -> None:
         if not np.all(np.isfinite(self.physics.state.y)):

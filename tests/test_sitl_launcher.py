@@ -1,0 +1,85 @@
+"""`tetherlab sitl` as a supervisor (issue 16's second blocker): a child that dies is named
+and the launcher exits non-zero; a signal to its process group ends every process."""
+
+import os
+import signal
+import sys
+import time
+
+from procs import free_port, scenario, tetherlab
+from test_rehearsal import _pids_of
+
+
+def _config(tmp_path):
+    extra = f"\n[autopilot]\ntcp_base_port = {free_port()}\n"
+    path, _ = scenario(tmp_path, extra, base="single.toml")
+    return path
+
+
+def test_a_world_that_dies_is_named_and_sitl_exits_non_zero(tmp_path):
+    path = _config(tmp_path)
+    with tetherlab("sitl", path) as sitl:
+        sitl.json_line("READY ")
+        (world,) = _pids_of("world", str(path))
+        os.kill(world, signal.SIGKILL)
+        assert sitl.p.wait(timeout=60) == 1
+        assert "world exited with code -9 (SIGKILL)" in "".join(sitl.stderr)
+    assert not _pids_of("autopilot", str(path))  # its autopilots were stopped
+
+
+def test_sigterm_to_the_process_group_ends_sitl_and_every_child(tmp_path):
+    path = _config(tmp_path)
+    with tetherlab("sitl", path, new_session=True) as sitl:  # a group of its own
+        sitl.json_line("READY ")
+        children = _pids_of("world", str(path)) + _pids_of("autopilot", str(path))
+        assert len(children) == 2
+        os.killpg(sitl.p.pid, signal.SIGTERM)  # as `kill -TERM -PGID` would
+        assert sitl.p.wait(timeout=60) == 0
+    assert not _pids_of("world", str(path)) and not _pids_of("autopilot", str(path))
+
+
+def test_children_die_with_a_killed_launcher(tmp_path):
+    """SIGKILL of `tetherlab sitl` (no handler can run): its children get SIGTERM from the
+    kernel (PR_SET_PDEATHSIG) and end."""
+    path = _config(tmp_path)
+    with tetherlab("sitl", path) as sitl:
+        sitl.json_line("READY ")
+        world = _pids_of("world", str(path))
+        assert world
+        sitl.p.kill()
+        sitl.p.wait(timeout=30)
+    limit = time.monotonic() + 60
+    while _pids_of("world", str(path)) or _pids_of("autopilot", str(path)):
+        assert time.monotonic() < limit, "children outlived their launcher"
+        time.sleep(0.1)
+
+
+def test_a_ready_line_survives_a_noisy_third_party_print(tmp_path):
+    """pymavlink prints connection errors on stdout without a newline from its own threads
+    ("[Errno 111] Connection refusedREADY {...}" broke the ground station's start). Protocol
+    lines travel on the launcher's control pipe, where nothing else writes."""
+    from tetherlab.gcs.launcher import ProcessGroup
+
+    noisy = (
+        "import sys, threading\n"
+        "from tetherlab.serve import announce\n"
+        "def noise():\n"
+        "    for _ in range(20000):\n"
+        "        sys.stdout.write('[Errno 111] Connection refused')\n"
+        "t = threading.Thread(target=noise); t.start()\n"
+        "for k in range(50):\n"
+        "    announce('BUSY', {'what': 'noise', 'done': k, 'of': 50})\n"
+        "announce('READY', {'uav': 7, 'text': 'x' * 5000})\n"
+        "t.join()\n"
+        "announce('SUMMARY', {'ok': True})\n"
+    )
+    group = ProcessGroup(tmp_path / "logs")
+    child = group.start("noisy", [sys.executable, "-c", noisy])
+    try:
+        assert group.wait_ready(child, idle_s=60) == {"uav": 7, "text": "x" * 5000}
+        assert child.proc.wait(timeout=60) == 0
+        assert group.summary(child) == {"ok": True}
+    finally:
+        group.stop_all()
+    log = (tmp_path / "logs" / "noisy.log").read_text()
+    assert "Connection refused" in log  # the noise is kept, in the log
