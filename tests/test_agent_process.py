@@ -55,7 +55,10 @@ def test_run_flies_autopilots_already_running_elsewhere(tmp_path):
     )
     path, _ = scenario(tmp_path, extra, base="single.toml")
     out = tmp_path / "run"
-    with tetherlab("sitl", path, "--run", f"elsewhere{port}") as sitl:
+    # the vehicle's own world on a bus of its own: nothing of the run's reaches it, and the
+    # run must make its own Zenoh rendezvous (its ground station listens)
+    elsewhere = f'bus.world_endpoint="tcp/127.0.0.1:{free_port()}"'
+    with tetherlab("sitl", path, "--run", f"elsewhere{port}", "--set", elsewhere) as sitl:
         sitl.wait_for("READY ")
         with tetherlab(
             "run", path, "--autopilot", f"mavlink:tcp:127.0.0.1:{port}", "--out", out

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import time
 
@@ -103,6 +104,24 @@ def test_report_rebuilt_from_the_run_directory_equals_the_one_written(simulation
         assert (out / f"vehicle{i}.tlog").stat().st_size > 10_000
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["scenario"]["name"] == "simulation" and cfg["uav"]["thrust_max_n"] == 20.0
+
+
+def test_the_rebuilt_report_judges_a_recorded_run(simulation, tmp_path):
+    """`tetherlab report` re-judges from the data: the same recorded run, held to a limit
+    its centimetre errors exceed, is degraded and says which UAV and which key."""
+    _, _, tmp = simulation
+    run = tmp_path / "run"
+    shutil.copytree(tmp / "run1", run)
+    cfg = json.loads((run / "config.json").read_text())
+    cfg["scenario"]["report"]["max_mean_error_m"] = 0.001
+    (run / "config.json").write_text(json.dumps(cfg))
+    with tetherlab("report", run) as rp:
+        assert rp.p.wait(timeout=120) == 0, "".join(rp.stderr)
+    report = json.loads((run / "report.json").read_text())
+    assert report["status"] == "degraded"
+    assert "UAV 1: mean tracking error 0.00" in report["reason"]
+    assert "report.max_mean_error_m = 0.001 m" in report["reason"]
+    assert "Status **degraded**" in (run / "report.md").read_text()
 
 
 def test_indoor_proposed_controller_beats_pid_as_in_table_2(tmp_path):

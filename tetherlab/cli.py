@@ -315,6 +315,7 @@ def cmd_gcs(args) -> int:
             track_s=args.track_s,
             tlog=not args.no_tlog,
             tlog_port_offset=args.tlog_port_offset,
+            listen=args.listen,
             **_links(args),
         ),
     )
@@ -341,9 +342,14 @@ def cmd_run(args) -> int:
     info = rehearse(cfg, out, Progress(), autopilot)
     try:
         report = build_report(out)
+        # the verdict, from the recorded run's invariants as well (tetherlab.gcs.verdict)
+        info["status"], info["reason"] = report["status"], report["reason"]
     except Exception as err:  # noqa: BLE001 - the run's data stays; say why no report
         print(f"tetherlab run: no report from {out}: {type(err).__name__}: {err}", file=sys.stderr)
         report = None
+        if info["status"] == "completed":
+            info["status"], info["reason"] = "failed", f"no report: {type(err).__name__}: {err}"
+    (out / "run.json").write_text(json.dumps(info, indent=1) + "\n")
     if info["status"] != "completed":
         print(f"tetherlab run: {info['status']}: {info['reason']}", file=sys.stderr)
     if report is not None:
@@ -595,6 +601,11 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--mode", choices=["lockstep", "realtime"])
     g.add_argument("--track-s", type=float, metavar="S", help="default: [mission] track_s")
     g.add_argument("--no-tlog", action="store_true", help="do not record MAVLink .tlog files")
+    g.add_argument(
+        "--listen",
+        action="store_true",
+        help="listen on the world's endpoint: the run's Zenoh rendezvous when no world runs",
+    )
     g.add_argument(
         "--tlog-port-offset",
         type=int,

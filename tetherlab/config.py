@@ -367,6 +367,9 @@ class AgentSection(_Strict):
     # Sim time the autopilot may take to accept the offboard mode and arming (ArduPilot
     # refuses both until its EKF has converged; ardupilot.arming_allowance_s sets this).
     arm_timeout_s: Positive = 30.0
+    # Time the agent waits for its first position (a vehicle's LOCAL_POSITION_NED comes
+    # once its EKF has an origin: ArduCopter SITL boots when its first client connects).
+    position_timeout_s: Positive = 30.0
 
 
 class MissionSection(_Strict):
@@ -386,6 +389,9 @@ class ReportSection(_Strict):
     tracking starts to the end of tracking."""
 
     settle_s: NonNegative = 10.0
+    # a run whose UAV tracks worse than this (mean over the window) is `degraded`, not
+    # `completed` (tetherlab.gcs.verdict): the paper's errors are centimetres
+    max_mean_error_m: Positive = 0.5
 
 
 class Scenario(_Strict):

@@ -217,7 +217,8 @@ class Agent:
         limit = self.t + timeout_s
         while not cond():
             if self.t > limit:
-                raise AgentFailed(f"{what} not within {timeout_s:.0f} s of sim time")
+                clock = "wall-clock" if self.wall_clock else "sim"
+                raise AgentFailed(f"{what} not within {timeout_s:.0f} s of {clock} time")
             self._next_tick()
 
     # ---- MAVLink ------------------------------------------------------------------------
@@ -419,7 +420,14 @@ class Agent:
             raise AgentFailed(
                 f"the mission tracks {track_s} s, the payload plan lasts {self.ref.plan.t_s[-1]} s"
             )
-        self._wait_for("a position measurement", lambda: self.pos is not None, 30.0)
+        what = (
+            "a position (LOCAL_POSITION_NED: has the vehicle's EKF an origin?)"
+            if self.wall_clock
+            else f"a position measurement ({self.source})"
+        )
+        self._wait_for(
+            what, lambda: self.pos is not None, self.cfg.scenario.agent.position_timeout_s
+        )
         start, _, _ = self.ref.sample(0.0)
         airborne = self.armed and self.landed_state in (None, IN_AIR)
         ready_s = self.cfg.scenario.agent.arm_timeout_s

@@ -114,6 +114,9 @@ def resolve(
     elif kind == "mavlink":
         over["agent.position_source"] = "mavlink"  # no world: the vehicles' own estimates
         over["world.mode"] = "realtime"
+        # a vehicle's first position comes once its EKF has an origin (a SITL boots when
+        # its first client connects: about 40 s here)
+        over["agent.position_timeout_s"] = max(sc.agent.position_timeout_s, 120.0)
     cfg = load_config(config_path, over)
     check_mission_fits_plan(cfg)
     return cfg
@@ -267,6 +270,7 @@ def rehearse(
             gcs += ["--tlog-port-offset", SITL_TLOG_PORT_OFFSET]
         elif ap.kind == "mavlink":
             gcs += ["--no-tlog"]  # a vehicle's link is the agent's
+            gcs += ["--listen"]  # no world: the station is the run's Zenoh rendezvous
         children["gcs"] = group.start("gcs", tetherlab_argv(*gcs))
         group.wait_ready(children["gcs"])
         for i in range(1, n + 1):

@@ -21,6 +21,7 @@ import numpy as np
 
 from ..config import SinusoidTrajectory
 from ..model.trajectory import Sinusoid
+from .verdict import judge
 
 
 def _table(path: Path) -> dict[str, np.ndarray]:
@@ -166,6 +167,8 @@ def compute_report(run_dir: Path) -> tuple[dict, dict]:
         "tether_slack_events_window": len(slack_window),
         "events": events,
     }
+    verdict = judge(run, report, sc)
+    report["status"], report["reason"] = verdict.status.value, verdict.reason
     if sc.get("trajectory") is not None and has_truth:
         traj = Sinusoid.from_config(SinusoidTrajectory.model_validate(sc["trajectory"]))
         p_true = np.column_stack([truth[f"payload_{a}_m"] for a in "xyz"])

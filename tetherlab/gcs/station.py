@@ -79,14 +79,19 @@ class _TlogWriter:
                     return
         self.error = None
         conn.setup_logfile(str(self.path), mode="wb")
+        flushed = time.monotonic()
         try:
             while not self._stop.is_set():
                 msg = conn.recv_match(blocking=True, timeout=0.2)
-                if msg is not None:
+                if msg is not None and msg.get_type() != "BAD_DATA":  # what the .tlog holds
                     self.count += 1
+                if time.monotonic() - flushed >= 1.0:  # a kill -9 loses at most a second
+                    flushed = time.monotonic()
+                    conn.logfile.flush()
         except OSError as err:
             self.error = f"{self.url}: {err}"
         finally:
+            conn.logfile.close()  # pymavlink's close() leaves the log file to the collector
             conn.close()
 
     def stop(self) -> None:
@@ -107,6 +112,7 @@ class GroundStation:
         track_s: float | None = None,
         tlog: bool = True,
         tlog_port_offset: int = 0,
+        listen: bool = False,
     ):
         sc = cfg.scenario
         self.cfg = cfg
@@ -123,6 +129,9 @@ class GroundStation:
         }
         self.tlog = tlog
         self.tlog_port_offset = tlog_port_offset
+        # the run's rendezvous when there is no world (autopilots elsewhere): the station
+        # listens on the world's endpoint and the agents connect to it
+        self.listen = listen
         self.inbox: queue.Queue = queue.Queue()
         self.phase = dict.fromkeys(range(1, self.n + 1))
         self.agent_step = dict.fromkeys(range(1, self.n + 1), 0)
@@ -210,7 +219,10 @@ class GroundStation:
         announce(
             "PROGRESS",
             {
-                "sim_time_s": st.get("sim_time_s", 0.0),
+                # the world's time, or with no world the agents' (their wall-clock ticks)
+                "sim_time_s": max(
+                    st.get("sim_time_s", 0.0), max(self.agent_step.values()) / self.rate
+                ),
                 "real_time_factor": st.get("real_time_factor", 0.0),
                 "end_s": self.mission["track_at_s"] + self.mission["track_s"],
                 "phases": phases,
@@ -235,7 +247,9 @@ class GroundStation:
         tlogs = []
         wall0 = time.monotonic()
         try:
-            with open_session(self.endpoint, listen=False, router=self.router) as session:
+            with open_session(
+                self.endpoint, listen=self.listen and not self.router, router=self.router
+            ) as session:
                 put = self.inbox.put
                 run = self.run_name
                 subs = [

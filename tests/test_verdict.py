@@ -1,0 +1,49 @@
+"""A run's verdict (tetherlab.gcs.verdict): `completed` only when the run's invariants hold."""
+
+from tetherlab.gcs.verdict import Status, judge
+
+SCENARIO = {"report": {"settle_s": 20.0, "max_mean_error_m": 0.5}}
+
+
+def _report(*errors):
+    return {"uavs": [{"id": i + 1, "mean_error_m": e} for i, e in enumerate(errors)]}
+
+
+def _run(world=None, **autopilots):
+    return {"status": "completed", "reason": None, "summaries": {"world": world, **autopilots}}
+
+
+def test_a_good_run_is_completed():
+    v = judge(
+        _run({"lockstep_timeouts": {"1": 0}, "dropped_commands": {}}), _report(0.01), SCENARIO
+    )
+    assert v.status is Status.COMPLETED and v.reason is None
+
+
+def test_metres_of_tracking_error_are_not_completed():
+    v = judge(_run(), _report(0.008, 2.23, 0.009), SCENARIO)
+    assert v.status is Status.DEGRADED
+    assert v.reasons == ["UAV 2: mean tracking error 2.230 m > report.max_mean_error_m = 0.5 m"]
+
+
+def test_a_uav_that_never_tracked_fails_the_run():
+    v = judge(_run(), _report(0.01, None), SCENARIO)
+    assert v.status is Status.FAILED and "UAV 2 has no tracking sample" in v.reason
+
+
+def test_stalls_drops_and_rejections_degrade_the_run():
+    world = {"lockstep_timeouts": {"1": 0, "2": 40}, "dropped_commands": {"malformed": 3}}
+    ap = {"bad_frames": 0, "rejected_signature": 2, "rejected_targets": 0}
+    v = judge(_run(world, autopilot2=ap), _report(0.01, 0.01), SCENARIO)
+    assert v.status is Status.DEGRADED
+    assert v.reasons == [
+        "lockstep timeouts (UAV: count) {'2': 40}",
+        "the world dropped actuator commands {'malformed': 3}",
+        "autopilot2 rejected MAVLink input {'rejected_signature': 2}",
+    ]
+
+
+def test_the_launcher_s_failure_stays_a_failure_with_its_reason():
+    run = {"status": "failed", "reason": "agent2 exited with code 1", "summaries": {}}
+    v = judge(run, _report(None, None), SCENARIO)
+    assert v.status is Status.FAILED and v.reasons == ["agent2 exited with code 1"]

@@ -1,0 +1,74 @@
+"""A run's verdict, from what was recorded: `completed` only when the run did what it was
+for. The launcher's own outcome (a process that failed, Ctrl-C) is one input; the others are
+the run's invariants, checked on the report and on every process's summary:
+
+- every UAV tracked: it has tracking samples in the report's window (else `failed`);
+- its mean tracking error is at most `report.max_mean_error_m` (else `degraded`: a vehicle
+  that sat on the ground or an autopilot integrating its targets wrongly track by metres);
+- no lockstep timeouts (a process stalled, and determinism is lost), no dropped actuator
+  commands at the world, no rejected MAVLink frames or targets at an autopilot (else
+  `degraded`).
+
+Pure: dictionaries in, a Verdict out; the report and `tetherlab run` write it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+
+class Status(StrEnum):
+    COMPLETED = "completed"
+    DEGRADED = "degraded"  # it ran to the end, but an invariant of a good run does not hold
+    FAILED = "failed"  # it did not run to the end, or a vehicle never tracked
+
+
+@dataclass
+class Verdict:
+    status: Status
+    reasons: list[str] = field(default_factory=list)
+
+    @property
+    def reason(self) -> str | None:
+        return "; ".join(self.reasons) or None
+
+
+def judge(run: dict, report: dict, scenario: dict) -> Verdict:
+    """`run`: run.json (status, reason, summaries); `report`: the report's figures;
+    `scenario`: the resolved scenario (config.json's)."""
+    failed: list[str] = []
+    degraded: list[str] = []
+    launched = run.get("status")
+    if launched not in (None, Status.COMPLETED.value):
+        failed.append(run.get("reason") or f"the launcher ended it {launched}")
+    limit = scenario["report"].get("max_mean_error_m")
+    for u in report.get("uavs", []):
+        if u.get("mean_error_m") is None:
+            if not failed:  # a run that failed early says why; no second word for it
+                failed.append(f"UAV {u['id']} has no tracking sample in the report's window")
+        elif limit is not None and u["mean_error_m"] > limit:
+            degraded.append(
+                f"UAV {u['id']}: mean tracking error {u['mean_error_m']:.3f} m > "
+                f"report.max_mean_error_m = {limit} m"
+            )
+    summaries = run.get("summaries") or {}
+    world = summaries.get("world") or {}
+    timeouts = {u: k for u, k in (world.get("lockstep_timeouts") or {}).items() if k}
+    if timeouts:
+        degraded.append(f"lockstep timeouts (UAV: count) {timeouts}")
+    dropped = {r: k for r, k in (world.get("dropped_commands") or {}).items() if k}
+    if dropped:
+        degraded.append(f"the world dropped actuator commands {dropped}")
+    for name, s in sorted(summaries.items()):
+        if not name.startswith("autopilot") or not s:
+            continue
+        bad = {k: s.get(k, 0) for k in ("bad_frames", "rejected_signature", "rejected_targets")}
+        bad = {k: v for k, v in bad.items() if v}
+        if bad:
+            degraded.append(f"{name} rejected MAVLink input {bad}")
+    if failed:
+        return Verdict(Status.FAILED, failed + degraded)
+    if degraded:
+        return Verdict(Status.DEGRADED, degraded)
+    return Verdict(Status.COMPLETED)
