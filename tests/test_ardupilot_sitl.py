@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
-from procs import REPO, tetherlab
+from procs import scenario, tetherlab
 
 ARDUCOPTER = os.environ.get("TETHERLAB_ARDUCOPTER")
 pytestmark = pytest.mark.skipif(
@@ -22,20 +22,17 @@ pytestmark = pytest.mark.skipif(
 )
 
 
-def simulation_with_arducopter(out: Path):
-    return tetherlab(
-        "run",
-        REPO / "configs" / "simulation.toml",
-        "--autopilot",
-        f"ardupilot:{ARDUCOPTER}",
-        "--out",
-        out,
-    )
+def simulation_with_arducopter(tmp_path: Path, out: Path):
+    """The shipped simulation on a bus and SITL instances of its own (instance_base moves
+    every SITL port), so that it shares the machine with a user's run."""
+    base = 20 + 3 * (os.getpid() % 40)
+    path, _ = scenario(tmp_path, f"\n[ardupilot]\ninstance_base = {base}\n")
+    return tetherlab("run", path, "--autopilot", f"ardupilot:{ARDUCOPTER}", "--out", out)
 
 
 def test_simulation_flown_by_arducopter(tmp_path):
     out = tmp_path / "run"
-    with simulation_with_arducopter(out) as run:
+    with simulation_with_arducopter(tmp_path, out) as run:
         assert run.p.wait(timeout=1800) == 0, "".join(run.stderr)[-3000:]
     report = json.loads((out / "report.json").read_text())
     phases = [e["phase"] for e in report["events"] if e["kind"] == "phase" and e["body"] == "uav1"]
@@ -47,11 +44,19 @@ def test_simulation_flown_by_arducopter(tmp_path):
     world = json.loads((out / "world_summary.json").read_text())
     assert world["json_restarts"] == {} and world["ardupilot_uavs"] == [1, 2, 3]
     assert all((out / f"vehicle{i}.tlog").stat().st_size > 10_000 for i in (1, 2, 3))
+    info = json.loads((out / "run.json").read_text())
+    assert info["status"] == "completed"
+    for i in (1, 2, 3):
+        # every parameter of the profile's file was found, under the name this build knows,
+        # with its value; the .tlog holds what the ground station counted (flushed, closed)
+        params = info["summaries"][f"agent{i}"]["params"]
+        assert params["checked"] == 43 and params["written"] == []
+        assert info["summaries"]["gcs"]["tlog_messages"][f"vehicle{i}"] > 1000
 
 
 def test_a_sitl_that_dies_is_named_and_the_run_keeps_its_data(tmp_path):
     out = tmp_path / "run"
-    with simulation_with_arducopter(out) as run:
+    with simulation_with_arducopter(tmp_path, out) as run:
         # kill instance 2 once the UAVs are up: the ground station records each phase
         deadline = time.monotonic() + 900
         events = out / "events.jsonl"
@@ -62,11 +67,12 @@ def test_a_sitl_that_dies_is_named_and_the_run_keeps_its_data(tmp_path):
             int(p.name)
             for p in Path("/proc").iterdir()
             if p.name.isdigit()
-            and b"-I\x001\x00" in (p / "cmdline").read_bytes()
+            and b"--sysid\x002\x00" in (p / "cmdline").read_bytes()
             and str(out).encode() in (p / "cmdline").read_bytes()
         )
         os.kill(pid, signal.SIGKILL)
         assert run.p.wait(timeout=300) == 1
     info = json.loads((out / "run.json").read_text())
     assert info["status"] == "failed" and info["reason"].startswith("ardupilot2 exited")
+    assert "SIGKILL" in info["reason"] and "Waiting for connection" not in info["reason"]
     assert (out / "truth.csv").stat().st_size > 0 and (out / "agent2.csv").stat().st_size > 0

@@ -211,14 +211,10 @@ def test_set_overrides_are_validated_like_the_files_keys(tmp_path):
 def test_ardupilot_param_file_matches_the_profiles(name):
     """The hover throttle ArduCopter starts from is the UAV's share of the weight over its
     thrust: the world's thrust is linear in throttle (MOT_THST_EXPO 0)."""
-    from tetherlab.gcs.rehearsal import ardupilot_param_file
+    from tetherlab.gcs.rehearsal import ardupilot_params
 
     cfg = load_config(CONFIGS / name)
-    params = {}
-    for line in ardupilot_param_file(cfg).read_text().splitlines():
-        words = line.split("#")[0].split()
-        if words:
-            params[words[0]] = float(words[1])
+    params = ardupilot_params(cfg)
     share_kg = cfg.uav.mass_kg + cfg.payload.mass_kg / cfg.n_uavs
     assert params["MOT_THST_HOVER"] == pytest.approx(
         share_kg * 9.81 / cfg.uav.thrust_max_n, abs=1e-3

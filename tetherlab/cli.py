@@ -295,6 +295,8 @@ def cmd_agent(args) -> int:
             mavlink_url=args.mavlink,
             controller=args.controller,
             sim_time_waits=args.sim_time_waits,
+            params_file=Path(args.params) if args.params else None,
+            write_params=args.write_params,
             **_links(args),
         ),
     )
@@ -328,7 +330,9 @@ def cmd_run(args) -> int:
     if args.duration is not None and args.duration <= 0:
         raise UsageError(f"--duration {args.duration}: must be positive")
     sets = parse_overrides(args.set)
-    autopilot = parse_autopilot(args.autopilot, load_config(args.config, sets).n_uavs)
+    autopilot = parse_autopilot(
+        args.autopilot, load_config(args.config, sets).n_uavs, args.write_params
+    )
     cfg = resolve(
         args.config,
         mode=args.mode,
@@ -587,6 +591,17 @@ def build_parser() -> argparse.ArgumentParser:
         help="the autopilot is not gated on this agent (ArduPilot SITL): let sim time run "
         "while waiting for it",
     )
+    ag.add_argument(
+        "--params",
+        metavar="FILE",
+        help="ArduCopter parameters the flight needs (NAME VALUE lines): checked after "
+        "connecting, refusing to fly if one is missing or differs (not an ArduCopter: skipped)",
+    )
+    ag.add_argument(
+        "--write-params",
+        action="store_true",
+        help="with --params: set the parameters that differ instead of refusing",
+    )
     ag.set_defaults(func=cmd_agent)
 
     g = sub.add_parser(
@@ -633,6 +648,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="KIND",
         help="builtin (default); ardupilot:PATH (an arducopter SITL binary, one per UAV); "
         "mavlink:URL,... (autopilots already running, one per UAV; no world)",
+    )
+    r.add_argument(
+        "--write-params",
+        action="store_true",
+        help="mavlink: set the GUIDED parameters an ArduCopter needs to track "
+        "(tetherlab/profiles/ardupilot/guided.parm) instead of refusing to fly it",
     )
     r.set_defaults(func=cmd_run)
 

@@ -321,6 +321,10 @@ class ArdupilotSection(_Strict):
     params: dict[str, float] = {}
     # Lockstep: SITL must not pace itself to the wall clock (the world paces, or not).
     speedup: Positive = 100.0
+    # UAV I is SITL instance -I{instance_base + I - 1}: its ports (MAVLink tcp 5760 + 10 k,
+    # JSON physics udp 9002 + 10 k, k the instance) move with it, so that two runs with
+    # ArduPilot can share a machine.
+    instance_base: Annotated[int, Field(ge=0, le=200)] = 0
 
 
 class EsoSection(_Strict):

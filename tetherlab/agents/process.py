@@ -26,10 +26,12 @@ from __future__ import annotations
 import json
 import queue
 import time
+from pathlib import Path
 
 import numpy as np
 
 from .. import frames
+from ..ardupilot_params import names_of, read_parm, same_value
 from ..bus import messages as m
 from ..bus.keys import agent_key, mission_key, world_key
 from ..bus.session import bus_links, declare_publisher, open_session
@@ -65,6 +67,8 @@ class Agent:
         mavlink_url: str | None = None,
         controller: str | None = None,
         sim_time_waits: bool = False,
+        params_file: Path | None = None,
+        write_params: bool = False,
     ):
         sc = cfg.scenario
         if not 1 <= uav_id <= cfg.n_uavs:
@@ -101,6 +105,16 @@ class Agent:
             sc.autopilot.origin_alt_m,
         )
         self.local_origin_enu: np.ndarray | None = None  # the autopilot's local frame, ENU
+        # ArduCopter parameters the run depends on, checked after connecting (and with
+        # write_params, set): today's name -> value
+        self.params_file = params_file
+        self.required_params = read_parm(params_file) if params_file else {}
+        self.write_params = write_params
+        self.param_values: dict[str, float] = {}  # what PARAM_VALUE said, by name
+        self.params_report: dict = {}
+        # the lag model of the autopilot flown (an ArduCopter found by the parameter check
+        # of a vehicle flown elsewhere takes [ardupilot] autopilot_lag_s)
+        self.autopilot_lag_s = a.autopilot_lag_s
         self.acks: dict[int, int] = {}  # command -> its last final COMMAND_ACK result
         self.hb_count = 0
         e = a.eso
@@ -251,6 +265,9 @@ class Agent:
             self.last_text = msg.text
         elif t == "COMMAND_ACK" and msg.result != ml.MAV_RESULT_IN_PROGRESS:
             self.acks[msg.command] = msg.result
+        elif t == "PARAM_VALUE":
+            name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
+            self.param_values[name.rstrip("\x00")] = float(msg.param_value)
         elif t == "GPS_GLOBAL_ORIGIN":
             self.local_origin_enu = frames.geodetic_to_enu(
                 self.geo_origin, msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3
@@ -336,6 +353,87 @@ class Agent:
                 self.period * 0.5e6,
             )
 
+    # ---- ArduCopter's parameters --------------------------------------------------------
+
+    def _read_params(self, names: list[str], timeout_s: float, batch: int = 8) -> None:
+        """PARAM_REQUEST_READ of each name, a few at a time (ArduPilot queues a few requests
+        and drops the rest), each batch waited for until it has answered or `timeout_s`
+        has passed (a name this build does not know gets no answer); unanswered names are
+        asked once more."""
+        for name in names:
+            self.param_values.pop(name, None)
+        for attempt in range(2):
+            left = [n for n in names if n not in self.param_values]
+            for k in range(0, len(left), batch):
+                part = left[k : k + batch]
+                for name in part:
+                    self.mav.mav.param_request_read_send(self.id, 1, name.encode(), -1)
+                wait = timeout_s if attempt == 0 else timeout_s / 5
+                self._wait_autopilot(lambda p=part: all(n in self.param_values for n in p), wait)
+
+    def _check_params(self, timeout_s: float = 5.0) -> None:
+        """An ArduCopter must run with every parameter of `params_file`: read each under the
+        names it has had (ardupilot_params.names_of), set the ones that differ when
+        write_params, and refuse to fly naming each one that is missing or differs. A vehicle
+        that has no GUID_OPTIONS (not an ArduCopter: tetherlab's own autopilot, PX4) is not
+        checked."""
+        if not self.required_params:
+            return
+        if self.dialect.name != "ardupilot":
+            self.params_report = {"checked": 0, "skipped": f"a {self.dialect.name} vehicle"}
+            return
+        self._read_params(["GUID_OPTIONS"], timeout_s)
+        if "GUID_OPTIONS" not in self.param_values:
+            self.params_report = {"checked": 0, "skipped": "no GUID_OPTIONS: not an ArduCopter"}
+            return
+        if self.wall_clock:  # an ArduCopter flown elsewhere: its acceleration path's lag
+            self.autopilot_lag_s = self.cfg.scenario.ardupilot.autopilot_lag_s
+        names = {canon: names_of(canon) for canon in self.required_params}
+        self._read_params([n for ns in names.values() for n in ns], timeout_s)
+        found = {
+            canon: next((n for n in ns if n in self.param_values), None)
+            for canon, ns in names.items()
+        }
+        missing = [c for c, n in found.items() if n is None]
+        differ = {
+            n: (self.param_values[n], self.required_params[c])
+            for c, n in found.items()
+            if n is not None and not same_value(self.required_params[c], self.param_values[n])
+        }
+        written = []
+        if differ and self.write_params:
+            for name, (_, want) in differ.items():
+                self.param_values.pop(name, None)
+                self.mav.mav.param_set_send(
+                    self.id, 1, name.encode(), want, ml.MAV_PARAM_TYPE_REAL32
+                )
+            self._wait_autopilot(
+                lambda: all(
+                    n in self.param_values and same_value(w, self.param_values[n])
+                    for n, (_, w) in differ.items()
+                ),
+                timeout_s,
+            )
+            written = sorted(differ)
+            differ = {
+                n: (self.param_values.get(n, float("nan")), w)
+                for n, (_, w) in differ.items()
+                if not same_value(w, self.param_values.get(n, float("nan")))
+            }
+        self.params_report = {
+            "checked": len(found),
+            "written": written,
+            "autopilot_lag_s": self.autopilot_lag_s,
+        }
+        problems = [" or ".join(names[c]) + ": no such parameter" for c in missing]
+        problems += [f"{n} = {got:g}, the run needs {want:g}" for n, (got, want) in differ.items()]
+        if problems:
+            hint = "" if self.write_params else "; set them, or let the run write them"
+            raise AgentFailed(
+                f"ArduCopter parameters of system {self.id} are not what the run needs "
+                f"({self.params_file}): {'; '.join(problems)}{hint}"
+            )
+
     # ---- the flight ---------------------------------------------------------------------
 
     def run(self, ready=None) -> dict:
@@ -365,6 +463,7 @@ class Agent:
             )
         self._publish_state(0)  # the gate: nothing past step 0 without this agent
         self._connect()
+        self._check_params()
         self.wall0 = time.monotonic()
         if ready:
             ready(
@@ -501,7 +600,7 @@ class Agent:
         eso = FixedTimeEso(self.gains, self.period)
         u = np.zeros(3)
         delivered = np.zeros(3)  # the acceleration the autopilot delivered: u through its lag
-        lag = self.cfg.scenario.agent.autopilot_lag_s
+        lag = self.autopilot_lag_s
         alpha = 1.0 - np.exp(-self.period / lag) if lag > 0 else 1.0
         while True:
             tau = self.t - track_at
@@ -548,6 +647,7 @@ class Agent:
             "mean_error_m": float(err.mean()),
             "max_error_m": float(err.max()),
             "stop_reason": self.stop_reason or "landed",
+            "params": self.params_report,
         }
 
     def stop(self, reason: str) -> None:

@@ -58,6 +58,7 @@ class Child:
     stdout_tail: list[str] = field(default_factory=list)
     info: dict | None = None
     last_busy: str | None = None
+    started: bool = False  # an external program past its ready marker
 
 
 class ProcessGroup:
@@ -187,6 +188,10 @@ class ProcessGroup:
                 limit = time.monotonic() + idle_s  # a line is a sign of progress
             if marker is not None:
                 if marker in line:
+                    # what it said while booting is in its log; its last words, if it
+                    # dies, are what it says from now on
+                    child.stdout_tail, child.stderr_tail = [], []
+                    child.started = True
                     child.info = {}
                     return child.info
             elif line.startswith(kind + " ") or line.strip() == kind:
@@ -211,10 +216,14 @@ class ProcessGroup:
             return f" ({signal.Signals(-code).name})"
         return ""
 
-    @staticmethod
-    def _why(child: Child) -> str:
+    def _why(self, child: Child) -> str:
         tail = "".join((child.stderr_tail or child.stdout_tail)[-8:]).strip()
-        return f": {tail}" if tail else ""
+        if tail:
+            return f": {tail}"
+        if child.started:
+            log = f" (its boot output: {self.log_dir / child.name}.log)" if self.log_dir else ""
+            return f": it printed nothing after it started{log}"
+        return ""
 
     def summary(self, child: Child, timeout_s: float = 30.0) -> dict | None:
         """The child's SUMMARY line (after it exits or is stopped)."""

@@ -8,7 +8,7 @@ Run directory: config.json (the resolved configuration), scenario.toml (the file
 truth.csv, world_events.jsonl, world_summary.json (world), agent<I>.csv, uwb.csv,
 events.jsonl, mission.json, vehicle<I>.tlog (ground station), logs/<process>.log, run.json,
 and report.json, report.md, plots/ (tetherlab.gcs.report). With ArduPilot SITL:
-ardupilot<I>/ (SITL's working directory: eeprom.bin, its dataflash logs, sysid.parm) and
+ardupilot<I>/ (SITL's working directory: eeprom.bin, its dataflash logs, defaults.parm) and
 ardupilot_json.jsonl (the first frames of each UAV's JSON-backend exchange).
 
 Autopilots (`--autopilot`): "builtin" (tetherlab's, one process per UAV); "ardupilot:PATH"
@@ -29,12 +29,16 @@ from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 
+from ..ardupilot_params import ParamFileError, canonical, defaults_text, read_parm
 from ..config import PROFILE_DIR, Config, ConfigError, check_mission_fits_plan, load_config
 from .launcher import ProcessGroup, tetherlab_argv
 
 SITL_READY = "Waiting for connection"  # SITL's line once it listens on its SERIAL0 port
 SITL_TLOG_PORT_OFFSET = 2  # the ground station records from SITL's SERIAL1
 SITL_TCP_BASE_PORT = 5760  # SITL -I{I-1} serves SERIAL0 on 5760 + 10 (I - 1)
+# What an ArduCopter flown elsewhere (mavlink:) must have for the agents' acceleration
+# targets to track: checked by each agent, written with --write-params
+GUIDED_PARAMS = PROFILE_DIR / "ardupilot" / "guided.parm"
 
 
 @dataclass(frozen=True)
@@ -42,10 +46,13 @@ class AutopilotChoice:
     kind: str = "builtin"  # "builtin", "ardupilot" or "mavlink"
     binary: Path | None = None  # ardupilot: the arducopter SITL binary
     urls: tuple[str, ...] = ()  # mavlink: one per UAV
+    write_params: bool = False  # mavlink: set the GUIDED parameters an ArduCopter lacks
 
 
-def parse_autopilot(spec: str | None, n_uavs: int) -> AutopilotChoice:
+def parse_autopilot(spec: str | None, n_uavs: int, write_params: bool = False) -> AutopilotChoice:
     """--autopilot builtin | ardupilot:PATH | mavlink:URL,URL,..."""
+    if write_params and not (spec or "").startswith("mavlink:"):
+        raise ConfigError("--write-params: only with --autopilot mavlink:URL,...")
     if spec in (None, "builtin"):
         return AutopilotChoice()
     kind, sep, rest = spec.partition(":")
@@ -65,7 +72,7 @@ def parse_autopilot(spec: str | None, n_uavs: int) -> AutopilotChoice:
                 f"--autopilot {spec}: {len(urls)} URL(s) for the scenario's {n_uavs} UAV(s); "
                 "give one per UAV, in UAV order"
             )
-        return AutopilotChoice("mavlink", urls=urls)
+        return AutopilotChoice("mavlink", urls=urls, write_params=write_params)
     raise ConfigError(
         f"--autopilot {spec!r}: expected builtin, ardupilot:PATH or mavlink:URL,URL,..."
     )
@@ -110,7 +117,8 @@ def resolve(
         over["mission.track_at_s"] = sc.mission.track_at_s + ap.arming_allowance_s
         over["agent.arm_timeout_s"] = max(sc.agent.arm_timeout_s, ap.arming_allowance_s)
         over["agent.autopilot_lag_s"] = ap.autopilot_lag_s
-        over["autopilot.tcp_base_port"] = SITL_TCP_BASE_PORT  # where SITL -I0 serves SERIAL0
+        # where SITL -I{instance_base} serves SERIAL0
+        over["autopilot.tcp_base_port"] = SITL_TCP_BASE_PORT + 10 * ap.instance_base
     elif kind == "mavlink":
         over["agent.position_source"] = "mavlink"  # no world: the vehicles' own estimates
         over["world.mode"] = "realtime"
@@ -137,15 +145,28 @@ def ardupilot_param_file(cfg: Config) -> Path:
     return path
 
 
+def ardupilot_params(cfg: Config) -> dict[str, float]:
+    """What UAV I's ArduCopter must run with: the profile's parameter file (or [ardupilot]
+    param_file), then [ardupilot] params, by today's names (tetherlab/ardupilot_params.py)."""
+    path = ardupilot_param_file(cfg)
+    try:
+        params = read_parm(path)
+    except ParamFileError as err:
+        raise ConfigError(str(err)) from None
+    return {**params, **{canonical(k): float(v) for k, v in cfg.scenario.ardupilot.params.items()}}
+
+
 def sitl_argv(cfg: Config, binary: Path, uav: int, run_dir: Path) -> list[str]:
-    """ArduCopter SITL for UAV I: instance -I{I-1}, JSON physics on 9002 + 10 (I - 1), the
-    shared --home (the ground below the world's origin), a wiped eeprom loaded with the
-    profile's parameters, SYSID_THISMAV = I and [ardupilot] params."""
+    """ArduCopter SITL for UAV I: instance -I{b+I-1} (b = [ardupilot] instance_base), JSON
+    physics on 9002 + 10 (b + I - 1), the shared --home (the ground below the world's
+    origin), --sysid I (every version takes it; the parameter was renamed), and a wiped
+    eeprom loaded with `ardupilot<I>/defaults.parm`: the run's parameters under every name
+    each has had, so that old and new builds alike take them; the agent checks after boot
+    that each has its value (docs/agents.md)."""
     sc = cfg.scenario
     a = sc.autopilot
-    params = {"SYSID_THISMAV": uav, **sc.ardupilot.params}
-    extra = run_dir / "sysid.parm"
-    extra.write_text("".join(f"{k} {v}\n" for k, v in params.items()))
+    defaults = run_dir / "defaults.parm"
+    defaults.write_text(defaults_text(ardupilot_params(cfg)))
     home = f"{a.origin_lat_deg},{a.origin_lon_deg},{a.origin_alt_m + sc.world.ground.height_m},0"
     speedup = sc.ardupilot.speedup if sc.world.mode == "lockstep" else sc.world.speedup
     return [
@@ -153,11 +174,13 @@ def sitl_argv(cfg: Config, binary: Path, uav: int, run_dir: Path) -> list[str]:
         "--model",
         "JSON:127.0.0.1",
         "-I",
-        str(uav - 1),
+        str(sc.ardupilot.instance_base + uav - 1),
+        "--sysid",
+        str(uav),
         "--home",
         home,
         "--defaults",
-        f"{ardupilot_param_file(cfg)},{extra}",
+        str(defaults),
         "--wipe",
         "--speedup",
         str(speedup),
@@ -276,9 +299,10 @@ def rehearse(
         for i in range(1, n + 1):
             agent = ["agent", *cfg_args, "--id", i, *links]
             if ap.kind == "ardupilot":
-                agent += ["--sim-time-waits"]
+                agent += ["--sim-time-waits", "--params", out / f"ardupilot{i}" / "defaults.parm"]
             elif ap.kind == "mavlink":
-                agent += ["--mavlink", ap.urls[i - 1]]
+                agent += ["--mavlink", ap.urls[i - 1], "--params", GUIDED_PARAMS]
+                agent += ["--write-params"] if ap.write_params else []
             children[f"agent{i}"] = group.start(f"agent{i}", tetherlab_argv(*agent))
         for i in range(1, n + 1):
             group.wait_ready(children[f"agent{i}"])

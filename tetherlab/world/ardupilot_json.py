@@ -33,9 +33,10 @@ _HEAD = struct.Struct("<HHI")
 BASE_PORT = 9002
 
 
-def port_for(uav_id: int) -> int:
-    """UDP port of UAV I's bridge: SITL instance -I{I-1} sends to 9002 + 10 (I - 1)."""
-    return BASE_PORT + 10 * (uav_id - 1)
+def port_for(uav_id: int, instance_base: int = 0) -> int:
+    """UDP port of UAV I's bridge: SITL instance -I{b+I-1} sends to 9002 + 10 (b + I - 1),
+    b = [ardupilot] instance_base."""
+    return BASE_PORT + 10 * (instance_base + uav_id - 1)
 
 
 @dataclass(frozen=True)

@@ -31,7 +31,15 @@ CAPTURE_FRAMES = 2000  # per UAV: a capture is a sample of the exchange, not a r
 
 
 class JsonBridge:
-    def __init__(self, uavs: list[int], cond: threading.Condition, counters, *, host="127.0.0.1"):
+    def __init__(
+        self,
+        uavs: list[int],
+        cond: threading.Condition,
+        counters,
+        *,
+        host="127.0.0.1",
+        instance_base: int = 0,
+    ):
         self.uavs = list(uavs)
         self.cond = cond  # the world inbox's: one wait covers every UAV's answer
         self.counters = counters  # world Counters: json_resends, json_restarts, dropped
@@ -46,12 +54,13 @@ class JsonBridge:
         self.captured = dict.fromkeys(self.uavs, 0)
         for u in self.uavs:
             s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            port = aj.port_for(u, instance_base)
             try:
-                s.bind((host, aj.port_for(u)))
+                s.bind((host, port))
             except OSError as err:
                 self.close()
                 raise OSError(
-                    f"UAV {u}: cannot listen for ArduPilot SITL on udp {host}:{aj.port_for(u)} "
+                    f"UAV {u}: cannot listen for ArduPilot SITL on udp {host}:{port} "
                     f"({err.strerror}): is another world or simulator using it?"
                 ) from err
             s.setblocking(False)

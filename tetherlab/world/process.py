@@ -196,6 +196,7 @@ class World:
         self.imu_sensors = [s for s in self.sensors if s.needs_accel]
         scripted = set(w.scripted.uavs) if w.scripted else set()
         self.json_uavs = sorted(set(ardupilot_uavs))
+        self.instance_base = sc.ardupilot.instance_base  # SITL -I{base + I - 1}
         bad = [u for u in self.json_uavs if not 1 <= u <= n or u in scripted]
         if bad:
             raise ValueError(
@@ -485,7 +486,9 @@ class World:
             self.events_file = open(self.record_dir / "world_events.jsonl", "w")  # noqa: SIM115
         wall0 = time.monotonic()
         if self.json_uavs:
-            self.inbox.bridge = JsonBridge(self.json_uavs, self.inbox.cond, self.counters)
+            self.inbox.bridge = JsonBridge(
+                self.json_uavs, self.inbox.cond, self.counters, instance_base=self.instance_base
+            )
             self.inbox.bridge.start(self.json_capture)
         try:
             with open_session(
@@ -500,7 +503,8 @@ class World:
                             "mode": self.mode,
                             "bus_uavs": self.bus_uavs,
                             "ardupilot_uavs": {
-                                u: f"udp:127.0.0.1:{aj.port_for(u)}" for u in self.json_uavs
+                                u: f"udp:127.0.0.1:{aj.port_for(u, self.instance_base)}"
+                                for u in self.json_uavs
                             },
                             "physics_rate_hz": self.rate,
                         }

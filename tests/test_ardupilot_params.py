@@ -1,0 +1,65 @@
+"""ArduCopter parameter names across versions (tetherlab/ardupilot_params.py) and the
+parameter files shipped for SITL."""
+
+import pytest
+
+from tetherlab.ardupilot_params import (
+    ParamFileError,
+    canonical,
+    defaults_text,
+    names_of,
+    read_parm,
+)
+from tetherlab.config import PROFILE_DIR
+
+
+def test_renamed_parameters_map_both_ways():
+    assert canonical("SYSID_THISMAV") == "MAV_SYSID" and canonical("MAV_SYSID") == "MAV_SYSID"
+    assert canonical("SR1_POSITION") == "MAV2_POSITION"  # serial channel 1 = MAVLink port 2
+    assert canonical("SR0_EXTRA1") == "MAV1_EXTRA1"
+    assert names_of("MAV2_EXT_STAT") == ("MAV2_EXT_STAT", "SR1_EXT_STAT")
+    assert names_of("SR1_EXT_STAT") == ("MAV2_EXT_STAT", "SR1_EXT_STAT")
+    assert names_of("MAV_SYSID") == ("MAV_SYSID", "SYSID_THISMAV")
+    assert names_of("GUID_OPTIONS") == ("GUID_OPTIONS",)
+
+
+def test_defaults_for_sitl_carry_every_name_of_a_renamed_parameter(tmp_path):
+    text = defaults_text({"MAV2_POSITION": 10.0, "PSC_JERK_XY": 20.0, "MOT_THST_HOVER": 0.572})
+    assert text.splitlines() == [
+        "MAV2_POSITION 10",
+        "SR1_POSITION 10",
+        "PSC_JERK_XY 20",
+        "MOT_THST_HOVER 0.572",
+    ]
+    path = tmp_path / "defaults.parm"
+    path.write_text(text)
+    # read back by today's names: one entry per parameter
+    assert read_parm(path) == {"MAV2_POSITION": 10.0, "PSC_JERK_XY": 20.0, "MOT_THST_HOVER": 0.572}
+
+
+@pytest.mark.parametrize(
+    ("line", "what"),
+    [
+        ("GUID_OPTIONS", "expected NAME VALUE"),
+        ("GUID_OPTIONS forty", "'forty' is not a number"),
+        ("GUID_OPTIONS nan", "'nan' is not finite"),
+        ("guid_options 48", "expected NAME VALUE"),
+        ("A_NAME_LONGER_THAN_16 1", "expected NAME VALUE"),
+    ],
+)
+def test_a_bad_parameter_file_names_file_line_and_value(tmp_path, line, what):
+    path = tmp_path / "bad.parm"
+    path.write_text(f"# comment\nFRAME_CLASS 1\n{line}\n")
+    with pytest.raises(ParamFileError, match=f"bad.parm:3: .*{what}"):
+        read_parm(path)
+
+
+@pytest.mark.parametrize("name", ["sim", "qdrone", "m210", "guided"])
+def test_shipped_files_use_today_s_names_and_no_removed_parameter(name):
+    params = read_parm(PROFILE_DIR / "ardupilot" / f"{name}.parm")
+    assert all(canonical(p) == p for p in params)
+    assert "PSC_ACC_XY_FILT" not in params  # removed from ArduPilot in 2021
+    assert "MAV_SYSID" not in params  # the system id is SITL's --sysid I
+    if name != "guided":  # the GUIDED set is part of every profile's file, with its values
+        guided = read_parm(PROFILE_DIR / "ardupilot" / "guided.parm")
+        assert {k: params[k] for k in guided} == guided
