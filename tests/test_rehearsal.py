@@ -269,3 +269,35 @@ def test_realtime_rehearsal_flies_on_the_wall_clock(tmp_path):
     assert uav["mean_error_m"] < 0.1
     agent = json.loads((out / "run.json").read_text())["summaries"]["agent1"]
     assert agent["tick_interval_ms_median"] == pytest.approx(100.0, abs=5.0)
+
+
+def test_two_rehearsals_share_the_machine_with_an_instance_option(tmp_path):
+    """Issue 16: a second run on the default ports failed (port 7447, MAVLink 5760); with
+    `--instance K` every port moves (Zenoh + K, MAVLink + 200 K) and both fly, each with the
+    report of the same seed (lockstep: the same figures)."""
+    path = _config(tmp_path, "single.toml", extra="\n[report]\nsettle_s = 3.0\n")
+    runs = {
+        k: Proc(
+            tetherlab_cmd()
+            + ["run", str(path), "--instance", str(k), "--duration", "8", "--out"]
+            + [str(tmp_path / f"i{k}")]
+        )
+        for k in (1, 2)
+    }
+    try:
+        for k, run in runs.items():
+            assert run.p.wait(timeout=300) == 0, "".join(run.stderr)[-3000:]
+    finally:
+        for run in runs.values():
+            run.end()
+    reports = [json.loads((tmp_path / f"i{k}" / "report.json").read_text()) for k in runs]
+    configs = [json.loads((tmp_path / f"i{k}" / "config.json").read_text()) for k in runs]
+    base = load_config(path).scenario
+    for k, c in zip(runs, configs, strict=True):
+        port = int(base.bus.world_endpoint.rsplit(":", 1)[1])
+        assert c["scenario"]["bus"]["world_endpoint"].endswith(f":{port + k}")
+        assert c["scenario"]["autopilot"]["tcp_base_port"] == base.autopilot.tcp_base_port + 200 * k
+    for r in reports:
+        for key in VOLATILE:
+            r.pop(key)
+    assert reports[0]["status"] == "completed" and reports[0] == reports[1]

@@ -329,7 +329,7 @@ def cmd_run(args) -> int:
 
     if args.duration is not None and args.duration <= 0:
         raise UsageError(f"--duration {args.duration}: must be positive")
-    sets = parse_overrides(args.set)
+    sets = _instance_sets(args, parse_overrides(args.set))
     autopilot = parse_autopilot(
         args.autopilot, load_config(args.config, sets).n_uavs, args.write_params
     )
@@ -360,6 +360,15 @@ def cmd_run(args) -> int:
         print(_report_lines(report))
         print(f"report: {out / 'report.md'}")
     return 0 if info["status"] == "completed" else 1
+
+
+def _instance_sets(args, sets: dict) -> dict:
+    """The command line's overrides with those of `--instance K` (config.instance_overrides)."""
+    from .config import instance_overrides
+
+    if not getattr(args, "instance", None):
+        return sets
+    return {**sets, **instance_overrides(load_config(args.config, sets), args.instance)}
 
 
 def _report_lines(r: dict) -> str:
@@ -403,9 +412,22 @@ def cmd_compare(args) -> int:
 def cmd_sitl(args) -> int:
     from .gcs.launcher import ProcessGroup, tetherlab_argv
 
-    cfg = _load(args)
+    over = _instance_sets(args, parse_overrides(args.set))
+    if args.out:  # like sim_vehicle.py --out: UAV I's telemetry to each, port + 10 (I - 1)
+        bad = [o for o in args.out if not o.startswith("udp:") or ":" not in o[4:]]
+        if bad:
+            raise UsageError(f"--out {bad[0]!r}: expected udp:HOST:PORT")
+        over["autopilot.udp_out"] = [o[4:] for o in args.out]
+    cfg = load_config(args.config, over)
     run = args.run or cfg.scenario.bus.run
-    sets = [x for kv in args.set or () for x in ("--set", kv)]  # the children's too
+    if args.speedup <= 0:
+        raise UsageError(
+            f"--speedup {args.speedup}: must be positive (sim seconds per wall second)"
+        )
+    if args.duration <= 0:
+        raise UsageError(f"--duration {args.duration}: must be positive")
+    # the children's too, as JSON values (TOML values, each validated like the file's keys)
+    sets = [x for k, v in over.items() for x in ("--set", f"{k}={json.dumps(v)}")]
     group = ProcessGroup(Path(args.logs) if args.logs else None)
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, lambda *_: group.stopping.set())
@@ -427,9 +449,10 @@ def cmd_sitl(args) -> int:
             )
         for c in aps:
             info = group.wait_ready(c)
+            outs = "".join(f", out {u}" for u in info.get("udp_out") or [])
             print(
-                f"UAV {info['uav']}: MAVLink {info['mavlink']} (system id {info['sysid']}, "
-                f"{info['dialect']})",
+                f"UAV {info['uav']}: MAVLink {info['mavlink']}{outs} (system id "
+                f"{info['sysid']}, {info['dialect']})",
                 flush=True,
             )
         announce("READY", {"run": run, "uavs": [c.info for c in aps]})
@@ -474,6 +497,16 @@ def _add_set(p) -> None:
         action="append",
         metavar="KEY=VALUE",
         help="override a scenario key (TOML value), e.g. --set world.control_rate_hz=400",
+    )
+
+
+def _add_instance(p) -> None:
+    p.add_argument(
+        "--instance",
+        type=int,
+        metavar="K",
+        help="run K of several on one machine (0..7, like sim_vehicle.py -I): Zenoh endpoint "
+        "port + K, MAVLink and ArduPilot SITL ports moved by 200 K (20 UAV slots of 10)",
     )
 
 
@@ -655,6 +688,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="mavlink: set the GUIDED parameters an ArduCopter needs to track "
         "(tetherlab/profiles/ardupilot/guided.parm) instead of refusing to fly it",
     )
+    _add_instance(r)
     r.set_defaults(func=cmd_run)
 
     rp = sub.add_parser("report", help="rebuild a run's report from its recorded data")
@@ -674,6 +708,13 @@ def build_parser() -> argparse.ArgumentParser:
     si.add_argument("--speedup", type=float, default=1.0)
     si.add_argument("--duration", type=float, default=3600.0, metavar="S")
     si.add_argument("--logs", metavar="DIR", help="write each process's output here")
+    si.add_argument(
+        "--out",
+        action="append",
+        metavar="udp:HOST:PORT",
+        help="also send each UAV's MAVLink to HOST:PORT + 10 (I - 1) (repeatable)",
+    )
+    _add_instance(si)
     si.set_defaults(func=cmd_sitl)
 
     b = sub.add_parser("bench", help="list benchmarks, or run one")

@@ -574,6 +574,40 @@ def parse_overrides(items) -> dict[str, Any]:
     return out
 
 
+INSTANCES = 8  # `--instance K`, K in 0..7: every port block below stays apart from the others
+INSTANCE_SLOTS = 20  # UAVs per instance (MAVLink and SITL ports: 10 apart per UAV)
+
+
+def instance_overrides(cfg: Config, k: int) -> dict[str, Any]:
+    """The overrides that make run (or sitl) instance K share a machine with instances
+    0..7 of the same scenario, as sim_vehicle.py's -I does: the Zenoh endpoint's port + K,
+    every MAVLink port and every ArduPilot SITL instance moved by 20 K UAV slots."""
+    if not 0 <= k < INSTANCES:
+        raise ConfigError(f"--instance {k}: expected 0..{INSTANCES - 1}")
+    if cfg.n_uavs > INSTANCE_SLOTS:
+        raise ConfigError(
+            f"--instance {k}: {cfg.path} has {cfg.n_uavs} UAVs, an instance has room for "
+            f"{INSTANCE_SLOTS}; set bus.world_endpoint and autopilot.tcp_base_port instead"
+        )
+    if k == 0:
+        return {}
+    sc = cfg.scenario
+    proto, _, addr = sc.bus.world_endpoint.partition("/")
+    host, _, port = addr.rpartition(":")
+    if not port.isdigit():
+        raise ConfigError(
+            f"--instance {k}: bus.world_endpoint = {sc.bus.world_endpoint!r} has no port"
+        )
+    over: dict[str, Any] = {
+        "bus.world_endpoint": f"{proto}/{host}:{int(port) + k}",
+        "ardupilot.instance_base": sc.ardupilot.instance_base + INSTANCE_SLOTS * k,
+        "bus.run": f"{sc.bus.run}-i{k}",
+    }
+    if sc.autopilot.tcp_base_port:
+        over["autopilot.tcp_base_port"] = sc.autopilot.tcp_base_port + 10 * INSTANCE_SLOTS * k
+    return over
+
+
 def _apply_overrides(data: dict, overrides: dict[str, Any], path: Path) -> None:
     for key, value in overrides.items():
         *parents, last = key.split(".")

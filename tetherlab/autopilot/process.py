@@ -106,6 +106,7 @@ class Autopilot:
         if tcp_port is not None:
             self.tcp_port = tcp_port
         udp = []
+        self.udp_out = udp
         for ep in ap.udp_out:
             host, _, port = ep.rpartition(":")
             udp.append((host, int(port) + 10 * (uav_id - 1)))
@@ -677,6 +678,7 @@ class Autopilot:
                             "gate_agent": self.gate_agent,
                             "dialect": self.dialect.name,
                             "mavlink": f"tcp:127.0.0.1:{self.tcp_port}" if self.tcp_port else None,
+                            "udp_out": [f"udp:{h}:{p}" for h, p in self.udp_out],
                             "sysid": self.id,
                             "run": self.run_name,
                             "position_source": self.position_source,
