@@ -285,7 +285,7 @@ def test_two_rehearsals_share_the_machine_with_an_instance_option(tmp_path):
         for k in (1, 2)
     }
     try:
-        for k, run in runs.items():
+        for run in runs.values():
             assert run.p.wait(timeout=300) == 0, "".join(run.stderr)[-3000:]
     finally:
         for run in runs.values():

@@ -188,10 +188,7 @@ class ProcessGroup:
                 limit = time.monotonic() + idle_s  # a line is a sign of progress
             if marker is not None:
                 if marker in line:
-                    # what it said while booting is in its log; its last words, if it
-                    # dies, are what it says from now on
-                    child.stdout_tail, child.stderr_tail = [], []
-                    child.started = True
+                    self.mark_started(child)
                     child.info = {}
                     return child.info
             elif line.startswith(kind + " ") or line.strip() == kind:
@@ -202,6 +199,14 @@ class ProcessGroup:
                 return info
             elif line.startswith("BUSY "):
                 child.last_busy = line[5:].strip()
+
+    @staticmethod
+    def mark_started(child: Child) -> None:
+        """From now on the child's last words, if it dies, are what it says from here: what
+        it said while starting is in its log (ArduPilot SITL's boot lines say nothing of
+        why it stopped)."""
+        child.stdout_tail, child.stderr_tail = [], []
+        child.started = True
 
     def _check_others(self, awaited: Child) -> None:
         for c in self.children:

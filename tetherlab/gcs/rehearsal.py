@@ -314,6 +314,9 @@ def rehearse(
                 kind="STEPPING",
                 restart_on_progress=False,
             )
+            for i in range(1, n + 1):  # SITL's boot lines end with its first client
+                if f"ardupilot{i}" in children:
+                    group.mark_started(children[f"ardupilot{i}"])
         agents = {f"agent{i}" for i in range(1, n + 1)}
         ended = group.first_exit(may_finish=agents)
         if ended is None or interrupted:  # a terminal's Ctrl-C reaches the children too
