@@ -92,7 +92,9 @@ class Link:
 
     def close(self) -> None:
         self._closing = True
-        for s in self._socks:
+        with self.lock:
+            socks = list(self._socks)
+        for s in socks:
             try:
                 s.close()
             except OSError:
@@ -109,7 +111,8 @@ class Link:
                 return
             conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             conn.settimeout(2.0)
-            self._socks.append(conn)
+            with self.lock:
+                self._socks.append(conn)
             peer = Peer(f"tcp:{addr[0]}:{addr[1]}", conn.sendall, self.signing_key)
             with self.lock:
                 self.peers.append(peer)
@@ -130,6 +133,14 @@ class Link:
                 break
             self.inbox.put(("mav", peer, data))
         peer.alive = False
+        # the client is gone: its socket goes too (one descriptor leaked per client before)
+        with self.lock:
+            if conn in self._socks:
+                self._socks.remove(conn)
+        try:
+            conn.close()
+        except OSError:
+            pass
         self.inbox.put(("peer_closed", peer, b""))
 
     def _udp_reader(self, s: socket.socket, peer: Peer) -> None:

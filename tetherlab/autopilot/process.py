@@ -143,6 +143,7 @@ class Autopilot:
             "frames": 0,
             "rejected_targets": 0,
             "skipped_clocks": 0,
+            "dropped_samples": 0,  # malformed bus samples (clock, sensors, agent state)
         }
         self.frame = -1
         self.gate_agent = gate_agent
@@ -196,7 +197,12 @@ class Autopilot:
             elif stream in ("rtk", "gps"):
                 self.last_gnss = m.GnssFix.decode(data)
         except m.DecodeError as err:
-            print(f"autopilot {self.id}: dropped {stream}: {err}", file=sys.stderr)
+            self._dropped(stream, err)
+
+    def _dropped(self, stream: str, err) -> None:
+        """A bad sample from the bus: dropped, counted and logged (docs/bus.md)."""
+        self.counters["dropped_samples"] += 1
+        print(f"autopilot {self.id}: dropped {stream}: {err}", file=sys.stderr)
 
     def on_clock(self, clock: m.Clock) -> None:
         if clock.frame == self.frame and self.last_cmd is not None:
@@ -236,7 +242,7 @@ class Autopilot:
         try:
             st = m.AgentStatus.decode(data)
         except m.DecodeError as err:
-            print(f"autopilot {self.id}: dropped agent state: {err}", file=sys.stderr)
+            self._dropped("agent state", err)
             return
         if st.uav == self.id:
             self.gate = (st.release_step, st.mav_sent)
@@ -623,13 +629,18 @@ class Autopilot:
         """Handle queued items in order. Only the newest Clock of a batch is answered: in
         realtime a backlog of clocks means this process fell behind, and answering stale
         frames would only add latency (lockstep never queues more than one)."""
-        clocks = [
-            k
-            for k, (kind, who, _) in enumerate(batch)
-            if kind == "world" and who.endswith("/clock")
-        ]
+        clocks, bad = [], set()
+        for k, (kind, who, data) in enumerate(batch):
+            if kind == "world" and who.endswith("/clock"):
+                try:  # a malformed sample must not stand in for the real Clock
+                    m.Clock.decode(data)
+                    clocks.append(k)
+                except m.DecodeError as err:
+                    bad.add(k)
+                    self._dropped("clock", err)
         skip = set(clocks[:-1])
         self.counters["skipped_clocks"] += len(skip)
+        skip |= bad
         for k, (kind, who, data) in enumerate(batch):
             if k in skip:
                 continue

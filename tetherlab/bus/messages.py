@@ -74,7 +74,12 @@ class Message:
                     raise DecodeError(f"{cls.__name__}.{name}: non-finite value")
                 out[name] = v
             i += k
-        return cls(**out)
+        msg = cls(**out)
+        msg.check()
+        return msg
+
+    def check(self) -> None:
+        """Raise DecodeError for well-formed values a receiver cannot act on."""
 
 
 def _check_header(data: bytes, type_id: int) -> None:
@@ -100,6 +105,10 @@ class Clock(Message):
     @property
     def time_s(self) -> float:
         return self.step / self.physics_rate_hz
+
+    def check(self) -> None:
+        if not 1 <= self.physics_rate_hz <= 1_000_000:
+            raise DecodeError(f"Clock.physics_rate_hz = {self.physics_rate_hz}: not a rate")
 
 
 @dataclass(frozen=True)

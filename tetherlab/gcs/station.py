@@ -99,6 +99,16 @@ class _TlogWriter:
         self.thread.join(timeout=5)
 
 
+def _json_object(data: bytes) -> dict | None:
+    """A world event or status: a JSON object, or None for anything else (an array, null,
+    garbage, nesting too deep to parse)."""
+    try:
+        obj = json.loads(data)
+    except (ValueError, RecursionError):
+        return None
+    return obj if isinstance(obj, dict) else None
+
+
 class GroundStation:
     def __init__(
         self,
@@ -138,6 +148,7 @@ class GroundStation:
         self.events: list[dict] = []
         self.last_row: dict[int, tuple] = {}
         self.last_status: dict = {}
+        self.dropped: dict[str, int] = {}  # malformed samples by input
         self.stop_reason: str | None = None
         self._stop = False
 
@@ -156,6 +167,7 @@ class GroundStation:
         try:
             st = m.AgentStatus.decode(data)
         except m.DecodeError as err:
+            self.dropped["agent"] = self.dropped.get("agent", 0) + 1
             print(f"gcs: dropped agent state: {err}", file=sys.stderr)
             return
         if not 1 <= st.uav <= self.n:
@@ -191,7 +203,9 @@ class GroundStation:
     def _on_uwb(self, data: bytes) -> None:
         try:
             p = m.PayloadPosition.decode(data)
-        except m.DecodeError:
+        except m.DecodeError as err:
+            self.dropped["uwb"] = self.dropped.get("uwb", 0) + 1
+            print(f"gcs: dropped UWB sample: {err}", file=sys.stderr)
             return
         self.uwb_csv.writerow([p.step / self.rate, p.step, *(f"{x:.10g}" for x in p.pos_enu_m)])
 
@@ -200,16 +214,15 @@ class GroundStation:
             self._on_agent(data)
         elif kind == "uwb":
             self._on_uwb(data)
-        elif kind == "events":
-            try:
-                self._event(json.loads(data))
-            except ValueError:
-                pass
-        elif kind == "status":
-            try:
-                self.last_status = json.loads(data)
-            except ValueError:
-                pass
+        elif kind in ("events", "status"):
+            obj = _json_object(data)
+            if obj is None:
+                self.dropped[kind] = self.dropped.get(kind, 0) + 1
+                print(f"gcs: dropped a {kind} sample that is not a JSON object", file=sys.stderr)
+            elif kind == "events":
+                self._event(obj)
+            else:
+                self.last_status = obj
 
     # ---- the run ------------------------------------------------------------------------
 
@@ -303,6 +316,7 @@ class GroundStation:
             "phases": phases,
             "tlog_messages": {f"vehicle{i + 1}": w.count for i, w in enumerate(tlogs)},
             "tlog_errors": [w.error for w in tlogs if w.error],
+            "dropped_samples": self.dropped,
             "wall_time_s": time.monotonic() - wall0,
         }
 

@@ -63,7 +63,8 @@ def judge(run: dict, report: dict, scenario: dict) -> Verdict:
     for name, s in sorted(summaries.items()):
         if not name.startswith("autopilot") or not s:
             continue
-        bad = {k: s.get(k, 0) for k in ("bad_frames", "rejected_signature", "rejected_targets")}
+        keys = ("bad_frames", "rejected_signature", "rejected_targets", "dropped_samples")
+        bad = {k: s.get(k, 0) for k in keys}
         bad = {k: v for k, v in bad.items() if v}
         if bad:
             degraded.append(f"{name} rejected MAVLink input {bad}")

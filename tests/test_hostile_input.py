@@ -1,0 +1,101 @@
+"""Well-formed but unexpected input must not crash a process or hide a real message
+(issue 12, items 3-6): each fault reproduced as a client or a separate Zenoh session would
+send it, against the real processes."""
+
+import json
+import os
+import socket
+import time
+
+import pytest
+from procs import free_port, scenario, tetherlab
+
+from tetherlab.autopilot.process import Autopilot
+from tetherlab.bus import messages as m
+from tetherlab.bus.keys import PREFIX, world_key
+from tetherlab.bus.session import declare_publisher, open_session
+from tetherlab.config import load_config
+
+
+def test_a_clock_without_a_rate_is_refused_by_the_decoder():
+    with pytest.raises(m.DecodeError, match="physics_rate_hz = 0"):
+        m.Clock.decode(m.Clock(3, 15, 0).encode())
+    assert m.Clock.decode(m.Clock(3, 15, 1000).encode()).time_s == 0.015
+
+
+class _Sink:
+    def __init__(self):
+        self.sent = []
+
+    def put(self, data):
+        self.sent.append(m.ActuatorCommand.decode(data))
+
+
+def test_a_malformed_clock_in_a_batch_does_not_drop_the_real_one(tmp_path):
+    """Only the newest Clock of a batch is answered; a malformed sample after the real
+    Clock was taken for the newest, and the real one was skipped (a lockstep timeout)."""
+    path, _ = scenario(tmp_path, base="single.toml")
+    ap = Autopilot(load_config(path), 1)  # its sockets are opened by run(), not here
+    ap.pub_act = _Sink()
+    key = f"{PREFIX}/{ap.run_name}/world/1/clock"
+    good = m.Clock(0, 0, 1000).encode()
+    ap._process([("world", key, good), ("world", key, b"\x01\x01garbage")])
+    assert [c.frame for c in ap.pub_act.sent] == [0]  # the real Clock was answered
+    assert ap.counters["dropped_samples"] == 1 and ap.counters["skipped_clocks"] == 0
+    zero_rate = m.Clock(1, 5, 0).encode()
+    ap._process([("world", key, zero_rate)])  # would divide by zero in the control step
+    assert ap.counters["dropped_samples"] == 2 and len(ap.pub_act.sent) == 1
+
+
+def test_the_ground_station_survives_arrays_nulls_and_deep_json(tmp_path):
+    path, endpoint = scenario(tmp_path, base="single.toml")
+    run = load_config(path).scenario.bus.run
+    out = tmp_path / "gcs"
+    with open_session(endpoint, listen=True) as session:  # this test is the hub
+        status = declare_publisher(session, world_key(run, "status"))
+        events = declare_publisher(session, world_key(run, "events"))
+        with tetherlab("gcs", path, "--out", out, "--no-tlog") as gcs:
+            gcs.json_line("READY ")
+            limit = time.monotonic() + 30
+            while not status.matching_status.matching:  # the station's subscription is up
+                assert time.monotonic() < limit
+                time.sleep(0.05)
+            for bad in (b"[]", b"null", b"[" * 3000 + b"]" * 3000, b"\xff\xfe"):
+                status.put(bad)
+                events.put(bad)
+            events.put(json.dumps({"t_s": 1.0, "kind": "touchdown", "body": "uav1"}))
+            limit = time.monotonic() + 30
+            while "touchdown" not in (out / "events.jsonl").read_text():
+                assert gcs.p.poll() is None, "".join(gcs.stderr)[-2000:]
+                assert time.monotonic() < limit
+                time.sleep(0.05)
+            gcs.p.send_signal(2)
+            assert gcs.p.wait(timeout=30) == 0, "".join(gcs.stderr)[-2000:]
+            summary = gcs.json_line("SUMMARY ")
+    assert summary["dropped_samples"] == {"status": 4, "events": 4}
+    lines = (out / "events.jsonl").read_text().splitlines()
+    assert all(isinstance(json.loads(x), dict) for x in lines)
+
+
+def _fds(pid: int) -> int:
+    return len(os.listdir(f"/proc/{pid}/fd"))
+
+
+def test_mavlink_clients_that_come_and_go_leak_no_descriptor(tmp_path):
+    port = free_port()
+    path, _ = scenario(tmp_path, f"\n[autopilot]\ntcp_base_port = {port}\n", base="single.toml")
+    with tetherlab("autopilot", path, "--id", 1) as ap:
+        ap.json_line("READY ")
+
+        def cycle():
+            with socket.create_connection(("127.0.0.1", port), timeout=10) as s:
+                assert s.recv(1)  # accepted: the autopilot greets a client with a HEARTBEAT
+
+        cycle()  # the first client's threads and buffers exist from here on
+        before = _fds(ap.p.pid)
+        for _ in range(200):
+            cycle()
+        limit = time.monotonic() + 30
+        while _fds(ap.p.pid) > before + 2:  # the last readers see their EOF
+            assert time.monotonic() < limit, (before, _fds(ap.p.pid))
+            time.sleep(0.05)
