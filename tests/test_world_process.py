@@ -24,6 +24,7 @@ class Responder:
     static hover), optionally preceded by bad messages."""
 
     def __init__(self, session, run, cfg_path, garbage=(), answer=True):
+        # garbage: functions of the frame, each giving bytes to put before the answer (or None)
         cfg = load_config(cfg_path)
         p = params_from_config(cfg)
         self.hover = initial_state(cfg, p).rotor_speed[0].copy()
@@ -36,7 +37,9 @@ class Responder:
     def on_clock(self, sample):
         clock = m.Clock.decode(sample.payload.to_bytes())
         for g in self.garbage:
-            self.pub.put(g(clock.frame))
+            data = g(clock.frame)
+            if data is not None:
+                self.pub.put(data)
         if self.answer or clock.frame == 0:
             self.pub.put(m.ActuatorCommand(1, clock.frame, m.ACT_ROTOR, self.hover).encode())
         self.frames = max(self.frames, clock.frame)
@@ -218,3 +221,26 @@ def test_through_a_zenoh_router(tmp_path):
         assert len(rec.got[("uwb", 0, m.PayloadPosition)]) >= 40  # 50 Hz for 1 s, latency
     finally:
         rproc.end()
+
+
+def test_a_forged_command_for_a_future_frame_is_dropped(tmp_path):
+    """Issue 12: one ActuatorCommand with the largest frame number (motors off) stood in for
+    UAV 1 for the rest of the run, which ended `completed`. No autopilot can answer a frame
+    not yet announced: the world drops it, counts it, and flies on the real commands."""
+    forged = m.ActuatorCommand(1, 2**40, m.ACT_ROTOR, np.zeros(4)).encode()
+    sent = []
+
+    def once(frame):  # at frame 5, once
+        if frame == 5 and not sent:
+            sent.append(frame)
+            return forged
+        return None
+
+    rec = tmp_path / "rec"
+    _, summary, _, _ = run_world(tmp_path, duration=1.0, garbage=[once], record=rec)
+    assert sent and summary["dropped_commands"].get("future_frame") == 1
+    assert summary["lockstep_timeouts"] == {"1": 0}
+    with open(rec / "truth.csv") as f:
+        rows = list(csv.DictReader(f))
+    z = [float(r["uav1_z_m"]) for r in rows]
+    assert abs(z[-1] - z[0]) < 0.01  # held in hover by its real autopilot, not motors off

@@ -71,6 +71,9 @@ class _Inbox:
         # UAVs whose agent gates the world (their autopilot cannot): uav -> released step
         self.release: dict[int, int] = {}
         self.stopping = False  # set by World.stop: every wait ends
+        # the frame the world has announced: no autopilot can answer a later one, so a
+        # command for a later frame is forged (it would stand for every frame up to it)
+        self.frame = 0
 
     def wake_for_stop(self) -> None:
         with self.cond:  # an RLock: safe from a signal handler in the waiting thread
@@ -95,6 +98,9 @@ class _Inbox:
             return
         if msg.uav != uav:
             self._drop("wrong_uav", f"key of uav {uav} carried uav {msg.uav}")
+            return
+        if msg.frame > self.frame:
+            self._drop("future_frame", f"uav {uav}: frame {msg.frame}, announced {self.frame}")
             return
         v = msg.values
         if msg.kind == m.ACT_ROTOR and (np.any(v < -1e-6) or np.any(v > 1 + 1e-6)):
@@ -668,6 +674,7 @@ class World:
                 self.wall0 += lag
 
     def _publish_clock(self, clock: m.Clock) -> None:
+        self.inbox.frame = clock.frame  # before anyone can answer it
         data = clock.encode()
         for pub in self.pub_clocks:
             pub.put(data)
