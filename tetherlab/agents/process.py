@@ -501,14 +501,29 @@ class Agent:
     def _set_phase(self, name: str) -> None:
         self.phase = m.PHASE[name]
 
+    def _wait_for_position(self) -> None:
+        what = (
+            "a position (LOCAL_POSITION_NED: has the vehicle's EKF an origin?)"
+            if self.wall_clock
+            else f"a position measurement ({self.source})"
+        )
+        self._wait_for(
+            what, lambda: self.pos is not None, self.cfg.scenario.agent.position_timeout_s
+        )
+
     def _fly(self) -> None:
+        if self.wall_clock:
+            # a vehicle elsewhere may take long to have a position (a SITL boots when its
+            # first client connects): before the mission, whose schedule counts from when
+            # every agent waits for it
+            self._wait_for_position()
         self._set_phase("mission")
         self._publish_state(self.step)
         while self.mission is None:  # sim time stands still (lockstep) until the mission
             if self._stop:
                 raise AgentFailed(self.stop_reason or "stopped")
-            if self.sim_time_waits:
-                self._next_tick()
+            if self.sim_time_waits or self.wall_clock:
+                self._next_tick()  # sim time runs (SITL), or the wall clock does
                 continue
             time.sleep(0.01)
             self._pump()
@@ -519,14 +534,7 @@ class Agent:
             raise AgentFailed(
                 f"the mission tracks {track_s} s, the payload plan lasts {self.ref.plan.t_s[-1]} s"
             )
-        what = (
-            "a position (LOCAL_POSITION_NED: has the vehicle's EKF an origin?)"
-            if self.wall_clock
-            else f"a position measurement ({self.source})"
-        )
-        self._wait_for(
-            what, lambda: self.pos is not None, self.cfg.scenario.agent.position_timeout_s
-        )
+        self._wait_for_position()
         start, _, _ = self.ref.sample(0.0)
         airborne = self.armed and self.landed_state in (None, IN_AIR)
         ready_s = self.cfg.scenario.agent.arm_timeout_s

@@ -308,7 +308,8 @@ def _plots(series: dict, out: Path) -> None:
             draw(axs[k], k)
             axs[k].set_ylabel(unit.format(a))
             shade(axs[k])
-        axs[0].legend(fontsize=6, ncol=2)
+        if axs[0].get_legend_handles_labels()[0]:  # a panel may have nothing to name
+            axs[0].legend(fontsize=6, ncol=2)
         axs[-1].set_xlabel("t (s)")
         fig.suptitle(title)
         fig.savefig(out / name, dpi=110)
