@@ -428,7 +428,9 @@ class Agent:
         problems = [" or ".join(names[c]) + ": no such parameter" for c in missing]
         problems += [f"{n} = {got:g}, the run needs {want:g}" for n, (got, want) in differ.items()]
         if problems:
-            hint = "" if self.write_params else "; set them, or let the run write them"
+            hint = (
+                "" if self.write_params else "; set them, or pass --write-params to tetherlab run"
+            )
             raise AgentFailed(
                 f"ArduCopter parameters of system {self.id} are not what the run needs "
                 f"({self.params_file}): {'; '.join(problems)}{hint}"

@@ -208,9 +208,11 @@ class Progress:
         frac = min(max(t / end, 0.0), 1.0)
         fill = int(frac * self.width)
         phases = ",".join(sorted(set(p.get("phases", []))))
+        rtf = p.get("real_time_factor") or 0.0
+        pace = f"RTF {rtf:5.1f}x" if rtf > 0 else "wall clock"  # no world: the vehicles' time
         text = (
             f"[{'#' * fill}{'.' * (self.width - fill)}] sim {t:7.1f} s / {end:.0f} s  "
-            f"RTF {p.get('real_time_factor', 0.0):5.1f}x  {phases}"
+            f"{pace}  {phases}"
         )
         if self.tty:
             self.stream.write("\r" + text)
