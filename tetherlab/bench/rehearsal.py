@@ -1,10 +1,14 @@
-"""The whole rehearsal of simulation.toml, every process separate: the real-time factor in
-lockstep (world sim time over its wall time), and the agents' loop jitter in realtime (each
-tick's wall interval against the median interval, p50 and p99 over every agent's ticks)."""
+"""Whole rehearsals, every process separate: the real-time factor in lockstep (world sim time
+over its wall time) of simulation.toml and of generated scenarios with 8 and 16 UAVs
+(tetherlab/scale.py), and the agents' loop jitter in realtime (each tick's wall interval
+against the median interval, p50 and p99 over every agent's ticks) with the world's deadline
+misses. Runs on ports and a run name of its own, so it can share the machine with a user's
+run. Targets (issue 11): RTF 10 / 4 / 2 at N = 3 / 8 / 16, jitter p99 under 5 ms, no miss."""
 
 from __future__ import annotations
 
-import json
+import random
+import socket
 import sys
 import tempfile
 from pathlib import Path
@@ -12,34 +16,66 @@ from pathlib import Path
 import numpy as np
 
 from ..gcs.rehearsal import rehearse, resolve
+from ..scale import symmetric_scenario
 
-DESCRIPTION = "simulation.toml rehearsal: lockstep real-time factor, realtime agent jitter (ms)"
-CONFIG = Path(__file__).parents[2] / "configs" / "simulation.toml"
-TRACK_S = 30.0
+DESCRIPTION = (
+    "rehearsals: lockstep real-time factor at N = 3 (simulation.toml), 8, 16; realtime agent "
+    "jitter (ms) and deadline misses"
+)
+SIMULATION = Path(__file__).parents[2] / "configs" / "simulation.toml"
+TRACK_S = 30.0  # simulation.toml
+SCALE_TRACK_S = 10.0  # the generated N = 8, 16 scenarios (their start-up grows with N)
+
+
+def _free(port: int) -> bool:
+    with socket.socket() as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def _own_ports(n: int) -> dict:
+    """A Zenoh endpoint and MAVLink ports (5760-style, 10 apart) that are free now."""
+    rng = random.Random()
+    while True:
+        base = rng.randrange(20000, 40000, 10)
+        zenoh = base + 10 * n + 7
+        if all(_free(base + 10 * i) for i in range(n)) and _free(zenoh):
+            return {
+                "bus.world_endpoint": f"tcp/127.0.0.1:{zenoh}",
+                "autopilot.tcp_base_port": base,
+                "bus.run": f"bench{base}",
+            }
+
+
+def _rehearse(path: Path, n: int, out: Path, mode: str, track_s: float) -> dict:
+    cfg = resolve(path, mode=mode, track_s=track_s, sets=_own_ports(n))
+    print(f"{cfg.scenario.name} in {mode}, {track_s:.0f} s of tracking ...", file=sys.stderr)
+    info = rehearse(cfg, out)
+    if info["status"] != "completed":
+        raise RuntimeError(f"{cfg.scenario.name} {mode} rehearsal failed: {info['reason']}")
+    print(f"  real-time factor {info['real_time_factor']:.2f}", file=sys.stderr)
+    return info
 
 
 def run() -> dict:
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
-        for mode in ("lockstep", "realtime"):
-            cfg = resolve(CONFIG, mode=mode, track_s=TRACK_S)
-            print(f"rehearsal in {mode}, {TRACK_S:.0f} s of tracking ...", file=sys.stderr)
-            info = rehearse(cfg, Path(tmp) / mode)
-            if info["status"] != "completed":
-                raise RuntimeError(f"{mode} rehearsal failed: {info['reason']}")
-            if mode == "lockstep":
-                out["real_time_factor"] = info["real_time_factor"]
-            else:
-                agents = [
-                    s for name, s in info["summaries"].items() if name.startswith("agent") and s
-                ]
-                out["agent_jitter_ms_p50"] = float(np.mean([s["jitter_ms_p50"] for s in agents]))
-                out["agent_jitter_ms_p99"] = float(np.max([s["jitter_ms_p99"] for s in agents]))
-                out["agent_tick_interval_ms"] = float(
-                    np.mean([s["tick_interval_ms_median"] for s in agents])
-                )
-                out["realtime_deadline_misses"] = (info["summaries"].get("world") or {}).get(
-                    "deadline_misses"
-                )
-            print(json.dumps({mode: info["real_time_factor"]}), file=sys.stderr)
+        tmp = Path(tmp)
+        simulation = SIMULATION
+        if not simulation.is_file():  # installed without the repository's configs/
+            simulation = symmetric_scenario(3, TRACK_S, tmp / "n3")
+        info = _rehearse(simulation, 3, tmp / "lockstep", "lockstep", TRACK_S)
+        out["real_time_factor"] = info["real_time_factor"]
+        for n in (8, 16):
+            path = symmetric_scenario(n, SCALE_TRACK_S, tmp / f"n{n}")
+            info = _rehearse(path, n, tmp / f"lockstep-n{n}", "lockstep", SCALE_TRACK_S)
+            out[f"real_time_factor_n{n}"] = info["real_time_factor"]
+        info = _rehearse(simulation, 3, tmp / "realtime", "realtime", TRACK_S)
+        agents = [s for name, s in info["summaries"].items() if name.startswith("agent") and s]
+        out["agent_jitter_ms_p50"] = float(np.mean([s["jitter_ms_p50"] for s in agents]))
+        out["agent_jitter_ms_p99"] = float(np.max([s["jitter_ms_p99"] for s in agents]))
+        out["deadline_misses"] = (info["summaries"].get("world") or {}).get("deadline_misses")
     return out
