@@ -301,3 +301,43 @@ def test_two_rehearsals_share_the_machine_with_an_instance_option(tmp_path):
         for key in VOLATILE:
             r.pop(key)
     assert reports[0]["status"] == "completed" and reports[0] == reports[1]
+
+
+def test_a_hung_agent_is_a_stalled_run_not_a_completed_one(tmp_path):
+    """Issue 12: an agent stopped with SIGSTOP held sim time still (lockstep waits time out
+    one after another), and the run later ended `completed`. Sim time advancing less than
+    1 % of the wall time over world.stall_timeout_s fails the run, saying so."""
+    path = _config(tmp_path, "single.toml", extra="\n[world]\nstall_timeout_s = 10.0\n")
+    out = tmp_path / "run"
+    run = _run_until_tracking(path, out)
+    (pid,) = _pids_of("agent", str(path))
+    try:
+        os.kill(pid, signal.SIGSTOP)
+        assert run.p.wait(timeout=180) == 1
+    finally:
+        if _pids_of("agent", str(path)):
+            os.kill(pid, signal.SIGCONT)
+        run.end()
+    info = json.loads((out / "run.json").read_text())
+    assert info["status"] == "failed" and info["reason"].startswith("stalled: sim time advanced")
+    assert "world.stall_timeout_s = 10" in info["reason"]
+
+
+def test_a_world_killed_with_sigkill_keeps_its_last_second(tmp_path):
+    """Issue 12: kill -9 of the world lost its events file and its summary (buffered); the
+    world flushes them every second."""
+    path = _config(tmp_path, "single.toml")
+    out = tmp_path / "run"
+    run = _run_until_tracking(path, out)
+    try:
+        (pid,) = _pids_of("world", str(path))
+        os.kill(pid, signal.SIGKILL)
+        assert run.p.wait(timeout=120) == 1
+    finally:
+        run.end()
+    events = [json.loads(x) for x in (out / "world_events.jsonl").read_text().splitlines()]
+    assert any(e["kind"] == "liftoff" and e["body"] == "uav1" for e in events)
+    summary = json.loads((out / "world_summary.json").read_text())
+    assert summary["sim_time_s"] > 10.0  # tracking had begun (track_at_s = 15 s)
+    rows = (out / "truth.csv").read_text().splitlines()
+    assert float(rows[-1].split(",")[0]) >= summary["sim_time_s"] - 0.01  # a truth period

@@ -217,6 +217,9 @@ class WorldSection(_Strict):
     # for every autopilot's first answer: from the world's start when it runs alone; under
     # `tetherlab run`, from the moment every process of the run is ready
     startup_timeout_s: Positive = 60.0
+    # `tetherlab run`: sim time advancing less than 1 % of the wall time for this long is a
+    # stalled run (a hung process): it fails, naming the stall
+    stall_timeout_s: Positive = 60.0
     truth_rate_hz: Annotated[int, Field(ge=1)] = 100
     ground: GroundSection = GroundSection()
     scripted: ScriptedSection | None = None

@@ -247,11 +247,14 @@ class ProcessGroup:
                     return None
         return None
 
-    def first_exit(self, poll_s: float = 0.2, may_finish=()):
+    def first_exit(self, poll_s: float = 0.2, may_finish=(), check=None):
         """Block until a child exits (returns it) or the group is stopping (returns None).
-        Children named in `may_finish` that exit with code 0 are done, not returned."""
+        Children named in `may_finish` that exit with code 0 are done, not returned.
+        `check()`, called every poll, may end the wait by raising (a stalled run)."""
         stop = self.stopping
         while not stop.is_set():
+            if check is not None:
+                check()
             for c in self.children:
                 code = c.proc.poll()
                 if code is not None and not (code == 0 and c.name in may_finish):

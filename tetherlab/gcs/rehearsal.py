@@ -195,6 +195,35 @@ def _set_args(cfg: Config) -> list[str]:
     return out
 
 
+class StallWatch:
+    """A run whose sim time stands (nearly) still against the wall clock is stalled: a
+    process hung (SIGSTOP, a deadlock) and every lockstep wait times out in turn. From the
+    ground station's progress lines: less than 1 % of the wall time over `timeout_s`."""
+
+    def __init__(self, timeout_s: float):
+        self.timeout_s = timeout_s
+        self.history: list[tuple[float, float]] = []  # (wall, sim)
+        self.phases: list = []
+
+    def sample(self, sim_s: float, phases) -> None:
+        now = time.monotonic()
+        self.history.append((now, float(sim_s)))
+        self.phases = list(phases)
+        while len(self.history) > 2 and self.history[1][0] < now - self.timeout_s:
+            self.history.pop(0)
+
+    def check(self) -> None:
+        if len(self.history) < 2:
+            return
+        (w0, s0), (w1, s1) = self.history[0], self.history[-1]
+        if time.monotonic() - w0 >= self.timeout_s and s1 - s0 < 0.01 * (w1 - w0):
+            raise RuntimeError(
+                f"stalled: sim time advanced {s1 - s0:.2f} s in {w1 - w0:.0f} s of wall time "
+                f"(world.stall_timeout_s = {self.timeout_s:g}; agents' phases "
+                f"{', '.join(map(str, self.phases))}): a process hangs"
+            )
+
+
 class Progress:
     """A one-line progress bar on stderr (a line per 10 % when stderr is not a terminal)."""
 
@@ -240,13 +269,28 @@ def rehearse(
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(cfg.resolved(), indent=1) + "\n")
     shutil.copyfile(cfg.path, out / "scenario.toml")
+    # replaced when the run ends; if the launcher is killed (SIGKILL) this one stays
+    (out / "run.json").write_text(
+        json.dumps(
+            {
+                "scenario": sc.name,
+                "status": "running",
+                "reason": "the launcher did not finish (killed?): its children died with it",
+            },
+            indent=1,
+        )
+        + "\n"
+    )
     mode = sc.world.mode
     run = f"{sc.bus.run}-{os.getpid()}"
     lockstep = mode == "lockstep"
     ms = sc.mission
     world_s = ms.track_at_s + ms.track_s + ms.land_timeout_s + 30.0
 
+    stall = StallWatch(sc.world.stall_timeout_s)
+
     def echo(name, kind, info):
+        stall.sample(info.get("sim_time_s", 0.0), info.get("phases", []))
         if progress is not None:
             progress.show(info)
 
@@ -320,7 +364,7 @@ def rehearse(
                 if f"ardupilot{i}" in children:
                     group.mark_started(children[f"ardupilot{i}"])
         agents = {f"agent{i}" for i in range(1, n + 1)}
-        ended = group.first_exit(may_finish=agents)
+        ended = group.first_exit(may_finish=agents, check=stall.check)
         if ended is None or interrupted:  # a terminal's Ctrl-C reaches the children too
             reason = f"interrupted ({', '.join(interrupted)})"
         elif ended is children["gcs"] and ended.proc.returncode == 0:

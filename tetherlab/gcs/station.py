@@ -244,7 +244,7 @@ class GroundStation:
 
     def run(self, ready=None) -> dict:
         self.out.mkdir(parents=True, exist_ok=True)
-        files = []
+        files = self.files = []
 
         def table(name, cols):
             f = open(self.out / name, "w", newline="")  # noqa: SIM115
@@ -352,6 +352,8 @@ class GroundStation:
             if now - last_progress > 0.5:
                 last_progress = now
                 self._progress()
+                for f in self.files:  # a kill -9 loses at most the last half second
+                    f.flush()
             if all(p in ENDED for p in phases):
                 # what is still queued belongs to the run
                 while True:

@@ -487,6 +487,7 @@ class World:
         if self.record_dir:
             self.record_dir.mkdir(parents=True, exist_ok=True)
             truth_file = open(self.record_dir / "truth.csv", "w", newline="")  # noqa: SIM115
+            self.truth_file = truth_file
             self.truth_writer = csv.writer(truth_file)
             self.truth_writer.writerow(self.truth_header())
             self.events_file = open(self.record_dir / "world_events.jsonl", "w")  # noqa: SIM115
@@ -605,7 +606,9 @@ class World:
             now = time.monotonic()
             if now - last_status > 1.0:
                 last_status = now
-                self.pub_status.put(json.dumps(self.summary(now - self.step_wall0)))
+                summary = self.summary(now - self.step_wall0)
+                self.pub_status.put(json.dumps(summary))
+                self._flush(summary)
         if self.stop_reason is None:
             self.stop_reason = "duration reached"
 
@@ -718,6 +721,16 @@ class World:
         if sitl:
             parts.append(f"no JSON frame from ArduPilot SITL of UAV(s) {sitl}")
         return "; ".join(parts) + f" on run {self.run_name!r}, endpoint {self.endpoint}"
+
+    def _flush(self, summary: dict) -> None:
+        """Once a second: what is recorded reaches the disk (a kill -9 loses at most the
+        last second), with the summary so far."""
+        if self.truth_writer is not None:
+            self.truth_file.flush()
+            self.events_file.flush()
+            (self.record_dir / "world_summary.json").write_text(
+                json.dumps(summary, indent=1) + "\n"
+            )
 
     def _check_finite(self, step: int) -> None:
         if not np.all(np.isfinite(self.physics.state.y)):
