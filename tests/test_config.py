@@ -211,7 +211,7 @@ def test_set_overrides_are_validated_like_the_files_keys(tmp_path):
 def test_ardupilot_param_file_matches_the_profiles(name):
     """The hover throttle ArduCopter starts from is the UAV's share of the weight over its
     thrust: the world's thrust is linear in throttle (MOT_THST_EXPO 0)."""
-    from tetherlab.gcs.rehearsal import ardupilot_params
+    from tetherlab.gcs.backends import ardupilot_params
 
     cfg = load_config(CONFIGS / name)
     params = ardupilot_params(cfg)
@@ -224,7 +224,8 @@ def test_ardupilot_param_file_matches_the_profiles(name):
 
 
 def test_autopilot_choice_names_what_is_wrong(tmp_path):
-    from tetherlab.gcs.rehearsal import parse_autopilot, resolve
+    from tetherlab.gcs.backends import parse_autopilot
+    from tetherlab.gcs.rehearsal import resolve
 
     assert parse_autopilot(None, 3).kind == "builtin"
     with pytest.raises(ConfigError, match="not an executable file"):

@@ -324,7 +324,8 @@ def cmd_gcs(args) -> int:
 
 
 def cmd_run(args) -> int:
-    from .gcs.rehearsal import Progress, default_out, parse_autopilot, rehearse, resolve
+    from .gcs.backends import parse_autopilot
+    from .gcs.rehearsal import Progress, default_out, rehearse, resolve
     from .gcs.report import build_report
 
     if args.duration is not None and args.duration <= 0:

@@ -11,7 +11,7 @@ and report.json, report.md, plots/ (tetherlab.gcs.report). With ArduPilot SITL:
 ardupilot<I>/ (SITL's working directory: eeprom.bin, its dataflash logs, defaults.parm) and
 ardupilot_json.jsonl (the first frames of each UAV's JSON-backend exchange).
 
-Autopilots (`--autopilot`): "builtin" (tetherlab's, one process per UAV); "ardupilot:PATH"
+Autopilots (`--autopilot`, tetherlab/gcs/backends.py): "builtin" (tetherlab's, one process per UAV); "ardupilot:PATH"
 (one ArduCopter SITL per UAV, physics through the world's JSON bridge); "mavlink:URL,..."
 (autopilots already running elsewhere, one URL per UAV: real vehicles or SITL started by
 hand; the world does not simulate them and the agents take their position from MAVLink).
@@ -25,57 +25,12 @@ import shutil
 import signal
 import sys
 import time
-from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 
-from ..ardupilot_params import ParamFileError, canonical, defaults_text, read_parm
-from ..config import PROFILE_DIR, Config, ConfigError, check_mission_fits_plan, load_config
+from ..config import Config, ConfigError, check_mission_fits_plan, load_config
+from .backends import Backend, Builtin
 from .launcher import ProcessGroup, tetherlab_argv
-
-SITL_READY = "Waiting for connection"  # SITL's line once it listens on its SERIAL0 port
-SITL_TLOG_PORT_OFFSET = 2  # the ground station records from SITL's SERIAL1
-SITL_TCP_BASE_PORT = 5760  # SITL -I{I-1} serves SERIAL0 on 5760 + 10 (I - 1)
-# What an ArduCopter flown elsewhere (mavlink:) must have for the agents' acceleration
-# targets to track: checked by each agent, written with --write-params
-GUIDED_PARAMS = PROFILE_DIR / "ardupilot" / "guided.parm"
-
-
-@dataclass(frozen=True)
-class AutopilotChoice:
-    kind: str = "builtin"  # "builtin", "ardupilot" or "mavlink"
-    binary: Path | None = None  # ardupilot: the arducopter SITL binary
-    urls: tuple[str, ...] = ()  # mavlink: one per UAV
-    write_params: bool = False  # mavlink: set the GUIDED parameters an ArduCopter lacks
-
-
-def parse_autopilot(spec: str | None, n_uavs: int, write_params: bool = False) -> AutopilotChoice:
-    """--autopilot builtin | ardupilot:PATH | mavlink:URL,URL,..."""
-    if write_params and not (spec or "").startswith("mavlink:"):
-        raise ConfigError("--write-params: only with --autopilot mavlink:URL,...")
-    if spec in (None, "builtin"):
-        return AutopilotChoice()
-    kind, sep, rest = spec.partition(":")
-    if kind == "ardupilot" and sep and rest:
-        path = Path(rest).expanduser()
-        if not path.is_file() or not os.access(path, os.X_OK):
-            raise ConfigError(
-                f"--autopilot {spec}: {path} is not an executable file (build ArduCopter "
-                "SITL: ./waf configure --board sitl && ./waf copter, then give "
-                "build/sitl/bin/arducopter)"
-            )
-        return AutopilotChoice("ardupilot", binary=path.resolve())
-    if kind == "mavlink" and sep and rest:
-        urls = tuple(u.strip() for u in rest.split(","))
-        if len(urls) != n_uavs or not all(urls):
-            raise ConfigError(
-                f"--autopilot {spec}: {len(urls)} URL(s) for the scenario's {n_uavs} UAV(s); "
-                "give one per UAV, in UAV order"
-            )
-        return AutopilotChoice("mavlink", urls=urls, write_params=write_params)
-    raise ConfigError(
-        f"--autopilot {spec!r}: expected builtin, ardupilot:PATH or mavlink:URL,URL,..."
-    )
 
 
 def resolve(
@@ -86,7 +41,7 @@ def resolve(
     track_s: float | None = None,
     controller: str | None = None,
     sets: dict | None = None,
-    autopilot: AutopilotChoice | None = None,
+    autopilot: Backend | None = None,
 ) -> Config:
     """The configuration with the command line's overrides applied. Every override is a
     dotted key (config.parse_overrides), so each process of the run can be given them."""
@@ -106,85 +61,10 @@ def resolve(
         over["mission.track_s"] = track_s
     if controller is not None:
         over["agent.controller"] = controller
-    kind = (autopilot or AutopilotChoice()).kind
-    if kind == "ardupilot":
-        # ArduCopter starts on the ground, boots and arms on sim time, and wants frames
-        # at its loop rate or above (config.ArdupilotSection)
-        ap = sc.ardupilot
-        over["world.physics_rate_hz"] = ap.physics_rate_hz
-        over["world.control_rate_hz"] = ap.control_rate_hz
-        over["initial.kind"] = "ground"
-        over["mission.track_at_s"] = sc.mission.track_at_s + ap.arming_allowance_s
-        over["agent.arm_timeout_s"] = max(sc.agent.arm_timeout_s, ap.arming_allowance_s)
-        over["agent.autopilot_lag_s"] = ap.autopilot_lag_s
-        # where SITL -I{instance_base} serves SERIAL0
-        over["autopilot.tcp_base_port"] = SITL_TCP_BASE_PORT + 10 * ap.instance_base
-    elif kind == "mavlink":
-        over["agent.position_source"] = "mavlink"  # no world: the vehicles' own estimates
-        over["world.mode"] = "realtime"
-        # a vehicle's first position comes once its EKF has an origin (a SITL boots when
-        # its first client connects: about 40 s here)
-        over["agent.position_timeout_s"] = max(sc.agent.position_timeout_s, 120.0)
+    over.update((autopilot or Builtin()).overrides(sc))
     cfg = load_config(config_path, over)
     check_mission_fits_plan(cfg)
     return cfg
-
-
-def ardupilot_param_file(cfg: Config) -> Path:
-    """The ArduCopter parameter file for the UAV profile (or [ardupilot] param_file)."""
-    ap = cfg.scenario.ardupilot
-    if ap.param_file:
-        path = (cfg.path.parent / ap.param_file).resolve()
-    else:
-        path = PROFILE_DIR / "ardupilot" / f"{cfg.uav.name}.parm"
-    if not path.is_file():
-        raise ConfigError(
-            f"{cfg.path}: no ArduCopter parameter file {path} for UAV profile "
-            f"{cfg.uav.name!r} (set ardupilot.param_file)"
-        )
-    return path
-
-
-def ardupilot_params(cfg: Config) -> dict[str, float]:
-    """What UAV I's ArduCopter must run with: the profile's parameter file (or [ardupilot]
-    param_file), then [ardupilot] params, by today's names (tetherlab/ardupilot_params.py)."""
-    path = ardupilot_param_file(cfg)
-    try:
-        params = read_parm(path)
-    except ParamFileError as err:
-        raise ConfigError(str(err)) from None
-    return {**params, **{canonical(k): float(v) for k, v in cfg.scenario.ardupilot.params.items()}}
-
-
-def sitl_argv(cfg: Config, binary: Path, uav: int, run_dir: Path) -> list[str]:
-    """ArduCopter SITL for UAV I: instance -I{b+I-1} (b = [ardupilot] instance_base), JSON
-    physics on 9002 + 10 (b + I - 1), the shared --home (the ground below the world's
-    origin), --sysid I (every version takes it; the parameter was renamed), and a wiped
-    eeprom loaded with `ardupilot<I>/defaults.parm`: the run's parameters under every name
-    each has had, so that old and new builds alike take them; the agent checks after boot
-    that each has its value (docs/agents.md)."""
-    sc = cfg.scenario
-    a = sc.autopilot
-    defaults = run_dir / "defaults.parm"
-    defaults.write_text(defaults_text(ardupilot_params(cfg)))
-    home = f"{a.origin_lat_deg},{a.origin_lon_deg},{a.origin_alt_m + sc.world.ground.height_m},0"
-    speedup = sc.ardupilot.speedup if sc.world.mode == "lockstep" else sc.world.speedup
-    return [
-        str(binary),
-        "--model",
-        "JSON:127.0.0.1",
-        "-I",
-        str(sc.ardupilot.instance_base + uav - 1),
-        "--sysid",
-        str(uav),
-        "--home",
-        home,
-        "--defaults",
-        str(defaults),
-        "--wipe",
-        "--speedup",
-        str(speedup),
-    ]
 
 
 def _set_args(cfg: Config) -> list[str]:
@@ -260,10 +140,10 @@ def rehearse(
     cfg: Config,
     out: Path,
     progress: Progress | None = None,
-    autopilot: AutopilotChoice | None = None,
+    autopilot: Backend | None = None,
 ) -> dict:
     """Run the rehearsal of `cfg` into `out`; returns run.json's content."""
-    ap = autopilot or AutopilotChoice()
+    ap = autopilot or Builtin()
     sc = cfg.scenario
     n = cfg.n_uavs
     out.mkdir(parents=True, exist_ok=True)
@@ -308,47 +188,17 @@ def rehearse(
     wall0 = time.monotonic()
     children = {}
     try:
-        if ap.kind != "mavlink":  # autopilots elsewhere fly vehicles the world does not
+        if ap.simulated:  # autopilots elsewhere fly vehicles the world does not
             world = ["world", *cfg_args, *links, "--duration", world_s, "--record", out]
-            world += ["--supervised"]  # its start-up barrier is timed here
-            if ap.kind == "ardupilot":
-                world += ["--ardupilot", "all", "--json-capture", out / "ardupilot_json.jsonl"]
-                world += ["--gate-agents"] if lockstep else []
+            world += ["--supervised", *ap.world_args(out, lockstep)]  # start-up timed here
             children["world"] = group.start("world", tetherlab_argv(*world))
             group.wait_ready(children["world"])
-        if ap.kind == "builtin":
-            gate = ["--gate-agent"] if lockstep else []
-            for i in range(1, n + 1):
-                children[f"autopilot{i}"] = group.start(
-                    f"autopilot{i}",
-                    tetherlab_argv("autopilot", *cfg_args, "--id", i, *links, *gate),
-                )
-            for i in range(1, n + 1):
-                group.wait_ready(children[f"autopilot{i}"])
-        elif ap.kind == "ardupilot":
-            for i in range(1, n + 1):
-                cwd = out / f"ardupilot{i}"
-                cwd.mkdir(exist_ok=True)
-                children[f"ardupilot{i}"] = group.start(
-                    f"ardupilot{i}", sitl_argv(cfg, ap.binary, i, cwd), cwd=cwd, control=False
-                )
-            for i in range(1, n + 1):
-                group.wait_ready(children[f"ardupilot{i}"], marker=SITL_READY)
-        gcs = ["gcs", *cfg_args, *links, "--out", out]
-        if ap.kind == "ardupilot":
-            gcs += ["--tlog-port-offset", SITL_TLOG_PORT_OFFSET]
-        elif ap.kind == "mavlink":
-            gcs += ["--no-tlog"]  # a vehicle's link is the agent's
-            gcs += ["--listen"]  # no world: the station is the run's Zenoh rendezvous
+        children.update(ap.start(group, cfg, cfg_args, links, out, lockstep))
+        gcs = ["gcs", *cfg_args, *links, "--out", out, *ap.gcs_args()]
         children["gcs"] = group.start("gcs", tetherlab_argv(*gcs))
         group.wait_ready(children["gcs"])
         for i in range(1, n + 1):
-            agent = ["agent", *cfg_args, "--id", i, *links]
-            if ap.kind == "ardupilot":
-                agent += ["--sim-time-waits", "--params", out / f"ardupilot{i}" / "defaults.parm"]
-            elif ap.kind == "mavlink":
-                agent += ["--mavlink", ap.urls[i - 1], "--params", GUIDED_PARAMS]
-                agent += ["--write-params"] if ap.write_params else []
+            agent = ["agent", *cfg_args, "--id", i, *links, *ap.agent_args(i, out)]
             children[f"agent{i}"] = group.start(f"agent{i}", tetherlab_argv(*agent))
         for i in range(1, n + 1):
             group.wait_ready(children[f"agent{i}"])
@@ -360,9 +210,7 @@ def rehearse(
                 kind="STEPPING",
                 restart_on_progress=False,
             )
-            for i in range(1, n + 1):  # SITL's boot lines end with its first client
-                if f"ardupilot{i}" in children:
-                    group.mark_started(children[f"ardupilot{i}"])
+            ap.stepping(group, children)
         agents = {f"agent{i}" for i in range(1, n + 1)}
         ended = group.first_exit(may_finish=agents, check=stall.check)
         if ended is None or interrupted:  # a terminal's Ctrl-C reaches the children too
@@ -391,7 +239,7 @@ def rehearse(
         "mode": mode,
         "seed": sc.seed,
         "controller": sc.agent.controller,
-        "autopilot": ap.kind if ap.binary is None else f"{ap.kind}:{ap.binary}",
+        "autopilot": ap.describe(),
         "run": run,
         "sim_time_s": world.get("sim_time_s"),
         "world_wall_time_s": world.get("wall_time_s"),

@@ -1,0 +1,249 @@
+"""The run-side backend of each `--autopilot KIND`: what flies the UAVs in a rehearsal, what
+it changes in the scenario, which children it starts, and what it tells the world, the
+ground station and the agents. `rehearse` iterates these hooks and never asks which kind it
+has; a new kind is a subclass here and an entry in BACKENDS (docs/gcs.md, "Autopilots").
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from ..ardupilot_params import ParamFileError, canonical, defaults_text, read_parm
+from ..config import PROFILE_DIR, Config, ConfigError
+from .launcher import Child, ProcessGroup, tetherlab_argv
+
+SITL_READY = "Waiting for connection"  # SITL's line once it listens on its SERIAL0 port
+SITL_TLOG_PORT_OFFSET = 2  # the ground station records from SITL's SERIAL1
+SITL_TCP_BASE_PORT = 5760  # SITL -I{I-1} serves SERIAL0 on 5760 + 10 (I - 1)
+# What an ArduCopter flown elsewhere (mavlink:) must have for the agents' acceleration
+# targets to track: checked by each agent, written with --write-params
+GUIDED_PARAMS = PROFILE_DIR / "ardupilot" / "guided.parm"
+
+
+class Backend:
+    """The defaults: tetherlab's world simulates the vehicles, nothing else to start."""
+
+    kind = ""
+    simulated = True  # the world simulates these vehicles (else: no world at all)
+
+    def describe(self) -> str:
+        return self.kind
+
+    def overrides(self, sc) -> dict:
+        """Dotted-key overrides of the scenario for this way of flying."""
+        return {}
+
+    def world_args(self, out: Path, lockstep: bool) -> list:
+        return []
+
+    def start(self, group: ProcessGroup, cfg: Config, cfg_args, links, out, lockstep) -> dict:
+        """Start the autopilots, wait until each is ready; {name: Child}."""
+        return {}
+
+    def gcs_args(self) -> list:
+        return []
+
+    def agent_args(self, uav: int, out: Path) -> list:
+        return []
+
+    def stepping(self, group: ProcessGroup, children: dict[str, Child]) -> None:
+        """Called once the world steps (every process is up)."""
+
+
+class Builtin(Backend):
+    """tetherlab's own autopilot, one process per UAV, gated on its agent in lockstep."""
+
+    kind = "builtin"
+
+    def start(self, group, cfg, cfg_args, links, out, lockstep) -> dict:
+        gate = ["--gate-agent"] if lockstep else []
+        children = {
+            f"autopilot{i}": group.start(
+                f"autopilot{i}", tetherlab_argv("autopilot", *cfg_args, "--id", i, *links, *gate)
+            )
+            for i in range(1, cfg.n_uavs + 1)
+        }
+        for c in children.values():
+            group.wait_ready(c)
+        return children
+
+
+class Ardupilot(Backend):
+    """One ArduCopter SITL per UAV, physics through the world's JSON bridge."""
+
+    kind = "ardupilot"
+
+    def __init__(self, binary: Path):
+        self.binary = binary
+
+    def describe(self) -> str:
+        return f"{self.kind}:{self.binary}"
+
+    def overrides(self, sc) -> dict:
+        # ArduCopter starts on the ground, boots and arms on sim time, and wants frames at
+        # its loop rate or above (config.ArdupilotSection)
+        ap = sc.ardupilot
+        return {
+            "world.physics_rate_hz": ap.physics_rate_hz,
+            "world.control_rate_hz": ap.control_rate_hz,
+            "initial.kind": "ground",
+            "mission.track_at_s": sc.mission.track_at_s + ap.arming_allowance_s,
+            "agent.arm_timeout_s": max(sc.agent.arm_timeout_s, ap.arming_allowance_s),
+            "agent.autopilot_lag_s": ap.autopilot_lag_s,
+            # where SITL -I{instance_base} serves SERIAL0
+            "autopilot.tcp_base_port": SITL_TCP_BASE_PORT + 10 * ap.instance_base,
+        }
+
+    def world_args(self, out, lockstep) -> list:
+        args = ["--ardupilot", "all", "--json-capture", out / "ardupilot_json.jsonl"]
+        return args + (["--gate-agents"] if lockstep else [])
+
+    def start(self, group, cfg, cfg_args, links, out, lockstep) -> dict:
+        children = {}
+        for i in range(1, cfg.n_uavs + 1):
+            cwd = out / f"ardupilot{i}"
+            cwd.mkdir(exist_ok=True)
+            children[f"ardupilot{i}"] = group.start(
+                f"ardupilot{i}", sitl_argv(cfg, self.binary, i, cwd), cwd=cwd, control=False
+            )
+        for c in children.values():
+            group.wait_ready(c, marker=SITL_READY)
+        return children
+
+    def gcs_args(self) -> list:
+        return ["--tlog-port-offset", SITL_TLOG_PORT_OFFSET]
+
+    def agent_args(self, uav, out) -> list:
+        return ["--sim-time-waits", "--params", out / f"ardupilot{uav}" / "defaults.parm"]
+
+    def stepping(self, group, children) -> None:
+        for name, c in children.items():  # SITL's boot lines end with its first client
+            if name.startswith("ardupilot"):
+                group.mark_started(c)
+
+
+class Mavlink(Backend):
+    """Autopilots already running elsewhere (real vehicles, SITL started by hand): no world,
+    no autopilot of ours; the agents fly by the vehicles' own position estimates."""
+
+    kind = "mavlink"
+    simulated = False
+
+    def __init__(self, urls: tuple[str, ...], write_params: bool):
+        self.urls, self.write_params = urls, write_params
+
+    def overrides(self, sc) -> dict:
+        return {
+            "agent.position_source": "mavlink",  # no world: the vehicles' own estimates
+            "world.mode": "realtime",
+            # a vehicle's first position comes once its EKF has an origin (a SITL boots
+            # when its first client connects: about 40 s here)
+            "agent.position_timeout_s": max(sc.agent.position_timeout_s, 120.0),
+        }
+
+    def gcs_args(self) -> list:
+        # a vehicle's link is the agent's; with no world the station is the rendezvous
+        return ["--no-tlog", "--listen"]
+
+    def agent_args(self, uav, out) -> list:
+        args = ["--mavlink", self.urls[uav - 1], "--params", GUIDED_PARAMS]
+        return args + (["--write-params"] if self.write_params else [])
+
+
+def ardupilot_param_file(cfg: Config) -> Path:
+    """The ArduCopter parameter file for the UAV profile (or [ardupilot] param_file)."""
+    ap = cfg.scenario.ardupilot
+    if ap.param_file:
+        path = (cfg.path.parent / ap.param_file).resolve()
+    else:
+        path = PROFILE_DIR / "ardupilot" / f"{cfg.uav.name}.parm"
+    if not path.is_file():
+        raise ConfigError(
+            f"{cfg.path}: no ArduCopter parameter file {path} for UAV profile "
+            f"{cfg.uav.name!r} (set ardupilot.param_file)"
+        )
+    return path
+
+
+def ardupilot_params(cfg: Config) -> dict[str, float]:
+    """What UAV I's ArduCopter must run with: the profile's parameter file (or [ardupilot]
+    param_file), then [ardupilot] params, by today's names (tetherlab/ardupilot_params.py)."""
+    path = ardupilot_param_file(cfg)
+    try:
+        params = read_parm(path)
+    except ParamFileError as err:
+        raise ConfigError(str(err)) from None
+    return {**params, **{canonical(k): float(v) for k, v in cfg.scenario.ardupilot.params.items()}}
+
+
+def sitl_argv(cfg: Config, binary: Path, uav: int, run_dir: Path) -> list[str]:
+    """ArduCopter SITL for UAV I: instance -I{b+I-1} (b = [ardupilot] instance_base), JSON
+    physics on 9002 + 10 (b + I - 1), the shared --home (the ground below the world's
+    origin), --sysid I (every version takes it; the parameter was renamed), and a wiped
+    eeprom loaded with `ardupilot<I>/defaults.parm`: the run's parameters under every name
+    each has had, so that old and new builds alike take them; the agent checks after boot
+    that each has its value (docs/agents.md)."""
+    sc = cfg.scenario
+    a = sc.autopilot
+    defaults = run_dir / "defaults.parm"
+    defaults.write_text(defaults_text(ardupilot_params(cfg)))
+    home = f"{a.origin_lat_deg},{a.origin_lon_deg},{a.origin_alt_m + sc.world.ground.height_m},0"
+    speedup = sc.ardupilot.speedup if sc.world.mode == "lockstep" else sc.world.speedup
+    return [
+        str(binary),
+        "--model",
+        "JSON:127.0.0.1",
+        "-I",
+        str(sc.ardupilot.instance_base + uav - 1),
+        "--sysid",
+        str(uav),
+        "--home",
+        home,
+        "--defaults",
+        str(defaults),
+        "--wipe",
+        "--speedup",
+        str(speedup),
+    ]
+
+
+def _builtin(rest: str, n_uavs: int, write_params: bool) -> Backend:
+    return Builtin()
+
+
+def _ardupilot(rest: str, n_uavs: int, write_params: bool) -> Backend:
+    path = Path(rest).expanduser()
+    if not rest or not path.is_file() or not os.access(path, os.X_OK):
+        raise ConfigError(
+            f"--autopilot ardupilot:{rest}: {path} is not an executable file (build ArduCopter "
+            "SITL: ./waf configure --board sitl && ./waf copter, then give "
+            "build/sitl/bin/arducopter)"
+        )
+    return Ardupilot(path.resolve())
+
+
+def _mavlink(rest: str, n_uavs: int, write_params: bool) -> Backend:
+    urls = tuple(u.strip() for u in rest.split(","))
+    if not rest or len(urls) != n_uavs or not all(urls):
+        raise ConfigError(
+            f"--autopilot mavlink:{rest}: {len(urls)} URL(s) for the scenario's {n_uavs} "
+            "UAV(s); give one per UAV, in UAV order"
+        )
+    return Mavlink(urls, write_params)
+
+
+# --autopilot KIND[:ARGS] -> a parser of ARGS into its backend
+BACKENDS = {"builtin": _builtin, "ardupilot": _ardupilot, "mavlink": _mavlink}
+
+
+def parse_autopilot(spec: str | None, n_uavs: int, write_params: bool = False) -> Backend:
+    """--autopilot builtin | ardupilot:PATH | mavlink:URL,URL,..."""
+    kind, _, rest = (spec or "builtin").partition(":")
+    if write_params and kind != "mavlink":
+        raise ConfigError("--write-params: only with --autopilot mavlink:URL,...")
+    if kind not in BACKENDS or (kind != "builtin" and not rest):
+        raise ConfigError(
+            f"--autopilot {spec!r}: expected builtin, ardupilot:PATH or mavlink:URL,URL,..."
+        )
+    return BACKENDS[kind](rest, n_uavs, write_params)
