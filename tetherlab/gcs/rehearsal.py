@@ -11,8 +11,9 @@ and report.json, report.md, plots/ (tetherlab.gcs.report). With ArduPilot SITL:
 ardupilot<I>/ (SITL's working directory: eeprom.bin, its dataflash logs, defaults.parm) and
 ardupilot_json.jsonl (the first frames of each UAV's JSON-backend exchange).
 
-Autopilots (`--autopilot`, tetherlab/gcs/backends.py): "builtin" (tetherlab's, one process per UAV); "ardupilot:PATH"
-(one ArduCopter SITL per UAV, physics through the world's JSON bridge); "mavlink:URL,..."
+Autopilots (`--autopilot`, one backend each in tetherlab/gcs/backends.py): "builtin"
+(tetherlab's, one process per UAV); "ardupilot:PATH" (one ArduCopter SITL per UAV, physics
+through the world's JSON bridge); "mavlink:URL,..."
 (autopilots already running elsewhere, one URL per UAV: real vehicles or SITL started by
 hand; the world does not simulate them and the agents take their position from MAVLink).
 """
