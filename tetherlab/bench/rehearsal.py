@@ -71,8 +71,13 @@ def run() -> dict:
         out["real_time_factor"] = info["real_time_factor"]
         for n in (8, 16):
             path = symmetric_scenario(n, SCALE_TRACK_S, tmp / f"n{n}")
-            info = _rehearse(path, n, tmp / f"lockstep-n{n}", "lockstep", SCALE_TRACK_S)
-            out[f"real_time_factor_n{n}"] = info["real_time_factor"]
+            try:
+                info = _rehearse(path, n, tmp / f"lockstep-n{n}", "lockstep", SCALE_TRACK_S)
+                out[f"real_time_factor_n{n}"] = info["real_time_factor"]
+            except RuntimeError as err:  # a figure that could not be had says why
+                print(f"  {err}", file=sys.stderr)
+                out[f"real_time_factor_n{n}"] = None
+                out[f"failed_n{n}"] = str(err)
         info = _rehearse(simulation, 3, tmp / "realtime", "realtime", TRACK_S)
         agents = [s for name, s in info["summaries"].items() if name.startswith("agent") and s]
         out["agent_jitter_ms_p50"] = float(np.mean([s["jitter_ms_p50"] for s in agents]))
