@@ -99,3 +99,24 @@ def test_mavlink_clients_that_come_and_go_leak_no_descriptor(tmp_path):
         while _fds(ap.p.pid) > before + 2:  # the last readers see their EOF
             assert time.monotonic() < limit, (before, _fds(ap.p.pid))
             time.sleep(0.05)
+
+
+def test_an_agent_counts_the_bad_samples_it_drops(tmp_path):
+    from tetherlab.agents.process import Agent
+
+    path, _ = scenario(tmp_path, base="single.toml")
+    agent = Agent(load_config(path), 1)  # no socket before run()
+    run = agent.run_name
+    assert agent._take((f"{PREFIX}/{run}/world/1/optitrack", b"\x01\x03garbage")) is None
+    assert agent._take((f"{PREFIX}/{run}/world/1/tick", b"")) is None
+
+    class Payload:
+        def __init__(self, b):
+            self.b = b
+
+        def to_bytes(self):
+            return self.b
+
+    agent._on_mission(Payload(b"[" * 3000 + b"]" * 3000))
+    assert agent.dropped == {"optitrack": 1, "tick": 1, "mission": 1}
+    assert agent.pos is None and agent.mission is None

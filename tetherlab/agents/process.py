@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import queue
+import sys
 import time
 from pathlib import Path
 
@@ -112,6 +113,7 @@ class Agent:
         self.write_params = write_params
         self.param_values: dict[str, float] = {}  # what PARAM_VALUE said, by name
         self.params_report: dict = {}
+        self.dropped: dict[str, int] = {}  # malformed bus samples, by stream
         # the lag model of the autopilot flown (an ArduCopter found by the parameter check
         # of a vehicle flown elsewhere takes [ardupilot] autopilot_lag_s)
         self.autopilot_lag_s = a.autopilot_lag_s
@@ -188,9 +190,14 @@ class Agent:
                 fix = m.GnssFix.decode(data)
                 if fix.fix_type >= m.FIX_3D:
                     self.pos, self.vel = fix.pos_enu_m, fix.vel_enu_m_s
-        except m.DecodeError:
-            pass
+        except m.DecodeError as err:
+            self._dropped(stream, err)
         return None
+
+    def _dropped(self, stream: str, err) -> None:
+        """A bad sample from the bus: dropped, counted and logged (docs/bus.md)."""
+        self.dropped[stream] = self.dropped.get(stream, 0) + 1
+        print(f"agent {self.id}: dropped {stream}: {err}", file=sys.stderr)
 
     def _next_tick(self) -> None:
         """Release the world up to the next tick and wait for it. Items are handled strictly
@@ -495,7 +502,8 @@ class Agent:
         try:
             mission = json.loads(payload.to_bytes())
             float(mission["track_at_s"]), float(mission["track_s"])
-        except (ValueError, KeyError, TypeError):
+        except (ValueError, KeyError, TypeError, RecursionError) as err:
+            self._dropped("mission", f"{type(err).__name__}: {err}")
             return
         if self.mission is None:
             self.mission = mission
@@ -658,6 +666,7 @@ class Agent:
             "max_error_m": float(err.max()),
             "stop_reason": self.stop_reason or "landed",
             "params": self.params_report,
+            "dropped_samples": self.dropped,
         }
 
     def stop(self, reason: str) -> None:

@@ -68,6 +68,9 @@ def judge(run: dict, report: dict, scenario: dict) -> Verdict:
         bad = {k: v for k, v in bad.items() if v}
         if bad:
             degraded.append(f"{name} rejected MAVLink input {bad}")
+    for name, s in sorted(summaries.items()):
+        if name.startswith(("agent", "gcs")) and s and s.get("dropped_samples"):
+            degraded.append(f"{name} dropped malformed bus samples {s['dropped_samples']}")
     if failed:
         return Verdict(Status.FAILED, failed + degraded)
     if degraded:
