@@ -18,9 +18,9 @@ def short_config(repo, tmp_path, name="simulation.toml"):
     return p
 
 
-def margin_json(run_cli, *args):
+def margin_json(run_cli, *args, code=0):
     res = run_cli("margin", *args, "--json")
-    assert res.returncode == 0, res.stderr
+    assert res.returncode == code, res.stderr
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
@@ -72,10 +72,18 @@ def test_margin_disturbance_uses_eq12(run_cli):
 
 
 def test_margin_single_tether_is_degenerate(run_cli):
-    out = margin_json(
-        run_cli, "--incl", "0", "--uav-mass", 1, "--thrust-max", 20, "--payload-mass", 0.5
-    )
+    args = ("--incl", "0", "--uav-mass", 1, "--thrust-max", 20, "--payload-mass", 0.5)
+    out = margin_json(run_cli, *args, code=1)  # an answer, but not a formation to fly
     assert out["capacity_margin"] == 0 and not out["feasible"] and "span" in out["reason"]
+    res = run_cli("margin", *args)
+    assert res.returncode == 1 and "not feasible:" in res.stderr and "span" in res.stderr
+
+
+def test_version(run_cli):
+    from tetherlab import __version__
+
+    res = run_cli("--version")
+    assert res.returncode == 0 and res.stdout.strip() == f"tetherlab {__version__}"
 
 
 @pytest.mark.parametrize(

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import __version__
 from .config import ConfigError, load_config, parse_overrides
 from .serve import announce
 
@@ -100,9 +101,11 @@ def cmd_margin(args) -> int:
         "feasible": fa.feasible,
         "reason": fa.reason,
     }
+    # infeasible is an answer, but not a formation to fly: exit 1 and say why
+    why = fa.reason or f"capacity margin {fa.capacity_margin_n:.4f} N < 0"
     if args.json:
         print(json.dumps(result))
-        return 0
+        return 0 if fa.feasible else 1
     model = "eq. 12 (worst-case disturbance)" if args.disturbance is not None else "eq. 7"
     print(f"{n} tether(s), {'planar x-z' if args.planar else '3-D'} task space, T_max by {model}")
     print("  i   incl deg   azim deg   T_min N   T_max N")
@@ -122,6 +125,9 @@ def cmd_margin(args) -> int:
         f"({'feasible' if fa.feasible else 'NOT feasible'})"
     )
     print(f"max payload acceleration in every direction: {fa.max_payload_accel_m_s2:.4f} m/s²")
+    if not fa.feasible:
+        print(f"tetherlab margin: not feasible: {why}", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -513,6 +519,7 @@ def _add_instance(p) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="tetherlab", description=__doc__)
+    p.add_argument("--version", action="version", version=f"tetherlab {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 
     m = sub.add_parser("margin", help="available tensions, wrench set and capacity margin")
