@@ -248,12 +248,11 @@ def test_autopilot_choice_names_what_is_wrong(tmp_path):
 def test_overrides_reach_child_processes_unchanged():
     """tetherlab run hands its overrides to every process as --set KEY=JSON: JSON scalars
     and lists are TOML values, so each child validates the same configuration."""
-    from tetherlab.config import parse_overrides
-    from tetherlab.gcs.rehearsal import _set_args
+    from tetherlab.config import parse_overrides, set_args
 
     sets = {"initial.kind": "ground", "world.physics_rate_hz": 1200, "mission.track_at_s": 75.0}
     cfg = load_config(CONFIGS / "simulation.toml", sets)
-    args = _set_args(cfg)
+    args = set_args(cfg.overrides)
     assert args[::2] == ["--set"] * 3
     assert parse_overrides(args[1::2]) == sets
     assert parse_overrides(["a.b=[1, 2.5]", "a.c=true"]) == {"a.b": [1, 2.5], "a.c": True}

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .config import ConfigError, load_config, parse_overrides
+from .config import ConfigError, load_config, parse_overrides, set_args
 from .serve import announce
 
 
@@ -433,8 +433,7 @@ def cmd_sitl(args) -> int:
         )
     if args.duration <= 0:
         raise UsageError(f"--duration {args.duration}: must be positive")
-    # the children's too, as JSON values (TOML values, each validated like the file's keys)
-    sets = [x for k, v in over.items() for x in ("--set", f"{k}={json.dumps(v)}")]
+    sets = set_args(over)  # the children's too
     group = ProcessGroup(Path(args.logs) if args.logs else None)
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, lambda *_: group.stopping.set())

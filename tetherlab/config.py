@@ -8,6 +8,7 @@ names it. Every error is a ConfigError naming the file, the key and the value.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import tomllib
 from dataclasses import dataclass
@@ -609,6 +610,12 @@ def instance_overrides(cfg: Config, k: int) -> dict[str, Any]:
     if sc.autopilot.tcp_base_port:
         over["autopilot.tcp_base_port"] = sc.autopilot.tcp_base_port + 10 * INSTANCE_SLOTS * k
     return over
+
+
+def set_args(overrides: dict[str, Any]) -> list[str]:
+    """parse_overrides' inverse: `--set KEY=VALUE` arguments for a child process (a JSON
+    scalar or list is a TOML value, so the child validates the same configuration)."""
+    return [x for key, value in overrides.items() for x in ("--set", f"{key}={json.dumps(value)}")]
 
 
 def _apply_overrides(data: dict, overrides: dict[str, Any], path: Path) -> None:

@@ -119,6 +119,7 @@ class ProcessGroup:
         if log:
             with lock:
                 log.write(line if line.endswith("\n") else line + "\n")
+                log.flush()  # a log is read while the run goes on, and after a kill
                 log.flush()
 
     def _pump_control(self, child: Child, stream, log, lock) -> None:

@@ -29,7 +29,7 @@ import time
 from datetime import datetime
 from pathlib import Path
 
-from ..config import Config, ConfigError, check_mission_fits_plan, load_config
+from ..config import Config, ConfigError, check_mission_fits_plan, load_config, set_args
 from .backends import Backend, Builtin
 from .launcher import ProcessGroup, tetherlab_argv
 
@@ -66,14 +66,6 @@ def resolve(
     cfg = load_config(config_path, over)
     check_mission_fits_plan(cfg)
     return cfg
-
-
-def _set_args(cfg: Config) -> list[str]:
-    """The run's overrides for a child's command line (JSON values are TOML values)."""
-    out = []
-    for key, value in cfg.overrides.items():
-        out += ["--set", f"{key}={json.dumps(value)}"]
-    return out
 
 
 class StallWatch:
@@ -183,7 +175,7 @@ def rehearse(
         group.stopping.set()
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    cfg_args = [str(cfg.path), *_set_args(cfg)]
+    cfg_args = [str(cfg.path), *set_args(cfg.overrides)]
     links = ["--run", run]
     status, reason = "failed", None
     wall0 = time.monotonic()

@@ -167,8 +167,7 @@ class GroundStation:
         try:
             st = m.AgentStatus.decode(data)
         except m.DecodeError as err:
-            self.dropped["agent"] = self.dropped.get("agent", 0) + 1
-            print(f"gcs: dropped agent state: {err}", file=sys.stderr)
+            self._dropped("agent", err)
             return
         if not 1 <= st.uav <= self.n:
             return
@@ -204,10 +203,14 @@ class GroundStation:
         try:
             p = m.PayloadPosition.decode(data)
         except m.DecodeError as err:
-            self.dropped["uwb"] = self.dropped.get("uwb", 0) + 1
-            print(f"gcs: dropped UWB sample: {err}", file=sys.stderr)
+            self._dropped("uwb", err)
             return
         self.uwb_csv.writerow([p.step / self.rate, p.step, *(f"{x:.10g}" for x in p.pos_enu_m)])
+
+    def _dropped(self, kind: str, why) -> None:
+        """A bad sample from the bus: dropped, counted and logged (docs/bus.md)."""
+        self.dropped[kind] = self.dropped.get(kind, 0) + 1
+        print(f"gcs: dropped {kind} sample: {why}", file=sys.stderr)
 
     def _handle(self, kind: str, data: bytes) -> None:
         if kind == "agent":
@@ -217,8 +220,7 @@ class GroundStation:
         elif kind in ("events", "status"):
             obj = _json_object(data)
             if obj is None:
-                self.dropped[kind] = self.dropped.get(kind, 0) + 1
-                print(f"gcs: dropped a {kind} sample that is not a JSON object", file=sys.stderr)
+                self._dropped(kind, "not a JSON object")
             elif kind == "events":
                 self._event(obj)
             else:
