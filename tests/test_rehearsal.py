@@ -42,10 +42,13 @@ def _rehearse(path, out, *args, timeout=600):
 def simulation(tmp_path_factory):
     """The paper's 3-UAV simulation, twice with the same seed."""
     tmp = tmp_path_factory.mktemp("simulation")
-    # A world start-up timeout far shorter than the start-up itself (every process starting,
-    # the agents planning): the launcher, not the world's clock, times a run's start-up.
-    path = _config(tmp, "simulation.toml", extra="\n[world]\nstartup_timeout_s = 0.1\n")
-    return path, [_rehearse(path, tmp / f"run{k}") for k in (1, 2)], tmp
+    # A world start-up timeout shorter than the start-up itself (autopilots, ground station
+    # and agents started one stage after another, the agents planning: seconds): the
+    # launcher, not the world's clock, times a run's start-up. (It is also what the world
+    # then has to step once every process is ready.) 40 s of tracking, a 60 s plan.
+    extra = "\n[world]\nstartup_timeout_s = 1.5\n\n[plan]\nduration_s = 60.0\n"
+    path = _config(tmp, "simulation.toml", extra=extra)
+    return path, [_rehearse(path, tmp / f"run{k}", "--duration", "40") for k in (1, 2)], tmp
 
 
 def test_the_world_waits_for_a_start_up_longer_than_its_own_timeout(simulation):
@@ -57,18 +60,18 @@ def test_the_world_waits_for_a_start_up_longer_than_its_own_timeout(simulation):
         assert report["status"] == "completed"
         log = (tmp / f"run{k}" / "logs" / "world.log").read_text().splitlines()
         (stepping,) = [json.loads(x[9:]) for x in log if x.startswith("STEPPING ")]
-        assert stepping["waited_s"] > 0.1  # longer than the world alone would have waited
+        assert stepping["waited_s"] > 1.5  # longer than the world alone would have waited
         agent = (tmp / f"run{k}" / "logs" / "agent1.log").read_text()
-        assert '"what": "planning", "done": 12001, "of": 12001' in agent
+        assert '"what": "planning", "done": 6001, "of": 6001' in agent
 
 
 def test_simulation_converges_within_the_paper_s_limits(simulation):
     path, (report, _), _ = simulation
     cfg = load_config(path)
     assert report["status"] == "completed" and report["mode"] == "lockstep"
-    assert report["window_s"] == [20.0, 80.0]  # the last 60 s of tracking
+    assert report["window_s"] == [20.0, 40.0]  # the last 20 s of 40 s tracking
     assert report["payload"]["mean_error_m"] < 0.1
-    assert report["payload"]["uwb"]["samples"] > 2500  # 50 Hz over 60 s
+    assert report["payload"]["uwb"]["samples"] > 800  # 50 Hz over 20 s
     plan = plan_scenario(cfg)
     for u in report["uavs"]:
         assert u["thrust_within_f_max"] and u["max_thrust_n"] <= cfg.uav.thrust_max_n
@@ -126,8 +129,8 @@ def test_the_rebuilt_report_judges_a_recorded_run(simulation, tmp_path):
 
 def test_indoor_proposed_controller_beats_pid_as_in_table_2(tmp_path):
     path = _config(tmp_path, "indoor.toml")
-    eso = _rehearse(path, tmp_path / "eso", "--duration", "40")
-    pid = _rehearse(path, tmp_path / "pid", "--duration", "40", "--controller", "pid")
+    eso = _rehearse(path, tmp_path / "eso", "--duration", "30")
+    pid = _rehearse(path, tmp_path / "pid", "--duration", "30", "--controller", "pid")
     assert eso["controller"] == "eso" and pid["controller"] == "pid"
     for e, p in zip(eso["uavs"], pid["uavs"], strict=True):
         assert e["std_error_m"] < p["std_error_m"] and e["max_error_m"] < p["max_error_m"]

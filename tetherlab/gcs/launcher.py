@@ -272,6 +272,7 @@ class ProcessGroup:
             if c.proc.poll() is None:
                 try:
                     c.proc.send_signal(signal.SIGINT)
+                    c.proc.send_signal(signal.SIGCONT)  # a stopped (hung) child acts on it
                 except ProcessLookupError:
                     pass
         limit = time.monotonic() + timeout_s
