@@ -7,7 +7,7 @@ import sys
 import time
 
 from procs import free_port, scenario, tetherlab
-from test_rehearsal import _pids_of
+from test_run_lifecycle import _pids_of
 
 
 def _config(tmp_path):

@@ -1,0 +1,175 @@
+"""A run's life as processes: one that dies, Ctrl-C, a hung agent, a killed world, two runs
+on one machine, realtime (`tetherlab run` with real processes, real Zenoh and MAVLink)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+
+import pytest
+from conftest import tetherlab_cmd
+from procs import Proc, free_port, scenario
+from test_rehearsal import VOLATILE, _config, _rehearse
+
+from tetherlab.config import load_config
+
+
+def _pids_of(word: str, marker: str) -> list[int]:
+    pids = []
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                cmd = open(f"/proc/{d}/cmdline", "rb").read().split(b"\0")
+            except OSError:
+                continue
+            if word.encode() in cmd and any(marker.encode() in c for c in cmd):
+                pids.append(int(d))
+    return pids
+
+
+def _run_until_tracking(path, out) -> Proc:
+    """`tetherlab run` in the background, returned once its progress says "track" (off a
+    terminal it prints a progress line per 10 %, naming the agents' phases)."""
+    run = Proc(tetherlab_cmd() + ["run", str(path), "--out", str(out)])
+    limit = time.monotonic() + 300
+    while "track" not in "".join(run.stderr):
+        if time.monotonic() > limit or run.p.poll() is not None:
+            run.end()
+            raise AssertionError("".join(run.stderr)[-3000:])
+        time.sleep(0.2)
+    return run
+
+
+def test_a_process_that_dies_mid_run_is_named_and_the_data_kept(tmp_path):
+    path = _config(tmp_path, "indoor.toml")
+    out = tmp_path / "run"
+    run = _run_until_tracking(path, out)
+    try:
+        (pid,) = [p for p in _pids_of("autopilot", str(path)) if "2" in _argv(p)]
+        os.kill(pid, signal.SIGKILL)
+        assert run.p.wait(timeout=120) == 1
+    finally:
+        run.end()
+    info = json.loads((out / "run.json").read_text())
+    assert info["status"] == "failed"
+    assert info["reason"].startswith("autopilot2 exited with code -9 (SIGKILL)")
+    assert "autopilot2 exited" in "".join(run.stderr)
+    truth = (out / "truth.csv").read_text().splitlines()
+    assert len(truth) > 1000  # recorded up to the failure, and kept
+    assert (out / "agent1.csv").stat().st_size > 1000
+    # every other process was stopped
+    assert not _pids_of("world", str(path)) and not _pids_of("agent", str(path))
+
+
+def _argv(pid: int) -> list[str]:
+    return open(f"/proc/{pid}/cmdline", "rb").read().decode().split("\0")
+
+
+def test_ctrl_c_stops_every_process_and_keeps_the_run(tmp_path):
+    path = _config(tmp_path, "indoor.toml")
+    out = tmp_path / "run"
+    run = _run_until_tracking(path, out)
+    try:
+        run.p.send_signal(signal.SIGINT)
+        assert run.p.wait(timeout=120) == 1
+    finally:
+        run.end()
+    info = json.loads((out / "run.json").read_text())
+    assert info["status"] == "failed" and info["reason"] == "interrupted (SIGINT)"
+    assert all(code is not None for code in info["exit_codes"].values())
+    assert info["summaries"]["world"]["stop_reason"] == "signal SIGINT"
+    assert len((out / "truth.csv").read_text().splitlines()) > 100
+    for word in ("world", "autopilot", "agent", "gcs"):
+        assert not _pids_of(word, str(path)), word
+
+
+def test_realtime_rehearsal_flies_on_the_wall_clock(tmp_path):
+    extra = "\n[mission]\ntrack_at_s = 8.0\ntrack_s = 12.0\n\n[report]\nsettle_s = 4.0\n"
+    path, _ = scenario(
+        tmp_path, extra + f"\n[autopilot]\ntcp_base_port = {free_port()}\n", base="single.toml"
+    )
+    out = tmp_path / "run"
+    t0 = time.monotonic()
+    report = _rehearse(path, out, "--realtime")
+    wall = time.monotonic() - t0
+    assert report["mode"] == "realtime" and report["status"] == "completed"
+    assert wall > 20.0  # 8 s to the start, 12 s of tracking, paced by the wall clock
+    assert report["real_time_factor"] == pytest.approx(1.0, abs=0.2)
+    (uav,) = report["uavs"]
+    assert uav["mean_error_m"] < 0.1
+    agent = json.loads((out / "run.json").read_text())["summaries"]["agent1"]
+    assert agent["tick_interval_ms_median"] == pytest.approx(100.0, abs=5.0)
+
+
+def test_two_rehearsals_share_the_machine_with_an_instance_option(tmp_path):
+    """Issue 16: a second run on the default ports failed (port 7447, MAVLink 5760); with
+    `--instance K` every port moves (Zenoh + K, MAVLink + 200 K) and both fly, each with the
+    report of the same seed (lockstep: the same figures)."""
+    path = _config(tmp_path, "single.toml", extra="\n[report]\nsettle_s = 3.0\n")
+    runs = {
+        k: Proc(
+            tetherlab_cmd()
+            + ["run", str(path), "--instance", str(k), "--duration", "8", "--out"]
+            + [str(tmp_path / f"i{k}")]
+        )
+        for k in (1, 2)
+    }
+    try:
+        for run in runs.values():
+            assert run.p.wait(timeout=300) == 0, "".join(run.stderr)[-3000:]
+    finally:
+        for run in runs.values():
+            run.end()
+    reports = [json.loads((tmp_path / f"i{k}" / "report.json").read_text()) for k in runs]
+    configs = [json.loads((tmp_path / f"i{k}" / "config.json").read_text()) for k in runs]
+    base = load_config(path).scenario
+    for k, c in zip(runs, configs, strict=True):
+        port = int(base.bus.world_endpoint.rsplit(":", 1)[1])
+        assert c["scenario"]["bus"]["world_endpoint"].endswith(f":{port + k}")
+        assert c["scenario"]["autopilot"]["tcp_base_port"] == base.autopilot.tcp_base_port + 200 * k
+    for r in reports:
+        for key in VOLATILE:
+            r.pop(key)
+    assert reports[0]["status"] == "completed" and reports[0] == reports[1]
+
+
+def test_a_hung_agent_is_a_stalled_run_not_a_completed_one(tmp_path):
+    """Issue 12: an agent stopped with SIGSTOP held sim time still (lockstep waits time out
+    one after another), and the run later ended `completed`. Sim time advancing less than
+    1 % of the wall time over world.stall_timeout_s fails the run, saying so."""
+    path = _config(tmp_path, "single.toml", extra="\n[world]\nstall_timeout_s = 10.0\n")
+    out = tmp_path / "run"
+    run = _run_until_tracking(path, out)
+    (pid,) = _pids_of("agent", str(path))
+    try:
+        os.kill(pid, signal.SIGSTOP)
+        assert run.p.wait(timeout=180) == 1
+    finally:
+        if _pids_of("agent", str(path)):
+            os.kill(pid, signal.SIGCONT)
+        run.end()
+    info = json.loads((out / "run.json").read_text())
+    assert info["status"] == "failed" and info["reason"].startswith("stalled: sim time advanced")
+    assert "world.stall_timeout_s = 10" in info["reason"]
+
+
+def test_a_world_killed_with_sigkill_keeps_its_last_second(tmp_path):
+    """Issue 12: kill -9 of the world lost its events file and its summary (buffered); the
+    world flushes them every second."""
+    path = _config(tmp_path, "single.toml")
+    out = tmp_path / "run"
+    run = _run_until_tracking(path, out)
+    try:
+        (pid,) = _pids_of("world", str(path))
+        os.kill(pid, signal.SIGKILL)
+        assert run.p.wait(timeout=120) == 1
+    finally:
+        run.end()
+    events = [json.loads(x) for x in (out / "world_events.jsonl").read_text().splitlines()]
+    assert any(e["kind"] == "liftoff" and e["body"] == "uav1" for e in events)
+    summary = json.loads((out / "world_summary.json").read_text())
+    assert summary["sim_time_s"] > 10.0  # tracking had begun (track_at_s = 15 s)
+    rows = (out / "truth.csv").read_text().splitlines()
+    assert float(rows[-1].split(",")[0]) >= summary["sim_time_s"] - 0.01  # a truth period
