@@ -114,6 +114,9 @@ def rot_enu_flu_to_ned_frd(r) -> np.ndarray:
 # ---- the globe: flat earth about a geodetic origin (runs span metres to a few km) ------------
 
 EARTH_RADIUS_M = 6378137.0
+# Earth's magnetic field in ENU, gauss: a mid-latitude northern field, no declination (what
+# the world's magnetometers measure and the autopilots' estimators expect).
+EARTH_FIELD_ENU_GAUSS = np.array([0.0, 0.21, -0.42])
 
 
 def enu_to_geodetic(origin, pos_enu) -> tuple[float, float, float]:

@@ -6,10 +6,15 @@ derivative of the velocity estimate (a GNSS-aided AHRS: it stays right while the
 accelerates and while a tether pulls it), (b) the magnetometer for yaw, and (c) a motion-capture
 attitude when one is available. An integral term estimates the gyro bias.
 
-Position and velocity: a linear Kalman filter (filterpy) with state [p, v] in ENU, predicted
-with the world-frame acceleration R f + g from each IMU sample and corrected by each GNSS or
-motion-capture position (and GNSS velocity). The estimate is healthy while a position
-measurement arrived within EK_LOSS_S.
+Position and velocity: a linear Kalman filter with state [p, v] in ENU, predicted with the
+world-frame acceleration R f - g e3 from each IMU sample and corrected by each GNSS or
+motion-capture position (and GNSS velocity), the covariance in Joseph form. The estimate is
+healthy while a position measurement arrived within EK_LOSS_S.
+
+Every IMU sample of every UAV goes through `_imu_step` (200 Hz each), so that step and the
+measurement update are compiled (numba) and work in place on the estimator's arrays: in
+numpy on 3-vectors they were most of a lockstep frame's cost (docs/vehicle-loop.md).
+tests/test_estimator.py checks them against filterpy's KalmanFilter and a numpy Mahony step.
 """
 
 from __future__ import annotations
@@ -18,44 +23,153 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
+from numba import njit
 
 from ..bus import messages as m
-from ..frames import euler_from_quat, quat_to_rot
-from ..world.sensors import EARTH_FIELD_ENU_GAUSS
+from ..frames import EARTH_FIELD_ENU_GAUSS, euler_from_quat, quat_from_euler, quat_to_rot
 
-E3 = np.array([0.0, 0.0, 1.0])
 G = 9.81
+ACC_LP_TAU_S = 0.5  # the low-pass of the estimated acceleration (AHRS reference)
+ACC_LP_CLIP_M_S2 = 20.0
 
 
-def _rot(q) -> np.ndarray:
-    w, x, y, z = q
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+@njit(cache=True)
+def _quat_mul_into(out, a, b):
+    w1, x1, y1, z1 = a[0], a[1], a[2], a[3]
+    w2, x2, y2, z2 = b[0], b[1], b[2], b[3]
+    out[0] = w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2
+    out[1] = w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2
+    out[2] = w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2
+    out[3] = w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2
 
 
-def _cross(a, b) -> np.ndarray:
-    return np.array(
-        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-    )
+@njit(cache=True)
+def _rot_into(R, q):
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    R[0, 0] = 1 - 2 * (y * y + z * z)
+    R[0, 1] = 2 * (x * y - w * z)
+    R[0, 2] = 2 * (x * z + w * y)
+    R[1, 0] = 2 * (x * y + w * z)
+    R[1, 1] = 1 - 2 * (x * x + z * z)
+    R[1, 2] = 2 * (y * z - w * x)
+    R[2, 0] = 2 * (x * z - w * y)
+    R[2, 1] = 2 * (y * z + w * x)
+    R[2, 2] = 1 - 2 * (x * x + y * y)
 
 
-def _quat_mul(a, b):
-    w1, x1, y1, z1 = a
-    w2, x2, y2, z2 = b
-    return np.array(
-        [
-            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-        ]
-    )
+@njit(cache=True)
+def _integrate(q, w0, w1, w2, dt):
+    """q <- q ⊗ exp(w dt / 2), normalised (body rates w)."""
+    wn = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+    if wn > 0:
+        half = 0.5 * wn * dt
+        sn = math.sin(half) / wn
+        dq = np.array([math.cos(half), w0 * sn, w1 * sn, w2 * sn])
+        out = np.empty(4)
+        _quat_mul_into(out, q, dq)
+        n = math.sqrt(out[0] ** 2 + out[1] ** 2 + out[2] ** 2 + out[3] ** 2)
+        for k in range(4):
+            q[k] = out[k] / n
+
+
+@njit(cache=True)
+def _imu_step(
+    q, gyro_bias, rates, x, P, acc_lp, prev_vel, gyro, accel, mag, ref, dt, kp, ki, q_acc
+):
+    """One IMU sample, in place: the Mahony attitude step, then the Kalman predict with the
+    world acceleration R f - g e3 (white acceleration noise of density q_acc, m/s^2)."""
+    R = np.empty((3, 3))
+    _rot_into(R, q)
+    # Mahony correction: measured vs expected specific-force direction, R^T (â + g e3)
+    a0, a1, a2 = acc_lp[0], acc_lp[1], acc_lp[2] + G
+    fe0 = R[0, 0] * a0 + R[1, 0] * a1 + R[2, 0] * a2
+    fe1 = R[0, 1] * a0 + R[1, 1] * a1 + R[2, 1] * a2
+    fe2 = R[0, 2] * a0 + R[1, 2] * a1 + R[2, 2] * a2
+    nf = math.sqrt(accel[0] ** 2 + accel[1] ** 2 + accel[2] ** 2)
+    ne = math.sqrt(fe0 * fe0 + fe1 * fe1 + fe2 * fe2)
+    e0 = e1 = e2 = 0.0
+    if nf > 0.5 * G and ne > 0.5 * G:
+        m0, m1, m2 = accel[0] / nf, accel[1] / nf, accel[2] / nf
+        x0, x1, x2 = fe0 / ne, fe1 / ne, fe2 / ne
+        e0, e1, e2 = m1 * x2 - m2 * x1, m2 * x0 - m0 * x2, m0 * x1 - m1 * x0
+    mw0 = R[0, 0] * mag[0] + R[0, 1] * mag[1] + R[0, 2] * mag[2]
+    mw1 = R[1, 0] * mag[0] + R[1, 1] * mag[1] + R[1, 2] * mag[2]
+    if abs(mw0) + abs(mw1) > 1e-6:
+        # yaw only: the angle δ from the reference field to the measured one, both
+        # horizontal in the world; undo it as a world rotation about z: R^T (-δ e3)
+        delta = math.atan2(ref[0] * mw1 - ref[1] * mw0, ref[0] * mw0 + ref[1] * mw1)
+        e0 -= delta * R[2, 0]
+        e1 -= delta * R[2, 1]
+        e2 -= delta * R[2, 2]
+    g0, g1, g2 = gyro[0] - gyro_bias[0], gyro[1] - gyro_bias[1], gyro[2] - gyro_bias[2]
+    gyro_bias[0] -= ki * e0 * dt
+    gyro_bias[1] -= ki * e1 * dt
+    gyro_bias[2] -= ki * e2 * dt
+    rates[0], rates[1], rates[2] = g0, g1, g2
+    _integrate(q, g0 + kp * e0, g1 + kp * e1, g2 + kp * e2, dt)
+    # Kalman predict, per axis k: [p_k, v_k] are coupled, the axes are not (F, Q per axis)
+    _rot_into(R, q)
+    h = 0.5 * dt * dt
+    for k in range(3):
+        u = R[k, 0] * accel[0] + R[k, 1] * accel[1] + R[k, 2] * accel[2] - (G if k == 2 else 0.0)
+        x[k] += dt * x[k + 3] + h * u
+        x[k + 3] += dt * u
+    # P <- F P F^T + B B^T q_acc^2, F = [[I, dt I], [0, I]], B = [h I; dt I]
+    FP = np.empty((6, 6))
+    for i in range(3):
+        for j in range(6):
+            FP[i, j] = P[i, j] + dt * P[i + 3, j]
+            FP[i + 3, j] = P[i + 3, j]
+    s2 = q_acc * q_acc
+    for i in range(6):
+        for j in range(3):
+            P[i, j] = FP[i, j] + dt * FP[i, j + 3]
+            P[i, j + 3] = FP[i, j + 3]
+    for k in range(3):
+        P[k, k] += h * h * s2
+        P[k, k + 3] += h * dt * s2
+        P[k + 3, k] += h * dt * s2
+        P[k + 3, k + 3] += dt * dt * s2
+    # low-passed acceleration of the estimated velocity, for the AHRS reference
+    c = dt / (ACC_LP_TAU_S + dt)
+    for k in range(3):
+        a = (x[k + 3] - prev_vel[k]) / dt
+        a = min(max(a, -ACC_LP_CLIP_M_S2), ACC_LP_CLIP_M_S2)
+        prev_vel[k] = x[k + 3]
+        acc_lp[k] += c * (a - acc_lp[k])
+
+
+@njit(cache=True)
+def _kf_update(x, P, z, r_diag, first):
+    """Kalman update with z measuring x[first:first+3] (noise variances r_diag), Joseph form:
+    P <- (I - K H) P (I - K H)^T + K R K^T."""
+    S = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            S[i, j] = P[first + i, first + j]
+        S[i, i] += r_diag[i]
+    PHt = P[:, first : first + 3].copy()
+    K = PHt @ np.linalg.inv(S)
+    y = np.empty(3)
+    for i in range(3):
+        y[i] = z[i] - x[first + i]
+    x += K @ y
+    IKH = np.eye(6)
+    for i in range(6):
+        for j in range(3):
+            IKH[i, first + j] -= K[i, j]
+    Rm = np.diag(r_diag)
+    P[:, :] = IKH @ P @ IKH.T + K @ Rm @ K.T
+
+
+def compile_kernels() -> None:
+    """Compile (or load from numba's cache) the estimator's kernels, on a scratch filter."""
+    est = Estimator({"AHRS_KP": 1.0, "AHRS_KI": 0.0, "EK_ACC_NOISE": 1.0, "EK_LOSS_S": 1.0})
+    imu = m.Imu(1, 0, np.array([0.0, 0.0, G]), np.zeros(3), EARTH_FIELD_ENU_GAUSS)
+    est.on_imu(imu, 0.0)
+    est.on_imu(imu, 0.005)
+    est.on_position(np.zeros(3), 0.0, 1.0, 1.0, vel_enu=np.zeros(3), quat=est.q.copy())
+    est.on_position(np.zeros(3), 0.0, 1.0, 1.0)
 
 
 @dataclass
@@ -80,11 +194,8 @@ class Estimator:
         self.q = np.array([1.0, 0.0, 0.0, 0.0])
         self.gyro_bias = np.zeros(3)
         self.rates = np.zeros(3)
-        self.kf = KalmanFilter(dim_x=6, dim_z=3)
-        self.kf.x = np.zeros(6)
-        self.kf.P = np.diag([100.0] * 3 + [10.0] * 3)
-        self.kf.H = np.hstack([np.eye(3), np.zeros((3, 3))])
-        self.kf_vel_h = np.hstack([np.zeros((3, 3)), np.eye(3)])
+        self.x = np.zeros(6)  # [p, v] ENU
+        self.P = np.diag([100.0] * 3 + [10.0] * 3)
         self.acc_world_lp = np.zeros(3)
         self.prev_vel = np.zeros(3)
         self.t_imu: float | None = None
@@ -92,7 +203,6 @@ class Estimator:
         self.have_pos = False
         self.fix_type = 0
         self.imu_count = 0
-        self._dt_cache = None
 
     # ---- inputs -------------------------------------------------------------------------
 
@@ -112,41 +222,23 @@ class Estimator:
             return
         self.imu_count += 1
         p = self.params
-        gyro = np.asarray(msg.gyro_flu_rad_s) - self.gyro_bias
-        R = _rot(self.q)
-        # Mahony correction: measured vs expected specific-force direction, R^T (â + g e3)
-        f_exp = R.T @ (self.acc_world_lp + G * E3)
-        f_meas = np.asarray(msg.accel_flu_m_s2)
-        nf, ne = math.sqrt(f_meas @ f_meas), math.sqrt(f_exp @ f_exp)
-        err = _cross(f_meas / nf, f_exp / ne) if nf > 0.5 * G and ne > 0.5 * G else np.zeros(3)
-        mag_w = R @ np.asarray(msg.mag_flu_gauss)
-        if abs(mag_w[0]) + abs(mag_w[1]) > 1e-6:
-            # yaw only: the angle δ from the reference field to the measured one, both
-            # horizontal in the world; undo it as a world rotation about z.
-            ref = EARTH_FIELD_ENU_GAUSS
-            delta = math.atan2(
-                ref[0] * mag_w[1] - ref[1] * mag_w[0], ref[0] * mag_w[0] + ref[1] * mag_w[1]
-            )
-            err = err - delta * R[2]  # R^T (-δ e3) = -δ (third row of R)
-        self.gyro_bias -= p["AHRS_KI"] * err * dt
-        self.rates = gyro
-        self._integrate(gyro + p["AHRS_KP"] * err, dt)
-        # position filter: predict with the world acceleration R f - g e3
-        acc_w = _rot(self.q) @ f_meas - G * E3
-        if self._dt_cache != dt:
-            self._dt_cache = dt
-            F = np.eye(6)
-            F[:3, 3:] = np.eye(3) * dt
-            B = np.vstack([np.eye(3) * 0.5 * dt * dt, np.eye(3) * dt])
-            self.kf.F, self.kf.B = F, B
-            self._bbt = B @ B.T
-        self.kf.Q = self._bbt * p["EK_ACC_NOISE"] ** 2
-        self.kf.predict(u=acc_w)
-        # low-passed acceleration of the estimated velocity (tau 0.5 s) for the AHRS reference
-        vel = self.kf.x[3:6]
-        a_est = (vel - self.prev_vel) / dt
-        self.prev_vel = vel.copy()
-        self.acc_world_lp += dt / (0.5 + dt) * (np.clip(a_est, -20, 20) - self.acc_world_lp)
+        _imu_step(
+            self.q,
+            self.gyro_bias,
+            self.rates,
+            self.x,
+            self.P,
+            self.acc_world_lp,
+            self.prev_vel,
+            np.asarray(msg.gyro_flu_rad_s, float),
+            np.asarray(msg.accel_flu_m_s2, float),
+            np.asarray(msg.mag_flu_gauss, float),
+            EARTH_FIELD_ENU_GAUSS,
+            dt,
+            p["AHRS_KP"],
+            p["AHRS_KI"],
+            p["EK_ACC_NOISE"],
+        )
 
     def _init_attitude(self, msg: m.Imu) -> None:
         """Level from the accelerometer, heading from the magnetometer (at rest)."""
@@ -154,21 +246,11 @@ class Estimator:
         up_b = f / max(np.linalg.norm(f), 1e-9)
         roll = np.arctan2(up_b[1], up_b[2])
         pitch = np.arctan2(-up_b[0], np.hypot(up_b[1], up_b[2]))
-        from ..frames import quat_from_euler
-
         q0 = quat_from_euler(roll, pitch, 0.0)
         mag_w = quat_to_rot(q0) @ np.asarray(msg.mag_flu_gauss, float)
         ref = EARTH_FIELD_ENU_GAUSS
         yaw = np.arctan2(ref[1], ref[0]) - np.arctan2(mag_w[1], mag_w[0])
-        self.q = quat_from_euler(roll, pitch, yaw)
-
-    def _integrate(self, w: np.ndarray, dt: float) -> None:
-        wn = math.sqrt(w @ w)
-        if wn > 0:
-            half = 0.5 * wn * dt
-            sn = math.sin(half) / wn
-            q = _quat_mul(self.q, (math.cos(half), w[0] * sn, w[1] * sn, w[2] * sn))
-            self.q = q / math.sqrt(q @ q)
+        self.q = np.asarray(quat_from_euler(roll, pitch, yaw), float)
 
     def on_position(
         self,
@@ -184,21 +266,23 @@ class Estimator:
         self.fix_type = fix_type
         if fix_type < m.FIX_3D:
             return
-        R = np.diag([max(sigma_h, 1e-3) ** 2] * 2 + [max(sigma_v, 1e-3) ** 2])
+        r_pos = np.array([max(sigma_h, 1e-3) ** 2] * 2 + [max(sigma_v, 1e-3) ** 2])
         if not self.have_pos:
-            self.kf.x[:3] = pos_enu
-            self.kf.P[:3, :3] = R
+            self.x[:3] = pos_enu
+            self.P[:3, :3] = np.diag(r_pos)
             self.have_pos = True
         else:
-            self.kf.update(np.asarray(pos_enu, float), R=R)
+            _kf_update(self.x, self.P, np.asarray(pos_enu, float), r_pos, 0)
         if vel_enu is not None:
-            self.kf.update(np.asarray(vel_enu, float), R=np.eye(3) * vel_sigma**2, H=self.kf_vel_h)
+            _kf_update(self.x, self.P, np.asarray(vel_enu, float), np.full(3, vel_sigma**2), 3)
         if quat is not None:
             # motion capture attitude: pull the estimate toward it (complementary, 1/s gain)
-            qe = _quat_mul(np.array([self.q[0], *-self.q[1:]]), np.asarray(quat, float))
+            qe = np.empty(4)
+            _quat_mul_into(qe, np.array([self.q[0], *-self.q[1:]]), np.asarray(quat, float))
             if qe[0] < 0:
                 qe = -qe
-            self._integrate(2.0 * qe[1:] * 5.0, 0.1)
+            w = 2.0 * qe[1:] * 5.0
+            _integrate(self.q, w[0], w[1], w[2], 0.1)
         self.t_pos = t_s
 
     # ---- output -------------------------------------------------------------------------
@@ -211,8 +295,8 @@ class Estimator:
         )
         return Estimate(
             t_s,
-            self.kf.x[:3].copy(),
-            self.kf.x[3:6].copy(),
+            self.x[:3].copy(),
+            self.x[3:6].copy(),
             self.q.copy(),
             self.rates.copy(),
             bool(healthy),

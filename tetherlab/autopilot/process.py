@@ -22,7 +22,9 @@ from ..bus.session import bus_links, declare_publisher, open_session
 from ..config import Config, ConfigError
 from ..dialects import DIALECTS, MAV_TYPE_QUADROTOR
 from ..mavlink import mavlink2 as ml
+from ..serve import announce
 from .estimator import Estimator
+from .estimator import compile_kernels as compile_estimator_kernels
 from .link import Link, Peer
 from .params import Params
 from .vehicle import SEV_WARNING, Target, Vehicle
@@ -662,6 +664,8 @@ class Autopilot:
         self.inbox.put(("stop", None, b""))
 
     def run(self, ready=None) -> dict:
+        announce("BUSY", {"what": "compiling the estimator"})
+        compile_estimator_kernels()
         self.link.start()
         try:
             with open_session(self.endpoint, listen=False, router=self.router) as session:

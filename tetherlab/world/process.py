@@ -41,6 +41,7 @@ from .disturbance import GaussMarkovForce
 from .json_bridge import JsonBridge
 from .scripted import TrackingController
 from .sensors import Snapshot, make_sensors
+from .sensors import compile_kernels as compile_sensor_kernels
 from .system import Physics, initial_state, params_from_config
 from .wind import DrydenTurbulence, gust_velocity
 
@@ -264,6 +265,7 @@ class World:
         trial = Physics(self.params, self.physics.state.copy())
         trial.step(self.rotor_cmd)
         trial.evaluate(self.rotor_cmd)
+        compile_sensor_kernels()
         if self.controller is not None:
             self.controller.command(trial.state, np.zeros(self.n), self.hold_pos)
 

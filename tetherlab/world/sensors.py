@@ -8,15 +8,17 @@ generator, so adding a sensor never changes another one's noise.
 
 from __future__ import annotations
 
+import math
 import zlib
 from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from ..bus import messages as m
 from ..config import GpsProfile, ImuProfile, RtkProfile
-from ..frames import rotate_to_body
+from ..frames import EARTH_FIELD_ENU_GAUSS
 from ..model.tension import GRAVITY_VEC_M_S2
 
 
@@ -33,25 +35,61 @@ class Snapshot:
     payload_pos_m: np.ndarray  # (3,)
 
 
-def _small_rotation_quat(rotvec: np.ndarray) -> np.ndarray:
-    angle = np.linalg.norm(rotvec, axis=-1, keepdims=True)
-    half = 0.5 * angle
-    axis = np.divide(rotvec, angle, out=np.zeros_like(rotvec), where=angle > 0)
-    return np.concatenate([np.cos(half), np.sin(half) * axis], axis=-1)
-
-
-def _quat_mul(a, b):
-    w1, x1, y1, z1 = np.moveaxis(a, -1, 0)
-    w2, x2, y2, z2 = np.moveaxis(b, -1, 0)
-    return np.stack(
-        [
-            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-        ],
-        axis=-1,
+@njit(cache=True)
+def _to_body(q, v):
+    """R(q)^T v for one unit quaternion [w, x, y, z] (body FLU -> ENU) and a world vector."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    a, b, c = v[0], v[1], v[2]
+    return (
+        (1 - 2 * (y * y + z * z)) * a + 2 * (x * y + w * z) * b + 2 * (x * z - w * y) * c,
+        2 * (x * y - w * z) * a + (1 - 2 * (x * x + z * z)) * b + 2 * (y * z + w * x) * c,
+        2 * (x * z + w * y) * a + 2 * (y * z - w * x) * b + (1 - 2 * (x * x + y * y)) * c,
     )
+
+
+@njit(cache=True)
+def _imu_measure(quat, accel_w, omega_b, accel_bias, gyro_bias, z, g_vec, field, sa, sg, sm):
+    """Every UAV's specific force R^T (a - g) (the tether's pull included, as an
+    accelerometer reads it), body rate and magnetic field, with their biases and the white
+    noise z[2:5] scaled by the densities sa, sg, sm. Compiled: it runs every IMU sample."""
+    n = quat.shape[0]
+    acc, gyr, mag = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
+    for i in range(n):
+        f = _to_body(quat[i], accel_w[i] - g_vec)
+        b = _to_body(quat[i], field)
+        for k in range(3):
+            acc[i, k] = f[k] + accel_bias[i, k] + sa * z[2, i, k]
+            gyr[i, k] = omega_b[i, k] + gyro_bias[i, k] + sg * z[3, i, k]
+            mag[i, k] = b[k] + sm * z[4, i, k]
+    return acc, gyr, mag
+
+
+@njit(cache=True)
+def _pose_measure(pos, quat, z, s_pos, s_att):
+    """Motion-capture poses: position plus white noise z[0] * s_pos, attitude rotated by a
+    small random body rotation (rotation vector z[1] * s_att)."""
+    n = pos.shape[0]
+    p_out, q_out = np.empty((n, 3)), np.empty((n, 4))
+    for i in range(n):
+        r0, r1, r2 = s_att * z[1, i, 0], s_att * z[1, i, 1], s_att * z[1, i, 2]
+        angle = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+        c, sn = math.cos(0.5 * angle), (math.sin(0.5 * angle) / angle if angle > 0 else 0.0)
+        x2, y2, z2 = r0 * sn, r1 * sn, r2 * sn
+        w1, x1, y1, z1 = quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3]
+        q_out[i, 0] = w1 * c - x1 * x2 - y1 * y2 - z1 * z2
+        q_out[i, 1] = w1 * x2 + x1 * c + y1 * z2 - z1 * y2
+        q_out[i, 2] = w1 * y2 - x1 * z2 + y1 * c + z1 * x2
+        q_out[i, 3] = w1 * z2 + x1 * y2 - y1 * x2 + z1 * c
+        for k in range(3):
+            p_out[i, k] = pos[i, k] + s_pos * z[0, i, k]
+    return p_out, q_out
+
+
+def compile_kernels() -> None:
+    """Compile (or load from numba's cache) the measurement kernels, on dummy data."""
+    q, v, z = np.tile([1.0, 0.0, 0.0, 0.0], (1, 1)), np.zeros((1, 3)), np.zeros((5, 1, 3))
+    _imu_measure(q, v, v, v, v, z, GRAVITY_VEC_M_S2, EARTH_FIELD_ENU_GAUSS, 0.0, 0.0, 0.0)
+    _pose_measure(v, q, z, 0.0, 0.0)
 
 
 class Sensor:
@@ -94,10 +132,6 @@ class Sensor:
         raise NotImplementedError
 
 
-# Earth's field in ENU, gauss: a mid-latitude northern field, no declination.
-EARTH_FIELD_ENU_GAUSS = np.array([0.0, 0.21, -0.42])
-
-
 class ImuSensor(Sensor):
     """Accelerometer, gyroscope and magnetometer of the flight controller."""
 
@@ -112,18 +146,24 @@ class ImuSensor(Sensor):
     def measure(self, snap: Snapshot) -> list:
         p = self.profile
         sq = np.sqrt(self.dt_s)
-        self.accel_bias += self.rng.normal(0.0, p.accel_bias_walk_m_s2_sqrt_s * sq, (self.n, 3))
-        self.gyro_bias += self.rng.normal(0.0, p.gyro_bias_walk_rad_s_sqrt_s * sq, (self.n, 3))
-        # specific force = R^T (a - g): what an accelerometer reads, tether pull included
-        sf = rotate_to_body(snap.uav_quat, snap.uav_accel_m_s2 - GRAVITY_VEC_M_S2)
-        acc = sf + self.accel_bias + self.rng.normal(0.0, p.accel_noise_m_s2, (self.n, 3))
-        gyr = (
-            snap.uav_omega_rad_s
-            + self.gyro_bias
-            + self.rng.normal(0.0, p.gyro_noise_rad_s, (self.n, 3))
+        # one draw per sample, in this order: accel and gyro bias walks, then accel, gyro
+        # and magnetometer white noise
+        z = self.rng.standard_normal((5, self.n, 3))
+        self.accel_bias += p.accel_bias_walk_m_s2_sqrt_s * sq * z[0]
+        self.gyro_bias += p.gyro_bias_walk_rad_s_sqrt_s * sq * z[1]
+        acc, gyr, mag = _imu_measure(
+            snap.uav_quat,
+            snap.uav_accel_m_s2,
+            snap.uav_omega_rad_s,
+            self.accel_bias,
+            self.gyro_bias,
+            z,
+            GRAVITY_VEC_M_S2,
+            EARTH_FIELD_ENU_GAUSS,
+            p.accel_noise_m_s2,
+            p.gyro_noise_rad_s,
+            p.mag_noise_gauss,
         )
-        mag = rotate_to_body(snap.uav_quat, np.broadcast_to(EARTH_FIELD_ENU_GAUSS, (self.n, 3)))
-        mag = mag + self.rng.normal(0.0, p.mag_noise_gauss, (self.n, 3))
         return [m.Imu(i + 1, snap.step, acc[i], gyr[i], mag[i]) for i in range(self.n)]
 
 
@@ -132,9 +172,10 @@ class OptiTrackSensor(Sensor):
 
     def measure(self, snap: Snapshot) -> list:
         p = self.profile
-        pos = snap.uav_pos_m + self.rng.normal(0.0, p.position_noise_m, (self.n, 3))
-        dq = _small_rotation_quat(self.rng.normal(0.0, p.attitude_noise_rad, (self.n, 3)))
-        quat = _quat_mul(snap.uav_quat, dq)
+        z = self.rng.standard_normal((2, self.n, 3))  # position, then attitude noise
+        pos, quat = _pose_measure(
+            snap.uav_pos_m, snap.uav_quat, z, p.position_noise_m, p.attitude_noise_rad
+        )
         return [m.Pose(i + 1, snap.step, pos[i], quat[i]) for i in range(self.n)]
 
 
