@@ -175,3 +175,24 @@ def test_mavsdk_flies_both_dialects(tmp_path, dialect):
     assert "NO_SETPOINT_SET" in out["offboard_without_setpoint"]
     assert out["offboard_mode"] == "OFFBOARD"  # PX4 OFFBOARD, or ArduPilot GUIDED
     assert out["landed_state"] == "ON_GROUND"
+
+
+def test_the_autopilot_as_a_process_of_its_own_still_flies(tmp_path):
+    """`tetherlab run` and `sitl` step the built-in autopilots inside the world's process;
+    `tetherlab autopilot` is the same vehicle in a process of its own, talking Zenoh to the
+    world (another host, a hardware-in-the-loop rig): it takes off as before."""
+    path, port = sitl_config(tmp_path)
+    world_args = ["world", path, "--realtime", "--speedup", SPEEDUP, "--duration", 600]
+    with tetherlab(*world_args) as world:
+        world.json_line("READY ")
+        with tetherlab("autopilot", path, "--id", 1) as ap:
+            assert ap.json_line("READY ")["mavlink"] == f"tcp:127.0.0.1:{port}"
+            c = Companion(f"tcp:127.0.0.1:{port}")
+            assert c.command(ml.MAV_CMD_DO_SET_MODE, 1, 4) == ml.MAV_RESULT_ACCEPTED
+            assert c.wait(lambda h: h.custom_mode == 4, ["HEARTBEAT"], 20)
+            assert c.arm() == ml.MAV_RESULT_ACCEPTED
+            assert c.command(ml.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 1.2) == 0
+            home = c.wait(lambda m: True, ["HOME_POSITION"], 30)
+            up = c.wait(lambda p: abs(-p.z - (-home.z + 1.2)) < 0.1, ["LOCAL_POSITION_NED"], 60)
+            assert up is not None, c.texts
+            c.close()

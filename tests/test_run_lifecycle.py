@@ -47,15 +47,15 @@ def test_a_process_that_dies_mid_run_is_named_and_the_data_kept(tmp_path):
     out = tmp_path / "run"
     run = _run_until_tracking(path, out)
     try:
-        (pid,) = [p for p in _pids_of("autopilot", str(path)) if "2" in _argv(p)]
+        (pid,) = [p for p in _pids_of("agent", str(path)) if "2" in _argv(p)]
         os.kill(pid, signal.SIGKILL)
         assert run.p.wait(timeout=120) == 1
     finally:
         run.end()
     info = json.loads((out / "run.json").read_text())
     assert info["status"] == "failed"
-    assert info["reason"].startswith("autopilot2 exited with code -9 (SIGKILL)")
-    assert "autopilot2 exited" in "".join(run.stderr)
+    assert info["reason"].startswith("agent2 exited with code -9 (SIGKILL)")
+    assert "agent2 exited" in "".join(run.stderr)
     truth = (out / "truth.csv").read_text().splitlines()
     assert len(truth) > 1000  # recorded up to the failure, and kept
     assert (out / "agent1.csv").stat().st_size > 1000
@@ -81,7 +81,7 @@ def test_ctrl_c_stops_every_process_and_keeps_the_run(tmp_path):
     assert all(code is not None for code in info["exit_codes"].values())
     assert info["summaries"]["world"]["stop_reason"] == "signal SIGINT"
     assert len((out / "truth.csv").read_text().splitlines()) > 100
-    for word in ("world", "autopilot", "agent", "gcs"):
+    for word in ("world", "agent", "gcs"):
         assert not _pids_of(word, str(path)), word
 
 

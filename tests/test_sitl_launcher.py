@@ -24,18 +24,16 @@ def test_a_world_that_dies_is_named_and_sitl_exits_non_zero(tmp_path):
         os.kill(world, signal.SIGKILL)
         assert sitl.p.wait(timeout=60) == 1
         assert "world exited with code -9 (SIGKILL)" in "".join(sitl.stderr)
-    assert not _pids_of("autopilot", str(path))  # its autopilots were stopped
 
 
 def test_sigterm_to_the_process_group_ends_sitl_and_every_child(tmp_path):
     path = _config(tmp_path)
     with tetherlab("sitl", path, new_session=True) as sitl:  # a group of its own
         sitl.json_line("READY ")
-        children = _pids_of("world", str(path)) + _pids_of("autopilot", str(path))
-        assert len(children) == 2
+        assert len(_pids_of("world", str(path))) == 1  # hosting the autopilots
         os.killpg(sitl.p.pid, signal.SIGTERM)  # as `kill -TERM -PGID` would
         assert sitl.p.wait(timeout=60) == 0
-    assert not _pids_of("world", str(path)) and not _pids_of("autopilot", str(path))
+    assert not _pids_of("world", str(path))
 
 
 def test_children_die_with_a_killed_launcher(tmp_path):
@@ -49,7 +47,7 @@ def test_children_die_with_a_killed_launcher(tmp_path):
         sitl.p.kill()
         sitl.p.wait(timeout=30)
     limit = time.monotonic() + 60
-    while _pids_of("world", str(path)) or _pids_of("autopilot", str(path)):
+    while _pids_of("world", str(path)):
         assert time.monotonic() < limit, "children outlived their launcher"
         time.sleep(0.1)
 

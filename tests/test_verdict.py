@@ -47,3 +47,9 @@ def test_the_launcher_s_failure_stays_a_failure_with_its_reason():
     run = {"status": "failed", "reason": "agent2 exited with code 1", "summaries": {}}
     v = judge(run, _report(None, None), SCENARIO)
     assert v.status is Status.FAILED and v.reasons == ["agent2 exited with code 1"]
+
+
+def test_a_hosted_autopilot_s_rejections_count_too():
+    world = {"autopilots": {"2": {"bad_frames": 5, "rejected_signature": 0}}}
+    v = judge(_run(world), _report(0.01, 0.01), SCENARIO)
+    assert v.reasons == ["autopilot2 rejected MAVLink input {'bad_frames': 5}"]

@@ -245,6 +245,7 @@ def cmd_world(args) -> int:
             record_dir=record,
             speedup=args.speedup,
             ardupilot_uavs=_uav_list(args.ardupilot, cfg.n_uavs, "--ardupilot"),
+            hosted_uavs=_uav_list(args.host_autopilots, cfg.n_uavs, "--host-autopilots"),
             gate_agents=args.gate_agents,
             json_capture=Path(args.json_capture) if args.json_capture else None,
             supervised=args.supervised,
@@ -437,31 +438,23 @@ def cmd_sitl(args) -> int:
     group = ProcessGroup(Path(args.logs) if args.logs else None)
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, lambda *_: group.stopping.set())
+    if args.dialect:
+        sets += ["--set", f"autopilot.dialect={json.dumps(args.dialect)}"]
+    # the world steps every UAV's built-in autopilot in its own process (autopilot/host.py)
     world_argv = ["world", args.config, *sets, "--realtime", "--run", run]
     world_argv += ["--duration", args.duration, "--speedup", args.speedup]
+    world_argv += ["--host-autopilots", "all"]
     try:
         world = group.start("world", tetherlab_argv(*world_argv))
-        group.wait_ready(world)
-        aps = []
-        for i in range(1, cfg.n_uavs + 1):
-            extra = ["--dialect", args.dialect] if args.dialect else []
-            aps.append(
-                group.start(
-                    f"autopilot{i}",
-                    tetherlab_argv(
-                        "autopilot", args.config, *sets, "--id", i, "--run", run, *extra
-                    ),
-                )
-            )
-        for c in aps:
-            info = group.wait_ready(c)
+        uavs = group.wait_ready(world)["autopilots"]
+        for info in uavs:
             outs = "".join(f", out {u}" for u in info.get("udp_out") or [])
             print(
                 f"UAV {info['uav']}: MAVLink {info['mavlink']}{outs} (system id "
                 f"{info['sysid']}, {info['dialect']})",
                 flush=True,
             )
-        announce("READY", {"run": run, "uavs": [c.info for c in aps]})
+        announce("READY", {"run": run, "uavs": uavs})
         ended = group.first_exit()
         if ended is None:  # Ctrl-C or SIGTERM: the way to end it
             return 0
@@ -583,9 +576,17 @@ def build_parser() -> argparse.ArgumentParser:
         "on udp 9002 + 10 (I - 1)",
     )
     w.add_argument(
+        "--host-autopilots",
+        metavar="UAVS",
+        help="UAVs (1,2,3 or all) whose built-in autopilot runs inside this process (each "
+        "its own MAVLink endpoint, as `tetherlab autopilot` serves it): no Zenoh round trip "
+        "per frame",
+    )
+    w.add_argument(
         "--gate-agents",
         action="store_true",
-        help="lockstep: answer no SITL frame past what the UAV's agent has released",
+        help="lockstep: step no hosted autopilot and answer no SITL frame past what the "
+        "UAV's agent has released",
     )
     w.add_argument(
         "--json-capture",

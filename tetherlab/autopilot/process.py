@@ -86,6 +86,7 @@ class Autopilot:
         tcp_port: int | None = None,
         signing_key_hex: str | None = None,
         gate_agent: bool = False,
+        inbox=None,
     ):
         sc = cfg.scenario
         ap = sc.autopilot
@@ -113,7 +114,9 @@ class Autopilot:
             host, _, port = ep.rpartition(":")
             udp.append((host, int(port) + 10 * (uav_id - 1)))
         key_hex = signing_key_hex or ap.signing_key_hex
-        self.inbox: queue.Queue = queue.Queue()
+        # what the MAVLink threads (and, in its own process, Zenoh) hand to the one thread
+        # that does the work; a host of several autopilots passes one that tags each item
+        self.inbox = inbox if inbox is not None else queue.Queue()
         self.link = Link(
             uav_id,
             1,
@@ -643,20 +646,24 @@ class Autopilot:
         skip = set(clocks[:-1])
         self.counters["skipped_clocks"] += len(skip)
         skip |= bad
-        for k, (kind, who, data) in enumerate(batch):
-            if k in skip:
-                continue
-            if kind == "world":
-                self.on_world(who, data)
-            elif kind == "mav":
-                self.on_bytes(who, data)
-                self._try_clock()
-            elif kind == "agent":
-                self.on_agent(data)
-                self._try_clock()
-            elif kind == "peer_open":
-                # a new client hears a HEARTBEAT at once, even while sim time stands still
-                self.link.send(self.heartbeat(), only=who)
+        for k, item in enumerate(batch):
+            if k not in skip:
+                self.handle_item(item)
+
+    def handle_item(self, item) -> None:
+        """One inbox item: a world sample, MAVLink bytes, the agent's state, a new client."""
+        kind, who, data = item
+        if kind == "world":
+            self.on_world(who, data)
+        elif kind == "mav":
+            self.on_bytes(who, data)
+            self._try_clock()
+        elif kind == "agent":
+            self.on_agent(data)
+            self._try_clock()
+        elif kind == "peer_open":
+            # a new client hears a HEARTBEAT at once, even while sim time stands still
+            self.link.send(self.heartbeat(), only=who)
 
     def stop(self, reason: str) -> None:
         self.stop_reason = reason
@@ -714,4 +721,7 @@ class Autopilot:
                     sub.undeclare()
         finally:
             self.link.close()
+        return self.summary()
+
+    def summary(self) -> dict:
         return {"uav": self.id, "stop_reason": self.stop_reason, **self.counters}

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from ..ardupilot_params import ParamFileError, canonical, defaults_text, read_parm
 from ..config import PROFILE_DIR, Config, ConfigError
-from .launcher import Child, ProcessGroup, tetherlab_argv
+from .launcher import Child, ProcessGroup
 
 SITL_READY = "Waiting for connection"  # SITL's line once it listens on its SERIAL0 port
 SITL_TLOG_PORT_OFFSET = 2  # the ground station records from SITL's SERIAL1
@@ -52,21 +52,13 @@ class Backend:
 
 
 class Builtin(Backend):
-    """tetherlab's own autopilot, one process per UAV, gated on its agent in lockstep."""
+    """tetherlab's own autopilots, stepped inside the world's process (autopilot/host.py):
+    each its own MAVLink endpoint, gated on its agent in lockstep; nothing else to start."""
 
     kind = "builtin"
 
-    def start(self, group, cfg, cfg_args, links, out, lockstep) -> dict:
-        gate = ["--gate-agent"] if lockstep else []
-        children = {
-            f"autopilot{i}": group.start(
-                f"autopilot{i}", tetherlab_argv("autopilot", *cfg_args, "--id", i, *links, *gate)
-            )
-            for i in range(1, cfg.n_uavs + 1)
-        }
-        for c in children.values():
-            group.wait_ready(c)
-        return children
+    def world_args(self, out, lockstep) -> list:
+        return ["--host-autopilots", "all"] + (["--gate-agents"] if lockstep else [])
 
 
 class Ardupilot(Backend):

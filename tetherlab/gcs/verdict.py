@@ -60,8 +60,11 @@ def judge(run: dict, report: dict, scenario: dict) -> Verdict:
     dropped = {r: k for r, k in (world.get("dropped_commands") or {}).items() if k}
     if dropped:
         degraded.append(f"the world dropped actuator commands {dropped}")
-    for name, s in sorted(summaries.items()):
-        if not name.startswith("autopilot") or not s:
+    # autopilots in processes of their own, and those the world hosts
+    autopilots = {name: s for name, s in summaries.items() if name.startswith("autopilot")}
+    autopilots.update({f"autopilot{u}": s for u, s in (world.get("autopilots") or {}).items()})
+    for name, s in sorted(autopilots.items()):
+        if not s:
             continue
         keys = ("bad_frames", "rejected_signature", "rejected_targets", "dropped_samples")
         bad = {k: s.get(k, 0) for k in keys}

@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..autopilot.host import AutopilotHost, wait_until
 from ..bus import messages as m
 from ..bus.keys import actuator_key, agent_key, world_key
 from ..bus.session import bus_links, declare_publisher, open_session
@@ -124,11 +125,25 @@ class _Inbox:
                 self.release[uav] = st.release_step
                 self.cond.notify_all()
 
-    def wait_for_frame(self, frame: int, deadline: float, commands: bool = True) -> list[int]:
+    def wait_for_frame(
+        self, frame: int, deadline: float, commands: bool = True, host=None
+    ) -> list[int]:
         """Block until every UAV has answered `frame`: a new SITL frame from each bridged
         UAV and, with `commands`, a command for `frame` or later from each bus UAV. Returns
-        the UAVs still missing at the deadline."""
-        return self._wait(deadline, lambda: self._missing_answers(frame, commands))
+        the UAVs still missing at the deadline. With a host of autopilots, this thread
+        serves them meanwhile (they answer only when it does)."""
+        missing_now = lambda: self._missing_answers(frame, commands)  # noqa: E731
+        if host is None:
+            return self._wait(deadline, missing_now)
+
+        def wait_other(timeout_s: float) -> None:
+            with self.cond:
+                if missing_now() and not self.stopping:
+                    self.cond.wait(timeout_s)
+
+        wait_until(host, lambda: self.stopping or not missing_now(), deadline, wait_other)
+        with self.cond:
+            return [] if self.stopping else missing_now()
 
     def wait_released(self, step: int, deadline: float) -> list[int]:
         """Block until every gating agent has released `step`; the ones that have not."""
@@ -177,6 +192,7 @@ class World:
         gate_agents: bool = False,
         json_capture: Path | None = None,
         supervised: bool = False,
+        hosted_uavs=(),
     ):
         sc = cfg.scenario
         # started by a launcher that watches the start-up itself: the barrier waits for
@@ -210,10 +226,25 @@ class World:
                 f"--ardupilot {bad}: not UAVs of the scenario (1..{n}) flown by an autopilot"
             )
         self.scripted_mask = np.array([i + 1 in scripted for i in range(n)])
+        hosted = sorted(set(hosted_uavs))
+        bad = [u for u in hosted if not 1 <= u <= n or u in scripted or u in self.json_uavs]
+        if bad:
+            raise ValueError(
+                f"--host-autopilots {bad}: not UAVs of the scenario (1..{n}) flown by an "
+                "autopilot, or flown by ArduPilot"
+            )
+        # every UAV a tetherlab autopilot flies: in this process (hosted) or in its own
+        # (remote, over Zenoh); both answer each frame with an ActuatorCommand
         self.bus_uavs = [
             i + 1 for i in range(n) if i + 1 not in scripted and i + 1 not in self.json_uavs
         ]
+        self.remote_uavs = [u for u in self.bus_uavs if u not in hosted]
         self.gate_agents = gate_agents and self.mode == "lockstep"
+        self.host = (
+            AutopilotHost(cfg, hosted, run=self.run_name, gate_agents=self.gate_agents)
+            if hosted
+            else None
+        )
         self.json_capture = json_capture
         self.controller = TrackingController(self.params) if scripted else None
         self.hold_pos = self.physics.state.uav_pos_m.copy()
@@ -338,10 +369,17 @@ class World:
             )
             for x in due:
                 x.sample(snap)
+        host = self.host
         for x in self.sensors:
             if x.queue and x.queue[0][0] <= step:
                 for msg in x.pop_due(step):
-                    self.sensor_pubs[(x.stream, getattr(msg, "uav", 0))].put(msg.encode())
+                    uav = getattr(msg, "uav", 0)
+                    data = msg.encode()
+                    if host is not None and uav in host.aps:
+                        host.on_sample(uav, x.stream, data)
+                        if x.stream == "imu":
+                            continue  # only an autopilot reads IMU: no one on the bus
+                    self.sensor_pubs[(x.stream, uav)].put(data)
 
     def _truth(self, step: int, tension, wind) -> None:
         s = self.physics.state
@@ -431,6 +469,7 @@ class World:
             "json_restarts": self.counters.json_restarts,
             "events": len(self.events),
             "stop_reason": self.stop_reason,
+            "autopilots": self.host.summaries() if self.host else {},
         }
 
     # ---- the loop -----------------------------------------------------------------------
@@ -445,8 +484,11 @@ class World:
         # the clock once for observers (world/0) and once per UAV, under its own key, so
         # that autopilot I hears its clock and its sensors on one subscriber (world/I/*),
         # in the order they were published
+        hosted = self.host.uavs if self.host else []
         self.pub_clocks = [
-            declare_publisher(session, world_key(run, "clock", i)) for i in range(self.n + 1)
+            declare_publisher(session, world_key(run, "clock", i))
+            for i in range(self.n + 1)
+            if i not in hosted
         ]
         # one tick per UAV, under its own key: agent I hears its tick and its sensors on
         # one subscriber (world/I/*), so in the order they were published
@@ -468,8 +510,10 @@ class World:
                 actuator_key(run, u),
                 lambda sample, u=u: self.inbox.on_sample(u, sample.payload.to_bytes()),
             )
-            for u in self.bus_uavs
+            for u in self.remote_uavs  # a hosted autopilot answers by a call, not the bus
         ]
+        if self.host is not None:
+            self.host.start(session, self.inbox.on_sample)
         if self.gate_agents:
             for u in self.json_uavs:
                 self.inbox.release[u] = 0  # nothing past step 0 before the agent says so
@@ -511,6 +555,7 @@ class World:
                             "endpoint": self.endpoint,
                             "mode": self.mode,
                             "bus_uavs": self.bus_uavs,
+                            "autopilots": self.host.ready_info() if self.host else [],
                             "ardupilot_uavs": {
                                 u: f"udp:127.0.0.1:{aj.port_for(u, self.instance_base)}"
                                 for u in self.json_uavs
@@ -526,6 +571,8 @@ class World:
         finally:
             if self.inbox.bridge is not None:
                 self.inbox.bridge.close()
+            if self.host is not None:
+                self.host.close(self.stop_reason)
             wall = time.monotonic() - getattr(self, "step_wall0", wall0)
             summary = self.summary(wall)
             if truth_file:
@@ -559,13 +606,13 @@ class World:
         last_status = time.monotonic()
         frame = 0
         while step < total and not self._stop.is_set():
-            self._publish_clock(m.Clock(frame, step, self.rate))
             if not lockstep:
                 self._pace(step)
+            self._publish_clock(m.Clock(frame, step, self.rate))
             if (lockstep and self.bus_uavs) or self.json_uavs:
                 # ArduPilot SITL blocks on its reply in both modes: its frames are lockstep
                 missing = self.inbox.wait_for_frame(
-                    frame, time.monotonic() + timeout, commands=lockstep
+                    frame, time.monotonic() + timeout, commands=lockstep, host=self.host
                 )
                 for u in missing:
                     self.counters.lockstep_timeouts[u] += 1
@@ -679,10 +726,15 @@ class World:
                 self.wall0 += lag
 
     def _publish_clock(self, clock: m.Clock) -> None:
+        """The frame's Clock to observers and every autopilot elsewhere (Zenoh) and to the
+        hosted ones (a call: each answers now, or once its agent releases the step)."""
         self.inbox.frame = clock.frame  # before anyone can answer it
         data = clock.encode()
         for pub in self.pub_clocks:
             pub.put(data)
+        if self.host is not None:
+            self.host.serve(0)  # MAVLink that arrived since the last frame, first
+            self.host.on_clock(clock)
 
     def _startup_barrier(self) -> None:
         """Re-announce frame 0 until every UAV has answered once (a bus autopilot's command,
@@ -694,7 +746,9 @@ class World:
         said = start
         while not self._stop.is_set():
             self._publish_clock(m.Clock(0, 0, self.rate))
-            missing = self.inbox.wait_for_frame(0, min(time.monotonic() + 0.05, limit))
+            missing = self.inbox.wait_for_frame(
+                0, min(time.monotonic() + 0.05, limit), host=self.host
+            )
             if not missing:
                 announce("STEPPING", {"waited_s": round(time.monotonic() - start, 3)})
                 return
