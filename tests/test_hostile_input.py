@@ -27,8 +27,8 @@ class _Sink:
     def __init__(self):
         self.sent = []
 
-    def put(self, data):
-        self.sent.append(m.ActuatorCommand.decode(data))
+    def __call__(self, cmd):
+        self.sent.append(m.ActuatorCommand.decode(cmd.encode()))
 
 
 def test_a_malformed_clock_in_a_batch_does_not_drop_the_real_one(tmp_path):
@@ -36,15 +36,15 @@ def test_a_malformed_clock_in_a_batch_does_not_drop_the_real_one(tmp_path):
     Clock was taken for the newest, and the real one was skipped (a lockstep timeout)."""
     path, _ = scenario(tmp_path, base="single.toml")
     ap = Autopilot(load_config(path), 1)  # its sockets are opened by run(), not here
-    ap.pub_act = _Sink()
+    ap.send_command = sink = _Sink()
     key = f"{PREFIX}/{ap.run_name}/world/1/clock"
     good = m.Clock(0, 0, 1000).encode()
     ap._process([("world", key, good), ("world", key, b"\x01\x01garbage")])
-    assert [c.frame for c in ap.pub_act.sent] == [0]  # the real Clock was answered
+    assert [c.frame for c in sink.sent] == [0]  # the real Clock was answered
     assert ap.counters["dropped_samples"] == 1 and ap.counters["skipped_clocks"] == 0
     zero_rate = m.Clock(1, 5, 0).encode()
     ap._process([("world", key, zero_rate)])  # would divide by zero in the control step
-    assert ap.counters["dropped_samples"] == 2 and len(ap.pub_act.sent) == 1
+    assert ap.counters["dropped_samples"] == 2 and len(sink.sent) == 1
 
 
 def test_the_ground_station_survives_arrays_nulls_and_deep_json(tmp_path):

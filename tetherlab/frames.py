@@ -99,11 +99,11 @@ def quat_from_euler(roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.nda
 
 def euler_from_quat(q) -> tuple[float, float, float]:
     """[w, x, y, z] to Z-Y-X Euler angles (roll, pitch, yaw) in radians."""
-    w, x, y, z = np.asarray(q, dtype=float)
-    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
-    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return float(roll), float(pitch), float(yaw)
+    w, x, y, z = (float(c) for c in q)  # scalar math: it runs every frame of every UAV
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(min(max(2 * (w * y - z * x), -1.0), 1.0))
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return roll, pitch, yaw
 
 
 def rot_enu_flu_to_ned_frd(r) -> np.ndarray:

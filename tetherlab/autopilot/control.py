@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -18,30 +19,33 @@ import numpy as np
 G = 9.81
 
 
-def wrap_pi(a):
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+def wrap_pi(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
-def limit_tilt(acc_enu: np.ndarray, max_tilt_rad: float) -> np.ndarray:
+# These run every control frame of every UAV on 3-vectors: scalar math, not numpy (whose
+# per-call overhead on three numbers was most of a frame's control cost).
+
+
+def limit_tilt(acc_enu, max_tilt_rad: float) -> np.ndarray:
     """Scale the horizontal part of a commanded acceleration so the thrust vector
     a - g stays within max_tilt of the vertical (vertical part kept, and kept above -g)."""
-    a = np.array(acc_enu, dtype=float)
-    up = max(a[2] + G, 0.1 * G)
-    a[2] = up - G
-    h = np.hypot(a[0], a[1])
-    hmax = up * np.tan(max_tilt_rad)
+    ax, ay, az = float(acc_enu[0]), float(acc_enu[1]), float(acc_enu[2])
+    up = max(az + G, 0.1 * G)
+    h = math.hypot(ax, ay)
+    hmax = up * math.tan(max_tilt_rad)
     if h > hmax:
-        a[:2] *= hmax / h
-    return a
+        ax, ay = ax * hmax / h, ay * hmax / h
+    return np.array([ax, ay, up - G])
 
 
-def thrust_and_attitude(acc_enu: np.ndarray, yaw_rad: float, mass_kg: float):
+def thrust_and_attitude(acc_enu, yaw_rad: float, mass_kg: float):
     """Eq. 27: (f_d in N, roll_d, pitch_d in rad) making f R e3 = m (a - g)."""
     ux, uy, uz = mass_kg * acc_enu[0], mass_kg * acc_enu[1], mass_kg * (acc_enu[2] + G)
-    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
-    pitch = np.arctan2(ux * c + uy * s, uz)
-    roll = np.arctan2((ux * s - uy * c) * np.cos(pitch), uz)
-    thrust = uz / (np.cos(roll) * np.cos(pitch))
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    pitch = math.atan2(ux * c + uy * s, uz)
+    roll = math.atan2((ux * s - uy * c) * math.cos(pitch), uz)
+    thrust = uz / (math.cos(roll) * math.cos(pitch))
     return float(thrust), float(roll), float(pitch)
 
 
@@ -49,19 +53,16 @@ def attitude_torques(
     euler, euler_d, rates, inertia, k3, k4, euler_dd=(0.0, 0.0, 0.0), rates_d=(0.0, 0.0, 0.0)
 ) -> np.ndarray:
     """Eq. 38 (corrected, see module doc): body torques in N m."""
-    e = np.asarray(euler, float) - np.asarray(euler_d, float)
-    e[2] = wrap_pi(e[2])
-    de = np.asarray(rates, float) - np.asarray(rates_d, float)
-    p, q, r = rates
+    e0, e1 = euler[0] - euler_d[0], euler[1] - euler_d[1]
+    e2 = wrap_pi(float(euler[2] - euler_d[2]))
+    p, q, r = float(rates[0]), float(rates[1]), float(rates[2])
+    de0, de1, de2 = p - rates_d[0], q - rates_d[1], r - rates_d[2]
     ix, iy, iz = inertia
-    k3 = np.asarray(k3, float)
-    k4 = np.asarray(k4, float)
-    dd = np.asarray(euler_dd, float)
     return np.array(
         [
-            -q * r * (iy - iz) + ix * (dd[0] - k3[0] * de[0] - k4[0] * e[0]),
-            -p * r * (iz - ix) + iy * (dd[1] - k3[1] * de[1] - k4[1] * e[1]),
-            -p * q * (ix - iy) + iz * (dd[2] - k3[2] * de[2] - k4[2] * e[2]),
+            -q * r * (iy - iz) + ix * (euler_dd[0] - k3[0] * de0 - k4[0] * e0),
+            -p * r * (iz - ix) + iy * (euler_dd[1] - k3[1] * de1 - k4[1] * e1),
+            -p * q * (ix - iy) + iz * (euler_dd[2] - k3[2] * de2 - k4[2] * e2),
         ]
     )
 
@@ -87,25 +88,23 @@ class PositionLoop:
         self.integ[:] = 0.0
 
     def velocity_setpoint(self, pos, pos_sp, vel_ff) -> np.ndarray:
-        v = np.asarray(vel_ff, float) + np.array([self.kp_xy, self.kp_xy, self.kp_z]) * (
-            np.asarray(pos_sp, float) - pos
-        )
-        h = np.hypot(v[0], v[1])
+        k = (self.kp_xy, self.kp_xy, self.kp_z)
+        v = [float(vel_ff[i]) + k[i] * (float(pos_sp[i]) - float(pos[i])) for i in range(3)]
+        h = math.hypot(v[0], v[1])
         if h > self.v_xy_max:
-            v[:2] *= self.v_xy_max / h
-        v[2] = np.clip(v[2], -self.v_dn_max, self.v_up_max)
-        return v
+            v[0], v[1] = v[0] * self.v_xy_max / h, v[1] * self.v_xy_max / h
+        v[2] = min(max(v[2], -self.v_dn_max), self.v_up_max)
+        return np.array(v)
 
     def acceleration_setpoint(self, vel, vel_sp, acc_ff, dt: float) -> np.ndarray:
-        err = np.asarray(vel_sp, float) - vel
-        ki = np.array([self.ki_xy, self.ki_xy, self.ki_z])
-        self.integ = np.clip(self.integ + ki * err * dt, -4.0, 4.0)  # anti-windup, m/s²
-        a = (
-            np.asarray(acc_ff, float)
-            + np.array([self.kv_xy, self.kv_xy, self.kv_z]) * err
-            + self.integ
-        )
-        h = np.hypot(a[0], a[1])
+        ki = (self.ki_xy, self.ki_xy, self.ki_z)
+        kv = (self.kv_xy, self.kv_xy, self.kv_z)
+        integ, a = self.integ, [0.0, 0.0, 0.0]
+        for i in range(3):
+            err = float(vel_sp[i]) - float(vel[i])
+            integ[i] = min(max(integ[i] + ki[i] * err * dt, -4.0), 4.0)  # anti-windup, m/s²
+            a[i] = float(acc_ff[i]) + kv[i] * err + integ[i]
+        h = math.hypot(a[0], a[1])
         if h > self.a_xy_max:
-            a[:2] *= self.a_xy_max / h
-        return a
+            a[0], a[1] = a[0] * self.a_xy_max / h, a[1] * self.a_xy_max / h
+        return np.array(a)

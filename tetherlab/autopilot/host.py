@@ -32,16 +32,6 @@ class _Tagged:
         self.q.put((self.uav, item))
 
 
-class _Answer:
-    """An autopilot's actuator publisher: the command goes straight to the world."""
-
-    def __init__(self, take, uav: int):
-        self.take, self.uav = take, uav
-
-    def put(self, data: bytes) -> None:
-        self.take(self.uav, data)
-
-
 class AutopilotHost:
     def __init__(self, cfg: Config, uavs: list[int], *, run: str, gate_agents: bool):
         self.queue: queue.Queue = queue.Queue()
@@ -58,9 +48,10 @@ class AutopilotHost:
         return list(self.aps)
 
     def start(self, session, take_command) -> None:
-        """Open every MAVLink endpoint; `take_command(uav, bytes)` gets each answer."""
+        """Open every MAVLink endpoint; `take_command(uav, ActuatorCommand)` gets each
+        answer."""
         for u, ap in self.aps.items():
-            ap.pub_act = _Answer(take_command, u)
+            ap.send_command = lambda cmd, u=u: take_command(u, cmd)
             ap.link.start()
         if self.gate_agents:
             put = self.queue.put
@@ -87,17 +78,15 @@ class AutopilotHost:
 
     # ---- from the world's thread ------------------------------------------------------
 
-    def on_sample(self, uav: int, stream: str, data: bytes) -> None:
-        ap = self.aps.get(uav)
-        if ap is not None:
-            ap.on_world(f"{PREFIX}/{self.run_name}/world/{uav}/{stream}", data)
+    def on_sample(self, uav: int, stream: str, msg) -> None:
+        """A sensor sample of `uav`, as the world measured it (no encoding on the way)."""
+        self.aps[uav].on_sample(stream, msg)
 
     def on_clock(self, clock: m.Clock) -> None:
         """The frame's Clock to every autopilot: answered now, or (gated) once its agent
         has released the step, while `serve` handles what arrives."""
         for ap in self.aps.values():
-            ap.pending_clock = clock
-            ap._try_clock()
+            ap.on_sample("clock", clock)
 
     def serve(self, timeout_s: float) -> None:
         """Handle every queued item; if there was none, wait up to `timeout_s` for one."""

@@ -59,6 +59,14 @@ DATA_STREAMS = {
     ml.MAV_DATA_STREAM_POSITION: ["GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"],
     ml.MAV_DATA_STREAM_EXTRA1: ["ATTITUDE", "ATTITUDE_QUATERNION"],
 }
+# the world's streams an autopilot reads, by the key's last part
+_DECODERS = {
+    "clock": m.Clock,
+    "imu": m.Imu,
+    "optitrack": m.Pose,
+    "rtk": m.GnssFix,
+    "gps": m.GnssFix,
+}
 COMPANION_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER: the agent
 FORCE_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: force
 
@@ -155,7 +163,11 @@ class Autopilot:
         self.gate: tuple[int, int] | None = None  # the agent's (release_step, mav_sent)
         self.companion_msgs = 0
         self.pending_clock: m.Clock | None = None
-        self.last_cmd: bytes | None = None
+        self.last_cmd: m.ActuatorCommand | None = None
+        self._ned_of = None  # the estimate _ned_cache was made from
+        # where each frame's ActuatorCommand goes: Zenoh in a process of its own (run), the
+        # world's inbox by a call when the world hosts it (autopilot/host.py)
+        self.send_command = lambda cmd: None
         self.clock_est = None
         self._sender: tuple[int, int] | None = None  # who sent the message being handled
         self.boot_wall = time.time()
@@ -171,38 +183,41 @@ class Autopilot:
     # ---- the world ----------------------------------------------------------------------
 
     def on_world(self, key: str, data: bytes) -> None:
+        """A sample from the bus (world/I/stream): decoded, then handled as `on_sample`."""
         parts = key.split("/")
         uav, stream = int(parts[3]), parts[4]
+        if stream != "clock" and (uav != self.id or stream not in _DECODERS):
+            return
         try:
-            if stream == "clock":
-                self.pending_clock = m.Clock.decode(data)  # a newer clock replaces a held one
-                self._try_clock()
-            elif uav != self.id:
-                return
-            elif stream == "imu":
-                msg = m.Imu.decode(data)
-                self.est.on_imu(msg, msg.step / self.rate)
-            elif stream == self.position_source:
-                t = None
-                if stream == "optitrack":
-                    msg = m.Pose.decode(data)
-                    t = msg.step / self.rate
-                    self.est.on_position(msg.pos_enu_m, t, 0.001, 0.001, quat=msg.quat)
-                else:
-                    msg = m.GnssFix.decode(data)
-                    self.last_gnss = msg
-                    self.est.on_position(
-                        msg.pos_enu_m,
-                        msg.step / self.rate,
-                        msg.h_acc_m,
-                        msg.v_acc_m,
-                        vel_enu=msg.vel_enu_m_s,
-                        fix_type=msg.fix_type,
-                    )
-            elif stream in ("rtk", "gps"):
-                self.last_gnss = m.GnssFix.decode(data)
+            msg = _DECODERS[stream].decode(data)
         except m.DecodeError as err:
             self._dropped(stream, err)
+            return
+        self.on_sample(stream, msg)
+
+    def on_sample(self, stream: str, msg) -> None:
+        """One of the world's messages for this UAV: its Clock, an IMU sample, a position."""
+        if stream == "clock":
+            self.pending_clock = msg  # a newer clock replaces a held one
+            self._try_clock()
+        elif stream == "imu":
+            self.est.on_imu(msg, msg.step / self.rate)
+        elif stream == self.position_source:
+            if stream == "optitrack":
+                t = msg.step / self.rate
+                self.est.on_position(msg.pos_enu_m, t, 0.001, 0.001, quat=msg.quat)
+            else:
+                self.last_gnss = msg
+                self.est.on_position(
+                    msg.pos_enu_m,
+                    msg.step / self.rate,
+                    msg.h_acc_m,
+                    msg.v_acc_m,
+                    vel_enu=msg.vel_enu_m_s,
+                    fix_type=msg.fix_type,
+                )
+        elif stream in ("rtk", "gps"):
+            self.last_gnss = msg
 
     def _dropped(self, stream: str, err) -> None:
         """A bad sample from the bus: dropped, counted and logged (docs/bus.md)."""
@@ -213,7 +228,7 @@ class Autopilot:
         if clock.frame == self.frame and self.last_cmd is not None:
             # the world re-announces a frame (its start-up barrier): the same answer again,
             # not a second control step (lockstep runs must not depend on how often)
-            self.pub_act.put(self.last_cmd)
+            self.send_command(self.last_cmd)
             return
         if clock.frame < self.frame and clock.frame != 0:
             return
@@ -232,8 +247,8 @@ class Autopilot:
         for sev, text in self.vehicle.texts:
             self.statustext(sev, text)
         self.vehicle.texts.clear()
-        self.last_cmd = cmd.encode()
-        self.pub_act.put(self.last_cmd)
+        self.last_cmd = cmd
+        self.send_command(cmd)
         self.counters["frames"] += 1
 
     def _est(self):
@@ -297,15 +312,26 @@ class Autopilot:
             MAV_TYPE_QUADROTOR, self.dialect.autopilot, base, v.custom_mode, status, 3
         )
 
+    def _ned(self, est) -> tuple:
+        """The estimate in MAVLink's frames (NED, body FRD), once per estimate: several
+        messages of one frame share it."""
+        if self._ned_of is not est:
+            r_ned = frames.rot_enu_flu_to_ned_frd(frames.quat_to_rot(est.quat))
+            q_ned = frames.rot_to_quat(r_ned)
+            self._ned_of = est
+            self._ned_cache = (
+                q_ned,
+                frames.euler_from_quat(q_ned),
+                frames.flu_to_frd(est.rates_flu_rad_s),
+                frames.enu_to_ned(est.pos_enu_m),
+                frames.enu_to_ned(est.vel_enu_m_s),
+            )
+        return self._ned_cache
+
     def build(self, name: str, est):
         boot_ms = int(self.t * 1000)
         v = self.vehicle
-        r_ned = frames.rot_enu_flu_to_ned_frd(frames.quat_to_rot(est.quat))
-        q_ned = frames.rot_to_quat(r_ned)
-        roll, pitch, yaw = frames.euler_from_quat(q_ned)
-        rates = frames.flu_to_frd(est.rates_flu_rad_s)
-        pos_ned = frames.enu_to_ned(est.pos_enu_m)
-        vel_ned = frames.enu_to_ned(est.vel_enu_m_s)
+        q_ned, (roll, pitch, yaw), rates, pos_ned, vel_ned = self._ned(est)
         if name == "HEARTBEAT":
             return self.heartbeat()
         if name == "SYS_STATUS":
@@ -676,7 +702,8 @@ class Autopilot:
         self.link.start()
         try:
             with open_session(self.endpoint, listen=False, router=self.router) as session:
-                self.pub_act = declare_publisher(session, actuator_key(self.run_name, self.id))
+                pub = declare_publisher(session, actuator_key(self.run_name, self.id))
+                self.send_command = lambda cmd: pub.put(cmd.encode())
                 # one subscriber for its own world streams (clock, IMU, positioning): one
                 # ordered callback stream, so every sample published before a Clock is
                 # handled before it (lockstep determinism)

@@ -15,6 +15,7 @@ taking off -> disarm. Non-finite or out-of-envelope targets are refused (and sai
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -380,7 +381,7 @@ class Vehicle:
         attitude (eq. 27) -> torques (eq. 38)."""
         p = self.params
         pos, vel = est.pos_enu_m, est.vel_enu_m_s
-        acc_ff = np.zeros(3) if acc_ff is None else acc_ff
+        acc_ff = (0.0, 0.0, 0.0) if acc_ff is None else acc_ff
         euler = est.euler
         if att is not None:
             roll_d, pitch_d = 0.0, 0.0
@@ -392,9 +393,9 @@ class Vehicle:
                 if vel_sp is None:
                     vel_sp = self.loop.velocity_setpoint(pos, pos_sp, vel_ff)
                 acc_sp = self.loop.acceleration_setpoint(vel, vel_sp, acc_ff, dt)
-            acc_sp = limit_tilt(acc_sp, np.radians(p["ANGLE_MAX"] / 100))
+            acc_sp = limit_tilt(acc_sp, math.radians(p["ANGLE_MAX"] / 100))
             thrust, roll_d, pitch_d = thrust_and_attitude(acc_sp, yaw_sp, self.mass)
-        thrust = float(np.clip(thrust, 0.0, self.thrust_max))
+        thrust = min(max(float(thrust), 0.0), self.thrust_max)
         k3 = [p["ATC_RAT_RLL_K3"], p["ATC_RAT_PIT_K3"], p["ATC_RAT_YAW_K3"]]
         k4 = [p["ATC_ANG_RLL_K4"], p["ATC_ANG_PIT_K4"], p["ATC_ANG_YAW_K4"]]
         torque = attitude_torques(

@@ -21,6 +21,7 @@ import numpy as np
 
 from ..config import SinusoidTrajectory
 from ..model.trajectory import Sinusoid
+from ..records import TRUTH_TAIL, agent_columns_of, uav_column
 from .verdict import judge
 
 
@@ -89,15 +90,15 @@ def compute_report(run_dir: Path) -> tuple[dict, dict]:
     series: dict = {"t": tt, "window": (w0, w1), "track_at": t0, "f_max": f_max, "uavs": []}
     uavs = []
     for i in range(1, n + 1):
-        pos = np.column_stack([truth[f"uav{i}_{a}_m"] for a in "xyz"])
-        thrust, tension = truth[f"uav{i}_thrust_n"], truth[f"uav{i}_tension_n"]
+        pos = np.column_stack([truth[uav_column(i, f"{a}_m")] for a in "xyz"])
+        thrust, tension = truth[uav_column(i, "thrust_n")], truth[uav_column(i, "tension_n")]
         ag = _table(d / f"agent{i}.csv")
         track = (ag["phase"] == "track") if ag["t_s"].size else np.zeros(0, bool)
         ta = ag["t_s"][track]
         sel = (ta >= w0 - 1e-9) & (ta <= w1 + 1e-9)
-        des = np.column_stack([ag[f"pos_des_m_{a}"] for a in "xyz"])[track]
-        meas = np.column_stack([ag[f"pos_meas_m_{a}"] for a in "xyz"])[track]
-        xi = np.column_stack([ag[f"xi_est_m_s2_{a}"] for a in "xyz"])[track]
+        des = np.column_stack([ag[c] for c in agent_columns_of("pos_des_m")])[track]
+        meas = np.column_stack([ag[c] for c in agent_columns_of("pos_meas_m")])[track]
+        xi = np.column_stack([ag[c] for c in agent_columns_of("xi_est_m_s2")])[track]
         true_at = _interp(ta, tt, pos) if ta.size else np.zeros((0, 3))
         err = np.linalg.norm(true_at - des, axis=1)
         err_meas = np.linalg.norm(meas - des, axis=1)
@@ -171,7 +172,7 @@ def compute_report(run_dir: Path) -> tuple[dict, dict]:
     report["status"], report["reason"] = verdict.status.value, verdict.reason
     if sc.get("trajectory") is not None and has_truth:
         traj = Sinusoid.from_config(SinusoidTrajectory.model_validate(sc["trajectory"]))
-        p_true = np.column_stack([truth[f"payload_{a}_m"] for a in "xyz"])
+        p_true = np.column_stack([truth[c] for c in TRUTH_TAIL[:3]])  # payload x, y, z
         p_des = traj.sample(np.maximum(tt - t0, 0.0)).pos_m
         e_true = p_true - p_des
         uwb = _table(d / "uwb.csv")
@@ -194,12 +195,12 @@ def _measured_as_truth(d: Path, n: int) -> dict:
     t = ags[0]["t_s"]
     out = {"t_s": t}
     for i, ag in enumerate(ags, start=1):
-        for a in "xyz":
-            out[f"uav{i}_{a}_m"] = (
-                np.interp(t, ag["t_s"], ag[f"pos_meas_m_{a}"]) if ag["t_s"].size else t * np.nan
+        for a, col in zip("xyz", agent_columns_of("pos_meas_m"), strict=True):
+            out[uav_column(i, f"{a}_m")] = (
+                np.interp(t, ag["t_s"], ag[col]) if ag["t_s"].size else t * np.nan
             )
-        out[f"uav{i}_thrust_n"] = np.full(t.shape, np.nan)
-        out[f"uav{i}_tension_n"] = np.full(t.shape, np.nan)
+        out[uav_column(i, "thrust_n")] = np.full(t.shape, np.nan)
+        out[uav_column(i, "tension_n")] = np.full(t.shape, np.nan)
     return out
 
 

@@ -33,21 +33,9 @@ from ..bus.keys import PREFIX, agent_key, mission_key, world_key
 from ..bus.session import bus_links, declare_publisher, open_session
 from ..config import Config
 from ..mavlink import mavutil
+from ..records import AGENT_COLUMNS, UWB_COLUMNS
 from ..serve import announce
 
-AGENT_COLUMNS = ["t_s", "step", "phase"] + [
-    f"{name}_{axis}"
-    for name in (
-        "pos_meas_m",
-        "pos_des_m",
-        "vel_des_m_s",
-        "vel_est_m_s",
-        "xi_est_m_s2",
-        "accel_cmd_m_s2",
-    )
-    for axis in "xyz"
-]
-UWB_COLUMNS = ["t_s", "step", "x_m", "y_m", "z_m"]
 ENDED = (m.PHASE["done"], m.PHASE["failed"])
 
 

@@ -20,7 +20,6 @@ the loop. A run that stops early (signal, error) still writes its recording and 
 
 from __future__ import annotations
 
-import csv
 import json
 import logging
 import threading
@@ -30,11 +29,13 @@ from pathlib import Path
 
 import numpy as np
 
+from ..autopilot.estimator import compile_kernels as compile_estimator_kernels
 from ..autopilot.host import AutopilotHost, wait_until
 from ..bus import messages as m
 from ..bus.keys import actuator_key, agent_key, world_key
 from ..bus.session import bus_links, declare_publisher, open_session
 from ..config import Config
+from ..records import truth_columns
 from ..serve import announce
 from . import ardupilot_json as aj
 from . import physics as ph
@@ -90,6 +91,7 @@ class _Inbox:
         log.warning("dropped actuator message: %s", detail)
 
     def on_sample(self, uav: int, payload: bytes) -> None:
+        """An ActuatorCommand from the bus: decoded, then taken as `take`."""
         try:
             msg = m.ActuatorCommand.decode(payload)
         except m.DecodeError as err:
@@ -98,6 +100,11 @@ class _Inbox:
         except Exception as err:  # noqa: BLE001 - nothing received may crash the world
             self._drop("malformed", f"uav {uav}: {type(err).__name__}: {err}")
             return
+        self.take(uav, msg)
+
+    def take(self, uav: int, msg: m.ActuatorCommand) -> None:
+        """UAV `uav`'s command, checked: the newest of each UAV is what the next frame flies
+        (a hosted autopilot's arrive here by a call)."""
         if msg.uav != uav:
             self._drop("wrong_uav", f"key of uav {uav} carried uav {msg.uav}")
             return
@@ -297,6 +304,8 @@ class World:
         trial.step(self.rotor_cmd)
         trial.evaluate(self.rotor_cmd)
         compile_sensor_kernels()
+        if self.host is not None:
+            compile_estimator_kernels()
         if self.controller is not None:
             self.controller.command(trial.state, np.zeros(self.n), self.hold_pos)
 
@@ -324,17 +333,21 @@ class World:
         return f
 
     def _apply_commands(self, cmds: dict[int, m.ActuatorCommand]) -> None:
+        wrench = []  # (index, [F, tau_x, tau_y, tau_z]): mixed together, one call
         for uav, c in cmds.items():
-            i = uav - 1
             if c.kind == m.ACT_ROTOR:
-                self.rotor_cmd[i] = c.values
+                self.rotor_cmd[uav - 1] = c.values
             else:
-                self.rotor_cmd[i] = ph.rotor_command_from_wrench(
-                    np.array([max(c.values[0], 0.0)]),
-                    c.values[None, 1:4],
-                    self.params.mix_inv[i : i + 1],
-                    self.params.rotor_thrust_max_n[i : i + 1],
-                )[0]
+                wrench.append((uav - 1, c.values))
+        if wrench:
+            idx = [i for i, _ in wrench]
+            w = np.array([v for _, v in wrench])
+            self.rotor_cmd[idx] = ph.rotor_command_from_wrench(
+                np.maximum(w[:, 0], 0.0),
+                w[:, 1:4],
+                self.params.mix_inv[idx],
+                self.params.rotor_thrust_max_n[idx],
+            )
 
     def _scripted_commands(self, tension: np.ndarray) -> None:
         if self.controller is None:
@@ -374,12 +387,11 @@ class World:
             if x.queue and x.queue[0][0] <= step:
                 for msg in x.pop_due(step):
                     uav = getattr(msg, "uav", 0)
-                    data = msg.encode()
                     if host is not None and uav in host.aps:
-                        host.on_sample(uav, x.stream, data)
+                        host.on_sample(uav, x.stream, msg)
                         if x.stream == "imu":
                             continue  # only an autopilot reads IMU: no one on the bus
-                    self.sensor_pubs[(x.stream, uav)].put(data)
+                    self.sensor_pubs[(x.stream, uav)].put(msg.encode())
 
     def _truth(self, step: int, tension, wind) -> None:
         s = self.physics.state
@@ -397,55 +409,32 @@ class World:
             wind,
         )
         self.pub_truth.put(msg.encode())
-        if self.truth_writer:
-            row = [step / self.rate, step]
-            for i in range(self.n):
-                row += [
-                    *s.uav_pos_m[i],
-                    *s.uav_vel_m_s[i],
-                    *s.uav_quat[i],
-                    *s.uav_omega_rad_s[i],
-                    tension[i],
-                    thrust[i].sum(),
+        if self.truth_file:
+            # in records.truth_columns' order; one format for the row (a csv writer with a
+            # format per value cost a lockstep frame three times as much)
+            per_uav = np.column_stack(
+                [
+                    s.uav_pos_m,
+                    s.uav_vel_m_s,
+                    s.uav_quat,
+                    s.uav_omega_rad_s,
+                    tension,
+                    thrust.sum(axis=1),
                 ]
-            row += [*s.payload_pos_m, *s.payload_vel_m_s, *wind]
-            self.truth_writer.writerow([f"{v:.10g}" for v in row])
+            )
+            row = np.concatenate(
+                [
+                    (step / self.rate, step),
+                    per_uav.ravel(),
+                    s.payload_pos_m,
+                    s.payload_vel_m_s,
+                    wind,
+                ]
+            )
+            self.truth_file.write(self._truth_format % tuple(row.tolist()))
 
     def truth_header(self) -> list[str]:
-        cols = ["t_s", "step"]
-        for i in range(1, self.n + 1):
-            cols += [
-                f"uav{i}_{c}"
-                for c in (
-                    "x_m",
-                    "y_m",
-                    "z_m",
-                    "vx_m_s",
-                    "vy_m_s",
-                    "vz_m_s",
-                    "qw",
-                    "qx",
-                    "qy",
-                    "qz",
-                    "wx_rad_s",
-                    "wy_rad_s",
-                    "wz_rad_s",
-                    "tension_n",
-                    "thrust_n",
-                )
-            ]
-        cols += [
-            "payload_x_m",
-            "payload_y_m",
-            "payload_z_m",
-            "payload_vx_m_s",
-            "payload_vy_m_s",
-            "payload_vz_m_s",
-            "wind_x_m_s",
-            "wind_y_m_s",
-            "wind_z_m_s",
-        ]
-        return cols
+        return truth_columns(self.n)
 
     def summary(self, wall_s: float) -> dict:
         steps = self.physics.step_count
@@ -513,7 +502,7 @@ class World:
             for u in self.remote_uavs  # a hosted autopilot answers by a call, not the bus
         ]
         if self.host is not None:
-            self.host.start(session, self.inbox.on_sample)
+            self.host.start(session, self.inbox.take)
         if self.gate_agents:
             for u in self.json_uavs:
                 self.inbox.release[u] = 0  # nothing past step 0 before the agent says so
@@ -527,15 +516,16 @@ class World:
     def run(self, ready=None) -> dict:
         """Run until duration_s of sim time, a stop(), or a fatal error. `ready(info)` is
         called once the session is up."""
-        self.truth_writer = None
+        self.truth_file = None
         self.events_file = None
         truth_file = None
         if self.record_dir:
             self.record_dir.mkdir(parents=True, exist_ok=True)
             truth_file = open(self.record_dir / "truth.csv", "w", newline="")  # noqa: SIM115
             self.truth_file = truth_file
-            self.truth_writer = csv.writer(truth_file)
-            self.truth_writer.writerow(self.truth_header())
+            header = self.truth_header()
+            truth_file.write(",".join(header) + "\n")
+            self._truth_format = ",".join(["%.10g"] * len(header)) + "\n"
             self.events_file = open(self.record_dir / "world_events.jsonl", "w")  # noqa: SIM115
         wall0 = time.monotonic()
         if self.json_uavs:
@@ -781,7 +771,7 @@ class World:
     def _flush(self, summary: dict) -> None:
         """Once a second: what is recorded reaches the disk (a kill -9 loses at most the
         last second), with the summary so far."""
-        if self.truth_writer is not None:
+        if self.truth_file is not None:
             self.truth_file.flush()
             self.events_file.flush()
             (self.record_dir / "world_summary.json").write_text(
