@@ -28,6 +28,7 @@ with inputs held over the step (zero-order hold).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -407,12 +408,6 @@ def engage_tethers(y, n, U, G, engaged, tension_prev, dropped_out, engaged_out):
         use[idx[worst]] = False
 
 
-def rotor_command_from_thrust(rotor_thrust_n: np.ndarray, rotor_thrust_max_n) -> np.ndarray:
-    """Per-rotor thrusts (N, 4) -> normalised speed commands (thrust = max * c²)."""
-    ratio = np.clip(rotor_thrust_n / np.asarray(rotor_thrust_max_n).reshape(-1, 1), 0.0, 1.0)
-    return np.sqrt(ratio)
-
-
 def mixer(l_phi_m: float, l_theta_m: float, k_yaw_m: float) -> np.ndarray:
     """B with [F, tau_x, tau_y, tau_z] = B @ rotor thrusts (FLU body), ArduPilot quad-X order."""
     return np.array(
@@ -425,14 +420,32 @@ def mixer(l_phi_m: float, l_theta_m: float, k_yaw_m: float) -> np.ndarray:
     )
 
 
+@njit(cache=True)
+def _wrench_to_rotor_command(thrust_n, torque_nm, mix_inv, rotor_thrust_max_n, out):
+    for i in range(thrust_n.shape[0]):
+        for r in range(4):
+            f = mix_inv[i, r, 0] * thrust_n[i]
+            for k in range(3):
+                f += mix_inv[i, r, k + 1] * torque_nm[i, k]
+            out[i, r] = math.sqrt(min(max(f / rotor_thrust_max_n[i], 0.0), 1.0))
+
+
 def rotor_command_from_wrench(thrust_n, torque_nm, mix_inv, rotor_thrust_max_n) -> np.ndarray:
     """Collective thrust (N,) and body torques (N, 3) -> rotor speed commands (N, 4).
 
     Rotor thrusts are clipped to [0, max]: a demand beyond what the rotors give saturates, as
-    it would on the vehicle (no priority between thrust and torque)."""
-    w = np.concatenate([np.asarray(thrust_n, float)[:, None], np.asarray(torque_nm, float)], 1)
-    rotor = np.einsum("nij,nj->ni", mix_inv, w)
-    return rotor_command_from_thrust(rotor, rotor_thrust_max_n)
+    it would on the vehicle (no priority between thrust and torque). Compiled: the world
+    mixes every UAV's command every control frame."""
+    thrust = np.ascontiguousarray(thrust_n, dtype=float).reshape(-1)
+    out = np.empty((thrust.shape[0], 4))
+    _wrench_to_rotor_command(
+        thrust,
+        np.ascontiguousarray(torque_nm, dtype=float).reshape(-1, 3),
+        np.ascontiguousarray(mix_inv, dtype=float),
+        np.ascontiguousarray(rotor_thrust_max_n, dtype=float).reshape(-1),
+        out,
+    )
+    return out
 
 
 @dataclass

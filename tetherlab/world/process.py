@@ -303,6 +303,10 @@ class World:
         trial = Physics(self.params, self.physics.state.copy())
         trial.step(self.rotor_cmd)
         trial.evaluate(self.rotor_cmd)
+        p = self.params
+        ph.rotor_command_from_wrench(
+            np.zeros(1), np.zeros((1, 3)), p.mix_inv[:1], p.rotor_thrust_max_n[:1]
+        )
         compile_sensor_kernels()
         if self.host is not None:
             compile_estimator_kernels()
