@@ -155,13 +155,26 @@ def test_a_hung_agent_is_a_stalled_run_not_a_completed_one(tmp_path):
     assert "world.stall_timeout_s = 10" in info["reason"]
 
 
+def _flushed_sim_time(out) -> float:
+    try:
+        return json.loads((out / "world_summary.json").read_text())["sim_time_s"]
+    except (OSError, ValueError, KeyError):  # not written yet, or caught mid-write
+        return 0.0
+
+
 def test_a_world_killed_with_sigkill_keeps_its_last_second(tmp_path):
     """Issue 12: kill -9 of the world lost its events file and its summary (buffered); the
-    world flushes them every second."""
+    world flushes them every second of wall time (at a lockstep speed of 8x that is 8 s of
+    sim time, so the kill waits for a flushed summary past 10 s, as a reader of the run
+    directory would see it mid-run)."""
     path = _config(tmp_path, "single.toml")
     out = tmp_path / "run"
     run = _run_until_tracking(path, out)
+    limit = time.monotonic() + 120
     try:
+        while _flushed_sim_time(out) <= 10.0:
+            assert time.monotonic() < limit and run.p.poll() is None, "".join(run.stderr)[-3000:]
+            time.sleep(0.05)
         (pid,) = _pids_of("world", str(path))
         os.kill(pid, signal.SIGKILL)
         assert run.p.wait(timeout=120) == 1
@@ -170,6 +183,6 @@ def test_a_world_killed_with_sigkill_keeps_its_last_second(tmp_path):
     events = [json.loads(x) for x in (out / "world_events.jsonl").read_text().splitlines()]
     assert any(e["kind"] == "liftoff" and e["body"] == "uav1" for e in events)
     summary = json.loads((out / "world_summary.json").read_text())
-    assert summary["sim_time_s"] > 10.0  # tracking had begun (track_at_s = 15 s)
+    assert summary["sim_time_s"] > 10.0  # what was on disk before the kill is still there
     rows = (out / "truth.csv").read_text().splitlines()
     assert float(rows[-1].split(",")[0]) >= summary["sim_time_s"] - 0.01  # a truth period

@@ -186,14 +186,7 @@ def cmd_analyze(args) -> int:
 
 def _with_overrides(cfg, args):
     """Command-line overrides of the scenario, applied to a validated copy."""
-    if getattr(args, "script", None) == "hold":
-        from .config import ScriptedSection
-
-        world = cfg.scenario.world.model_copy(
-            update={"scripted": ScriptedSection(uavs=list(range(1, cfg.n_uavs + 1)), kind="hold")}
-        )
-        cfg = cfg.with_scenario(world=world)
-    return cfg
+    return cfg.with_every_uav_holding() if getattr(args, "script", None) == "hold" else cfg
 
 
 def _serve(name: str, make) -> int:

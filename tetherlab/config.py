@@ -469,6 +469,14 @@ class Config:
         """A copy with top-level scenario sections replaced (already validated values)."""
         return dataclasses.replace(self, scenario=self.scenario.model_copy(update=update))
 
+    def with_every_uav_holding(self) -> Config:
+        """A copy whose world flies every UAV itself, holding its start (`world --script
+        hold`): the world alone, with no autopilot or agent."""
+        scripted = ScriptedSection(uavs=list(range(1, self.n_uavs + 1)), kind="hold")
+        return self.with_scenario(
+            world=self.scenario.world.model_copy(update={"scripted": scripted})
+        )
+
 
 # ---- loading ----------------------------------------------------------------------------
 

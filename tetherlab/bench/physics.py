@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import socket
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -44,19 +45,18 @@ def _step_us(n: int, steps: int = 20_000) -> float:
 
 
 def _world_rtf(seconds: float = 20.0) -> float:
-    from ..cli import _with_overrides
     from ..config import load_config
+    from ..scale import symmetric_scenario
     from ..world.process import World
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    cfg_path = Path(__file__).parents[2] / "configs" / "simulation.toml"
-
-    class Args:
-        script = "hold"
-
-    cfg = _with_overrides(load_config(cfg_path), Args)
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg_path = Path(__file__).parents[2] / "configs" / "simulation.toml"
+        if not cfg_path.is_file():  # installed without the repository's configs/
+            cfg_path = symmetric_scenario(3, seconds, Path(tmp))
+        cfg = load_config(cfg_path).with_every_uav_holding()
     world = World(cfg, duration_s=seconds, endpoint=f"tcp/127.0.0.1:{port}", run="bench")
     return world.run()["real_time_factor"]
 

@@ -1,9 +1,11 @@
-"""Whole rehearsals, every process separate: the real-time factor in lockstep (world sim time
-over its wall time) of simulation.toml and of generated scenarios with 8 and 16 UAVs
-(tetherlab/scale.py), and the agents' loop jitter in realtime (each tick's wall interval
-against the median interval, p50 and p99 over every agent's ticks) with the world's deadline
-misses. Runs on ports and a run name of its own, so it can share the machine with a user's
-run. Targets (issue 11): RTF 10 / 4 / 2 at N = 3 / 8 / 16, jitter p99 under 5 ms, no miss."""
+"""Whole rehearsals as `tetherlab run` starts them (the world with the built-in autopilots
+stepped in its process, each agent and the ground station in its own): the real-time factor
+in lockstep (world sim time over its wall time) of simulation.toml and of generated
+scenarios with 8 and 16 UAVs (tetherlab/scale.py), and the agents' loop jitter in realtime
+(each tick's wall interval against the median interval, p50 and p99 over every agent's
+ticks) with the world's deadline misses. Runs on ports and a run name of its own, so it can
+share the machine with a user's run. Targets (issue 11): RTF 10 / 4 / 2 at N = 3 / 8 / 16,
+jitter p99 under 5 ms, no miss."""
 
 from __future__ import annotations
 
