@@ -26,7 +26,13 @@ import numpy as np
 from numba import njit
 
 from ..bus import messages as m
-from ..frames import EARTH_FIELD_ENU_GAUSS, euler_from_quat, quat_from_euler, quat_to_rot
+from ..frames import (
+    EARTH_FIELD_ENU_GAUSS,
+    euler_from_quat,
+    quat_from_euler,
+    quat_to_rot,
+    quat_to_rot_into,
+)
 
 G = 9.81
 ACC_LP_TAU_S = 0.5  # the low-pass of the estimated acceleration (AHRS reference)
@@ -41,20 +47,6 @@ def _quat_mul_into(out, a, b):
     out[1] = w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2
     out[2] = w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2
     out[3] = w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2
-
-
-@njit(cache=True)
-def _rot_into(R, q):
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    R[0, 0] = 1 - 2 * (y * y + z * z)
-    R[0, 1] = 2 * (x * y - w * z)
-    R[0, 2] = 2 * (x * z + w * y)
-    R[1, 0] = 2 * (x * y + w * z)
-    R[1, 1] = 1 - 2 * (x * x + z * z)
-    R[1, 2] = 2 * (y * z - w * x)
-    R[2, 0] = 2 * (x * z - w * y)
-    R[2, 1] = 2 * (y * z + w * x)
-    R[2, 2] = 1 - 2 * (x * x + y * y)
 
 
 @njit(cache=True)
@@ -79,7 +71,7 @@ def _imu_step(
     """One IMU sample, in place: the Mahony attitude step, then the Kalman predict with the
     world acceleration R f - g e3 (white acceleration noise of density q_acc, m/s^2)."""
     R = np.empty((3, 3))
-    _rot_into(R, q)
+    quat_to_rot_into(q[0], q[1], q[2], q[3], R)
     # Mahony correction: measured vs expected specific-force direction, R^T (â + g e3)
     a0, a1, a2 = acc_lp[0], acc_lp[1], acc_lp[2] + G
     fe0 = R[0, 0] * a0 + R[1, 0] * a1 + R[2, 0] * a2
@@ -108,7 +100,7 @@ def _imu_step(
     rates[0], rates[1], rates[2] = g0, g1, g2
     _integrate(q, g0 + kp * e0, g1 + kp * e1, g2 + kp * e2, dt)
     # Kalman predict, per axis k: [p_k, v_k] are coupled, the axes are not (F, Q per axis)
-    _rot_into(R, q)
+    quat_to_rot_into(q[0], q[1], q[2], q[3], R)
     h = 0.5 * dt * dt
     for k in range(3):
         u = R[k, 0] * accel[0] + R[k, 1] * accel[1] + R[k, 2] * accel[2] - (G if k == 2 else 0.0)

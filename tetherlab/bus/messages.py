@@ -223,8 +223,10 @@ class Truth(Message):
     _PER_UAV = 3 + 3 + 4 + 3 + 1 + 1
     _TAIL = 9
 
-    def encode(self) -> bytes:
-        n = self.tension_n.shape[0]
+    def values(self) -> np.ndarray:
+        """The body's numbers in order: per UAV position, velocity, quaternion, body rates,
+        tension, thrust; then the payload's position and velocity and the wind (the order of
+        truth.csv's columns after t_s and step: records.truth_columns)."""
         per = np.hstack(
             [
                 self.uav_pos_m,
@@ -236,7 +238,11 @@ class Truth(Message):
             ]
         )
         tail = np.concatenate([self.payload_pos_m, self.payload_vel_m_s, self.wind_m_s])
-        body = np.concatenate([per.ravel(), tail]).astype("<f8")
+        return np.concatenate([per.ravel(), tail])
+
+    def encode(self) -> bytes:
+        n = self.tension_n.shape[0]
+        body = self.values().astype("<f8")
         return (
             _HEADER.pack(SCHEMA_VERSION, self.TYPE_ID)
             + self._HEAD.pack(self.step, n)

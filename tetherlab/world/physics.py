@@ -34,6 +34,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from ..frames import quat_to_rot_into
+
 # Per-UAV parameter columns (array U, shape (N, NU)).
 U_MASS, U_JX, U_JY, U_JZ, U_TROTOR, U_TAU, U_KYAW, U_DRAG, U_GEAR, U_LEN, U_LPHI, U_LTH, U_FIXED = (
     range(13)
@@ -86,21 +88,6 @@ def layout(n: int) -> dict[str, slice]:
 
 
 @njit(cache=True)
-def _quat_rot(q0, q1, q2, q3, r):
-    nn = np.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
-    w, x, y, z = q0 / nn, q1 / nn, q2 / nn, q3 / nn
-    r[0, 0] = 1 - 2 * (y * y + z * z)
-    r[0, 1] = 2 * (x * y - w * z)
-    r[0, 2] = 2 * (x * z + w * y)
-    r[1, 0] = 2 * (x * y + w * z)
-    r[1, 1] = 1 - 2 * (x * x + z * z)
-    r[1, 2] = 2 * (y * z - w * x)
-    r[2, 0] = 2 * (x * z - w * y)
-    r[2, 1] = 2 * (y * z + w * x)
-    r[2, 2] = 1 - 2 * (x * x + y * y)
-
-
-@njit(cache=True)
 def _ground(z_contact, vel, mass, G, out):
     """Normal + friction force of the ground on a body whose contact point is at z_contact."""
     out[0] = 0.0
@@ -142,7 +129,7 @@ def derivative(y, n, U, G, c_cmd, wind, f_ext, engaged, dy, tension, accel, cont
             y[6 * n + 4 * i + 2],
             y[6 * n + 4 * i + 3],
         )
-        _quat_rot(q0, q1, q2, q3, r)
+        quat_to_rot_into(q0, q1, q2, q3, r)
         wx, wy, wz = y[10 * n + 3 * i], y[10 * n + 3 * i + 1], y[10 * n + 3 * i + 2]
         thrust = 0.0
         tx = 0.0

@@ -414,28 +414,10 @@ class World:
         )
         self.pub_truth.put(msg.encode())
         if self.truth_file:
-            # in records.truth_columns' order; one format for the row (a csv writer with a
+            # records.truth_columns' order; one format for the row (a csv writer with a
             # format per value cost a lockstep frame three times as much)
-            per_uav = np.column_stack(
-                [
-                    s.uav_pos_m,
-                    s.uav_vel_m_s,
-                    s.uav_quat,
-                    s.uav_omega_rad_s,
-                    tension,
-                    thrust.sum(axis=1),
-                ]
-            )
-            row = np.concatenate(
-                [
-                    (step / self.rate, step),
-                    per_uav.ravel(),
-                    s.payload_pos_m,
-                    s.payload_vel_m_s,
-                    wind,
-                ]
-            )
-            self.truth_file.write(self._truth_format % tuple(row.tolist()))
+            row = (step / self.rate, step, *msg.values().tolist())
+            self.truth_file.write(self._truth_format % row)
 
     def truth_header(self) -> list[str]:
         return truth_columns(self.n)
