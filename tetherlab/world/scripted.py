@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from ..frames import quat_to_rot_into
 from . import physics as ph
 from .system import State, SystemParams
 
@@ -37,7 +38,7 @@ def _geometric(y, n, U, mix_inv, g, tension, ref_pos, ref_vel, ref_acc, yaw, kp,
             f[a] = m * acc + tension[i] * d[a] / dn
         f[2] += m * g
         o = 6 * n + 4 * i
-        ph._quat_rot(y[o], y[o + 1], y[o + 2], y[o + 3], r)
+        quat_to_rot_into(y[o], y[o + 1], y[o + 2], y[o + 3], r)
         thrust = max(f[0] * r[0, 2] + f[1] * r[1, 2] + f[2] * r[2, 2], 0.0)
         fn = max(np.sqrt(f[0] ** 2 + f[1] ** 2 + f[2] ** 2), 1e-9)
         b3 = f / fn
