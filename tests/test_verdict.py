@@ -1,5 +1,7 @@
 """A run's verdict (tetherlab.gcs.verdict): `completed` only when the run's invariants hold."""
 
+import pytest
+
 from tetherlab.gcs.verdict import Status, judge
 
 SCENARIO = {"report": {"settle_s": 20.0, "max_mean_error_m": 0.5}}
@@ -53,3 +55,26 @@ def test_a_hosted_autopilot_s_rejections_count_too():
     world = {"autopilots": {"2": {"bad_frames": 5, "rejected_signature": 0}}}
     v = judge(_run(world), _report(0.01, 0.01), SCENARIO)
     assert v.reasons == ["autopilot2 rejected MAVLink input {'bad_frames': 5}"]
+
+
+def test_a_long_start_up_is_not_a_stall(monkeypatch):
+    """Issue 11: 16 agents planning on two cores kept sim time at 0 for over a minute before
+    the world stepped, and the stall check counted that wait: the run failed as stalled as
+    soon as it stepped. The check counts from start(), once the world steps."""
+    from tetherlab.gcs import rehearsal
+
+    now = [0.0]
+    monkeypatch.setattr(rehearsal.time, "monotonic", lambda: now[0])
+    watch = rehearsal.StallWatch(60.0)
+    for t in range(0, 90, 5):  # a start-up at sim time 0 for 90 s of wall time
+        now[0] = float(t)
+        watch.sample(0.0, [])
+    watch.start()
+    now[0] = 90.0
+    watch.sample(0.0, [])
+    watch.check()  # stepping has just begun: no stall
+    for t in range(95, 160, 5):  # then sim time stands still for a minute: a stall
+        now[0] = float(t)
+        watch.sample(0.0, [])
+    with pytest.raises(RuntimeError, match="stalled: sim time advanced 0.00 s"):
+        watch.check()

@@ -32,6 +32,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 
 def sig(e, alpha: float):
@@ -69,22 +70,34 @@ class EsoGains:
         return bool(np.all(np.linalg.eigvals(a).real < 0))
 
 
+@njit(cache=True)
+def _bisect_error(w, T, g1, a1, g2, a2, g3, a3, sign_branch, e_out):
+    """Per axis, |e+| by 60 bisections on the increasing left side (0 at 0). Compiled: the
+    agent's tick waits on it (numpy on three axes took about 0.4 ms a tick)."""
+    c3 = T**3 * g3
+    for k in range(w.shape[0]):
+        mag = abs(w[k])
+        target = mag - c3 if sign_branch else mag  # for |e| > 0
+        lo, hi = 0.0, max(target, 0.0)
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            f = mid + T * g1 * mid**a1 + T * T * g2 * mid**a2
+            if not sign_branch:
+                f += c3 * mid**a3
+            if f < target:
+                lo = mid
+            else:
+                hi = mid
+        e = 0.5 * (lo + hi) if target > 0 else 0.0
+        e_out[k] = e if w[k] > 0 else (-e if w[k] < 0 else 0.0)
+
+
 def _solve_error(w, T, g1, a1, g2, a2, g3, a3):
     """The e+ of the implicit step, a3 = None meaning Sign. Returns (e, s), s = S(e+)."""
-    w = np.asarray(w, float)
+    w = np.ascontiguousarray(w, dtype=float)
+    e = np.empty_like(w)
+    _bisect_error(w, T, g1, a1, g2, a2, g3, 0.0 if a3 is None else a3, a3 is None, e)
     c3 = T**3 * g3
-    mag = np.abs(w)
-    target = mag - c3 if a3 is None else mag  # for |e| > 0
-    lo, hi = np.zeros_like(mag), np.maximum(target, 0.0)
-    for _ in range(60):  # bisection on |e|: the left side is increasing and 0 at 0
-        mid = 0.5 * (lo + hi)
-        f = mid + T * g1 * mid**a1 + T * T * g2 * mid**a2
-        if a3 is not None:
-            f = f + c3 * mid**a3
-        below = f < target
-        lo = np.where(below, mid, lo)
-        hi = np.where(below, hi, mid)
-    e = np.sign(w) * np.where(target > 0, 0.5 * (lo + hi), 0.0)
     s = (w - e - T * g1 * sig(e, a1) - T * T * g2 * sig(e, a2)) / c3
     return e, s
 

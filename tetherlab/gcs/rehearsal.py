@@ -71,12 +71,17 @@ def resolve(
 class StallWatch:
     """A run whose sim time stands (nearly) still against the wall clock is stalled: a
     process hung (SIGSTOP, a deadlock) and every lockstep wait times out in turn. From the
-    ground station's progress lines: less than 1 % of the wall time over `timeout_s`."""
+    ground station's progress lines: less than 1 % of the wall time over `timeout_s`, counted
+    from `start()` (once the world steps: a start-up of 16 agents planning on two cores
+    takes minutes of sim time 0 and is not a stall; the start-up has its own timeouts)."""
 
     def __init__(self, timeout_s: float):
         self.timeout_s = timeout_s
         self.history: list[tuple[float, float]] = []  # (wall, sim)
         self.phases: list = []
+
+    def start(self) -> None:
+        self.history.clear()
 
     def sample(self, sim_s: float, phases) -> None:
         now = time.monotonic()
@@ -205,6 +210,7 @@ def rehearse(
             )
             ap.stepping(group, children)
         agents = {f"agent{i}" for i in range(1, n + 1)}
+        stall.start()
         ended = group.first_exit(may_finish=agents, check=stall.check)
         if ended is None or interrupted:  # a terminal's Ctrl-C reaches the children too
             reason = f"interrupted ({', '.join(interrupted)})"
