@@ -154,6 +154,26 @@ def _kf_update(x, P, z, r_diag, first):
     P[:, :] = IKH @ P @ IKH.T + K @ Rm @ K.T
 
 
+_NO_VECTOR = np.zeros(3)
+_NO_QUAT = np.array([1.0, 0.0, 0.0, 0.0])
+
+
+@njit(cache=True)
+def _fix_step(x, P, q, use_pos, pos, r_pos, use_vel, vel, vel_var, use_quat, quat):
+    """One position fix, in place: the Kalman update with the position (use_pos; variances
+    r_pos), then with the velocity (use_vel), then the attitude pulled toward a motion-capture
+    one (use_quat: complementary, 5/s over 0.1 s)."""
+    if use_pos:
+        _kf_update(x, P, pos, r_pos, 0)
+    if use_vel:
+        _kf_update(x, P, vel, np.full(3, vel_var), 3)
+    if use_quat:
+        qe = np.empty(4)
+        _quat_mul_into(qe, np.array([q[0], -q[1], -q[2], -q[3]]), quat)
+        sgn = -1.0 if qe[0] < 0 else 1.0
+        _integrate(q, sgn * 10.0 * qe[1], sgn * 10.0 * qe[2], sgn * 10.0 * qe[3], 0.1)
+
+
 def compile_kernels() -> None:
     """Compile (or load from numba's cache) the estimator's kernels, on a scratch filter."""
     est = Estimator({"AHRS_KP": 1.0, "AHRS_KI": 0.0, "EK_ACC_NOISE": 1.0, "EK_LOSS_S": 1.0})
@@ -259,22 +279,25 @@ class Estimator:
         if fix_type < m.FIX_3D:
             return
         r_pos = np.array([max(sigma_h, 1e-3) ** 2] * 2 + [max(sigma_v, 1e-3) ** 2])
-        if not self.have_pos:
-            self.x[:3] = pos_enu
+        pos = np.asarray(pos_enu, float)
+        first = not self.have_pos
+        if first:  # the filter starts at the first fix, with its variances
+            self.x[:3] = pos
             self.P[:3, :3] = np.diag(r_pos)
             self.have_pos = True
-        else:
-            _kf_update(self.x, self.P, np.asarray(pos_enu, float), r_pos, 0)
-        if vel_enu is not None:
-            _kf_update(self.x, self.P, np.asarray(vel_enu, float), np.full(3, vel_sigma**2), 3)
-        if quat is not None:
-            # motion capture attitude: pull the estimate toward it (complementary, 1/s gain)
-            qe = np.empty(4)
-            _quat_mul_into(qe, np.array([self.q[0], *-self.q[1:]]), np.asarray(quat, float))
-            if qe[0] < 0:
-                qe = -qe
-            w = 2.0 * qe[1:] * 5.0
-            _integrate(self.q, w[0], w[1], w[2], 0.1)
+        _fix_step(
+            self.x,
+            self.P,
+            self.q,
+            not first,
+            pos,
+            r_pos,
+            vel_enu is not None,
+            _NO_VECTOR if vel_enu is None else np.asarray(vel_enu, float),
+            vel_sigma**2,
+            quat is not None,
+            _NO_QUAT if quat is None else np.asarray(quat, float),
+        )
         self.t_pos = t_s
 
     # ---- output -------------------------------------------------------------------------

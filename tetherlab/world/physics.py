@@ -326,6 +326,33 @@ def step_euler(y, dt, n, U, G, c_cmd, wind, f_ext, engaged, tension, accel, cont
 
 
 @njit(cache=True)
+def step_and_engage(
+    rk4,
+    y,
+    dt,
+    n,
+    U,
+    G,
+    c_cmd,
+    wind,
+    f_ext,
+    engaged,
+    tension,
+    accel,
+    contact_n,
+    dropped,
+    engaged_now,
+):
+    """One step (RK4 if rk4, else semi-implicit Euler), then the tethers' discrete modes: one
+    compiled call per physics step (the world makes five per control frame)."""
+    if rk4:
+        step_rk4(y, dt, n, U, G, c_cmd, wind, f_ext, engaged, tension, accel, contact_n)
+    else:
+        step_euler(y, dt, n, U, G, c_cmd, wind, f_ext, engaged, tension, accel, contact_n)
+    engage_tethers(y, n, U, G, engaged, tension, dropped, engaged_now)
+
+
+@njit(cache=True)
 def engage_tethers(y, n, U, G, engaged, tension_prev, dropped_out, engaged_out):
     """Discrete tether modes after a step. An engaged tether that carried no tension (it was
     dropped because it would push) goes slack; a slack one at full length engages, and every

@@ -272,7 +272,9 @@ class Physics:
         self.p = p
         self.state = state
         self.step_count = 0
-        self._kernel = {"rk4": ph.step_rk4, "euler": ph.step_euler}[p.integrator]
+        if p.integrator not in ("rk4", "euler"):
+            raise ValueError(f"integrator {p.integrator!r}: rk4 or euler")
+        self._rk4 = p.integrator == "rk4"
         n = p.n
         self._tension = np.zeros(n)
         self._accel = np.zeros((n + 1, 3))
@@ -288,7 +290,8 @@ class Physics:
 
     def step(self, rotor_cmd: np.ndarray, wind_m_s=None, force_n=None) -> ph.StepOutputs:
         p, s = self.p, self.state
-        self._kernel(
+        ph.step_and_engage(
+            self._rk4,
             s.y,
             p.dt_s,
             p.n,
@@ -301,9 +304,8 @@ class Physics:
             self._tension,
             self._accel,
             self._contact,
-        )
-        ph.engage_tethers(
-            s.y, p.n, p.U, p.G, s.engaged, self._tension, self._dropped, self._engaged_now
+            self._dropped,
+            self._engaged_now,
         )
         self.step_count += 1
         return self._outputs
