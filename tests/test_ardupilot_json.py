@@ -110,3 +110,26 @@ def test_reply_from_state_is_in_sitl_frames():
         aj.reply_from_state(0, [0] * 3, [0] * 3, [1, 0, 0, 0], [0] * 3, [0] * 3, [0] * 3)
     )
     np.testing.assert_allclose(rest["imu"]["accel_body"], [0.0, 0.0, -aj.GRAVITY_M_S2])
+
+
+def test_the_scalar_reply_matches_frames_conversions():
+    """reply_from_state writes frames.py's conversions out in scalar math (it runs at 1200 Hz
+    per SITL): against the conversions themselves, on random states."""
+    from tetherlab import frames
+
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        pos, vel, om, acc, home = (rng.normal(size=3) for _ in range(5))
+        msg = json.loads(aj.reply_from_state(0.25, pos, vel, q, om, acc, home))
+        specific = frames.rotate_to_body(q, acc + [0.0, 0.0, aj.GRAVITY_M_S2])
+        np.testing.assert_allclose(
+            msg["imu"]["accel_body"], frames.flu_to_frd(specific), atol=1e-12
+        )
+        np.testing.assert_allclose(msg["imu"]["gyro"], frames.flu_to_frd(om), atol=1e-15)
+        np.testing.assert_allclose(msg["position"], frames.enu_to_ned(pos - home), atol=1e-15)
+        np.testing.assert_allclose(msg["velocity"], frames.enu_to_ned(vel), atol=1e-15)
+        q_ned = frames.rot_to_quat(frames.rot_enu_flu_to_ned_frd(frames.quat_to_rot(q)))
+        np.testing.assert_allclose(msg["quaternion"], q_ned, atol=1e-12)
+        assert msg["timestamp"] == 0.25

@@ -17,14 +17,12 @@ velocity (m/s NED) and quaternion ([w, x, y, z], body FRD -> NED).
 
 from __future__ import annotations
 
-import json
 import math
 import struct
 from dataclasses import dataclass
 
 import numpy as np
 
-from .. import frames
 from ..model.tension import GRAVITY_M_S2
 
 MAGIC_16 = 18458
@@ -90,27 +88,29 @@ def rotor_commands_from_pwm(
     return np.sqrt(throttle)
 
 
+_REPLY = (
+    '\n{{"timestamp":{},"imu":{{"gyro":[{},{},{}],"accel_body":[{},{},{}]}},'
+    '"position":[{},{},{}],"velocity":[{},{},{}],"quaternion":[{},{},{},{}]}}\n'
+)
+_FIELDS = ("gyro", "accel_body", "position", "velocity", "quaternion")
+
+
 def sensor_reply(timestamp_s: float, gyro_frd, accel_frd, pos_ned, vel_ned, quat_ned) -> bytes:
-    """The reply line. Non-finite values are refused (SITL would parse them as garbage)."""
-    fields = {
-        "gyro": gyro_frd,
-        "accel_body": accel_frd,
-        "position": pos_ned,
-        "velocity": vel_ned,
-        "quaternion": quat_ned,
-    }
-    vals = {k: [float(x) for x in v] for k, v in fields.items()}
-    bad = [k for k, v in vals.items() if not all(math.isfinite(x) for x in v)]
-    if bad or not math.isfinite(timestamp_s):
+    """The reply line: compact JSON, each number as Python's repr of the float (what
+    json.dumps writes), by one format string: a general JSON encoder was a tenth of a bridged
+    frame. Non-finite values are refused (SITL would parse them as garbage)."""
+    groups = (gyro_frd, accel_frd, pos_ned, vel_ned, quat_ned)
+    vals = [float(timestamp_s)] + [float(x) for g in groups for x in g]
+    if len(vals) != 17:
+        raise ValueError(f"JSON reply: {len(vals) - 1} values, expected 16")
+    if not all(math.isfinite(v) for v in vals):
+        bad = [
+            k
+            for k, g in zip(_FIELDS, groups, strict=True)
+            if not all(math.isfinite(float(x)) for x in g)
+        ]
         raise ValueError(f"JSON reply: non-finite {', '.join(bad) or 'timestamp'}")
-    msg = {
-        "timestamp": float(timestamp_s),
-        "imu": {"gyro": vals["gyro"], "accel_body": vals["accel_body"]},
-        "position": vals["position"],
-        "velocity": vals["velocity"],
-        "quaternion": vals["quaternion"],
-    }
-    return ("\n" + json.dumps(msg, separators=(",", ":")) + "\n").encode()
+    return _REPLY.format(*map(repr, vals)).encode()
 
 
 def reply_from_state(
@@ -119,14 +119,31 @@ def reply_from_state(
     """The reply for one UAV from the world's state (ENU world, FLU body; see frames.py):
     position from `home_enu_m` (SITL's --home, on the ground), and as accel_body the specific
     force R^T (a - g), which carries the tether's pull and the ground's push, as a real
-    accelerometer's reading does (≈ [0, 0, -9.81] FRD at rest)."""
-    specific_enu = np.asarray(accel_enu_m_s2, float) + np.array([0.0, 0.0, GRAVITY_M_S2])
-    accel_frd = frames.flu_to_frd(frames.rotate_to_body(quat, specific_enu))
+    accelerometer's reading does (≈ [0, 0, -9.81] FRD at rest). Scalar math, once per SITL
+    frame (1200 Hz each): frames.py's conversions written out (tests check them against it)."""
+    w, x, y, z = (float(c) for c in quat)
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / n, x / n, y / n, z / n
+    # specific force in FLU: R^T (a + g e3)
+    a, b, c = float(accel_enu_m_s2[0]), float(accel_enu_m_s2[1]), float(accel_enu_m_s2[2])
+    c += GRAVITY_M_S2
+    fx = (1 - 2 * (y * y + z * z)) * a + 2 * (x * y + w * z) * b + 2 * (x * z - w * y) * c
+    fy = 2 * (x * y - w * z) * a + (1 - 2 * (x * x + z * z)) * b + 2 * (y * z + w * x) * c
+    fz = 2 * (x * z + w * y) * a + 2 * (y * z - w * x) * b + (1 - 2 * (x * x + y * y)) * c
+    # body FLU -> ENU as body FRD -> NED: q_ned = q_E q q_F with the half turns
+    # q_E = (0, h, h, 0) (ENU -> NED) and q_F = (0, 1, 0, 0) (FLU -> FRD), h = 1/sqrt 2;
+    # the sign that makes w >= 0, as frames.rot_to_quat gives it
+    h = math.sqrt(0.5)
+    qw, qx, qy, qz = -h * (w + z), -h * (x + y), h * (y - x), h * (z - w)
+    if qw < 0:
+        qw, qx, qy, qz = -qw, -qx, -qy, -qz
+    p = [float(pos_enu_m[k]) - float(home_enu_m[k]) for k in range(3)]
+    om = omega_flu_rad_s
     return sensor_reply(
         timestamp_s,
-        frames.flu_to_frd(omega_flu_rad_s),
-        accel_frd,
-        frames.enu_to_ned(np.asarray(pos_enu_m, float) - np.asarray(home_enu_m, float)),
-        frames.enu_to_ned(vel_enu_m_s),
-        frames.rot_to_quat(frames.rot_enu_flu_to_ned_frd(frames.quat_to_rot(quat))),
+        (float(om[0]), -float(om[1]), -float(om[2])),
+        (fx, -fy, -fz),
+        (p[1], p[0], -p[2]),
+        (float(vel_enu_m_s[1]), float(vel_enu_m_s[0]), -float(vel_enu_m_s[2])),
+        (qw, qx, qy, qz),
     )
