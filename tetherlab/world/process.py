@@ -582,9 +582,12 @@ class World:
         last_status = time.monotonic()
         frame = 0
         while step < total and not self._stop.is_set():
+            clock = m.Clock(frame, step, self.rate)
+            self._publish_clock(clock, hosted=False)  # autopilots elsewhere start on it now
             if not lockstep:
                 self._pace(step)
-            self._publish_clock(m.Clock(frame, step, self.rate))
+            if self.host is not None:  # on the frame's wall time, with the latest MAVLink
+                self._publish_clock(clock, bus=False)
             if (lockstep and self.bus_uavs) or self.json_uavs:
                 # ArduPilot SITL blocks on its reply in both modes: its frames are lockstep
                 missing = self.inbox.wait_for_frame(
@@ -701,14 +704,16 @@ class World:
                 self.counters.stalls += 1
                 self.wall0 += lag
 
-    def _publish_clock(self, clock: m.Clock) -> None:
-        """The frame's Clock to observers and every autopilot elsewhere (Zenoh) and to the
-        hosted ones (a call: each answers now, or once its agent releases the step)."""
+    def _publish_clock(self, clock: m.Clock, bus: bool = True, hosted: bool = True) -> None:
+        """The frame's Clock to observers and every autopilot elsewhere (Zenoh, `bus`) and
+        to the hosted ones (a call, `hosted`: each answers now, or once its agent releases
+        the step)."""
         self.inbox.frame = clock.frame  # before anyone can answer it
-        data = clock.encode()
-        for pub in self.pub_clocks:
-            pub.put(data)
-        if self.host is not None:
+        if bus:
+            data = clock.encode()
+            for pub in self.pub_clocks:
+                pub.put(data)
+        if hosted and self.host is not None:
             self.host.serve(0)  # MAVLink that arrived since the last frame, first
             self.host.on_clock(clock)
 
