@@ -92,6 +92,13 @@ def _bisect_error(w, T, g1, a1, g2, a2, g3, a3, sign_branch, e_out):
         e_out[k] = e if w[k] > 0 else (-e if w[k] < 0 else 0.0)
 
 
+def compile_kernels() -> None:
+    """Compile (or load from numba's cache) the implicit step's kernel now, at start-up: done
+    at the first tracking tick, it held a realtime agent's first ticks back."""
+    _solve_error(np.zeros(3), 0.1, 1.0, 1.1, 1.0, 1.2, 1.0, 1.3)
+    _solve_error(np.zeros(3), 0.1, 1.0, 0.9, 1.0, 0.8, 1.0, None)
+
+
 def _solve_error(w, T, g1, a1, g2, a2, g3, a3):
     """The e+ of the implicit step, a3 = None meaning Sign. Returns (e, s), s = S(e+)."""
     w = np.ascontiguousarray(w, dtype=float)

@@ -240,9 +240,10 @@ class Truth(Message):
         tail = np.concatenate([self.payload_pos_m, self.payload_vel_m_s, self.wind_m_s])
         return np.concatenate([per.ravel(), tail])
 
-    def encode(self) -> bytes:
+    def encode(self, values: np.ndarray | None = None) -> bytes:
+        """`values`: this message's values(), if the caller has them already."""
         n = self.tension_n.shape[0]
-        body = self.values().astype("<f8")
+        body = (self.values() if values is None else values).astype("<f8")
         return (
             _HEADER.pack(SCHEMA_VERSION, self.TYPE_ID)
             + self._HEAD.pack(self.step, n)

@@ -412,11 +412,12 @@ class World:
             s.payload_vel_m_s,
             wind,
         )
-        self.pub_truth.put(msg.encode())
+        values = msg.values()  # once, for the bus and the record
+        self.pub_truth.put(msg.encode(values))
         if self.truth_file:
             # records.truth_columns' order; one format for the row (a csv writer with a
             # format per value cost a lockstep frame three times as much)
-            row = (step / self.rate, step, *msg.values().tolist())
+            row = (step / self.rate, step, *values.tolist())
             self.truth_file.write(self._truth_format % row)
 
     def truth_header(self) -> list[str]:
