@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import queue
+import random
 import signal
 import socket
 import subprocess
@@ -23,6 +24,25 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def free_instance_base(count: int) -> int:
+    """An ArduPilot SITL instance base b whose JSON ports (udp 9002 + 10 (b + k), k < count)
+    are free now: a test's own, never the default b = 0 a user's run takes."""
+    for b in random.sample(range(20, 199), 100):
+        socks = []
+        try:
+            for k in range(count):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", 9002 + 10 * (b + k)))
+            return b
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free ArduPilot JSON ports found")
 
 
 class Proc:

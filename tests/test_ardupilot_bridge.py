@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from procs import scenario, tetherlab
+from procs import free_instance_base, scenario, tetherlab
 
 from tetherlab.world import ardupilot_json as aj
 
@@ -88,10 +88,10 @@ def test_the_recording_is_a_real_sitl_stream():
 class Sitl:
     """One SITL instance's socket: sends from an ephemeral port, as SITL does."""
 
-    def __init__(self, uav: int):
+    def __init__(self, uav: int, instance_base: int):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
-        self.addr = ("127.0.0.1", aj.port_for(uav))
+        self.addr = ("127.0.0.1", aj.port_for(uav, instance_base))
         self.received = b""
 
     def send(self, packet: bytes) -> None:
@@ -114,9 +114,12 @@ class Sitl:
 
 @pytest.fixture
 def bridged_world(tmp_path):
+    base = free_instance_base(2)
     cfg, _ = scenario(
         tmp_path,
-        """
+        f"""
+[ardupilot]
+instance_base = {base}
 [initial]
 kind = "ground"
 [world]
@@ -128,17 +131,27 @@ uavs = [3]
 """,
     )
     with tetherlab(
-        "world", cfg, "--lockstep", "--ardupilot", "1,2", "--duration", 60, "--record", tmp_path
+        "world",
+        cfg,
+        "--lockstep",
+        "--driver",
+        "ardupilot:1,2",
+        "--duration",
+        60,
+        "--record",
+        tmp_path,
     ) as world:
         info = world.json_line("READY ")
-        yield world, info, tmp_path
+        yield world, info, tmp_path, base
 
 
 def test_two_instances_step_in_lockstep_with_resends_and_a_restart(bridged_world):
-    world, info, out = bridged_world
-    assert info["ardupilot_uavs"] == {"1": "udp:127.0.0.1:9002", "2": "udp:127.0.0.1:9012"}
+    world, info, out, base = bridged_world
+    ports = {u: 9002 + 10 * (base + u - 1) for u in (1, 2)}
+    assert info["ardupilot_uavs"] == {str(u): f"udp:127.0.0.1:{p}" for u, p in ports.items()}
+    assert info["drivers"] == {"ardupilot": [1, 2], "scripted": [3]}
     rec = recorded_packets()
-    a, b = Sitl(1), Sitl(2)
+    a, b = Sitl(1, base), Sitl(2, base)
     stamps = {1: [], 2: []}
     for k in range(60):
         a.send(rec[1][k])
@@ -178,8 +191,8 @@ def test_two_instances_step_in_lockstep_with_resends_and_a_restart(bridged_world
 
 
 def test_a_bad_packet_is_dropped_and_counted(bridged_world):
-    world, _, out = bridged_world
-    a, b = Sitl(1), Sitl(2)
+    world, _, out, base = bridged_world
+    a, b = Sitl(1, base), Sitl(2, base)
     a.send(struct.pack("<HHI", 1234, 400, 0) + bytes(32))  # not a servo packet
     rec = recorded_packets()
     a.send(rec[1][0])

@@ -228,6 +228,8 @@ def cmd_world(args) -> int:
     if args.duration is not None and args.duration <= 0:
         raise UsageError(f"--duration {args.duration}: must be positive")
     record = Path(args.record) if args.record else None
+    w = cfg.scenario.world
+    drivers = _drivers(args.driver or [], cfg.n_uavs, list(w.scripted.uavs) if w.scripted else [])
     return _serve(
         "world",
         lambda: World(
@@ -237,14 +239,32 @@ def cmd_world(args) -> int:
             duration_s=args.duration,
             record_dir=record,
             speedup=args.speedup,
-            ardupilot_uavs=_uav_list(args.ardupilot, cfg.n_uavs, "--ardupilot"),
-            hosted_uavs=_uav_list(args.host_autopilots, cfg.n_uavs, "--host-autopilots"),
+            drivers=drivers,
             gate_agents=args.gate_agents,
-            json_capture=Path(args.json_capture) if args.json_capture else None,
             supervised=args.supervised,
             **_links(args),
         ),
     )
+
+
+def _drivers(specs: list[str], n: int, scripted: list[int]) -> dict[str, list[int]]:
+    """`--driver KIND:UAVS` (repeated) as {kind: UAVs}; an error names the flag's value."""
+    from .world.drivers import CHOOSABLE, assign
+
+    out: dict[str, list[int]] = {}
+    for spec in specs:
+        kind, _, uavs = spec.partition(":")
+        if kind not in CHOOSABLE or not uavs:
+            raise UsageError(
+                f"--driver {spec!r}: expected KIND:UAVS, KIND one of {', '.join(CHOOSABLE)} "
+                "and UAVS like 1,2,3 or 'all'"
+            )
+        out.setdefault(kind, []).extend(_uav_list(uavs, n, f"--driver {kind}:"))
+    try:
+        assign(n, scripted, out)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+    return out
 
 
 def _uav_list(text: str | None, n: int, flag: str) -> list[int]:
@@ -436,7 +456,7 @@ def cmd_sitl(args) -> int:
     # the world steps every UAV's built-in autopilot in its own process (autopilot/host.py)
     world_argv = ["world", args.config, *sets, "--realtime", "--run", run]
     world_argv += ["--duration", args.duration, "--speedup", args.speedup]
-    world_argv += ["--host-autopilots", "all"]
+    world_argv += ["--driver", "hosted:all"]
     try:
         world = group.start("world", tetherlab_argv(*world_argv))
         uavs = group.wait_ready(world)["autopilots"]
@@ -563,28 +583,19 @@ def build_parser() -> argparse.ArgumentParser:
     )
     w.add_argument("--speedup", type=float, help="realtime: sim seconds per wall second")
     w.add_argument(
-        "--ardupilot",
-        metavar="UAVS",
-        help="UAVs (1,2,3 or all) flown by ArduPilot SITL through its JSON physics backend "
-        "on udp 9002 + 10 (I - 1)",
-    )
-    w.add_argument(
-        "--host-autopilots",
-        metavar="UAVS",
-        help="UAVs (1,2,3 or all) whose built-in autopilot runs inside this process (each "
-        "its own MAVLink endpoint, as `tetherlab autopilot` serves it): no Zenoh round trip "
-        "per frame",
+        "--driver",
+        action="append",
+        metavar="KIND:UAVS",
+        help="how UAVS (1,2,3 or all) are flown; repeatable. hosted: tetherlab's autopilots "
+        "inside this process (each its own MAVLink endpoint); ardupilot: ArduPilot SITL "
+        "through its JSON physics backend on udp 9002 + 10 (b + I - 1); bus (every UAV not "
+        "named): `tetherlab autopilot` processes over Zenoh",
     )
     w.add_argument(
         "--gate-agents",
         action="store_true",
         help="lockstep: step no hosted autopilot and answer no SITL frame past what the "
-        "UAV's agent has released",
-    )
-    w.add_argument(
-        "--json-capture",
-        metavar="FILE",
-        help="write the first 2000 JSON-backend frames of each UAV (hex, JSON lines)",
+        "UAV's agent has released (each agent publishes the step it has released)",
     )
     w.add_argument(
         "--supervised",

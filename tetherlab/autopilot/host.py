@@ -8,24 +8,44 @@ hands it its sensor samples and each frame's Clock by a function call, in the or
 them, and takes its ActuatorCommand back the same way, instead of a Zenoh round trip per
 frame through another process. The agents' states (the lockstep gate) still come over
 Zenoh, and MAVLink over sockets: the threads that read them only fill one queue, and the
-world's thread handles every item, in arrival order, between its frames.
+host's owner (the world's thread) handles every item, in arrival order, with `serve`.
 """
 
 from __future__ import annotations
 
-import queue
-import time
+import threading
+from collections import deque
 
 from ..bus import messages as m
-from ..bus.keys import PREFIX
+from ..bus.keys import agent_key
 from ..config import Config
 from .process import Autopilot
+
+
+class _Queue:
+    """Every hosted autopilot's inbox items, tagged with the UAV, in arrival order; a put
+    notifies `cond` (the one its owner waits on)."""
+
+    def __init__(self, cond: threading.Condition):
+        self.cond = cond
+        self.items: deque = deque()
+
+    def put(self, tagged) -> None:
+        with self.cond:
+            self.items.append(tagged)
+            self.cond.notify_all()
+
+    def take_all(self) -> list:
+        with self.cond:
+            items = list(self.items)
+            self.items.clear()
+        return items
 
 
 class _Tagged:
     """An autopilot's inbox: its items go to the host's one queue, tagged with the UAV."""
 
-    def __init__(self, q: queue.Queue, uav: int):
+    def __init__(self, q: _Queue, uav: int):
         self.q, self.uav = q, uav
 
     def put(self, item) -> None:
@@ -33,8 +53,8 @@ class _Tagged:
 
 
 class AutopilotHost:
-    def __init__(self, cfg: Config, uavs: list[int], *, run: str, gate_agents: bool):
-        self.queue: queue.Queue = queue.Queue()
+    def __init__(self, cfg: Config, uavs: list[int], *, run: str, gate_agents: bool, cond=None):
+        self.queue = _Queue(cond or threading.Condition())
         self.aps = {
             u: Autopilot(cfg, u, run=run, gate_agent=gate_agents, inbox=_Tagged(self.queue, u))
             for u in uavs
@@ -58,7 +78,7 @@ class AutopilotHost:
             for u in self.aps:
                 self.subs.append(
                     session.declare_subscriber(
-                        f"{PREFIX}/{self.run_name}/agent/{u}/state",
+                        agent_key(self.run_name, u),
                         lambda s, u=u: put((u, ("agent", None, s.payload.to_bytes()))),
                     )
                 )
@@ -76,7 +96,7 @@ class AutopilotHost:
             for u, ap in self.aps.items()
         ]
 
-    # ---- from the world's thread ------------------------------------------------------
+    # ---- from the owner's thread ------------------------------------------------------
 
     def on_sample(self, uav: int, stream: str, msg) -> None:
         """A sensor sample of `uav`, as the world measured it (no encoding on the way)."""
@@ -88,25 +108,13 @@ class AutopilotHost:
         for ap in self.aps.values():
             ap.on_sample("clock", clock)
 
-    def serve(self, timeout_s: float) -> None:
-        """Handle every queued item; if there was none, wait up to `timeout_s` for one."""
-        try:
-            items = [
-                self.queue.get(timeout=timeout_s) if timeout_s > 0 else self.queue.get_nowait()
-            ]
-        except queue.Empty:
-            return
-        while True:
-            try:
-                items.append(self.queue.get_nowait())
-            except queue.Empty:
-                break
-        for u, item in items:
+    def serve(self) -> None:
+        """Handle every queued item (MAVLink, agent states), in arrival order."""
+        for u, item in self.queue.take_all():
             self.aps[u].handle_item(item)
 
-    def waiting(self) -> list[int]:
-        """UAVs whose autopilot holds a Clock it has not answered (its gate is shut)."""
-        return [u for u, ap in self.aps.items() if ap.pending_clock is not None]
+    def has_work(self) -> bool:
+        return bool(self.queue.items)
 
     def close(self, reason: str | None) -> None:
         for s in self.subs:
@@ -117,19 +125,3 @@ class AutopilotHost:
 
     def summaries(self) -> dict:
         return {str(u): ap.summary() for u, ap in self.aps.items()}
-
-
-def wait_until(host: AutopilotHost | None, done, deadline: float, wait_other) -> bool:
-    """Serve the host until `done()` or the deadline; `wait_other(timeout)` waits for
-    answers from elsewhere when no hosted autopilot is waiting. True when done."""
-    while not done():
-        left = deadline - time.monotonic()
-        if left <= 0:
-            return False
-        if host is not None and host.waiting():
-            host.serve(min(left, 0.05))
-        else:
-            if host is not None:
-                host.serve(0)
-            wait_other(min(left, 0.05))
-    return True

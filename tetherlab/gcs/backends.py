@@ -58,7 +58,7 @@ class Builtin(Backend):
     kind = "builtin"
 
     def world_args(self, out, lockstep) -> list:
-        return ["--host-autopilots", "all"] + (["--gate-agents"] if lockstep else [])
+        return ["--driver", "hosted:all"] + (["--gate-agents"] if lockstep else [])
 
 
 class Ardupilot(Backend):
@@ -88,8 +88,8 @@ class Ardupilot(Backend):
         }
 
     def world_args(self, out, lockstep) -> list:
-        args = ["--ardupilot", "all", "--json-capture", out / "ardupilot_json.jsonl"]
-        return args + (["--gate-agents"] if lockstep else [])
+        # the world records a sample of the exchange in its record directory
+        return ["--driver", "ardupilot:all"] + (["--gate-agents"] if lockstep else [])
 
     def start(self, group, cfg, cfg_args, links, out, lockstep) -> dict:
         children = {}

@@ -11,7 +11,7 @@ A repeated frame count is a resend (SITL lost or could not parse the reply): the
 is sent again, the world does not step. A lower count is a restarted SITL: the world resets
 that vehicle (World handles `restarted`).
 
-A receiver thread fills `fresh` under the inbox's condition; the world loop waits on it,
+A receiver thread fills `fresh` under the world's condition; the world loop waits on it,
 `take`s the packets, steps, and `reply`s.
 """
 
@@ -35,14 +35,16 @@ class JsonBridge:
         self,
         uavs: list[int],
         cond: threading.Condition,
-        counters,
+        drop,
         *,
         host="127.0.0.1",
         instance_base: int = 0,
     ):
         self.uavs = list(uavs)
-        self.cond = cond  # the world inbox's: one wait covers every UAV's answer
-        self.counters = counters  # world Counters: json_resends, json_restarts, dropped
+        self.cond = cond  # the world's: one wait covers every UAV's answer
+        self.drop = drop  # drop(reason, detail): a refused packet, counted by the world
+        self.resends: dict[int, int] = {}  # uav -> servo packets sent again
+        self.restarts: dict[int, int] = {}  # uav -> SITL restarts (vehicle reset)
         self.trackers = {u: aj.FrameTracker() for u in self.uavs}
         self.fresh: dict[int, aj.ServoPacket] = {}  # new frames not answered yet
         self.restarted: set[int] = set()
@@ -119,23 +121,20 @@ class JsonBridge:
             try:
                 pkt = aj.parse_servo_packet(data)
             except ValueError as err:
-                self.counters.dropped_commands["json_malformed"] = (
-                    self.counters.dropped_commands.get("json_malformed", 0) + 1
-                )
-                log.warning("UAV %d: dropped a packet from %s: %s", u, addr, err)
+                self.drop("json_malformed", f"UAV {u}: a packet from {addr}: {err}")
                 return
             self.peer[u] = addr
             self.frame_rate_hz[u] = pkt.frame_rate_hz
             kind = self.trackers[u].classify(pkt.frame_count)
             if kind == aj.FrameTracker.RESEND:
-                self.counters.json_resends[u] = self.counters.json_resends.get(u, 0) + 1
+                self.resends[u] = self.resends.get(u, 0) + 1
                 if u in self.fresh:
                     return  # the world owes this frame its first answer, and will send it
                 if u in self.last_reply:
                     self._send(u, self.last_reply[u])
                     return
             elif kind == aj.FrameTracker.RESTART:
-                self.counters.json_restarts[u] = self.counters.json_restarts.get(u, 0) + 1
+                self.restarts[u] = self.restarts.get(u, 0) + 1
                 self.restarted.add(u)
                 self.last_reply.pop(u, None)
                 log.warning("UAV %d: ArduPilot SITL restarted (frame count went back)", u)

@@ -1,0 +1,58 @@
+"""tetherlab's built-in autopilots stepped in the world's process (autopilot/host.py): each
+its own MAVLink endpoint, as `tetherlab autopilot` serves it, with no Zenoh round trip per
+frame. The world hands each its samples and Clock by a call; its command comes back by one.
+"""
+
+from __future__ import annotations
+
+from ...autopilot.estimator import compile_kernels
+from ...autopilot.host import AutopilotHost
+from .commands import CommandDriver
+
+
+class HostedAutopilots(CommandDriver):
+    kind = "hosted"
+
+    def __init__(self, port, uavs):
+        super().__init__(port, uavs)
+        self.host = AutopilotHost(
+            port.cfg, self.uavs, run=port.run, gate_agents=port.gate_agents, cond=port.cond
+        )
+
+    def warm_up(self) -> None:
+        compile_kernels()
+
+    def open(self, session) -> None:
+        self.host.start(session, self.take)
+
+    def ready_info(self) -> dict:
+        return {"autopilots": self.host.ready_info()}
+
+    def on_sample(self, uav, stream, msg) -> bool:
+        self.host.on_sample(uav, stream, msg)
+        return stream == "imu"  # only an autopilot reads IMU: no one on the bus
+
+    def start_frame(self, clock) -> None:
+        # on the frame's wall time, with the MAVLink that arrived since the last frame
+        self.host.serve()
+        self.host.on_clock(clock)
+
+    def serve(self) -> None:
+        self.host.serve()
+
+    def has_work(self) -> bool:
+        return self.host.has_work()
+
+    def missing_text(self, uavs) -> str:
+        gated = (
+            " (an autopilot gated on its agent answers once the agent has released the step)"
+            if self.port.gate_agents
+            else ""
+        )
+        return f"no actuator command from the hosted autopilot(s) of UAV(s) {uavs}{gated}"
+
+    def summary(self) -> dict:
+        return {"autopilots": self.host.summaries()}
+
+    def close(self, reason) -> None:
+        self.host.close(reason)
