@@ -594,8 +594,9 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument(
         "--gate-agents",
         action="store_true",
-        help="lockstep: step no hosted autopilot and answer no SITL frame past what the "
-        "UAV's agent has released (each agent publishes the step it has released)",
+        help="the run has an agent per UAV: in lockstep step no hosted autopilot and answer no "
+        "SITL frame past what the UAV's agent has released; in realtime start stepping once "
+        "every agent is up",
     )
     w.add_argument(
         "--supervised",

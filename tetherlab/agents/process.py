@@ -99,9 +99,13 @@ class Agent:
             )
         self.source = src
         self.wall_clock = src == "mavlink"  # a real vehicle: no world tick
+        # Realtime: the world paces to the wall clock and waits for no agent, so a tick this
+        # agent is late for is stale (`_catch_up`), and sim time runs while it waits.
+        self.realtime = sc.world.mode == "realtime" and not self.wall_clock
         # An autopilot that is not gated on this agent (ArduPilot SITL) answers only as sim
-        # time runs: then every wait for it lets the world tick on (docs/agents.md).
-        self.sim_time_waits = sim_time_waits and not self.wall_clock
+        # time runs, and in realtime sim time runs anyway: then every wait for it lets the
+        # world tick on (docs/agents.md).
+        self.sim_time_waits = (sim_time_waits or self.realtime) and not self.wall_clock
         self.geo_origin = (
             sc.autopilot.origin_lat_deg,
             sc.autopilot.origin_lon_deg,
@@ -147,6 +151,9 @@ class Agent:
         }
         self.errors: list[float] = []  # ||r_meas - r_d|| at each tracking tick
         self.tick_wall: list[float] = []  # wall time of each tracking tick (jitter, realtime)
+        self.tracking = False
+        self.tick_started = 0.0  # wall time at which the current tick was taken
+        self.missed_ticks = 0  # realtime: tracking ticks passed over, the agent being late
         self.stop_reason: str | None = None
         self._stop = False
 
@@ -221,10 +228,29 @@ class Agent:
             if tick is not None and tick.step >= target:
                 self.step = tick.step
                 break
+        if self.realtime:
+            self._catch_up()
+        self.tick_started = time.monotonic()  # the period's start, for its jitter
         self._pump()
         self._companion_heartbeat()
         if self._stop:
             raise AgentFailed(self.stop_reason or "stopped")
+
+    def _catch_up(self) -> None:
+        """Realtime: what has arrived since the tick, in order, and on from the newest tick.
+        A 10 Hz loop that is late (a wait for an ACK, a slow period) goes on from now, as it
+        would on a vehicle, instead of running through stale ticks back to back; a tracking
+        tick passed over is counted."""
+        while True:
+            try:
+                item = self.inbox.get_nowait()
+            except queue.Empty:
+                return
+            tick = self._take(item)
+            if tick is not None and tick.step > self.step:
+                if self.tracking:
+                    self.missed_ticks += (tick.step - self.step) // self.tick_steps
+                self.step = tick.step
 
     def _wall_tick(self, target: int) -> None:
         """A real vehicle: ticks on this computer's clock, position from MAVLink."""
@@ -565,7 +591,9 @@ class Agent:
             self._target(POS_ONLY, pos=start)
             self._next_tick()
         self._set_phase("track")
+        self.tracking = True
         self._track(track_at, track_s)
+        self.tracking = False
         self._set_phase("land")
         if self._command(ml.MAV_CMD_NAV_LAND) != 0:
             raise self._refused("to land")
@@ -647,18 +675,20 @@ class Agent:
                 accel_cmd_m_s2=u,
             )
             self.errors.append(float(np.linalg.norm(r - rd)))
-            self.tick_wall.append(time.monotonic())
+            self.tick_wall.append(self.tick_started)
             self._next_tick()
 
     def summary(self) -> dict:
         err = np.array(self.errors) if self.errors else np.zeros(1)
-        # tick-to-tick wall intervals against their median: in realtime, the loop's jitter
+        # the intervals between the tracking ticks' starts (when the agent took each tick)
+        # against their median: in realtime, the loop's jitter
         gaps = np.diff(self.tick_wall)
         jitter_ms = np.abs(gaps - np.median(gaps)) * 1e3 if gaps.size > 2 else np.zeros(1)
         return {
             "tick_interval_ms_median": float(np.median(gaps) * 1e3) if gaps.size else None,
             "jitter_ms_p50": float(np.percentile(jitter_ms, 50)),
             "jitter_ms_p99": float(np.percentile(jitter_ms, 99)),
+            "missed_ticks": self.missed_ticks,
             "uav": self.id,
             "controller": self.controller,
             "ticks": len(self.errors),

@@ -34,7 +34,7 @@ class Backend:
         """Dotted-key overrides of the scenario for this way of flying."""
         return {}
 
-    def world_args(self, out: Path, lockstep: bool) -> list:
+    def world_args(self, out: Path) -> list:
         return []
 
     def start(self, group: ProcessGroup, cfg: Config, cfg_args, links, out, lockstep) -> dict:
@@ -57,8 +57,8 @@ class Builtin(Backend):
 
     kind = "builtin"
 
-    def world_args(self, out, lockstep) -> list:
-        return ["--driver", "hosted:all"] + (["--gate-agents"] if lockstep else [])
+    def world_args(self, out) -> list:
+        return ["--driver", "hosted:all", "--gate-agents"]
 
 
 class Ardupilot(Backend):
@@ -87,9 +87,9 @@ class Ardupilot(Backend):
             "autopilot.tcp_base_port": SITL_TCP_BASE_PORT + 10 * ap.instance_base,
         }
 
-    def world_args(self, out, lockstep) -> list:
+    def world_args(self, out) -> list:
         # the world records a sample of the exchange in its record directory
-        return ["--driver", "ardupilot:all"] + (["--gate-agents"] if lockstep else [])
+        return ["--driver", "ardupilot:all", "--gate-agents"]
 
     def start(self, group, cfg, cfg_args, links, out, lockstep) -> dict:
         children = {}

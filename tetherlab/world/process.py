@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from ..bus import messages as m
-from ..bus.keys import world_key
+from ..bus.keys import agent_key, world_key
 from ..bus.session import bus_links, declare_publisher, open_session
 from ..config import Config
 from ..records import truth_columns
@@ -91,7 +91,12 @@ class World:
         self.hold_pos = self.physics.state.uav_pos_m.copy()
         self.counters = Counters()
         self.stopping = False  # set by stop(): every wait ends
+        # the run has agents: in lockstep they gate every step (a hosted autopilot or a SITL
+        # frame waits for its agent's release); in realtime they gate the start only, so
+        # that their start-up (planning, on the same cores) is not paced against the clock
         self.gate_agents = gate_agents and self.mode == "lockstep"
+        self.start_gate = gate_agents and self.mode != "lockstep"
+        self.agents_seen: set[int] = set()
         self.port = WorldPort(
             cfg=cfg,
             run=self.run_name,
@@ -301,6 +306,24 @@ class World:
         for d in self.drivers:
             d.open(session)
             self._opened.append(d)
+        self.agent_subs = [
+            session.declare_subscriber(
+                agent_key(run, u), lambda s, u=u: self._agent_state(u, s.payload.to_bytes())
+            )
+            for u in (self.counters.lockstep_timeouts if self.start_gate else [])
+        ]
+
+    def _agent_state(self, uav: int, payload: bytes) -> None:
+        """Realtime start gate: an agent's first valid state says it is up."""
+        try:
+            st = m.AgentStatus.decode(payload)
+        except m.DecodeError as err:
+            log.warning("dropped agent state of UAV %d: %s", uav, err)
+            return
+        if st.uav == uav:
+            with self.port.cond:
+                self.agents_seen.add(uav)
+                self.port.cond.notify_all()
 
     def run(self, ready=None) -> dict:
         """Run until duration_s of sim time, a stop(), or a fatal error. `ready(info)` is
@@ -342,6 +365,8 @@ class World:
         finally:
             for d in self._opened:
                 d.close(self.stop_reason)
+            for s in getattr(self, "agent_subs", []):
+                s.undeclare()
             wall = time.monotonic() - getattr(self, "step_wall0", wall0)
             summary = self.summary(wall)
             if truth_file:
@@ -375,11 +400,15 @@ class World:
         last_status = time.monotonic()
         frame = 0
         drivers = self.drivers
+        mid_tick = self.tick_steps // 2
         while step < total and not self._stop.is_set():
             clock = m.Clock(frame, step, self.rate)
             self._announce(clock)  # vehicles computing elsewhere start on it now
+            ticking = step % self.tick_steps == 0
             if not lockstep:
                 self._pace(step)
+                if ticking:  # realtime: the agents' period is the wall clock's: now
+                    self._tick(clock)
             for d in drivers:  # on the frame's wall time
                 d.start_frame(clock)
             # lockstep: every answer; realtime: only a SITL's, which blocks on its reply
@@ -389,12 +418,10 @@ class World:
             )
             for u in missing:
                 self.port.lockstep_timeout(u, f"no answer from UAV {u} for frame {frame}")
-            if step % self.tick_steps == 0:
+            if ticking and lockstep:
                 # after every autopilot answered this frame (and sent its telemetry for it),
                 # so an agent's tick sees all of it (docs/agents.md, lockstep)
-                tick = clock.encode()
-                for pub in self.pub_ticks:
-                    pub.put(tick)
+                self._tick(clock)
             for d in drivers:
                 d.apply(step, self.rotor_cmd, tension)
             for _ in range(self.frame_steps):
@@ -423,7 +450,9 @@ class World:
             frame += 1
             self.counters.frames = frame
             now = time.monotonic()
-            if now - last_status > 1.0:
+            # mid-way between agent ticks: the status and the flush (a few ms) stay clear of
+            # the frames around a tick, when the agents and the autopilots are busiest
+            if now - last_status > 1.0 and step % self.tick_steps >= mid_tick:
                 last_status = now
                 summary = self.summary(now - self.step_wall0)
                 self.pub_status.put(json.dumps(summary))
@@ -467,6 +496,12 @@ class World:
                 self.counters.stalls += 1
                 self.wall0 += lag
 
+    def _tick(self, clock: m.Clock) -> None:
+        """Agent I's tick on world/I/tick: its period begins."""
+        tick = clock.encode()
+        for pub in self.pub_ticks:
+            pub.put(tick)
+
     def _announce(self, clock: m.Clock) -> None:
         """The frame's Clock to observers (world/0/clock) and to every driver."""
         self.pub_clock.put(clock.encode())
@@ -482,14 +517,17 @@ class World:
         limit = float("inf") if self.supervised else start + timeout
         said = start
         clock = m.Clock(0, 0, self.rate)
+        agents = [u for u in self.counters.lockstep_timeouts if self.start_gate]
+
+        def missing_now() -> list[tuple[str, int]]:
+            out = [("vehicle", u) for d in self.drivers for u in d.missing(0, True)]
+            return out + [("agent", u) for u in agents if u not in self.agents_seen]
+
         while not self._stop.is_set():
             self._announce(clock)
             for d in self.drivers:
                 d.start_frame(clock)
-            missing = self._wait(
-                lambda: [u for d in self.drivers for u in d.missing(0, True)],
-                min(time.monotonic() + 0.05, limit),
-            )
+            missing = self._wait(missing_now, min(time.monotonic() + 0.05, limit))
             if not missing:
                 announce("STEPPING", {"waited_s": round(time.monotonic() - start, 3)})
                 return
@@ -502,13 +540,17 @@ class World:
                     "BUSY", {"what": "start-up barrier", "missing": self._missing_text(missing)}
                 )
 
-    def _missing_text(self, missing: list[int]) -> str:
+    def _missing_text(self, missing: list[tuple[str, int]]) -> str:
         """What the start-up barrier still waits for, by who should send it."""
+        vehicles = {u for who, u in missing if who == "vehicle"}
         parts = [
-            d.missing_text(sorted(set(missing) & set(d.uavs)))
+            d.missing_text(sorted(vehicles & set(d.uavs)))
             for d in self.drivers
-            if set(missing) & set(d.uavs)
+            if vehicles & set(d.uavs)
         ]
+        agents = sorted(u for who, u in missing if who == "agent")
+        if agents:
+            parts.append(f"no state from the agent(s) of UAV(s) {agents} (realtime start gate)")
         return "; ".join(parts) + f" on run {self.run_name!r}, endpoint {self.endpoint}"
 
     def _flush(self, summary: dict) -> None:
