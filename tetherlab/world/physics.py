@@ -342,14 +342,30 @@ def step_and_engage(
     contact_n,
     dropped,
     engaged_now,
+    in_contact,
+    flipped,
 ):
     """One step (RK4 if rk4, else semi-implicit Euler), then the tethers' discrete modes: one
-    compiled call per physics step (the world makes five per control frame)."""
+    compiled call per physics step (the world makes five per control frame). Returns how
+    many things changed: tethers that went slack or taut, and bodies whose ground contact
+    (`in_contact`, 1/0, -1 not known yet; its changes flagged in `flipped`) began or ended,
+    so that the caller looks at the flags only when there is something to see."""
     if rk4:
         step_rk4(y, dt, n, U, G, c_cmd, wind, f_ext, engaged, tension, accel, contact_n)
     else:
         step_euler(y, dt, n, U, G, c_cmd, wind, f_ext, engaged, tension, accel, contact_n)
     engage_tethers(y, n, U, G, engaged, tension, dropped, engaged_now)
+    changes = 0
+    for i in range(n):
+        if dropped[i] or engaged_now[i]:
+            changes += 1
+    for i in range(n + 1):
+        now = 1 if contact_n[i] > 0 else 0
+        flipped[i] = in_contact[i] >= 0 and now != in_contact[i]
+        if flipped[i]:
+            changes += 1
+        in_contact[i] = now
+    return changes
 
 
 @njit(cache=True)
@@ -435,26 +451,36 @@ def mixer(l_phi_m: float, l_theta_m: float, k_yaw_m: float) -> np.ndarray:
 
 
 @njit(cache=True)
-def _wrench_to_rotor_command(thrust_n, torque_nm, mix_inv, rotor_thrust_max_n, out):
-    for i in range(thrust_n.shape[0]):
+def mix_into(wrench, rows, count, mix_inv, rotor_thrust_max_n, rotor_cmd):
+    """Rows rows[:count] of `rotor_cmd` (N, 4) from their UAVs' [F, tau_x, tau_y, tau_z]
+    (wrench[k] for UAV row rows[k]; F below 0 is 0).
+
+    Rotor thrusts are clipped to [0, max]: a demand beyond what the rotors give saturates, as
+    it would on the vehicle (no priority between thrust and torque). Compiled, in place: the
+    world mixes every commanded UAV every control frame."""
+    for k in range(count):
+        i = rows[k]
+        thrust = max(wrench[k, 0], 0.0)
         for r in range(4):
-            f = mix_inv[i, r, 0] * thrust_n[i]
-            for k in range(3):
-                f += mix_inv[i, r, k + 1] * torque_nm[i, k]
-            out[i, r] = math.sqrt(min(max(f / rotor_thrust_max_n[i], 0.0), 1.0))
+            f = mix_inv[i, r, 0] * thrust
+            for a in range(3):
+                f += mix_inv[i, r, a + 1] * wrench[k, a + 1]
+            rotor_cmd[i, r] = math.sqrt(min(max(f / rotor_thrust_max_n[i], 0.0), 1.0))
 
 
 def rotor_command_from_wrench(thrust_n, torque_nm, mix_inv, rotor_thrust_max_n) -> np.ndarray:
-    """Collective thrust (N,) and body torques (N, 3) -> rotor speed commands (N, 4).
-
-    Rotor thrusts are clipped to [0, max]: a demand beyond what the rotors give saturates, as
-    it would on the vehicle (no priority between thrust and torque). Compiled: the world
-    mixes every UAV's command every control frame."""
+    """Collective thrust (N,) and body torques (N, 3) -> rotor speed commands (N, 4)
+    (`mix_into` for every row)."""
     thrust = np.ascontiguousarray(thrust_n, dtype=float).reshape(-1)
-    out = np.empty((thrust.shape[0], 4))
-    _wrench_to_rotor_command(
-        thrust,
-        np.ascontiguousarray(torque_nm, dtype=float).reshape(-1, 3),
+    n = thrust.shape[0]
+    wrench = np.empty((n, 4))
+    wrench[:, 0] = thrust
+    wrench[:, 1:] = np.asarray(torque_nm, dtype=float).reshape(-1, 3)
+    out = np.empty((n, 4))
+    mix_into(
+        wrench,
+        np.arange(n),
+        n,
         np.ascontiguousarray(mix_inv, dtype=float),
         np.ascontiguousarray(rotor_thrust_max_n, dtype=float).reshape(-1),
         out,
@@ -471,3 +497,5 @@ class StepOutputs:
     contact_n: np.ndarray  # (N+1,) ground normal force
     slackened: np.ndarray  # (N,) bool: went slack at the end of this step
     tautened: np.ndarray  # (N,) bool: re-engaged (with an impulse) at the end of this step
+    contact_flipped: np.ndarray  # (N+1,) bool: ground contact began or ended since the last step
+    changes: int = 0  # how many of the flags above are set

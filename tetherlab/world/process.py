@@ -145,8 +145,9 @@ class World:
         self.dist_every = max(1, self.rate // dc.rate_hz)
         self.tick_steps = self.rate // sc.agent.rate_hz
         self.forces = [(self._body_index(f.body), f) for f in sc.forces]
+        self._wind = self._force = None  # wind_at's and forces_at's last values
+        self._active_forces: list[int] = []
         self.events: list[dict] = []
-        self.contact = np.zeros(n + 1, dtype=bool)
         self.stop_reason: str | None = None
         self._stop = threading.Event()
 
@@ -158,8 +159,13 @@ class World:
         trial.step(self.rotor_cmd)
         trial.evaluate(self.rotor_cmd)
         p = self.params
-        ph.rotor_command_from_wrench(
-            np.zeros(1), np.zeros((1, 3)), p.mix_inv[:1], p.rotor_thrust_max_n[:1]
+        ph.mix_into(
+            np.zeros((1, 4)),
+            np.zeros(1, np.int64),
+            1,
+            p.mix_inv,
+            p.rotor_thrust_max_n,
+            self.rotor_cmd.copy(),
         )
         compile_sensor_kernels()
         for d in self.drivers:
@@ -170,23 +176,46 @@ class World:
 
     # ---- inputs -------------------------------------------------------------------------
 
+    # Both return the array of the last call while nothing in it changed (most steps): do
+    # not write to it.
+
     def wind_at(self, step: int) -> np.ndarray:
+        """The wind over the step (ENU, m/s): steady + turbulence + gusts."""
+        fresh = self._wind is None
         if self.turbulence is not None and step % self.turb_every == 0:
             self.turb_now = self.turbulence.step()
-        t = step / self.rate
-        return self.steady_wind + self.turb_now + gust_velocity(t, self.cfg.scenario.wind.gusts)
+            fresh = True
+        gusts = self.cfg.scenario.wind.gusts
+        if gusts:
+            t = step / self.rate
+            return self.steady_wind + self.turb_now + gust_velocity(t, gusts)
+        if fresh:
+            self._wind = self.steady_wind + self.turb_now
+        return self._wind
 
     def forces_at(self, step: int) -> np.ndarray:
-        f = np.zeros((self.n + 1, 3))
-        if self.disturbance is not None:
-            if step % self.dist_every == 0 and step > 0:
-                self.disturbance.step()
-            f[: self.n] += self.disturbance.force_n
+        """External force on each body over the step (N, ENU): disturbance d_i and the
+        scenario's timed forces."""
+        fresh = self._force is None
+        if self.disturbance is not None and step % self.dist_every == 0 and step > 0:
+            self.disturbance.step()
+            fresh = True
         t = step / self.rate
-        for idx, fs in self.forces:
-            if fs.start_s <= t < fs.start_s + fs.duration_s:
+        active = [
+            k
+            for k, (_, fs) in enumerate(self.forces)
+            if fs.start_s <= t < fs.start_s + fs.duration_s
+        ]
+        if fresh or active != self._active_forces:
+            self._active_forces = active
+            f = np.zeros((self.n + 1, 3))
+            if self.disturbance is not None:
+                f[: self.n] += self.disturbance.force_n
+            for k in active:
+                idx, fs = self.forces[k]
                 f[idx] += fs.force_n
-        return f
+            self._force = f
+        return self._force
 
     # ---- outputs ------------------------------------------------------------------------
 
@@ -197,9 +226,19 @@ class World:
         if self.events_file:
             self.events_file.write(json.dumps(ev) + "\n")
 
+    def _mode_events(self, step: int, out) -> None:
+        for i in np.flatnonzero(out.slackened):
+            self._event(step, "tether_slack", f"uav{i + 1}")
+        for i in np.flatnonzero(out.tautened):
+            self._event(step, "tether_taut", f"uav{i + 1}")
+        for i in np.flatnonzero(out.contact_flipped):
+            body = "payload" if i == self.n else f"uav{i + 1}"
+            touch = out.contact_n[i] > 0
+            self._event(step, "touchdown" if touch else "liftoff", body)
+
     def _sample_sensors(self, step: int, wind, force) -> None:
         s = self.physics.state
-        due = [x for x in self.sensors if x.due(step)]
+        due = [x for x in self.sensors if step >= x.next_step]
         if due:
             accel = None
             if any(x.needs_accel for x in due):
@@ -384,7 +423,6 @@ class World:
         first = self.physics.evaluate(self.rotor_cmd)
         tension = first.tension_n.copy()
         step = 0
-        self.contact = first.contact_n > 0
         wind = self.wind_at(0)
         force = self.forces_at(0)
         if any(d.answers for d in self.drivers):
@@ -428,22 +466,13 @@ class World:
                 wind = self.wind_at(step)
                 force = self.forces_at(step)
                 out = self.physics.step(self.rotor_cmd, wind, force)
-                tension = out.tension_n.copy()
                 step += 1
-                if out.slackened.any() or out.tautened.any():
-                    for i in np.flatnonzero(out.slackened):
-                        self._event(step, "tether_slack", f"uav{i + 1}")
-                    for i in np.flatnonzero(out.tautened):
-                        self._event(step, "tether_taut", f"uav{i + 1}")
-                contact = out.contact_n > 0
-                if (contact != self.contact).any():
-                    for i in np.flatnonzero(contact != self.contact):
-                        body = "payload" if i == self.n else f"uav{i + 1}"
-                        self._event(step, "touchdown" if contact[i] else "liftoff", body)
-                self.contact = contact
+                if out.changes:
+                    self._mode_events(step, out)
                 self._sample_sensors(step, wind, force)
                 if step % self.truth_every == 0:
                     self._truth(step, out.tension_n, wind)
+            tension = out.tension_n.copy()  # the step's outputs are reused by the next
             self._check_finite(step)
             for d in drivers:
                 d.end_frame(step, self.rotor_cmd, wind, force)

@@ -107,15 +107,20 @@ class Sensor:
         self.latency_steps = int(round(profile.latency_s * physics_rate_hz))
         self.queue: deque = deque()
         self.dt_s = 1.0 / profile.rate_hz
+        self.next_step = 0  # the next step at which a sample is due
 
     def due(self, step: int) -> bool:
-        r, p = self.rate_hz, self.physics_rate_hz
-        return step == 0 or (step * r) // p != ((step - 1) * r) // p
+        """A sample is due at the steps where step * rate // physics_rate changes (step 0
+        included), and stays due until taken."""
+        return step >= self.next_step
 
     def sample(self, snap: Snapshot) -> None:
         """Measure (if due), queue for publication after the latency, dropping some."""
-        if not self.due(snap.step):
+        if snap.step < self.next_step:
             return
+        r, p = self.rate_hz, self.physics_rate_hz
+        k = (snap.step * r) // p + 1  # the next sample's index: due at ceil(k p / r)
+        self.next_step = -(-k * p // r)
         msgs = self.measure(snap)
         keep = self.rng.random(len(msgs)) >= self.profile.dropout_prob
         for msg, k in zip(msgs, keep, strict=True):

@@ -284,13 +284,20 @@ class Physics:
         self._no_force = np.zeros((n + 1, 3))
         self._no_wind = np.zeros(3)
         # Reused every step: valid until the next call (copy what you keep).
+        self._in_contact = np.full(n + 1, -1, dtype=np.int8)  # not known before a step
+        self._flipped = np.zeros(n + 1, dtype=bool)
         self._outputs = ph.StepOutputs(
-            self._tension, self._accel, self._contact, self._dropped, self._engaged_now
+            self._tension,
+            self._accel,
+            self._contact,
+            self._dropped,
+            self._engaged_now,
+            self._flipped,
         )
 
     def step(self, rotor_cmd: np.ndarray, wind_m_s=None, force_n=None) -> ph.StepOutputs:
         p, s = self.p, self.state
-        ph.step_and_engage(
+        self._outputs.changes = ph.step_and_engage(
             self._rk4,
             s.y,
             p.dt_s,
@@ -306,6 +313,8 @@ class Physics:
             self._contact,
             self._dropped,
             self._engaged_now,
+            self._in_contact,
+            self._flipped,
         )
         self.step_count += 1
         return self._outputs
@@ -330,7 +339,7 @@ class Physics:
             c,
         )
         z = np.zeros(p.n, dtype=bool)
-        return ph.StepOutputs(t, a, c, z, z.copy())
+        return ph.StepOutputs(t, a, c, z, z.copy(), np.zeros(p.n + 1, bool))
 
     def hover_command(self) -> np.ndarray:
         """The rotor command that keeps the current rotor speeds (open-loop hold)."""

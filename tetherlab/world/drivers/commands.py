@@ -24,6 +24,8 @@ class CommandDriver(Driver):
     def __init__(self, port, uavs):
         super().__init__(port, uavs)
         self.latest: dict[int, m.ActuatorCommand] = {}
+        self._wrench = np.zeros((len(self.uavs), 4))  # apply's buffers, for the mixer
+        self._rows = np.zeros(len(self.uavs), dtype=np.int64)
         # the frame the world has announced: no autopilot can answer a later one, so a
         # command for a later frame is forged (it would stand for every frame up to it)
         self.frame = 0
@@ -71,19 +73,17 @@ class CommandDriver(Driver):
     def apply(self, step, rotor_cmd, tension_n) -> None:
         with self.port.cond:
             cmds = list(self.latest.values())
-        wrench = []  # (index, [F, tau_x, tau_y, tau_z]): mixed together, one call
+        k = 0  # wrench commands: mixed together, one call
         for c in cmds:
             if c.kind == m.ACT_ROTOR:
                 rotor_cmd[c.uav - 1] = c.values
             else:
-                wrench.append((c.uav - 1, c.values))
-        if wrench:
+                self._wrench[k] = c.values
+                self._rows[k] = c.uav - 1
+                k += 1
+        if k:
             p = self.port.physics.p
-            idx = [i for i, _ in wrench]
-            w = np.array([v for _, v in wrench])
-            rotor_cmd[idx] = ph.rotor_command_from_wrench(
-                np.maximum(w[:, 0], 0.0), w[:, 1:4], p.mix_inv[idx], p.rotor_thrust_max_n[idx]
-            )
+            ph.mix_into(self._wrench, self._rows, k, p.mix_inv, p.rotor_thrust_max_n, rotor_cmd)
 
 
 class BusAutopilots(CommandDriver):
