@@ -532,10 +532,12 @@ class World:
             pub.put(tick)
 
     def _announce(self, clock: m.Clock) -> None:
-        """The frame's Clock to observers (world/0/clock) and to every driver."""
-        self.pub_clock.put(clock.encode())
+        """The frame's Clock to every driver, then to observers (world/0/clock): a driver
+        takes answers for the frame only once it has been announced to it, and anyone may
+        answer what they hear on world/0."""
         for d in self.drivers:
             d.announce(clock)
+        self.pub_clock.put(clock.encode())
 
     def _startup_barrier(self) -> None:
         """Re-announce frame 0 until every UAV has answered once (an autopilot's command, a
