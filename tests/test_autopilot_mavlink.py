@@ -130,16 +130,21 @@ def test_signing_rejects_unsigned(tmp_path):
     path.write_text(path.read_text() + f'signing_key_hex = "{key.hex()}"\n')
     with start_sitl(path) as sitl:
         sitl.json_line("READY ")
+        # The refused commands ask for LOITER (5), the signed one for GUIDED (4): a refused
+        # command handled late after all would show as LOITER at the end, so the waits for
+        # an ACK that must not come can be short.
         plain = Companion(f"tcp:127.0.0.1:{port}")  # hears the (signed) heartbeats
-        assert plain.command(ml.MAV_CMD_DO_SET_MODE, 1, 4, timeout=5) is None  # no ACK
+        assert plain.command(ml.MAV_CMD_DO_SET_MODE, 1, 5, timeout=2) is None  # no ACK
         signed = Companion(f"tcp:127.0.0.1:{port}")
         signed.m.setup_signing(key, sign_outgoing=True)
         assert signed.command(ml.MAV_CMD_DO_SET_MODE, 1, 4) == ml.MAV_RESULT_ACCEPTED
         wrong = Companion(f"tcp:127.0.0.1:{port}")
         wrong.m.setup_signing(bytes(32), sign_outgoing=True)
-        assert wrong.command(ml.MAV_CMD_DO_SET_MODE, 1, 5, timeout=5) is None
+        assert wrong.command(ml.MAV_CMD_DO_SET_MODE, 1, 5, timeout=2) is None
+        # a HEARTBEAT sent after the wrongly signed command has been handled, or refused
+        signed.command(ml.MAV_CMD_REQUEST_MESSAGE, ml.MAVLINK_MSG_ID_HEARTBEAT)
         hb = signed.wait(lambda h: True, ["HEARTBEAT"], 5)
-        assert hb.custom_mode == 4  # the wrongly signed LOITER never applied
+        assert hb.custom_mode == 4  # neither LOITER applied
         for c in (plain, signed, wrong):
             c.close()
 
