@@ -294,9 +294,9 @@ def test_rotor_lag_and_torque_signs():
         phys = Physics(p, s)
         torque = np.zeros((1, 3))
         torque[0, axis] = 0.01
-        cmd = ph.rotor_command_from_wrench(
-            np.array([4 * hover_t]), torque, p.mix_inv, p.rotor_thrust_max_n
-        )
+        cmd = np.zeros((1, 4))
+        wrench = np.array([[4 * hover_t, *torque[0]]])
+        ph.mix_into(wrench, np.zeros(1, np.int64), 1, p.mix_inv, p.rotor_thrust_max_n, cmd)
         for _ in range(30):
             phys.step(cmd)
         w = s.uav_omega_rad_s[0]

@@ -588,15 +588,15 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="KIND:UAVS",
         help="how UAVS (1,2,3 or all) are flown; repeatable. hosted: tetherlab's autopilots "
         "inside this process (each its own MAVLink endpoint); ardupilot: ArduPilot SITL "
-        "through its JSON physics backend on udp 9002 + 10 (b + I - 1); bus (every UAV not "
-        "named): `tetherlab autopilot` processes over Zenoh",
+        "through its JSON physics backend on udp 9002 + 10 (b + I - 1), b = [ardupilot] "
+        "instance_base; bus (every UAV not named): `tetherlab autopilot` processes over Zenoh",
     )
     w.add_argument(
         "--gate-agents",
         action="store_true",
         help="the run has an agent per UAV: in lockstep step no hosted autopilot and answer no "
         "SITL frame past what the UAV's agent has released; in realtime start stepping once "
-        "every agent is up",
+        "the agent of every UAV flown by an autopilot is up",
     )
     w.add_argument(
         "--supervised",

@@ -34,7 +34,7 @@ class Backend:
         """Dotted-key overrides of the scenario for this way of flying."""
         return {}
 
-    def world_args(self, out: Path) -> list:
+    def world_args(self) -> list:
         return []
 
     def start(self, group: ProcessGroup, cfg: Config, cfg_args, links, out, lockstep) -> dict:
@@ -57,7 +57,7 @@ class Builtin(Backend):
 
     kind = "builtin"
 
-    def world_args(self, out) -> list:
+    def world_args(self) -> list:
         return ["--driver", "hosted:all", "--gate-agents"]
 
 
@@ -87,7 +87,7 @@ class Ardupilot(Backend):
             "autopilot.tcp_base_port": SITL_TCP_BASE_PORT + 10 * ap.instance_base,
         }
 
-    def world_args(self, out) -> list:
+    def world_args(self) -> list:
         # the world records a sample of the exchange in its record directory
         return ["--driver", "ardupilot:all", "--gate-agents"]
 

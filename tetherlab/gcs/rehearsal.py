@@ -188,7 +188,7 @@ def rehearse(
     try:
         if ap.simulated:  # autopilots elsewhere fly vehicles the world does not
             world = ["world", *cfg_args, *links, "--duration", world_s, "--record", out]
-            world += ["--supervised", *ap.world_args(out)]  # start-up timed here
+            world += ["--supervised", *ap.world_args()]  # start-up timed here
             children["world"] = group.start("world", tetherlab_argv(*world))
             group.wait_ready(children["world"])
         children.update(ap.start(group, cfg, cfg_args, links, out, lockstep))

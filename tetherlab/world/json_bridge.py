@@ -1,15 +1,16 @@
 """The world's end of ArduPilot SITL's JSON physics backend: one UDP socket per UAV flown by
 an ArduCopter SITL (the protocol itself is in ardupilot_json.py).
 
-SITL instance -I{I-1} sends a servo packet to 9002 + 10 (I - 1) and blocks until it has a
-reply; it then advances its clock to the reply's timestamp and sends the next frame. The
-world answers every new frame after it has stepped one control frame, so SITL's clock is
-the world's clock and every instance (and every built-in autopilot) moves through the same
-frames: lockstep across instances, which ArduPilot's own multi-vehicle SITL does not give.
+SITL instance -I{b+I-1} sends a servo packet to 9002 + 10 (b + I - 1) (b = [ardupilot]
+instance_base) and blocks until it has a reply; it then advances its clock to the reply's
+timestamp and sends the next frame. The world answers every new frame after it has stepped
+one control frame, so SITL's clock is the world's clock and every instance (and every
+built-in autopilot) moves through the same frames: lockstep across instances, which
+ArduPilot's own multi-vehicle SITL does not give.
 
 A repeated frame count is a resend (SITL lost or could not parse the reply): the last reply
 is sent again, the world does not step. A lower count is a restarted SITL: the world resets
-that vehicle (World handles `restarted`).
+that vehicle (drivers/ardupilot.py handles `restarted`).
 
 A receiver thread fills `fresh` under the world's condition; the world loop waits on it,
 `take`s the packets, steps, and `reply`s.

@@ -468,26 +468,6 @@ def mix_into(wrench, rows, count, mix_inv, rotor_thrust_max_n, rotor_cmd):
             rotor_cmd[i, r] = math.sqrt(min(max(f / rotor_thrust_max_n[i], 0.0), 1.0))
 
 
-def rotor_command_from_wrench(thrust_n, torque_nm, mix_inv, rotor_thrust_max_n) -> np.ndarray:
-    """Collective thrust (N,) and body torques (N, 3) -> rotor speed commands (N, 4)
-    (`mix_into` for every row)."""
-    thrust = np.ascontiguousarray(thrust_n, dtype=float).reshape(-1)
-    n = thrust.shape[0]
-    wrench = np.empty((n, 4))
-    wrench[:, 0] = thrust
-    wrench[:, 1:] = np.asarray(torque_nm, dtype=float).reshape(-1, 3)
-    out = np.empty((n, 4))
-    mix_into(
-        wrench,
-        np.arange(n),
-        n,
-        np.ascontiguousarray(mix_inv, dtype=float),
-        np.ascontiguousarray(rotor_thrust_max_n, dtype=float).reshape(-1),
-        out,
-    )
-    return out
-
-
 @dataclass
 class StepOutputs:
     """What one step reports about the state at its start."""

@@ -87,7 +87,6 @@ class World:
             ([cfg.imu] if cfg.imu else []) + list(cfg.position_sensors) + list(cfg.payload_sensors)
         )
         self.sensors = make_sensors(profiles, self.rate, n, self.seed)
-        self.imu_sensors = [s for s in self.sensors if s.needs_accel]
         self.hold_pos = self.physics.state.uav_pos_m.copy()
         self.counters = Counters()
         self.stopping = False  # set by stop(): every wait ends
@@ -96,11 +95,10 @@ class World:
         # that their start-up (planning, on the same cores) is not paced against the clock
         self.gate_agents = gate_agents and self.mode == "lockstep"
         self.start_gate = gate_agents and self.mode != "lockstep"
-        self.agents_seen: set[int] = set()
+        self.has_agents = gate_agents
         self.port = WorldPort(
             cfg=cfg,
             run=self.run_name,
-            lockstep=self.mode == "lockstep",
             gate_agents=self.gate_agents,
             rate_hz=self.rate,
             record_dir=record_dir,
@@ -349,11 +347,11 @@ class World:
             session.declare_subscriber(
                 agent_key(run, u), lambda s, u=u: self._agent_state(u, s.payload.to_bytes())
             )
-            for u in (self.counters.lockstep_timeouts if self.start_gate else [])
+            for u in (self.counters.lockstep_timeouts if self.has_agents else [])
         ]
 
     def _agent_state(self, uav: int, payload: bytes) -> None:
-        """Realtime start gate: an agent's first valid state says it is up."""
+        """An agent's state: the step it has released (its first says it is up)."""
         try:
             st = m.AgentStatus.decode(payload)
         except m.DecodeError as err:
@@ -361,7 +359,7 @@ class World:
             return
         if st.uav == uav:
             with self.port.cond:
-                self.agents_seen.add(uav)
+                self.port.agent_release[uav] = st.release_step
                 self.port.cond.notify_all()
 
     def run(self, ready=None) -> dict:
@@ -384,28 +382,33 @@ class World:
             with open_session(
                 self.endpoint, listen=self.router is None, router=self.router
             ) as session:
-                self._open(session)
-                if ready:
-                    info = {
-                        "run": self.run_name,
-                        "endpoint": self.endpoint,
-                        "mode": self.mode,
-                        "drivers": self.assignment,
-                        "physics_rate_hz": self.rate,
-                    }
-                    for d in self.drivers:
-                        info.update(d.ready_info())
-                    ready(info)
-                wall0 = time.monotonic()
-                self._loop()
+                try:
+                    self._open(session)
+                    if ready:
+                        info = {
+                            "run": self.run_name,
+                            "endpoint": self.endpoint,
+                            "mode": self.mode,
+                            "drivers": self.assignment,
+                            "physics_rate_hz": self.rate,
+                        }
+                        for d in self.drivers:
+                            info.update(d.ready_info())
+                        ready(info)
+                    wall0 = time.monotonic()
+                    self._loop()
+                except Exception as err:
+                    self.stop_reason = f"error: {type(err).__name__}: {err}"
+                    raise
+                finally:  # while the session is still open: drivers undeclare what they hold
+                    for d in self._opened:
+                        d.close(self.stop_reason)
+                    for s in getattr(self, "agent_subs", []):
+                        s.undeclare()
         except Exception as err:
-            self.stop_reason = f"error: {type(err).__name__}: {err}"
+            self.stop_reason = self.stop_reason or f"error: {type(err).__name__}: {err}"
             raise
         finally:
-            for d in self._opened:
-                d.close(self.stop_reason)
-            for s in getattr(self, "agent_subs", []):
-                s.undeclare()
             wall = time.monotonic() - getattr(self, "step_wall0", wall0)
             summary = self.summary(wall)
             if truth_file:
@@ -481,7 +484,9 @@ class World:
             now = time.monotonic()
             # mid-way between agent ticks: the status and the flush (a few ms) stay clear of
             # the frames around a tick, when the agents and the autopilots are busiest
-            if now - last_status > 1.0 and step % self.tick_steps >= mid_tick:
+            # (or late, if no frame ever falls mid-period: frames as long as a tick)
+            since = now - last_status
+            if since > 1.0 and (step % self.tick_steps >= mid_tick or since > 1.5):
                 last_status = now
                 summary = self.summary(now - self.step_wall0)
                 self.pub_status.put(json.dumps(summary))
@@ -509,7 +514,9 @@ class World:
                 left = deadline - time.monotonic()
                 if left <= 0:
                     return missing
-                cond.wait(left)
+                # not longer than 0.1 s: a stop() that came between the check and the wait
+                # found no one to wake
+                cond.wait(min(left, 0.1))
 
     def _pace(self, step: int) -> None:
         """Realtime: sleep until the frame's wall time; a frame started more than one
@@ -552,7 +559,7 @@ class World:
 
         def missing_now() -> list[tuple[str, int]]:
             out = [("vehicle", u) for d in self.drivers for u in d.missing(0, True)]
-            return out + [("agent", u) for u in agents if u not in self.agents_seen]
+            return out + [("agent", u) for u in agents if u not in self.port.agent_release]
 
         while not self._stop.is_set():
             self._announce(clock)

@@ -16,11 +16,9 @@ import time
 
 import numpy as np
 
-from ...bus import messages as m
-from ...bus.keys import agent_key
 from .. import ardupilot_json as aj
 from ..json_bridge import JsonBridge
-from .base import Driver, log
+from .base import Driver
 
 
 class ArdupilotSitl(Driver):
@@ -32,9 +30,7 @@ class ArdupilotSitl(Driver):
         self.initial = port.physics.state.copy()  # what a restarted SITL's vehicle gets back
         # SITL's --home: the ground below the world's origin; its NED positions count from it
         self.home_enu = np.array([0.0, 0.0, port.cfg.scenario.world.ground.height_m])
-        self.release: dict[int, int] = {}  # gated: uav -> the step its agent released
         self.answered: list[int] = []
-        self.subs: list = []
         self.bridge: JsonBridge | None = None
 
     def open(self, session) -> None:
@@ -44,26 +40,6 @@ class ArdupilotSitl(Driver):
         rec = self.port.record_dir
         # a sample of the exchange (its first frames), for replay tests and bug reports
         self.bridge.start(rec / "ardupilot_json.jsonl" if rec else None)
-        if self.port.gate_agents:
-            for u in self.uavs:
-                self.release[u] = 0  # nothing past step 0 before the agent says so
-                self.subs.append(
-                    session.declare_subscriber(
-                        agent_key(self.port.run, u),
-                        lambda s, u=u: self._on_agent(u, s.payload.to_bytes()),
-                    )
-                )
-
-    def _on_agent(self, uav: int, payload: bytes) -> None:
-        try:
-            st = m.AgentStatus.decode(payload)
-        except m.DecodeError as err:
-            log.warning("dropped agent state of UAV %d: %s", uav, err)
-            return
-        if st.uav == uav:
-            with self.port.cond:
-                self.release[uav] = st.release_step
-                self.port.cond.notify_all()
 
     def ready_info(self) -> dict:
         return {
@@ -102,9 +78,11 @@ class ArdupilotSitl(Driver):
         if not self.answered:
             return
         port = self.port
-        if self.release:
+        if port.gate_agents:
+            # nothing past step 0 before the agent says so
+            release = port.agent_release
             deadline = time.monotonic() + port.cfg.scenario.world.lockstep_timeout_s
-            late = port.wait(lambda: [u for u, r in self.release.items() if step > r], deadline)
+            late = port.wait(lambda: [u for u in self.uavs if step > release.get(u, 0)], deadline)
             for u in late:
                 port.lockstep_timeout(u, f"agent {u} did not release step {step}")
         physics = port.physics
@@ -135,7 +113,5 @@ class ArdupilotSitl(Driver):
         }
 
     def close(self, reason) -> None:
-        for s in self.subs:
-            s.undeclare()
         if self.bridge is not None:
             self.bridge.close()

@@ -47,7 +47,6 @@ class WorldPort:
 
     cfg: Config
     run: str
-    lockstep: bool
     gate_agents: bool  # lockstep: no vehicle steps past what its agent has released
     rate_hz: int  # physics steps per second
     record_dir: Path | None
@@ -59,6 +58,8 @@ class WorldPort:
     event: Callable = lambda step, kind, body, **detail: None
     # wait(missing_now, deadline) -> UAVs still missing: serves every driver meanwhile
     wait: Callable = lambda missing_now, deadline: []
+    # with agents (--gate-agents): uav -> the step its agent last released (none yet: absent)
+    agent_release: dict = field(default_factory=dict)
 
     def drop(self, reason: str, detail: str) -> None:
         """A vehicle's message refused: counted by reason, logged (docs/bus.md)."""
