@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import tomli_w
 
 DESCRIPTION = "command round trip (ms, p50/p99) and autopilot control step (µs)"
 
@@ -48,16 +49,28 @@ def _inner_step_us() -> float:
     return (time.perf_counter() - t) / n * 1e6
 
 
+SINGLE = Path(__file__).parents[2] / "configs" / "single.toml"
+# installed without the repository's configs/: the vehicle of single.toml, written here
+SINGLE_FALLBACK = {
+    "name": "single",
+    "seed": 1,
+    "uav": {"profile": "qdrone", "count": 1},
+    "payload": {"profile": "none"},
+    "initial": {"kind": "ground", "payload_pos_m": [0.0, 0.0, 0.0]},
+    "sensors": {"position": ["optitrack"]},
+    "plan": {"duration_s": 3600.0},
+}
+
+
 def run() -> dict:
     from ..gcs.launcher import ProcessGroup, tetherlab_argv
     from ..mavlink import mavutil
 
-    repo = Path(__file__).parents[2]
     tmp = Path(tempfile.mkdtemp(prefix="tetherlab-bench-"))
     port, zport = _free_port(), _free_port()
     cfg = tmp / "single.toml"
     cfg.write_text(
-        (repo / "configs" / "single.toml").read_text()
+        (SINGLE.read_text() if SINGLE.is_file() else tomli_w.dumps(SINGLE_FALLBACK))
         + (
             f'\n[bus]\nworld_endpoint = "tcp/127.0.0.1:{zport}"\nrun = "bench"\n'
             f"\n[autopilot]\ntcp_base_port = {port}\n"
