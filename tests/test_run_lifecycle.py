@@ -139,7 +139,7 @@ def test_a_hung_agent_is_a_stalled_run_not_a_completed_one(tmp_path):
     """Issue 12: an agent stopped with SIGSTOP held sim time still (lockstep waits time out
     one after another), and the run later ended `completed`. Sim time advancing less than
     1 % of the wall time over world.stall_timeout_s fails the run, saying so."""
-    path = _config(tmp_path, "single.toml", extra="\n[world]\nstall_timeout_s = 10.0\n")
+    path = _config(tmp_path, "single.toml", extra="\n[world]\nstall_timeout_s = 5.0\n")
     out = tmp_path / "run"
     run = _run_until_tracking(path, out)
     (pid,) = _pids_of("agent", str(path))
@@ -152,7 +152,7 @@ def test_a_hung_agent_is_a_stalled_run_not_a_completed_one(tmp_path):
         run.end()
     info = json.loads((out / "run.json").read_text())
     assert info["status"] == "failed" and info["reason"].startswith("stalled: sim time advanced")
-    assert "world.stall_timeout_s = 10" in info["reason"]
+    assert "world.stall_timeout_s = 5" in info["reason"]
 
 
 def _flushed_sim_time(out) -> float:

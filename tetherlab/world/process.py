@@ -95,7 +95,6 @@ class World:
         # that their start-up (planning, on the same cores) is not paced against the clock
         self.gate_agents = gate_agents and self.mode == "lockstep"
         self.start_gate = gate_agents and self.mode != "lockstep"
-        self.has_agents = gate_agents
         self.port = WorldPort(
             cfg=cfg,
             run=self.run_name,
@@ -347,8 +346,14 @@ class World:
             session.declare_subscriber(
                 agent_key(run, u), lambda s, u=u: self._agent_state(u, s.payload.to_bytes())
             )
-            for u in (self.counters.lockstep_timeouts if self.has_agents else [])
+            for u in (self.counters.lockstep_timeouts if self._track_releases() else [])
         ]
+
+    def _track_releases(self) -> bool:
+        """Whether the world reads the agents' states: for the realtime start gate, or for a
+        driver gated on them in lockstep (a hosted autopilot reads its agent's itself)."""
+        gated = self.gate_agents and any(d.reads_agent_release for d in self.drivers)
+        return self.start_gate or gated
 
     def _agent_state(self, uav: int, payload: bytes) -> None:
         """An agent's state: the step it has released (its first says it is up)."""

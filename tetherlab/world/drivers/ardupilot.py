@@ -23,6 +23,7 @@ from .base import Driver
 
 class ArdupilotSitl(Driver):
     kind = "ardupilot"
+    reads_agent_release = True  # SITL cannot be gated: its replies are
 
     def __init__(self, port, uavs):
         super().__init__(port, uavs)
