@@ -17,7 +17,12 @@ from tetherlab.model.planner import (
 )
 from tetherlab.model.tension import GRAVITY_VEC_M_S2
 from tetherlab.model.trajectory import Sinusoid
-from tetherlab.scenario import formation_limits, initial_directions, payload_trajectory
+from tetherlab.scenario import (
+    formation_limits,
+    initial_directions,
+    payload_trajectory,
+    plan_scenario,
+)
 
 CONFIGS = __import__("pathlib").Path(__file__).parents[1] / "configs"
 
@@ -123,6 +128,20 @@ def test_paper_figure_eight_plan():
     t_mid = (plan.t_s[k] + plan.t_s[k + 1]) / 2  # between samples: second-order close
     r, v, a = plan.uav_reference(t_mid, traj.sample([t_mid]))
     np.testing.assert_allclose(r, (plan.uav_pos_m[k] + plan.uav_pos_m[k + 1]) / 2, atol=1e-4)
+
+
+def test_a_shorter_horizon_plans_the_same_samples():
+    """An agent plans only what its mission tracks (agents/reference.py): the first samples of
+    the whole plan, the same to the last bit (each sample is warm-started from the ones
+    before it); only the spline's end conditions differ, within its last few samples."""
+    cfg = load_config(CONFIGS / "simulation.toml", {"plan.duration_s": 12.0})
+    whole, part = plan_scenario(cfg), plan_scenario(cfg, horizon_s=5.0)
+    assert part.t_s.size == 501 and whole.t_s.size == 1201
+    np.testing.assert_array_equal(part.tension_n, whole.tension_n[:501])
+    np.testing.assert_array_equal(part.directions, whole.directions[:501])
+    k = 480  # 0.2 s before the horizon's end
+    np.testing.assert_allclose(part.uav_pos_m[:k], whole.uav_pos_m[:k], atol=1e-12)
+    np.testing.assert_allclose(part.uav_acc_m_s2[:k], whole.uav_acc_m_s2[:k], atol=1e-9)
 
 
 def test_outdoor_pair_keeps_separation():

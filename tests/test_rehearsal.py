@@ -59,7 +59,8 @@ def test_the_world_waits_for_a_start_up_longer_than_its_own_timeout(simulation):
         (stepping,) = [json.loads(x[9:]) for x in log if x.startswith("STEPPING ")]
         assert stepping["waited_s"] > 1.5  # longer than the world alone would have waited
         agent = (tmp / f"run{k}" / "logs" / "agent1.log").read_text()
-        assert '"what": "planning", "done": 6001, "of": 6001' in agent
+        # the agent plans what its mission tracks (40 s) and 1 s more, not the 60 s plan
+        assert '"what": "planning", "done": 4101, "of": 4101' in agent
 
 
 def test_simulation_converges_within_the_paper_s_limits(simulation):
@@ -69,7 +70,7 @@ def test_simulation_converges_within_the_paper_s_limits(simulation):
     assert report["window_s"] == [20.0, 40.0]  # the last 20 s of 40 s tracking
     assert report["payload"]["mean_error_m"] < 0.1
     assert report["payload"]["uwb"]["samples"] > 800  # 50 Hz over 20 s
-    plan = plan_scenario(cfg)
+    plan = plan_scenario(cfg, horizon_s=40.0)  # the tracked part
     for u in report["uavs"]:
         assert u["thrust_within_f_max"] and u["max_thrust_n"] <= cfg.uav.thrust_max_n
         # the true tension against the planner's (an independent computation)

@@ -34,19 +34,22 @@ def payload_trajectory(cfg: Config) -> Sinusoid:
     return Sinusoid.from_config(cfg.scenario.trajectory)
 
 
-def plan_times(cfg: Config) -> np.ndarray:
+def plan_times(cfg: Config, horizon_s: float | None = None) -> np.ndarray:
+    """The plan's sample times: [plan] duration_s at its rate, or only its first horizon_s."""
     p = cfg.scenario.plan
-    n = int(round(p.duration_s * p.rate_hz)) + 1
+    duration_s = p.duration_s if horizon_s is None else min(p.duration_s, horizon_s)
+    n = int(round(duration_s * p.rate_hz)) + 1
     return np.arange(n) / p.rate_hz
 
 
-def payload_samples(cfg: Config) -> TrajectorySample:
-    return payload_trajectory(cfg).sample(plan_times(cfg))
+def payload_samples(cfg: Config, horizon_s: float | None = None) -> TrajectorySample:
+    return payload_trajectory(cfg).sample(plan_times(cfg, horizon_s))
 
 
-def plan_scenario(cfg: Config, progress=None) -> Plan:
-    """The tension distribution and UAV trajectories for the scenario's payload plan
-    (`progress(done, total)` after each sample, if given)."""
+def plan_scenario(cfg: Config, progress=None, horizon_s: float | None = None) -> Plan:
+    """The tension distribution and UAV trajectories for the scenario's payload plan, or for
+    its first horizon_s (`progress(done, total)` after each sample, if given). Each sample is
+    warm-started from the ones before it, so a shorter horizon plans the same samples."""
     return plan_tensions(
-        payload_samples(cfg), formation_limits(cfg), initial_directions(cfg), progress
+        payload_samples(cfg, horizon_s), formation_limits(cfg), initial_directions(cfg), progress
     )

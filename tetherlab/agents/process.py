@@ -570,7 +570,10 @@ class Agent:
         track_at, track_s = float(ms["track_at_s"]), float(ms["track_s"])
         if self.ref.plan is not None and track_s > self.ref.plan.t_s[-1] + 1e-9:
             raise AgentFailed(
-                f"the mission tracks {track_s} s, the payload plan lasts {self.ref.plan.t_s[-1]} s"
+                f"the mission tracks {track_s} s; this agent planned {self.ref.plan.t_s[-1]} s "
+                f"(mission.track_s = {self.cfg.scenario.mission.track_s} s in its configuration, "
+                f"plan.duration_s = {self.cfg.scenario.plan.duration_s} s): give the agent "
+                "the ground station's mission.track_s"
             )
         self._wait_for_position()
         start, _, _ = self.ref.sample(0.0)

@@ -33,10 +33,17 @@ class UavReference:
         return r[i], v[i], a[i]
 
 
+# Planned beyond the mission's last tracked instant, so that the spline's end conditions
+# (section 3's C² fit of q_i(t)) shape no sample that is flown.
+PLAN_TAIL_S = 1.0
+
+
 def reference_for(cfg: Config, uav_id: int, progress=None) -> UavReference:
-    """`progress(done, total)`: the planner's, if it plans."""
+    """`progress(done, total)`: the planner's, if it plans. The agent plans only what its
+    mission tracks ([mission] track_s, which `--duration` sets), not the whole [plan]
+    duration_s: a 30 s rehearsal of a 120 s plan plans a quarter of it."""
     sc = cfg.scenario
     if sc.uav_trajectories is not None:
         return UavReference(uav_id, direct=Sinusoid.from_config(sc.uav_trajectories[uav_id - 1]))
-    plan = plan_scenario(cfg, progress)
+    plan = plan_scenario(cfg, progress, horizon_s=sc.mission.track_s + PLAN_TAIL_S)
     return UavReference(uav_id, plan=plan, payload=payload_trajectory(cfg))
