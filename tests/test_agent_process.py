@@ -3,9 +3,13 @@ one-QDrone scenario (world, autopilot, ground station, agent: separate processes
 real MAVLink), flying the scenario's UAV circle with the ESO controller from the ground."""
 
 import json
+import types
 
+import numpy as np
 import pytest
 from procs import free_port, scenario, tetherlab
+
+from tetherlab.config import load_config
 
 
 @pytest.mark.parametrize("dialect", ["ardupilot", "px4"])
@@ -31,7 +35,11 @@ def test_agent_takes_off_tracks_its_circle_and_lands(tmp_path, dialect):
     run_name = info["run"]
     # its own streams and the mission, nothing else: no payload (uwb), no truth, no other UAV
     assert sorted(ready["subscriptions"]) == sorted(
-        [f"tetherlab/{run_name}/gcs/0/mission", f"tetherlab/{run_name}/world/1/*"]
+        [
+            f"tetherlab/{run_name}/gcs/0/mission",
+            f"tetherlab/{run_name}/world/1/tick",
+            f"tetherlab/{run_name}/world/1/optitrack",
+        ]
     )
     report = json.loads((out / "report.json").read_text())
     (uav,) = report["uavs"]
@@ -85,3 +93,49 @@ def test_run_flies_autopilots_already_running_elsewhere(tmp_path):
     assert uav["max_thrust_n"] is None and report["payload"] is None
     phases = [e["phase"] for e in report["events"] if e["kind"] == "phase"]
     assert phases == ["mission", "takeoff", "formation", "track", "land", "done"]
+
+
+class _Payload:
+    def __init__(self, b):
+        self.b = b
+
+    def to_bytes(self):
+        return self.b
+
+
+class _Ring:  # the position stream's ring buffer on the bus (zenoh's try_recv)
+    def __init__(self):
+        self.samples = []
+
+    def add(self, *payloads):
+        self.samples += [types.SimpleNamespace(payload=_Payload(p)) for p in payloads]
+
+    def try_recv(self):
+        return self.samples.pop(0) if self.samples else None
+
+
+def test_a_tick_reads_the_newest_sample_published_before_it(tmp_path):
+    """In lockstep the world steps on after a tick before the agent reads it, so the ring
+    can hold samples published after the tick: they wait for the next one. The world
+    publishes a sample measured at step k at k + the profile's latency (OptiTrack: 5 ms, 5
+    steps at 1 kHz); the tick at step 100 must see what had arrived before it, as if read
+    in arrival order, and no sample may be lost."""
+    from tetherlab.agents.process import Agent
+    from tetherlab.bus import messages as m
+
+    path, _ = scenario(tmp_path, base="single.toml")
+    agent = Agent(load_config(path), 1)
+    assert agent.source == "optitrack" and agent.position_latency_steps == 5
+
+    def pose(step):
+        return m.Pose(1, step, np.array([step, 0.0, 0.0]), np.array([1.0, 0, 0, 0])).encode()
+
+    agent.position_ring = ring = _Ring()
+    ring.add(pose(87), pose(95), pose(96), pose(103))  # published at 92, 100, 101, 108
+    assert agent._take(m.Clock(20, 100, 1000).encode()).step == 100
+    assert agent.pos[0] == 95
+    ring.add(pose(112))  # published at 117; 96 and 103 came after the last tick
+    agent._take(m.Clock(21, 105, 1000).encode())
+    assert agent.pos[0] == 96
+    agent._take(m.Clock(22, 120, 1000).encode())
+    assert agent.pos[0] == 112 and agent.position_later == []

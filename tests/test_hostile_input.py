@@ -6,7 +6,9 @@ import json
 import os
 import socket
 import time
+import types
 
+import numpy as np
 import pytest
 from procs import free_port, scenario, tetherlab
 
@@ -104,12 +106,6 @@ def test_mavlink_clients_that_come_and_go_leak_no_descriptor(tmp_path):
 def test_an_agent_counts_the_bad_samples_it_drops(tmp_path):
     from tetherlab.agents.process import Agent
 
-    path, _ = scenario(tmp_path, base="single.toml")
-    agent = Agent(load_config(path), 1)  # no socket before run()
-    run = agent.run_name
-    assert agent._take((f"{PREFIX}/{run}/world/1/optitrack", b"\x01\x03garbage")) is None
-    assert agent._take((f"{PREFIX}/{run}/world/1/tick", b"")) is None
-
     class Payload:
         def __init__(self, b):
             self.b = b
@@ -117,6 +113,24 @@ def test_an_agent_counts_the_bad_samples_it_drops(tmp_path):
         def to_bytes(self):
             return self.b
 
+    class Ring:  # the position stream's ring buffer on the bus (try_recv: newest samples)
+        def __init__(self, *payloads):
+            self.samples = [types.SimpleNamespace(payload=Payload(p)) for p in payloads]
+
+        def try_recv(self):
+            return self.samples.pop(0) if self.samples else None
+
+    path, _ = scenario(tmp_path, base="single.toml")
+    agent = Agent(load_config(path), 1)  # no socket before run()
+    assert agent._take(b"") is None  # a bad tick
+    # measured at step 3, published at 3 + the profile's 5 ms latency: before the tick at 10
+    good = m.Pose(1, 3, np.array([1.0, 2.0, 3.0]), np.array([1.0, 0, 0, 0])).encode()
+    # the newest sample is garbage: dropped, counted, and the one before it is read
+    agent.position_ring = Ring(good, b"\x01\x03garbage")
+    tick = agent._take(m.Clock(1, 10, 1000).encode())
+    assert tick.step == 10 and agent.pos.tolist() == [1.0, 2.0, 3.0]
+    agent.pos, agent.position_ring = None, Ring(b"\x01\x03garbage")
+    assert agent._take(m.Clock(2, 20, 1000).encode()).step == 20
     agent._on_mission(Payload(b"[" * 3000 + b"]" * 3000))
-    assert agent.dropped == {"optitrack": 1, "tick": 1, "mission": 1}
+    assert agent.dropped == {"optitrack": 2, "tick": 1, "mission": 1}
     assert agent.pos is None and agent.mission is None

@@ -78,6 +78,10 @@ class _SensorBase(_Strict):
     latency_s: NonNegative = 0.0  # from measurement to publication
     dropout_prob: Annotated[float, Field(ge=0, lt=1)] = 0.0  # each sample lost independently
 
+    def latency_steps(self, physics_rate_hz: int) -> int:
+        """The world publishes a sample measured at step k at step k + this."""
+        return int(round(self.latency_s * physics_rate_hz))
+
 
 class ImuProfile(_SensorBase):
     kind: Literal["imu"]

@@ -35,7 +35,12 @@ from .. import frames
 from ..ardupilot_params import names_of, read_parm, same_value
 from ..bus import messages as m
 from ..bus.keys import agent_key, mission_key, world_key
-from ..bus.session import bus_links, declare_publisher, open_session
+from ..bus.session import (
+    bus_links,
+    declare_publisher,
+    newest_samples,
+    open_session,
+)
 from ..config import Config, ConfigError
 from ..dialects import dialect_of_heartbeat
 from ..mavlink import mavlink2 as ml
@@ -50,6 +55,9 @@ ACC_ONLY = (0b111 << 0) | (0b111 << 3) | (1 << 10) | (1 << 11)
 POS_ONLY = (0b111 << 3) | (0b111 << 6) | (1 << 10) | (1 << 11)
 COMPANION_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 RELEASE_ALL = 2**63 - 1  # the gate of an agent that is done
+# Position samples kept between two ticks: 64 at 10 Hz covers a 640 Hz stream (OptiTrack
+# runs at 120 Hz, RTK at 10-20 Hz); older ones are dropped unread.
+POSITION_RING = 64
 IN_AIR = 2  # MAV_LANDED_STATE_IN_AIR
 
 
@@ -98,6 +106,9 @@ class Agent:
                 f"sensors carry {sorted(kinds)}"
             )
         self.source = src
+        self.position_latency_steps = next(
+            (p.latency_steps(self.rate) for p in cfg.position_sensors if p.kind == src), 0
+        )
         self.wall_clock = src == "mavlink"  # a real vehicle: no world tick
         # Realtime: the world paces to the wall clock and waits for no agent, so a tick this
         # agent is late for is stale (`_catch_up`), and sim time runs while it waits.
@@ -133,6 +144,8 @@ class Agent:
         self.inbox: queue.Queue = queue.Queue()
         self.subscriptions: list[str] = []
         self.mission: dict | None = None
+        self.position_ring = None  # the position stream's ring buffer (not with wall_clock)
+        self.position_later: list[bytes] = []  # taken from it, published after the last tick
         self.pos: np.ndarray | None = None  # latest measured position, ENU
         self.vel: np.ndarray | None = None  # measured velocity (GNSS) for the PID baseline
         self.step = 0  # the current tick's world step
@@ -184,24 +197,46 @@ class Agent:
             self.last_state_wall = time.monotonic()
             self.pub_state.put(self.last_state)
 
-    def _take(self, item) -> m.Clock | None:
-        """Handle one inbox item in arrival order; a tick is returned, not handled."""
-        key, data = item
-        stream = key.rsplit("/", 1)[1]
+    def _take(self, data: bytes) -> m.Clock | None:
+        """Decode one tick from the inbox, and read the position samples it follows."""
         try:
-            if stream == "tick":
-                return m.Clock.decode(data)
-            if stream != self.source:
-                return None  # its IMU: the autopilot's business
-            if stream == "optitrack":
-                self.pos = m.Pose.decode(data).pos_enu_m
-            else:
-                fix = m.GnssFix.decode(data)
-                if fix.fix_type >= m.FIX_3D:
-                    self.pos, self.vel = fix.pos_enu_m, fix.vel_enu_m_s
+            tick = m.Clock.decode(data)
         except m.DecodeError as err:
-            self._dropped(stream, err)
-        return None
+            self._dropped("tick", err)
+            return None
+        self._read_position(tick.step)
+        return tick
+
+    def _read_position(self, step: int) -> None:
+        """The newest usable position sample that the world published up to the tick's
+        `step`, as an onboard computer reads the latest motion-capture frame or fix at its
+        10 Hz tick. A sample measured at step k is published at k + the profile's latency,
+        before any tick of a later step; one published after this tick (in lockstep the
+        world steps on after a tick, before this agent has read it) waits for the next
+        tick. So which sample a tick sees is what had arrived before it, and fixed."""
+        if self.position_ring is None:
+            return
+        held, later = self.position_later, []
+        while (sample := self.position_ring.try_recv()) is not None:
+            held.append(sample.payload.to_bytes())
+        latency = self.position_latency_steps
+        while held:  # newest first; an older one only if the newer is unusable
+            data = held.pop()
+            try:
+                msg = (m.Pose if self.source == "optitrack" else m.GnssFix).decode(data)
+            except m.DecodeError as err:
+                self._dropped(self.source, err)
+                continue
+            if msg.step + latency > step:
+                later.append(data)
+            elif self.source == "optitrack":
+                self.pos = msg.pos_enu_m
+                break
+            elif msg.fix_type >= m.FIX_3D:
+                self.pos, self.vel = msg.pos_enu_m, msg.vel_enu_m_s
+                break
+        held.clear()  # older than the one read
+        held.extend(reversed(later))
 
     def _dropped(self, stream: str, err) -> None:
         """A bad sample from the bus: dropped, counted and logged (docs/bus.md)."""
@@ -209,9 +244,8 @@ class Agent:
         print(f"agent {self.id}: dropped {stream}: {err}", file=sys.stderr)
 
     def _next_tick(self) -> None:
-        """Release the world up to the next tick and wait for it. Items are handled strictly
-        in arrival order up to that tick: what the world sent after it waits for the next
-        one (in lockstep, which samples an agent sees at a tick is then fixed)."""
+        """Release the world up to the next tick and wait for it; at the tick, read the
+        newest position sample (`_read_position`)."""
         target = self.step + self.tick_steps
         self._publish_state(target)
         if self.wall_clock:
@@ -237,7 +271,7 @@ class Agent:
             raise AgentFailed(self.stop_reason or "stopped")
 
     def _catch_up(self) -> None:
-        """Realtime: what has arrived since the tick, in order, and on from the newest tick.
+        """Realtime: the ticks that have arrived since, and on from the newest one.
         A 10 Hz loop that is late (a wait for an ACK, a slow period) goes on from now, as it
         would on a vehicle, instead of running through stale ticks back to back; a tracking
         tick passed over is counted."""
@@ -490,14 +524,22 @@ class Agent:
             )
         ]
         if not self.wall_clock:
-            # UAV I's own streams only (its tick, IMU, positioning), on one subscriber: one
-            # ordered callback stream, so each sample published before a tick comes before it
-            own = world_key(self.run_name, "tick", self.id).rsplit("/", 1)[0] + "/*"
+            # UAV I's own tick, and its position stream into a ring buffer filled on the
+            # bus's receive thread: the 120 Hz samples an agent does not read cost it no
+            # Python call, no thread hop and no decode (no IMU: the autopilot's business)
             subs.append(
                 self._subscribe(
-                    session, own, lambda s: put((str(s.key_expr), s.payload.to_bytes()))
+                    session,
+                    world_key(self.run_name, "tick", self.id),
+                    lambda s: put(s.payload.to_bytes()),
                 )
             )
+            self.position_ring = self._subscribe(
+                session,
+                world_key(self.run_name, self.source, self.id),
+                newest_samples(POSITION_RING),
+            )
+            subs.append(self.position_ring)
         self._publish_state(0)  # the gate: nothing past step 0 without this agent
         self._connect()
         self._check_params()

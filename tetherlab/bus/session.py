@@ -62,3 +62,9 @@ def declare_publisher(session: zenoh.Session, key: str):
         priority=zenoh.Priority.DATA,
         reliability=zenoh.Reliability.RELIABLE,
     )
+
+
+def newest_samples(capacity: int):
+    """A subscriber handler that keeps the newest `capacity` samples in a ring on the receive
+    thread (read with `try_recv`): for a stream read now and then, not sample by sample."""
+    return zenoh.handlers.RingChannel(capacity)

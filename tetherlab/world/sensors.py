@@ -104,7 +104,7 @@ class Sensor:
         self.physics_rate_hz = physics_rate_hz
         self.n = n_uavs
         self.rng = rng
-        self.latency_steps = int(round(profile.latency_s * physics_rate_hz))
+        self.latency_steps = profile.latency_steps(physics_rate_hz)
         self.queue: deque = deque()
         self.dt_s = 1.0 / profile.rate_hz
         self.next_step = 0  # the next step at which a sample is due
