@@ -176,3 +176,22 @@ def test_bench_lists_benchmarks(run_cli):
     }
     res = run_cli("bench", "nope")
     assert res.returncode == 2 and "unknown" in res.stderr
+
+
+@pytest.mark.parametrize(
+    "args", [["run"], ["sitl"], ["autopilot", "--id", "1"], ["world", "--driver", "hosted:1"]]
+)
+def test_a_refused_autopilot_parameter_stops_every_command_that_flies_it(
+    run_cli, repo, tmp_path, args
+):
+    """[autopilot.params] is checked against the autopilot's table (ANGLE_MAX in [1000,
+    8000] cdeg) where an autopilot is built or a run starts: exit 2 naming the file, the key
+    and the value, and nothing started (no run directory)."""
+    cfg = tmp_path / "single.toml"
+    text = (repo / "configs" / "single.toml").read_text()
+    cfg.write_text(text + "\n[autopilot.params]\nANGLE_MAX = 9000.0\n")
+    res = run_cli(*args[:1], cfg, *args[1:], cwd=tmp_path)
+    assert res.returncode == 2, res.stderr
+    assert f"{cfg}: key 'autopilot.params.ANGLE_MAX' = 9000.0" in res.stderr
+    assert "outside [1000, 8000]" in res.stderr and "Traceback" not in res.stderr
+    assert not (tmp_path / "runs").exists()

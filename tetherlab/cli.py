@@ -431,6 +431,7 @@ def cmd_compare(args) -> int:
 
 
 def cmd_sitl(args) -> int:
+    from .autopilot.params import scenario_params
     from .gcs.launcher import ProcessGroup, tetherlab_argv
 
     over = _instance_sets(args, parse_overrides(args.set))
@@ -440,6 +441,7 @@ def cmd_sitl(args) -> int:
             raise UsageError(f"--out {bad[0]!r}: expected udp:HOST:PORT")
         over["autopilot.udp_out"] = [o[4:] for o in args.out]
     cfg = load_config(args.config, over)
+    scenario_params(cfg)  # before any process starts
     run = args.run or cfg.scenario.bus.run
     if args.speedup <= 0:
         raise UsageError(

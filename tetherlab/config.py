@@ -777,8 +777,9 @@ def _check_formation(sc: Scenario, path: Path, n: int) -> None:
 
 
 def _check_autopilot(sc: Scenario, path: Path) -> None:
-    from .autopilot.params import Params
-
+    # [autopilot] params are checked against the autopilot's own table where an autopilot
+    # is built or a run starts (autopilot.params.scenario_params): this layer knows no
+    # autopilot.
     ap = sc.autopilot
     key = ap.signing_key_hex
     if key is not None:
@@ -795,11 +796,6 @@ def _check_autopilot(sc: Scenario, path: Path) -> None:
         host, _, port = ep.rpartition(":")
         if not host or not port.isdigit():
             raise ConfigError(f"{path}: key 'autopilot.udp_out[{k}]' = {ep!r}: expected HOST:PORT")
-    for name, value in ap.params.items():
-        try:
-            Params({name: value})
-        except ValueError as err:
-            raise ConfigError(f"{path}: key 'autopilot.params.{name}' = {value!r}: {err}") from None
 
 
 def _check_world(sc: Scenario, path: Path) -> None:

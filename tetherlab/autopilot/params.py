@@ -10,6 +10,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from ..config import Config, ConfigError
+
 
 @dataclass(frozen=True)
 class Param:
@@ -104,3 +106,15 @@ class Params:
             return f"{name} = {value:g} outside [{p.lo:g}, {p.hi:g}]"
         self.values[name] = float(value)
         return None
+
+
+def scenario_params(cfg: Config) -> Params:
+    """The scenario's [autopilot] params over the defaults; one the table refuses is a
+    ConfigError naming the file, the key and the value (checked where an autopilot is built
+    and where a run starts, before any process does)."""
+    params = Params()
+    for name, value in cfg.scenario.autopilot.params.items():
+        err = params.set(name, value)
+        if err:
+            raise ConfigError(f"{cfg.path}: key 'autopilot.params.{name}' = {value!r}: {err}")
+    return params

@@ -26,7 +26,7 @@ from ..serve import announce
 from .estimator import Estimator
 from .estimator import compile_kernels as compile_estimator_kernels
 from .link import Link, Peer
-from .params import Params
+from .params import scenario_params
 from .vehicle import SEV_WARNING, Target, Vehicle
 
 CAPABILITIES = (
@@ -103,7 +103,7 @@ class Autopilot:
         self.cfg, self.id = cfg, uav_id
         self.run_name, self.endpoint, self.router = bus_links(sc.bus, run, endpoint, router)
         self.dialect = DIALECTS[dialect or ap.dialect]
-        self.params = Params(ap.params)
+        self.params = scenario_params(cfg)
         self.est = Estimator(self.params)
         self.vehicle = Vehicle(
             self.dialect, cfg.uav.mass_kg, cfg.uav.inertia_kg_m2, cfg.uav.thrust_max_n, self.params

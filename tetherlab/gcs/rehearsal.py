@@ -29,6 +29,7 @@ import time
 from datetime import datetime
 from pathlib import Path
 
+from ..autopilot.params import scenario_params
 from ..config import Config, ConfigError, check_mission_fits_plan, load_config, set_args
 from .backends import Backend, Builtin
 from .launcher import ProcessGroup, tetherlab_argv
@@ -65,6 +66,7 @@ def resolve(
     over.update((autopilot or Builtin()).overrides(sc))
     cfg = load_config(config_path, over)
     check_mission_fits_plan(cfg)
+    scenario_params(cfg)  # before any process starts
     return cfg
 
 
