@@ -149,6 +149,98 @@ def test_signing_rejects_unsigned(tmp_path):
             c.close()
 
 
+def _signed_command(key, component, timestamp, mode):
+    """One signed DO_SET_MODE frame, as bytes (a capture an intruder could replay)."""
+    enc = ml.MAVLink(None, srcSystem=245, srcComponent=component)
+    enc.signing.secret_key, enc.signing.sign_outgoing = key, True
+    enc.signing.timestamp = timestamp
+    return enc.command_long_encode(1, 1, ml.MAV_CMD_DO_SET_MODE, 0, 1, mode, 0, 0, 0, 0, 0).pack(
+        enc
+    )
+
+
+def test_signing_refuses_a_replay_on_a_new_connection_and_a_stale_timestamp(tmp_path):
+    """Signing state belongs to the vehicle, not to a connection: a signed frame captured on
+    one connection and replayed on another is refused (its stream's timestamp does not go
+    forward), and so is a correctly signed frame of a new stream stamped in 2015 (MAVLink
+    allows a new stream one minute). Both ask for LOITER (5): the mode stays GUIDED (4)."""
+    from tetherlab.autopilot.link import Signing
+
+    key = bytes(range(32))
+    path, port = sitl_config(tmp_path)
+    path.write_text(path.read_text() + f'signing_key_hex = "{key.hex()}"\n')
+    with start_sitl(path) as sitl:
+        sitl.json_line("READY ")
+        signed = Companion(f"tcp:127.0.0.1:{port}")
+        signed.m.setup_signing(key, sign_outgoing=True)
+        first = Companion(f"tcp:127.0.0.1:{port}")
+        first.m.setup_signing(key, sign_outgoing=False)  # hears signed replies
+        loiter = _signed_command(key, 191, Signing(key).now(), 5)
+        first.m.write(loiter)
+        ack = first.wait(lambda a: a.command == ml.MAV_CMD_DO_SET_MODE, ["COMMAND_ACK"], 10)
+        assert ack.result == ml.MAV_RESULT_ACCEPTED  # the genuine frame, once
+        assert signed.command(ml.MAV_CMD_DO_SET_MODE, 1, 4) == ml.MAV_RESULT_ACCEPTED
+        first.close()
+        again = Companion(f"tcp:127.0.0.1:{port}")
+        again.m.write(loiter)  # the capture, on a new connection
+        again.m.write(_signed_command(key, 192, 1000, 5))  # 2015, a new stream
+        # a HEARTBEAT asked for after both frames were handled, or refused, on their link
+        again.m.setup_signing(key, sign_outgoing=True)
+        again.command(ml.MAV_CMD_REQUEST_MESSAGE, ml.MAVLINK_MSG_ID_HEARTBEAT)
+        hb = again.wait(lambda h: h.get_srcSystem() == 1, ["HEARTBEAT"], 5)
+        assert hb.custom_mode == 4
+        for c in (signed, again):
+            c.close()
+
+
+def test_a_forged_frame_changes_no_signing_state():
+    """The signature is checked before a stream's timestamp is recorded: a frame with the
+    largest timestamp and a wrong key cannot lock the real sender's stream out."""
+    from tetherlab.autopilot.link import Signing
+
+    key = bytes(range(32))
+    guard = Signing(key)
+    now = guard.now()
+
+    def check(frame):  # as the parser calls it: the header's system and component
+        return guard.check(bytearray(frame), frame[5], frame[6])
+
+    forged = _signed_command(bytes(32), 190, 2**48 - 1, 5)
+    assert not check(forged) and guard.streams == {}
+    genuine = _signed_command(key, 190, now, 4)
+    assert check(genuine)
+    assert not check(genuine)  # the same frame again: a replay
+    assert check(_signed_command(key, 190, now + 1, 4))
+    assert not check(_signed_command(key, 191, now - guard.ONE_MINUTE - 100, 4))  # stale
+    assert check(_signed_command(key, 192, now - guard.ONE_MINUTE // 2, 4))  # within a minute
+
+
+def test_stream_rates_are_each_client_s_own_and_checked(tmp_path):
+    """SET_MESSAGE_INTERVAL changes the asking client's streams only (a TCP client is a
+    serial port of its own, as in ArduPilot): one switching HEARTBEAT off leaves every
+    other client's; nan or a negative interval other than -1 is refused."""
+    path, port = sitl_config(tmp_path)
+    with start_sitl(path) as sitl:
+        sitl.json_line("READY ")
+        quiet = Companion(f"tcp:127.0.0.1:{port}")
+        other = Companion(f"tcp:127.0.0.1:{port}")
+        hb = ml.MAVLINK_MSG_ID_HEARTBEAT
+        cmd = ml.MAV_CMD_SET_MESSAGE_INTERVAL
+        assert quiet.command(cmd, hb, float("nan")) == ml.MAV_RESULT_DENIED
+        assert quiet.command(cmd, hb, -5) == ml.MAV_RESULT_DENIED
+        assert quiet.command(cmd, hb, -1) == ml.MAV_RESULT_ACCEPTED
+        # three of the other's 1 Hz heartbeats (two seconds of sim time at least)...
+        seen = [other.wait(lambda h: h.get_srcSystem() == 1, ["HEARTBEAT"], 10) for _ in range(3)]
+        assert all(seen)
+        # ...while the quiet one's ATTITUDE stream ran on, with no HEARTBEAT in it
+        heard = []
+        while (m := quiet.m.recv_match(blocking=False)) is not None:
+            heard.append(m.get_type())
+        assert "ATTITUDE" in heard and "HEARTBEAT" not in heard
+        for c in (quiet, other):
+            c.close()
+
+
 MAVPROXY = shutil.which("mavproxy.py", path=str(Path(sys.executable).parent)) or shutil.which(
     "mavproxy.py"
 )

@@ -127,6 +127,59 @@ def test_bad_toml_and_missing_file(tmp_path):
     assert "no such file" in error_of(tmp_path / "nope.toml")
 
 
+def test_files_that_are_not_scenarios_are_named(tmp_path):
+    (tmp_path / "adir").mkdir()
+    assert "a directory, not a TOML file" in error_of(tmp_path / "adir")
+    assert "cannot be read: Not a directory" in error_of(write(tmp_path, GOOD) / "x.toml")
+    bad = tmp_path / "latin1.toml"
+    bad.write_bytes(b'name = "caf\xe9"\n')
+    assert "not UTF-8 text (byte 11)" in error_of(bad)
+    deep = write(tmp_path, "a = " + "[" * 3000 + "]" * 3000 + "\n", "deep.toml")
+    assert "nested too deeply" in error_of(deep)
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "needle"),
+    [
+        ("world.ground.height_m", float("nan"), "finite number"),
+        (
+            "trajectory.offset_m",
+            [0.0, float("inf"), 0.0],
+            "offset_m[1]' = inf: Input should be a finite",
+        ),
+        (
+            "wind.steady_m_s",
+            [float("-inf"), 0.0, 0.0],
+            "steady_m_s[0]' = -inf: Input should be a finite",
+        ),
+        ("world.lockstep_timeout_s", float("inf"), "finite number"),
+        ("seed", -1, "greater than or equal to 0"),
+        ("bus.world_endpoint", "127.0.0.1:7447", "expected PROTO/HOST:PORT"),
+        ("bus.world_endpoint", "tcp/127.0.0.1:70000", "PORT 0..65535"),
+        ("bus.router", "tcp/localhost", "expected PROTO/HOST:PORT"),
+        ("autopilot.bind", "0.0.0.0:5760", "an IP address or a host name"),
+    ],
+)
+def test_values_that_fail_a_run_later_are_refused_at_load(key, value, needle):
+    """nan and inf (TOML has both) in any float, a negative seed, an endpoint or address
+    Zenoh or a socket would refuse seconds into a run: refused here, naming key and value."""
+    with pytest.raises(ConfigError) as err:
+        load_config(CONFIGS / "simulation.toml", {key: value})
+    assert f"key '{key}" in str(err.value) and needle in str(err.value)
+
+
+def test_a_payload_too_heavy_is_refused_before_any_process_starts(run_cli, tmp_path):
+    (tmp_path / "heavy.toml").write_text('name = "heavy"\nmass_kg = 5.0\n')
+    p = write(
+        tmp_path, GOOD.replace('[payload]\nprofile = "sim"', '[payload]\nprofile = "heavy.toml"')
+    )
+    res = run_cli("run", p, "--out", tmp_path / "run")
+    assert res.returncode == 2, res.stderr
+    assert "cannot hold its payload at the plan's start" in res.stderr
+    assert "needs 28.757 N of thrust, f_max is 20.000 N" in res.stderr  # 5.5 kg on 3 x 20 N
+    assert not (tmp_path / "run").exists()
+
+
 def test_cli_reports_config_error_without_traceback(tmp_path, run_cli):
     p = write(tmp_path, GOOD.replace("[tethers]", "[tethers]\nstiffness = 3"))
     res = run_cli("plan", p, "--out", tmp_path / "out")

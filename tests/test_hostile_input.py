@@ -134,3 +134,62 @@ def test_an_agent_counts_the_bad_samples_it_drops(tmp_path):
     agent._on_mission(Payload(b"[" * 3000 + b"]" * 3000))
     assert agent.dropped == {"optitrack": 2, "tick": 1, "mission": 1}
     assert agent.pos is None and agent.mission is None
+
+
+def test_a_send_never_waits_for_a_client_that_does_not_read():
+    """The vehicle's thread writes to each TCP client without blocking: what the kernel
+    does not take waits in order, and a client that leaves more than the cap unread is
+    dropped, its socket shut (its reader sees the end)."""
+    from tetherlab.autopilot.link import TcpOut
+
+    a, b = socket.socketpair()
+    with a, b:
+        a.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4096)
+        b.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+        a.setblocking(False)
+        out = TcpOut(a, max_pending=64 * 1024)
+        chunks = [k.to_bytes(4, "big") * 250 for k in range(10_000)]  # 1 kB each, numbered
+        taken = 0
+        with pytest.raises(OSError, match="bytes unread: dropped"):
+            for c in chunks:
+                out(c)  # never blocks: the kernel's share goes now, the rest waits
+                taken += 1
+        assert 64 <= taken < 10_000
+        b.settimeout(10)
+        got = bytearray()
+        while data := b.recv(65536):
+            got += data
+        # what reached the client is the stream's beginning, in order, without a gap
+        assert len(got) > 0 and bytes(got) == b"".join(chunks)[: len(got)]
+
+
+def test_a_mavlink_client_that_never_reads_is_dropped_and_others_are_served(tmp_path):
+    """A client that asks for the parameter table 6,000 times (about 7 MB of PARAM_VALUE)
+    and reads none of it: the autopilot drops it once over 1 MiB waits unsent, and a
+    second client is answered throughout; the summary counts the drop."""
+    from mav import Companion
+
+    from tetherlab.mavlink import mavlink2 as ml
+
+    enc = ml.MAVLink(None, srcSystem=245, srcComponent=190)
+    request = enc.param_request_list_encode(1, 1).pack(enc)
+    port = free_port()
+    path, _ = scenario(tmp_path, f"\n[autopilot]\ntcp_base_port = {port}\n", base="single.toml")
+    with tetherlab("autopilot", path, "--id", 1) as ap:
+        ap.json_line("READY ")
+        stuck = socket.socket()
+        stuck.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+        stuck.connect(("127.0.0.1", port))
+        good = Companion(f"tcp:127.0.0.1:{port}")
+        with stuck:
+            stuck.sendall(request * 6000)
+            limit = time.monotonic() + 120
+            while not any("dropped: client left" in line for line in ap.stderr):
+                assert time.monotonic() < limit, "".join(ap.stderr)[-2000:]
+                good.m.mav.param_request_read_send(1, 1, b"LAND_SPEED", -1)
+                assert good.wait(lambda p: p.param_id == "LAND_SPEED", ["PARAM_VALUE"], 30)
+        good.m.mav.param_request_read_send(1, 1, b"GUID_TIMEOUT", -1)
+        assert good.wait(lambda p: p.param_id == "GUID_TIMEOUT", ["PARAM_VALUE"], 30)
+        assert ap.end() == 0
+        summary = ap.json_line("SUMMARY ")
+    assert summary["dropped_clients"] == 1 and summary["bad_frames"] == 0

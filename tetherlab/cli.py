@@ -365,18 +365,20 @@ def cmd_run(args) -> int:
     )
     out = Path(args.out) if args.out else default_out(cfg)
     info = rehearse(cfg, out, Progress(), autopilot)
+    no_report = None
     try:
         report = build_report(out)
         # the verdict, from the recorded run's invariants as well (tetherlab.gcs.verdict)
         info["status"], info["reason"] = report["status"], report["reason"]
     except Exception as err:  # noqa: BLE001 - the run's data stays; say why no report
-        print(f"tetherlab run: no report from {out}: {type(err).__name__}: {err}", file=sys.stderr)
-        report = None
+        report, no_report = None, f"{type(err).__name__}: {err}"
         if info["status"] == "completed":
-            info["status"], info["reason"] = "failed", f"no report: {type(err).__name__}: {err}"
+            info["status"], info["reason"] = "failed", f"no report: {no_report}"
     (out / "run.json").write_text(json.dumps(info, indent=1) + "\n")
-    if info["status"] != "completed":
+    if info["status"] != "completed":  # the cause first; a missing report follows from it
         print(f"tetherlab run: {info['status']}: {info['reason']}", file=sys.stderr)
+    if no_report:
+        print(f"tetherlab run: no report from {out}: {no_report}", file=sys.stderr)
     if report is not None:
         print(_report_lines(report))
         print(f"report: {out / 'report.md'}")

@@ -8,14 +8,16 @@ names it. Every error is a ConfigError naming the file, the key and the value.
 from __future__ import annotations
 
 import dataclasses
+import ipaddress
 import json
 import math
+import re
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from .model.tension import GRAVITY_M_S2
 
@@ -32,7 +34,9 @@ class ConfigError(Exception):
 
 class _Strict(BaseModel):
     # strict: no "1.0" -> 1.0 coercion; ints are still accepted where floats are expected.
-    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+    # No nan or inf anywhere (TOML has both): a ground height or a timeout of nan fails
+    # seconds into a run, far from its key.
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
 
 
 # ---- profiles ---------------------------------------------------------------------------
@@ -281,6 +285,32 @@ class SensorsSection(_Strict):
     payload: list[str] = ["uwb"]
 
 
+def _zenoh_endpoint(value: str | None) -> str | None:
+    """PROTO/HOST:PORT (Zenoh's locator form, e.g. tcp/127.0.0.1:7447, tcp/[::1]:7447)."""
+    if value is None:
+        return value
+    proto, sep, addr = value.partition("/")
+    host, _, port = addr.split("#", 1)[0].rpartition(":")
+    if not sep or proto not in ZENOH_PROTOCOLS:
+        raise ValueError(f"expected PROTO/HOST:PORT with PROTO one of {', '.join(ZENOH_PROTOCOLS)}")
+    if not host or not port.isdigit() or int(port) > 65535:
+        raise ValueError("expected PROTO/HOST:PORT, PORT 0..65535")
+    return value
+
+
+def _host(value: str) -> str:
+    try:
+        ipaddress.ip_address(value)
+    except ValueError:
+        if not HOSTNAME.fullmatch(value):
+            raise ValueError("expected an IP address or a host name") from None
+    return value
+
+
+ZENOH_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
+HOSTNAME = re.compile(r"[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?(?:\.[A-Za-z0-9-]{1,63})*")
+
+
 class BusSection(_Strict):
     """Zenoh. Default: peers on loopback, the world listening, no multicast scouting."""
 
@@ -288,12 +318,15 @@ class BusSection(_Strict):
     world_endpoint: str = "tcp/127.0.0.1:7447"
     router: str | None = None  # connect every process to this zenohd endpoint instead
 
+    _check_endpoints = field_validator("world_endpoint", "router")(_zenoh_endpoint)
+
 
 class AutopilotSection(_Strict):
     """The built-in autopilot: dialect, MAVLink endpoints, geodetic origin, parameters."""
 
     dialect: Literal["ardupilot", "px4"] = "ardupilot"
     bind: str = "127.0.0.1"
+    _check_bind = field_validator("bind")(_host)
     # UAV I serves MAVLink on TCP tcp_base_port + 10 (I - 1), as ArduPilot SITL -I{I-1};
     # 0 = no TCP server.
     tcp_base_port: Annotated[int, Field(ge=0, le=65000)] = 5760
@@ -409,7 +442,7 @@ class ReportSection(_Strict):
 class Scenario(_Strict):
     name: str
     description: str = ""
-    seed: int = 0
+    seed: Annotated[int, Field(ge=0)] = 0  # numpy's generators take no negative seed
     uav: UavSection
     payload: PayloadSection  # profile = "none": UAVs without tethers or payload
     # Required with a payload, absent without one:
@@ -524,6 +557,14 @@ def read_toml(path: Path) -> dict:
             return tomllib.load(f)
     except FileNotFoundError:
         raise ConfigError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: a directory, not a TOML file") from None
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot be read: {err.strerror or err}") from None
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"{path}: not UTF-8 text (byte {err.start}): TOML is UTF-8") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: nested too deeply to be a scenario") from None
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{path}: not valid TOML: {err}") from None
 

@@ -146,8 +146,6 @@ class Autopilot:
         self.position_source = src
         self.origin = (ap.origin_lat_deg, ap.origin_lon_deg, ap.origin_alt_m)
         self.t = 0.0
-        self.intervals = dict(DEFAULT_INTERVALS)
-        self.next_due = dict.fromkeys(self.intervals, 0.0)
         self.last_gnss: m.GnssFix | None = None
         self.counters = {
             "bad_frames": 0,
@@ -288,15 +286,35 @@ class Autopilot:
         self.link.send(ml.MAVLink_statustext_message(severity, text.encode()[:50]))
 
     def _telemetry(self, est) -> None:
-        for name, interval in self.intervals.items():
-            if interval <= 0 or self.t < self.next_due[name]:
-                continue
-            # keep the phase (a skipped clock must not lower the rate); resync if far behind
-            due = self.next_due[name] + interval
-            self.next_due[name] = due if due > self.t - interval else self.t + interval
+        """Each client's streams at its own rates (a TCP client is like a serial port of
+        ArduPilot's: what one asks for changes nobody else's); a message due for several
+        is built once."""
+        t = self.t
+        due: dict[str, list] = {}
+        for peer in self.link.clients():
+            if peer.intervals is None:  # a new client: the default streams, from now
+                peer.intervals = dict(DEFAULT_INTERVALS)
+                peer.next_due = dict.fromkeys(DEFAULT_INTERVALS, t)
+            next_due = peer.next_due
+            for name, interval in peer.intervals.items():
+                if interval <= 0 or t < next_due[name]:
+                    continue
+                # keep the phase (a skipped clock must not lower the rate); resync if behind
+                d = next_due[name] + interval
+                next_due[name] = d if d > t - interval else t + interval
+                due.setdefault(name, []).append(peer)
+        for name, peers in due.items():
             msg = self.build(name, est)
             if msg is not None:
-                self.link.send(msg)
+                self.link.send(msg, only=peers)
+
+    def _set_interval(self, peer: Peer, name: str, interval_s: float) -> None:
+        """One client's stream: interval_s > 0, or -1 (off)."""
+        if peer.intervals is None:
+            peer.intervals = dict(DEFAULT_INTERVALS)
+            peer.next_due = dict.fromkeys(DEFAULT_INTERVALS, self.t)
+        peer.intervals[name] = interval_s
+        peer.next_due[name] = self.t
 
     def heartbeat(self):
         v = self.vehicle
@@ -513,9 +531,8 @@ class Autopilot:
                 if msg.req_stream_id
                 else [n for g in DATA_STREAMS.values() for n in g]
             ):
-                rate = msg.req_message_rate
-                self.intervals[name] = (1.0 / rate) if (msg.start_stop and rate > 0) else -1
-                self.next_due[name] = self.t
+                rate = min(msg.req_message_rate, 1.0 / self.dt)  # uint16: finite
+                self._set_interval(peer, name, (1.0 / rate) if msg.start_stop and rate else -1)
         elif t == "TIMESYNC":
             if msg.tc1 == 0:
                 self.link.send(ml.MAVLink_timesync_message(int(self.t * 1e9), msg.ts1), only=peer)
@@ -568,10 +585,12 @@ class Autopilot:
                 self.ack(peer, cmd, unsup)
                 return
             us = p[1]
-            self.intervals[name] = (
-                DEFAULT_INTERVALS[name] if us == 0 else (-1 if us < 0 else us / 1e6)
-            )
-            self.next_due[name] = self.t
+            if not math.isfinite(us) or (us < 0 and us != -1):
+                self.ack(peer, cmd, denied, f"interval {us}: not -1, 0 or microseconds")
+                return
+            # no faster than the control frames that carry telemetry
+            interval = DEFAULT_INTERVALS[name] if us == 0 else (-1 if us < 0 else us / 1e6)
+            self._set_interval(peer, name, interval if interval < 0 else max(interval, self.dt))
             self.ack(peer, cmd, ok)
         elif cmd in (ml.MAV_CMD_REQUEST_MESSAGE, ml.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
             mid = _int(p[0]) if cmd == ml.MAV_CMD_REQUEST_MESSAGE else MSG_IDS["AUTOPILOT_VERSION"]
@@ -751,4 +770,11 @@ class Autopilot:
         return self.summary()
 
     def summary(self) -> dict:
-        return {"uav": self.id, "stop_reason": self.stop_reason, **self.counters}
+        return {
+            "uav": self.id,
+            "stop_reason": self.stop_reason,
+            **self.counters,
+            # informative, not the run's fault: a slow client dropped, strangers' datagrams
+            "dropped_clients": self.link.dropped_clients,
+            "ignored_datagrams": self.link.ignored_datagrams,
+        }

@@ -31,6 +31,8 @@ from pathlib import Path
 
 from ..autopilot.params import scenario_params
 from ..config import Config, ConfigError, check_mission_fits_plan, load_config, set_args
+from ..model.planner import PlanInfeasible
+from ..scenario import plan_scenario
 from .backends import Backend, Builtin
 from .launcher import ProcessGroup, tetherlab_argv
 
@@ -67,7 +69,25 @@ def resolve(
     cfg = load_config(config_path, over)
     check_mission_fits_plan(cfg)
     scenario_params(cfg)  # before any process starts
+    _check_formation_lifts(cfg)
     return cfg
+
+
+def _check_formation_lifts(cfg: Config) -> None:
+    """The plan's first sample, here (milliseconds): a payload the formation cannot hold is
+    a configuration error before any process starts, not an agent's failure after all have.
+    Later samples are the agents' to plan; an infeasible one names its time."""
+    sc = cfg.scenario
+    if sc.uav_trajectories is not None or sc.trajectory is None:
+        return
+    try:
+        plan_scenario(cfg, horizon_s=0.0)
+    except PlanInfeasible as err:
+        raise ConfigError(
+            f"{cfg.path}: the formation cannot hold its payload at the plan's start ({err}); "
+            "a lighter payload, more thrust (the UAV profile's thrust_max_n) or other "
+            "tether directions ([formation])"
+        ) from None
 
 
 class StallWatch:
