@@ -173,6 +173,7 @@ def test_bench_lists_benchmarks(run_cli):
         "physics",
         "mavlink",
         "rehearsal",
+        "fuzz",
     }
     res = run_cli("bench", "nope")
     assert res.returncode == 2 and "unknown" in res.stderr
@@ -194,4 +195,38 @@ def test_a_refused_autopilot_parameter_stops_every_command_that_flies_it(
     assert res.returncode == 2, res.stderr
     assert f"{cfg}: key 'autopilot.params.ANGLE_MAX' = 9000.0" in res.stderr
     assert "outside [1000, 8000]" in res.stderr and "Traceback" not in res.stderr
+    assert not (tmp_path / "runs").exists()
+
+
+def test_a_run_directory_is_replaced_only_with_force(tmp_path):
+    """`run --out DIR` onto a run already there refuses (their files would be read as one
+    run); --force replaces it; a directory of other files is never written into."""
+    from tetherlab.cli import UsageError, claim_run_dir
+
+    claim_run_dir(tmp_path / "new")  # a new directory: fine
+    (tmp_path / "empty").mkdir()
+    claim_run_dir(tmp_path / "empty")
+    old = tmp_path / "old"
+    old.mkdir()
+    (old / "run.json").write_text("{}")
+    with pytest.raises(UsageError, match="holds a run already; --force replaces it"):
+        claim_run_dir(old)
+    assert (old / "run.json").is_file()
+    claim_run_dir(old, force=True)
+    assert not old.exists()
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "thesis.tex").write_text("")
+    with pytest.raises(UsageError, match="not empty and not a run directory"):
+        claim_run_dir(other, force=True)
+    assert (other / "thesis.tex").is_file()
+
+
+def test_check_validates_and_plans_without_starting_anything(run_cli, repo, tmp_path):
+    res = run_cli("check", repo / "configs" / "simulation.toml", "--duration", "30", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    # 30 s at 100 Hz; the paper's hover tension m_p g / (3 cos 35.26°) = 2.002 N
+    assert "plan: 3001 samples, tensions 2.002" in res.stdout and "of 20 N" in res.stdout
+    res = run_cli("check", repo / "configs" / "simulation.toml", "--set", "seed=-1")
+    assert res.returncode == 2 and "key 'seed' = -1" in res.stderr
     assert not (tmp_path / "runs").exists()

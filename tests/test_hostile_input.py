@@ -193,3 +193,79 @@ def test_a_mavlink_client_that_never_reads_is_dropped_and_others_are_served(tmp_
         assert ap.end() == 0
         summary = ap.json_line("SUMMARY ")
     assert summary["dropped_clients"] == 1 and summary["bad_frames"] == 0
+
+
+def test_the_fuzzer_s_frames_are_mavlink_of_every_kind():
+    """The fuzz harness (tetherlab bench fuzz) sends real MAVLink 2: its well-framed half
+    parses back, message by message, to the type it was built as."""
+    from tetherlab.bench.fuzz import random_message
+    from tetherlab.mavlink import mavlink2 as ml
+
+    rng = np.random.default_rng(1)
+    enc = ml.MAVLink(None, srcSystem=245, srcComponent=190)
+    classes = sorted(ml.mavlink_map.values(), key=lambda c: c.id)
+    parser = ml.MAVLink(None)
+    parser.robust_parsing = True
+    kinds = set()
+    for _ in range(3000):
+        frame = random_message(rng, ml, enc, classes)
+        msgs = parser.parse_buffer(frame) or []
+        kinds.update(x.get_msgId() for x in msgs if x.get_type() != "BAD_DATA")
+    assert len(kinds) > 0.8 * len(classes)  # nearly every message the dialect has
+
+
+def test_a_short_fuzz_slice_finds_no_crash_hang_or_leak():
+    """CI's slice of `tetherlab bench fuzz` (which sends 100,000 of each): a realtime world
+    and a `tetherlab autopilot` take hostile MAVLink and hostile bus samples (their clock,
+    IMU, motion capture and actuator keys) and keep answering a clean client, with no
+    descriptor left open; what they dropped they counted. (Before: a Clock far in the future
+    overflowed the telemetry's time_boot_ms, a 1e300 position made the estimate nan, and
+    both stopped the autopilot.)"""
+    from tetherlab.bench.fuzz import fuzz
+
+    out = fuzz(3000, 3000, seed=7)
+    assert out["mavlink_frames"] == 3000 and out["bus_samples"] == 3000
+    assert out["crashes"] == 0 and out["hangs"] == 0 and out["fd_growth"] <= 0
+    assert out["bad_frames"] > 0 and out["dropped_samples"] > 0  # seen, and counted
+    assert sum(out["dropped_commands"].values()) > 0  # the world's share
+    # the autopilot kept answering clocks (a flood makes it skip stale ones, by design)
+    assert 0.0 <= out["skipped_clock_fraction"] < 1.0
+
+
+def test_samples_no_sensor_could_report_are_refused_by_the_decoder():
+    """Finite but impossible values (found by the fuzz harness): beyond an IMU's full scale
+    or 100 km from the origin, a non-unit quaternion, a negative accuracy, a clock beyond
+    MAVLink's 49.7-day time_boot_ms. Each would have overflowed an estimator or a
+    telemetry field."""
+    z3, q = np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0])
+    bad = [
+        (m.Imu(1, 5, np.array([0.0, 0.0, 200.0]), z3, z3), "accel_flu_m_s2: beyond ±156.9"),
+        (m.Imu(1, 5, z3, np.array([40.0, 0, 0]), z3), "gyro_flu_rad_s: beyond"),
+        (m.Pose(1, 5, np.array([1e300, 0, 0]), q), "pos_enu_m: beyond ±100000"),
+        (m.Pose(1, 5, z3, 2 * q), "not a unit quaternion"),
+        (m.GnssFix(1, 5, m.FIX_3D, z3, z3, -1.0, 0.5), "h_acc_m = -1.0: not an accuracy"),
+        (m.Clock(1, 2**52, 1000), "beyond MAVLink's time_boot_ms"),
+    ]
+    for msg, needle in bad:
+        with pytest.raises(m.DecodeError, match=needle.replace("(", r"\(")):
+            type(msg).decode(msg.encode())
+    assert m.Pose.decode(m.Pose(1, 5, np.array([3.0, 4.8, 0.0]), q).encode()).step == 5
+
+
+def test_an_autopilot_takes_only_clocks_its_world_could_send(tmp_path):
+    """A forged frame number far ahead would hold back every real clock (frames only go
+    forward); a forged rate would rescale time: refused, counted, and the real clock after
+    them still answered."""
+    path, _ = scenario(tmp_path, base="single.toml")
+    ap = Autopilot(load_config(path), 1)  # 1 kHz physics, 500 Hz frames: 2 steps a frame
+    key = world_key(ap.run_name, "clock", 1)
+    assert ap.frame_steps == 2
+    with pytest.raises(m.DecodeError, match="frames are 2 steps"):
+        ap._clock_of(m.Clock(2**40, 4, 1000).encode())
+    with pytest.raises(m.DecodeError, match="physics_rate_hz = 500, not 1000"):
+        ap._clock_of(m.Clock(2, 4, 500).encode())
+    sent = []
+    ap.send_command = sent.append
+    ap._process([("world", key, m.Clock(2**40, 4, 1000).encode())])
+    ap._process([("world", key, m.Clock(2, 4, 1000).encode())])
+    assert ap.frame == 2 and len(sent) == 1 and ap.counters["dropped_samples"] == 1

@@ -78,3 +78,40 @@ def test_a_long_start_up_is_not_a_stall(monkeypatch):
         watch.sample(0.0, [])
     with pytest.raises(RuntimeError, match="stalled: sim time advanced 0.00 s"):
         watch.check()
+
+
+def test_the_report_says_how_well_the_loop_held():
+    """A realtime run with skipped clocks, deadline misses and late ticks says so in its
+    report (issue 16: such a run once reported none of it), from every process's summary."""
+    from tetherlab.gcs.report import health_line, run_health
+
+    run = {
+        "mode": "realtime",
+        "summaries": {
+            "world": {
+                "lockstep_timeouts": {"1": 0, "2": 3},
+                "deadline_misses": 58,
+                "stalls": 1,
+                "autopilots": {"1": {"skipped_clocks": 803}, "2": {"skipped_clocks": 848}},
+            },
+            "autopilot3": {"skipped_clocks": 0},
+            "agent1": {"jitter_ms_p99": 11.2, "missed_ticks": 2},
+            "agent2": {"jitter_ms_p99": 13.0, "missed_ticks": 0},
+            "gcs": {},
+        },
+    }
+    h = run_health(run)
+    assert h == {
+        "lockstep_timeouts": 3,
+        "deadline_misses": 58,
+        "stalls": 1,
+        "skipped_clocks": {"1": 803, "2": 848, "3": 0},
+        "agent_jitter_ms_p99": 13.0,
+        "missed_ticks": {"1": 2, "2": 0},
+    }
+    line = health_line(h)
+    assert "3 lockstep timeouts, 58 deadline misses, 1 stalls" in line
+    assert "1651 (UAV 1: 803, UAV 2: 848, UAV 3: 0)" in line and "p99 13.00 ms" in line
+    assert "not recorded" in health_line(None)
+    # in lockstep the ticks' wall intervals are the machine's speed, not the loop's
+    assert run_health({**run, "mode": "lockstep"})["agent_jitter_ms_p99"] is None

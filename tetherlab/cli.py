@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import shutil
 import signal
 import sys
 from pathlib import Path
@@ -163,6 +164,36 @@ def cmd_plan(args) -> int:
     return 0
 
 
+def cmd_check(args) -> int:
+    """Everything `run` checks before it starts a process, and the plan the agents will fly
+    (the tracked part of it), with no process started: 0 good, 1 infeasible, 2 refused."""
+    from .gcs.rehearsal import resolve
+    from .model.planner import PlanInfeasible
+    from .scenario import plan_scenario
+
+    cfg = resolve(args.config, track_s=args.duration, sets=parse_overrides(args.set))
+    sc = cfg.scenario
+    ms = sc.mission
+    print(
+        f"{cfg.path}: {sc.name}, {cfg.n_uavs} UAV(s) of {cfg.uav.mass_kg} kg, "
+        f"{sc.world.mode}, tracking {ms.track_s:g} s from {ms.track_at_s:g} s"
+    )
+    if sc.uav_trajectories is not None or sc.trajectory is None:
+        print("no payload plan: each UAV flies the trajectory the scenario gives")
+        return 0
+    try:
+        plan = plan_scenario(cfg, horizon_s=ms.track_s)
+    except PlanInfeasible as err:
+        print(f"tetherlab check: {cfg.path}: the plan is infeasible at {err}", file=sys.stderr)
+        return 1
+    print(
+        f"plan: {plan.t_s.size} samples, tensions {plan.tension_n.min():.3f}..."
+        f"{plan.tension_n.max():.3f} N, largest thrust {plan.thrust_n.max():.3f} N of "
+        f"{cfg.uav.thrust_max_n:g} N"
+    )
+    return 0
+
+
 def cmd_analyze(args) -> int:
     from .analysis.report import run_analysis
 
@@ -189,6 +220,18 @@ def _with_overrides(cfg, args):
     return cfg.with_every_uav_holding() if getattr(args, "script", None) == "hold" else cfg
 
 
+def _where(err: Exception) -> str:
+    """Where in tetherlab an unexpected error was raised (the innermost of its frames): one
+    line that a bug report can start from, instead of a traceback."""
+    import traceback
+
+    ours = [f for f in traceback.extract_tb(err.__traceback__) if "/tetherlab/" in f.filename]
+    if not ours:
+        return ""
+    f = ours[-1]
+    return f" (at tetherlab/{f.filename.rsplit('/tetherlab/', 1)[1]}:{f.lineno}, {f.name})"
+
+
 def _serve(name: str, make) -> int:
     """Build a process body and serve it (tetherlab.serve); its summary as a SUMMARY line,
     or why it stopped (exit 1). Bad input still ends with exit 2 in main()."""
@@ -199,7 +242,9 @@ def _serve(name: str, make) -> int:
     except (ConfigError, UsageError):
         raise
     except Exception as err:  # noqa: BLE001 - say why the process stopped, no traceback
-        print(f"tetherlab {name}: stopped: {type(err).__name__}: {err}", file=sys.stderr)
+        print(
+            f"tetherlab {name}: stopped: {type(err).__name__}: {err}{_where(err)}", file=sys.stderr
+        )
         return 1
     announce("SUMMARY", summary)
     return 0
@@ -364,6 +409,7 @@ def cmd_run(args) -> int:
         autopilot=autopilot,
     )
     out = Path(args.out) if args.out else default_out(cfg)
+    claim_run_dir(out, args.force)
     info = rehearse(cfg, out, Progress(), autopilot)
     no_report = None
     try:
@@ -394,11 +440,34 @@ def _instance_sets(args, sets: dict) -> dict:
     return {**sets, **instance_overrides(load_config(args.config, sets), args.instance)}
 
 
+RUN_FILES = ("run.json", "config.json")  # what makes a directory a run's
+
+
+def claim_run_dir(out: Path, force: bool = False) -> None:
+    """A run goes into a new or empty directory. One that holds a run already is replaced
+    only with `force` (a run's files mixed with another's would be read as one run); one that
+    holds anything else is never written into."""
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise UsageError(f"--out {out}: a file, not a directory")
+    if not any(out.iterdir()):
+        return
+    if not any((out / f).is_file() for f in RUN_FILES):
+        raise UsageError(f"--out {out}: not empty and not a run directory; give a new one")
+    if not force:
+        raise UsageError(f"--out {out}: holds a run already; --force replaces it")
+    shutil.rmtree(out)
+
+
 def _report_lines(r: dict) -> str:
+    from .gcs.report import health_line
+
     def m(x, unit="m", digits=4):  # a run that ended before the window has no figures
         return "n/a" if x is None else f"{x:.{digits}f} {unit}"
 
-    lines = [f"{r['scenario']} ({r['mode']}, seed {r['seed']}): window {r['window_s']} s"]
+    w0, w1 = r["window_s"]
+    lines = [f"{r['scenario']} ({r['mode']}, seed {r['seed']}): window [{w0:.1f}, {w1:.1f}] s"]
     for u in r["uavs"]:
         lines.append(
             f"  UAV {u['id']}: mean {m(u['mean_error_m'])}, std {m(u['std_error_m'])}, "
@@ -410,6 +479,7 @@ def _report_lines(r: dict) -> str:
             f"  payload: mean {m(p['mean_error_m'])}, std {m(p['std_error_m'])}, "
             f"max {m(p['max_error_m'])} (UWB mean {m(p['uwb']['mean_error_m'])})"
         )
+    lines.append(f"  {health_line(r.get('health'))}")
     return "\n".join(lines)
 
 
@@ -562,6 +632,14 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--out", required=True, metavar="DIR")
     pl.set_defaults(func=cmd_plan)
 
+    ck = sub.add_parser(
+        "check", help="validate a scenario and plan what it tracks, starting no process"
+    )
+    ck.add_argument("config")
+    _add_set(ck)
+    ck.add_argument("--duration", type=float, metavar="S", help="tracking time, as run's")
+    ck.set_defaults(func=cmd_check)
+
     an = sub.add_parser("analyze", help="the paper's configuration cases and the plan: figures")
     an.add_argument("config")
     _add_set(an)
@@ -685,6 +763,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("config")
     _add_set(r)
     r.add_argument("--out", metavar="DIR", help="run directory (default: runs/<name>-<time>)")
+    r.add_argument(
+        "--force", action="store_true", help="replace the run already in --out (never other files)"
+    )
     rmode = r.add_mutually_exclusive_group()
     rmode.add_argument("--lockstep", dest="mode", action="store_const", const="lockstep")
     rmode.add_argument("--realtime", dest="mode", action="store_const", const="realtime")

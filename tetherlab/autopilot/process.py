@@ -71,6 +71,12 @@ COMPANION_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER: the agent
 FORCE_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: force
 
 
+def _saturated(x: float, lo: int, hi: int) -> int:
+    """A MAVLink integer field at its range's end, as an autopilot reports a speed beyond
+    what the field holds (a speed limit would have stopped the vehicle long before)."""
+    return max(lo, min(hi, int(round(x))))
+
+
 def _int(x: float) -> int:
     """A command parameter as an integer (NaN, which clients send for unused, is 0)."""
     return int(x) if math.isfinite(x) else 0
@@ -112,6 +118,7 @@ class Autopilot:
             self.vehicle.start_airborne(sc.world.ground.height_m)
         self.dt = 1.0 / sc.world.control_rate_hz
         self.rate = sc.world.physics_rate_hz
+        self.frame_steps = sc.world.physics_rate_hz // sc.world.control_rate_hz
         base = ap.tcp_base_port if tcp_port is None else tcp_port
         self.tcp_port = (base + 10 * (uav_id - 1)) if base else None
         if tcp_port is not None:
@@ -187,11 +194,25 @@ class Autopilot:
         if stream != "clock" and (uav != self.id or stream not in _DECODERS):
             return
         try:
-            msg = _DECODERS[stream].decode(data)
+            msg = self._clock_of(data) if stream == "clock" else _DECODERS[stream].decode(data)
         except m.DecodeError as err:
             self._dropped(stream, err)
             return
         self.on_sample(stream, msg)
+
+    def _clock_of(self, data: bytes) -> m.Clock:
+        """A Clock from the bus that this world could have sent: the scenario's physics rate
+        and a step at the start of its frame (the world's frame k starts at step k times
+        the frame's steps). Anything else is dropped: a forged frame number far ahead would
+        hold every real clock back, a forged rate would rescale time."""
+        c = m.Clock.decode(data)
+        if c.physics_rate_hz != self.rate:
+            raise m.DecodeError(f"Clock.physics_rate_hz = {c.physics_rate_hz}, not {self.rate}")
+        if c.step != c.frame * self.frame_steps:
+            raise m.DecodeError(
+                f"Clock frame {c.frame} at step {c.step}: frames are {self.frame_steps} steps"
+            )
+        return c
 
     def on_sample(self, stream: str, msg) -> None:
         """One of the world's messages for this UAV: its Clock, an IMU sample, a position."""
@@ -292,27 +313,37 @@ class Autopilot:
         t = self.t
         due: dict[str, list] = {}
         for peer in self.link.clients():
-            if peer.intervals is None:  # a new client: the default streams, from now
-                peer.intervals = dict(DEFAULT_INTERVALS)
-                peer.next_due = dict.fromkeys(DEFAULT_INTERVALS, t)
+            if peer.intervals is None:  # a new client: the default streams
+                self._default_streams(peer)
             next_due = peer.next_due
             for name, interval in peer.intervals.items():
                 if interval <= 0 or t < next_due[name]:
                     continue
-                # keep the phase (a skipped clock must not lower the rate); resync if behind
+                # on the grid of multiples of the interval from sim time 0: a skipped clock
+                # does not lower the rate, and a client that connected late (or was behind)
+                # joins the same grid, whenever that was
                 d = next_due[name] + interval
-                next_due[name] = d if d > t - interval else t + interval
+                next_due[name] = (
+                    d if d > t - interval else (math.floor(t / interval) + 1) * interval
+                )
                 due.setdefault(name, []).append(peer)
         for name, peers in due.items():
             msg = self.build(name, est)
             if msg is not None:
                 self.link.send(msg, only=peers)
 
+    @staticmethod
+    def _default_streams(peer: Peer) -> None:
+        """Due at once, then on multiples of each interval from sim time 0, whenever the
+        client connected: in lockstep a client that connects one frame later (wall-clock
+        timing) hears the same frames' telemetry."""
+        peer.intervals = dict(DEFAULT_INTERVALS)
+        peer.next_due = dict.fromkeys(DEFAULT_INTERVALS, 0.0)
+
     def _set_interval(self, peer: Peer, name: str, interval_s: float) -> None:
         """One client's stream: interval_s > 0, or -1 (off)."""
         if peer.intervals is None:
-            peer.intervals = dict(DEFAULT_INTERVALS)
-            peer.next_due = dict.fromkeys(DEFAULT_INTERVALS, self.t)
+            self._default_streams(peer)
         peer.intervals[name] = interval_s
         peer.next_due[name] = self.t
 
@@ -392,7 +423,7 @@ class Autopilot:
                 lon,
                 alt,
                 int(round((est.pos_enu_m[2] - home_z) * 1000)),
-                *(int(round(c * 100)) for c in vel_ned),
+                *(_saturated(c * 100, -32768, 32767) for c in vel_ned),  # cm/s, int16
                 hdg,
             )
         if name == "GPS_RAW_INT":
@@ -411,7 +442,7 @@ class Autopilot:
                 alt,
                 int(min(g.h_acc_m * 100, 65535)),
                 int(min(g.v_acc_m * 100, 65535)),
-                int(round(np.hypot(vn[0], vn[1]) * 100)),
+                _saturated(np.hypot(vn[0], vn[1]) * 100, 0, 65534),  # cm/s, uint16
                 int(round(math.degrees(math.atan2(vn[1], vn[0])) % 360 * 100)),
                 20,
                 h_acc=int(g.h_acc_m * 1000),
@@ -683,7 +714,7 @@ class Autopilot:
         for k, (kind, who, data) in enumerate(batch):
             if kind == "world" and who.endswith("/clock"):
                 try:  # a malformed sample must not stand in for the real Clock
-                    m.Clock.decode(data)
+                    self._clock_of(data)
                     clocks.append(k)
                 except m.DecodeError as err:
                     bad.add(k)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import importlib
 
-NAMES = ["margin", "plan", "physics", "mavlink", "rehearsal"]
+NAMES = ["margin", "plan", "physics", "mavlink", "rehearsal", "fuzz"]
 
 
 def describe() -> list[tuple[str, str]]:

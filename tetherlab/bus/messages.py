@@ -23,6 +23,9 @@ class DecodeError(ValueError):
     """A message that is not what its key says: wrong size, version, type, or non-finite."""
 
 
+MAX_TIME_MS = 2**32  # MAVLink's time_boot_ms (49.7 days): a later clock is not a world's
+
+
 def _floats_ok(values) -> bool:
     return all(math.isfinite(v) for v in values)
 
@@ -109,6 +112,10 @@ class Clock(Message):
     def check(self) -> None:
         if not 1 <= self.physics_rate_hz <= 1_000_000:
             raise DecodeError(f"Clock.physics_rate_hz = {self.physics_rate_hz}: not a rate")
+        if self.step >= self.physics_rate_hz * MAX_TIME_MS // 1000:
+            raise DecodeError(
+                f"Clock.step = {self.step}: {self.time_s:.4g} s, beyond MAVLink's time_boot_ms"
+            )
 
 
 @dataclass(frozen=True)
@@ -130,6 +137,11 @@ class Imu(Message):
     gyro_flu_rad_s: np.ndarray
     mag_flu_gauss: np.ndarray
 
+    def check(self) -> None:
+        _within(self, "accel_flu_m_s2", IMU_ACCEL_RANGE_M_S2)
+        _within(self, "gyro_flu_rad_s", IMU_GYRO_RANGE_RAD_S)
+        _within(self, "mag_flu_gauss", IMU_MAG_RANGE_GAUSS)
+
 
 @dataclass(frozen=True)
 class Pose(Message):
@@ -142,8 +154,29 @@ class Pose(Message):
     pos_enu_m: np.ndarray
     quat: np.ndarray
 
+    def check(self) -> None:
+        _within(self, "pos_enu_m", POSITION_RANGE_M)
+        if abs(math.sqrt(float(self.quat @ self.quat)) - 1.0) > 0.01:
+            raise DecodeError("Pose.quat: not a unit quaternion")
+
 
 FIX_NONE, FIX_3D, FIX_RTK_FLOAT, FIX_RTK_FIXED = 1, 3, 5, 6  # GPS_RAW_INT's fix_type values
+
+# What a sensor can report at all, per axis: a MEMS IMU's full scale (±16 g, ±2000 °/s,
+# ±16 gauss) and a flight's reach from the world origin. A sample beyond is not a
+# measurement (the world's models stay far inside): dropped, so that a forged 1e300 cannot
+# overflow an estimator into nan.
+IMU_ACCEL_RANGE_M_S2 = 16 * 9.80665
+IMU_GYRO_RANGE_RAD_S = math.radians(2000.0)
+IMU_MAG_RANGE_GAUSS = 16.0
+POSITION_RANGE_M = 100_000.0
+VELOCITY_RANGE_M_S = 1_000.0
+
+
+def _within(msg, field: str, limit: float) -> None:
+    v = getattr(msg, field)
+    if float(np.abs(v).max()) > limit:
+        raise DecodeError(f"{type(msg).__name__}.{field}: beyond ±{limit:g}, not a measurement")
 
 
 @dataclass(frozen=True)
@@ -168,6 +201,13 @@ class GnssFix(Message):
     vel_enu_m_s: np.ndarray
     h_acc_m: float
     v_acc_m: float
+
+    def check(self) -> None:
+        _within(self, "pos_enu_m", POSITION_RANGE_M)
+        _within(self, "vel_enu_m_s", VELOCITY_RANGE_M_S)
+        for name in ("h_acc_m", "v_acc_m"):
+            if not 0.0 <= getattr(self, name) <= POSITION_RANGE_M:
+                raise DecodeError(f"GnssFix.{name} = {getattr(self, name)}: not an accuracy")
 
 
 @dataclass(frozen=True)

@@ -170,6 +170,7 @@ def compute_report(run_dir: Path) -> tuple[dict, dict]:
     }
     verdict = judge(run, report, sc)
     report["status"], report["reason"] = verdict.status.value, verdict.reason
+    report["health"] = run_health(run)
     if sc.get("trajectory") is not None and has_truth:
         traj = Sinusoid.from_config(SinusoidTrajectory.model_validate(sc["trajectory"]))
         p_true = np.column_stack([truth[c] for c in TRUTH_TAIL[:3]])  # payload x, y, z
@@ -204,6 +205,50 @@ def _measured_as_truth(d: Path, n: int) -> dict:
     return out
 
 
+def run_health(run: dict) -> dict:
+    """How well the loop held, from every process's summary in run.json: the figures are
+    worth what these are (a realtime run whose autopilots skipped clocks or whose agents'
+    ticks came late says so here, even when its errors look good)."""
+    s = run.get("summaries") or {}
+    world = s.get("world") or {}
+    autopilots = {n[len("autopilot") :]: v for n, v in s.items() if n.startswith("autopilot")}
+    autopilots.update(world.get("autopilots") or {})
+    agents = {n[len("agent") :]: v for n, v in s.items() if n.startswith("agent") and v}
+    # the agents' tick jitter is the wall clock's: a loop figure only where the loop paces
+    # to it (realtime); in lockstep it is how fast the machine was, and changes run to run
+    realtime = run.get("mode") == "realtime"
+    jitter = [a.get("jitter_ms_p99") for a in agents.values() if realtime]
+    jitter = [j for j in jitter if j is not None]
+    return {
+        "lockstep_timeouts": sum((world.get("lockstep_timeouts") or {}).values()),
+        "deadline_misses": world.get("deadline_misses"),
+        "stalls": world.get("stalls"),
+        "skipped_clocks": {u: a.get("skipped_clocks", 0) for u, a in sorted(autopilots.items())},
+        "agent_jitter_ms_p99": max(jitter) if jitter else None,
+        "missed_ticks": {u: a.get("missed_ticks", 0) for u, a in sorted(agents.items())},
+    }
+
+
+def health_line(h: dict | None) -> str:
+    if not h:
+        return "Loop health: not recorded (no process summaries in run.json)."
+
+    def count(v):
+        return "—" if v is None else str(v)
+
+    def per(d: dict) -> str:
+        total = sum(d.values())
+        return f"{total} ({', '.join(f'UAV {u}: {k}' for u, k in d.items())})" if total else "0"
+
+    return (
+        f"Loop health: {h['lockstep_timeouts']} lockstep timeouts, "
+        f"{count(h['deadline_misses'])} deadline misses, {count(h['stalls'])} stalls; "
+        f"clocks skipped by the autopilots {per(h['skipped_clocks'])}; ticks the agents "
+        f"passed over {per(h['missed_ticks'])}; agent tick jitter p99 "
+        f"{_fmt(h['agent_jitter_ms_p99'], 2)} ms."
+    )
+
+
 def _fmt(v, digits=4) -> str:
     return "—" if v is None else f"{v:.{digits}f}"
 
@@ -222,6 +267,7 @@ def report_markdown(r: dict) -> str:
         ),
         f"Tracking from {r['track_at_s']:.1f} s; steady-state window "
         f"{r['window_s'][0]:.1f}–{r['window_s'][1]:.1f} s (eqs. 48–49, n − 1).",
+        health_line(r.get("health")),
         "",
         "| UAV | mean error (m) | std (m) | max error (m) | max thrust (N) | mean tension (N) "
         "| ESO tension error (mean, %) |",
