@@ -230,3 +230,60 @@ def test_check_validates_and_plans_without_starting_anything(run_cli, repo, tmp_
     res = run_cli("check", repo / "configs" / "simulation.toml", "--set", "seed=-1")
     assert res.returncode == 2 and "key 'seed' = -1" in res.stderr
     assert not (tmp_path / "runs").exists()
+
+
+def _run_dir(path, scenario, errors, payload=None):
+    """A run directory with only what `compare` reads: config.json and report.json."""
+    path.mkdir()
+    (path / "config.json").write_text("{}")
+    uavs = [
+        {"id": i + 1, "mean_error_m": e, "std_error_m": e / 2, "max_error_m": 2 * e}
+        for i, e in enumerate(errors)
+    ]
+    report = {"scenario": scenario, "uavs": uavs, "payload": payload}
+    (path / "report.json").write_text(json.dumps(report))
+    return path
+
+
+def test_compare_names_units_formats_and_refuses_other_scenarios(run_cli, tmp_path):
+    a = _run_dir(tmp_path / "eso", "indoor", [0.04, 0.05])
+    b = _run_dir(tmp_path / "pid", "indoor", [0.06, 0.04])
+    res = run_cli("compare", a, b, "--unit", "cm")
+    assert res.returncode == 0, res.stderr
+    assert "mean error (cm)" in res.stdout and "4.00 (↓)" in res.stdout  # 4 cm < 6 cm
+    res = run_cli("compare", a, b, "--format", "csv")
+    lines = res.stdout.splitlines()
+    assert lines[0] == "uav,run,mean_error_(m),std_error_(m),max_error_(m)"
+    assert lines[1] == "1,eso,0.04,0.02,0.08" and len(lines) == 5
+    doc = json.loads(run_cli("compare", a, b, "--format", "json").stdout)
+    assert doc["rows"][1]["pid"]["max_error_m"] == pytest.approx(0.08)
+    assert run_cli("compare", a, b, "--format", "markdown").stdout.startswith("| UAV | run |")
+    c = _run_dir(tmp_path / "sim", "simulation", [0.01, 0.01, 0.01])
+    res = run_cli("compare", a, c)
+    assert res.returncode == 2 and "not the same scenario" in res.stderr
+    res = run_cli("compare", a, c, "--force")  # every UAV of either run, — where missing
+    assert res.returncode == 0 and "warning" in res.stderr
+    assert [x.split()[0] for x in res.stdout.splitlines()[1::2]] == ["1", "2", "3"]
+    res = run_cli("compare", a, tmp_path / "nope")
+    assert res.returncode == 2 and "not a run directory" in res.stderr
+    assert "Traceback" not in res.stderr
+
+
+def test_the_progress_line_leaves_no_letters_of_a_longer_one():
+    """`tracktion`: on a terminal the line is rewritten in place, so each write erases to
+    its end (ANSI EL) before a shorter phase list can leave the tail of a longer one."""
+    import io
+
+    from tetherlab.gcs.rehearsal import Progress
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    out = Tty()
+    bar = Progress(stream=out)
+    bar.show({"sim_time_s": 1.0, "end_s": 10.0, "phases": ["formation", "track"]})
+    bar.show({"sim_time_s": 2.0, "end_s": 10.0, "phases": ["track"]})
+    writes = out.getvalue().split("\r")[1:]
+    assert len(writes) == 2 and all(w.endswith("\x1b[K") for w in writes)
+    assert writes[1].rstrip("\x1b[K").endswith("track")

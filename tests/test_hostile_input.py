@@ -269,3 +269,33 @@ def test_an_autopilot_takes_only_clocks_its_world_could_send(tmp_path):
     ap._process([("world", key, m.Clock(2**40, 4, 1000).encode())])
     ap._process([("world", key, m.Clock(2, 4, 1000).encode())])
     assert ap.frame == 2 and len(sent) == 1 and ap.counters["dropped_samples"] == 1
+
+
+def test_a_udp_peer_is_heard_only_from_its_own_address():
+    """`udp_out` sends to one ground station; only datagrams from that address are taken
+    (a stranger's would share its parser's framing state): counted, and dropped."""
+    import queue as queue_
+
+    from tetherlab.autopilot.link import Link
+    from tetherlab.mavlink import mavlink2 as ml
+
+    with (
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as gcs,
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as stranger,
+    ):
+        gcs.bind(("127.0.0.1", 0))
+        gcs.settimeout(10)
+        inbox: queue_.Queue = queue_.Queue()
+        link = Link(1, 1, "127.0.0.1", None, [("127.0.0.1", gcs.getsockname()[1])], inbox)
+        link.start()
+        try:
+            (peer,) = link.clients()
+            link.send(ml.MAVLink_heartbeat_message(2, 3, 0, 0, 0, 3))  # hello, ground
+            _, vehicle = gcs.recvfrom(1024)
+            stranger.sendto(b"\xfd\x00" * 10, vehicle)
+            gcs.sendto(b"from the ground station", vehicle)
+            kind, who, data = inbox.get(timeout=10)  # only the ground station's
+            assert (kind, who, data) == ("mav", peer, b"from the ground station")
+            assert link.ignored_datagrams == 1 and inbox.empty()
+        finally:
+            link.close()

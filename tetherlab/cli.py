@@ -498,7 +498,19 @@ def cmd_compare(args) -> int:
     from .gcs.report import compare_table, load_report
 
     a, b = Path(args.a), Path(args.b)
-    print(compare_table(load_report(a), load_report(b), a.name, b.name))
+    for d in (a, b):
+        if not (d / "config.json").is_file():
+            raise UsageError(f"{d}: not a run directory (no config.json)")
+    ra, rb = load_report(a), load_report(b)
+    if ra["scenario"] != rb["scenario"] or len(ra["uavs"]) != len(rb["uavs"]):
+        msg = (
+            f"{a} is {ra['scenario']} with {len(ra['uavs'])} UAV(s), {b} is {rb['scenario']} "
+            f"with {len(rb['uavs'])}"
+        )
+        if not args.force:
+            raise UsageError(f"not the same scenario: {msg}; --force compares them anyway")
+        print(f"tetherlab compare: warning: {msg}", file=sys.stderr)
+    print(compare_table(ra, rb, a.name, b.name, args.format, args.unit))
     return 0
 
 
@@ -559,6 +571,12 @@ def cmd_sitl(args) -> int:
 
 
 # ---- bench --------------------------------------------------------------------------------
+
+
+def _bench_names() -> list[str]:
+    from .bench import NAMES
+
+    return NAMES
 
 
 def cmd_bench(args) -> int:
@@ -790,12 +808,15 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=cmd_run)
 
     rp = sub.add_parser("report", help="rebuild a run's report from its recorded data")
-    rp.add_argument("dir")
+    rp.add_argument("dir", help="a run directory (tetherlab run --out): report.md, plots/")
     rp.set_defaults(func=cmd_report)
 
     c = sub.add_parser("compare", help="Table 2 of two runs side by side (↓: A is better)")
-    c.add_argument("a", metavar="DIR_A")
-    c.add_argument("b", metavar="DIR_B")
+    c.add_argument("a", metavar="DIR_A", help="a run directory (tetherlab run --out)")
+    c.add_argument("b", metavar="DIR_B", help="the run to compare it with")
+    c.add_argument("--format", choices=["text", "markdown", "csv", "json"], default="text")
+    c.add_argument("--unit", choices=["m", "cm"], default="m", help="cm: Table 2's unit")
+    c.add_argument("--force", action="store_true", help="compare runs of different scenarios")
     c.set_defaults(func=cmd_compare)
 
     si = sub.add_parser("sitl", help="world + every UAV's autopilot in realtime, no agents")
@@ -816,7 +837,9 @@ def build_parser() -> argparse.ArgumentParser:
     si.set_defaults(func=cmd_sitl)
 
     b = sub.add_parser("bench", help="list benchmarks, or run one")
-    b.add_argument("name", nargs="?")
+    b.add_argument(
+        "name", nargs="?", help="one of: " + ", ".join(_bench_names()) + " (none: list them)"
+    )
     b.set_defaults(func=cmd_bench)
     return p
 

@@ -143,8 +143,8 @@ class Progress:
             f"[{'#' * fill}{'.' * (self.width - fill)}] sim {t:7.1f} s / {end:.0f} s  "
             f"{pace}  {phases}"
         )
-        if self.tty:
-            self.stream.write("\r" + text)
+        if self.tty:  # erased to the line's end: a shorter phase leaves no letters behind
+            self.stream.write("\r" + text + "\x1b[K")
             self.stream.flush()
         elif int(frac * 10) > self.last_decile:
             self.last_decile = int(frac * 10)

@@ -423,26 +423,91 @@ def load_report(run_dir: Path) -> dict:
     return json.loads(p.read_text())
 
 
-def compare_table(a: dict, b: dict, name_a: str = "A", name_b: str = "B") -> str:
-    """Table 2 of the paper for two runs: ↓ marks where A is better (smaller) than B."""
+COMPARE_KEYS = ("mean_error_m", "std_error_m", "max_error_m")
 
-    def cell(x, y):
-        if x is None:
-            return "—"
-        return f"{x:.4f}" + (" (↓)" if y is not None and x < y else "")
 
-    rows = [
-        f"{'UAV':<8} {'run':<24} {'mean error':>14} {'std error':>14} {'max error':>14}",
-    ]
-    pairs = [(f"{u['id']}", u, v) for u, v in zip(a["uavs"], b["uavs"], strict=False)]
+def compare_rows(a: dict, b: dict) -> list[tuple[str, dict | None, dict | None]]:
+    """Table 2's rows for two reports: every UAV of either run (None where a run has no such
+    UAV) and the payload where both have one."""
+    ua = {u["id"]: u for u in a["uavs"]}
+    ub = {u["id"]: u for u in b["uavs"]}
+    rows = [(str(i), ua.get(i), ub.get(i)) for i in sorted(ua.keys() | ub.keys())]
     if a.get("payload") and b.get("payload"):
-        pairs.append(("payload", a["payload"], b["payload"]))
-    for label, u, v in pairs:
-        keys = ("mean_error_m", "std_error_m", "max_error_m")
-        rows.append(
-            f"{label:<8} {name_a[:24]:<24} " + " ".join(f"{cell(u[k], v[k]):>14}" for k in keys)
+        rows.append(("payload", a["payload"], b["payload"]))
+    return rows
+
+
+def compare_table(
+    a: dict, b: dict, name_a: str = "A", name_b: str = "B", fmt: str = "text", unit: str = "m"
+) -> str:
+    """Table 2 of the paper for two runs, in m or cm (Table 2's unit): ↓ marks where A is
+    better (smaller) than B. fmt: text, markdown, csv or json."""
+    scale = {"m": 1.0, "cm": 100.0}[unit]
+    rows = compare_rows(a, b)
+
+    def val(u, k):
+        return None if u is None or u.get(k) is None else u[k] * scale
+
+    if fmt == "json":
+        return json.dumps(
+            {
+                "unit": unit,
+                "runs": [name_a, name_b],
+                "rows": [
+                    {
+                        "uav": label,
+                        name_a: {k: val(u, k) for k in COMPARE_KEYS},
+                        name_b: {k: val(v, k) for k in COMPARE_KEYS},
+                    }
+                    for label, u, v in rows
+                ],
+            },
+            indent=1,
         )
-        rows.append(
-            f"{'':<8} {name_b[:24]:<24} " + " ".join(f"{cell(v[k], None):>14}" for k in keys)
+    heads = [f"{k.split('_')[0]} error ({unit})" for k in COMPARE_KEYS]
+    digits = 4 if unit == "m" else 2
+    if fmt == "csv":
+        lines = [",".join(["uav", "run", *[h.replace(" ", "_") for h in heads]])]
+        for label, u, v in rows:
+            for name, x in ((name_a, u), (name_b, v)):
+                lines.append(
+                    ",".join(
+                        [
+                            label,
+                            name,
+                            *[
+                                "" if val(x, k) is None else f"{val(x, k):.6g}"
+                                for k in COMPARE_KEYS
+                            ],
+                        ]
+                    )
+                )
+        return "\n".join(lines)
+
+    def cell(x, y, k):
+        if val(x, k) is None:
+            return "—"
+        better = y is not None and val(y, k) is not None and val(x, k) < val(y, k)
+        return f"{val(x, k):.{digits}f}" + (" (↓)" if better else "")
+
+    if fmt == "markdown":
+        lines = ["| UAV | run | " + " | ".join(heads) + " |", "|---|---|---|---|---|"]
+        for label, u, v in rows:
+            lines.append(
+                f"| {label} | {name_a} | " + " | ".join(cell(u, v, k) for k in COMPARE_KEYS) + " |"
+            )
+            lines.append(
+                f"|  | {name_b} | " + " | ".join(cell(v, None, k) for k in COMPARE_KEYS) + " |"
+            )
+        return "\n".join(lines)
+    lines = [f"{'UAV':<8} {'run':<24} " + " ".join(f"{h:>16}" for h in heads)]
+    for label, u, v in rows:
+        lines.append(
+            f"{label:<8} {name_a[:24]:<24} "
+            + " ".join(f"{cell(u, v, k):>16}" for k in COMPARE_KEYS)
         )
-    return "\n".join(rows)
+        lines.append(
+            f"{'':<8} {name_b[:24]:<24} "
+            + " ".join(f"{cell(v, None, k):>16}" for k in COMPARE_KEYS)
+        )
+    return "\n".join(lines)
