@@ -299,3 +299,21 @@ def test_a_udp_peer_is_heard_only_from_its_own_address():
             assert link.ignored_datagrams == 1 and inbox.empty()
         finally:
             link.close()
+
+
+def test_a_message_that_does_not_fit_its_fields_is_counted_not_fatal():
+    """Found by the 100,000-frame fuzz: hostile IMU samples within full scale drove an
+    estimate far beyond any flight, and GLOBAL_POSITION_INT's int32 latitude no longer held
+    it; the pack error stopped the autopilot. Such a message is not sent, and counted."""
+    import queue as queue_
+
+    from tetherlab.autopilot.link import Link
+    from tetherlab.mavlink import mavlink2 as ml
+
+    link = Link(1, 1, "127.0.0.1", None, [], queue_.Queue())
+    far = ml.MAVLink_global_position_int_message(0, 2**40, 0, 0, 0, 0, 0, 0, 0)
+    link.send(far)
+    link.send(far)
+    assert link.unsendable == 2
+    link.send(ml.MAVLink_heartbeat_message(2, 3, 0, 0, 0, 3))  # the next one goes on
+    assert link.unsendable == 2

@@ -13,6 +13,7 @@ import hmac
 import queue
 import select
 import socket
+import struct
 import sys
 import threading
 import time
@@ -140,6 +141,7 @@ class Link:
         self._closing = False
         self.dropped_clients = 0  # TCP clients a send found gone or not reading
         self.ignored_datagrams = 0  # UDP from an address that is not the peer's
+        self.unsendable = 0  # messages whose values do not fit their fields
 
     # ---- lifecycle ----------------------------------------------------------------------
 
@@ -232,8 +234,16 @@ class Link:
     # ---- sending ------------------------------------------------------------------------
 
     def send(self, msg, only: Peer | list[Peer] | None = None) -> None:
-        """To every client, or only to one or a list of them."""
-        data = msg.pack(self.enc)
+        """To every client, or only to one or a list of them. A message whose fields do not
+        fit their MAVLink types (an estimate gone far beyond any flight, from hostile
+        sensor input) is not sent, and counted: the vehicle goes on."""
+        try:
+            data = msg.pack(self.enc)
+        except (struct.error, OverflowError, ValueError) as err:
+            self.unsendable += 1
+            if self.unsendable == 1:  # once: it repeats every frame while it lasts
+                print(f"MAVLink {msg.get_type()} not sent: {err}", file=sys.stderr)
+            return
         if only is None:
             with self.lock:
                 targets = list(self.peers)

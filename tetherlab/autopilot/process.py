@@ -808,4 +808,5 @@ class Autopilot:
             # informative, not the run's fault: a slow client dropped, strangers' datagrams
             "dropped_clients": self.link.dropped_clients,
             "ignored_datagrams": self.link.ignored_datagrams,
+            "unsendable_messages": self.link.unsendable,
         }

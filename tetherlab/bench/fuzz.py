@@ -112,12 +112,15 @@ class _Probe:
         self.m.wait_heartbeat(timeout=30)
 
     def alive(self) -> bool:
-        self.m.mav.param_request_read_send(1, 1, b"LAND_SPEED", -1)
-        limit = time.monotonic() + HANG_S
-        while time.monotonic() < limit:
-            p = self.m.recv_match(type="PARAM_VALUE", blocking=True, timeout=1.0)
-            if p is not None and p.param_id == "LAND_SPEED":
-                return True
+        try:
+            self.m.mav.param_request_read_send(1, 1, b"LAND_SPEED", -1)
+            limit = time.monotonic() + HANG_S
+            while time.monotonic() < limit:
+                p = self.m.recv_match(type="PARAM_VALUE", blocking=True, timeout=1.0)
+                if p is not None and p.param_id == "LAND_SPEED":
+                    return True
+        except OSError:  # the vehicle is gone: check() finds out whether it crashed
+            pass
         return False
 
 
@@ -242,6 +245,7 @@ def fuzz(frames: int, samples: int, seed: int = 0) -> dict:
         round(s.get("skipped_clocks", 0) / frames_run, 6) if frames_run else None
     )
     out["bad_frames"] = s.get("bad_frames")
+    out["unsendable_messages"] = s.get("unsendable_messages")
     out["dropped_samples"] = s.get("dropped_samples")  # the autopilot's, from the bus
     out["dropped_commands"] = world_summary.get("dropped_commands")  # the world's
     print(f"logs: {tmp / 'logs'}", file=sys.stderr)
