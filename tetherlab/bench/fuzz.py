@@ -14,13 +14,10 @@ import os
 import socket
 import struct
 import sys
-import tempfile
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
-import tomli_w
 
 DESCRIPTION = (
     "hostile input: 100,000 MAVLink frames and 100,000 bus samples; crashes, hangs, "
@@ -153,20 +150,11 @@ def fuzz(frames: int, samples: int, seed: int = 0) -> dict:
     from ..bus.session import declare_publisher, open_session
     from ..gcs.launcher import ProcessGroup, tetherlab_argv
     from ..mavlink import mavlink2 as ml
-    from .mavlink import SINGLE, SINGLE_FALLBACK, _free_port
+    from .mavlink import single_scenario
 
     rng = np.random.default_rng(seed)
-    tmp = Path(tempfile.mkdtemp(prefix="tetherlab-fuzz-"))
-    port, zport = _free_port(), _free_port()
-    run = f"fuzz{port}"
-    cfg = tmp / "single.toml"
-    cfg.write_text(
-        (SINGLE.read_text() if SINGLE.is_file() else tomli_w.dumps(SINGLE_FALLBACK))
-        + (
-            f'\n[bus]\nworld_endpoint = "tcp/127.0.0.1:{zport}"\nrun = "{run}"\n'
-            f"\n[autopilot]\ntcp_base_port = {port}\n"
-        )
-    )
+    cfg, port, zport = single_scenario("fuzz")
+    run, tmp = f"fuzz{port}", cfg.parent
     out = {"mavlink_frames": 0, "bus_samples": 0, "crashes": 0, "hangs": 0}
     group = ProcessGroup(tmp / "logs")
     world = group.start("world", tetherlab_argv("world", cfg, "--realtime", "--duration", 3600))
