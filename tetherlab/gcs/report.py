@@ -245,7 +245,11 @@ def health_line(h: dict | None) -> str:
         f"{count(h['deadline_misses'])} deadline misses, {count(h['stalls'])} stalls; "
         f"clocks skipped by the autopilots {per(h['skipped_clocks'])}; ticks the agents "
         f"passed over {per(h['missed_ticks'])}; agent tick jitter p99 "
-        f"{_fmt(h['agent_jitter_ms_p99'], 2)} ms."
+        + (
+            "n/a (a realtime figure)."
+            if h["agent_jitter_ms_p99"] is None
+            else f"{h['agent_jitter_ms_p99']:.2f} ms."
+        )
     )
 
 
