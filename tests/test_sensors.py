@@ -160,3 +160,15 @@ def test_seeding():
     b = [msg.pos_enu_m for _, msg in run_sensor(prof, 1.0, seed=1)[1]]
     c = [msg.pos_enu_m for _, msg in run_sensor(prof, 1.0, seed=2)[1]]
     assert np.array_equal(a, b) and not np.array_equal(a, c)
+
+
+def test_the_imu_saturates_at_its_full_scale():
+    """A touchdown or a snatch load can ask more of an accelerometer than its ±16 g: it
+    reads full scale, as a MEMS IMU does, and the sample stays one a decoder takes
+    (bus/messages.py refuses values beyond full scale from anyone else)."""
+    prof = load_sensor_profile(PROFILE_DIR / "sensor" / "imu.toml")
+    sensor = make_sensors([prof], RATE, N, 0)[0]
+    sensor.sample(snapshot(0, quat=np.array([1.0, 0, 0, 0]), accel=np.full((N, 3), 400.0)))
+    (_, imu), _ = sensor.queue
+    assert imu.accel_flu_m_s2.tolist() == [m.IMU_ACCEL_RANGE_M_S2] * 3
+    assert m.Imu.decode(imu.encode()).accel_flu_m_s2.max() == m.IMU_ACCEL_RANGE_M_S2

@@ -17,6 +17,7 @@ import numpy as np
 from numba import njit
 
 from ..bus import messages as m
+from ..bus.messages import IMU_ACCEL_RANGE_M_S2, IMU_GYRO_RANGE_RAD_S, IMU_MAG_RANGE_GAUSS
 from ..config import GpsProfile, ImuProfile, RtkProfile
 from ..frames import EARTH_FIELD_ENU_GAUSS
 from ..model.tension import GRAVITY_VEC_M_S2
@@ -51,17 +52,26 @@ def _to_body(q, v):
 def _imu_measure(quat, accel_w, omega_b, accel_bias, gyro_bias, z, g_vec, field, sa, sg, sm):
     """Every UAV's specific force R^T (a - g) (the tether's pull included, as an
     accelerometer reads it), body rate and magnetic field, with their biases and the white
-    noise z[2:5] scaled by the densities sa, sg, sm. Compiled: it runs every IMU sample."""
+    noise z[2:5] scaled by the densities sa, sg, sm, each saturated at the full scale of a
+    MEMS IMU (bus/messages.py: a snatch load or a touchdown reads ±16 g, as on a vehicle).
+    Compiled: it runs every IMU sample."""
     n = quat.shape[0]
     acc, gyr, mag = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
     for i in range(n):
         f = _to_body(quat[i], accel_w[i] - g_vec)
         b = _to_body(quat[i], field)
         for k in range(3):
-            acc[i, k] = f[k] + accel_bias[i, k] + sa * z[2, i, k]
-            gyr[i, k] = omega_b[i, k] + gyro_bias[i, k] + sg * z[3, i, k]
-            mag[i, k] = b[k] + sm * z[4, i, k]
+            acc[i, k] = _saturate(f[k] + accel_bias[i, k] + sa * z[2, i, k], IMU_ACCEL_RANGE_M_S2)
+            gyr[i, k] = _saturate(
+                omega_b[i, k] + gyro_bias[i, k] + sg * z[3, i, k], IMU_GYRO_RANGE_RAD_S
+            )
+            mag[i, k] = _saturate(b[k] + sm * z[4, i, k], IMU_MAG_RANGE_GAUSS)
     return acc, gyr, mag
+
+
+@njit(cache=True)
+def _saturate(x, limit):
+    return min(max(x, -limit), limit)
 
 
 @njit(cache=True)
