@@ -2,6 +2,7 @@
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from tetherlab.config import ConfigError, load_config
@@ -309,3 +310,19 @@ def test_overrides_reach_child_processes_unchanged():
     assert args[::2] == ["--set"] * 3
     assert parse_overrides(args[1::2]) == sets
     assert parse_overrides(["a.b=[1, 2.5]", "a.c=true"]) == {"a.b": [1, 2.5], "a.c": True}
+
+
+def test_set_reaches_the_payload_s_mass():
+    """Issue 16: `--set payload.mass_kg=...` was an unknown key; the mass is now the
+    scenario's to change over its profile's (the plan's hover tension follows: 1 kg on three
+    tethers at 35.26° is m g / (3 cos 35.26°) = 4.005 N per tether)."""
+    from tetherlab.scenario import plan_scenario
+
+    cfg = load_config(CONFIGS / "simulation.toml", {"payload.mass_kg": 1.0})
+    assert cfg.payload.mass_kg == 1.0 and cfg.resolved()["payload"]["mass_kg"] == 1.0
+    plan = plan_scenario(cfg, horizon_s=0.0)
+    assert plan.tension_n[0] == pytest.approx(
+        np.full(3, 1.0 * 9.81 / (3 * np.sqrt(2 / 3))), rel=1e-3
+    )
+    with pytest.raises(ConfigError, match="payload.profile is 'none'"):
+        load_config(CONFIGS / "single.toml", {"payload.mass_kg": 1.0})

@@ -150,6 +150,7 @@ class UavSection(_Strict):
 
 class PayloadSection(_Strict):
     profile: str
+    mass_kg: Positive | None = None  # over the profile's: a heavier load on the same rig
 
 
 class TethersSection(_Strict):
@@ -734,6 +735,13 @@ def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> Co
             _profile_path(sc.payload.profile, "payload", path, "payload.profile")
         )
     )
+    if sc.payload.mass_kg is not None:
+        if payload is None:
+            raise ConfigError(
+                f"{path}: key 'payload.mass_kg' = {sc.payload.mass_kg}: payload.profile is "
+                "'none' (no payload to weigh)"
+            )
+        payload = payload.model_copy(update={"mass_kg": sc.payload.mass_kg})
 
     def sensor(ref, key, kinds):
         prof = load_sensor_profile(_profile_path(ref, "sensor", path, key))
