@@ -326,3 +326,24 @@ def test_set_reaches_the_payload_s_mass():
     )
     with pytest.raises(ConfigError, match="payload.profile is 'none'"):
         load_config(CONFIGS / "single.toml", {"payload.mass_kg": 1.0})
+
+
+def test_every_problem_of_a_scenario_is_named_at_once():
+    """Issue 16: a 4-UAV scenario made of the 3-UAV one took four runs, one error each. The
+    checks now report together: three arrays one entry short, a control rate that does not
+    divide the physics rate, a settle time longer than the tracking."""
+    with pytest.raises(ConfigError) as err:
+        load_config(
+            CONFIGS / "simulation.toml",
+            {"uav.count": 4, "world.control_rate_hz": 300, "report.settle_s": 90.0},
+        )
+    lines = str(err.value).splitlines()
+    for needle in (
+        "'tethers.length_m'",
+        "'formation.inclination_deg'",
+        "'formation.azimuth_deg'",
+        "'world.control_rate_hz' = 300",
+        "'report.settle_s' = 90.0",
+    ):
+        assert sum(needle in line for line in lines) == 1, (needle, lines)
+    assert all("uav.count is 4" in line for line in lines[:3])

@@ -705,28 +705,32 @@ def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> Co
                 f"{path}: key '{section}': no payload (payload.profile = "
                 '"none"), so no tethers, formation or payload trajectory'
             )
+    # every problem at once, not one per run: each check adds what it finds
+    problems: list[str] = []
     if has_payload:
-        _check_formation(sc, path, n)
+        _check_formation(sc, path, n, problems)
     if sc.uav_trajectories is not None and len(sc.uav_trajectories) != n:
-        raise ConfigError(
+        problems.append(
             f"{path}: key 'uav_trajectories': {len(sc.uav_trajectories)} "
             f"trajectories, uav.count is {n}"
         )
     for i, incl in enumerate(sc.analysis.inclinations_deg):
         if incl >= 90.0:
-            raise ConfigError(
+            problems.append(
                 f"{path}: key 'analysis.inclinations_deg[{i}]' = {incl}: must be below 90°"
             )
     for i, incl in enumerate(sc.analysis.planar_inclinations_deg):
         if abs(incl) >= 90.0:
-            raise ConfigError(
+            problems.append(
                 f"{path}: key 'analysis.planar_inclinations_deg[{i}]' = {incl}: "
                 "must be within (-90°, 90°)"
             )
     if math.hypot(*sc.analysis.accel_direction) == 0.0:
-        raise ConfigError(f"{path}: key 'analysis.accel_direction' = [0, 0, 0]: not a direction")
-    _check_world(sc, path)
-    _check_mission(sc, path)
+        problems.append(f"{path}: key 'analysis.accel_direction' = [0, 0, 0]: not a direction")
+    _check_world(sc, path, problems)
+    _check_mission(sc, path, problems)
+    if problems:
+        raise ConfigError("\n".join(problems))
     uav = load_uav_profile(_profile_path(sc.uav.profile, "uav", path, "uav.profile"))
     payload = (
         None
@@ -783,14 +787,14 @@ def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> Co
     return Config(path, sc, uav, payload, imu, pos, pay, dict(overrides or {}))
 
 
-def _check_mission(sc: Scenario, path: Path) -> None:
+def _check_mission(sc: Scenario, path: Path, problems: list[str]) -> None:
     rate, agent = sc.world.physics_rate_hz, sc.agent.rate_hz
     if rate % agent:
-        raise ConfigError(
+        problems.append(
             f"{path}: key 'agent.rate_hz' = {agent}: must divide world.physics_rate_hz {rate}"
         )
     if sc.report.settle_s >= sc.mission.track_s:
-        raise ConfigError(
+        problems.append(
             f"{path}: key 'report.settle_s' = {sc.report.settle_s}: leaves no steady-state "
             f"window in mission.track_s = {sc.mission.track_s}"
         )
@@ -807,25 +811,25 @@ def check_mission_fits_plan(cfg: Config) -> None:
             )
 
 
-def _check_formation(sc: Scenario, path: Path, n: int) -> None:
+def _check_formation(sc: Scenario, path: Path, n: int, problems: list[str]) -> None:
     for key, values in (
         ("tethers.length_m", sc.tethers.length_m),
         ("formation.inclination_deg", sc.formation.inclination_deg),
         ("formation.azimuth_deg", sc.formation.azimuth_deg),
     ):
         if len(values) != n:
-            raise ConfigError(
+            problems.append(
                 f"{path}: key '{key}' = {values!r}: has {len(values)} entries, uav.count is {n}"
             )
     for i, incl in enumerate(sc.formation.inclination_deg):
         if incl >= 90.0:
-            raise ConfigError(
+            problems.append(
                 f"{path}: key 'formation.inclination_deg[{i}]' = {incl}: a tether at or "
                 "beyond 90° from the vertical cannot hold the payload up"
             )
 
 
-def _check_autopilot(sc: Scenario, path: Path) -> None:
+def _check_autopilot(sc: Scenario, path: Path, problems: list[str]) -> None:
     # [autopilot] params are checked against the autopilot's own table where an autopilot
     # is built or a run starts (autopilot.params.scenario_params): this layer knows no
     # autopilot.
@@ -837,26 +841,26 @@ def _check_autopilot(sc: Scenario, path: Path) -> None:
         except ValueError:
             ok = False
         if not ok:
-            raise ConfigError(
+            problems.append(
                 f"{path}: key 'autopilot.signing_key_hex' = {key!r}: expected "
                 "64 hexadecimal digits (a 32-byte key)"
             )
     for k, ep in enumerate(ap.udp_out):
         host, _, port = ep.rpartition(":")
         if not host or not port.isdigit():
-            raise ConfigError(f"{path}: key 'autopilot.udp_out[{k}]' = {ep!r}: expected HOST:PORT")
+            problems.append(f"{path}: key 'autopilot.udp_out[{k}]' = {ep!r}: expected HOST:PORT")
 
 
-def _check_world(sc: Scenario, path: Path) -> None:
-    _check_autopilot(sc, path)
+def _check_world(sc: Scenario, path: Path, problems: list[str]) -> None:
+    _check_autopilot(sc, path, problems)
     w = sc.world
     if w.physics_rate_hz % w.control_rate_hz:
-        raise ConfigError(
+        problems.append(
             f"{path}: key 'world.control_rate_hz' = {w.control_rate_hz}: must "
             f"divide world.physics_rate_hz = {w.physics_rate_hz}"
         )
     if w.truth_rate_hz > w.physics_rate_hz:
-        raise ConfigError(
+        problems.append(
             f"{path}: key 'world.truth_rate_hz' = {w.truth_rate_hz}: above "
             f"world.physics_rate_hz = {w.physics_rate_hz}"
         )
@@ -864,7 +868,7 @@ def _check_world(sc: Scenario, path: Path) -> None:
         ids = w.scripted.uavs
         bad = [i for i in ids if i > sc.uav.count]
         if bad or len(set(ids)) != len(ids):
-            raise ConfigError(
+            problems.append(
                 f"{path}: key 'world.scripted.uavs' = {ids!r}: ids must be "
                 f"distinct, 1..{sc.uav.count}"
             )
@@ -875,7 +879,7 @@ def _check_world(sc: Scenario, path: Path) -> None:
             and 1 <= int(f.body[3:]) <= sc.uav.count
         )
         if not ok:
-            raise ConfigError(
+            problems.append(
                 f"{path}: key 'forces[{k}].body' = {f.body!r}: expected "
                 f"'payload' or 'uav1'..'uav{sc.uav.count}'"
             )
