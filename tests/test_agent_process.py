@@ -37,6 +37,7 @@ def test_agent_takes_off_tracks_its_circle_and_lands(tmp_path, dialect):
     assert sorted(ready["subscriptions"]) == sorted(
         [
             f"tetherlab/{run_name}/gcs/0/mission",
+            f"tetherlab/{run_name}/world/0/ended",
             f"tetherlab/{run_name}/world/1/tick",
             f"tetherlab/{run_name}/world/1/optitrack",
         ]

@@ -244,3 +244,29 @@ def test_a_forged_command_for_a_future_frame_is_dropped(tmp_path):
         rows = list(csv.DictReader(f))
     z = [float(r["uav1_z_m"]) for r in rows]
     assert abs(z[-1] - z[0]) < 0.01  # held in hover by its real autopilot, not motors off
+
+
+def test_processes_that_wait_on_a_world_stop_with_it(tmp_path):
+    """Issue 16: a world that ended left its autopilots, agents and ground station waiting
+    for good. Its last word (world/0/ended: why it stopped) stops each, saying so."""
+    from procs import free_port
+
+    port = free_port()
+    path, _ = scenario(tmp_path, f"\n[autopilot]\ntcp_base_port = {port}\n", base="single.toml")
+    with tetherlab("world", path, "--realtime", "--duration", 600) as world:
+        world.wait_for("READY ")
+        with (
+            tetherlab("autopilot", path, "--id", 1) as ap,
+            tetherlab("gcs", path, "--out", tmp_path / "gcs") as gcs,
+        ):
+            ap.wait_for("READY ")
+            gcs.wait_for("READY ")
+            with tetherlab("agent", path, "--id", 1) as agent:
+                agent.wait_for("READY ")
+                assert world.end() == 0  # SIGINT: it stops, and says why
+                assert agent.p.wait(timeout=60) == 1
+                assert "the world ended (signal SIGINT)" in "".join(agent.stderr)
+            assert ap.p.wait(timeout=60) == 0
+            assert ap.json_line("SUMMARY ")["stop_reason"] == "the world ended (signal SIGINT)"
+            assert gcs.p.wait(timeout=60) == 0
+            assert gcs.json_line("SUMMARY ")["stop_reason"] == "the world ended (signal SIGINT)"

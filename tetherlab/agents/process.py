@@ -34,7 +34,7 @@ import numpy as np
 from .. import frames
 from ..ardupilot_params import names_of, read_parm, same_value
 from ..bus import messages as m
-from ..bus.keys import agent_key, mission_key, world_key
+from ..bus.keys import agent_key, ended_key, mission_key, world_key
 from ..bus.session import (
     bus_links,
     declare_publisher,
@@ -523,7 +523,8 @@ class Agent:
                 session, mission_key(self.run_name), lambda s: self._on_mission(s.payload)
             )
         ]
-        if not self.wall_clock:
+        if not self.wall_clock:  # a world to wait on: its end is this flight's too
+            subs.append(self._subscribe(session, ended_key(self.run_name), self._on_world_ended))
             # UAV I's own tick, and its position stream into a ring buffer filled on the
             # bus's receive thread: the 120 Hz samples an agent does not read cost it no
             # Python call, no thread hop and no decode (no IMU: the autopilot's business)
@@ -749,3 +750,7 @@ class Agent:
     def stop(self, reason: str) -> None:
         self.stop_reason = reason
         self._stop = True
+
+    def _on_world_ended(self, sample) -> None:
+        why = sample.payload.to_bytes().decode(errors="replace")[:200]
+        self.stop(f"the world ended ({why})")

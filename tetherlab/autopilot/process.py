@@ -17,7 +17,7 @@ import numpy as np
 
 from .. import frames
 from ..bus import messages as m
-from ..bus.keys import PREFIX, actuator_key, agent_key
+from ..bus.keys import PREFIX, actuator_key, agent_key, ended_key
 from ..bus.session import bus_links, declare_publisher, open_session
 from ..config import Config, ConfigError
 from ..dialects import DIALECTS, MAV_TYPE_QUADROTOR
@@ -763,6 +763,16 @@ class Autopilot:
                         lambda s: self.inbox.put(("world", str(s.key_expr), s.payload.to_bytes())),
                     )
                 ]
+                subs.append(  # a world that ends leaves nothing to fly: stop, saying so
+                    session.declare_subscriber(
+                        ended_key(self.run_name),
+                        lambda s: self.stop(
+                            "the world ended ("
+                            + s.payload.to_bytes().decode(errors="replace")[:200]
+                            + ")"
+                        ),
+                    )
+                )
                 if self.gate_agent:
                     subs.append(
                         session.declare_subscriber(

@@ -17,6 +17,7 @@ STREAMS = {
     "uwb": "PayloadPosition",
     "events": "JSON",
     "status": "JSON",
+    "ended": "text",  # world/0/ended: why the world stopped, its last word
     "imu": "Imu",
     "optitrack": "Pose",
     "rtk": "GnssFix",
@@ -35,6 +36,12 @@ def key(run: str, role: str, ident: int, stream: str) -> str:
 
 def world_key(run: str, stream: str, uav: int = 0) -> str:
     return key(run, "world", uav, stream)
+
+
+def ended_key(run: str) -> str:
+    """The world's last word: why it stopped (text). Processes that wait on the world
+    (agents, autopilots, the ground station) stop with it, saying so."""
+    return world_key(run, "ended")
 
 
 def actuator_key(run: str, uav: int) -> str:

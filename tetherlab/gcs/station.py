@@ -29,7 +29,7 @@ import time
 from pathlib import Path
 
 from ..bus import messages as m
-from ..bus.keys import PREFIX, agent_key, mission_key, world_key
+from ..bus.keys import PREFIX, agent_key, ended_key, mission_key, world_key
 from ..bus.session import bus_links, declare_publisher, open_session
 from ..config import Config
 from ..mavlink import mavutil
@@ -268,6 +268,14 @@ class GroundStation:
                     ),
                     session.declare_subscriber(
                         world_key(run, "status"), lambda s: put(("status", s.payload.to_bytes()))
+                    ),
+                    session.declare_subscriber(  # nothing more to record: stop, saying so
+                        ended_key(run),
+                        lambda s: self.stop(
+                            "the world ended ("
+                            + s.payload.to_bytes().decode(errors="replace")[:200]
+                            + ")"
+                        ),
                     ),
                 ]
                 pub_mission = declare_publisher(session, mission_key(run))

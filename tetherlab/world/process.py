@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from ..bus import messages as m
-from ..bus.keys import agent_key, world_key
+from ..bus.keys import agent_key, ended_key, world_key
 from ..bus.session import bus_links, declare_publisher, open_session
 from ..config import Config
 from ..records import truth_columns
@@ -331,6 +331,7 @@ class World:
         self.pub_truth = declare_publisher(session, world_key(run, "truth"))
         self.pub_events = declare_publisher(session, world_key(run, "events"))
         self.pub_status = declare_publisher(session, world_key(run, "status"))
+        self.pub_ended = declare_publisher(session, ended_key(run))
         self.sensor_pubs = {}
         for x in self.sensors:
             ids = [0] if x.stream == "uwb" else range(1, self.n + 1)
@@ -406,6 +407,8 @@ class World:
                     self.stop_reason = f"error: {type(err).__name__}: {err}"
                     raise
                 finally:  # while the session is still open: drivers undeclare what they hold
+                    if hasattr(self, "pub_ended"):  # the others stop with it, saying why
+                        self.pub_ended.put(self.stop_reason or "stopped")
                     for d in self._opened:
                         d.close(self.stop_reason)
                     for s in getattr(self, "agent_subs", []):
