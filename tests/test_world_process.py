@@ -269,4 +269,8 @@ def test_processes_that_wait_on_a_world_stop_with_it(tmp_path):
             assert ap.p.wait(timeout=60) == 0
             assert ap.json_line("SUMMARY ")["stop_reason"] == "the world ended (signal SIGINT)"
             assert gcs.p.wait(timeout=60) == 0
-            assert gcs.json_line("SUMMARY ")["stop_reason"] == "the world ended (signal SIGINT)"
+            # the world's word, or the agent's failure it caused, whichever came first
+            assert gcs.json_line("SUMMARY ")["stop_reason"] in (
+                "the world ended (signal SIGINT)",
+                "agent(s) [1] failed",
+            )
