@@ -317,3 +317,16 @@ def test_a_message_that_does_not_fit_its_fields_is_counted_not_fatal():
     assert link.unsendable == 2
     link.send(ml.MAVLink_heartbeat_message(2, 3, 0, 0, 0, 3))  # the next one goes on
     assert link.unsendable == 2
+
+
+def test_a_flood_of_bad_samples_is_counted_whole_and_logged_in_part(capsys):
+    """Every dropped sample is counted; the log has the first ten of a stream, then every
+    thousandth with its count (a world of another scenario, whose every clock an autopilot
+    refuses, would otherwise write 200 lines a second)."""
+    from tetherlab.bus.session import log_drop
+
+    for n in range(1, 3001):
+        log_drop("autopilot 1", "clock", "Clock frame 7 at step 35: frames are 2 steps", n)
+    lines = capsys.readouterr().err.splitlines()
+    assert len(lines) == 13 and "#10:" in lines[9] and "every 1000th" in lines[9]
+    assert lines[-1].startswith("autopilot 1: dropped clock #3000: Clock frame 7")

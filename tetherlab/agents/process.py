@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import json
 import queue
-import sys
 import time
 from pathlib import Path
 
@@ -38,6 +37,7 @@ from ..bus.keys import agent_key, ended_key, mission_key, world_key
 from ..bus.session import (
     bus_links,
     declare_publisher,
+    log_drop,
     newest_samples,
     open_session,
 )
@@ -241,7 +241,7 @@ class Agent:
     def _dropped(self, stream: str, err) -> None:
         """A bad sample from the bus: dropped, counted and logged (docs/bus.md)."""
         self.dropped[stream] = self.dropped.get(stream, 0) + 1
-        print(f"agent {self.id}: dropped {stream}: {err}", file=sys.stderr)
+        log_drop(f"agent {self.id}", stream, err, self.dropped[stream])
 
     def _next_tick(self) -> None:
         """Release the world up to the next tick and wait for it; at the tick, read the

@@ -18,7 +18,7 @@ import numpy as np
 from .. import frames
 from ..bus import messages as m
 from ..bus.keys import PREFIX, actuator_key, agent_key, ended_key
-from ..bus.session import bus_links, declare_publisher, open_session
+from ..bus.session import bus_links, declare_publisher, log_drop, open_session
 from ..config import Config, ConfigError
 from ..dialects import DIALECTS, MAV_TYPE_QUADROTOR
 from ..mavlink import mavlink2 as ml
@@ -154,6 +154,7 @@ class Autopilot:
         self.origin = (ap.origin_lat_deg, ap.origin_lon_deg, ap.origin_alt_m)
         self.t = 0.0
         self.last_gnss: m.GnssFix | None = None
+        self.drops: dict[str, int] = {}  # dropped bus samples by stream, for the log
         self.counters = {
             "bad_frames": 0,
             "rejected_signature": 0,
@@ -241,7 +242,8 @@ class Autopilot:
     def _dropped(self, stream: str, err) -> None:
         """A bad sample from the bus: dropped, counted and logged (docs/bus.md)."""
         self.counters["dropped_samples"] += 1
-        print(f"autopilot {self.id}: dropped {stream}: {err}", file=sys.stderr)
+        self.drops[stream] = self.drops.get(stream, 0) + 1
+        log_drop(f"autopilot {self.id}", stream, err, self.drops[stream])
 
     def on_clock(self, clock: m.Clock) -> None:
         if clock.frame == self.frame and self.last_cmd is not None:

@@ -9,6 +9,7 @@ With `router` set, every process is a client of that zenohd instead.
 from __future__ import annotations
 
 import json
+import sys
 
 import zenoh
 
@@ -68,3 +69,12 @@ def newest_samples(capacity: int):
     """A subscriber handler that keeps the newest `capacity` samples in a ring on the receive
     thread (read with `try_recv`): for a stream read now and then, not sample by sample."""
     return zenoh.handlers.RingChannel(capacity)
+
+
+def log_drop(who: str, stream: str, why, count: int) -> None:
+    """A dropped bus sample on stderr: the first ten of a stream, then every thousandth
+    with the count so far (every one is counted; a flood, or a world of another scenario
+    whose every clock is refused, must not fill the log at the world's rate)."""
+    if count <= 10 or count % 1000 == 0:
+        more = " (logging every 1000th from here)" if count == 10 else ""
+        print(f"{who}: dropped {stream} #{count}: {why}{more}", file=sys.stderr)

@@ -23,14 +23,13 @@ from __future__ import annotations
 import csv
 import json
 import queue
-import sys
 import threading
 import time
 from pathlib import Path
 
 from ..bus import messages as m
 from ..bus.keys import PREFIX, agent_key, ended_key, mission_key, world_key
-from ..bus.session import bus_links, declare_publisher, open_session
+from ..bus.session import bus_links, declare_publisher, log_drop, open_session
 from ..config import Config
 from ..mavlink import mavutil
 from ..records import AGENT_COLUMNS, UWB_COLUMNS
@@ -198,7 +197,7 @@ class GroundStation:
     def _dropped(self, kind: str, why) -> None:
         """A bad sample from the bus: dropped, counted and logged (docs/bus.md)."""
         self.dropped[kind] = self.dropped.get(kind, 0) + 1
-        print(f"gcs: dropped {kind} sample: {why}", file=sys.stderr)
+        log_drop("gcs", kind, why, self.dropped[kind])
 
     def _handle(self, kind: str, data: bytes) -> None:
         if kind == "agent":
