@@ -133,10 +133,10 @@ def test_a_tick_reads_the_newest_sample_published_before_it(tmp_path):
 
     agent.position_ring = ring = _Ring()
     ring.add(pose(87), pose(95), pose(96), pose(103))  # published at 92, 100, 101, 108
-    assert agent._take(m.Clock(20, 100, 1000).encode()).step == 100
+    agent._read_position(100)  # at the tick of step 100
     assert agent.pos[0] == 95
     ring.add(pose(112))  # published at 117; 96 and 103 came after the last tick
-    agent._take(m.Clock(21, 105, 1000).encode())
+    agent._read_position(105)
     assert agent.pos[0] == 96
-    agent._take(m.Clock(22, 120, 1000).encode())
+    agent._read_position(120)
     assert agent.pos[0] == 112 and agent.position_later == []

@@ -208,7 +208,7 @@ def test_a_run_directory_is_replaced_only_with_force(tmp_path):
     claim_run_dir(tmp_path / "empty")
     old = tmp_path / "old"
     old.mkdir()
-    (old / "run.json").write_text("{}")
+    (old / "run.json").write_text('{"scenario": "simulation", "status": "completed"}')
     with pytest.raises(UsageError, match="holds a run already; --force replaces it"):
         claim_run_dir(old)
     assert (old / "run.json").is_file()
@@ -217,6 +217,7 @@ def test_a_run_directory_is_replaced_only_with_force(tmp_path):
     other = tmp_path / "other"
     other.mkdir()
     (other / "thesis.tex").write_text("")
+    (other / "config.json").write_text("{}")  # a project's own config.json is not a run
     with pytest.raises(UsageError, match="not empty and not a run directory"):
         claim_run_dir(other, force=True)
     assert (other / "thesis.tex").is_file()
@@ -225,8 +226,9 @@ def test_a_run_directory_is_replaced_only_with_force(tmp_path):
 def test_check_validates_and_plans_without_starting_anything(run_cli, repo, tmp_path):
     res = run_cli("check", repo / "configs" / "simulation.toml", "--duration", "30", cwd=tmp_path)
     assert res.returncode == 0, res.stderr
-    # 30 s at 100 Hz; the paper's hover tension m_p g / (3 cos 35.26°) = 2.002 N
-    assert "plan: 3001 samples, tensions 2.002" in res.stdout and "of 20 N" in res.stdout
+    # what an agent plans: 30 s and 1 s more at 100 Hz; the paper's hover tension
+    # m_p g / (3 cos 35.26°) = 2.002 N
+    assert "plan: 3101 samples, tensions 2.002" in res.stdout and "of 20 N" in res.stdout
     res = run_cli("check", repo / "configs" / "simulation.toml", "--set", "seed=-1")
     assert res.returncode == 2 and "key 'seed' = -1" in res.stderr
     assert not (tmp_path / "runs").exists()

@@ -6,7 +6,6 @@ import json
 import os
 import socket
 import time
-import types
 
 import numpy as np
 import pytest
@@ -104,34 +103,25 @@ def test_mavlink_clients_that_come_and_go_leak_no_descriptor(tmp_path):
 
 
 def test_an_agent_counts_the_bad_samples_it_drops(tmp_path):
+    from test_agent_process import _Payload, _Ring
+
     from tetherlab.agents.process import Agent
-
-    class Payload:
-        def __init__(self, b):
-            self.b = b
-
-        def to_bytes(self):
-            return self.b
-
-    class Ring:  # the position stream's ring buffer on the bus (try_recv: newest samples)
-        def __init__(self, *payloads):
-            self.samples = [types.SimpleNamespace(payload=Payload(p)) for p in payloads]
-
-        def try_recv(self):
-            return self.samples.pop(0) if self.samples else None
 
     path, _ = scenario(tmp_path, base="single.toml")
     agent = Agent(load_config(path), 1)  # no socket before run()
     assert agent._take(b"") is None  # a bad tick
+    assert agent._take(m.Clock(1, 10, 1000).encode()).step == 10
     # measured at step 3, published at 3 + the profile's 5 ms latency: before the tick at 10
     good = m.Pose(1, 3, np.array([1.0, 2.0, 3.0]), np.array([1.0, 0, 0, 0])).encode()
     # the newest sample is garbage: dropped, counted, and the one before it is read
-    agent.position_ring = Ring(good, b"\x01\x03garbage")
-    tick = agent._take(m.Clock(1, 10, 1000).encode())
-    assert tick.step == 10 and agent.pos.tolist() == [1.0, 2.0, 3.0]
-    agent.pos, agent.position_ring = None, Ring(b"\x01\x03garbage")
-    assert agent._take(m.Clock(2, 20, 1000).encode()).step == 20
-    agent._on_mission(Payload(b"[" * 3000 + b"]" * 3000))
+    agent.position_ring = ring = _Ring()
+    ring.add(good, b"\x01\x03garbage")
+    agent._read_position(10)
+    assert agent.pos.tolist() == [1.0, 2.0, 3.0]
+    agent.pos = None
+    ring.add(b"\x01\x03garbage")
+    agent._read_position(20)
+    agent._on_mission(_Payload(b"[" * 3000 + b"]" * 3000))
     assert agent.dropped == {"optitrack": 2, "tick": 1, "mission": 1}
     assert agent.pos is None and agent.mission is None
 
@@ -310,13 +300,22 @@ def test_a_message_that_does_not_fit_its_fields_is_counted_not_fatal():
     from tetherlab.autopilot.link import Link
     from tetherlab.mavlink import mavlink2 as ml
 
-    link = Link(1, 1, "127.0.0.1", None, [], queue_.Queue())
-    far = ml.MAVLink_global_position_int_message(0, 2**40, 0, 0, 0, 0, 0, 0, 0)
-    link.send(far)
-    link.send(far)
-    assert link.unsendable == 2
-    link.send(ml.MAVLink_heartbeat_message(2, 3, 0, 0, 0, 3))  # the next one goes on
-    assert link.unsendable == 2
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as gcs:
+        gcs.bind(("127.0.0.1", 0))
+        gcs.settimeout(10)
+        link = Link(1, 1, "127.0.0.1", None, [("127.0.0.1", gcs.getsockname()[1])], queue_.Queue())
+        link.start()
+        try:
+            far = ml.MAVLink_global_position_int_message(0, 2**40, 0, 0, 0, 0, 0, 0, 0)
+            link.send(far)
+            link.send(far)
+            assert link.unsendable == 2
+            link.send(ml.MAVLink_heartbeat_message(2, 3, 0, 0, 0, 3))  # the next one goes on
+            data, _ = gcs.recvfrom(1024)  # the first datagram the ground station gets
+            (msg,) = ml.MAVLink(None).parse_buffer(data)
+            assert msg.get_type() == "HEARTBEAT" and link.unsendable == 2
+        finally:
+            link.close()
 
 
 def test_a_flood_of_bad_samples_is_counted_whole_and_logged_in_part(capsys):

@@ -38,8 +38,7 @@ def run_sensor(profile, seconds=20.0, seed=0, rate=RATE):
     snap = snapshot(0)
     for step in range(int(seconds * rate)):
         snap.step = step
-        if sensor.due(step):
-            sensor.sample(snap)
+        sensor.sample(snap)  # measures only at the steps where a sample is due
         if sensor.queue:
             out += [(step, msg) for msg in sensor.pop_due(step)]
     return sensor, out

@@ -167,9 +167,9 @@ def cmd_plan(args) -> int:
 def cmd_check(args) -> int:
     """Everything `run` checks before it starts a process, and the plan the agents will fly
     (the tracked part of it), with no process started: 0 good, 1 infeasible, 2 refused."""
+    from .agents.reference import reference_for
     from .gcs.rehearsal import resolve
     from .model.planner import PlanInfeasible
-    from .scenario import plan_scenario
 
     cfg = resolve(args.config, track_s=args.duration, sets=parse_overrides(args.set))
     sc = cfg.scenario
@@ -182,7 +182,7 @@ def cmd_check(args) -> int:
         print("no payload plan: each UAV flies the trajectory the scenario gives")
         return 0
     try:
-        plan = plan_scenario(cfg, horizon_s=ms.track_s)
+        plan = reference_for(cfg, 1).plan  # what every agent plans, to its last sample
     except PlanInfeasible as err:
         print(f"tetherlab check: {cfg.path}: the plan is infeasible at {err}", file=sys.stderr)
         return 1
@@ -225,11 +225,16 @@ def _where(err: Exception) -> str:
     line that a bug report can start from, instead of a traceback."""
     import traceback
 
-    ours = [f for f in traceback.extract_tb(err.__traceback__) if "/tetherlab/" in f.filename]
+    package = Path(__file__).resolve().parent
+    ours = []
+    for f in traceback.extract_tb(err.__traceback__):
+        path = Path(f.filename).resolve()
+        if path.is_relative_to(package):
+            ours.append((path.relative_to(package.parent), f))
     if not ours:
         return ""
-    f = ours[-1]
-    return f" (at tetherlab/{f.filename.rsplit('/tetherlab/', 1)[1]}:{f.lineno}, {f.name})"
+    path, f = ours[-1]
+    return f" (at {path}:{f.lineno}, {f.name})"
 
 
 def _serve(name: str, make) -> int:
@@ -440,7 +445,14 @@ def _instance_sets(args, sets: dict) -> dict:
     return {**sets, **instance_overrides(load_config(args.config, sets), args.instance)}
 
 
-RUN_FILES = ("run.json", "config.json")  # what makes a directory a run's
+def _is_run_dir(d: Path) -> bool:
+    """A directory `tetherlab run` wrote: its run.json, written at the start, says which
+    scenario and how the run stands. (A config.json alone is anyone's.)"""
+    try:
+        info = json.loads((d / "run.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(info, dict) and {"scenario", "status"} <= info.keys()
 
 
 def claim_run_dir(out: Path, force: bool = False) -> None:
@@ -453,7 +465,7 @@ def claim_run_dir(out: Path, force: bool = False) -> None:
         raise UsageError(f"--out {out}: a file, not a directory")
     if not any(out.iterdir()):
         return
-    if not any((out / f).is_file() for f in RUN_FILES):
+    if not _is_run_dir(out):
         raise UsageError(f"--out {out}: not empty and not a run directory; give a new one")
     if not force:
         raise UsageError(f"--out {out}: holds a run already; --force replaces it")
@@ -782,7 +794,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_set(r)
     r.add_argument("--out", metavar="DIR", help="run directory (default: runs/<name>-<time>)")
     r.add_argument(
-        "--force", action="store_true", help="replace the run already in --out (never other files)"
+        "--force",
+        action="store_true",
+        help="replace the run in --out (only a directory a run wrote)",
     )
     rmode = r.add_mutually_exclusive_group()
     rmode.add_argument("--lockstep", dest="mode", action="store_const", const="lockstep")

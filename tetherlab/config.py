@@ -287,13 +287,22 @@ class SensorsSection(_Strict):
 
 
 def _zenoh_endpoint(value: str | None) -> str | None:
-    """PROTO/HOST:PORT (Zenoh's locator form, e.g. tcp/127.0.0.1:7447, tcp/[::1]:7447)."""
+    """Zenoh's locator: PROTO/HOST:PORT (tcp/127.0.0.1:7447, tcp/[::1]:7447), or
+    unixsock-stream/PATH; `?metadata` and `#config` may follow."""
     if value is None:
         return value
     proto, sep, addr = value.partition("/")
-    host, _, port = addr.split("#", 1)[0].rpartition(":")
-    if not sep or proto not in ZENOH_PROTOCOLS:
-        raise ValueError(f"expected PROTO/HOST:PORT with PROTO one of {', '.join(ZENOH_PROTOCOLS)}")
+    addr = addr.split("#", 1)[0].split("?", 1)[0]
+    if not sep or proto not in (*ZENOH_PROTOCOLS, "unixsock-stream"):
+        raise ValueError(
+            f"expected PROTO/HOST:PORT with PROTO one of {', '.join(ZENOH_PROTOCOLS)}, "
+            "or unixsock-stream/PATH"
+        )
+    if proto == "unixsock-stream":
+        if not addr:
+            raise ValueError("expected unixsock-stream/PATH")
+        return value
+    host, _, port = addr.rpartition(":")
     if not host or not port.isdigit() or int(port) > 65535:
         raise ValueError("expected PROTO/HOST:PORT, PORT 0..65535")
     return value

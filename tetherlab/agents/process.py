@@ -40,6 +40,7 @@ from ..bus.session import (
     log_drop,
     newest_samples,
     open_session,
+    world_ended,
 )
 from ..config import Config, ConfigError
 from ..dialects import dialect_of_heartbeat
@@ -198,14 +199,12 @@ class Agent:
             self.pub_state.put(self.last_state)
 
     def _take(self, data: bytes) -> m.Clock | None:
-        """Decode one tick from the inbox, and read the position samples it follows."""
+        """Decode one tick from the inbox."""
         try:
-            tick = m.Clock.decode(data)
+            return m.Clock.decode(data)
         except m.DecodeError as err:
             self._dropped("tick", err)
             return None
-        self._read_position(tick.step)
-        return tick
 
     def _read_position(self, step: int) -> None:
         """The newest usable position sample that the world published up to the tick's
@@ -264,6 +263,7 @@ class Agent:
                 break
         if self.realtime:
             self._catch_up()
+        self._read_position(self.step)  # once, for the tick this period goes on from
         self.tick_started = time.monotonic()  # the period's start, for its jitter
         self._pump()
         self._companion_heartbeat()
@@ -524,7 +524,8 @@ class Agent:
             )
         ]
         if not self.wall_clock:  # a world to wait on: its end is this flight's too
-            subs.append(self._subscribe(session, ended_key(self.run_name), self._on_world_ended))
+            ended = world_ended(self.stop)
+            subs.append(self._subscribe(session, ended_key(self.run_name), ended))
             # UAV I's own tick, and its position stream into a ring buffer filled on the
             # bus's receive thread: the 120 Hz samples an agent does not read cost it no
             # Python call, no thread hop and no decode (no IMU: the autopilot's business)
@@ -750,7 +751,3 @@ class Agent:
     def stop(self, reason: str) -> None:
         self.stop_reason = reason
         self._stop = True
-
-    def _on_world_ended(self, sample) -> None:
-        why = sample.payload.to_bytes().decode(errors="replace")[:200]
-        self.stop(f"the world ended ({why})")

@@ -18,7 +18,7 @@ import numpy as np
 from .. import frames
 from ..bus import messages as m
 from ..bus.keys import PREFIX, actuator_key, agent_key, ended_key
-from ..bus.session import bus_links, declare_publisher, log_drop, open_session
+from ..bus.session import bus_links, declare_publisher, log_drop, open_session, world_ended
 from ..config import Config, ConfigError
 from ..dialects import DIALECTS, MAV_TYPE_QUADROTOR
 from ..mavlink import mavlink2 as ml
@@ -712,20 +712,21 @@ class Autopilot:
         """Handle queued items in order. Only the newest Clock of a batch is answered: in
         realtime a backlog of clocks means this process fell behind, and answering stale
         frames would only add latency (lockstep never queues more than one)."""
-        clocks, bad = [], set()
+        clocks: dict[int, m.Clock | None] = {}  # batch index -> its clock (None: malformed)
         for k, (kind, who, data) in enumerate(batch):
             if kind == "world" and who.endswith("/clock"):
                 try:  # a malformed sample must not stand in for the real Clock
-                    self._clock_of(data)
-                    clocks.append(k)
+                    clocks[k] = self._clock_of(data)
                 except m.DecodeError as err:
-                    bad.add(k)
+                    clocks[k] = None
                     self._dropped("clock", err)
-        skip = set(clocks[:-1])
-        self.counters["skipped_clocks"] += len(skip)
-        skip |= bad
+        good = [k for k, c in clocks.items() if c is not None]
+        self.counters["skipped_clocks"] += max(len(good) - 1, 0)
+        newest = good[-1] if good else None
         for k, item in enumerate(batch):
-            if k not in skip:
+            if k == newest:
+                self.on_sample("clock", clocks[k])  # decoded once, above
+            elif k not in clocks:
                 self.handle_item(item)
 
     def handle_item(self, item) -> None:
@@ -765,15 +766,9 @@ class Autopilot:
                         lambda s: self.inbox.put(("world", str(s.key_expr), s.payload.to_bytes())),
                     )
                 ]
-                subs.append(  # a world that ends leaves nothing to fly: stop, saying so
-                    session.declare_subscriber(
-                        ended_key(self.run_name),
-                        lambda s: self.stop(
-                            "the world ended ("
-                            + s.payload.to_bytes().decode(errors="replace")[:200]
-                            + ")"
-                        ),
-                    )
+                # a world that ends leaves nothing to fly: stop, saying so
+                subs.append(
+                    session.declare_subscriber(ended_key(self.run_name), world_ended(self.stop))
                 )
                 if self.gate_agent:
                     subs.append(

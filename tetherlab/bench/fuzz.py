@@ -153,8 +153,8 @@ def fuzz(frames: int, samples: int, seed: int = 0) -> dict:
     from .mavlink import single_scenario
 
     rng = np.random.default_rng(seed)
-    cfg, port, zport = single_scenario("fuzz")
-    run, tmp = f"fuzz{port}", cfg.parent
+    cfg, port, zport, run = single_scenario("fuzz")
+    tmp = cfg.parent
     out = {"mavlink_frames": 0, "bus_samples": 0, "crashes": 0, "hangs": 0}
     group = ProcessGroup(tmp / "logs")
     world = group.start("world", tetherlab_argv("world", cfg, "--realtime", "--duration", 3600))

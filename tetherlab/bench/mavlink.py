@@ -62,27 +62,28 @@ SINGLE_FALLBACK = {
 }
 
 
-def single_scenario(prefix: str) -> tuple[Path, int, int]:
+def single_scenario(prefix: str) -> tuple[Path, int, int, str]:
     """single.toml in a new temporary directory, on a Zenoh endpoint, MAVLink port and run
-    name of its own: (its path, the MAVLink TCP port, the Zenoh port)."""
+    name of its own: (its path, the MAVLink TCP port, the Zenoh port, the run name)."""
     tmp = Path(tempfile.mkdtemp(prefix=f"tetherlab-{prefix}-"))
     port, zport = _free_port(), _free_port()
+    run = f"{prefix}{port}"
     cfg = tmp / "single.toml"
     cfg.write_text(
         (SINGLE.read_text() if SINGLE.is_file() else tomli_w.dumps(SINGLE_FALLBACK))
         + (
-            f'\n[bus]\nworld_endpoint = "tcp/127.0.0.1:{zport}"\nrun = "{prefix}{port}"\n'
+            f'\n[bus]\nworld_endpoint = "tcp/127.0.0.1:{zport}"\nrun = "{run}"\n'
             f"\n[autopilot]\ntcp_base_port = {port}\n"
         )
     )
-    return cfg, port, zport
+    return cfg, port, zport, run
 
 
 def run() -> dict:
     from ..gcs.launcher import ProcessGroup, tetherlab_argv
     from ..mavlink import mavutil
 
-    cfg, port, _zport = single_scenario("bench")
+    cfg, port, _, _ = single_scenario("bench")
     group = ProcessGroup()
     try:
         group.wait_ready(

@@ -78,3 +78,14 @@ def log_drop(who: str, stream: str, why, count: int) -> None:
     if count <= 10 or count % 1000 == 0:
         more = " (logging every 1000th from here)" if count == 10 else ""
         print(f"{who}: dropped {stream} #{count}: {why}{more}", file=sys.stderr)
+
+
+def world_ended(stop):
+    """A handler for the world's last word (world/0/ended): `stop(reason)` with "the world
+    ended (why)". Agents, autopilots and the ground station stop with their world."""
+
+    def ended(sample) -> None:
+        why = sample.payload.to_bytes().decode(errors="replace")[:200]
+        stop(f"the world ended ({why})")
+
+    return ended

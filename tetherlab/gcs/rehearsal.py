@@ -35,6 +35,7 @@ from ..model.planner import PlanInfeasible
 from ..scenario import plan_scenario
 from .backends import Backend, Builtin
 from .launcher import ProcessGroup, tetherlab_argv
+from .station import ALL_LANDED
 
 
 def resolve(
@@ -250,7 +251,9 @@ def rehearse(
             progress.done()
     summaries = {name: group.summary(c, timeout_s=2.0) for name, c in children.items()}
     gcs = summaries.get("gcs") or {}
-    if status == "completed" and gcs.get("stop_reason", "").startswith("agent"):
+    # the ground station exits 0 whenever it stops on its own: a failed agent, or a world
+    # that ended before every agent landed, is a failed run all the same
+    if status == "completed" and gcs.get("stop_reason") not in (None, ALL_LANDED):
         status, reason = "failed", gcs["stop_reason"]
     world = summaries.get("world") or {}
     info = {

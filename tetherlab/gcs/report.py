@@ -22,7 +22,7 @@ import numpy as np
 from ..config import SinusoidTrajectory
 from ..model.trajectory import Sinusoid
 from ..records import TRUTH_TAIL, agent_columns_of, uav_column
-from .verdict import judge
+from .verdict import autopilot_summaries, judge
 
 
 def _table(path: Path) -> dict[str, np.ndarray]:
@@ -211,14 +211,13 @@ def run_health(run: dict) -> dict:
     ticks came late says so here, even when its errors look good)."""
     s = run.get("summaries") or {}
     world = s.get("world") or {}
-    autopilots = {n[len("autopilot") :]: v for n, v in s.items() if n.startswith("autopilot")}
-    autopilots.update(world.get("autopilots") or {})
+    autopilots = {u: a for u, a in autopilot_summaries(s).items() if a}
     agents = {n[len("agent") :]: v for n, v in s.items() if n.startswith("agent") and v}
     # the agents' tick jitter is the wall clock's: a loop figure only where the loop paces
     # to it (realtime); in lockstep it is how fast the machine was, and changes run to run
-    realtime = run.get("mode") == "realtime"
-    jitter = [a.get("jitter_ms_p99") for a in agents.values() if realtime]
-    jitter = [j for j in jitter if j is not None]
+    jitter = []
+    if run.get("mode") == "realtime":
+        jitter = [a["jitter_ms_p99"] for a in agents.values() if a.get("jitter_ms_p99") is not None]
     return {
         "lockstep_timeouts": sum((world.get("lockstep_timeouts") or {}).values()),
         "deadline_misses": world.get("deadline_misses"),
@@ -495,7 +494,7 @@ def compare_table(
         return f"{val(x, k):.{digits}f}" + (" (↓)" if better else "")
 
     if fmt == "markdown":
-        lines = ["| UAV | run | " + " | ".join(heads) + " |", "|---|---|---|---|---|"]
+        lines = ["| UAV | run | " + " | ".join(heads) + " |", "|" + "---|" * (2 + len(heads))]
         for label, u, v in rows:
             lines.append(
                 f"| {label} | {name_a} | " + " | ".join(cell(u, v, k) for k in COMPARE_KEYS) + " |"

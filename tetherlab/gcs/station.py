@@ -29,13 +29,14 @@ from pathlib import Path
 
 from ..bus import messages as m
 from ..bus.keys import PREFIX, agent_key, ended_key, mission_key, world_key
-from ..bus.session import bus_links, declare_publisher, log_drop, open_session
+from ..bus.session import bus_links, declare_publisher, log_drop, open_session, world_ended
 from ..config import Config
 from ..mavlink import mavutil
 from ..records import AGENT_COLUMNS, UWB_COLUMNS
 from ..serve import announce
 
 ENDED = (m.PHASE["done"], m.PHASE["failed"])
+ALL_LANDED = "every agent landed and disarmed"  # the ground station's one good end
 
 
 class _TlogWriter:
@@ -268,14 +269,8 @@ class GroundStation:
                     session.declare_subscriber(
                         world_key(run, "status"), lambda s: put(("status", s.payload.to_bytes()))
                     ),
-                    session.declare_subscriber(  # nothing more to record: stop, saying so
-                        ended_key(run),
-                        lambda s: self.stop(
-                            "the world ended ("
-                            + s.payload.to_bytes().decode(errors="replace")[:200]
-                            + ")"
-                        ),
-                    ),
+                    # nothing more to record: stop with the world, saying so
+                    session.declare_subscriber(ended_key(run), world_ended(self.stop)),
                 ]
                 pub_mission = declare_publisher(session, mission_key(run))
                 if self.tlog:
@@ -359,7 +354,5 @@ class GroundStation:
                     except queue.Empty:
                         break
                 failed = [i for i, p in self.phase.items() if p == m.PHASE["failed"]]
-                self.stop_reason = (
-                    f"agent(s) {failed} failed" if failed else "every agent landed and disarmed"
-                )
+                self.stop_reason = f"agent(s) {failed} failed" if failed else ALL_LANDED
                 return

@@ -34,6 +34,14 @@ class Verdict:
         return "; ".join(self.reasons) or None
 
 
+def autopilot_summaries(summaries: dict) -> dict:
+    """UAV (as a string) -> its autopilot's summary: those in processes of their own
+    (`autopilotI` in run.json) and those the world hosts (its summary's `autopilots`)."""
+    out = {n[len("autopilot") :]: s for n, s in summaries.items() if n.startswith("autopilot")}
+    out.update((summaries.get("world") or {}).get("autopilots") or {})
+    return out
+
+
 def judge(run: dict, report: dict, scenario: dict) -> Verdict:
     """`run`: run.json (status, reason, summaries); `report`: the report's figures;
     `scenario`: the resolved scenario (config.json's)."""
@@ -60,10 +68,8 @@ def judge(run: dict, report: dict, scenario: dict) -> Verdict:
     dropped = {r: k for r, k in (world.get("dropped_commands") or {}).items() if k}
     if dropped:
         degraded.append(f"the world dropped actuator commands {dropped}")
-    # autopilots in processes of their own, and those the world hosts
-    autopilots = {name: s for name, s in summaries.items() if name.startswith("autopilot")}
-    autopilots.update({f"autopilot{u}": s for u, s in (world.get("autopilots") or {}).items()})
-    for name, s in sorted(autopilots.items()):
+    for u, s in sorted(autopilot_summaries(summaries).items()):
+        name = f"autopilot{u}"
         if not s:
             continue
         keys = ("bad_frames", "rejected_signature", "rejected_targets", "dropped_samples")

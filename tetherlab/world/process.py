@@ -30,7 +30,7 @@ import numpy as np
 
 from ..bus import messages as m
 from ..bus.keys import agent_key, ended_key, world_key
-from ..bus.session import bus_links, declare_publisher, open_session
+from ..bus.session import bus_links, declare_publisher, log_drop, open_session
 from ..config import Config
 from ..records import truth_columns
 from ..serve import announce
@@ -144,6 +144,8 @@ class World:
         self.forces = [(self._body_index(f.body), f) for f in sc.forces]
         self._wind = self._force = None  # wind_at's and forces_at's last values
         self._active_forces: list[int] = []
+        self._gusting = False  # a gust was active at the last step
+        self._state_drops: dict[int, int] = {}  # malformed agent states, by UAV, for the log
         self.events: list[dict] = []
         self.stop_reason: str | None = None
         self._stop = threading.Event()
@@ -185,8 +187,11 @@ class World:
         gusts = self.cfg.scenario.wind.gusts
         if gusts:
             t = step / self.rate
-            return self.steady_wind + self.turb_now + gust_velocity(t, gusts)
-        if fresh:
+            if any(0.0 <= t - g.start_s <= g.duration_s for g in gusts):
+                self._gusting = True
+                return self.steady_wind + self.turb_now + gust_velocity(t, gusts)
+        if fresh or self._gusting:  # a gust just ended: the cache is stale
+            self._gusting = False
             self._wind = self.steady_wind + self.turb_now
         return self._wind
 
@@ -361,7 +366,8 @@ class World:
         try:
             st = m.AgentStatus.decode(payload)
         except m.DecodeError as err:
-            log.warning("dropped agent state of UAV %d: %s", uav, err)
+            self._state_drops[uav] = n = self._state_drops.get(uav, 0) + 1
+            log_drop("world", f"agent state of UAV {uav}", err, n)
             return
         if st.uav == uav:
             with self.port.cond:
@@ -408,7 +414,10 @@ class World:
                     raise
                 finally:  # while the session is still open: drivers undeclare what they hold
                     if hasattr(self, "pub_ended"):  # the others stop with it, saying why
-                        self.pub_ended.put(self.stop_reason or "stopped")
+                        try:
+                            self.pub_ended.put(self.stop_reason or "stopped")
+                        except Exception as err:  # noqa: BLE001 - the drivers close all the same
+                            log.warning("world/0/ended not sent: %s", err)
                     for d in self._opened:
                         d.close(self.stop_reason)
                     for s in getattr(self, "agent_subs", []):

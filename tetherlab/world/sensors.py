@@ -117,12 +117,9 @@ class Sensor:
         self.latency_steps = profile.latency_steps(physics_rate_hz)
         self.queue: deque = deque()
         self.dt_s = 1.0 / profile.rate_hz
-        self.next_step = 0  # the next step at which a sample is due
-
-    def due(self, step: int) -> bool:
-        """A sample is due at the steps where step * rate // physics_rate changes (step 0
-        included), and stays due until taken."""
-        return step >= self.next_step
+        # the next step at which a sample is due: where step * rate // physics_rate changes
+        # (step 0 included); it stays due until taken
+        self.next_step = 0
 
     def sample(self, snap: Snapshot) -> None:
         """Measure (if due), queue for publication after the latency, dropping some."""

@@ -286,6 +286,8 @@ class Physics:
         # Reused every step: valid until the next call (copy what you keep).
         self._in_contact = np.full(n + 1, -1, dtype=np.int8)  # not known before a step
         self._flipped = np.zeros(n + 1, dtype=bool)
+        self._none_n, self._none_bodies = np.zeros(n, bool), np.zeros(n + 1, bool)
+        self._none_n.flags.writeable = self._none_bodies.flags.writeable = False
         self._outputs = ph.StepOutputs(
             self._tension,
             self._accel,
@@ -338,8 +340,8 @@ class Physics:
             a,
             c,
         )
-        z = np.zeros(p.n, dtype=bool)
-        return ph.StepOutputs(t, a, c, z, z.copy(), np.zeros(p.n + 1, bool))
+        # no step: nothing dropped, engaged or flipped (shared, read-only)
+        return ph.StepOutputs(t, a, c, self._none_n, self._none_n, self._none_bodies)
 
     def hover_command(self) -> np.ndarray:
         """The rotor command that keeps the current rotor speeds (open-loop hold)."""

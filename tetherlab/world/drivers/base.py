@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from ...bus import messages as m
+from ...bus.session import log_drop
 from ...config import Config
 
 log = logging.getLogger("tetherlab.world")
@@ -65,8 +66,8 @@ class WorldPort:
         """A vehicle's message refused: counted by reason, logged (docs/bus.md)."""
         with self.cond:
             d = self.counters.dropped_commands
-            d[reason] = d.get(reason, 0) + 1
-        log.warning("dropped actuator message: %s", detail)
+            d[reason] = n = d.get(reason, 0) + 1
+        log_drop("world", f"actuator message ({reason})", detail, n)
 
     def lockstep_timeout(self, uav: int, what: str) -> None:
         self.counters.lockstep_timeouts[uav] = self.counters.lockstep_timeouts.get(uav, 0) + 1
