@@ -60,7 +60,7 @@ def test_run_flies_autopilots_already_running_elsewhere(tmp_path):
     port = free_port()
     extra = (
         f"\n[autopilot]\ntcp_base_port = {port}\n"
-        "\n[mission]\ntrack_at_s = 6.0\ntrack_s = 8.0\n\n[report]\nsettle_s = 3.0\n"
+        "\n[mission]\ntrack_at_s = 5.0\ntrack_s = 7.0\n\n[report]\nsettle_s = 2.0\n"
     )
     path, _ = scenario(tmp_path, extra, base="single.toml")
     out = tmp_path / "run"

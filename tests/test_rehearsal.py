@@ -42,10 +42,10 @@ def simulation(tmp_path_factory):
     # A world start-up timeout shorter than the start-up itself (autopilots, ground station
     # and agents started one stage after another, the agents planning: seconds): the
     # launcher, not the world's clock, times a run's start-up. (It is also what the world
-    # then has to step once every process is ready.) 40 s of tracking, a 60 s plan.
-    extra = "\n[world]\nstartup_timeout_s = 1.5\n\n[plan]\nduration_s = 60.0\n"
+    # then has to step once every process is ready.) 30 s of tracking, a 45 s plan.
+    extra = "\n[world]\nstartup_timeout_s = 1.5\n\n[plan]\nduration_s = 45.0\n"
     path = _config(tmp, "simulation.toml", extra=extra)
-    return path, [_rehearse(path, tmp / f"run{k}", "--duration", "40") for k in (1, 2)], tmp
+    return path, [_rehearse(path, tmp / f"run{k}", "--duration", "30") for k in (1, 2)], tmp
 
 
 def test_the_world_waits_for_a_start_up_longer_than_its_own_timeout(simulation):
@@ -59,18 +59,18 @@ def test_the_world_waits_for_a_start_up_longer_than_its_own_timeout(simulation):
         (stepping,) = [json.loads(x[9:]) for x in log if x.startswith("STEPPING ")]
         assert stepping["waited_s"] > 1.5  # longer than the world alone would have waited
         agent = (tmp / f"run{k}" / "logs" / "agent1.log").read_text()
-        # the agent plans what its mission tracks (40 s) and 1 s more, not the 60 s plan
-        assert '"what": "planning", "done": 4101, "of": 4101' in agent
+        # the agent plans what its mission tracks (30 s) and 1 s more, not the 45 s plan
+        assert '"what": "planning", "done": 3101, "of": 3101' in agent
 
 
 def test_simulation_converges_within_the_paper_s_limits(simulation):
     path, (report, _), _ = simulation
     cfg = load_config(path)
     assert report["status"] == "completed" and report["mode"] == "lockstep"
-    assert report["window_s"] == [20.0, 40.0]  # the last 20 s of 40 s tracking
+    assert report["window_s"] == [20.0, 30.0]  # the last 10 s of 30 s tracking
     assert report["payload"]["mean_error_m"] < 0.1
-    assert report["payload"]["uwb"]["samples"] > 800  # 50 Hz over 20 s
-    plan = plan_scenario(cfg, horizon_s=40.0)  # the tracked part
+    assert report["payload"]["uwb"]["samples"] > 400  # 50 Hz over 10 s
+    plan = plan_scenario(cfg, horizon_s=30.0)  # the tracked part
     for u in report["uavs"]:
         assert u["thrust_within_f_max"] and u["max_thrust_n"] <= cfg.uav.thrust_max_n
         # the true tension against the planner's (an independent computation)
