@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 from procs import scenario, tetherlab
+from pymavlink import mavutil
 
 ARDUCOPTER = os.environ.get("TETHERLAB_ARDUCOPTER")
 pytestmark = pytest.mark.skipif(
@@ -50,8 +51,25 @@ def test_simulation_flown_by_arducopter(tmp_path):
         # every parameter of the profile's file was found, under the name this build knows,
         # with its value; the .tlog holds what the ground station counted (flushed, closed)
         params = info["summaries"][f"agent{i}"]["params"]
-        assert params["checked"] == 43 and params["written"] == []
+        wanted = (out / f"ardupilot{i}" / "defaults.parm").read_text()
+        assert params["checked"] == len(set(_param_names(wanted))) and params["written"] == []
         assert info["summaries"]["gcs"]["tlog_messages"][f"vehicle{i}"] > 1000
+    # SITL framed at the world's 800 Hz (SIM_RATE_HZ) and ArduCopter's loop held its 400 Hz
+    # (its dataflash log's performance records, after boot)
+    assert world["frames"] / world["sim_time_s"] == pytest.approx(800, rel=1e-3)
+    log = mavutil.mavlink_connection(str(next((out / "ardupilot1" / "logs").glob("*.BIN"))))
+    rates = []
+    while (pm := log.recv_match(type="PM")) is not None:
+        rates.append(pm.LR)
+    assert len(rates) > 5 and min(rates[1:]) >= 399
+
+
+def _param_names(parm_text: str) -> list[str]:
+    """The names a defaults.parm holds, each old name counted as its parameter's."""
+    from tetherlab.ardupilot_params import canonical
+
+    rows = [ln.split()[0] for ln in parm_text.splitlines() if ln.strip() and ln[0] != "#"]
+    return [canonical(n) for n in rows]
 
 
 def test_a_sitl_that_dies_is_named_and_the_run_keeps_its_data(tmp_path):

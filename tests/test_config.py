@@ -310,6 +310,25 @@ def test_overrides_reach_child_processes_unchanged():
     assert args[::2] == ["--set"] * 3
     assert parse_overrides(args[1::2]) == sets
     assert parse_overrides(["a.b=[1, 2.5]", "a.c=true"]) == {"a.b": [1, 2.5], "a.c": True}
+    # a table (`--set 'ardupilot.params={SIM_SPEEDUP=2}'`) reached the children as a string
+    table = {"ardupilot.params": {"PSC_JERK_Z": 40.0, "ATC_INPUT_TC": 0.1}}
+    cfg = load_config(CONFIGS / "simulation.toml", table)
+    child = load_config(CONFIGS / "simulation.toml", parse_overrides(set_args(cfg.overrides)[1::2]))
+    assert child.scenario.ardupilot.params == table["ardupilot.params"]
+
+
+def test_sitl_frames_at_the_world_s_control_rate():
+    """SITL's SIM_RATE_HZ is set from [ardupilot] control_rate_hz (800 Hz: two frames per
+    400 Hz ArduCopter loop), and one that disagrees is refused by name."""
+    from tetherlab.gcs.backends import ardupilot_params
+
+    cfg = load_config(CONFIGS / "simulation.toml")
+    ap = cfg.scenario.ardupilot
+    assert ardupilot_params(cfg)["SIM_RATE_HZ"] == ap.control_rate_hz == 800
+    assert ap.physics_rate_hz % ap.control_rate_hz == 0
+    bad = load_config(CONFIGS / "simulation.toml", {"ardupilot.params.SIM_RATE_HZ": 1200})
+    with pytest.raises(ConfigError, match="SIM_RATE_HZ = 1200 but ardupilot.control_rate_hz = 800"):
+        ardupilot_params(bad)
 
 
 def test_set_reaches_the_payload_s_mass():

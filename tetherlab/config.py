@@ -355,11 +355,14 @@ class ArdupilotSection(_Strict):
     """ArduPilot SITL flying the UAVs (`tetherlab run --autopilot ardupilot:PATH`): how the
     rehearsal changes the scenario for it (gcs/rehearsal.py) and how it starts SITL."""
 
-    # SITL's frame rate is the world's control rate. ArduPilot wants it above its 400 Hz
-    # loop (SIM_RATE_HZ, 1200 by default): at 400 Hz frames its loop ran at 290 Hz and its
-    # pre-arm check refused ("Main loop slow"). One physics step per frame.
-    physics_rate_hz: Annotated[int, Field(ge=10, le=100_000)] = 1200
-    control_rate_hz: Annotated[int, Field(ge=100)] = 1200
+    # SITL's frame rate (its SIM_RATE_HZ, set from this) is the world's control rate.
+    # ArduCopter wants it above its 400 Hz loop: at 400 Hz frames its loop ran at 290 Hz and
+    # its pre-arm check refused ("Main loop slow"); at 800 Hz (two frames a loop) it ran at
+    # 400 Hz with fewer long loops than at SITL's default 1200 Hz, and each frame is a round
+    # trip through every SITL, so fewer frames are what makes three SITLs faster than real
+    # time (docs/vehicle-loop.md). Two physics steps a frame keep the step under 1 ms.
+    physics_rate_hz: Annotated[int, Field(ge=10, le=100_000)] = 1600
+    control_rate_hz: Annotated[int, Field(ge=100)] = 800
     # ArduCopter starts on the ground and needs sim time to boot, converge its EKF, arm and
     # take off (about 45 s to arm from a wiped eeprom): added to mission.track_at_s.
     arming_allowance_s: NonNegative = 75.0
@@ -677,8 +680,16 @@ def instance_overrides(cfg: Config, k: int) -> dict[str, Any]:
 
 def set_args(overrides: dict[str, Any]) -> list[str]:
     """parse_overrides' inverse: `--set KEY=VALUE` arguments for a child process (a JSON
-    scalar or list is a TOML value, so the child validates the same configuration)."""
-    return [x for key, value in overrides.items() for x in ("--set", f"{key}={json.dumps(value)}")]
+    scalar or list is a TOML value, so the child validates the same configuration; a table,
+    which JSON would not write as TOML, goes as one dotted key per value)."""
+
+    def flat(key: str, value) -> list[tuple[str, Any]]:
+        if isinstance(value, dict):
+            return [kv for k, v in value.items() for kv in flat(f"{key}.{k}", v)]
+        return [(key, value)]
+
+    pairs = [kv for key, value in overrides.items() for kv in flat(key, value)]
+    return [x for key, value in pairs for x in ("--set", f"{key}={json.dumps(value)}")]
 
 
 def _apply_overrides(data: dict, overrides: dict[str, Any], path: Path) -> None:

@@ -159,14 +159,24 @@ def ardupilot_param_file(cfg: Config) -> Path:
 
 
 def ardupilot_params(cfg: Config) -> dict[str, float]:
-    """What UAV I's ArduCopter must run with: the profile's parameter file (or [ardupilot]
-    param_file), then [ardupilot] params, by today's names (tetherlab/ardupilot_params.py)."""
+    """What UAV I's ArduCopter must run with: SITL's frame rate (SIM_RATE_HZ, the world's
+    control rate), the profile's parameter file (or [ardupilot] param_file), then
+    [ardupilot] params, by today's names (tetherlab/ardupilot_params.py)."""
     path = ardupilot_param_file(cfg)
     try:
         params = read_parm(path)
     except ParamFileError as err:
         raise ConfigError(str(err)) from None
-    return {**params, **{canonical(k): float(v) for k, v in cfg.scenario.ardupilot.params.items()}}
+    ap = cfg.scenario.ardupilot
+    own = {canonical(k): float(v) for k, v in ap.params.items()}
+    rate = own.get("SIM_RATE_HZ", params.get("SIM_RATE_HZ", ap.control_rate_hz))
+    if rate != ap.control_rate_hz:
+        raise ConfigError(
+            f"{cfg.path}: SIM_RATE_HZ = {rate:g} but ardupilot.control_rate_hz = "
+            f"{ap.control_rate_hz}: SITL's frame rate is the world's control rate (set "
+            "ardupilot.control_rate_hz instead)"
+        )
+    return {"SIM_RATE_HZ": float(ap.control_rate_hz), **params, **own}
 
 
 def sitl_argv(cfg: Config, binary: Path, uav: int, run_dir: Path) -> list[str]:

@@ -49,6 +49,9 @@ class ArdupilotSitl(Driver):
             }
         }
 
+    def on_sample(self, uav, stream, msg) -> bool:
+        return stream == "imu"  # SITL makes its own IMU from the reply: no one reads this
+
     def missing(self, frame, lockstep):
         return self.bridge.missing()  # SITL waits for its reply in both modes
 
