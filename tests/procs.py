@@ -130,10 +130,11 @@ def scenario(
     base: str = "simulation.toml",
     name: str = "scenario.toml",
     bus_extra: str = "",
+    proto: str = "tcp",
 ) -> tuple[Path, str]:
     """A copy of a shipped scenario on a free port with `extra` TOML merged in; (path,
     endpoint)."""
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    endpoint = f"{proto}/127.0.0.1:{free_port()}"
     text = (REPO / "configs" / base).read_text()
     bus = f'\n[bus]\nworld_endpoint = "{endpoint}"\nrun = "t{free_port()}"\n{bus_extra}'
     path = tmp_path / name

@@ -12,6 +12,8 @@ import numpy as np
 import pytest
 from procs import free_port, scenario, tetherlab
 
+from tetherlab.bus.access import roles_for
+from tetherlab.bus.certs import make_certs
 from tetherlab.bus.keys import world_key
 from tetherlab.bus.session import open_session
 from tetherlab.config import load_config
@@ -37,15 +39,28 @@ def _rehearse(path, out, *args, timeout=600):
 
 @pytest.fixture(scope="module")
 def simulation(tmp_path_factory):
-    """The paper's 3-UAV simulation, twice with the same seed."""
+    """The paper's 3-UAV simulation, twice with the same seed: the second time on a secured
+    bus (mutual TLS, the access policy by role: tests/test_bus_security.py), which must
+    change nothing a report says."""
     tmp = tmp_path_factory.mktemp("simulation")
+    make_certs(tmp / "certs", roles_for(3))
+    secured = [
+        "--set",
+        f'bus.certs_dir="{tmp / "certs"}"',
+        "--set",
+        f'bus.world_endpoint="tls/127.0.0.1:{free_port()}"',
+    ]
     # A world start-up timeout shorter than the start-up itself (autopilots, ground station
     # and agents started one stage after another, the agents planning: seconds): the
     # launcher, not the world's clock, times a run's start-up. (It is also what the world
     # then has to step once every process is ready.) 30 s of tracking, a 45 s plan.
     extra = "\n[world]\nstartup_timeout_s = 1.5\n\n[plan]\nduration_s = 45.0\n"
     path = _config(tmp, "simulation.toml", extra=extra)
-    return path, [_rehearse(path, tmp / f"run{k}", "--duration", "30") for k in (1, 2)], tmp
+    reports = [
+        _rehearse(path, tmp / "run1", "--duration", "30"),
+        _rehearse(path, tmp / "run2", "--duration", "30", *secured),
+    ]
+    return path, reports, tmp
 
 
 def test_the_world_waits_for_a_start_up_longer_than_its_own_timeout(simulation):

@@ -164,6 +164,25 @@ def cmd_plan(args) -> int:
     return 0
 
 
+def cmd_certs(args) -> int:
+    """A CA and a certificate per role for a secured bus ([bus] certs_dir)."""
+    from .bus.access import roles_for
+    from .bus.certs import make_certs
+
+    out = Path(args.dir)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"tetherlab certs: {out} is not a directory")
+    hosts = args.host or ["127.0.0.1", "localhost"]
+    written = make_certs(out, roles_for(args.uavs), hosts)
+    reused = "" if (out / "ca.key") in written else " (signed by the CA already there)"
+    print(
+        f"{out}: {len(written)} files for roles world, gcs, observer, agent1..{args.uavs}, "
+        f"autopilot1..{args.uavs}{reused}, valid for {', '.join(hosts)}; keep ca.key "
+        "and each role's .key private. Use: [bus] certs_dir and tls/HOST:PORT endpoints"
+    )
+    return 0
+
+
 def cmd_check(args) -> int:
     """Everything `run` checks before it starts a process, and the plan the agents will fly
     (the tracked part of it), with no process started: 0 good, 1 infeasible, 2 refused."""
@@ -669,6 +688,22 @@ def build_parser() -> argparse.ArgumentParser:
     _add_set(ck)
     ck.add_argument("--duration", type=float, metavar="S", help="tracking time, as run's")
     ck.set_defaults(func=cmd_check)
+
+    ce = sub.add_parser(
+        "certs", help="certificates for a secured bus: a CA and one per role ([bus] certs_dir)"
+    )
+    ce.add_argument("dir", help="where to write them (an existing CA there is reused)")
+    ce.add_argument(
+        "--uavs", type=int, default=16, metavar="N", help="agents and autopilots 1..N (16)"
+    )
+    ce.add_argument(
+        "--host",
+        action="append",
+        metavar="HOST",
+        help="a name or address the certificates are valid for, repeatable "
+        "(default 127.0.0.1 and localhost; give every host a process listens on)",
+    )
+    ce.set_defaults(func=cmd_certs)
 
     an = sub.add_parser("analyze", help="the paper's configuration cases and the plan: figures")
     an.add_argument("config")

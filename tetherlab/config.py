@@ -327,6 +327,10 @@ class BusSection(_Strict):
     run: str = "default"  # the <run> of every key
     world_endpoint: str = "tcp/127.0.0.1:7447"
     router: str | None = None  # connect every process to this zenohd endpoint instead
+    # A secured bus: mutual TLS between the run's roles and an access policy by role
+    # (docs/bus.md). The directory `tetherlab certs DIR` writes (relative to this file);
+    # endpoints are then tls/HOST:PORT.
+    certs_dir: str | None = None
 
     _check_endpoints = field_validator("world_endpoint", "router")(_zenoh_endpoint)
 
@@ -849,6 +853,25 @@ def _check_formation(sc: Scenario, path: Path, n: int, problems: list[str]) -> N
             )
 
 
+def _check_bus(sc: Scenario, path: Path, problems: list[str]) -> None:
+    bus = sc.bus
+    if bus.certs_dir is None:
+        return
+    certs = (path.parent / bus.certs_dir).resolve()
+    if not (certs / "ca.pem").is_file():
+        problems.append(
+            f"{path}: key 'bus.certs_dir' = {bus.certs_dir!r}: no {certs / 'ca.pem'} "
+            f"(make the certificates with: tetherlab certs {certs})"
+        )
+    for name in ("world_endpoint", "router"):
+        ep = getattr(bus, name)
+        if ep is not None and not ep.startswith("tls/"):
+            problems.append(
+                f"{path}: key 'bus.{name}' = {ep!r}: a secured bus (bus.certs_dir) takes "
+                "tls/HOST:PORT endpoints"
+            )
+
+
 def _check_autopilot(sc: Scenario, path: Path, problems: list[str]) -> None:
     # [autopilot] params are checked against the autopilot's own table where an autopilot
     # is built or a run starts (autopilot.params.scenario_params): this layer knows no
@@ -872,6 +895,7 @@ def _check_autopilot(sc: Scenario, path: Path, problems: list[str]) -> None:
 
 
 def _check_world(sc: Scenario, path: Path, problems: list[str]) -> None:
+    _check_bus(sc, path, problems)
     _check_autopilot(sc, path, problems)
     w = sc.world
     if w.physics_rate_hz % w.control_rate_hz:

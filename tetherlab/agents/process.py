@@ -36,6 +36,7 @@ from ..bus import messages as m
 from ..bus.keys import agent_key, ended_key, mission_key, world_key
 from ..bus.session import (
     bus_links,
+    bus_security,
     declare_publisher,
     log_drop,
     newest_samples,
@@ -86,6 +87,7 @@ class Agent:
             raise ValueError(f"--id {uav_id}: the scenario has UAVs 1..{cfg.n_uavs}")
         self.cfg, self.id = cfg, uav_id
         self.run_name, self.endpoint, self.router = bus_links(sc.bus, run, endpoint, router)
+        self.security = bus_security(cfg, f"agent{uav_id}")
         a = sc.agent
         self.controller = controller or a.controller
         port = sc.autopilot.tcp_base_port + 10 * (uav_id - 1)
@@ -509,7 +511,9 @@ class Agent:
 
     def run(self, ready=None) -> dict:
         try:
-            with open_session(self.endpoint, listen=False, router=self.router) as session:
+            with open_session(
+                self.endpoint, listen=False, router=self.router, security=self.security
+            ) as session:
                 return self._run(session, ready)
         finally:
             if hasattr(self, "mav"):

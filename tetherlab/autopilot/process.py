@@ -18,7 +18,14 @@ import numpy as np
 from .. import frames
 from ..bus import messages as m
 from ..bus.keys import PREFIX, actuator_key, agent_key, ended_key
-from ..bus.session import bus_links, declare_publisher, log_drop, open_session, world_ended
+from ..bus.session import (
+    bus_links,
+    bus_security,
+    declare_publisher,
+    log_drop,
+    open_session,
+    world_ended,
+)
 from ..config import Config, ConfigError
 from ..dialects import DIALECTS, MAV_TYPE_QUADROTOR
 from ..mavlink import mavlink2 as ml
@@ -108,6 +115,7 @@ class Autopilot:
             raise ValueError(f"--id {uav_id}: the scenario has UAVs 1..{cfg.n_uavs}")
         self.cfg, self.id = cfg, uav_id
         self.run_name, self.endpoint, self.router = bus_links(sc.bus, run, endpoint, router)
+        self.security = bus_security(cfg, f"autopilot{uav_id}")
         self.dialect = DIALECTS[dialect or ap.dialect]
         self.params = scenario_params(cfg)
         self.est = Estimator(self.params)
@@ -754,7 +762,9 @@ class Autopilot:
         compile_estimator_kernels()
         self.link.start()
         try:
-            with open_session(self.endpoint, listen=False, router=self.router) as session:
+            with open_session(
+                self.endpoint, listen=False, router=self.router, security=self.security
+            ) as session:
                 pub = declare_publisher(session, actuator_key(self.run_name, self.id))
                 self.send_command = lambda cmd: pub.put(cmd.encode())
                 # one subscriber for its own world streams (clock, IMU, positioning): one

@@ -4,14 +4,73 @@ Default: peer mode on loopback with explicit endpoints and no multicast scouting
 listens on the configured endpoint and every other process connects to it; gossip is on so
 that peers in that star also find each other (FIELD-NOTES: without it they only hear the hub).
 With `router` set, every process is a client of that zenohd instead.
+
+With `[bus] certs_dir` (a secured bus) every link is mutual TLS: a process shows the
+certificate of its role and accepts only peers whose certificate the run's CA signed, and
+every session applies the run's access policy (bus/access.py) to what crosses its links.
 """
 
 from __future__ import annotations
 
 import json
 import sys
+from dataclasses import dataclass
+from pathlib import Path
 
 import zenoh
+
+from ..config import ConfigError
+from .access import access_policy
+
+
+class BusError(ConfigError):
+    """A bus setting that cannot work, naming what is wrong (exit 2, as bad input)."""
+
+
+@dataclass(frozen=True)
+class Security:
+    """A secured bus as one role sees it: the run's CA, the role's certificate and key."""
+
+    certs_dir: Path
+    role: str
+    n_uavs: int
+
+    def file(self, name: str) -> Path:
+        path = self.certs_dir / name
+        if not path.is_file():
+            raise BusError(
+                f"secured bus: no {path} for role {self.role!r} (make the certificates "
+                f"with: tetherlab certs {self.certs_dir})"
+            )
+        return path
+
+    def zenoh_config(self) -> dict:
+        ca, cert, key = (
+            self.file("ca.pem"),
+            self.file(f"{self.role}.pem"),
+            self.file(f"{self.role}.key"),
+        )
+        tls = {
+            "root_ca_certificate": str(ca),
+            "listen_private_key": str(key),
+            "listen_certificate": str(cert),
+            "connect_private_key": str(key),
+            "connect_certificate": str(cert),
+            "enable_mtls": True,
+            "verify_name_on_connect": True,
+        }
+        return {
+            "transport": {"link": {"tls": tls}},
+            "access_control": access_policy(self.n_uavs),
+        }
+
+
+def bus_security(cfg, role: str) -> Security | None:
+    """The role's view of the scenario's secured bus, or None for an open one."""
+    d = cfg.scenario.bus.certs_dir
+    if d is None:
+        return None
+    return Security((cfg.path.parent / d).resolve(), role, cfg.n_uavs)
 
 
 def bus_links(bus, run=None, endpoint=None, router=None) -> tuple[str, str, str | None]:
@@ -24,7 +83,19 @@ def bus_links(bus, run=None, endpoint=None, router=None) -> tuple[str, str, str 
     )
 
 
-def session_config(world_endpoint: str, listen: bool, router: str | None = None) -> zenoh.Config:
+def session_config(
+    world_endpoint: str,
+    listen: bool,
+    router: str | None = None,
+    security: Security | None = None,
+) -> zenoh.Config:
+    if security is not None:
+        for ep in (world_endpoint, router):
+            if ep and not ep.startswith("tls/"):
+                raise BusError(
+                    f"secured bus: endpoint {ep!r} is not tls/HOST:PORT (every link of a "
+                    "secured bus is mutual TLS)"
+                )
     if router:
         conf = {
             "mode": "client",
@@ -40,6 +111,8 @@ def session_config(world_endpoint: str, listen: bool, router: str | None = None)
             "listen": {"endpoints": [world_endpoint if listen else _ephemeral(world_endpoint)]},
             "connect": {"endpoints": [] if listen else [world_endpoint]},
         }
+    if security is not None:
+        conf.update(security.zenoh_config())
     return zenoh.Config.from_json5(json.dumps(conf))
 
 
@@ -50,8 +123,13 @@ def _ephemeral(endpoint: str) -> str:
     return f"{proto}/{host}:0"
 
 
-def open_session(world_endpoint: str, listen: bool, router: str | None = None) -> zenoh.Session:
-    return zenoh.open(session_config(world_endpoint, listen, router))
+def open_session(
+    world_endpoint: str,
+    listen: bool,
+    router: str | None = None,
+    security: Security | None = None,
+) -> zenoh.Session:
+    return zenoh.open(session_config(world_endpoint, listen, router, security))
 
 
 def declare_publisher(session: zenoh.Session, key: str):

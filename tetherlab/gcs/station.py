@@ -29,7 +29,14 @@ from pathlib import Path
 
 from ..bus import messages as m
 from ..bus.keys import PREFIX, agent_key, ended_key, mission_key, world_key
-from ..bus.session import bus_links, declare_publisher, log_drop, open_session, world_ended
+from ..bus.session import (
+    bus_links,
+    bus_security,
+    declare_publisher,
+    log_drop,
+    open_session,
+    world_ended,
+)
 from ..config import Config
 from ..mavlink import mavutil
 from ..records import AGENT_COLUMNS, UWB_COLUMNS
@@ -116,6 +123,7 @@ class GroundStation:
         self.cfg = cfg
         self.out = Path(out_dir)
         self.run_name, self.endpoint, self.router = bus_links(sc.bus, run, endpoint, router)
+        self.security = bus_security(cfg, "gcs")
         self.mode = mode or sc.world.mode
         self.n = cfg.n_uavs
         self.rate = sc.world.physics_rate_hz
@@ -251,7 +259,10 @@ class GroundStation:
         wall0 = time.monotonic()
         try:
             with open_session(
-                self.endpoint, listen=self.listen and not self.router, router=self.router
+                self.endpoint,
+                listen=self.listen and not self.router,
+                router=self.router,
+                security=self.security,
             ) as session:
                 put = self.inbox.put
                 run = self.run_name

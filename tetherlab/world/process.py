@@ -30,7 +30,7 @@ import numpy as np
 
 from ..bus import messages as m
 from ..bus.keys import agent_key, ended_key, world_key
-from ..bus.session import bus_links, declare_publisher, log_drop, open_session
+from ..bus.session import bus_links, bus_security, declare_publisher, log_drop, open_session
 from ..config import Config
 from ..records import truth_columns
 from ..serve import announce
@@ -71,6 +71,7 @@ class World:
         self.supervised = supervised
         self.cfg = cfg
         self.run_name, self.endpoint, self.router = bus_links(sc.bus, run, endpoint, router)
+        self.security = bus_security(cfg, "world")  # hosted autopilots are the world's
         self.mode = mode or sc.world.mode
         self.speedup = speedup or sc.world.speedup
         self.seed = sc.seed if seed is None else seed
@@ -392,7 +393,10 @@ class World:
         self._opened = []
         try:
             with open_session(
-                self.endpoint, listen=self.router is None, router=self.router
+                self.endpoint,
+                listen=self.router is None,
+                router=self.router,
+                security=self.security,
             ) as session:
                 try:
                     self._open(session)

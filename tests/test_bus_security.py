@@ -1,0 +1,129 @@
+"""Issue 12, item 13: a secured bus. With `[bus] certs_dir` every link is mutual TLS and
+every session applies the run's access policy by role (tetherlab/bus/access.py): a process
+with no certificate of the run reaches nothing, an agent never receives the payload's truth
+or its UWB fix, and nobody publishes on another role's keys. Each case is a separate Zenoh
+session against a real world process."""
+
+import json
+import queue
+import threading
+
+import numpy as np
+import pytest
+import zenoh
+from cryptography import x509
+from cryptography.hazmat.primitives.asymmetric import ec
+from procs import scenario, tetherlab
+
+from tetherlab.bus import messages as m
+from tetherlab.bus.access import roles_for
+from tetherlab.bus.certs import make_certs
+from tetherlab.bus.session import BusError, Security, open_session, session_config
+from tetherlab.config import ConfigError, load_config
+
+
+def test_every_role_s_certificate_is_its_name_signed_by_the_run_s_ca(tmp_path):
+    files = make_certs(tmp_path, roles_for(2), ["127.0.0.1", "uav-host"])
+    assert len(files) == 2 + 2 * len(roles_for(2))
+    ca = x509.load_pem_x509_certificate((tmp_path / "ca.pem").read_bytes())
+    for role in roles_for(2):
+        cert = x509.load_pem_x509_certificate((tmp_path / f"{role}.pem").read_bytes())
+        assert cert.subject.rfc4514_string() == f"CN={role}"
+        ca.public_key().verify(
+            cert.signature, cert.tbs_certificate_bytes, ec.ECDSA(cert.signature_hash_algorithm)
+        )
+        san = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+        assert [str(a) for a in san.get_values_for_type(x509.IPAddress)] == ["127.0.0.1"]
+        assert san.get_values_for_type(x509.DNSName) == ["uav-host"]
+        assert (tmp_path / f"{role}.key").stat().st_mode & 0o077 == 0  # private
+    # a second call adds roles under the same CA
+    before = (tmp_path / "ca.pem").read_bytes()
+    make_certs(tmp_path, ["agent7"])
+    assert (tmp_path / "ca.pem").read_bytes() == before
+
+
+def test_a_secured_bus_is_refused_with_an_open_endpoint_or_no_certificates(tmp_path):
+    path, _ = scenario(tmp_path, bus_extra=f'certs_dir = "{tmp_path / "certs"}"')
+    with pytest.raises(ConfigError) as err:
+        load_config(path)
+    assert "key 'bus.certs_dir'" in str(err.value) and "tetherlab certs" in str(err.value)
+    assert "key 'bus.world_endpoint' = 'tcp/127.0.0.1:" in str(err.value)
+    make_certs(tmp_path, ["world"])
+    with pytest.raises(BusError, match="no .*agent3.pem for role 'agent3'"):
+        session_config("tls/127.0.0.1:1", False, security=Security(tmp_path, "agent3", 3))
+    with pytest.raises(BusError, match="'tcp/127.0.0.1:1' is not tls/HOST:PORT"):
+        session_config("tcp/127.0.0.1:1", False, security=Security(tmp_path, "world", 3))
+
+
+class Listener:
+    """A session's samples under `key`, by key expression, in a queue."""
+
+    def __init__(self, session, key):
+        self.q: queue.Queue = queue.Queue()
+        self.keys: list[str] = []
+        self.lock = threading.Lock()
+        self.sub = session.declare_subscriber(key, self._on)
+
+    def _on(self, sample):
+        with self.lock:
+            self.keys.append(str(sample.key_expr))
+        self.q.put(str(sample.key_expr))
+
+    def wait_for(self, suffix: str, count: int = 1, timeout: float = 60.0) -> None:
+        seen = 0
+        while seen < count:
+            if self.q.get(timeout=timeout).endswith(suffix):
+                seen += 1
+
+    def heard(self, suffix: str) -> int:
+        with self.lock:
+            return sum(k.endswith(suffix) for k in self.keys)
+
+
+def test_only_the_run_s_roles_reach_the_bus_and_each_only_its_part(tmp_path):
+    certs = tmp_path / "certs"
+    make_certs(certs, roles_for(3))
+    path, endpoint = scenario(tmp_path, bus_extra=f'certs_dir = "{certs}"', proto="tls")
+    run = load_config(path).scenario.bus.run
+    prefix = f"tetherlab/{run}"
+    with tetherlab("world", path, "--script", "hold", "--realtime", "--duration", "120") as w:
+        w.json_line("READY")
+        gcs = open_session(endpoint, False, security=Security(certs, "gcs", 3))
+        agent = open_session(endpoint, False, security=Security(certs, "agent1", 3))
+        # a stranger: a certificate of its own CA for a role's name, and one with none
+        strange = tmp_path / "strange"
+        make_certs(strange, ["gcs"])
+        stranger = open_session(endpoint, False, security=Security(strange, "gcs", 3))
+        conf = {  # trusts the run's CA, but has no certificate to show
+            "mode": "peer",
+            "scouting": {"multicast": {"enabled": False}},
+            "connect": {"endpoints": [endpoint]},
+            "transport": {"link": {"tls": {"root_ca_certificate": str(certs / "ca.pem")}}},
+        }
+        anonymous = zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
+        try:
+            at_gcs = Listener(gcs, f"{prefix}/**")
+            at_agent = Listener(agent, f"{prefix}/**")
+            at_stranger = Listener(stranger, f"{prefix}/**")
+            at_anonymous = Listener(anonymous, f"{prefix}/**")
+            at_gcs.wait_for("/world/0/truth", 20)
+            at_gcs.wait_for("/world/0/uwb", 5)
+            at_agent.wait_for("/world/1/optitrack", 20)
+            # agent 1 forges UAV 2's actuator command, the world's last word and agent 2's
+            # state, then publishes its own state: the ground station hears only that
+            cmd = m.ActuatorCommand(2, 10**9, m.ACT_ROTOR, np.ones(4))
+            agent.put(f"{prefix}/autopilot/2/actuators", cmd.encode())
+            agent.put(f"{prefix}/world/0/ended", b"forged")
+            agent.put(f"{prefix}/agent/2/state", b"forged")
+            agent.put(f"{prefix}/agent/1/state", b"own")
+            at_gcs.wait_for("/agent/1/state")
+            at_gcs.wait_for("/world/0/truth", 20)  # and more of the world after it
+        finally:
+            for s in (gcs, agent, stranger, anonymous):
+                s.close()
+        assert at_gcs.heard("/autopilot/2/actuators") == 0
+        assert at_gcs.heard("/agent/2/state") == 0
+        assert at_gcs.heard("/world/0/ended") == 0  # the world's own comes at its end
+        assert at_agent.heard("/world/0/truth") == 0 and at_agent.heard("/world/0/uwb") == 0
+        assert at_agent.heard("/world/1/optitrack") >= 20
+        assert at_stranger.keys == [] and at_anonymous.keys == []

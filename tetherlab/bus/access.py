@@ -1,0 +1,72 @@
+"""The secured bus's access policy: who may publish and read what, by role (docs/bus.md).
+
+Every process of a secured run holds a certificate whose common name is its role
+(bus/certs.py), and every Zenoh session of the run applies this same policy to what crosses
+its links, so a rule holds whichever peer a sample passes through:
+
+- a stream is published only by its owner: world/** by the world, gcs/** by the ground
+  station, agent/I/** by agent I, autopilot/I/** by autopilot I (a forged actuator command
+  or agent "done" from any other role is refused where it arrives);
+- the payload's truth and its UWB fix (world/0/truth, world/0/uwb) are for validation: no
+  agent or autopilot receives them, or may subscribe to them;
+- an observer (a tool that only watches) publishes nothing and reads what the ground
+  station reads.
+
+Pure data: a dict in Zenoh's `access_control` configuration format.
+"""
+
+from __future__ import annotations
+
+from .keys import PREFIX
+
+
+def roles_for(n_uavs: int) -> list[str]:
+    """Every role of a run of N UAVs, each a certificate's common name: the world (with the
+    autopilots it hosts), the ground station, an observer, an agent and an autopilot (a
+    `tetherlab autopilot` process) per UAV."""
+    return (
+        ["world", "gcs", "observer"]
+        + [f"agent{i}" for i in range(1, n_uavs + 1)]
+        + [f"autopilot{i}" for i in range(1, n_uavs + 1)]
+    )
+
+
+def access_policy(n_uavs: int) -> dict:
+    roles = roles_for(n_uavs)
+    owners = {"world": "world/**", "gcs": "gcs/**"}
+    for i in range(1, n_uavs + 1):
+        owners[f"agent{i}"] = f"agent/{i}/**"
+        owners[f"autopilot{i}"] = f"autopilot/{i}/**"
+    rules, subjects, policies = [], [], []
+    for role in roles:
+        subjects.append({"id": role, "cert_common_names": [role]})
+    for owner, keys in owners.items():
+        rule = f"only_{owner}_publishes"
+        rules.append(
+            {
+                "id": rule,
+                "messages": ["put", "delete"],
+                "flows": ["ingress"],
+                "permission": "deny",
+                "key_exprs": [f"{PREFIX}/*/{keys}"],
+            }
+        )
+        policies.append({"rules": [rule], "subjects": [r for r in roles if r != owner]})
+    rules.append(
+        {
+            "id": "validation_only",
+            "messages": ["put", "delete", "declare_subscriber", "query"],
+            "flows": ["ingress", "egress"],
+            "permission": "deny",
+            "key_exprs": [f"{PREFIX}/*/world/0/truth", f"{PREFIX}/*/world/0/uwb"],
+        }
+    )
+    onboard = [r for r in roles if r.startswith(("agent", "autopilot"))]
+    policies.append({"rules": ["validation_only"], "subjects": onboard})
+    return {
+        "enabled": True,
+        "default_permission": "allow",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    }
