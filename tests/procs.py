@@ -46,9 +46,10 @@ def free_instance_base(count: int) -> int:
 
 
 class Proc:
-    def __init__(self, args, cwd=None, new_session=False):
+    def __init__(self, args, cwd=None, new_session=False, stdin=False):
         self.p = subprocess.Popen(
             args,
+            stdin=subprocess.PIPE if stdin else None,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
@@ -88,6 +89,26 @@ class Proc:
                 )
             if line.startswith(prefix):
                 return line[len(prefix) :].strip()
+
+    def wait_for_text(self, text: str, timeout: float = 120.0) -> str:
+        """The first stdout line from now that contains `text` (a prompt may precede it)."""
+        while True:
+            try:
+                line = self.lines.get(timeout=timeout)
+            except queue.Empty:
+                raise TimeoutError(
+                    f"no line with {text!r} within {timeout} s; stdout: "
+                    f"{''.join(self.stdout)[-2000:]}"
+                ) from None
+            if line is None:
+                raise RuntimeError(f"process exited ({self.p.wait()}) before {text!r}")
+            if text in line:
+                return line
+
+    def send(self, line: str) -> None:
+        """A line on the process's standard input (started with stdin=True)."""
+        self.p.stdin.write(line + "\n")
+        self.p.stdin.flush()
 
     def json_line(self, prefix: str, timeout: float = 120.0) -> dict:
         return json.loads(self.wait_for(prefix, timeout))

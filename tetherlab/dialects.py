@@ -51,7 +51,7 @@ def px4_split(custom_mode: int) -> tuple[int, int]:
 
 
 # Flight behaviours the built-in autopilot implements, and each dialect's name for them.
-BEHAVIOURS = ("offboard", "hold", "land", "takeoff", "stabilize")
+BEHAVIOURS = ("offboard", "hold", "land", "takeoff", "stabilize", "auto", "rtl")
 
 
 @dataclass(frozen=True)
@@ -68,6 +68,8 @@ class Dialect:
                     "land": "LAND",
                     "takeoff": "GUIDED",
                     "stabilize": "STABILIZE",
+                    "auto": "AUTO",
+                    "rtl": "RTL",
                 }[behaviour]
             ]
         main, sub = {
@@ -76,6 +78,8 @@ class Dialect:
             "land": ("AUTO", "LAND"),
             "takeoff": ("AUTO", "TAKEOFF"),
             "stabilize": ("STABILIZED", 0),
+            "auto": ("AUTO", "MISSION"),
+            "rtl": ("AUTO", "RTL"),
         }[behaviour]
         return px4_custom_mode(PX4_MAIN[main], PX4_AUTO_SUB[sub] if isinstance(sub, str) else 0)
 

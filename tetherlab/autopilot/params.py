@@ -53,6 +53,10 @@ TABLE: dict[str, Param] = {
     "WPNAV_SPEED_DN": Param(100.0, 10.0, 500.0, "cm/s: largest descent rate"),
     "WPNAV_ACCEL": Param(500.0, 50.0, 2000.0, "cm/s²: largest horizontal acceleration"),
     "LAND_SPEED": Param(50.0, 10.0, 200.0, "cm/s: final descent rate"),
+    "RTL_ALT": Param(
+        1500.0, 0.0, 8000.0, "cm above home RTL climbs to before returning (0: as it is)"
+    ),
+    "WPNAV_RADIUS": Param(200.0, 5.0, 1000.0, "cm: a waypoint counts as reached within it"),
     "MIS_TAKEOFF_ALT": Param(2.5, 0.5, 100.0, "m: PX4 take-off altitude when none is given"),
     "PILOT_TKOFF_ALT": Param(
         100.0, 0.0, 10000.0, "cm: ArduPilot take-off altitude when none is given"
@@ -71,6 +75,11 @@ TABLE: dict[str, Param] = {
     "ATC_ANG_PIT_K4": Param(625.0, 0.1, 10000.0, "eq. 38 k42, 1/s²"),
     "ATC_RAT_YAW_K3": Param(14.4, 0.1, 500.0, "eq. 38 k33, 1/s"),
     "ATC_ANG_YAW_K4": Param(64.0, 0.1, 10000.0, "eq. 38 k43, 1/s²"),
+    # identity and checks, as ArduCopter 4.5 names them (read-only here but ARMING_CHECK)
+    "SYSID_THISMAV": Param(1.0, 1.0, 255.0, "this vehicle's MAVLink system id: the UAV number"),
+    "FRAME_CLASS": Param(1.0, 1.0, 1.0, "1: quad (the world's airframe)"),
+    "FRAME_TYPE": Param(1.0, 1.0, 1.0, "1: X"),
+    "ARMING_CHECK": Param(1.0, 0.0, 1.0, "1: pre-arm checks (estimates settled), 0: none"),
     # estimator
     "AHRS_KP": Param(0.5, 0.0, 10.0, "1/s: attitude correction from gravity and magnetometer"),
     "AHRS_KI": Param(0.02, 0.0, 1.0, "1/s²: gyro bias estimation"),
@@ -83,6 +92,7 @@ class Params:
 
     def __init__(self, overrides: dict[str, float] | None = None):
         self.values = {k: p.default for k, p in TABLE.items()}
+        self.fixed: set[str] = set()
         for k, v in (overrides or {}).items():
             err = self.set(k, v)
             if err:
@@ -102,10 +112,17 @@ class Params:
         if not math.isfinite(value):
             return f"{name}: non-finite value"
         p = TABLE[name]
+        if name in self.fixed and value != self.values[name]:
+            return f"{name} is {self.values[name]:g} here (read-only)"
         if not p.lo <= value <= p.hi:
             return f"{name} = {value:g} outside [{p.lo:g}, {p.hi:g}]"
         self.values[name] = float(value)
         return None
+
+    def fix(self, name: str, value: float) -> None:
+        """This instance's value, which a client may read but not change (the system id)."""
+        self.values[name] = float(value)
+        self.fixed.add(name)
 
 
 def scenario_params(cfg: Config) -> Params:

@@ -33,8 +33,9 @@ from ..serve import announce
 from .estimator import Estimator
 from .estimator import compile_kernels as compile_estimator_kernels
 from .link import Link, Peer
+from .mission import MissionService, legs_of
 from .params import scenario_params
-from .vehicle import SEV_WARNING, Target, Vehicle
+from .vehicle import SEV_INFO, SEV_WARNING, Target, Vehicle
 
 CAPABILITIES = (
     ml.MAV_PROTOCOL_CAPABILITY_MAVLINK2
@@ -42,6 +43,8 @@ CAPABILITIES = (
     | ml.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
     | ml.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
     | ml.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+    | ml.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    | ml.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
 )
 # Default stream intervals, s of sim time (ArduPilot SITL streams about these to a GCS).
 DEFAULT_INTERVALS = {
@@ -55,6 +58,9 @@ DEFAULT_INTERVALS = {
     "GLOBAL_POSITION_INT": 0.1,
     "GPS_RAW_INT": 0.5,
     "HOME_POSITION": 2.0,
+    "VFR_HUD": 0.25,
+    "MISSION_CURRENT": 1.0,
+    "POSITION_TARGET_LOCAL_NED": 0.5,
 }
 MSG_IDS = {
     name: getattr(ml, f"MAVLINK_MSG_ID_{name}")
@@ -65,6 +71,7 @@ DATA_STREAMS = {
     ml.MAV_DATA_STREAM_EXTENDED_STATUS: ["SYS_STATUS", "GPS_RAW_INT", "EXTENDED_SYS_STATE"],
     ml.MAV_DATA_STREAM_POSITION: ["GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"],
     ml.MAV_DATA_STREAM_EXTRA1: ["ATTITUDE", "ATTITUDE_QUATERNION"],
+    ml.MAV_DATA_STREAM_EXTRA2: ["VFR_HUD"],
 }
 # the world's streams an autopilot reads, by the key's last part
 _DECODERS = {
@@ -118,6 +125,7 @@ class Autopilot:
         self.security = bus_security(cfg, f"autopilot{uav_id}")
         self.dialect = DIALECTS[dialect or ap.dialect]
         self.params = scenario_params(cfg)
+        self.params.fix("SYSID_THISMAV", uav_id)
         self.est = Estimator(self.params)
         self.vehicle = Vehicle(
             self.dialect, cfg.uav.mass_kg, cfg.uav.inertia_kg_m2, cfg.uav.thrust_max_n, self.params
@@ -160,6 +168,11 @@ class Autopilot:
             )
         self.position_source = src
         self.origin = (ap.origin_lat_deg, ap.origin_lon_deg, ap.origin_alt_m)
+        self.mission = MissionService(
+            self.dialect.name,
+            send=lambda msg, peer: self.link.send(msg, only=peer),
+            say=lambda text: self.statustext(SEV_INFO, text),
+        )
         self.t = 0.0
         self.last_gnss: m.GnssFix | None = None
         self.drops: dict[str, int] = {}  # dropped bus samples by stream, for the log
@@ -193,6 +206,25 @@ class Autopilot:
     def to_global(self, pos_enu) -> tuple[int, int, int]:
         lat, lon, alt = frames.enu_to_geodetic(self.origin, pos_enu)
         return int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1e3))
+
+    def to_enu(self, lat_deg: float, lon_deg: float, alt_amsl_m: float) -> np.ndarray:
+        return frames.geodetic_to_enu(self.origin, lat_deg, lon_deg, alt_amsl_m)
+
+    def _home_enu(self) -> np.ndarray:
+        """Home, or before there is one the ground below the estimate (where arming puts it)."""
+        v = self.vehicle
+        if v.home is not None:
+            return v.home
+        pos = self._est().pos_enu_m
+        return np.array([pos[0], pos[1], v.ground_z if v.awaiting_estimate else pos[2]])
+
+    def _sync_mission(self) -> None:
+        """A new mission, or a new current item: the vehicle's legs from it."""
+        ms = self.mission
+        if ms.changed:
+            ms.changed = False
+            self.vehicle.load_mission(legs_of(ms.items, ms.current, self.to_enu, self._home_enu()))
+            self._mission_current(None)
 
     # ---- the world ----------------------------------------------------------------------
 
@@ -271,6 +303,12 @@ class Autopilot:
             )
         else:
             cmd = m.ActuatorCommand(self.id, clock.frame, m.ACT_ROTOR, np.zeros(4))
+        self.mission.tick(self.t)
+        if self.vehicle.reached:
+            for seq in self.vehicle.reached:
+                self.link.send(ml.MAVLink_mission_item_reached_message(seq))
+            self.vehicle.reached.clear()
+            self._mission_current(None)
         # telemetry first: it is on its way to the agent before the world can go on
         self._telemetry(est)
         for sev, text in self.vehicle.texts:
@@ -405,8 +443,12 @@ class Autopilot:
                 | S.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
                 | S.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
                 | S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+                | S.MAV_SYS_STATUS_GEOFENCE  # FENCE_RADIUS / FENCE_ALT_MAX, never breached
+                | S.MAV_SYS_STATUS_PREARM_CHECK
             )
             health = present if est.healthy else present & ~S.MAV_SYS_STATUS_SENSOR_GPS
+            if not (est.healthy and est.attitude_ok):
+                health &= ~S.MAV_SYS_STATUS_PREARM_CHECK
             errors = min(self.counters["bad_frames"] + self.counters["rejected_signature"], 65535)
             return ml.MAVLink_sys_status_message(
                 present, present, health, 100, 12600, -1, 100, 0, errors, 0, 0, 0, 0
@@ -468,6 +510,50 @@ class Autopilot:
             lat, lon, alt = self.to_global(v.home)
             hn = frames.enu_to_ned(v.home)
             return ml.MAVLink_home_position_message(lat, lon, alt, *hn, [1.0, 0, 0, 0], 0, 0, 0)
+        if name == "VFR_HUD":
+            speed = math.hypot(vel_ned[0], vel_ned[1])
+            throttle = int(round(100 * v.last_thrust / v.thrust_max)) if v.armed else 0
+            return ml.MAVLink_vfr_hud_message(
+                speed,
+                speed,
+                int(round(math.degrees(yaw) % 360)),
+                throttle,
+                self.to_global(est.pos_enu_m)[2] / 1e3,
+                -vel_ned[2],
+            )
+        if name == "MISSION_CURRENT":
+            ms = self.mission
+            seq = v.mission_seq if v.mission_seq is not None else ms.current
+            total = max(len(ms.items) - ms.first, 0)
+            state = (
+                ml.MISSION_STATE_NO_MISSION
+                if not total
+                else ml.MISSION_STATE_ACTIVE
+                if v.behaviour == "auto" and v.legs
+                else ml.MISSION_STATE_COMPLETE
+                if v.behaviour == "auto"
+                else ml.MISSION_STATE_NOT_STARTED
+            )
+            return ml.MAVLink_mission_current_message(seq, total, state, 0)
+        if name == "POSITION_TARGET_LOCAL_NED":
+            if v.setpoint is None:
+                return None
+            pos_sp, vel_sp, acc_sp, yaw_sp = v.setpoint
+            mask, vals = 0, []
+            for bit, g in ((0, pos_sp), (3, vel_sp), (6, acc_sp)):
+                if g is None:
+                    mask |= 0b111 << bit
+                    vals += [0.0, 0.0, 0.0]
+                else:
+                    vals += list(frames.enu_to_ned(np.asarray(g, float)))
+            return ml.MAVLink_position_target_local_ned_message(
+                boot_ms,
+                ml.MAV_FRAME_LOCAL_NED,
+                mask | (1 << 11),
+                *vals,
+                math.pi / 2 - yaw_sp,
+                0.0,
+            )
         if name == "AUTOPILOT_VERSION":
             ver = (
                 (4 << 24) | (5 << 16) | (0 << 8) | 255
@@ -520,15 +606,22 @@ class Autopilot:
         self._sender = (msg.get_srcSystem(), msg.get_srcComponent())
         if not self._for_me(msg):
             return
+        if t.startswith("MISSION_") and self.mission.handle(
+            peer, msg, self.t, self.to_global(self._home_enu()), self._sender
+        ):
+            self._sync_mission()
+            return
         if t in ("COMMAND_LONG", "COMMAND_INT"):
             self.counters["commands"] += 1
             p = [msg.param1, msg.param2, msg.param3, msg.param4]
             if t == "COMMAND_LONG":
                 p += [msg.param5, msg.param6, msg.param7]
+                frame = ml.MAV_FRAME_GLOBAL  # a COMMAND_LONG's positions: AMSL, degrees
             else:
                 p += [msg.x / 1e7, msg.y / 1e7, msg.z]
+                frame = msg.frame
             try:
-                self.command(peer, msg.command, p)
+                self.command(peer, msg.command, p, frame)
             except Exception as err:  # noqa: BLE001 - answer, never crash
                 self.ack(peer, msg.command, ml.MAV_RESULT_FAILED, f"Command failed: {err}")
         elif t == "SET_MODE":
@@ -537,6 +630,8 @@ class Autopilot:
                 self.statustext(SEV_WARNING, reason)
         elif t == "SET_POSITION_TARGET_LOCAL_NED":
             self.position_target(msg)
+        elif t == "SET_POSITION_TARGET_GLOBAL_INT":
+            self.global_position_target(msg)
         elif t == "SET_ATTITUDE_TARGET":
             self.attitude_target(msg)
         elif t == "PARAM_REQUEST_LIST":
@@ -587,7 +682,7 @@ class Autopilot:
             index,
         )
 
-    def command(self, peer: Peer, cmd: int, p: list[float]) -> None:
+    def command(self, peer: Peer, cmd: int, p: list[float], frame: int) -> None:
         v = self.vehicle
         ok, denied, failed, unsup = (
             ml.MAV_RESULT_ACCEPTED,
@@ -620,6 +715,23 @@ class Autopilot:
         elif cmd == ml.MAV_CMD_NAV_LAND:
             reason = v.land()
             self.ack(peer, cmd, denied if reason else ok, reason)
+        elif cmd == ml.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            reason = v.set_mode(self.dialect.custom_mode("rtl"))
+            self.ack(peer, cmd, denied if reason else ok, reason)
+        elif cmd == ml.MAV_CMD_MISSION_START:
+            first = _int(p[0])
+            reason = self.mission.set_current(first) if first > 0 else None
+            self._sync_mission()
+            reason = reason or v.set_mode(self.dialect.custom_mode("auto"))
+            self.ack(peer, cmd, denied if reason else ok, reason)
+        elif cmd == ml.MAV_CMD_DO_SET_MISSION_CURRENT:
+            reason = self.mission.set_current(_int(p[0]))
+            self._sync_mission()
+            self.ack(peer, cmd, denied if reason else ok, reason)
+        elif cmd == ml.MAV_CMD_DO_REPOSITION:
+            goal = self._global_goal(p[4], p[5], p[6], frame, est)
+            reason = "Reposition: frame not supported" if goal is None else v.reposition(goal)
+            self.ack(peer, cmd, denied if reason else ok, reason)
         elif cmd == ml.MAV_CMD_SET_MESSAGE_INTERVAL:
             name = next((n for n, i in MSG_IDS.items() if i == _int(p[0])), None)
             if name is None or name == "AUTOPILOT_VERSION":
@@ -644,6 +756,47 @@ class Autopilot:
             self.link.send(reply, only=peer)
         else:
             self.ack(peer, cmd, unsup)
+
+    def _global_goal(self, lat, lon, alt, frame, est) -> np.ndarray | None:
+        """A global position (NaN or 0 latitude / longitude: where it is; NaN altitude: its
+        height) in ENU; frames GLOBAL(_INT) are AMSL, GLOBAL_RELATIVE_ALT(_INT) above home."""
+        here = est.pos_enu_m
+        rel = frame in (ml.MAV_FRAME_GLOBAL_RELATIVE_ALT, ml.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+        if not rel and frame not in (ml.MAV_FRAME_GLOBAL, ml.MAV_FRAME_GLOBAL_INT):
+            return None
+        keep_xy = not (math.isfinite(lat) and math.isfinite(lon)) or (lat == 0 and lon == 0)
+        goal = here.copy() if keep_xy else self.to_enu(lat, lon, 0.0)
+        if math.isfinite(alt):
+            goal[2] = (self._home_enu()[2] + alt) if rel else self.to_enu(0.0, 0.0, alt)[2]
+        else:
+            goal[2] = here[2]
+        return goal
+
+    def global_position_target(self, msg) -> None:
+        """SET_POSITION_TARGET_GLOBAL_INT: a position in a global frame (velocity and
+        acceleration groups, yaw: as the local message's)."""
+        mask = msg.type_mask
+        if _bits(mask, 0, 1, 2):
+            self._reject("Target rejected: a global target needs its position")
+            return
+        goal = self._global_goal(
+            msg.lat_int / 1e7, msg.lon_int / 1e7, msg.alt, msg.coordinate_frame, self._est()
+        )
+        if goal is None:
+            self._reject(f"Target rejected: frame {msg.coordinate_frame}")
+            return
+        vel = (
+            None if _bits(mask, 3, 4, 5) else frames.ned_to_enu(np.array([msg.vx, msg.vy, msg.vz]))
+        )
+        yaw = None if _bits(mask, 10) else math.pi / 2 - msg.yaw
+        reason = self.vehicle.set_target(Target(self.t, pos=goal, vel=vel, yaw=yaw))
+        if reason:
+            self._reject(reason)
+
+    def _mission_current(self, peer) -> None:
+        """MISSION_CURRENT now (an item reached, a new mission): not only on its stream."""
+        msg = self.build("MISSION_CURRENT", self._est())
+        self.link.send(msg, only=peer)
 
     def _reject(self, reason: str) -> None:
         self.counters["rejected_targets"] += 1

@@ -6,6 +6,12 @@ GUIDED, PX4 OFFBOARD), hold (LOITER / AUTO.LOITER), land (LAND / AUTO.LAND), tak
 (ArduPilot: NAV_TAKEOFF in GUIDED; PX4: AUTO.TAKEOFF), stabilize (STABILIZE / STABILIZED:
 level, hover thrust unless an attitude target streams).
 
+auto (AUTO / AUTO.MISSION) flies the mission's legs (autopilot/mission.py): take-off,
+waypoints (reached within their radius, then held their hold time), land, return to launch;
+it starts when armed in AUTO (no throttle stick to raise here), reports each item reached and
+holds at the last goal when the mission ends without a landing. rtl (RTL / AUTO.RTL): climb
+to RTL_ALT above home if lower, fly home at that height, land, disarm.
+
 Failsafes, as ArduPilot's: in offboard, velocity / acceleration / attitude targets older
 than GUID_TIMEOUT -> brake and hold (position targets are held indefinitely, as ArduPilot
 does), and after FS_GUID_LAND_S more without a target -> land; position estimate lost for
@@ -24,6 +30,7 @@ from ..dialects import Dialect
 from ..frames import euler_from_quat
 from .control import G, PositionLoop, attitude_torques, limit_tilt, thrust_and_attitude
 from .estimator import Estimate
+from .mission import Leg
 
 ON_GROUND, IN_AIR, TAKEOFF, LANDING = 1, 2, 3, 4  # MAV_LANDED_STATE
 SEV_CRITICAL, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 4, 5, 6  # MAV_SEVERITY
@@ -85,6 +92,12 @@ class Vehicle:
         self.last_est: Estimate | None = None
         self.awaiting_estimate = False  # airborne start, before the first good estimate
         self.ground_z = 0.0
+        self.legs: list[Leg] = []  # AUTO: what is left of the mission, the current first
+        self.leg_arrived_t: float | None = None  # when the current waypoint was reached
+        self.reached: list[int] = []  # mission items reached since the telemetry looked
+        self.mission_seq: int | None = None  # the item flown now (MISSION_CURRENT)
+        self.rtl_phase: str | None = None  # "climb", "return", "land"
+        self.setpoint = None  # the last (pos, vel, acc, yaw) flown, ENU, for feedback
         self.set_gains()
 
     def start_airborne(self, ground_z_m: float) -> None:
@@ -140,6 +153,9 @@ class Vehicle:
             self.hold_yaw = est.euler[2]
         self.target = None
         self.stale_since = None
+        self.rtl_phase = "climb" if behaviour == "rtl" else None
+        if behaviour == "auto":
+            self.leg_arrived_t = None
         if behaviour == "land" and self.flying:
             self.landed_state = LANDING
 
@@ -149,14 +165,40 @@ class Vehicle:
             return f"mode {self.dialect.mode_name(custom_mode)} not supported"
         if behaviour == "takeoff":
             return self.takeoff(None)
+        if behaviour == "auto" and not self.legs:
+            return "Mode AUTO: no mission (upload one first)"
+        if behaviour == "rtl" and self.home is None:
+            return "Mode RTL: no home yet"
         self._enter(behaviour, custom_mode)
         self.say(SEV_INFO, f"Mode {self.mode_name}")
         return None
 
+    def load_mission(self, legs: list[Leg]) -> None:
+        """The legs AUTO flies from now (a new mission, or a new current item)."""
+        self.legs = list(legs)
+        self.leg_arrived_t = None
+        self.mission_seq = legs[0].seq if legs else None
+        if not legs and self.behaviour == "auto":
+            self._enter("hold")
+
+    def reposition(self, pos_enu: np.ndarray) -> str | None:
+        """DO_REPOSITION: go to and hold a position (ArduPilot: in GUIDED; PX4: AUTO.LOITER)."""
+        if not self.flying:
+            return "Reposition: not flying"
+        if self.dialect.name == "ardupilot":
+            if self.behaviour != "offboard":
+                self._enter("offboard")
+            return self.set_target(Target(self.t, pos=np.asarray(pos_enu, float)))
+        reason = self.set_target(Target(self.t, pos=np.asarray(pos_enu, float)))
+        if reason is None:
+            self._enter("hold")
+            self.hold_pos = np.asarray(pos_enu, float).copy()
+        return reason
+
     def arm(self, est: Estimate, force: bool = False) -> str | None:
         if self.armed:
             return None
-        if not force:
+        if not force and self.params["ARMING_CHECK"]:
             if not est.attitude_ok:
                 return "PreArm: attitude estimate not settled"
             if not est.healthy:
@@ -165,7 +207,8 @@ class Vehicle:
                 return "PreArm: mode LAND does not arm"
         self.armed = True
         self.armed_t = self.t
-        self.home = est.pos_enu_m.copy() if self.home is None else self.home
+        if self.home is None or not self._in_air_guess(est):
+            self.home = est.pos_enu_m.copy()  # ArduPilot sets home again at each arming
         self.landed_state = ON_GROUND if not self._in_air_guess(est) else IN_AIR
         self.hold_pos = est.pos_enu_m.copy()
         self.hold_yaw = est.euler[2]
@@ -260,6 +303,8 @@ class Vehicle:
         self.last_est = est
         p = self.params
         if not self.armed:
+            if self.home is None and est.healthy and est.attitude_ok:
+                self.home = est.pos_enu_m.copy()  # as ArduPilot: once it knows where it is
             return Output(False)
         if self.awaiting_estimate:
             if not (est.healthy and est.attitude_ok):
@@ -283,7 +328,8 @@ class Vehicle:
                 and self.target.pos is not None
                 and self.target.pos[2] > est.pos_enu_m[2] + 0.3
             )
-            if px4_offboard_go:
+            auto_go = self.behaviour == "auto" and bool(self.legs) and self.legs[0].kind != "land"
+            if px4_offboard_go or auto_go:
                 self.landed_state = TAKEOFF
             else:
                 if p["DISARM_DELAY"] > 0 and self.t - self.armed_t > p["DISARM_DELAY"]:
@@ -359,22 +405,120 @@ class Vehicle:
                     acc_sp = tgt.acc
                     self.hold_pos = pos.copy()
         elif b == "land":
-            xy = self.hold_pos if self.hold_pos is not None else pos
+            vel_sp = self._descend(pos)
             pos_sp = None
-            kp = p["PSC_POSXY_P"]
-            vel_sp = np.array(
-                [kp * (xy[0] - pos[0]), kp * (xy[1] - pos[1]), -p["LAND_SPEED"] / 100]
-            )
-            if self.landed_state != ON_GROUND:
-                self.landed_state = LANDING
             if self._touched_down(vel):
-                self.landed_state = ON_GROUND
-                self.say(SEV_INFO, "Land complete")
-                self.disarm(force=True)
-                return Output(False)
+                return self._landed()
+        elif b == "auto":
+            step = self._auto(est)
+            if isinstance(step, Output):
+                return step
+            pos_sp, vel_sp = step
+        elif b == "rtl":
+            step = self._rtl(pos, vel)
+            if isinstance(step, Output):
+                return step
+            pos_sp, vel_sp = step
         elif b == "stabilize":
             att = Target(self.t, thrust=0.5 if self.dialect.name == "ardupilot" else None)
+        self.setpoint = (pos_sp, vel_sp, acc_sp, yaw_sp)
         return self._cascade(est, pos_sp, vel_sp, acc_sp, vel_ff, att, yaw_sp, dt, acc_ff)
+
+    # ---- landing, missions and the return home -----------------------------------------
+
+    def _descend(self, pos) -> np.ndarray:
+        """The landing's velocity setpoint: over hold_pos, down at LAND_SPEED."""
+        p = self.params
+        xy = self.hold_pos if self.hold_pos is not None else pos
+        kp = p["PSC_POSXY_P"]
+        if self.landed_state != ON_GROUND:
+            self.landed_state = LANDING
+        return np.array([kp * (xy[0] - pos[0]), kp * (xy[1] - pos[1]), -p["LAND_SPEED"] / 100])
+
+    def _landed(self) -> Output:
+        self.landed_state = ON_GROUND
+        self.say(SEV_INFO, "Land complete")
+        self.disarm(force=True)
+        return Output(False)
+
+    def _next_leg(self) -> None:
+        leg = self.legs.pop(0)
+        self.reached.append(leg.seq)
+        self.leg_arrived_t = None
+        self.mission_seq = self.legs[0].seq if self.legs else leg.seq
+        if not self.legs:
+            self.say(SEV_INFO, "Mission complete")
+
+    def _auto(self, est):
+        """AUTO: the current leg's (pos_sp, vel_sp), or an Output once it has landed."""
+        pos, vel = est.pos_enu_m, est.vel_enu_m_s
+        if not self.legs:  # done: hold where the last goal left it
+            return self.hold_pos if self.hold_pos is not None else pos, None
+        leg = self.legs[0]
+        home = self.home if self.home is not None else np.array([pos[0], pos[1], self.ground_z])
+        if self.home is None:
+            self.home = home
+        if leg.kind == "takeoff":
+            z = home[2] + leg.alt_rel_m
+            self.hold_pos = np.array([self.hold_pos[0], self.hold_pos[1], z])
+            if self.landed_state == TAKEOFF and pos[2] - home[2] > 0.3:
+                self.landed_state = IN_AIR
+            if abs(pos[2] - z) < 0.1 or pos[2] > z:
+                self.landed_state = IN_AIR
+                self._next_leg()
+            return self.hold_pos, None
+        if leg.kind == "waypoint":
+            self.hold_pos = leg.pos_enu.copy()
+            radius = leg.radius_m or self.params["WPNAV_RADIUS"] / 100
+            if self.landed_state == TAKEOFF and pos[2] - home[2] > 0.3:
+                self.landed_state = IN_AIR
+            if self.leg_arrived_t is None and np.linalg.norm(pos - leg.pos_enu) < radius:
+                self.leg_arrived_t = self.t
+            if self.leg_arrived_t is not None and self.t - self.leg_arrived_t >= leg.hold_s:
+                self._next_leg()
+            return self.hold_pos, None
+        if leg.kind == "rtl":  # flown in AUTO, as ArduCopter does
+            if self.rtl_phase is None:
+                self.rtl_phase = "climb"
+                self.say(SEV_INFO, "Mission: returning to launch")
+            step = self._rtl(pos, vel)
+            if isinstance(step, Output):
+                self.rtl_phase = None
+                self._next_leg()
+            return step
+        # land: over its position first (if it gives one), then down
+        if leg.pos_enu is not None and np.hypot(*(pos[:2] - leg.pos_enu[:2])) > 0.5:
+            self.hold_pos = np.array([leg.pos_enu[0], leg.pos_enu[1], pos[2]])
+            return self.hold_pos, None
+        if self.leg_arrived_t is None:
+            self.leg_arrived_t = self.t
+            self.hold_pos = pos.copy()
+        if self._touched_down(vel):
+            self._next_leg()
+            return self._landed()
+        return None, self._descend(pos)
+
+    def _rtl(self, pos, vel):
+        """RTL: climb to RTL_ALT above home if lower, return over home, land."""
+        home = self.home
+        rtl_z = max(pos[2], home[2] + self.params["RTL_ALT"] / 100)
+        if self.rtl_phase == "climb":
+            self.rtl_z = rtl_z
+            self.hold_pos = np.array([pos[0], pos[1], rtl_z])
+            self.rtl_phase = "rise"
+        if self.rtl_phase == "rise":
+            if pos[2] >= self.rtl_z - 0.2:
+                self.rtl_phase = "return"
+            return self.hold_pos, None
+        if self.rtl_phase == "return":
+            self.hold_pos = np.array([home[0], home[1], self.rtl_z])
+            if np.hypot(*(pos[:2] - home[:2])) < 0.5:
+                self.rtl_phase = "land"
+                self.hold_pos = np.array([home[0], home[1], pos[2]])
+            return self.hold_pos, None
+        if self._touched_down(vel):
+            return self._landed()
+        return None, self._descend(pos)
 
     def _cascade(self, est, pos_sp, vel_sp, acc_sp, vel_ff, att, yaw_sp, dt, acc_ff=None):
         """Position -> velocity -> acceleration (or an attitude target) -> thrust and
