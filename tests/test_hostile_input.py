@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 import pytest
-from procs import free_port, scenario, tetherlab
+from procs import REPO, free_port, scenario, tetherlab
 
 from tetherlab.autopilot.process import Autopilot
 from tetherlab.bus import messages as m
@@ -39,11 +39,11 @@ def test_a_malformed_clock_in_a_batch_does_not_drop_the_real_one(tmp_path):
     ap = Autopilot(load_config(path), 1)  # its sockets are opened by run(), not here
     ap.send_command = sink = _Sink()
     key = f"{PREFIX}/{ap.run_name}/world/1/clock"
-    good = m.Clock(0, 0, 1000).encode()
+    good = m.Clock(0, 0, 1000, ap.cfg.world_id).encode()
     ap._process([("world", key, good), ("world", key, b"\x01\x01garbage")])
     assert [c.frame for c in sink.sent] == [0]  # the real Clock was answered
     assert ap.counters["dropped_samples"] == 1 and ap.counters["skipped_clocks"] == 0
-    zero_rate = m.Clock(1, 5, 0).encode()
+    zero_rate = m.Clock(1, 5, 0, ap.cfg.world_id).encode()
     ap._process([("world", key, zero_rate)])  # would divide by zero in the control step
     assert ap.counters["dropped_samples"] == 2 and len(sink.sent) == 1
 
@@ -110,7 +110,9 @@ def test_an_agent_counts_the_bad_samples_it_drops(tmp_path):
     path, _ = scenario(tmp_path, base="single.toml")
     agent = Agent(load_config(path), 1)  # no socket before run()
     assert agent._take(b"") is None  # a bad tick
-    assert agent._take(m.Clock(1, 10, 1000).encode()).step == 10
+    assert agent._take(m.Clock(1, 10, 1000, agent.cfg.world_id).encode()).step == 10
+    # a tick of a world of another scenario on the same run name and endpoint
+    assert agent._take(m.Clock(2, 20, 1000, agent.cfg.world_id ^ 1).encode()) is None
     # measured at step 3, published at 3 + the profile's 5 ms latency: before the tick at 10
     good = m.Pose(1, 3, np.array([1.0, 2.0, 3.0]), np.array([1.0, 0, 0, 0])).encode()
     # the newest sample is garbage: dropped, counted, and the one before it is read
@@ -122,7 +124,7 @@ def test_an_agent_counts_the_bad_samples_it_drops(tmp_path):
     ring.add(b"\x01\x03garbage")
     agent._read_position(20)
     agent._on_mission(_Payload(b"[" * 3000 + b"]" * 3000))
-    assert agent.dropped == {"optitrack": 2, "tick": 1, "mission": 1}
+    assert agent.dropped == {"optitrack": 2, "tick": 2, "mission": 1}
     assert agent.pos is None and agent.mission is None
 
 
@@ -250,15 +252,23 @@ def test_an_autopilot_takes_only_clocks_its_world_could_send(tmp_path):
     ap = Autopilot(load_config(path), 1)  # 1 kHz physics, 500 Hz frames: 2 steps a frame
     key = world_key(ap.run_name, "clock", 1)
     assert ap.frame_steps == 2
+    w = ap.cfg.world_id
     with pytest.raises(m.DecodeError, match="frames are 2 steps"):
-        ap._clock_of(m.Clock(2**40, 4, 1000).encode())
+        ap._clock_of(m.Clock(2**40, 4, 1000, w).encode())
     with pytest.raises(m.DecodeError, match="physics_rate_hz = 500, not 1000"):
-        ap._clock_of(m.Clock(2, 4, 500).encode())
+        ap._clock_of(m.Clock(2, 4, 500, w).encode())
+    # issue 16: a single.toml autopilot joined a leftover simulation.toml world of the same
+    # run name; the world's scenario digest on every Clock tells them apart, by name
+    other = load_config(REPO / "configs" / "simulation.toml").world_id
+    assert other != w
+    with pytest.raises(m.DecodeError, match=r"another world .* 'single', 1 UAV\(s\)"):
+        ap._clock_of(m.Clock(2, 4, 1000, other).encode())
     sent = []
     ap.send_command = sent.append
-    ap._process([("world", key, m.Clock(2**40, 4, 1000).encode())])
-    ap._process([("world", key, m.Clock(2, 4, 1000).encode())])
-    assert ap.frame == 2 and len(sent) == 1 and ap.counters["dropped_samples"] == 1
+    ap._process([("world", key, m.Clock(2**40, 4, 1000, w).encode())])
+    ap._process([("world", key, m.Clock(2, 4, 1000, other).encode())])
+    ap._process([("world", key, m.Clock(2, 4, 1000, w).encode())])
+    assert ap.frame == 2 and len(sent) == 1 and ap.counters["dropped_samples"] == 2
 
 
 def test_a_udp_peer_is_heard_only_from_its_own_address():

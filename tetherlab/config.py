@@ -13,6 +13,7 @@ import json
 import math
 import re
 import tomllib
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -501,6 +502,23 @@ class Config:
     @property
     def n_uavs(self) -> int:
         return self.scenario.uav.count
+
+    @property
+    def world_id(self) -> int:
+        """A 32-bit digest of what a vehicle must share with its world (the scenario's name,
+        UAV count and profile, tether lengths, physics and control rates): every Clock
+        carries it, so an autopilot or agent refuses the clock of a world of another
+        scenario on the same run name and endpoint (a leftover run), by name."""
+        sc = self.scenario
+        ident = [
+            sc.name,
+            self.n_uavs,
+            self.uav.name,
+            sc.tethers.length_m if sc.tethers else None,
+            sc.world.physics_rate_hz,
+            sc.world.control_rate_hz,
+        ]
+        return zlib.crc32(json.dumps(ident).encode())
 
     def resolved(self) -> dict:
         """Everything the run used, profiles included, as plain JSON data."""

@@ -203,7 +203,10 @@ class Agent:
     def _take(self, data: bytes) -> m.Clock | None:
         """Decode one tick from the inbox."""
         try:
-            return m.Clock.decode(data)
+            tick = m.Clock.decode(data)
+            if tick.world != self.cfg.world_id:
+                raise m.DecodeError(m.other_world(tick, self.cfg, self.run_name))
+            return tick
         except m.DecodeError as err:
             self._dropped("tick", err)
             return None

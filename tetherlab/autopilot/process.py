@@ -18,6 +18,7 @@ import numpy as np
 from .. import frames
 from ..bus import messages as m
 from ..bus.keys import PREFIX, actuator_key, agent_key, ended_key
+from ..bus.messages import other_world
 from ..bus.session import (
     bus_links,
     bus_security,
@@ -247,6 +248,8 @@ class Autopilot:
         the frame's steps). Anything else is dropped: a forged frame number far ahead would
         hold every real clock back, a forged rate would rescale time."""
         c = m.Clock.decode(data)
+        if c.world != self.cfg.world_id:
+            raise m.DecodeError(other_world(c, self.cfg, self.run_name))
         if c.physics_rate_hz != self.rate:
             raise m.DecodeError(f"Clock.physics_rate_hz = {c.physics_rate_hz}, not {self.rate}")
         if c.step != c.frame * self.frame_steps:

@@ -148,6 +148,7 @@ def fuzz(frames: int, samples: int, seed: int = 0) -> dict:
     from ..bus import messages as m
     from ..bus.keys import actuator_key, world_key
     from ..bus.session import declare_publisher, open_session
+    from ..config import load_config
     from ..gcs.launcher import ProcessGroup, tetherlab_argv
     from ..mavlink import mavlink2 as ml
     from .mavlink import single_scenario
@@ -200,7 +201,7 @@ def fuzz(frames: int, samples: int, seed: int = 0) -> dict:
             # each key with a message of its own kind to mutate
             z3, q = np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0])
             targets = [
-                (world_key(run, "clock", 1), m.Clock(7, 35, 1000)),
+                (world_key(run, "clock", 1), m.Clock(7, 35, 1000, load_config(cfg).world_id)),
                 (world_key(run, "imu", 1), m.Imu(1, 35, z3, z3, z3)),
                 (world_key(run, "optitrack", 1), m.Pose(1, 35, z3, q)),
                 (actuator_key(run, 1), m.ActuatorCommand(1, 7, m.ACT_WRENCH, np.ones(4))),

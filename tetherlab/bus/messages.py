@@ -15,7 +15,7 @@ from typing import ClassVar
 
 import numpy as np
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: Clock carries its world's scenario digest
 _HEADER = struct.Struct("<BB")
 
 
@@ -95,15 +95,27 @@ def _check_header(data: bytes, type_id: int) -> None:
         raise DecodeError(f"message type {tid}, expected {type_id}")
 
 
+def other_world(clock, cfg, run: str) -> str:
+    """Why a Clock from another world is refused (a leftover run of another scenario on
+    this run name and endpoint, or another --set of its rates)."""
+    return (
+        f"a Clock of another world (its scenario digest {clock.world:#010x}, this one's "
+        f"{cfg.world_id:#010x}: {cfg.scenario.name!r}, {cfg.n_uavs} UAV(s)) on run {run!r}: "
+        "a world of another scenario is using this run name and endpoint (stop it, or use "
+        "--instance K or another --run)"
+    )
+
+
 @dataclass(frozen=True)
 class Clock(Message):
     """The world's clock at the start of control frame `frame` (lockstep: answer it)."""
 
     TYPE_ID = 1
-    LAYOUT = [("frame", "Q", 1), ("step", "Q", 1), ("physics_rate_hz", "I", 1)]
+    LAYOUT = [("frame", "Q", 1), ("step", "Q", 1), ("physics_rate_hz", "I", 1), ("world", "I", 1)]
     frame: int
     step: int
     physics_rate_hz: int
+    world: int = 0  # the world's scenario digest (config.Config.world_id)
 
     @property
     def time_s(self) -> float:

@@ -72,6 +72,7 @@ class World:
         self.cfg = cfg
         self.run_name, self.endpoint, self.router = bus_links(sc.bus, run, endpoint, router)
         self.security = bus_security(cfg, "world")  # hosted autopilots are the world's
+        self.world_id = cfg.world_id  # on every Clock: vehicles of another scenario refuse it
         self.mode = mode or sc.world.mode
         self.speedup = speedup or sc.world.speedup
         self.seed = sc.seed if seed is None else seed
@@ -464,7 +465,7 @@ class World:
         drivers = self.drivers
         mid_tick = self.tick_steps // 2
         while step < total and not self._stop.is_set():
-            clock = m.Clock(frame, step, self.rate)
+            clock = m.Clock(frame, step, self.rate, self.world_id)
             self._announce(clock)  # vehicles computing elsewhere start on it now
             ticking = step % self.tick_steps == 0
             if not lockstep:
@@ -575,7 +576,7 @@ class World:
         start = time.monotonic()
         limit = float("inf") if self.supervised else start + timeout
         said = start
-        clock = m.Clock(0, 0, self.rate)
+        clock = m.Clock(0, 0, self.rate, self.world_id)
         agents = [u for u in self.counters.lockstep_timeouts if self.start_gate]
 
         def missing_now() -> list[tuple[str, int]]:
