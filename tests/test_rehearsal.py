@@ -198,3 +198,20 @@ def test_agents_never_subscribe_to_payload_or_truth(tmp_path):
                     time.sleep(0.05)
                 for name in ("truth", "uwb", "uav2 optitrack", "uav2 tick"):
                     assert not pubs[name].matching_status.matching, name
+
+
+def test_an_agent_s_record_starts_unknown_not_at_zero(simulation):
+    """Issue 16: agentI.csv began with rows of zeros (a position at the origin, a zero
+    command) before the agent knew anything; those fields are NaN until known, and every
+    tracking row is finite."""
+    _, _, tmp = simulation
+    rows = np.genfromtxt(
+        tmp / "run1" / "agent1.csv", delimiter=",", names=True, dtype=None, encoding="utf-8"
+    )
+    first = rows[0]
+    assert first["phase"] == "start"
+    assert all(np.isnan(first[c]) for c in ("pos_des_m_x", "xi_est_m_s2_z", "accel_cmd_m_s2_y"))
+    track = rows[rows["phase"] == "track"]
+    assert len(track) > 100
+    for c in rows.dtype.names[3:]:
+        assert np.all(np.isfinite(track[c])), c

@@ -158,12 +158,13 @@ class Agent:
         self.landed_state: int | None = None
         self.last_text = ""
         self.last_hb_step = -(10**9)
+        unknown = np.full(3, np.nan)  # not known yet: NaN in agentI.csv, not zeros
         self.log = {
-            "pos_des_m": np.zeros(3),
-            "vel_des_m_s": np.zeros(3),
-            "vel_est_m_s": np.zeros(3),
-            "xi_est_m_s2": np.zeros(3),
-            "accel_cmd_m_s2": np.zeros(3),
+            "pos_des_m": unknown,
+            "vel_des_m_s": unknown,
+            "vel_est_m_s": unknown,
+            "xi_est_m_s2": unknown,
+            "accel_cmd_m_s2": unknown,
         }
         self.errors: list[float] = []  # ||r_meas - r_d|| at each tracking tick
         self.tick_wall: list[float] = []  # wall time of each tracking tick (jitter, realtime)
@@ -185,7 +186,7 @@ class Agent:
     # ---- the tick and the gate ----------------------------------------------------------
 
     def _publish_state(self, release_step: int) -> None:
-        pos = self.pos if self.pos is not None else np.zeros(3)
+        pos = self.pos if self.pos is not None else np.full(3, np.nan)
         msg = m.AgentStatus(
             self.id, self.phase, self.step, release_step, self.mav_sent, pos, **self.log
         )

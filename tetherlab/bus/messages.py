@@ -36,6 +36,9 @@ class Message:
 
     TYPE_ID: ClassVar[int]
     LAYOUT: ClassVar[list[tuple[str, str, int]]]
+    # vector fields in which NaN means "not known yet" (never ±inf): an agent's state
+    # before its first fix or tick
+    MAY_BE_UNKNOWN: ClassVar[frozenset[str]] = frozenset()
     _struct: ClassVar[struct.Struct]
 
     def __init_subclass__(cls, **kw):
@@ -68,7 +71,8 @@ class Message:
         for name, code, k in cls.LAYOUT:
             if k > 1:
                 vals = raw[i : i + k]
-                if code == "d" and not _floats_ok(vals):
+                unknown = name in cls.MAY_BE_UNKNOWN and all(v != v for v in vals)
+                if code == "d" and not unknown and not _floats_ok(vals):
                     raise DecodeError(f"{cls.__name__}.{name}: non-finite value")
                 out[name] = np.array(vals)
             else:
@@ -345,6 +349,9 @@ class AgentStatus(Message):
     (tetherlab.autopilot.process, docs/agents.md)."""
 
     TYPE_ID = 8
+    MAY_BE_UNKNOWN = frozenset(
+        ["pos_meas_m", "pos_des_m", "vel_des_m_s", "vel_est_m_s", "xi_est_m_s2", "accel_cmd_m_s2"]
+    )
     LAYOUT = [
         ("uav", "B", 1),
         ("phase", "B", 1),
