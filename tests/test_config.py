@@ -366,3 +366,18 @@ def test_every_problem_of_a_scenario_is_named_at_once():
     ):
         assert sum(needle in line for line in lines) == 1, (needle, lines)
     assert all("uav.count is 4" in line for line in lines[:3])
+
+
+def test_the_configuration_reference_is_the_schema_s():
+    """docs/config.md is generated from config.py's models and their comments (issue 16:
+    every key, unit, default, range): it must be what the generator writes today."""
+    from tetherlab.config_reference import reference
+
+    text = reference()
+    assert (CONFIGS.parent / "docs" / "config.md").read_text() == text, (
+        "run: python -m tetherlab.config_reference > docs/config.md"
+    )
+    for key in ("| `mass_kg` |", "| `certs_dir` |", "## `[[forces]]`", "## `[agent.eso]`"):
+        assert key in text
+    assert "| `seed` | int | 0 | ≥ 0 |" in text
+    assert "| `amplitude_m` | list of float | **required** | 3 values |" in text
