@@ -381,3 +381,34 @@ def test_the_configuration_reference_is_the_schema_s():
         assert key in text
     assert "| `seed` | int | 0 | ≥ 0 |" in text
     assert "| `amplitude_m` | list of float | **required** | 3 values |" in text
+
+
+def test_the_planner_says_when_it_moves_the_nominal_formation(tmp_path, run_cli):
+    """Issue 16: four tethers at 34.85° became about 55° / 30° / 55° / 30° with unequal
+    tensions, silently. The move is named per UAV before any process starts (check, run);
+    the shipped simulation's formation is its own optimum and is not moved."""
+    from tetherlab.config import set_args
+    from tetherlab.scenario import formation_moves, plan_scenario
+
+    path = tmp_path / "four.toml"
+    length = load_config(CONFIGS / "simulation.toml").scenario.tethers.length_m[0]
+    four = {
+        "uav.count": 4,
+        "tethers.length_m": [length] * 4,
+        "formation.inclination_deg": [34.85] * 4,
+        "formation.azimuth_deg": [0.0, 90.0, 180.0, 270.0],
+    }
+    path.write_text((CONFIGS / "simulation.toml").read_text())
+    cfg = load_config(path, four)
+    plan = plan_scenario(cfg, horizon_s=0.0)
+    moved = formation_moves(cfg, plan)
+    assert len(moved) == 4 and "UAV 2: inclination 34.9° -> 5" in moved[1]
+    # what it moved to still carries the payload: Σ T_i q_i = m_p (a - g) (eq. 1)
+    pull = (plan.tension_n[0][:, None] * plan.directions[0]).sum(axis=0)
+    need = cfg.payload.mass_kg * (plan.payload.acc_m_s2[0] - np.array([0.0, 0.0, -9.81]))
+    assert pull == pytest.approx(need, abs=1e-3)
+    res = run_cli("check", path, *set_args(four), "--duration", "25")
+    assert "the planner moved the nominal formation" in res.stderr
+    assert "UAV 4: inclination 34.9° -> 5" in res.stderr
+    sim = load_config(CONFIGS / "simulation.toml")
+    assert formation_moves(sim, plan_scenario(sim, horizon_s=0.0)) == []

@@ -53,3 +53,24 @@ def plan_scenario(cfg: Config, progress=None, horizon_s: float | None = None) ->
     return plan_tensions(
         payload_samples(cfg, horizon_s), formation_limits(cfg), initial_directions(cfg), progress
     )
+
+
+def formation_moves(cfg: Config, plan: Plan, tolerance_deg: float = 1.0) -> list[str]:
+    """Where the plan's first sample puts a tether more than tolerance_deg from the nominal
+    formation ([formation] inclination_deg / azimuth_deg): the planner moves a formation it
+    finds worse (unequal tensions or a tighter margin can be its optimum), silently
+    otherwise. One line per moved UAV, inclination and azimuth before and after."""
+    nominal = initial_directions(cfg)
+    planned = plan.directions[0]
+    out = []
+    for i, (a, b) in enumerate(zip(nominal, planned, strict=True)):
+        moved = np.degrees(np.arccos(np.clip(np.dot(a, b), -1.0, 1.0)))
+        if moved > tolerance_deg:
+            inc = [np.degrees(np.arccos(np.clip(v[2], -1.0, 1.0))) for v in (a, b)]
+            az = [np.degrees(np.arctan2(v[1], v[0])) % 360 for v in (a, b)]
+            out.append(
+                f"UAV {i + 1}: inclination {inc[0]:.1f}° -> {inc[1]:.1f}°, azimuth "
+                f"{az[0]:.1f}° -> {az[1]:.1f}° ({moved:.1f}° apart), tension "
+                f"{plan.tension_n[0, i]:.2f} N"
+            )
+    return out

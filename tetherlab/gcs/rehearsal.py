@@ -32,7 +32,7 @@ from pathlib import Path
 from ..autopilot.params import scenario_params
 from ..config import Config, ConfigError, check_mission_fits_plan, load_config, set_args
 from ..model.planner import PlanInfeasible
-from ..scenario import plan_scenario
+from ..scenario import formation_moves, plan_scenario
 from .backends import Backend, Builtin
 from .launcher import ProcessGroup, tetherlab_argv
 from .station import ALL_LANDED
@@ -82,13 +82,20 @@ def _check_formation_lifts(cfg: Config) -> None:
     if sc.uav_trajectories is not None or sc.trajectory is None:
         return
     try:
-        plan_scenario(cfg, horizon_s=0.0)
+        plan = plan_scenario(cfg, horizon_s=0.0)
     except PlanInfeasible as err:
         raise ConfigError(
             f"{cfg.path}: the formation cannot hold its payload at the plan's start ({err}); "
             "a lighter payload, more thrust (the UAV profile's thrust_max_n) or other "
             "tether directions ([formation])"
         ) from None
+    moved = formation_moves(cfg, plan)
+    if moved:  # a warning: the plan is feasible, but not the formation the file asked for
+        print(
+            f"warning: {cfg.path}: the planner moved the nominal formation at the plan's "
+            "start ([formation] hold_weight pulls it back):\n  " + "\n  ".join(moved),
+            file=sys.stderr,
+        )
 
 
 class StallWatch:
