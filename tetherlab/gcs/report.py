@@ -307,6 +307,11 @@ def report_markdown(r: dict) -> str:
             "thrust, tension and the payload are unknown."
         ),
         "",
+        "Time bases: the CSVs' `t_s` is sim time (s). In `vehicle<I>.tlog` each record's "
+        "timestamp is the wall clock when the ground station received it (a lockstep run is "
+        "faster than real time), and the messages' own `time_boot_ms` is sim time in ms "
+        "(t_s = time_boot_ms / 1000): align by `time_boot_ms`, as ArduPilot SITL logs do.",
+        "",
         "Plots: " + ", ".join(f"[{p}](plots/{p})" for p in PLOTS),
         "",
     ]
