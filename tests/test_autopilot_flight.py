@@ -12,9 +12,10 @@ from procs import free_port, scenario, tetherlab
 SPEEDUP = 3.0
 
 
-def sitl_config(tmp_path, dialect="ardupilot", extra="", name="single.toml"):
+def sitl_config(tmp_path, dialect="ardupilot", extra="", name="single.toml", **bus):
+    """single.toml on ports of its own; `bus`: scenario()'s bus_extra and proto."""
     port = free_port()
-    path, _ = scenario(tmp_path, extra, base="single.toml", name=name, bus_extra="")
+    path, _ = scenario(tmp_path, extra, base="single.toml", name=name, **bus)
     text = path.read_text() + f'\n[autopilot]\ndialect = "{dialect}"\ntcp_base_port = {port}\n'
     path.write_text(text)
     return path, port
@@ -180,8 +181,13 @@ def test_mavsdk_flies_both_dialects(tmp_path, dialect):
 def test_the_autopilot_as_a_process_of_its_own_still_flies(tmp_path):
     """`tetherlab run` and `sitl` step the built-in autopilots inside the world's process;
     `tetherlab autopilot` is the same vehicle in a process of its own, talking Zenoh to the
-    world (another host, a hardware-in-the-loop rig): it takes off as before."""
-    path, port = sitl_config(tmp_path)
+    world (another host, a hardware-in-the-loop rig): it takes off as before, here on a
+    secured bus (its role's certificate, the access policy: docs/bus.md)."""
+    from tetherlab.bus.access import roles_for
+    from tetherlab.bus.certs import make_certs
+
+    make_certs(tmp_path / "certs", roles_for(1))
+    path, port = sitl_config(tmp_path, bus_extra=f'certs_dir = "{tmp_path / "certs"}"', proto="tls")
     world_args = ["world", path, "--realtime", "--speedup", SPEEDUP, "--duration", 600]
     with tetherlab(*world_args) as world:
         world.json_line("READY ")

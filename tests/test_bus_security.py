@@ -115,6 +115,9 @@ def test_only_the_run_s_roles_reach_the_bus_and_each_only_its_part(tmp_path):
             agent.put(f"{prefix}/autopilot/2/actuators", cmd.encode())
             agent.put(f"{prefix}/world/0/ended", b"forged")
             agent.put(f"{prefix}/agent/2/state", b"forged")
+            # strangers' puts, before the agent's own: nothing of theirs arrives
+            stranger.put(f"{prefix}/agent/3/state", b"stranger")
+            anonymous.put(f"{prefix}/agent/3/state", b"anonymous")
             agent.put(f"{prefix}/agent/1/state", b"own")
             at_gcs.wait_for("/agent/1/state")
             at_gcs.wait_for("/world/0/truth", 20)  # and more of the world after it
@@ -122,8 +125,13 @@ def test_only_the_run_s_roles_reach_the_bus_and_each_only_its_part(tmp_path):
             for s in (gcs, agent, stranger, anonymous):
                 s.close()
         assert at_gcs.heard("/autopilot/2/actuators") == 0
-        assert at_gcs.heard("/agent/2/state") == 0
+        assert at_gcs.heard("/agent/2/state") == 0 and at_gcs.heard("/agent/3/state") == 0
         assert at_gcs.heard("/world/0/ended") == 0  # the world's own comes at its end
         assert at_agent.heard("/world/0/truth") == 0 and at_agent.heard("/world/0/uwb") == 0
         assert at_agent.heard("/world/1/optitrack") >= 20
-        assert at_stranger.keys == [] and at_anonymous.keys == []
+        # its own UAV's streams only: another UAV's, the world's events and status never
+        assert at_gcs.heard("/world/2/optitrack") >= 20
+        assert at_agent.heard("/world/2/optitrack") == 0 and at_agent.heard("/world/0/status") == 0
+        # nothing from the run: a session hears only its own put, delivered locally
+        own = [f"{prefix}/agent/3/state"]
+        assert at_stranger.keys in ([], own) and at_anonymous.keys in ([], own)

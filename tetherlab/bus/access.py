@@ -7,8 +7,10 @@ its links, so a rule holds whichever peer a sample passes through:
 - a stream is published only by its owner: world/** by the world, gcs/** by the ground
   station, agent/I/** by agent I, autopilot/I/** by autopilot I (a forged actuator command
   or agent "done" from any other role is refused where it arrives);
-- the payload's truth and its UWB fix (world/0/truth, world/0/uwb) are for validation: no
-  agent or autopilot receives them, or may subscribe to them;
+- an agent or an autopilot receives only its own UAV's streams (world/I/**, agent I's state,
+  the autopilot's own commands), the mission and the world's last word: never the payload's
+  truth or its UWB fix (world/0/truth, world/0/uwb: for validation), the world's events and
+  status, or another UAV's streams, and it may not subscribe to them;
 - an observer (a tool that only watches) publishes nothing and reads what the ground
   station reads.
 
@@ -52,17 +54,28 @@ def access_policy(n_uavs: int) -> dict:
             }
         )
         policies.append({"rules": [rule], "subjects": [r for r in roles if r != owner]})
-    rules.append(
-        {
-            "id": "validation_only",
-            "messages": ["put", "delete", "declare_subscriber", "query"],
-            "flows": ["ingress", "egress"],
-            "permission": "deny",
-            "key_exprs": [f"{PREFIX}/*/world/0/truth", f"{PREFIX}/*/world/0/uwb"],
-        }
-    )
-    onboard = [r for r in roles if r.startswith(("agent", "autopilot"))]
-    policies.append({"rules": ["validation_only"], "subjects": onboard})
+    ground = [f"{PREFIX}/*/world/0/{s}" for s in ("truth", "uwb", "events", "status")]
+    for i in range(1, n_uavs + 1):
+        others = [j for j in range(1, n_uavs + 1) if j != i]
+        for role in (f"agent{i}", f"autopilot{i}"):
+            keys = ground + [
+                f"{PREFIX}/*/{kind}/{j}/**"
+                for j in others
+                for kind in ("world", "agent", "autopilot")
+            ]
+            if role.startswith("agent"):  # it talks MAVLink to its autopilot, not the bus
+                keys.append(f"{PREFIX}/*/autopilot/{i}/**")
+            rule = f"{role}_reads_its_own"
+            rules.append(
+                {
+                    "id": rule,
+                    "messages": ["put", "delete", "declare_subscriber", "query"],
+                    "flows": ["ingress", "egress"],
+                    "permission": "deny",
+                    "key_exprs": keys,
+                }
+            )
+            policies.append({"rules": [rule], "subjects": [role]})
     return {
         "enabled": True,
         "default_permission": "allow",
