@@ -199,7 +199,8 @@ def test_a_forged_frame_changes_no_signing_state():
     from tetherlab.autopilot.link import Signing
 
     key = bytes(range(32))
-    guard = Signing(key)
+    wall = 1.765e9  # a fixed clock: the check is against the vehicle's, not the test's, time
+    guard = Signing(key, wall_s=lambda: wall, monotonic_s=lambda: 0.0)
     now = guard.now()
 
     def check(frame):  # as the parser calls it: the header's system and component

@@ -62,12 +62,18 @@ class Signing:
     EPOCH_S = 1420070400  # 1 January 2015, MAVLink signing's epoch
     ONE_MINUTE = 60 * 100_000  # timestamps count 10 µs
 
-    def __init__(self, key: bytes):
+    def __init__(self, key: bytes, wall_s=time.time, monotonic_s=time.monotonic):
         self.key = key
         self.streams: dict[tuple[int, int, int], int] = {}
+        # the vehicle's own clock: the wall clock read once, then advanced by a monotonic
+        # one (as an autopilot keeps its signing time from its own timer, not the host's),
+        # so a step of the host's clock during a run cannot make a live stream look stale
+        self._monotonic_s = monotonic_s
+        self._base = (wall_s() - self.EPOCH_S, monotonic_s())
 
     def now(self) -> int:
-        return int((time.time() - self.EPOCH_S) * 100_000)
+        wall, mono = self._base
+        return int((wall + self._monotonic_s() - mono) * 100_000)
 
     def check(self, msgbuf: bytearray, src_system: int, src_component: int) -> bool:
         sig = hashlib.sha256(self.key + bytes(msgbuf[:-6])).digest()[:6]
