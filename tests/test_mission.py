@@ -18,6 +18,7 @@ from test_autopilot_flight import sitl_config, start_sitl
 from test_autopilot_mavlink import MAVPROXY
 
 REL = ml.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+FAST = 8.0  # sim seconds per wall second: one UAV keeps up easily
 M_PER_DEG = 111320.0  # along a meridian, as tetherlab.frames' flat Earth
 
 
@@ -53,7 +54,7 @@ def download(c: Companion, mission_type=0) -> list:
 
 def test_the_mission_protocol_as_ardupilot_serves_it(tmp_path):
     path, port = sitl_config(tmp_path)
-    with start_sitl(path) as sitl:
+    with start_sitl(path, speedup=FAST) as sitl:
         sitl.json_line("READY ")
         c = Companion(f"tcp:127.0.0.1:{port}")
         home = c.wait(lambda m: True, ["HOME_POSITION"], 30)  # set before arming, as ArduPilot
@@ -113,7 +114,7 @@ def test_mavproxy_uploads_and_flies_a_four_waypoint_mission(tmp_path):
     where it is: within its radius), RTL home (RTL_ALT 2 m), landed and disarmed."""
     path, port = sitl_config(tmp_path, extra="\n[autopilot.params]\nRTL_ALT = 200.0\n")
     out_port = free_port()
-    with start_sitl(path) as sitl:
+    with start_sitl(path, speedup=FAST) as sitl:
         sitl.json_line("READY ")
         probe = Companion(f"tcp:127.0.0.1:{port}")
         home = probe.wait(lambda m: True, ["HOME_POSITION"], 30)
@@ -290,7 +291,7 @@ def test_mavsdk_flies_a_mission_then_goes_to_a_location_and_returns(tmp_path, di
     action instead.) Both: goto_location (DO_REPOSITION) reaches its point, 1 m south and
     2 m above home; return_to_launch lands at home (RTL_ALT 2 m)."""
     path, port = sitl_config(tmp_path, dialect, extra="\n[autopilot.params]\nRTL_ALT = 200.0\n")
-    with start_sitl(path) as sitl:
+    with start_sitl(path, speedup=FAST) as sitl:
         sitl.json_line("READY ")
         out = asyncio.run(asyncio.wait_for(_mavsdk_mission(port, dialect == "px4"), 400))
     start, end = out["start_ned"], out["end_ned"]
