@@ -40,3 +40,32 @@ def test_gust_shape():
     assert np.allclose(gust_velocity(2.0, g), [4.0, 0.0, -2.0])  # the peak mid-gust
     assert np.allclose(gust_velocity(1.5, g), [2.0, 0.0, -1.0])
     assert np.allclose(gust_velocity(3.5, g), 0)
+
+
+def test_turbulence_is_built_for_the_flight_altitude_not_the_start():
+    """Issue 13: on a ground start the field was built for the UAVs' start (floored at 3 m):
+    outdoors L_u 23 m and L_w 3 m for a flight at ~10 m. It is now the flight altitude over
+    the ground (the payload's centre plus each tether's vertical reach), MIL-F-8785C's
+    L_w = h and L_u = h / (0.177 + 0.000823 h)^1.2 (h in ft); [wind] turbulence_altitude_m
+    sets it explicitly."""
+    from pathlib import Path
+
+    from tetherlab.config import load_config
+    from tetherlab.world.process import World
+
+    path = Path(__file__).parents[1] / "configs" / "outdoor.toml"
+    cfg = load_config(path)
+    sc = cfg.scenario
+    assert sc.initial.kind == "ground" and sc.wind.turbulence_w20_m_s > 0
+    h_m = sc.trajectory.offset_m[2] + sc.tethers.length_m[0] * np.cos(
+        np.radians(sc.formation.inclination_deg[0])
+    )
+    world = World(cfg)  # built, not run: no session, no process
+    h_ft = h_m / 0.3048
+    assert world.turbulence.length[2] == pytest.approx(h_m)
+    assert world.turbulence.length[0] == pytest.approx(
+        h_ft / (0.177 + 0.000823 * h_ft) ** 1.2 * 0.3048
+    )
+    assert 65.0 < world.turbulence.length[0] < 75.0  # the issue's 71 m at about 10.6 m
+    low = World(load_config(path, {"wind.turbulence_altitude_m": 5.0}))
+    assert low.turbulence.length[2] == pytest.approx(5.0)

@@ -265,6 +265,10 @@ class WindSection(_Strict):
     steady_m_s: Vec3 = [0.0, 0.0, 0.0]
     # Dryden turbulence (MIL-F-8785C, low altitude): wind speed at 20 ft, 0 = none.
     turbulence_w20_m_s: NonNegative = 0.0
+    # The altitude the turbulence is built for (L and σ depend on it); none: the UAVs'
+    # flight altitude over the ground while tracking (scenario.flight_altitude_m), not where
+    # they start (a ground start gave a 3 m field for a 10 m flight: its bandwidth 3.5x high)
+    turbulence_altitude_m: Positive | None = None
     turbulence_rate_hz: Annotated[int, Field(ge=1)] = 100
     gusts: list[GustSection] = []
 

@@ -74,3 +74,18 @@ def formation_moves(cfg: Config, plan: Plan, tolerance_deg: float = 1.0) -> list
                 f"{plan.tension_n[0, i]:.2f} N"
             )
     return out
+
+
+def flight_altitude_m(cfg: Config) -> float | None:
+    """The UAVs' mean height over the ground while they track: the given UAV trajectories'
+    centres, or the payload trajectory's centre plus each tether's vertical reach in the
+    nominal formation (what turbulence scales with: MIL-F-8785C's L and σ are functions of
+    altitude). None without either."""
+    sc = cfg.scenario
+    ground = sc.world.ground.height_m
+    if sc.uav_trajectories is not None:
+        return float(np.mean([t.offset_m[2] for t in sc.uav_trajectories])) - ground
+    if sc.trajectory is None or sc.formation is None or sc.tethers is None:
+        return None
+    reach = np.asarray(sc.tethers.length_m) * np.cos(np.radians(sc.formation.inclination_deg))
+    return float(sc.trajectory.offset_m[2] + np.mean(reach)) - ground

@@ -33,6 +33,7 @@ from ..bus.keys import agent_key, ended_key, world_key
 from ..bus.session import bus_links, bus_security, declare_publisher, log_drop, open_session
 from ..config import Config
 from ..records import truth_columns
+from ..scenario import flight_altitude_m
 from ..serve import announce
 from . import physics as ph
 from .disturbance import GaussMarkovForce
@@ -120,7 +121,9 @@ class World:
         self.steady_wind = np.asarray(wc.steady_m_s, float)
         self.turbulence = None
         if wc.turbulence_w20_m_s > 0:
-            alt = float(np.mean(self.hold_pos[:, 2]) - w.ground.height_m)
+            alt = wc.turbulence_altitude_m or flight_altitude_m(cfg)
+            if alt is None:  # no flight known: where the UAVs start
+                alt = float(np.mean(self.hold_pos[:, 2]) - w.ground.height_m)
             self.turbulence = DrydenTurbulence(
                 wc.turbulence_w20_m_s,
                 max(alt, 3.0),
