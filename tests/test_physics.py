@@ -346,3 +346,38 @@ def test_random_rotor_commands_crash_and_come_to_rest_without_blowing_up(seed):
     w = 2 * np.pi * ground.contact_frequency_hz
     assert s.payload_pos_m[2] == pytest.approx(ground.height_m - G / w**2, abs=2e-5)
     assert np.abs(s.payload_vel_m_s).max() < 1e-3 and np.abs(s.uav_vel_m_s).max() < 1e-2
+
+
+@pytest.mark.parametrize(("rate_hz", "holds"), [(20, False), (50, False), (190, True)])
+def test_a_physics_rate_too_low_for_the_ground_contact_is_refused(rate_hz, holds):
+    """Issue 13: physics_rate_hz was accepted down to 10 Hz. A landed UAV on the 30 Hz
+    ground contact (ω = 188.5 1/s) is thrown up below RK4's stability (ω dt ≈ 2.8) and
+    sits at its static sag m g / k from ω dt ≤ 1: the loader refuses rates below that,
+    naming the contact."""
+    from pathlib import Path
+
+    from tetherlab.config import ConfigError, load_config
+
+    p = make_params(
+        1, **SIM_UAV, tether_length_m=1.0, payload_mass_kg=0.5, ground=True, dt_s=1.0 / rate_hz
+    )
+    s = make_state(
+        p, [[0.0, 0.0, 0.1]], [3.0, 0.0, 0.0], hover_payload=False, engaged=np.zeros(1, bool)
+    )
+    phys = Physics(p, s)
+    with np.errstate(all="ignore"):
+        for _ in range(3 * rate_hz):
+            phys.step(np.zeros((1, 4)))
+    sag_z = 0.1 - G / (2 * np.pi * 30) ** 2
+    assert (abs(s.uav_pos_m[0, 2] - sag_z) < 1e-5) == holds
+    single = Path(__file__).parents[1] / "configs" / "single.toml"
+    rates = {
+        "world.physics_rate_hz": rate_hz,
+        "world.control_rate_hz": rate_hz,
+        "world.truth_rate_hz": min(rate_hz, 100),
+    }
+    if holds:
+        load_config(single, rates)
+    else:
+        with pytest.raises(ConfigError, match=rf"physics_rate_hz' = {rate_hz}: below 189 Hz"):
+            load_config(single, rates)

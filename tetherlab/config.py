@@ -925,6 +925,24 @@ def _check_world(sc: Scenario, path: Path, problems: list[str]) -> None:
             f"{path}: key 'world.control_rate_hz' = {w.control_rate_hz}: must "
             f"divide world.physics_rate_hz = {w.physics_rate_hz}"
         )
+    # The stiffest dynamics a step must resolve: ω dt ≤ 1 for the ground contact's spring
+    # (ω = 2π contact_frequency_hz) and the tethers' Baumgarte terms. Measured with the
+    # 30 Hz contact: a landed UAV was thrown 40 m up at 20 Hz and 2.9 m at 50 Hz (RK4's
+    # stability ends near ω dt = 2.8), exact from 100 Hz.
+    stiff = [
+        (w.baumgarte_alpha_per_s, "world.baumgarte_alpha_per_s"),
+        (w.baumgarte_beta_per_s, "world.baumgarte_beta_per_s"),
+    ]
+    if w.ground.enabled:
+        omega = 2 * math.pi * w.ground.contact_frequency_hz
+        stiff.append((omega, "2π world.ground.contact_frequency_hz"))
+    rate_needed, why = max(stiff)
+    if w.physics_rate_hz < rate_needed:
+        problems.append(
+            f"{path}: key 'world.physics_rate_hz' = {w.physics_rate_hz}: below "
+            f"{math.ceil(rate_needed)} Hz, one step per 1/ω of the stiffest dynamics ({why} "
+            f"= {rate_needed:.4g} 1/s): the integration would be wrong or blow up"
+        )
     if w.truth_rate_hz > w.physics_rate_hz:
         problems.append(
             f"{path}: key 'world.truth_rate_hz' = {w.truth_rate_hz}: above "
