@@ -375,6 +375,7 @@ def test_a_physics_rate_too_low_for_the_ground_contact_is_refused(rate_hz, holds
         "world.physics_rate_hz": rate_hz,
         "world.control_rate_hz": rate_hz,
         "world.truth_rate_hz": min(rate_hz, 100),
+        "sensors.imu_rate_hz": rate_hz,
     }
     if holds:
         load_config(single, rates)
