@@ -793,14 +793,14 @@ def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> Co
             )
         payload = payload.model_copy(update={"mass_kg": sc.payload.mass_kg})
 
-    def sensor(ref, key, kinds):
+    def sensor(ref, key, kinds, rate_set=False):
         prof = load_sensor_profile(_profile_path(ref, "sensor", path, key))
         if prof.kind not in kinds:
             raise ConfigError(
                 f"{path}: key '{key}' = {ref!r}: a {prof.kind} sensor, "
                 f"expected {' or '.join(kinds)}"
             )
-        if prof.rate_hz > sc.world.physics_rate_hz:
+        if not rate_set and prof.rate_hz > sc.world.physics_rate_hz:
             raise ConfigError(
                 f"{path}: key '{key}' = {ref!r}: rate {prof.rate_hz} Hz above "
                 f"world.physics_rate_hz {sc.world.physics_rate_hz}"
@@ -808,7 +808,11 @@ def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> Co
         return prof
 
     ss = sc.sensors
-    imu = None if ss.imu is None else sensor(ss.imu, "sensors.imu", ("imu",))
+    imu = (  # the profile's rate is checked unless imu_rate_hz replaces it
+        None
+        if ss.imu is None
+        else sensor(ss.imu, "sensors.imu", ("imu",), rate_set=ss.imu_rate_hz is not None)
+    )
     if imu is not None and ss.imu_rate_hz is not None:
         if ss.imu_rate_hz > sc.world.physics_rate_hz:
             raise ConfigError(
