@@ -382,3 +382,31 @@ def test_a_physics_rate_too_low_for_the_ground_contact_is_refused(rate_hz, holds
     else:
         with pytest.raises(ConfigError, match=rf"physics_rate_hz' = {rate_hz}: below 189 Hz"):
             load_config(single, rates)
+
+
+def test_a_snatch_impulse_balances_the_payload_s_momentum():
+    """Issue 13: a slack tether going taut is an inelastic impulse J along it, which was
+    never recorded. A payload falls 0.1 m below a fixed anchor until its tether is at full
+    length: over that step m_p Δv = -m_p g dt ẑ + J q (nothing else acts on a slack
+    payload), the recorded impulse is that J, and the payload no longer moves along q."""
+    p = make_params(1, **SIM_UAV, tether_length_m=1.0, payload_mass_kg=0.5, ground=False, fixed=1.0)
+    anchor = np.array([0.0, 0.0, 2.0])
+    s = make_state(
+        p, anchor[None, :], anchor - [0, 0, 0.9], engaged=np.array([False]), hover_payload=False
+    )
+    phys = Physics(p, s)
+    for _ in range(1000):
+        v0 = s.payload_vel_m_s.copy()
+        out = phys.step(np.zeros((1, 4)))
+        if out.tautened[0]:
+            break
+    else:
+        raise AssertionError("the tether never went taut")
+    j = out.impulse_n_s[0]
+    q = (anchor - s.payload_pos_m) / np.linalg.norm(anchor - s.payload_pos_m)
+    momentum = 0.5 * (s.payload_vel_m_s - v0) + 0.5 * G * p.dt_s * np.array([0.0, 0.0, 1.0])
+    assert j == pytest.approx(float(momentum @ q), rel=1e-9)
+    assert j == pytest.approx(0.5 * np.sqrt(2 * G * 0.1), rel=0.02)  # m_p v after 0.1 m
+    assert abs(s.payload_vel_m_s @ q) < 1e-9  # inelastic: no speed left along the tether
+    later = phys.step(np.zeros((1, 4)))
+    assert later.impulse_n_s[0] == 0.0  # one impulse per engagement

@@ -215,3 +215,20 @@ def test_an_agent_s_record_starts_unknown_not_at_zero(simulation):
     assert len(track) > 100
     for c in rows.dtype.names[3:]:
         assert np.all(np.isfinite(track[c])), c
+
+
+def test_the_report_names_the_largest_snatch_load(simulation):
+    """Issue 13: every slack -> taut engagement's impulse is recorded, and the report gives
+    the largest with the peak a line of tethers.stiffness_n_m would carry: J sqrt(k / μ),
+    μ = m_uav m_p / (m_uav + m_p) (the paper's start: tethers slack and re-engage)."""
+    path, reports, _ = simulation
+    cfg = load_config(path)
+    s = reports[0]["snatch"]
+    taut = [e for e in reports[0]["events"] if e["kind"] == "tether_taut"]
+    assert s["events"] == len(taut) > 0
+    assert s["max_impulse_n_s"] == max(e["impulse_n_s"] for e in taut) > 0
+    mu = cfg.uav.mass_kg * cfg.payload.mass_kg / (cfg.uav.mass_kg + cfg.payload.mass_kg)
+    k = cfg.scenario.tethers.stiffness_n_m
+    assert s["max_peak_tension_n"] == pytest.approx(
+        s["max_impulse_n_s"] * np.sqrt(k / mu), rel=1e-3
+    )

@@ -157,6 +157,11 @@ class PayloadSection(_Strict):
 class TethersSection(_Strict):
     length_m: list[Positive]  # one per UAV
     tension_min_n: NonNegative = 0.5  # T_min of eq. 4: keeps a tether taut
+    # Axial stiffness EA / L of each tether, for the peak tension a snatch (slack -> taut)
+    # would reach on a real line: the world's tethers are rigid, and record the impulse
+    # J; the peak is J sqrt(k / μ), μ the UAV's and payload's reduced mass (a spring's
+    # impact). 10 kN/m: about a 1 m, 2 mm nylon line (E ≈ 3 GPa); set it for your line.
+    stiffness_n_m: Positive = 10_000.0
 
 
 class FormationSection(_Strict):

@@ -148,6 +148,13 @@ def compute_report(run_dir: Path) -> tuple[dict, dict]:
     events.sort(key=lambda e: (e.get("t_s", 0.0), e.get("kind", ""), e.get("body", "")))
     slack = [e for e in events if e.get("kind") == "tether_slack"]
     slack_window = [e for e in slack if w0 <= e["t_s"] <= w1]
+    snatches = [e for e in events if e.get("kind") == "tether_taut" and "impulse_n_s" in e]
+    worst = max(snatches, key=lambda e: e["impulse_n_s"], default=None)
+    series["snatch"] = [
+        (e["t_s"], int(e["body"][3:]) - 1, e["peak_tension_n"])
+        for e in snatches
+        if e["body"].startswith("uav")
+    ]
     report = {
         "scenario": sc["name"],
         "seed": sc["seed"],
@@ -166,6 +173,15 @@ def compute_report(run_dir: Path) -> tuple[dict, dict]:
         "payload": None,
         "tether_slack_events": len(slack),
         "tether_slack_events_window": len(slack_window),
+        # every slack -> taut engagement's impulse, and the largest (tethers.stiffness_n_m)
+        "snatch": {
+            "events": len(snatches),
+            "max_impulse_n_s": worst["impulse_n_s"] if worst else None,
+            "max_peak_tension_n": worst["peak_tension_n"] if worst else None,
+            "at_t_s": worst["t_s"] if worst else None,
+            "body": worst["body"] if worst else None,
+            "stiffness_n_m": (sc.get("tethers") or {}).get("stiffness_n_m"),
+        },
         "events": events,
     }
     verdict = judge(run, report, sc)
@@ -297,7 +313,7 @@ def report_markdown(r: dict) -> str:
     lines += [
         "",
         f"Tether slack events: {r['tether_slack_events']} "
-        f"({r['tether_slack_events_window']} in the window).",
+        f"({r['tether_slack_events_window']} in the window). " + _snatch_text(r.get("snatch")),
         "",
         (
             "UAV errors use the true position at each agent tick against the agent's r_id; "
@@ -316,6 +332,17 @@ def report_markdown(r: dict) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def _snatch_text(s) -> str:
+    if not s or not s["events"]:
+        return "No snatch load (no slack tether re-engaged)."
+    return (
+        f"Snatch loads: {s['events']} re-engagement(s), the largest {s['max_impulse_n_s']:.4g} "
+        f"N s ({s['body']} at {s['at_t_s']:.3f} s): a peak of about "
+        f"{s['max_peak_tension_n']:.4g} N on a line of {s['stiffness_n_m']:g} N/m "
+        "(tethers.stiffness_n_m)."
+    )
 
 
 PLOTS = [
@@ -460,8 +487,24 @@ def _plots(series: dict, out: Path) -> None:
         ax.plot(s["t_track"], s["t_est"], lw=0.8, color=colour(1), label="m ||ξ̂|| (ESO)")
         ax.set_ylabel(f"UAV {k + 1} (N)")
         shade(ax)
+        # snatches: where the rigid tether took an impulse, with the peak a real line of
+        # tethers.stiffness_n_m would carry (off this scale: written, not drawn to it)
+        mine = [(ts, peak) for ts, uav, peak in series.get("snatch", []) if uav == k]
+        for ts, _ in mine:
+            ax.axvline(ts, color="r", lw=0.5, alpha=0.5, zorder=1)
+        if mine:  # the largest of the panel's, written beside its line
+            ts, peak = max(mine, key=lambda x: x[1])
+            ax.annotate(
+                f" snatch peak {peak:.0f} N",
+                (ts, 0.97),
+                fontsize=7,
+                color="r",
+                xycoords=("data", "axes fraction"),
+                ha="left",
+                va="top",
+            )
     axs[-1].set_xlabel("t (s)")
-    fig.suptitle("Tether tension and its estimate (Fig. 11)")
+    fig.suptitle("Tether tension and its estimate (Fig. 11; red: snatch peaks)")
     save(fig, "fig11_tension.png", axs[0])
 
     fig, ax = plt.subplots(figsize=(7, 3.8))

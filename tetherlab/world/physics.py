@@ -344,6 +344,7 @@ def step_and_engage(
     engaged_now,
     in_contact,
     flipped,
+    impulse,
 ):
     """One step (RK4 if rk4, else semi-implicit Euler), then the tethers' discrete modes: one
     compiled call per physics step (the world makes five per control frame). Returns how
@@ -354,7 +355,7 @@ def step_and_engage(
         step_rk4(y, dt, n, U, G, c_cmd, wind, f_ext, engaged, tension, accel, contact_n)
     else:
         step_euler(y, dt, n, U, G, c_cmd, wind, f_ext, engaged, tension, accel, contact_n)
-    engage_tethers(y, n, U, G, engaged, tension, dropped, engaged_now)
+    engage_tethers(y, n, U, G, engaged, tension, dropped, engaged_now, impulse)
     changes = 0
     for i in range(n):
         if dropped[i] or engaged_now[i]:
@@ -369,16 +370,18 @@ def step_and_engage(
 
 
 @njit(cache=True)
-def engage_tethers(y, n, U, G, engaged, tension_prev, dropped_out, engaged_out):
+def engage_tethers(y, n, U, G, engaged, tension_prev, dropped_out, engaged_out, impulse_out):
     """Discrete tether modes after a step. An engaged tether that carried no tension (it was
     dropped because it would push) goes slack; a slack one at full length engages, and every
     engaged tether that is separating gets an inelastic impulse (post-impact relative speed
-    along it 0), solved jointly because they share the payload. Fills flags of what changed."""
+    along it 0), solved jointly because they share the payload. Fills flags of what changed
+    and each tether's impulse (N s, the snatch load; 0 where none)."""
     mp = G[G_MP]
     pp = 17 * n
     for i in range(n):
         dropped_out[i] = False
         engaged_out[i] = False
+        impulse_out[i] = 0.0
         ln = 0.0
         for a in range(3):
             d = y[3 * i + a] - y[pp + a]
@@ -430,6 +433,7 @@ def engage_tethers(y, n, U, G, engaged, tension_prev, dropped_out, engaged_out):
         if worst < 0:
             for ai in range(ne):
                 i = idx[ai]
+                impulse_out[i] = p[ai]
                 for a in range(3):
                     if U[i, U_FIXED] == 0.0:
                         y[3 * n + 3 * i + a] -= p[ai] * q[i, a] / U[i, U_MASS]
@@ -478,4 +482,5 @@ class StepOutputs:
     slackened: np.ndarray  # (N,) bool: went slack at the end of this step
     tautened: np.ndarray  # (N,) bool: re-engaged (with an impulse) at the end of this step
     contact_flipped: np.ndarray  # (N+1,) bool: ground contact began or ended since the last step
+    impulse_n_s: np.ndarray  # (N,) each tether's engagement impulse at the step's end (0: none)
     changes: int = 0  # how many of the flags above are set

@@ -86,6 +86,11 @@ class World:
         self.physics = Physics(self.params, initial_state(cfg, self.params))
         n = self.params.n
         self.n = n
+        # a snatch impulse J to the peak tension of an elastic line: J sqrt(k / μ)
+        p = self.params
+        mu = p.uav_mass_kg * p.payload_mass_kg / np.maximum(p.uav_mass_kg + p.payload_mass_kg, 1e-9)
+        k = sc.tethers.stiffness_n_m if sc.tethers else 0.0
+        self._snatch_gain = np.sqrt(k / np.maximum(mu, 1e-9))
         profiles = (
             ([cfg.imu] if cfg.imu else []) + list(cfg.position_sensors) + list(cfg.payload_sensors)
         )
@@ -237,7 +242,16 @@ class World:
         for i in np.flatnonzero(out.slackened):
             self._event(step, "tether_slack", f"uav{i + 1}")
         for i in np.flatnonzero(out.tautened):
-            self._event(step, "tether_taut", f"uav{i + 1}")
+            # the snatch: the impulse the rigid tether took, and the peak a line of the
+            # scenario's stiffness would have carried for it (tethers.stiffness_n_m)
+            j = float(out.impulse_n_s[i])
+            self._event(
+                step,
+                "tether_taut",
+                f"uav{i + 1}",
+                impulse_n_s=round(j, 6),
+                peak_tension_n=round(j * self._snatch_gain[i], 3),
+            )
         for i in np.flatnonzero(out.contact_flipped):
             body = "payload" if i == self.n else f"uav{i + 1}"
             touch = out.contact_n[i] > 0

@@ -286,8 +286,11 @@ class Physics:
         # Reused every step: valid until the next call (copy what you keep).
         self._in_contact = np.full(n + 1, -1, dtype=np.int8)  # not known before a step
         self._flipped = np.zeros(n + 1, dtype=bool)
+        self._impulse = np.zeros(n)
         self._none_n, self._none_bodies = np.zeros(n, bool), np.zeros(n + 1, bool)
-        self._none_n.flags.writeable = self._none_bodies.flags.writeable = False
+        self._no_impulse = np.zeros(n)
+        for a in (self._none_n, self._none_bodies, self._no_impulse):
+            a.flags.writeable = False
         self._outputs = ph.StepOutputs(
             self._tension,
             self._accel,
@@ -295,6 +298,7 @@ class Physics:
             self._dropped,
             self._engaged_now,
             self._flipped,
+            self._impulse,
         )
 
     def step(self, rotor_cmd: np.ndarray, wind_m_s=None, force_n=None) -> ph.StepOutputs:
@@ -317,6 +321,7 @@ class Physics:
             self._engaged_now,
             self._in_contact,
             self._flipped,
+            self._impulse,
         )
         self.step_count += 1
         return self._outputs
@@ -341,7 +346,9 @@ class Physics:
             c,
         )
         # no step: nothing dropped, engaged or flipped (shared, read-only)
-        return ph.StepOutputs(t, a, c, self._none_n, self._none_n, self._none_bodies)
+        return ph.StepOutputs(
+            t, a, c, self._none_n, self._none_n, self._none_bodies, self._no_impulse
+        )
 
     def hover_command(self) -> np.ndarray:
         """The rotor command that keeps the current rotor speeds (open-loop hold)."""
