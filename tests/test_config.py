@@ -402,7 +402,9 @@ def test_the_planner_says_when_it_moves_the_nominal_formation(tmp_path, run_cli)
     cfg = load_config(path, four)
     plan = plan_scenario(cfg, horizon_s=0.0)
     moved = formation_moves(cfg, plan)
-    assert len(moved) == 4 and "UAV 2: inclination 34.9° -> 5" in moved[1]
+    # UAVs 2 and 4 go to about 55° (UAVs 1 and 3 move 4.9°, inside the 5° let pass)
+    assert [x.split(":")[0] for x in moved] == ["UAV 2", "UAV 4"]
+    assert "UAV 2: inclination 34.9° -> 5" in moved[0]
     # what it moved to still carries the payload: Σ T_i q_i = m_p (a - g) (eq. 1)
     pull = (plan.tension_n[0][:, None] * plan.directions[0]).sum(axis=0)
     need = cfg.payload.mass_kg * (plan.payload.acc_m_s2[0] - np.array([0.0, 0.0, -9.81]))

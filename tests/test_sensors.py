@@ -171,3 +171,32 @@ def test_the_imu_saturates_at_its_full_scale():
     (_, imu), _ = sensor.queue
     assert imu.accel_flu_m_s2.tolist() == [m.IMU_ACCEL_RANGE_M_S2] * 3
     assert m.Imu.decode(imu.encode()).accel_flu_m_s2.max() == m.IMU_ACCEL_RANGE_M_S2
+
+
+def test_an_rtk_fix_wanders_with_its_stated_correlation_time():
+    """Issue 13: RTK error was white; a real fix wanders (multipath), correlated over
+    seconds. With a share f of the variance in a Gauss-Markov error of time constant τ the
+    error's autocorrelation at lag τ is f e^-1 (the white rest is uncorrelated), at lag 0.1 s
+    f e^(-0.1/τ), and its standard deviation stays the state's σ."""
+    prof = RtkProfile(
+        name="t",
+        kind="rtk",
+        rate_hz=10,
+        fix_noise_m=[0.01, 0.02],
+        float_noise_m=[0.2, 0.4],
+        none_noise_m=[1.5, 3.0],
+        fix_to_float_per_s=0.0,
+        correlated_fraction=0.9,
+        correlation_time_s=5.0,
+    )
+    _, out = run_sensor(prof, 4000.0, rate=10)
+    e = np.array([msg.pos_enu_m for _, msg in out if msg.uav == 1]) - [1.0, 2.0, 3.0]
+    np.testing.assert_allclose(e.std(axis=0), [0.01, 0.01, 0.02], rtol=0.1)
+
+    def rho(x, lag):
+        x = x - x.mean()
+        return float(x[:-lag] @ x[lag:] / (x @ x))
+
+    for axis in range(3):
+        assert rho(e[:, axis], 50) == pytest.approx(0.9 * np.exp(-1.0), abs=0.06)
+        assert rho(e[:, axis], 1) == pytest.approx(0.9 * np.exp(-0.1 / 5.0), abs=0.03)

@@ -112,6 +112,12 @@ class RtkProfile(_SensorBase):
     float_noise_m: Annotated[list[NonNegative], Field(min_length=2, max_length=2)]
     none_noise_m: Annotated[list[NonNegative], Field(min_length=2, max_length=2)]
     velocity_noise_m_s: NonNegative = 0.02
+    # The share of each state's variance in an error correlated over correlation_time_s (a
+    # first-order Gauss-Markov process: multipath makes an RTK fix wander, not jitter); the
+    # rest is white. The correlated part is kept in units of the state's σ, so a fix <-> float
+    # change makes the error jump with it. 0: white, as before.
+    correlated_fraction: Annotated[float, Field(ge=0, le=1)] = 0.0
+    correlation_time_s: Positive = 5.0
     # Continuous-time transition rates of the fix -> float -> none chain, per second.
     fix_to_float_per_s: NonNegative = 0.0
     float_to_fix_per_s: NonNegative = 0.2

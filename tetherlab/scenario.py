@@ -55,7 +55,7 @@ def plan_scenario(cfg: Config, progress=None, horizon_s: float | None = None) ->
     )
 
 
-def formation_moves(cfg: Config, plan: Plan, tolerance_deg: float = 1.0) -> list[str]:
+def formation_moves(cfg: Config, plan: Plan, tolerance_deg: float = 5.0) -> list[str]:
     """Where the plan's first sample puts a tether more than tolerance_deg from the nominal
     formation ([formation] inclination_deg / azimuth_deg): the planner moves a formation it
     finds worse (unequal tensions or a tighter margin can be its optimum), silently

@@ -210,6 +210,10 @@ class RtkSensor(Sensor):
         self.p_worse = np.array([up(p.fix_to_float_per_s), up(p.float_to_none_per_s), 0.0])
         self.p_better = np.array([0.0, up(p.float_to_fix_per_s), up(p.none_to_float_per_s)])
         self.noise = np.array([p.fix_noise_m, p.float_noise_m, p.none_noise_m])  # (3, 2)
+        # the correlated error, per UAV and axis, in units of the current state's σ
+        self.wander = np.zeros((n_uavs, 3))
+        self.phi = np.exp(-dt / p.correlation_time_s)
+        self._wander_started = False
 
     def measure(self, snap: Snapshot) -> list:
         u = self.rng.random(self.n)
@@ -218,8 +222,19 @@ class RtkSensor(Sensor):
         self.state = np.clip(self.state + worse.astype(int) - better.astype(int), 0, 2)
         sig = self.noise[self.state]  # (N, 2): h, v
         std = np.stack([sig[:, 0], sig[:, 0], sig[:, 1]], axis=1)
-        pos = snap.uav_pos_m + self.rng.standard_normal((self.n, 3)) * std
+        frac = self.profile.correlated_fraction
+        white = self.rng.standard_normal((self.n, 3))
         vel = snap.uav_vel_m_s + self.rng.normal(0.0, self.profile.velocity_noise_m_s, (self.n, 3))
+        if frac > 0.0:  # drawn after the white noise: a white-only profile's draws are as before
+            z = self.rng.standard_normal((self.n, 3))
+            if self._wander_started:
+                self.wander = self.phi * self.wander + np.sqrt(1.0 - self.phi**2) * z
+            else:  # stationary from the first sample
+                self.wander, self._wander_started = z, True
+            err = (np.sqrt(frac) * self.wander + np.sqrt(1.0 - frac) * white) * std
+        else:
+            err = white * std
+        pos = snap.uav_pos_m + err
         return [
             m.GnssFix(
                 i + 1,
