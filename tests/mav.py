@@ -87,3 +87,49 @@ class Companion:
 
     def close(self):
         self.m.close()
+
+
+async def until(fn, timeout: float = 60.0, every: float = 0.2):
+    """The first truthy value of `await fn()`, polled every `every` s (None at the timeout)."""
+    import asyncio
+
+    limit = time.monotonic() + timeout
+    while time.monotonic() < limit:
+        v = await fn()
+        if v:
+            return v
+        await asyncio.sleep(every)
+    return None
+
+
+def mavsdk_vehicle(port: int):
+    """MAVSDK (the native 4.x binding) as a ground station on tcp:127.0.0.1:PORT: an async
+    context giving the first autopilot it finds."""
+    from contextlib import asynccontextmanager
+
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+
+    @asynccontextmanager
+    async def vehicle():
+        conf = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(conf) as sdk:
+            await sdk.add_any_connection(f"tcpout://127.0.0.1:{port}")
+            system = await sdk.first_autopilot(timeout_s=30)
+            assert system is not None, f"no autopilot on tcp:127.0.0.1:{port}"
+            yield system
+
+    return vehicle()
+
+
+async def arm_when_ready(action) -> bool:
+    """MAVSDK's arm, retried while the pre-arm checks refuse it (as a GCS does)."""
+    from mavsdk.asyncio.plugins.action import ActionError
+
+    async def try_arm():
+        try:
+            await action.arm()
+            return True
+        except ActionError:
+            return False
+
+    return bool(await until(try_arm, every=1.0))

@@ -74,36 +74,30 @@ class Proc:
         if notify:
             self.lines.put(None)
 
-    def wait_for(self, prefix: str, timeout: float = 120.0) -> str:
+    def _line(self, match, what: str, timeout: float) -> str:
+        """The first stdout line from now for which match(line) holds."""
         while True:
             try:
                 line = self.lines.get(timeout=timeout)
             except queue.Empty:
                 raise TimeoutError(
-                    f"no {prefix!r} line within {timeout} s; stderr: {''.join(self.stderr)[-2000:]}"
+                    f"no {what} within {timeout} s; stderr: {''.join(self.stderr)[-2000:]}"
                 ) from None
             if line is None:
                 raise RuntimeError(
-                    f"process exited ({self.p.wait()}) before {prefix!r}; "
+                    f"process exited ({self.p.wait()}) before {what}; "
                     f"stderr: {''.join(self.stderr)[-2000:]}"
                 )
-            if line.startswith(prefix):
-                return line[len(prefix) :].strip()
+            if match(line):
+                return line
+
+    def wait_for(self, prefix: str, timeout: float = 120.0) -> str:
+        line = self._line(lambda ln: ln.startswith(prefix), f"{prefix!r} line", timeout)
+        return line[len(prefix) :].strip()
 
     def wait_for_text(self, text: str, timeout: float = 120.0) -> str:
-        """The first stdout line from now that contains `text` (a prompt may precede it)."""
-        while True:
-            try:
-                line = self.lines.get(timeout=timeout)
-            except queue.Empty:
-                raise TimeoutError(
-                    f"no line with {text!r} within {timeout} s; stdout: "
-                    f"{''.join(self.stdout)[-2000:]}"
-                ) from None
-            if line is None:
-                raise RuntimeError(f"process exited ({self.p.wait()}) before {text!r}")
-            if text in line:
-                return line
+        """The first line that contains `text` (a prompt may precede it)."""
+        return self._line(lambda ln: text in ln, f"line with {text!r}", timeout)
 
     def send(self, line: str) -> None:
         """A line on the process's standard input (started with stdin=True)."""

@@ -6,7 +6,7 @@ import time
 
 import numpy as np
 import pytest
-from mav import Companion, ml
+from mav import Companion, arm_when_ready, mavsdk_vehicle, ml, until
 from procs import free_port, scenario, tetherlab
 
 SPEEDUP = 3.0
@@ -78,29 +78,13 @@ def test_pymavlink_companion_flow(tmp_path):
 
 
 async def _mavsdk_flight(port: int, dialect: str) -> dict:
-    import asyncio
-
-    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
-    from mavsdk.asyncio.plugins.action import ActionAsync, ActionError
+    from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError, PositionNedYaw
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
     from mavsdk.plugins.telemetry import FlightMode, LandedState
 
-    async def until(fn, timeout=60.0, every=0.2):
-        limit = time.monotonic() + timeout
-        while time.monotonic() < limit:
-            v = await fn()
-            if v:
-                return v
-            await asyncio.sleep(every)
-        return None
-
     out = {}
-    conf = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-    async with Mavsdk(conf) as sdk:
-        await sdk.add_any_connection(f"tcpout://127.0.0.1:{port}")
-        system = await sdk.first_autopilot(timeout_s=30)
-        assert system is not None
+    async with mavsdk_vehicle(port) as system:
         out["autopilot_type"] = int(await system.autopilot_type())
         act, tel, off = ActionAsync(system), TelemetryAsync(system), OffboardAsync(system)
 
@@ -110,14 +94,7 @@ async def _mavsdk_flight(port: int, dialect: str) -> dict:
 
         out["position"] = await until(position_ok)
 
-        async def try_arm():
-            try:
-                await act.arm()
-                return True
-            except ActionError:
-                return False
-
-        assert await until(try_arm, every=1.0)
+        assert await arm_when_ready(act)
         assert await until(tel.armed, 10)
         await act.set_takeoff_altitude(1.5)
         await act.takeoff()

@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 import pytest
-from mav import Companion, ml
+from mav import Companion, arm_when_ready, mavsdk_vehicle, ml, until
 from procs import Proc, free_port
 from test_autopilot_flight import sitl_config, start_sitl
 from test_autopilot_mavlink import MAVPROXY
@@ -184,26 +184,13 @@ def test_mavproxy_uploads_and_flies_a_four_waypoint_mission(tmp_path):
 
 
 async def _mavsdk_mission(port: int, fly_mission: bool) -> dict:
-    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
-    from mavsdk.asyncio.plugins.action import ActionAsync, ActionError
+    from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.mission import MissionAsync
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
     from mavsdk.plugins.mission import MissionItem, MissionPlan
 
-    async def until(fn, timeout=90.0, every=0.2):
-        limit = time.monotonic() + timeout
-        while time.monotonic() < limit:
-            v = await fn()
-            if v:
-                return v
-            await asyncio.sleep(every)
-        return None
-
     out = {}
-    conf = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-    async with Mavsdk(conf) as sdk:
-        await sdk.add_any_connection(f"tcpout://127.0.0.1:{port}")
-        system = await sdk.first_autopilot(timeout_s=30)
+    async with mavsdk_vehicle(port) as system:
         act, tel, mis = ActionAsync(system), TelemetryAsync(system), MissionAsync(system)
 
         async def home_known():
@@ -213,13 +200,6 @@ async def _mavsdk_mission(port: int, fly_mission: bool) -> dict:
         home = await until(home_known)
         p = (await tel.position_velocity_ned()).position
         out["start_ned"] = (p.north_m, p.east_m, p.down_m)
-
-        async def try_arm():
-            try:
-                await act.arm()
-                return True
-            except ActionError:
-                return False
 
         if fly_mission:
             wps = square(round(home.latitude_deg * 1e7), round(home.longitude_deg * 1e7), 2, 1.5)
@@ -245,13 +225,13 @@ async def _mavsdk_mission(port: int, fly_mission: bool) -> dict:
             ]
             await mis.upload_mission(MissionPlan(items))
             out["downloaded"] = len((await mis.download_mission()).mission_items)
-            assert await until(try_arm, every=1.0)
+            assert await arm_when_ready(act)
             await mis.start_mission()
             out["finished"] = bool(await until(mis.is_mission_finished, 120))
             progress = await mis.mission_progress()
             out["progress"] = (progress.current, progress.total)
         else:
-            assert await until(try_arm, every=1.0)
+            assert await arm_when_ready(act)
             await act.set_takeoff_altitude(1.5)
             await act.takeoff()
 

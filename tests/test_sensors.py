@@ -91,14 +91,14 @@ def test_imu_feels_tether_pull():
     np.testing.assert_allclose(s.pop_due(1)[0].accel_flu_m_s2, [2.0, 0, 9.81], atol=1e-12)
 
 
+def rtk(**kw):
+    """An RTK profile at 10 Hz with the shipped profile's errors per state."""
+    errors = dict(fix_noise_m=[0.01, 0.02], float_noise_m=[0.2, 0.4], none_noise_m=[1.5, 3.0])
+    return RtkProfile(name="t", kind="rtk", rate_hz=10, **errors, **kw)
+
+
 def test_rtk_noise_per_state_and_chain():
-    prof = RtkProfile(
-        name="t",
-        kind="rtk",
-        rate_hz=10,
-        fix_noise_m=[0.01, 0.02],
-        float_noise_m=[0.2, 0.4],
-        none_noise_m=[1.5, 3.0],
+    prof = rtk(
         fix_to_float_per_s=0.05,
         float_to_fix_per_s=0.1,
         float_to_none_per_s=0.05,
@@ -178,17 +178,7 @@ def test_an_rtk_fix_wanders_with_its_stated_correlation_time():
     seconds. With a share f of the variance in a Gauss-Markov error of time constant τ the
     error's autocorrelation at lag τ is f e^-1 (the white rest is uncorrelated), at lag 0.1 s
     f e^(-0.1/τ), and its standard deviation stays the state's σ."""
-    prof = RtkProfile(
-        name="t",
-        kind="rtk",
-        rate_hz=10,
-        fix_noise_m=[0.01, 0.02],
-        float_noise_m=[0.2, 0.4],
-        none_noise_m=[1.5, 3.0],
-        fix_to_float_per_s=0.0,
-        correlated_fraction=0.9,
-        correlation_time_s=5.0,
-    )
+    prof = rtk(fix_to_float_per_s=0.0, correlated_fraction=0.9, correlation_time_s=5.0)
     _, out = run_sensor(prof, 4000.0, rate=10)
     e = np.array([msg.pos_enu_m for _, msg in out if msg.uav == 1]) - [1.0, 2.0, 3.0]
     np.testing.assert_allclose(e.std(axis=0), [0.01, 0.01, 0.02], rtol=0.1)
