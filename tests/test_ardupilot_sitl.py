@@ -13,8 +13,8 @@ import time
 from pathlib import Path
 
 import pytest
+from mav import mavutil  # mav sets MAVLINK20 before pymavlink loads (else: v1 for all tests)
 from procs import scenario, tetherlab
-from pymavlink import mavutil
 
 ARDUCOPTER = os.environ.get("TETHERLAB_ARDUCOPTER")
 pytestmark = pytest.mark.skipif(
