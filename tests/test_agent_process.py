@@ -20,7 +20,7 @@ def test_agent_takes_off_tracks_its_circle_and_lands(tmp_path, dialect):
     )
     path, _ = scenario(tmp_path, extra, base="single.toml")
     out = tmp_path / "run"
-    with tetherlab("run", path, "--out", out) as run:
+    with tetherlab("run", path, "--out", out, "--no-plots") as run:
         assert run.p.wait(timeout=400) == 0, "".join(run.stderr)[-3000:]
     info = json.loads((out / "run.json").read_text())
     assert info["status"] == "completed"
@@ -70,7 +70,7 @@ def test_run_flies_autopilots_already_running_elsewhere(tmp_path):
     with tetherlab("sitl", path, "--run", f"elsewhere{port}", "--set", elsewhere) as sitl:
         sitl.wait_for("READY ")
         with tetherlab(
-            "run", path, "--autopilot", f"mavlink:tcp:127.0.0.1:{port}", "--out", out
+            "run", path, "--autopilot", f"mavlink:tcp:127.0.0.1:{port}", "--out", out, "--no-plots"
         ) as run:
             assert run.p.wait(timeout=300) == 0, "".join(run.stderr)[-3000:]
     info = json.loads((out / "run.json").read_text())

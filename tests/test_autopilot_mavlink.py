@@ -130,21 +130,25 @@ def test_signing_rejects_unsigned(tmp_path):
     path.write_text(path.read_text() + f'signing_key_hex = "{key.hex()}"\n')
     with start_sitl(path) as sitl:
         sitl.json_line("READY ")
-        # The refused commands ask for LOITER (5), the signed one for GUIDED (4): a refused
-        # command handled late after all would show as LOITER at the end, so the waits for
-        # an ACK that must not come can be short.
+        # The refused commands ask for LOITER (5), the signed one for GUIDED (4). One thread
+        # handles every client's frames in arrival order, so once a HEARTBEAT asked for
+        # after them has come back, both refused frames have been handled: no waiting for
+        # an ACK that must not come.
         plain = Companion(f"tcp:127.0.0.1:{port}")  # hears the (signed) heartbeats
-        assert plain.command(ml.MAV_CMD_DO_SET_MODE, 1, 5, timeout=2) is None  # no ACK
+        plain.m.mav.command_long_send(1, 1, ml.MAV_CMD_DO_SET_MODE, 0, 1, 5, 0, 0, 0, 0, 0)
         signed = Companion(f"tcp:127.0.0.1:{port}")
         signed.m.setup_signing(key, sign_outgoing=True)
         assert signed.command(ml.MAV_CMD_DO_SET_MODE, 1, 4) == ml.MAV_RESULT_ACCEPTED
         wrong = Companion(f"tcp:127.0.0.1:{port}")
         wrong.m.setup_signing(bytes(32), sign_outgoing=True)
-        assert wrong.command(ml.MAV_CMD_DO_SET_MODE, 1, 5, timeout=2) is None
-        # a HEARTBEAT sent after the wrongly signed command has been handled, or refused
+        wrong.m.mav.command_long_send(1, 1, ml.MAV_CMD_DO_SET_MODE, 0, 1, 5, 0, 0, 0, 0, 0)
+        # the signed client's request, after the wrong one's frames on the wire
         signed.command(ml.MAV_CMD_REQUEST_MESSAGE, ml.MAVLINK_MSG_ID_HEARTBEAT)
         hb = signed.wait(lambda h: True, ["HEARTBEAT"], 5)
         assert hb.custom_mode == 4  # neither LOITER applied
+        # nor answered: no ACK reached the unsigned or the wrongly signed client
+        for c in (plain, wrong):
+            assert c.m.recv_match(type="COMMAND_ACK", blocking=False) is None
         for c in (plain, signed, wrong):
             c.close()
 

@@ -300,14 +300,15 @@ def test_items_become_legs_in_the_world_s_frame():
         return geodetic_to_enu(origin, lat, lon, alt)
 
     home = np.array([1.0, 2.0, -2.0])  # on a ground 2 m below the origin
+    nan = float("nan")
     north_east = to_enu(origin[0] + 1e-5, origin[1] + 2e-5, 0.0)
     lat_e7, lon_e7 = round((origin[0] + 1e-5) * 1e7), round((origin[1] + 2e-5) * 1e7)
     items = [
         Item(16, ml.MAV_FRAME_GLOBAL_INT, (0, 0, 0, 0), 0, 0, 0.0),  # home slot
         Item(22, ml.MAV_FRAME_GLOBAL_INT, (0, 0, 0, 0), 0, 0, 587.0),  # AMSL: 5 m over home
         Item(16, REL, (2.5, 0.4, 0, 0), lat_e7, lon_e7, 3.0),
-        Item(16, REL, (0, 0, 0, 0), 0, 0, 4.0),  # no position: where the last one was
-        Item(16, ml.MAV_FRAME_LOCAL_NED, (0, 0, 0, 0), 3.0, -1.0, -1.5),
+        Item(16, REL, (nan, nan, 0, 0), 0, 0, 4.0),  # no position: where the last one was
+        Item(16, ml.MAV_FRAME_LOCAL_NED, (0, 0, 0, 0), 30000, -10000, -1.5),  # m * 1e4
         Item(21, REL, (0, 0, 0, 0), 0, 0, 0.0),
         Item(20, ml.MAV_FRAME_MISSION, (0, 0, 0, 0), 0, 0, 0.0),
     ]
@@ -325,6 +326,7 @@ def test_items_become_legs_in_the_world_s_frame():
     assert legs[1].pos_enu == pytest.approx([north_east[0], north_east[1], 1.0], abs=1e-6)
     assert (legs[1].hold_s, legs[1].radius_m) == (2.5, pytest.approx(0.4))
     assert legs[2].pos_enu == pytest.approx(legs[1].pos_enu)  # 0, 0 keeps the last goal
+    assert legs[2].hold_s == 0.0  # a NaN ("unused") hold is none
     assert legs[3].pos_enu == pytest.approx([-1.0, 3.0, 1.5])  # NED metres -> ENU
     assert legs[4].pos_enu is None and legs[2].radius_m is None  # land here; WPNAV_RADIUS
     assert check_item(Item(18, REL, (1, 0, 0, 0), 1, 1, 1.0), 7)[0] == ml.MAV_MISSION_UNSUPPORTED

@@ -29,7 +29,8 @@ def _config(tmp_path, base, name="scenario.toml", extra=""):
 
 
 def _rehearse(path, out, *args, timeout=600):
-    with tetherlab("run", path, "--out", out, *args) as run:
+    # no figures: `tetherlab report` makes them in the test that looks at them (1.5 s a run)
+    with tetherlab("run", path, "--out", out, "--no-plots", *args) as run:
         code = run.p.wait(timeout=timeout)
         assert code == 0, "".join(run.stderr)[-3000:]
         stdout = "".join(run.stdout)
@@ -107,6 +108,9 @@ def test_same_seed_in_lockstep_gives_the_same_report(simulation):
 def test_report_rebuilt_from_the_run_directory_equals_the_one_written(simulation):
     _, _, tmp = simulation
     out = tmp / "run1"
+    # run with --no-plots: the report says so, and `tetherlab report` makes them
+    assert not (out / "plots").exists()
+    assert "Plots: not made (`tetherlab run --no-plots`)" in (out / "report.md").read_text()
     written = (out / "report.json").read_text()
     (out / "report.json").unlink()
     with tetherlab("report", out) as rp:

@@ -32,7 +32,7 @@ def _pids_of(word: str, marker: str) -> list[int]:
 def _run_until_tracking(path, out) -> Proc:
     """`tetherlab run` in the background, returned once its progress says "track" (off a
     terminal it prints a progress line per 10 %, naming the agents' phases)."""
-    run = Proc(tetherlab_cmd() + ["run", str(path), "--out", str(out)])
+    run = Proc(tetherlab_cmd() + ["run", str(path), "--out", str(out), "--no-plots"])
     limit = time.monotonic() + 300
     while "track" not in "".join(run.stderr):
         if time.monotonic() > limit or run.p.poll() is not None:
@@ -86,7 +86,7 @@ def test_ctrl_c_stops_every_process_and_keeps_the_run(tmp_path):
 
 
 def test_realtime_rehearsal_flies_on_the_wall_clock(tmp_path):
-    extra = "\n[mission]\ntrack_at_s = 5.0\ntrack_s = 8.0\n\n[report]\nsettle_s = 3.0\n"
+    extra = "\n[mission]\ntrack_at_s = 5.0\ntrack_s = 5.0\n\n[report]\nsettle_s = 2.0\n"
     path, _ = scenario(
         tmp_path, extra + f"\n[autopilot]\ntcp_base_port = {free_port()}\n", base="single.toml"
     )
@@ -95,7 +95,7 @@ def test_realtime_rehearsal_flies_on_the_wall_clock(tmp_path):
     report = _rehearse(path, out, "--realtime")
     wall = time.monotonic() - t0
     assert report["mode"] == "realtime" and report["status"] == "completed"
-    assert wall > 13.0  # 5 s to the start, 8 s of tracking, paced by the wall clock
+    assert wall > 10.0  # 5 s to the start, 5 s of tracking, paced by the wall clock
     assert report["real_time_factor"] == pytest.approx(1.0, abs=0.2)
     (uav,) = report["uavs"]
     assert uav["mean_error_m"] < 0.1
@@ -111,7 +111,7 @@ def test_two_rehearsals_share_the_machine_with_an_instance_option(tmp_path):
     runs = {
         k: Proc(
             tetherlab_cmd()
-            + ["run", str(path), "--instance", str(k), "--duration", "8", "--out"]
+            + ["run", str(path), "--instance", str(k), "--duration", "8", "--no-plots", "--out"]
             + [str(tmp_path / f"i{k}")]
         )
         for k in (1, 2)
@@ -139,7 +139,7 @@ def test_a_hung_agent_is_a_stalled_run_not_a_completed_one(tmp_path):
     """Issue 12: an agent stopped with SIGSTOP held sim time still (lockstep waits time out
     one after another), and the run later ended `completed`. Sim time advancing less than
     1 % of the wall time over world.stall_timeout_s fails the run, saying so."""
-    path = _config(tmp_path, "single.toml", extra="\n[world]\nstall_timeout_s = 5.0\n")
+    path = _config(tmp_path, "single.toml", extra="\n[world]\nstall_timeout_s = 3.0\n")
     out = tmp_path / "run"
     run = _run_until_tracking(path, out)
     (pid,) = _pids_of("agent", str(path))
@@ -152,7 +152,7 @@ def test_a_hung_agent_is_a_stalled_run_not_a_completed_one(tmp_path):
         run.end()
     info = json.loads((out / "run.json").read_text())
     assert info["status"] == "failed" and info["reason"].startswith("stalled: sim time advanced")
-    assert "world.stall_timeout_s = 5" in info["reason"]
+    assert "world.stall_timeout_s = 3" in info["reason"]
 
 
 def _flushed_sim_time(out) -> float:

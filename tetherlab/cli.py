@@ -437,7 +437,7 @@ def cmd_run(args) -> int:
     info = rehearse(cfg, out, Progress(), autopilot)
     no_report = None
     try:
-        report = build_report(out)
+        report = build_report(out, plots=not args.no_plots)
         # the verdict, from the recorded run's invariants as well (tetherlab.gcs.verdict)
         info["status"], info["reason"] = report["status"], report["reason"]
     except Exception as err:  # noqa: BLE001 - the run's data stays; say why no report
@@ -852,6 +852,12 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="mavlink: set the GUIDED parameters an ArduCopter needs to track "
         "(tetherlab/profiles/ardupilot/guided.parm) instead of refusing to fly it",
+    )
+    r.add_argument(
+        "--no-plots",
+        action="store_true",
+        help="write the report without its figures (a sweep of seeds; `report DIR` makes "
+        "them later)",
     )
     _add_instance(r)
     r.set_defaults(func=cmd_run)

@@ -1,16 +1,26 @@
-"""Model objects built from a loaded Config: the glue between configuration and pure math."""
+"""Model objects built from a loaded Config: the glue between configuration and pure math.
+
+The planner (scipy's optimiser and splines) is imported where a plan is made: the world
+needs only the formation's directions, and a third of a second of imports at each of its
+starts was the planner's."""
 
 from __future__ import annotations
+
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .config import Config
 from .model.formation import tether_directions
-from .model.planner import FormationLimits, Plan, plan_tensions
 from .model.trajectory import Sinusoid, TrajectorySample
+
+if TYPE_CHECKING:
+    from .model.planner import FormationLimits, Plan
 
 
 def formation_limits(cfg: Config) -> FormationLimits:
+    from .model.planner import FormationLimits
+
     n = cfg.n_uavs
     sc = cfg.scenario
     return FormationLimits(
@@ -50,6 +60,8 @@ def plan_scenario(cfg: Config, progress=None, horizon_s: float | None = None) ->
     """The tension distribution and UAV trajectories for the scenario's payload plan, or for
     its first horizon_s (`progress(done, total)` after each sample, if given). Each sample is
     warm-started from the ones before it, so a shorter horizon plans the same samples."""
+    from .model.planner import plan_tensions
+
     return plan_tensions(
         payload_samples(cfg, horizon_s), formation_limits(cfg), initial_directions(cfg), progress
     )

@@ -45,16 +45,38 @@ UPLOAD_GIVE_UP_S = 5.0
 
 @dataclass
 class Item:
-    """One mission item as MISSION_ITEM_INT carries it (x, y: degrees * 1e7 in a global
-    frame, metres in LOCAL_NED)."""
+    """One mission item as MISSION_ITEM_INT carries it: x, y integers, degrees * 1e7 in a
+    global frame, metres * 1e4 in LOCAL_NED (MISSION_ITEM's floats are converted at the
+    link, both ways)."""
 
     command: int
     frame: int
     params: tuple[float, float, float, float]
-    x: int | float
-    y: int | float
+    x: int
+    y: int
     z: float
     autocontinue: int = 1
+
+
+def _scale(frame: int) -> float:
+    """MISSION_ITEM_INT's x, y per MISSION_ITEM unit in `frame`."""
+    return (
+        1e7
+        if frame in (*GLOBAL_AMSL, *GLOBAL_REL)
+        else 1e4
+        if frame == ml.MAV_FRAME_LOCAL_NED
+        else 1.0
+    )
+
+
+@dataclass
+class _Upload:
+    peer: object
+    count: int
+    sender: tuple[int, int]  # the ground station's system and component
+    started_t: float
+    asked_t: float
+    items: list[Item]
 
 
 @dataclass
@@ -70,25 +92,27 @@ class Leg:
 
 
 def check_item(item: Item, seq: int) -> tuple[int, str] | None:
-    """(MAV_MISSION_RESULT, why) if the item cannot be flown, else None."""
+    """(MAV_MISSION_RESULT, why) if the item cannot be flown, else None. Its params may be
+    NaN (clients send it for "unused"): a NaN hold or radius is none."""
     if item.command not in SUPPORTED:
         return ml.MAV_MISSION_UNSUPPORTED, f"Mission item {seq}: command {item.command}"
     if item.command != NAV_RTL and item.frame not in FRAMES:
         return ml.MAV_MISSION_UNSUPPORTED_FRAME, f"Mission item {seq}: frame {item.frame}"
-    values = (*item.params, float(item.x), float(item.y), item.z)
-    if not all(math.isfinite(v) for v in values[4:]) or not all(
-        math.isfinite(v) for v in values[:2]
-    ):
-        return ml.MAV_MISSION_INVALID, f"Mission item {seq}: a non-finite value"
+    if not math.isfinite(item.z):
+        return ml.MAV_MISSION_INVALID, f"Mission item {seq}: a non-finite altitude"
     return None
+
+
+def _positive(x: float) -> float | None:
+    return x if math.isfinite(x) and x > 0 else None
 
 
 def item_goal_enu(item: Item, to_enu, home_enu: np.ndarray) -> np.ndarray | None:
     """The item's position in ENU, or None when it gives none (latitude and longitude 0: the
     vehicle's own position, as ArduPilot reads it). `to_enu(lat, lon, alt_amsl)`."""
     f = item.frame
-    if f == ml.MAV_FRAME_LOCAL_NED:
-        return np.array([float(item.y), float(item.x), -item.z])
+    if f == ml.MAV_FRAME_LOCAL_NED:  # north, east (m * 1e4), down
+        return np.array([item.y / 1e4, item.x / 1e4, -item.z])
     if f == ml.MAV_FRAME_MISSION or (item.x == 0 and item.y == 0):
         return None
     lat, lon = item.x * 1e-7, item.y * 1e-7
@@ -114,8 +138,8 @@ def legs_of(items: list[Item], first: int, to_enu, home_enu: np.ndarray) -> list
             last = np.array([last[0], last[1], home_enu[2] + float(alt)])
         elif it.command == NAV_WAYPOINT:
             goal = last.copy() if goal is None else goal
-            radius = it.params[1] if it.params[1] > 0 else None
-            legs.append(Leg(seq, "waypoint", goal, hold_s=max(it.params[0], 0.0), radius_m=radius))
+            hold, radius = _positive(it.params[0]) or 0.0, _positive(it.params[1])
+            legs.append(Leg(seq, "waypoint", goal, hold_s=hold, radius_m=radius))
             last = goal
         elif it.command == NAV_LAND:
             legs.append(Leg(seq, "land", goal))
@@ -133,7 +157,7 @@ class MissionService:
         self.send, self.say = send, say
         self.items: list[Item] = []
         self.current = 1 if self.home_slot else 0
-        self.upload: dict | None = None  # {peer, count, items, next, asked_t, start_t}
+        self.upload: _Upload | None = None
         self.changed = False  # a new mission since the vehicle last looked
 
     @property
@@ -156,7 +180,7 @@ class MissionService:
             count = len(self.items) if mtype == MISSION else 0
             self.send(ml.MAVLink_mission_count_message(*sender, count, mtype), peer)
         elif kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
-            if self.upload is None or self.upload["peer"] is not peer:
+            if self.upload is None or self.upload.peer is not peer:
                 self._send_item(
                     peer, msg.seq, mtype, kind == "MISSION_REQUEST", home_global, sender
                 )
@@ -190,46 +214,19 @@ class MissionService:
             self._ack(peer, ml.MAV_MISSION_INVALID_SEQUENCE, mtype, sender)
             return
         it = self.home_item(home_global) if (self.home_slot and seq == 0) else self.items[seq]
-        cur = int(seq == self.current)
-        if legacy:  # MISSION_ITEM: degrees as floats
-            scale = 1e-7 if isinstance(it.x, int) else 1.0
+        head = (*sender, seq)
+        tail = (int(seq == self.current), it.autocontinue, *it.params)
+        if legacy:  # MISSION_ITEM: floats in the float frames' units
+            scale = _scale(it.frame)
             frame = {
                 ml.MAV_FRAME_GLOBAL_INT: ml.MAV_FRAME_GLOBAL,
                 ml.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: ml.MAV_FRAME_GLOBAL_RELATIVE_ALT,
             }.get(it.frame, it.frame)
-            msg = ml.MAVLink_mission_item_message(
-                *sender,
-                seq,
-                frame,
-                it.command,
-                cur,
-                it.autocontinue,
-                *it.params,
-                it.x * scale,
-                it.y * scale,
-                it.z,
-                mtype,
-            )
+            xy = (it.x / scale, it.y / scale)
+            msg = ml.MAVLink_mission_item_message(*head, frame, it.command, *tail, *xy, it.z, mtype)
         else:
-            x, y = (
-                (it.x, it.y)
-                if isinstance(it.x, int)
-                else (int(round(it.x * 1e7)), int(round(it.y * 1e7)))
-            )
-            if it.frame == ml.MAV_FRAME_LOCAL_NED:  # metres * 1e4, as the message defines
-                x, y = int(round(float(it.x) * 1e4)), int(round(float(it.y) * 1e4))
             msg = ml.MAVLink_mission_item_int_message(
-                *sender,
-                seq,
-                it.frame,
-                it.command,
-                cur,
-                it.autocontinue,
-                *it.params,
-                x,
-                y,
-                it.z,
-                mtype,
+                *head, it.frame, it.command, *tail, it.x, it.y, it.z, mtype
             )
         self.send(msg, peer)
 
@@ -245,46 +242,26 @@ class MissionService:
             self.items, self.current, self.changed = [], self.first, True
             self._ack(peer, ml.MAV_MISSION_ACCEPTED, mtype, sender)
             return
-        self.upload = {
-            "peer": peer,
-            "count": count,
-            "items": [],
-            "asked_t": t,
-            "start_t": t,
-            "sender": sender,
-        }
+        self.upload = _Upload(peer, count, sender, t, t, [])
         self._request(0)
 
     def _request(self, seq: int) -> None:
         u = self.upload
-        self.send(ml.MAVLink_mission_request_int_message(*u["sender"], seq, MISSION), u["peer"])
+        self.send(ml.MAVLink_mission_request_int_message(*u.sender, seq, MISSION), u.peer)
 
     def _on_item(self, peer, msg, legacy, t, sender) -> None:
         u = self.upload
-        if u is None or u["peer"] is not peer:
+        if u is None or u.peer is not peer:
             self._ack(peer, ml.MAV_MISSION_DENIED, MISSION, sender)
             return
-        seq = len(u["items"])
+        seq = len(u.items)
         if msg.seq != seq:
             self._request(seq)  # a resent or early item: ask for the one expected
             return
-        if legacy:
-            x, y = float(msg.x), float(msg.y)
-        elif msg.frame == ml.MAV_FRAME_LOCAL_NED:
-            x, y = msg.x / 1e4, msg.y / 1e4
-        else:
-            x, y = int(msg.x), int(msg.y)
-        if legacy and msg.frame in (*GLOBAL_AMSL, *GLOBAL_REL):
-            x, y = int(round(x * 1e7)), int(round(y * 1e7))
-        item = Item(
-            msg.command,
-            msg.frame,
-            (msg.param1, msg.param2, msg.param3, msg.param4),
-            x,
-            y,
-            float(msg.z),
-            msg.autocontinue,
-        )
+        scale = _scale(msg.frame) if legacy else 1.0
+        x, y = (int(round(msg.x * scale)), int(round(msg.y * scale))) if legacy else (msg.x, msg.y)
+        params = (msg.param1, msg.param2, msg.param3, msg.param4)
+        item = Item(msg.command, msg.frame, params, x, y, float(msg.z), msg.autocontinue)
         if not (self.home_slot and seq == 0):  # home: replaced by the vehicle's
             bad = check_item(item, seq)
             if bad:
@@ -292,12 +269,12 @@ class MissionService:
                 self.say(bad[1])
                 self._ack(peer, bad[0], MISSION, sender)
                 return
-        u["items"].append(item)
-        u["asked_t"] = t
-        if len(u["items"]) < u["count"]:
-            self._request(len(u["items"]))
+        u.items.append(item)
+        u.asked_t = t
+        if len(u.items) < u.count:
+            self._request(len(u.items))
             return
-        self.items, self.upload = u["items"], None
+        self.items, self.upload = u.items, None
         self.current, self.changed = self.first, True
         self._ack(peer, ml.MAV_MISSION_ACCEPTED, MISSION, sender)
         self.say(f"Mission: {len(self.items) - self.first} items")
@@ -307,9 +284,9 @@ class MissionService:
         u = self.upload
         if u is None:
             return
-        if t - u["start_t"] > UPLOAD_GIVE_UP_S and t - u["asked_t"] > UPLOAD_GIVE_UP_S / 2:
+        if t - u.started_t > UPLOAD_GIVE_UP_S and t - u.asked_t > UPLOAD_GIVE_UP_S / 2:
             self.upload = None
-            self._ack(u["peer"], ml.MAV_MISSION_OPERATION_CANCELLED, MISSION, u["sender"])
-        elif t - u["asked_t"] > REQUEST_AGAIN_S:
-            u["asked_t"] = t
-            self._request(len(u["items"]))
+            self._ack(u.peer, ml.MAV_MISSION_OPERATION_CANCELLED, MISSION, u.sender)
+        elif t - u.asked_t > REQUEST_AGAIN_S:
+            u.asked_t = t
+            self._request(len(u.items))

@@ -97,6 +97,7 @@ class Vehicle:
         self.reached: list[int] = []  # mission items reached since the telemetry looked
         self.mission_seq: int | None = None  # the item flown now (MISSION_CURRENT)
         self.rtl_phase: str | None = None  # "climb", "return", "land"
+        self.rtl_z = 0.0  # the height RTL returns at
         self.setpoint = None  # the last (pos, vel, acc, yaw) flown, ENU, for feedback
         self.set_gains()
 
@@ -153,7 +154,9 @@ class Vehicle:
             self.hold_yaw = est.euler[2]
         self.target = None
         self.stale_since = None
-        self.rtl_phase = "climb" if behaviour == "rtl" else None
+        self.rtl_phase = None
+        if behaviour == "rtl" and est is not None:
+            self._start_rtl(est.pos_enu_m)
         if behaviour == "auto":
             self.leg_arrived_t = None
         if behaviour == "land" and self.flying:
@@ -454,24 +457,19 @@ class Vehicle:
         pos, vel = est.pos_enu_m, est.vel_enu_m_s
         if not self.legs:  # done: hold where the last goal left it
             return self.hold_pos if self.hold_pos is not None else pos, None
-        leg = self.legs[0]
-        home = self.home if self.home is not None else np.array([pos[0], pos[1], self.ground_z])
-        if self.home is None:
-            self.home = home
+        leg, home = self.legs[0], self.home  # armed: home is set
+        if self.landed_state == TAKEOFF and pos[2] - home[2] > 0.3:
+            self.landed_state = IN_AIR
         if leg.kind == "takeoff":
             z = home[2] + leg.alt_rel_m
             self.hold_pos = np.array([self.hold_pos[0], self.hold_pos[1], z])
-            if self.landed_state == TAKEOFF and pos[2] - home[2] > 0.3:
-                self.landed_state = IN_AIR
-            if abs(pos[2] - z) < 0.1 or pos[2] > z:
+            if pos[2] > z - 0.1:
                 self.landed_state = IN_AIR
                 self._next_leg()
             return self.hold_pos, None
         if leg.kind == "waypoint":
             self.hold_pos = leg.pos_enu.copy()
             radius = leg.radius_m or self.params["WPNAV_RADIUS"] / 100
-            if self.landed_state == TAKEOFF and pos[2] - home[2] > 0.3:
-                self.landed_state = IN_AIR
             if self.leg_arrived_t is None and np.linalg.norm(pos - leg.pos_enu) < radius:
                 self.leg_arrived_t = self.t
             if self.leg_arrived_t is not None and self.t - self.leg_arrived_t >= leg.hold_s:
@@ -479,7 +477,7 @@ class Vehicle:
             return self.hold_pos, None
         if leg.kind == "rtl":  # flown in AUTO, as ArduCopter does
             if self.rtl_phase is None:
-                self.rtl_phase = "climb"
+                self._start_rtl(pos)
                 self.say(SEV_INFO, "Mission: returning to launch")
             step = self._rtl(pos, vel)
             if isinstance(step, Output):
@@ -498,15 +496,16 @@ class Vehicle:
             return self._landed()
         return None, self._descend(pos)
 
+    def _start_rtl(self, pos) -> None:
+        """RTL from `pos`: up to RTL_ALT above home if lower, where it is."""
+        self.rtl_phase = "climb"
+        self.rtl_z = max(pos[2], self.home[2] + self.params["RTL_ALT"] / 100)
+        self.hold_pos = np.array([pos[0], pos[1], self.rtl_z])
+
     def _rtl(self, pos, vel):
         """RTL: climb to RTL_ALT above home if lower, return over home, land."""
         home = self.home
-        rtl_z = max(pos[2], home[2] + self.params["RTL_ALT"] / 100)
         if self.rtl_phase == "climb":
-            self.rtl_z = rtl_z
-            self.hold_pos = np.array([pos[0], pos[1], rtl_z])
-            self.rtl_phase = "rise"
-        if self.rtl_phase == "rise":
             if pos[2] >= self.rtl_z - 0.2:
                 self.rtl_phase = "return"
             return self.hold_pos, None

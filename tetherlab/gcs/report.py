@@ -272,7 +272,7 @@ def _fmt(v, digits=4) -> str:
     return "—" if v is None else f"{v:.{digits}f}"
 
 
-def report_markdown(r: dict) -> str:
+def report_markdown(r: dict, plots: bool = True) -> str:
     lines = [
         f"# {r['scenario']}: tracking report",
         "",
@@ -328,7 +328,11 @@ def report_markdown(r: dict) -> str:
         "faster than real time), and the messages' own `time_boot_ms` is sim time in ms "
         "(t_s = time_boot_ms / 1000): align by `time_boot_ms`, as ArduPilot SITL logs do.",
         "",
-        "Plots: " + ", ".join(f"[{p}](plots/{p})" for p in PLOTS),
+        (
+            "Plots: " + ", ".join(f"[{p}](plots/{p})" for p in PLOTS)
+            if plots
+            else "Plots: not made (`tetherlab run --no-plots`); `tetherlab report DIR` makes them."
+        ),
         "",
     ]
     return "\n".join(lines)
@@ -540,7 +544,7 @@ def build_report(run_dir: Path, plots: bool = True) -> dict:
     run_dir = Path(run_dir)
     report, series = compute_report(run_dir)
     (run_dir / "report.json").write_text(json.dumps(report, indent=1) + "\n")
-    (run_dir / "report.md").write_text(report_markdown(report))
+    (run_dir / "report.md").write_text(report_markdown(report, plots))
     if plots:
         _plots(series, run_dir / "plots")
     return report

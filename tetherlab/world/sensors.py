@@ -102,6 +102,12 @@ def compile_kernels() -> None:
     _pose_measure(v, q, z, 0.0, 0.0)
 
 
+def gauss_markov(x, decay, z):
+    """One exact step of a first-order Gauss-Markov process (decay = e^(-dt/τ)) driven by
+    the white draw z of the process's own standard deviation: the variance stays stationary."""
+    return decay * x + np.sqrt(1.0 - decay**2) * z
+
+
 class Sensor:
     """Scheduling, dropouts and latency; subclasses measure."""
 
@@ -210,10 +216,11 @@ class RtkSensor(Sensor):
         self.p_worse = np.array([up(p.fix_to_float_per_s), up(p.float_to_none_per_s), 0.0])
         self.p_better = np.array([0.0, up(p.float_to_fix_per_s), up(p.none_to_float_per_s)])
         self.noise = np.array([p.fix_noise_m, p.float_noise_m, p.none_noise_m])  # (3, 2)
-        # the correlated error, per UAV and axis, in units of the current state's σ
-        self.wander = np.zeros((n_uavs, 3))
-        self.phi = np.exp(-dt / p.correlation_time_s)
-        self._wander_started = False
+        # the correlated error, per UAV and axis, in units of the current state's σ:
+        # stationary from the start (drawn only if there is one: a white-only profile's
+        # draws stay as they were)
+        self.decay = np.exp(-dt / p.correlation_time_s)
+        self.wander = rng.standard_normal((n_uavs, 3)) if p.correlated_fraction > 0 else None
 
     def measure(self, snap: Snapshot) -> list:
         u = self.rng.random(self.n)
@@ -225,12 +232,10 @@ class RtkSensor(Sensor):
         frac = self.profile.correlated_fraction
         white = self.rng.standard_normal((self.n, 3))
         vel = snap.uav_vel_m_s + self.rng.normal(0.0, self.profile.velocity_noise_m_s, (self.n, 3))
-        if frac > 0.0:  # drawn after the white noise: a white-only profile's draws are as before
-            z = self.rng.standard_normal((self.n, 3))
-            if self._wander_started:
-                self.wander = self.phi * self.wander + np.sqrt(1.0 - self.phi**2) * z
-            else:  # stationary from the first sample
-                self.wander, self._wander_started = z, True
+        if self.wander is not None:
+            self.wander = gauss_markov(
+                self.wander, self.decay, self.rng.standard_normal((self.n, 3))
+            )
             err = (np.sqrt(frac) * self.wander + np.sqrt(1.0 - frac) * white) * std
         else:
             err = white * std
@@ -265,9 +270,9 @@ class GpsSensor(Sensor):
 
     def measure(self, snap: Snapshot) -> list:
         p = self.profile
-        self.bias = self.decay * self.bias + np.sqrt(
-            1 - self.decay**2
-        ) * self.bias_sigma * self.rng.standard_normal((self.n, 3))
+        self.bias = gauss_markov(
+            self.bias, self.decay, self.bias_sigma * self.rng.standard_normal((self.n, 3))
+        )
         pos = snap.uav_pos_m + self.bias + self.rng.standard_normal((self.n, 3)) * self.white
         vel = snap.uav_vel_m_s + self.rng.normal(0.0, p.velocity_noise_m_s, (self.n, 3))
         h = float(np.hypot(p.noise_m[0], p.bias_m[0]))
