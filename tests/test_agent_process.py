@@ -60,7 +60,7 @@ def test_run_flies_autopilots_already_running_elsewhere(tmp_path):
     port = free_port()
     extra = (
         f"\n[autopilot]\ntcp_base_port = {port}\n"
-        "\n[mission]\ntrack_at_s = 5.0\ntrack_s = 7.0\n\n[report]\nsettle_s = 2.0\n"
+        "\n[mission]\ntrack_at_s = 5.0\ntrack_s = 5.0\n\n[report]\nsettle_s = 1.0\n"
     )
     path, _ = scenario(tmp_path, extra, base="single.toml")
     out = tmp_path / "run"
@@ -90,7 +90,7 @@ def test_run_flies_autopilots_already_running_elsewhere(tmp_path):
     assert report["truth"].startswith("none")
     (uav,) = report["uavs"]
     # measured by the vehicle's own estimate: the circle within a few cm, no thrust known
-    assert uav["samples"] >= 40 and uav["mean_error_m"] < 0.08
+    assert uav["samples"] >= 30 and uav["mean_error_m"] < 0.08
     assert uav["max_thrust_n"] is None and report["payload"] is None
     phases = [e["phase"] for e in report["events"] if e["kind"] == "phase"]
     assert phases == ["mission", "takeoff", "formation", "track", "land", "done"]

@@ -10,6 +10,7 @@ from mav import Companion, arm_when_ready, mavsdk_vehicle, ml, until
 from procs import free_port, scenario, tetherlab
 
 SPEEDUP = 3.0
+FAST = 8.0  # for flights no client closes a loop around: one UAV keeps up easily
 
 
 def sitl_config(tmp_path, dialect="ardupilot", extra="", name="single.toml", **bus):
@@ -141,7 +142,7 @@ def test_mavsdk_flies_both_dialects(tmp_path, dialect):
     import asyncio
 
     path, port = sitl_config(tmp_path, dialect)
-    with start_sitl(path) as sitl:
+    with start_sitl(path, speedup=FAST) as sitl:
         sitl.json_line("READY ")
         out = asyncio.run(_mavsdk_flight(port, dialect))
     # MAVSDK's Autopilot enum: 1 PX4, 2 ArduPilot

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from mav import Companion, ml
 from procs import Proc, free_port
-from test_autopilot_flight import sitl_config, start_sitl
+from test_autopilot_flight import FAST, sitl_config, start_sitl
 
 from tetherlab.autopilot.params import TABLE
 
@@ -91,7 +91,7 @@ def test_params_stream_rates_and_garbage(tmp_path):
 
 def test_guided_timeout_brakes_then_lands(tmp_path):
     path, port = sitl_config(tmp_path)
-    with start_sitl(path) as sitl:
+    with start_sitl(path, speedup=FAST) as sitl:
         sitl.json_line("READY ")
         c = Companion(f"tcp:127.0.0.1:{port}")
         for name, value in (("GUID_TIMEOUT", 1.0), ("FS_GUID_LAND_S", 2.0)):

@@ -14,11 +14,10 @@ import numpy as np
 import pytest
 from mav import Companion, arm_when_ready, mavsdk_vehicle, ml, until
 from procs import Proc, free_port
-from test_autopilot_flight import sitl_config, start_sitl
+from test_autopilot_flight import FAST, sitl_config, start_sitl
 from test_autopilot_mavlink import MAVPROXY
 
 REL = ml.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
-FAST = 8.0  # sim seconds per wall second: one UAV keeps up easily
 M_PER_DEG = 111320.0  # along a meridian, as tetherlab.frames' flat Earth
 
 
