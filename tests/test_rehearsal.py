@@ -212,9 +212,12 @@ def test_an_agent_s_record_starts_unknown_not_at_zero(simulation):
     rows = np.genfromtxt(
         tmp / "run1" / "agent1.csv", delimiter=",", names=True, dtype=None, encoding="utf-8"
     )
-    first = rows[0]
-    assert first["phase"] == "start"
-    assert all(np.isnan(first[c]) for c in ("pos_des_m_x", "xi_est_m_s2_z", "accel_cmd_m_s2_y"))
+    # the ground station records from when its subscription's route exists: the first row
+    # it sees may be the agent's "start" or, on a busy machine, already its "mission" state
+    assert rows[0]["phase"] in ("start", "mission")
+    before = rows[np.isin(rows["phase"], ("start", "mission"))]
+    for c in ("pos_des_m_x", "xi_est_m_s2_z", "accel_cmd_m_s2_y"):
+        assert np.all(np.isnan(before[c])), c
     track = rows[rows["phase"] == "track"]
     assert len(track) > 100
     for c in rows.dtype.names[3:]:
