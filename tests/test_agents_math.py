@@ -110,3 +110,44 @@ def test_compensation_removes_the_tether_offset():
     # without ξ̂, eq. 37 settles where k2 e balances the pull: |e| = |ξ| / k2
     assert without == pytest.approx(np.linalg.norm(CONST) / 2.0, rel=0.1)
     assert pid < 0.05  # the integral removes it too
+
+
+def test_the_pid_s_velocity_filter_is_filterpy_s_kalman_filter():
+    """agents/velocity.py against filterpy's KalmanFilter with the same model (discrete
+    white-noise acceleration, Q_discrete_white_noise): the same estimate at every sample."""
+    from filterpy.common import Q_discrete_white_noise
+    from filterpy.kalman import KalmanFilter
+
+    from tetherlab.agents.velocity import VelocityKalman
+
+    T, sa, sp = 0.1, 2.0, 0.01
+    rng = np.random.default_rng(3)
+    t = np.arange(0, 20, T)
+    truth = np.stack([np.sin(0.5 * t), 0.3 * t, 0.2 * np.cos(t)], axis=1)
+    z = truth + sp * rng.standard_normal(truth.shape)
+    ours = VelocityKalman(sa, sp)
+    theirs = []
+    for k in range(3):
+        kf = KalmanFilter(dim_x=2, dim_z=1)
+        kf.x = np.array([z[0, k], 0.0])
+        kf.P = np.diag([sp**2, 1.0])
+        kf.F = np.array([[1.0, T], [0.0, 1.0]])
+        kf.H = np.array([[1.0, 0.0]])
+        kf.R = np.array([[sp**2]])
+        kf.Q = Q_discrete_white_noise(dim=2, dt=T, var=sa**2)
+        theirs.append(kf)
+    vel = np.stack([0.5 * np.cos(0.5 * t), np.full_like(t, 0.3), -0.2 * np.sin(t)], axis=1)
+    ours.update(t[0], z[0])
+    err = []
+    for i in range(1, len(t)):
+        v = ours.update(t[i], z[i])
+        for k, kf in enumerate(theirs):
+            kf.predict()
+            kf.update(z[i, k])
+            assert v[k] == pytest.approx(kf.x[1], rel=1e-9, abs=1e-12)
+        err.append(v - vel[i])
+    # and it is the velocity: after its transient, the error's RMS is the filter's own σ_v
+    # (the trajectories' accelerations, at most 0.2 m/s², are well inside σ_a)
+    rms = np.sqrt(np.mean(np.square(err[50:]), axis=0))
+    sigma_v = np.sqrt(ours.P[:, 1, 1])
+    assert np.all(rms < 1.3 * sigma_v) and np.all(rms > 0.5 * sigma_v), (rms, sigma_v)

@@ -426,6 +426,10 @@ class AgentSection(_Strict):
     pid_kp: Positive = 2.0
     pid_kd: Positive = 1.5
     pid_ki: NonNegative = 0.5
+    # The PID's velocity when the positioning measures none (motion capture): its own
+    # constant-velocity Kalman filter on the measured position (agents/velocity.py), driven by
+    # white acceleration of this σ; the position's σ is the sensor profile's.
+    pid_accel_sigma_m_s2: Positive = 2.0
     # What the autopilot can fly: both controllers' commands are saturated to this, and the
     # ESO is fed the saturated command (it would otherwise take the shortfall for a
     # disturbance and wind up). Horizontal norm; vertical either way.

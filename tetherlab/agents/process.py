@@ -52,6 +52,7 @@ from .control import Pid, eso_output_feedback, saturate
 from .observer import EsoGains, FixedTimeEso
 from .observer import compile_kernels as compile_observer_kernels
 from .reference import reference_for
+from .velocity import VelocityKalman
 
 ACC_ONLY = (0b111 << 0) | (0b111 << 3) | (1 << 10) | (1 << 11)
 POS_ONLY = (0b111 << 3) | (0b111 << 6) | (1 << 10) | (1 << 11)
@@ -61,6 +62,16 @@ RELEASE_ALL = 2**63 - 1  # the gate of an agent that is done
 # runs at 120 Hz, RTK at 10-20 Hz); older ones are dropped unread.
 POSITION_RING = 64
 IN_AIR = 2  # MAV_LANDED_STATE_IN_AIR
+MAVLINK_POSITION_SIGMA_M = 0.01  # a vehicle's own estimate: of RTK's order (not published)
+
+
+def _position_sigma_m(profile) -> float:
+    """A position sensor profile's horizontal σ (its fix's, for RTK)."""
+    if profile.kind == "optitrack":
+        return profile.position_noise_m
+    if profile.kind == "rtk":
+        return profile.fix_noise_m[0]
+    return profile.noise_m[0]
 
 
 class AgentFailed(RuntimeError):
@@ -113,6 +124,10 @@ class Agent:
             (p.latency_steps(self.rate) for p in cfg.position_sensors if p.kind == src), 0
         )
         self.wall_clock = src == "mavlink"  # a real vehicle: no world tick
+        self.position_sigma_m = next(
+            (_position_sigma_m(p) for p in cfg.position_sensors if p.kind == src),
+            MAVLINK_POSITION_SIGMA_M,
+        )
         # Realtime: the world paces to the wall clock and waits for no agent, so a tick this
         # agent is late for is stale (`_catch_up`), and sim time runs while it waits.
         self.realtime = sc.world.mode == "realtime" and not self.wall_clock
@@ -137,11 +152,13 @@ class Agent:
         # the lag model of the autopilot flown (an ArduCopter found by the parameter check
         # of a vehicle flown elsewhere takes [ardupilot] autopilot_lag_s)
         self.autopilot_lag_s = a.autopilot_lag_s
+        self.position_latency_s = self.position_latency_steps / self.rate
         self.acks: dict[int, int] = {}  # command -> its last final COMMAND_ACK result
         self.hb_count = 0
         e = a.eso
         self.gains = EsoGains(e.g11, e.g21, e.g31, e.g12, e.g22, e.g32, e.a11, e.a12, e.t_u_s)
         self.pid = Pid(a.pid_kp, a.pid_kd, a.pid_ki)
+        self.pid_accel_sigma = a.pid_accel_sigma_m_s2
         self.k1, self.k2 = a.k1, a.k2
         self.accel_max = (a.accel_max_xy_m_s2, a.accel_max_z_m_s2)
         self.inbox: queue.Queue = queue.Queue()
@@ -499,6 +516,7 @@ class Agent:
             "checked": len(found),
             "written": written,
             "autopilot_lag_s": self.autopilot_lag_s,
+            "command_lag_s": self.command_lag_s,
         }
         problems = [" or ".join(names[c]) + ": no such parameter" for c in missing]
         problems += [f"{n} = {got:g}, the run needs {want:g}" for n, (got, want) in differ.items()]
@@ -699,11 +717,20 @@ class Agent:
         # both dialects: a position target to the start (PX4 OFFBOARD climbs to it)
         self._target(POS_ONLY, pos=start)
 
+    @property
+    def command_lag_s(self) -> float:
+        """The lag the ESO is fed the command through: the autopilot's, and the position's
+        latency (a sample at a tick shows the acceleration of latency_s before it): lag then
+        delay, e^(-Ls) / (1 + τ s), is 1 / (1 + (τ + L) s) to first order (docs/agents.md).
+        Outdoors RTK's 50 ms is half the autopilot's lag; motion capture's 5 ms is nothing."""
+        return self.autopilot_lag_s + self.position_latency_s
+
     def _track(self, track_at: float, track_s: float) -> None:
         eso = FixedTimeEso(self.gains, self.period)
+        own_velocity = VelocityKalman(self.pid_accel_sigma, self.position_sigma_m)
         u = np.zeros(3)
         delivered = np.zeros(3)  # the acceleration the autopilot delivered: u through its lag
-        lag = self.autopilot_lag_s
+        lag = self.command_lag_s
         alpha = 1.0 - np.exp(-self.period / lag) if lag > 0 else 1.0
         while True:
             tau = self.t - track_at
@@ -713,10 +740,11 @@ class Agent:
             r = self.pos.copy()
             delivered += alpha * (u - delivered)
             eso.update(tau, r, delivered)
+            own_velocity.update(tau, r)
             if self.controller == "eso":
                 u = eso_output_feedback(r, eso.velocity, eso.xi, rd, vd, ad, self.k1, self.k2)
             else:
-                v = self.vel if self.vel is not None else eso.velocity
+                v = self.vel if self.vel is not None else own_velocity.velocity
                 u = self.pid(r, v, rd, vd, ad, self.period)
             if not np.all(np.isfinite(u)):
                 raise FloatingPointError("the controller produced a non-finite command")
