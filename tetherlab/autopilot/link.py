@@ -208,9 +208,11 @@ class Link:
                 data = conn.recv(_RECV)
             except BlockingIOError:
                 continue
-            except OSError:
+            except OSError as err:
+                print(f"MAVLink client {peer.name} gone: {err}", file=sys.stderr)
                 break
             if not data:
+                print(f"MAVLink client {peer.name} closed the connection", file=sys.stderr)
                 break
             self.inbox.put(("mav", peer, data))
         peer.alive = False
