@@ -60,7 +60,7 @@ def test_run_flies_autopilots_already_running_elsewhere(tmp_path):
     port = free_port()
     extra = (
         f"\n[autopilot]\ntcp_base_port = {port}\n"
-        "\n[mission]\ntrack_at_s = 5.0\ntrack_s = 5.0\n\n[report]\nsettle_s = 1.0\n"
+        "\n[mission]\ntrack_at_s = 4.0\ntrack_s = 4.0\n\n[report]\nsettle_s = 1.0\n"
     )
     path, _ = scenario(tmp_path, extra, base="single.toml")
     out = tmp_path / "run"

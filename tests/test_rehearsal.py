@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 import pytest
-from procs import free_port, scenario, tetherlab
+from procs import Proc, free_port, scenario, tetherlab, tetherlab_cmd
 
 from tetherlab.bus.access import roles_for
 from tetherlab.bus.certs import make_certs
@@ -29,13 +29,35 @@ def _config(tmp_path, base, name="scenario.toml", extra=""):
 
 
 def _rehearse(path, out, *args, timeout=600):
-    # no figures: `tetherlab report` makes them in the test that looks at them (1.5 s a run)
-    with tetherlab("run", path, "--out", out, "--no-plots", *args) as run:
-        code = run.p.wait(timeout=timeout)
-        assert code == 0, "".join(run.stderr)[-3000:]
-        stdout = "".join(run.stdout)
-    assert f"report: {out / 'report.md'}" in stdout
-    return json.loads((out / "report.json").read_text())
+    (report,) = _rehearse_together(path, [(out, args)], timeout=timeout)
+    return report
+
+
+def _rehearse_together(path, runs, timeout=600):
+    """Runs [(out, args)] of one scenario at once, each on ports of its own (MAVLink, the
+    world's Zenoh endpoint): a lockstep run is a function of its seed
+    whatever the load, and two of them waiting on their own round trips share two cores
+    better than one after the other. Their reports, in order."""
+    procs = []
+    try:
+        for k, (out, args) in enumerate(runs):
+            own = (
+                ["--set", f"autopilot.tcp_base_port={free_port()}"]
+                + ["--set", f'bus.world_endpoint="tcp/127.0.0.1:{free_port()}"']
+                if k
+                else []
+            )  # (the args' own --set of either comes later, and wins)
+            # no figures: `tetherlab report` makes them in the test that looks at them
+            cmd = ["run", path, "--out", out, "--no-plots", *own, *args]
+            procs.append(Proc(tetherlab_cmd() + [str(a) for a in cmd]))
+        for run, (out, _) in zip(procs, runs, strict=True):
+            code = run.p.wait(timeout=timeout)
+            assert code == 0, "".join(run.stderr)[-3000:]
+            assert f"report: {out / 'report.md'}" in "".join(run.stdout)
+    finally:
+        for run in procs:
+            run.end()
+    return [json.loads((out / "report.json").read_text()) for out, _ in runs]
 
 
 @pytest.fixture(scope="module")
@@ -57,10 +79,9 @@ def simulation(tmp_path_factory):
     # then has to step once every process is ready.) 30 s of tracking, a 45 s plan.
     extra = "\n[world]\nstartup_timeout_s = 1.5\n\n[plan]\nduration_s = 45.0\n"
     path = _config(tmp, "simulation.toml", extra=extra)
-    reports = [
-        _rehearse(path, tmp / "run1", "--duration", "30"),
-        _rehearse(path, tmp / "run2", "--duration", "30", *secured),
-    ]
+    reports = _rehearse_together(
+        path, [(tmp / "run1", ["--duration", "30"]), (tmp / "run2", ["--duration", "30", *secured])]
+    )
     return path, reports, tmp
 
 
@@ -146,8 +167,13 @@ def test_the_rebuilt_report_judges_a_recorded_run(simulation, tmp_path):
 
 def test_indoor_proposed_controller_beats_pid_as_in_table_2(tmp_path):
     path = _config(tmp_path, "indoor.toml")
-    eso = _rehearse(path, tmp_path / "eso", "--duration", "30")
-    pid = _rehearse(path, tmp_path / "pid", "--duration", "30", "--controller", "pid")
+    eso, pid = _rehearse_together(
+        path,
+        [
+            (tmp_path / "eso", ["--duration", "30"]),
+            (tmp_path / "pid", ["--duration", "30", "--controller", "pid"]),
+        ],
+    )
     assert eso["controller"] == "eso" and pid["controller"] == "pid"
     for e, p in zip(eso["uavs"], pid["uavs"], strict=True):
         assert e["std_error_m"] < p["std_error_m"] and e["max_error_m"] < p["max_error_m"]
@@ -160,8 +186,10 @@ def test_indoor_proposed_controller_beats_pid_as_in_table_2(tmp_path):
 
 
 def test_outdoor_flies_from_take_off_to_landing(tmp_path):
-    path = _config(tmp_path, "outdoor.toml")
-    report = _rehearse(path, tmp_path / "run", "--duration", "30")
+    # the formation holds from 8 s: tracking from 20 s (not the scenario's 40), 15 s of it
+    extra = "\n[mission]\ntrack_at_s = 20.0\n\n[report]\nsettle_s = 5.0\n"
+    path = _config(tmp_path, "outdoor.toml", extra=extra)
+    report = _rehearse(path, tmp_path / "run", "--duration", "15")
     assert report["status"] == "completed"
     for i in (1, 2):
         phases = [

@@ -86,7 +86,7 @@ def test_ctrl_c_stops_every_process_and_keeps_the_run(tmp_path):
 
 
 def test_realtime_rehearsal_flies_on_the_wall_clock(tmp_path):
-    extra = "\n[mission]\ntrack_at_s = 5.0\ntrack_s = 5.0\n\n[report]\nsettle_s = 2.0\n"
+    extra = "\n[mission]\ntrack_at_s = 4.0\ntrack_s = 4.0\n\n[report]\nsettle_s = 2.0\n"
     path, _ = scenario(
         tmp_path, extra + f"\n[autopilot]\ntcp_base_port = {free_port()}\n", base="single.toml"
     )
@@ -95,7 +95,7 @@ def test_realtime_rehearsal_flies_on_the_wall_clock(tmp_path):
     report = _rehearse(path, out, "--realtime")
     wall = time.monotonic() - t0
     assert report["mode"] == "realtime" and report["status"] == "completed"
-    assert wall > 10.0  # 5 s to the start, 5 s of tracking, paced by the wall clock
+    assert wall > 8.0  # 4 s to the start, 4 s of tracking, paced by the wall clock
     assert report["real_time_factor"] == pytest.approx(1.0, abs=0.2)
     (uav,) = report["uavs"]
     assert uav["mean_error_m"] < 0.1

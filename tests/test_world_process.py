@@ -3,6 +3,7 @@
 import csv
 import json
 import threading
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -132,17 +133,26 @@ def test_streams_arrive_at_their_rates_in_another_process(tmp_path):
 def test_lockstep_is_deterministic_and_seeded(tmp_path):
     streams = [("rtk", 1, m.GnssFix)]
     runs = {}
-    for label, seed in (("a", 5), ("b", 5), ("c", 6)):
+
+    def one(label, seed):
         d = tmp_path / label
         d.mkdir()
         _, summary, rec, _ = run_world(
             d, extra=RTK, duration=2.0, seed=seed, streams=streams, record=d / "rec"
         )
-        runs[label] = (
+        assert summary["seed"] == seed
+        return (
             (d / "rec" / "truth.csv").read_text(),
             [x.pos_enu_m.tolist() for x in rec.got[("rtk", 1, m.GnssFix)]],
         )
-        assert summary["seed"] == seed
+
+    # at once, each world on its own endpoint: lockstep makes each a function of its seed
+    # whatever the load (and three start-ups overlap)
+    with ThreadPoolExecutor(3) as pool:
+        futures = {
+            label: pool.submit(one, label, seed) for label, seed in (("a", 5), ("b", 5), ("c", 6))
+        }
+        runs = {label: f.result() for label, f in futures.items()}
     assert runs["a"][0] == runs["b"][0]  # identical truth, byte for byte
     assert runs["a"][1] == runs["b"][1]  # identical sensor noise
     assert runs["a"][1] != runs["c"][1]  # another seed: other noise
