@@ -410,3 +410,71 @@ def test_a_snatch_impulse_balances_the_payload_s_momentum():
     assert abs(s.payload_vel_m_s @ q) < 1e-9  # inelastic: no speed left along the tether
     later = phys.step(np.zeros((1, 4)))
     assert later.impulse_n_s[0] == 0.0  # one impulse per engagement
+
+
+def _enumerated_lcp(K, q):
+    """Every taut set tried: the μ ≥ 0 with w = K μ + q ≥ 0 and μ·w = 0 (unique for K > 0)."""
+    import itertools
+
+    n = len(q)
+    found = []
+    for r in range(n + 1):
+        for S in itertools.combinations(range(n), r):
+            mu = np.zeros(n)
+            if S:
+                S = list(S)
+                mu[S] = np.linalg.solve(K[np.ix_(S, S)], -q[S])
+            w = K @ mu + q
+            if np.all(mu >= -1e-9) and np.all(w >= -1e-9):
+                found.append(mu)
+    return found
+
+
+def test_the_taut_set_is_the_exact_complementarity_solution():
+    """Issue 13: the unilateral tethers' tensions against enumeration of every taut set, on
+    random states of 2-6 tethers (random geometry, masses and free accelerations, K = A M⁻¹
+    Aᵀ assembled here in numpy as eq. 30 gives it). The greedy rule that it replaced (drop
+    the most pushing tether, never re-add one) gets 11 of these 3,000 states wrong (the
+    issue found 1 in 20,000 of the world's own); every state has one solution, and it is
+    found."""
+    from tetherlab.world.physics import solve_unilateral
+
+    rng = np.random.default_rng(13)
+    greedy_wrong = 0
+    for _ in range(3000):
+        n = int(rng.integers(2, 7))
+        m_uav, m_p = rng.uniform(0.5, 5.0, n), rng.uniform(0.2, 2.0)
+        r = rng.normal(size=(n, 3))
+        r[:, 2] = np.abs(r[:, 2]) + 0.2  # UAVs above the payload
+        r /= np.linalg.norm(r, axis=1)[:, None] / rng.uniform(0.5, 10.0, n)[:, None]
+        # constraint c_i = |r_i - r_p|^2 - L^2: A's row i is 2 (r_i - r_p) on UAV i, minus it
+        # on the payload
+        A = np.zeros((n, 3 * n + 3))
+        for i in range(n):
+            A[i, 3 * i : 3 * i + 3] = 2 * r[i]
+            A[i, 3 * n :] = -2 * r[i]
+        minv = np.concatenate([np.repeat(1 / m_uav, 3), np.full(3, 1 / m_p)])
+        K = (A * minv) @ A.T
+        q = rng.normal(scale=20.0, size=n)  # b - A a_free: free motion stretching or not
+        expected = _enumerated_lcp(K, q)
+        assert len(expected) == 1
+        taut = np.ones(n, dtype=bool)
+        mu = solve_unilateral(K, q, taut)
+        assert mu == pytest.approx(expected[0], abs=1e-8 * (1 + np.abs(expected[0]).max()))
+        differ = taut ^ (expected[0] > 1e-9)  # only where a tension is 0 either way
+        assert np.all(np.abs(mu[differ]) < 1e-9)
+        # the rule it replaced, for the record of why
+        act = np.ones(n, dtype=bool)
+        for _ in range(n + 1):
+            S = np.flatnonzero(act)
+            if not len(S):
+                break
+            sol = np.linalg.solve(K[np.ix_(S, S)], -q[S])
+            if sol.min() >= 0:
+                break
+            act[S[np.argmin(sol)]] = False
+        g = np.zeros(n)
+        if act.any():
+            g[act] = np.linalg.solve(K[np.ix_(act, act)], -q[act])
+        greedy_wrong += not np.allclose(g, expected[0], atol=1e-8)
+    assert greedy_wrong > 0  # the random states include ones the old rule got wrong

@@ -15,9 +15,12 @@ commands, collective thrust + body torques) become speed commands (`rotor_comman
 Tethers: length constraints ||r_i - r_p|| = L_i by Udwadia-Kalaba (eq. 30) with Baumgarte
 stabilisation (eqs. 32-33). With M diagonal and A of full row rank, eq. 30's
 M^1/2 (A M^-1/2)^+ (b - A a) equals A^T (A M^-1 A^T)^-1 (b - A a), which is what we solve (an
-|E| x |E| system). Tethers are unilateral: an engaged tether whose multiplier would push is
-dropped from the active set (tension exactly 0); a slack tether that reaches L_i re-engages
-with an inelastic impulse (`engage_tethers`). The step reports every transition.
+|E| x |E| system). Tethers are unilateral: over the engaged ones (at full length) the
+tensions solve the complementarity problem exactly (each pulls, or its length's acceleration
+shortens it, never both; `solve_unilateral`, Murty's principal pivoting: the system is
+positive definite, so the answer is unique), and a tether left out goes slack with tension
+exactly 0; a slack tether that reaches L_i re-engages with an inelastic impulse
+(`engage_tethers`). The step reports every transition.
 
 Ground: a stiff spring-damper plane with regularised Coulomb friction under every body
 (a UAV's contact point is its landing gear), and a levelling torque on a landed UAV.
@@ -110,6 +113,50 @@ def _ground(z_contact, vel, mass, G, out):
 
 
 @njit(cache=True)
+def solve_unilateral(K, q, basis):
+    """The tethers' complementarity problem, exactly: μ ≥ 0, w = K μ + q ≥ 0, μ·w = 0
+    (μ_i = -λ_i, a taut tether's pull; w_i its length's acceleration beyond the constraint's,
+    > 0 when the free motion would shorten it). K is positive definite (the Delassus
+    operator A M⁻¹ Aᵀ of tethers with finite UAV masses), so the solution is unique, and
+    Murty's least-index principal pivoting reaches it in finitely many steps from any
+    start; `basis` (the tethers assumed taut) is the start and ends as the taut set.
+    The greedy rule it replaces (drop the most pushing, never re-add) could end with every
+    tether dropped where one stays taut. Returns μ."""
+    n = q.shape[0]
+    mu = np.zeros(n)
+    for _ in range(1 << min(n, 20)):
+        idx = np.flatnonzero(basis)
+        mu[:] = 0.0
+        if idx.shape[0] > 0:
+            sub = np.empty((idx.shape[0], idx.shape[0]))
+            rhs = np.empty(idx.shape[0])
+            for a in range(idx.shape[0]):
+                rhs[a] = -q[idx[a]]
+                for b in range(idx.shape[0]):
+                    sub[a, b] = K[idx[a], idx[b]]
+            sol = np.linalg.solve(sub, rhs)
+            for a in range(idx.shape[0]):
+                mu[idx[a]] = sol[a]
+        flip = -1
+        for i in range(n):
+            if basis[i]:
+                if mu[i] < -1e-12 * (1.0 + abs(q[i])):
+                    flip = i
+                    break
+            else:
+                w = q[i]
+                for j in range(n):
+                    w += K[i, j] * mu[j]
+                if w < -1e-12 * (1.0 + abs(q[i])):
+                    flip = i
+                    break
+        if flip < 0:
+            return mu
+        basis[flip] = not basis[flip]
+    return mu
+
+
+@njit(cache=True)
 def derivative(y, n, U, G, c_cmd, wind, f_ext, engaged, dy, tension, accel, contact_n):
     """dy/dt of the whole system. Also fills tension (N,) in N, accel (N+1, 3) of each UAV and
     the payload in m/s², contact_n (N+1,) ground normal forces. Returns nothing."""
@@ -194,12 +241,11 @@ def derivative(y, n, U, G, c_cmd, wind, f_ext, engaged, dy, tension, accel, cont
     for i in range(n):
         for a in range(3):
             rpi[i, a] = y[3 * i + a] - y[pp + a]
+    # the engaged tethers' complementarity problem over K (A M^-1 A^T, scaled) and rhs
     lam = np.zeros(n)
-    for _ in range(n + 1):
-        idx = np.flatnonzero(active)
-        ne = idx.shape[0]
-        if ne == 0:
-            break
+    idx = np.flatnonzero(active)
+    ne = idx.shape[0]
+    if ne > 0:
         K = np.empty((ne, ne))
         rhs = np.empty(ne)
         for ai in range(ne):
@@ -227,21 +273,13 @@ def derivative(y, n, U, G, c_cmd, wind, f_ext, engaged, dy, tension, accel, cont
                 K[ai, bj] = 4.0 * dot / mp
                 if i == j:
                     K[ai, bj] += 4.0 * dot * inv_mi
-        sol = np.linalg.solve(K, rhs)
-        worst = -1
-        worst_t = 0.0
+        # K lambda = rhs holds for the taut ones; with mu = -lambda (a pull) that is the LCP
+        # mu >= 0, w = K mu + rhs >= 0, mu w = 0 (w > 0: the free motion would shorten it)
+        taut = np.ones(ne, dtype=np.bool_)
+        mu = solve_unilateral(K, rhs, taut)
         for ai in range(ne):
-            i = idx[ai]
-            ln = np.sqrt(rpi[i, 0] ** 2 + rpi[i, 1] ** 2 + rpi[i, 2] ** 2)
-            t = -2.0 * sol[ai] * ln
-            if t < worst_t:
-                worst_t = t
-                worst = i
-        if worst < 0:
-            for ai in range(ne):
-                lam[idx[ai]] = sol[ai]
-            break
-        active[worst] = False
+            active[idx[ai]] = taut[ai]
+            lam[idx[ai]] = -mu[ai]
     for i in range(n):
         if active[i]:
             ln = np.sqrt(rpi[i, 0] ** 2 + rpi[i, 1] ** 2 + rpi[i, 2] ** 2)
