@@ -213,7 +213,8 @@ def test_sensor_kind_checked(tmp_path):
 
 
 def test_sensor_profile_bad_value(tmp_path):
-    (tmp_path / "s.toml").write_text('name = "s"\nkind = "uwb"\nrate_hz = 0\nnoise_m = 0.1\n')
+    text = 'name = "s"\nkind = "uwb"\nrate_hz = 0\nnoise_m = [0.1, 0.3]\n'
+    (tmp_path / "s.toml").write_text(text)
     p = write(tmp_path, with_line(GOOD, "sensors", 'payload = ["s.toml"]'))
     msg = error_of(p)
     assert "s.toml" in msg and "key 'rate_hz' = 0" in msg

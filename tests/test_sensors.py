@@ -190,3 +190,36 @@ def test_an_rtk_fix_wanders_with_its_stated_correlation_time():
     for axis in range(3):
         assert rho(e[:, axis], 50) == pytest.approx(0.9 * np.exp(-1.0), abs=0.06)
         assert rho(e[:, axis], 1) == pytest.approx(0.9 * np.exp(-0.1 / 5.0), abs=0.03)
+
+
+def test_outages_start_and_last_as_the_profile_says():
+    """Issue 13: occlusions are not independent losses but outages: the fraction of samples
+    lost is rate·mean / (1 + rate·mean) (a two-state chain's stationary share), each
+    outage lasts mean seconds on average, and they start at the stated rate."""
+    rate, mean = 0.5, 0.3
+    prof = load_sensor_profile(PROFILE_DIR / "sensor" / "uwb.toml").model_copy(
+        update={"outage_per_s": rate, "outage_mean_s": mean}
+    )
+    _, out = run_sensor(prof, 2000.0, rate=50)
+    steps = np.array([s for s, _ in out])
+    gaps = np.diff(steps) / 50.0 - 1.0 / 50  # each outage's length (physics at 50 Hz too)
+    gaps = gaps[gaps > 1e-9]
+    T = 1.0 / 50
+    p_start, p_end = 1 - np.exp(-rate * T), 1 - np.exp(-T / mean)
+    lost = 1 - len(out) / (2000.0 * 50)
+    assert lost == pytest.approx(p_start / (p_start + p_end), rel=0.1)
+    assert gaps.mean() == pytest.approx(T / p_end, rel=0.1)  # ≈ mean, on the sample grid
+    # outages per second of visibility
+    assert len(gaps) / (2000.0 * (1 - lost)) == pytest.approx(rate, rel=0.1)
+
+
+def test_uwb_error_is_anisotropic_as_ground_anchors_make_it():
+    """Issue 13: four ground anchors see the tag from below: the profile's vertical σ is three
+    times its horizontal one, and the samples' errors have those σ axis by axis."""
+    prof = load_sensor_profile(PROFILE_DIR / "sensor" / "uwb.toml")
+    h, v = prof.noise_m
+    assert v == pytest.approx(3 * h)
+    _, out = run_sensor(prof, 200.0, rate=50)
+    err = np.array([msg.pos_enu_m for _, msg in out]) - snapshot(0).payload_pos_m
+    assert err.std(axis=0) == pytest.approx([h, h, v], rel=0.05)
+    assert np.abs(err.mean(axis=0)).max() < 0.01

@@ -82,6 +82,11 @@ class _SensorBase(_Strict):
     rate_hz: Annotated[int, Field(ge=1)]
     latency_s: NonNegative = 0.0  # from measurement to publication
     dropout_prob: Annotated[float, Field(ge=0, lt=1)] = 0.0  # each sample lost independently
+    # Outages (a motion-capture body occluded, a receiver that loses lock): each UAV's (or
+    # tag's) stream stops for an exponentially distributed time of mean outage_mean_s,
+    # starting at outage_per_s on average (a two-state Markov chain on the samples).
+    outage_per_s: NonNegative = 0.0
+    outage_mean_s: Positive = 0.2
 
     def latency_steps(self, physics_rate_hz: int) -> int:
         """The world publishes a sample measured at step k at step k + this."""
@@ -135,7 +140,9 @@ class GpsProfile(_SensorBase):
 
 class UwbProfile(_SensorBase):
     kind: Literal["uwb"]
-    noise_m: NonNegative  # σ, each axis
+    # σ [horizontal, vertical]: anchors on the ground see the tag from below, so the vertical
+    # error is several times the horizontal (a position's vertical dilution)
+    noise_m: Annotated[list[NonNegative], Field(min_length=2, max_length=2)]
 
 
 SENSOR_KINDS = {

@@ -167,6 +167,8 @@ class Agent:
         self.position_ring = None  # the position stream's ring buffer (not with wall_clock)
         self.position_later: list[bytes] = []  # taken from it, published after the last tick
         self.pos: np.ndarray | None = None  # latest measured position, ENU
+        self.pos_stamp: int | None = None  # when it was measured (world step, or boot ms)
+        self.stale_ticks = 0  # tracking ticks with no new position (an outage): no update
         self.vel: np.ndarray | None = None  # measured velocity (GNSS) for the PID baseline
         self.step = 0  # the current tick's world step
         self.phase = m.PHASE["start"]
@@ -252,10 +254,11 @@ class Agent:
             if msg.step + latency > step:
                 later.append(data)
             elif self.source == "optitrack":
-                self.pos = msg.pos_enu_m
+                self.pos, self.pos_stamp = msg.pos_enu_m, msg.step
                 break
             elif msg.fix_type >= m.FIX_3D:
                 self.pos, self.vel = msg.pos_enu_m, msg.vel_enu_m_s
+                self.pos_stamp = msg.step
                 break
         held.clear()  # older than the one read
         held.extend(reversed(later))
@@ -353,6 +356,7 @@ class Agent:
             origin = self.local_origin_enu if self.local_origin_enu is not None else 0.0
             self.pos = frames.ned_to_enu([msg.x, msg.y, msg.z]) + origin
             self.vel = frames.ned_to_enu([msg.vx, msg.vy, msg.vz])
+            self.pos_stamp = msg.time_boot_ms
         elif t == "STATUSTEXT":
             self.last_text = msg.text
         elif t == "COMMAND_ACK" and msg.result != ml.MAV_RESULT_IN_PROGRESS:
@@ -725,9 +729,15 @@ class Agent:
         Outdoors RTK's 50 ms is half the autopilot's lag; motion capture's 5 ms is nothing."""
         return self.autopilot_lag_s + self.position_latency_s
 
+    def _sample_time(self, track_at: float) -> float:
+        """Plan time of the position sample in hand: measured at step pos_stamp, read as of
+        its latency later (the command model's delay)."""
+        return (self.pos_stamp + self.position_latency_steps) / self.rate - track_at
+
     def _track(self, track_at: float, track_s: float) -> None:
         eso = FixedTimeEso(self.gains, self.period)
         own_velocity = VelocityKalman(self.pid_accel_sigma, self.position_sigma_m)
+        used_stamp = None
         u = np.zeros(3)
         delivered = np.zeros(3)  # the acceleration the autopilot delivered: u through its lag
         lag = self.command_lag_s
@@ -739,8 +749,19 @@ class Agent:
             rd, vd, ad = self.ref.sample(tau)
             r = self.pos.copy()
             delivered += alpha * (u - delivered)
-            eso.update(tau, r, delivered)
-            own_velocity.update(tau, r)
+            if self.pos_stamp != used_stamp:
+                # the observers at the sample's own time (measured, plus its latency that the
+                # command model carries): an older sample, read when the newer ones were lost,
+                # is not taken for one of the tick's time
+                t_obs = tau if self.wall_clock else self._sample_time(track_at)
+                eso.update(t_obs, r, delivered)
+                own_velocity.update(t_obs, r)
+                used_stamp = self.pos_stamp
+            else:
+                # no new sample (an occlusion, a dropped fix): the observers skip the tick,
+                # which would otherwise read a standing UAV into ξ̂; eq. 37 holds the last
+                # measurement for it, as a 10 Hz loop holds the last frame
+                self.stale_ticks += 1
             if self.controller == "eso":
                 u = eso_output_feedback(r, eso.velocity, eso.xi, rd, vd, ad, self.k1, self.k2)
             else:
@@ -772,6 +793,7 @@ class Agent:
             "jitter_ms_p50": float(np.percentile(jitter_ms, 50)),
             "jitter_ms_p99": float(np.percentile(jitter_ms, 99)),
             "missed_ticks": self.missed_ticks,
+            "stale_ticks": self.stale_ticks,
             "uav": self.id,
             "controller": self.controller,
             "ticks": len(self.errors),

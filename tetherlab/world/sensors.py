@@ -126,6 +126,11 @@ class Sensor:
         # the next step at which a sample is due: where step * rate // physics_rate changes
         # (step 0 included); it stays due until taken
         self.next_step = 0
+        # outages: per stream (UAV or tag), out or not; drawn only for a profile with them,
+        # so that another profile's noise stays as it was
+        self.out: np.ndarray | None = None
+        self.p_outage_start = 1.0 - np.exp(-profile.outage_per_s * self.dt_s)
+        self.p_outage_end = 1.0 - np.exp(-self.dt_s / profile.outage_mean_s)
 
     def sample(self, snap: Snapshot) -> None:
         """Measure (if due), queue for publication after the latency, dropping some."""
@@ -136,6 +141,12 @@ class Sensor:
         self.next_step = -(-k * p // r)
         msgs = self.measure(snap)
         keep = self.rng.random(len(msgs)) >= self.profile.dropout_prob
+        if self.p_outage_start > 0:
+            if self.out is None:
+                self.out = np.zeros(len(msgs), dtype=bool)
+            u = self.rng.random(len(msgs))
+            self.out = np.where(self.out, u >= self.p_outage_end, u < self.p_outage_start)
+            keep &= ~self.out
         for msg, k in zip(msgs, keep, strict=True):
             if k:
                 self.queue.append((snap.step + self.latency_steps, msg))
@@ -284,7 +295,8 @@ class UwbSensor(Sensor):
     stream = "uwb"
 
     def measure(self, snap: Snapshot) -> list:
-        pos = snap.payload_pos_m + self.rng.normal(0.0, self.profile.noise_m, 3)
+        h, v = self.profile.noise_m
+        pos = snap.payload_pos_m + self.rng.normal(0.0, 1.0, 3) * np.array([h, h, v])
         return [m.PayloadPosition(snap.step, pos)]
 
 
