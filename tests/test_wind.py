@@ -62,10 +62,40 @@ def test_turbulence_is_built_for_the_flight_altitude_not_the_start():
     )
     world = World(cfg)  # built, not run: no session, no process
     h_ft = h_m / 0.3048
-    assert world.turbulence.length[2] == pytest.approx(h_m)
-    assert world.turbulence.length[0] == pytest.approx(
+    assert world.turbulence.turbulence.length[2] == pytest.approx(h_m)
+    assert world.turbulence.turbulence.length[0] == pytest.approx(
         h_ft / (0.177 + 0.000823 * h_ft) ** 1.2 * 0.3048
     )
-    assert 65.0 < world.turbulence.length[0] < 75.0  # the issue's 71 m at about 10.6 m
+    assert 65.0 < world.turbulence.turbulence.length[0] < 75.0  # the issue's 71 m at about 10.6 m
     low = World(load_config(path, {"wind.turbulence_altitude_m": 5.0}))
-    assert low.turbulence.length[2] == pytest.approx(5.0)
+    assert low.turbulence.turbulence.length[2] == pytest.approx(5.0)
+
+
+def test_the_field_reaches_a_downwind_uav_d_over_u_later():
+    """Issue 13: one field for UAVs 15 m apart made their gusts identical at every instant.
+    Frozen turbulence: the cross-correlation of two points' gusts d metres apart along the
+    mean wind peaks at the delay d / U, where they are the same samples (correlation 1);
+    at zero delay they differ as the field's own autocorrelation at that lag says (for the
+    first-order u component, e^(-d / L_u))."""
+    from tetherlab.world.wind import FrozenTurbulence
+
+    dt, mean = 0.01, np.array([3.0, 4.0, 0.0])  # U = 5 m/s, to the north-east
+    d = 15.0
+    field = FrozenTurbulence(
+        DrydenTurbulence(15.0, 10.0, mean, dt, np.random.default_rng(4)), dt, 20.0 / 5.0
+    )
+    along = mean / np.linalg.norm(mean)
+    points = np.array([[0.0, 0.0, 10.0], [*(d * along[:2]), 10.0]])  # B downwind of A
+    a, b = [], []
+    for _ in range(200_000):
+        field.step()
+        w = field.at(points)
+        a.append(w[0]), b.append(w[1])
+    a, b = np.array(a), np.array(b)
+    lag = int(round(d / 5.0 / dt))
+    u_a, u_b = a @ along, b @ along  # the along-wind (u) component
+    assert np.allclose(u_b[lag:], u_a[:-lag], atol=1e-12)  # B sees A's gust d / U later
+    L_u = field.turbulence.length[0]
+    r0 = np.corrcoef(u_a, u_b)[0, 1]
+    assert r0 == pytest.approx(np.exp(-d / L_u), abs=0.1)
+    assert r0 < 0.95  # no longer one wind for both

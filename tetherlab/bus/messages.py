@@ -273,7 +273,7 @@ class Truth(Message):
     thrust_n: np.ndarray  # (N,) collective rotor thrust
     payload_pos_m: np.ndarray  # (3,)
     payload_vel_m_s: np.ndarray  # (3,)
-    wind_m_s: np.ndarray  # (3,)
+    wind_m_s: np.ndarray  # (3,): at the payload (each body has its own: world/wind.py)
 
     _HEAD = struct.Struct("<QB")
     _PER_UAV = 3 + 3 + 4 + 3 + 1 + 1

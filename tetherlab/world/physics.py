@@ -194,7 +194,7 @@ def derivative(y, n, U, G, c_cmd, wind, f_ext, engaged, dy, tension, accel, cont
         for a in range(3):
             v[a] = y[3 * n + 3 * i + a]
         # air drag on the airframe, relative to the wind
-        vr0, vr1, vr2 = v[0] - wind[0], v[1] - wind[1], v[2] - wind[2]
+        vr0, vr1, vr2 = v[0] - wind[i, 0], v[1] - wind[i, 1], v[2] - wind[i, 2]
         sp = np.sqrt(vr0 * vr0 + vr1 * vr1 + vr2 * vr2)
         kd = -0.5 * rho * U[i, U_DRAG] * sp
         fn = _ground(y[3 * i + 2] - U[i, U_GEAR], v, m, G, tmp)
@@ -222,7 +222,7 @@ def derivative(y, n, U, G, c_cmd, wind, f_ext, engaged, dy, tension, accel, cont
     # payload
     for a in range(3):
         v[a] = y[pp + 3 + a]
-    vr0, vr1, vr2 = v[0] - wind[0], v[1] - wind[1], v[2] - wind[2]
+    vr0, vr1, vr2 = v[0] - wind[n, 0], v[1] - wind[n, 1], v[2] - wind[n, 2]
     sp = np.sqrt(vr0 * vr0 + vr1 * vr1 + vr2 * vr2)
     kd = -0.5 * rho * G[G_PDRAG] * sp
     fn = _ground(y[pp + 2], v, mp, G, tmp)

@@ -41,7 +41,7 @@ from .drivers import DRIVERS, Counters, WorldPort, assign
 from .sensors import Snapshot, make_sensors
 from .sensors import compile_kernels as compile_sensor_kernels
 from .system import Physics, initial_state, params_from_config
-from .wind import DrydenTurbulence, gust_velocity
+from .wind import DrydenTurbulence, FrozenTurbulence, gust_velocity
 
 log = logging.getLogger("tetherlab.world")
 STALL_S = 0.25
@@ -129,15 +129,20 @@ class World:
             alt = wc.turbulence_altitude_m or flight_altitude_m(cfg)
             if alt is None:  # no flight known: where the UAVs start
                 alt = float(np.mean(self.hold_pos[:, 2]) - w.ground.height_m)
-            self.turbulence = DrydenTurbulence(
+            dryden = DrydenTurbulence(
                 wc.turbulence_w20_m_s,
                 max(alt, 3.0),
                 self.steady_wind,
                 1.0 / wc.turbulence_rate_hz,
                 self.wind_rng,
             )
+            # bodies are never further apart than two tethers' length (with a margin)
+            spread_m = 2.0 * (max(sc.tethers.length_m) if sc.tethers else 0.0) + 2.0
+            self.turbulence = FrozenTurbulence(
+                dryden, 1.0 / wc.turbulence_rate_hz, spread_m / dryden.airspeed
+            )
         self.turb_every = max(1, self.rate // wc.turbulence_rate_hz)
-        self.turb_now = np.zeros(3)
+        self.turb_now = np.zeros((self.n + 1, 3))  # at each body: the UAVs, the payload
         self.truth_every = max(1, self.rate // w.truth_rate_hz)
         dc = sc.disturbance
         self.disturbance = None
@@ -189,10 +194,13 @@ class World:
     # not write to it.
 
     def wind_at(self, step: int) -> np.ndarray:
-        """The wind over the step (ENU, m/s): steady + turbulence + gusts."""
+        """The wind over the step at each body (N + 1, 3: the UAVs, then the payload; ENU,
+        m/s): steady + turbulence where the body is + gusts."""
         fresh = self._wind is None
         if self.turbulence is not None and step % self.turb_every == 0:
-            self.turb_now = self.turbulence.step()
+            self.turbulence.step()
+            s = self.physics.state
+            self.turb_now = self.turbulence.at(np.vstack([s.uav_pos_m, s.payload_pos_m]))
             fresh = True
         gusts = self.cfg.scenario.wind.gusts
         if gusts:
@@ -298,7 +306,7 @@ class World:
             thrust.sum(axis=1),
             s.payload_pos_m,
             s.payload_vel_m_s,
-            wind,
+            wind[-1],  # the wind at the payload
         )
         values = msg.values()  # once, for the bus and the record
         self.pub_truth.put(msg.encode(values))

@@ -282,7 +282,8 @@ class Physics:
         self._dropped = np.zeros(n, dtype=bool)
         self._engaged_now = np.zeros(n, dtype=bool)
         self._no_force = np.zeros((n + 1, 3))
-        self._no_wind = np.zeros(3)
+        self._no_wind = np.zeros((n + 1, 3))
+        self._wind = np.zeros((n + 1, 3))  # one wind for every body, spread (per-body: as is)
         # Reused every step: valid until the next call (copy what you keep).
         self._in_contact = np.full(n + 1, -1, dtype=np.int8)  # not known before a step
         self._flipped = np.zeros(n + 1, dtype=bool)
@@ -301,7 +302,19 @@ class Physics:
             self._impulse,
         )
 
+    def _per_body(self, wind_m_s) -> np.ndarray:
+        """The wind at each body, (N + 1, 3) ENU m/s (UAVs, then the payload), from one
+        vector for all or one per body."""
+        if wind_m_s is None:
+            return self._no_wind
+        w = np.asarray(wind_m_s, dtype=float)
+        if w.ndim == 2:
+            return w
+        self._wind[:] = w
+        return self._wind
+
     def step(self, rotor_cmd: np.ndarray, wind_m_s=None, force_n=None) -> ph.StepOutputs:
+        """One step; wind_m_s: one ENU vector for all bodies or one per body (N + 1, 3)."""
         p, s = self.p, self.state
         self._outputs.changes = ph.step_and_engage(
             self._rk4,
@@ -311,7 +324,7 @@ class Physics:
             p.U,
             p.G,
             rotor_cmd,
-            self._no_wind if wind_m_s is None else wind_m_s,
+            self._per_body(wind_m_s),
             self._no_force if force_n is None else force_n,
             s.engaged,
             self._tension,
@@ -337,7 +350,7 @@ class Physics:
             p.U,
             p.G,
             rotor_cmd,
-            self._no_wind if wind_m_s is None else wind_m_s,
+            self._per_body(wind_m_s),
             self._no_force if force_n is None else force_n,
             s.engaged,
             dy,

@@ -1,9 +1,13 @@
 """Wind: steady, Dryden turbulence (MIL-F-8785C, low altitude) and 1 - cos discrete gusts.
 
-Turbulence is one field shared by every body (the formation spans metres, the turbulence
-scales tens of metres), stepped at its own rate and held between updates. Each component is
-the spec's shaping filter, discretised exactly for white-noise input (Van Loan), and scaled
-so its stationary standard deviation is exactly the spec's σ.
+Turbulence is one field, stepped at its own rate and held between updates. Each component
+is the spec's shaping filter, discretised exactly for white-noise input (Van Loan), and
+scaled so its stationary standard deviation is exactly the spec's σ. The field varies across
+the formation as Taylor's frozen turbulence does (`FrozenTurbulence`): the gusts travel with
+the mean wind, so a body d metres downwind of another meets the same gust d / U later (U the
+mean wind speed; outdoors the M210s 15 m apart in a 1.6 m/s wind: up to 9 s). Bodies side
+by side across the wind still share their gusts: the spec's lateral correlation is not
+modelled.
 """
 
 from __future__ import annotations
@@ -79,6 +83,37 @@ class DrydenTurbulence:
             f[3] = x
             out[k] = float(c @ x)
         return self.to_enu @ out
+
+
+class FrozenTurbulence:
+    """A DrydenTurbulence seen at several points: the field's samples kept for max_delay_s,
+    each point reading the sample of its delay along the mean wind (linear in between)."""
+
+    def __init__(self, turbulence: DrydenTurbulence, dt_s: float, max_delay_s: float):
+        self.turbulence = turbulence
+        self.dt_s = dt_s
+        self.along = turbulence.to_enu[:, 0]  # the mean wind's horizontal direction, ENU
+        self.speed = turbulence.airspeed
+        n = int(np.ceil(max_delay_s / dt_s)) + 2
+        # full from the start: the field has been blowing past for max_delay_s already
+        self.history = np.array([turbulence.step() for _ in range(n)])  # oldest first
+        self.newest = n - 1
+
+    def step(self) -> None:
+        self.newest = (self.newest + 1) % len(self.history)
+        self.history[self.newest] = self.turbulence.step()
+
+    def at(self, points_m: np.ndarray) -> np.ndarray:
+        """The gust velocity (ENU, m/s) at each point (K, 3): the most upwind one has the
+        newest sample, the others theirs of (distance downwind of it) / U before."""
+        downwind = np.asarray(points_m, float) @ self.along
+        lag = (downwind - downwind.min()) / self.speed / self.dt_s  # in samples
+        lag = np.minimum(lag, len(self.history) - 2)
+        k0 = np.floor(lag).astype(int)
+        frac = (lag - k0)[:, None]
+        i0 = (self.newest - k0) % len(self.history)
+        i1 = (i0 - 1) % len(self.history)
+        return (1.0 - frac) * self.history[i0] + frac * self.history[i1]
 
 
 def gust_velocity(t_s: float, gusts) -> np.ndarray:
