@@ -80,6 +80,12 @@ def compute_report(run_dir: Path) -> tuple[dict, dict]:
         else {"track_at_s": sc["mission"]["track_at_s"], "track_s": sc["mission"]["track_s"]}
     )
     run = json.loads((d / "run.json").read_text()) if (d / "run.json").is_file() else {}
+    world = (
+        json.loads((d / "world_summary.json").read_text())
+        if (d / "world_summary.json").is_file()
+        else {}
+    )
+    saturated = world.get("rotor_saturated_s", {})
     t0 = float(mission["track_at_s"])
     w0, w1 = t0 + sc["report"]["settle_s"], t0 + float(mission["track_s"])
     has_truth = (d / "truth.csv").is_file()
@@ -111,7 +117,9 @@ def compute_report(run_dir: Path) -> tuple[dict, dict]:
             "measured": _stats(err_meas[sel]),
             "max_thrust_n": float(thrust.max()) if has_truth else None,
             "mean_thrust_n": float(thrust[in_w].mean()) if has_truth and in_w.any() else None,
-            "thrust_within_f_max": bool(thrust.max() <= f_max + 1e-9) if has_truth else None,
+            # the thrust asked for beyond what the rotors give: sim time with a rotor at its
+            # full command (the truth's thrust is clipped at f_max and cannot show it)
+            "rotor_saturated_s": saturated.get(str(i)),
             "tension_n": {
                 "mean": float(tension[in_w].mean()) if has_truth and in_w.any() else None,
                 "min": float(tension[in_w].min()) if has_truth and in_w.any() else None,
@@ -288,15 +296,16 @@ def report_markdown(r: dict, plots: bool = True) -> str:
         f"{r['window_s'][0]:.1f}–{r['window_s'][1]:.1f} s (eqs. 48–49, n − 1).",
         health_line(r.get("health")),
         "",
-        "| UAV | mean error (m) | std (m) | max error (m) | max thrust (N) | mean tension (N) "
-        "| ESO tension error (mean, %) |",
-        "|---|---|---|---|---|---|---|",
+        "| UAV | mean error (m) | std (m) | max error (m) | max thrust (N) | thrust saturated (s) "
+        "| mean tension (N) | ESO tension error (mean, %) |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for u in r["uavs"]:
         rel = u["tension_estimate"]["mean_rel_error"]
         lines.append(
             f"| {u['id']} | {_fmt(u['mean_error_m'])} | {_fmt(u['std_error_m'])} | "
             f"{_fmt(u['max_error_m'])} | {_fmt(u['max_thrust_n'], 2)} | "
+            f"{_fmt(u['rotor_saturated_s'], 2)} | "
             f"{_fmt(u['tension_n']['mean'], 3)} | {_fmt(None if rel is None else 100 * rel, 1)} |"
         )
     p = r.get("payload")

@@ -97,6 +97,7 @@ class World:
         self.sensors = make_sensors(profiles, self.rate, n, self.seed)
         self.hold_pos = self.physics.state.uav_pos_m.copy()
         self.counters = Counters()
+        self.saturated_steps = np.zeros(self.n, dtype=np.int64)  # per UAV, a rotor at full
         self.stopping = False  # set by stop(): every wait ends
         # the run has agents: in lockstep they gate every step (a hosted autopilot or a SITL
         # frame waits for its agent's release); in realtime they gate the start only, so
@@ -336,6 +337,10 @@ class World:
             "deadline_misses": self.counters.deadline_misses,
             "stalls": self.counters.stalls,
             "dropped_commands": self.counters.dropped_commands,
+            # sim time with a rotor of the UAV at its full command (thrust saturated)
+            "rotor_saturated_s": {
+                str(i + 1): float(k) / self.rate for i, k in enumerate(self.saturated_steps)
+            },
             "events": len(self.events),
             "stop_reason": self.stop_reason,
             "drivers": self.assignment,
@@ -512,6 +517,9 @@ class World:
                 self._tick(clock)
             for d in drivers:
                 d.apply(step, self.rotor_cmd, tension)
+            # a rotor at its full command: the thrust asked for is more than it gives (the
+            # truth's thrust, clipped, cannot show it)
+            self.saturated_steps += (self.rotor_cmd >= 1.0 - 1e-9).any(axis=1) * self.frame_steps
             for _ in range(self.frame_steps):
                 wind = self.wind_at(step)
                 force = self.forces_at(step)
