@@ -78,3 +78,33 @@ def test_direction_the_uav_cannot_hold_is_nan():
     # Horizontal tether while climbing at 5 m/s²: 12 N cannot cancel m ||g - r̈|| = 14.81 N.
     t = tension_max(q_at(89.999), 1.0, 12.0, uav_accel_m_s2=np.array([0, 0, 5.0]))
     assert np.isnan(t[0])
+
+
+def test_eq12_is_a_bound_below_the_exact_worst_case():
+    """Issue 13: eq. 12 as the paper states it does not reduce to eq. 8 at d̃ = 0 (10.19 N
+    against 13.20 N at 60°, 1 kg, 20 N). The exact worst case over the disturbance ball is
+    eq. 8 at d̃ = 0, never above eq. 9 for any disturbance of the ball (checked against 2,000
+    random ones, on the sphere and inside), within a hair of the best of them, never below
+    eq. 12, and equal to it where the paper's extremum is reached (a vertical tether,
+    the disturbance straight down)."""
+    from tetherlab.model.tension import tension_max_exact_worst_case
+
+    q60 = q_at(60.0)
+    eq8 = tension_max(q60, 1.0, 20.0)[0]
+    assert eq8 == pytest.approx(13.20, abs=0.005)
+    assert tension_max_exact_worst_case(q60, 1.0, 20.0, 0.0)[0] == pytest.approx(eq8, abs=1e-9)
+    assert tension_max_worst_case(1, 1.0, 20.0, 0.0)[0] == pytest.approx(10.19)
+    rng = np.random.default_rng(12)
+    for _ in range(20):
+        q = q_at(rng.uniform(0, 75), rng.uniform(-180, 180))
+        d_bound = rng.uniform(0.5, 4.0)
+        exact = tension_max_exact_worst_case(q, 1.0, 20.0, d_bound)[0]
+        d = rng.normal(size=(2000, 3))
+        d *= d_bound / np.linalg.norm(d, axis=1)[:, None]
+        d[1000:] *= rng.uniform(0, 1, (1000, 1))  # some inside the ball
+        t = np.array([tension_max(q, 1.0, 20.0, disturbance_accel_m_s2=x)[0] for x in d])
+        assert np.all(t >= exact - 1e-9)
+        assert exact == pytest.approx(t.min(), abs=0.05)
+        assert exact >= tension_max_worst_case(1, 1.0, 20.0, d_bound)[0] - 1e-9
+    down = tension_max_exact_worst_case(q_at(0.0), 1.0, 20.0, 3.0)[0]
+    assert down == pytest.approx(20.0 - (9.81 + 3.0), abs=1e-9)

@@ -48,7 +48,9 @@ def tension_max_worst_case(
     disturbance_bound_m_s2: float,
     uav_accel_m_s2: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Tension each UAV can hold whatever the direction of a bounded disturbance: eq. 12.
+    """Tension each UAV can hold whatever the direction of a bounded disturbance: eq. 12, a
+    bound below the exact worst case (`tension_max_exact_worst_case`); the planner uses it,
+    as the paper does.
 
     Eq. 12 is f_max - ||m g̃||; we take ||g̃|| at its largest, ||g|| + d̃ (Assumption 1), so the
     bound holds for a disturbance in any direction. With a formation acceleration r̈ the same
@@ -59,6 +61,56 @@ def tension_max_worst_case(
     m = np.asarray(uav_mass_kg, dtype=float)
     f = np.asarray(thrust_max_n, dtype=float)
     return np.broadcast_to(f - m * (a_norm + disturbance_bound_m_s2), (n_tethers,)).astype(float)
+
+
+def tension_max_exact_worst_case(
+    q: np.ndarray,
+    uav_mass_kg: float,
+    thrust_max_n: float,
+    disturbance_bound_m_s2: float,
+    uav_accel_m_s2: np.ndarray | None = None,
+) -> np.ndarray:
+    """The smallest eq. 9 tension over every disturbance ||d_i / m_i|| <= d̃: what eq. 12
+    bounds from below. Eq. 9 is T = m s + sqrt(f² - m² p²) with s = ã·q and p = |ã - s q|
+    (ã = g - r̈ + d / m): it grows with s and falls with p, so the worst d lies on the
+    sphere and in the plane of q and a's part across q; one angle φ is left,
+    d = d̃ (cos φ q + sin φ e), a one-dimensional minimisation (a 1° grid, then scipy's
+    bounded Brent around the grid's best). NaN where some disturbance of the ball leaves the
+    UAV unable to hold the direction at all. It reduces to eq. 7 (eq. 8 quasi-statically)
+    at d̃ = 0, where eq. 12 does not: at 60°, 1 kg, 20 N it is 13.20 N against 10.19 N."""
+    from scipy.optimize import minimize_scalar
+
+    q = np.atleast_2d(np.asarray(q, dtype=float))
+    a = np.broadcast_to(GRAVITY_VEC_M_S2, q.shape).copy()
+    if uav_accel_m_s2 is not None:
+        a = a - np.asarray(uav_accel_m_s2, dtype=float)
+    m, f, dd = float(uav_mass_kg), float(thrust_max_n), float(disturbance_bound_m_s2)
+    out = np.empty(len(q))
+    for k in range(len(q)):
+        a_q = float(a[k] @ q[k])
+        a_p = float(np.linalg.norm(a[k] - a_q * q[k]))
+
+        def tension(phi, a_q=a_q, a_p=a_p):
+            s = a_q + dd * np.cos(phi)
+            p = a_p + dd * np.sin(phi)  # |.| is p's: sin φ < 0 turns it back
+            disc = f * f - m * m * p * p
+            return np.where(disc >= 0, m * s + np.sqrt(np.maximum(disc, 0.0)), -np.inf)
+
+        grid = np.linspace(-np.pi, np.pi, 361)
+        values = tension(grid)
+        if not np.all(np.isfinite(values)):
+            out[k] = np.nan
+            continue
+        j = int(np.argmin(values))
+        step = grid[1] - grid[0]
+        best = minimize_scalar(
+            lambda x: float(tension(x)),
+            bounds=(grid[j] - step, grid[j] + step),
+            method="bounded",
+            options={"xatol": 1e-10},
+        )
+        out[k] = min(float(best.fun), float(values[j]))
+    return out
 
 
 def thrust_for_tension(
