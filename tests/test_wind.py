@@ -67,6 +67,18 @@ def test_turbulence_is_built_for_the_flight_altitude_not_the_start():
         h_ft / (0.177 + 0.000823 * h_ft) ** 1.2 * 0.3048
     )
     assert 65.0 < world.turbulence.turbulence.length[0] < 75.0  # the 71 m at about 10.6 m
+    # the filters' airspeed is the UAVs' through the air (the figure-eight's speed against
+    # the 1.6 m/s wind), not the wind's alone
+    t = np.arange(0.0, sc.mission.track_s, 0.1)
+    w = sc.trajectory
+    vel = (
+        np.array(w.amplitude_m)
+        * np.array(w.omega_rad_s)
+        * np.cos(np.outer(t, w.omega_rad_s) + np.array(w.phase_rad))
+    )
+    airspeed = np.linalg.norm(np.array(sc.wind.steady_m_s) - vel, axis=1).mean()
+    assert world.turbulence.turbulence.airspeed == pytest.approx(airspeed, rel=1e-6)
+    assert airspeed > 1.15 * np.linalg.norm(sc.wind.steady_m_s)  # 1.9 against 1.6 m/s
     low = World(load_config(path, {"wind.turbulence_altitude_m": 5.0}))
     assert low.turbulence.turbulence.length[2] == pytest.approx(5.0)
 

@@ -101,3 +101,20 @@ def flight_altitude_m(cfg: Config) -> float | None:
         return None
     reach = np.asarray(sc.tethers.length_m) * np.cos(np.radians(sc.formation.inclination_deg))
     return float(sc.trajectory.offset_m[2] + np.mean(reach)) - ground
+
+
+def mean_airspeed_m_s(cfg: Config) -> float | None:
+    """The UAVs' mean speed through the air while they track, |steady wind − ṙ| over the
+    tracked trajectory (the given UAV trajectories' or the payload's; the formation moves
+    with it): the airspeed that Dryden's filters scale L by (the time constants L / V).
+    None without a trajectory."""
+    sc = cfg.scenario
+    wind = np.asarray(sc.wind.steady_m_s, float)
+    t = np.arange(0.0, sc.mission.track_s, 0.1)
+    if sc.uav_trajectories is not None:
+        vel = np.vstack([Sinusoid.from_config(u).sample(t).vel_m_s for u in sc.uav_trajectories])
+    elif sc.trajectory is not None:
+        vel = payload_trajectory(cfg).sample(t).vel_m_s
+    else:
+        return None
+    return float(np.mean(np.linalg.norm(wind - vel, axis=1)))

@@ -33,7 +33,7 @@ from ..bus.keys import agent_key, ended_key, world_key
 from ..bus.session import bus_links, bus_security, declare_publisher, log_drop, open_session
 from ..config import Config
 from ..records import truth_columns
-from ..scenario import flight_altitude_m
+from ..scenario import flight_altitude_m, mean_airspeed_m_s
 from ..serve import announce
 from . import physics as ph
 from .disturbance import GaussMarkovForce
@@ -136,11 +136,12 @@ class World:
                 self.steady_wind,
                 1.0 / wc.turbulence_rate_hz,
                 self.wind_rng,
+                mean_airspeed_m_s(cfg),
             )
             # bodies are never further apart than two tethers' length (with a margin)
             spread_m = 2.0 * (max(sc.tethers.length_m) if sc.tethers else 0.0) + 2.0
             self.turbulence = FrozenTurbulence(
-                dryden, 1.0 / wc.turbulence_rate_hz, spread_m / dryden.airspeed
+                dryden, 1.0 / wc.turbulence_rate_hz, spread_m / dryden.transport_m_s
             )
         self.turb_every = max(1, self.rate // wc.turbulence_rate_hz)
         self.turb_now = np.zeros((self.n + 1, 3))  # at each body: the UAVs, the payload

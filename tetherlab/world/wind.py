@@ -50,11 +50,15 @@ class DrydenTurbulence:
         mean_wind_enu_m_s,
         dt_s: float,
         rng: np.random.Generator,
+        airspeed_m_s: float | None = None,
     ):
         self.sigma, self.length = dryden_low_altitude(altitude_m, w20_m_s)
         mean = np.asarray(mean_wind_enu_m_s, dtype=float)
-        # Frozen turbulence carried by the mean wind past a near-hovering vehicle.
-        self.airspeed = max(float(np.linalg.norm(mean[:2])), 1.0)
+        # The field travels with the mean wind (frozen turbulence: FrozenTurbulence); the
+        # vehicle meets it at its airspeed, the filters' V (time constants L / V): the mean
+        # wind's for a hovering vehicle, else the one given (floored at 1 m/s either way)
+        self.transport_m_s = max(float(np.linalg.norm(mean[:2])), 1.0)
+        self.airspeed = max(self.transport_m_s if airspeed_m_s is None else airspeed_m_s, 1.0)
         heading = np.arctan2(mean[1], mean[0]) if np.linalg.norm(mean[:2]) > 0 else 0.0
         c, s = np.cos(heading), np.sin(heading)
         self.to_enu = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
@@ -93,7 +97,7 @@ class FrozenTurbulence:
         self.turbulence = turbulence
         self.dt_s = dt_s
         self.along = turbulence.to_enu[:, 0]  # the mean wind's horizontal direction, ENU
-        self.speed = turbulence.airspeed
+        self.speed = turbulence.transport_m_s
         n = int(np.ceil(max_delay_s / dt_s)) + 2
         # full from the start: the field has been blowing past for max_delay_s already
         self.history = np.array([turbulence.step() for _ in range(n)])  # oldest first
