@@ -6,13 +6,16 @@ or the UAV trajectory the scenario gives directly (the indoor experiment). Pure:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..config import Config
-from ..model.planner import Plan
 from ..model.trajectory import Sinusoid
 from ..scenario import payload_trajectory, plan_scenario
+
+if TYPE_CHECKING:  # the planner (scipy's optimiser and splines) only where a plan is made
+    from ..model.planner import Plan
 
 
 @dataclass

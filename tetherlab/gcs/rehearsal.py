@@ -31,7 +31,6 @@ from pathlib import Path
 
 from ..autopilot.params import scenario_params
 from ..config import Config, ConfigError, check_mission_fits_plan, load_config, set_args
-from ..model.planner import PlanInfeasible
 from ..scenario import formation_moves, plan_scenario
 from .backends import Backend, Builtin
 from .launcher import ProcessGroup, tetherlab_argv
@@ -81,6 +80,8 @@ def _check_formation_lifts(cfg: Config) -> None:
     sc = cfg.scenario
     if sc.uav_trajectories is not None or sc.trajectory is None:
         return
+    from ..model.planner import PlanInfeasible  # scipy's optimiser: only where a plan is made
+
     try:
         plan = plan_scenario(cfg, horizon_s=0.0)
     except PlanInfeasible as err:

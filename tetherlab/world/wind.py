@@ -13,7 +13,6 @@ modelled.
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import expm, solve_discrete_lyapunov
 
 FT = 0.3048
 
@@ -62,6 +61,9 @@ class DrydenTurbulence:
         heading = np.arctan2(mean[1], mean[0]) if np.linalg.norm(mean[:2]) > 0 else 0.0
         c, s = np.cos(heading), np.sin(heading)
         self.to_enu = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        # scipy.linalg only where there is turbulence (a fifth of a world's start-up)
+        from scipy.linalg import expm, solve_discrete_lyapunov
+
         self.rng = rng
         self.filters = []
         for k, order in enumerate((1, 2, 2)):
