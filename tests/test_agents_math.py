@@ -151,3 +151,36 @@ def test_the_pid_s_velocity_filter_is_filterpy_s_kalman_filter():
     rms = np.sqrt(np.mean(np.square(err[50:]), axis=0))
     sigma_v = np.sqrt(ours.P[:, 1, 1])
     assert np.all(rms < 1.3 * sigma_v) and np.all(rms > 0.5 * sigma_v), (rms, sigma_v)
+
+
+@pytest.mark.parametrize("gap", ["predict", "held"])
+def test_a_lost_sample_is_predicted_not_read_as_a_standing_uav(gap):
+    """Issue 13: a dropped fix or an occlusion leaves a tick without a sample. The observer
+    then predicts (its model, ξ̂ held); the next sample's step starts from there and ξ̂
+    stays within 0.05 m/s² of the pull it had. Fed the held (stale) position instead, the
+    observer reads the missing motion as a pull: ξ̂ jumps by metres per second squared."""
+    eso = FixedTimeEso(EsoGains(), PERIOD)
+    u = np.array([np.sin(0.5), np.cos(0.3), 0.2])  # a known, held command
+    r, v, dt = np.zeros(3), np.array([1.0, -0.5, 0.2]), 1e-3
+    held, xi_before, jump = r.copy(), np.zeros(3), 0.0
+    for k in range(300):  # 30 s: converged on the constant pull
+        t = k * PERIOD
+        if k == 250:  # the lost sample
+            xi_before = eso.xi.copy()
+            if gap == "predict":
+                eso.predict(t, u)
+            else:
+                eso.update(t, held, u)
+        else:
+            eso.update(t, r, u)
+        if 250 <= k <= 252:  # the gap and the two samples after it
+            jump = max(jump, float(np.linalg.norm(eso.xi - xi_before)))
+        held = r.copy()
+        for _ in range(100):
+            v = v + dt * (u + CONST)
+            r = r + dt * v
+    assert np.linalg.norm(xi_before - CONST) < 0.01 * np.linalg.norm(CONST)
+    if gap == "predict":
+        assert jump < 0.05
+    else:
+        assert jump > 1.0

@@ -91,7 +91,7 @@ def test_the_field_reaches_a_downwind_uav_d_over_u_later():
     first-order u component, e^(-d / L_u))."""
     from tetherlab.world.wind import FrozenTurbulence
 
-    dt, mean = 0.01, np.array([3.0, 4.0, 0.0])  # U = 5 m/s, to the north-east
+    dt, mean = 0.05, np.array([3.0, 4.0, 0.0])  # U = 5 m/s, to the north-east
     d = 15.0
     field = FrozenTurbulence(
         DrydenTurbulence(15.0, 10.0, mean, dt, np.random.default_rng(4)), dt, 20.0 / 5.0
@@ -99,7 +99,7 @@ def test_the_field_reaches_a_downwind_uav_d_over_u_later():
     along = mean / np.linalg.norm(mean)
     points = np.array([[0.0, 0.0, 10.0], [*(d * along[:2]), 10.0]])  # B downwind of A
     a, b = [], []
-    for _ in range(200_000):
+    for _ in range(40_000):  # 2,000 s: some 150 of the u component's correlation times
         field.step()
         w = field.at(points)
         a.append(w[0]), b.append(w[1])

@@ -137,6 +137,17 @@ class FixedTimeEso:
         self.v = np.zeros(3) if vel is None else np.asarray(vel, float).copy()
         self.xi = np.zeros(3) if xi is None else np.asarray(xi, float).copy()
 
+    def predict(self, t_s: float, u_held) -> None:
+        """No sample at t_s (an outage): the step's prediction with ξ̂ held, no correction;
+        the next sample's step starts from it."""
+        if self.x is None or t_s <= self.t:
+            return
+        T = t_s - self.t
+        u = np.asarray(u_held, float)
+        self.v = self.v + T * (u + self.xi)
+        self.x = self.x + T * self.v
+        self._u, self._T, self.t = u, T, t_s
+
     def update(self, t_s: float, measured_pos, u_held) -> None:
         """Sample r(t_s) arrived; u_held is the command applied since the previous sample.
         Afterwards x̂, v̂, ξ̂ are the estimates at t_s."""

@@ -749,7 +749,8 @@ class Agent:
             rd, vd, ad = self.ref.sample(tau)
             r = self.pos.copy()
             delivered += alpha * (u - delivered)
-            if self.pos_stamp != used_stamp:
+            fresh = self.pos_stamp != used_stamp
+            if fresh:
                 # the observers at the sample's own time (measured, plus its latency that the
                 # command model carries): an older sample, read when the newer ones were lost,
                 # is not taken for one of the tick's time
@@ -758,14 +759,18 @@ class Agent:
                 own_velocity.update(t_obs, r)
                 used_stamp = self.pos_stamp
             else:
-                # no new sample (an occlusion, a dropped fix): the observers skip the tick,
-                # which would otherwise read a standing UAV into ξ̂; eq. 37 holds the last
-                # measurement for it, as a 10 Hz loop holds the last frame
+                # no new sample (an occlusion, a dropped fix): the observers predict instead
+                # of reading a standing UAV into ξ̂, and the laws take the predicted
+                # position for the measured one (a held one would be further behind every
+                # tick of an outage)
+                eso.predict(tau, delivered)
+                own_velocity.predict(tau)
+                r = (eso.x if self.controller == "eso" else own_velocity.position).copy()
                 self.stale_ticks += 1
             if self.controller == "eso":
                 u = eso_output_feedback(r, eso.velocity, eso.xi, rd, vd, ad, self.k1, self.k2)
             else:
-                v = self.vel if self.vel is not None else own_velocity.velocity
+                v = self.vel if self.vel is not None and fresh else own_velocity.velocity
                 u = self.pid(r, v, rd, vd, ad, self.period)
             if not np.all(np.isfinite(u)):
                 raise FloatingPointError("the controller produced a non-finite command")

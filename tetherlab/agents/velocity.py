@@ -23,6 +23,21 @@ class VelocityKalman:
     def velocity(self) -> np.ndarray:
         return np.zeros(3) if self.x is None else self.x[:, 1].copy()
 
+    @property
+    def position(self) -> np.ndarray | None:
+        return None if self.x is None else self.x[:, 0].copy()
+
+    def predict(self, t_s: float) -> None:
+        """No sample at t_s (an outage): the model's prediction, no correction."""
+        if self.x is None or t_s <= self.t:
+            return
+        T = t_s - self.t
+        F = np.array([[1.0, T], [0.0, 1.0]])
+        Q = self.q * np.array([[T**4 / 4, T**3 / 2], [T**3 / 2, T**2]])
+        self.x = self.x @ F.T
+        self.P = F @ self.P @ F.T + Q
+        self.t = t_s
+
     def update(self, t_s: float, measured_pos) -> np.ndarray:
         z = np.asarray(measured_pos, float)
         if self.x is None:
