@@ -168,7 +168,7 @@ class Agent:
         self.position_later: list[bytes] = []  # taken from it, published after the last tick
         self.pos: np.ndarray | None = None  # latest measured position, ENU
         self.pos_stamp: int | None = None  # when it was measured (world step, or boot ms)
-        self.stale_ticks = 0  # tracking ticks with no new position (an outage): no update
+        self.stale_ticks = 0  # tracking ticks with no new position (an outage): predicted
         self.vel: np.ndarray | None = None  # measured velocity (GNSS) for the PID baseline
         self.step = 0  # the current tick's world step
         self.phase = m.PHASE["start"]
