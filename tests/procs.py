@@ -10,6 +10,7 @@ import signal
 import socket
 import subprocess
 import threading
+import time
 import tomllib
 from contextlib import contextmanager
 from pathlib import Path
@@ -75,25 +76,31 @@ class Proc:
             self.lines.put(None)
 
     def _line(self, match, what: str, timeout: float) -> str:
-        """The first stdout line from now for which match(line) holds."""
+        """The first stdout line from now for which match(line) holds, within `timeout`
+        in all (lines that do not match do not extend it)."""
+        limit = time.monotonic() + timeout
         while True:
             try:
-                line = self.lines.get(timeout=timeout)
+                line = self.lines.get(timeout=max(limit - time.monotonic(), 0.0))
             except queue.Empty:
                 raise TimeoutError(
-                    f"no {what} within {timeout} s; stderr: {''.join(self.stderr)[-2000:]}"
+                    f"no {what} within {timeout} s; stdout: {''.join(self.stdout)[-1000:]}; "
+                    f"stderr: {''.join(self.stderr)[-2000:]}"
                 ) from None
             if line is None:
                 raise RuntimeError(
                     f"process exited ({self.p.wait()}) before {what}; "
+                    f"stdout: {''.join(self.stdout)[-1000:]}; "
                     f"stderr: {''.join(self.stderr)[-2000:]}"
                 )
             if match(line):
                 return line
 
     def wait_for(self, prefix: str, timeout: float = 120.0) -> str:
-        line = self._line(lambda ln: ln.startswith(prefix), f"{prefix!r} line", timeout)
-        return line[len(prefix) :].strip()
+        """What follows `prefix` on the first line that has it: at the line's start, or
+        after text a library wrote without a newline (pymavlink does, on stdout)."""
+        line = self._line(lambda ln: prefix in ln, f"{prefix!r} line", timeout)
+        return line[line.index(prefix) + len(prefix) :].strip()
 
     def wait_for_text(self, text: str, timeout: float = 120.0) -> str:
         """The first line that contains `text` (a prompt may precede it)."""

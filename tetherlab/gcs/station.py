@@ -284,6 +284,10 @@ class GroundStation:
                     session.declare_subscriber(ended_key(run), world_ended(self.stop)),
                 ]
                 pub_mission = declare_publisher(session, mission_key(run))
+                if ready:  # before the .tlog writers' threads: pymavlink's prints (stdout,
+                    # not always a whole line) cannot come before it on the same line
+                    agents = [agent_key(run, i) for i in range(1, self.n + 1)]
+                    ready({"run": run, "out": str(self.out), "agents": agents})
                 if self.tlog:
                     sc = self.cfg.scenario
                     for i in range(1, self.n + 1):
@@ -292,9 +296,6 @@ class GroundStation:
                         w = _TlogWriter(url, self.out / f"vehicle{i}.tlog")
                         w.start()
                         tlogs.append(w)
-                if ready:
-                    agents = [agent_key(run, i) for i in range(1, self.n + 1)]
-                    ready({"run": run, "out": str(self.out), "agents": agents})
                 self._loop(pub_mission)
                 for s in subs:
                     s.undeclare()
