@@ -319,6 +319,7 @@ class Agent:
             self._pump()
             time.sleep(min(0.002, max(due - time.monotonic(), 0)))
         self.step = target
+        self.tick_started = time.monotonic()  # the period's start, for its jitter
         self._pump()
         self._companion_heartbeat()
 
