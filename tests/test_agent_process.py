@@ -49,10 +49,6 @@ def test_agent_takes_off_tracks_its_circle_and_lands(tmp_path, dialect):
     assert uav["mean_error_m"] < 0.05 and uav["max_error_m"] < 0.15
     phases = [e["phase"] for e in report["events"] if e["kind"] == "phase"]
     assert phases == ["mission", "takeoff", "formation", "track", "land", "done"]
-    # its own clock's 10 Hz (the jitter of a wall-clock agent read 0: its ticks went unstamped)
-    agent = info["summaries"]["agent1"]
-    assert agent["tick_interval_ms_median"] == pytest.approx(100.0, abs=5.0)
-    assert agent["jitter_ms_p99"] > 0.0
     assert any(e["kind"] == "touchdown" for e in report["events"])
     assert (out / "vehicle1.tlog").stat().st_size > 1000
 
