@@ -28,7 +28,7 @@ class VelocityKalman:
         return None if self.x is None else self.x[:, 0].copy()
 
     def predict(self, t_s: float) -> None:
-        """No sample at t_s (an outage): the model's prediction, no correction."""
+        """The model's prediction to t_s, no correction (alone: a tick with no sample)."""
         if self.x is None or t_s <= self.t:
             return
         T = t_s - self.t
@@ -39,6 +39,7 @@ class VelocityKalman:
         self.t = t_s
 
     def update(self, t_s: float, measured_pos) -> np.ndarray:
+        """The sample at t_s: predicted to it, then corrected. Returns the velocity."""
         z = np.asarray(measured_pos, float)
         if self.x is None:
             # the first sample: position known to σ_p, velocity unknown (a loose prior)
@@ -46,18 +47,15 @@ class VelocityKalman:
             self.P = np.tile(np.diag([self.r, 1.0]), (3, 1, 1))
             self.t = t_s
             return self.velocity
-        T = t_s - self.t
-        if T <= 0:
+        if t_s <= self.t:
             return self.velocity
-        F = np.array([[1.0, T], [0.0, 1.0]])
-        Q = self.q * np.array([[T**4 / 4, T**3 / 2], [T**3 / 2, T**2]])
-        x = self.x @ F.T
-        P = F @ self.P @ F.T + Q
+        self.predict(t_s)
+        x, P = self.x, self.P
         s = P[:, 0, 0] + self.r  # H = [1, 0]
         k = P[:, :, 0] / s[:, None]  # (3, 2)
         x = x + k * (z - x[:, 0])[:, None]
         ikh = np.eye(2) - k[:, :, None] * np.array([1.0, 0.0])[None, None, :]
         # Joseph form: symmetric and positive whatever the rounding
         P = ikh @ P @ ikh.transpose(0, 2, 1) + self.r * k[:, :, None] * k[:, None, :]
-        self.x, self.P, self.t = x, P, t_s
+        self.x, self.P = x, P
         return self.velocity

@@ -282,8 +282,7 @@ class Physics:
         self._dropped = np.zeros(n, dtype=bool)
         self._engaged_now = np.zeros(n, dtype=bool)
         self._no_force = np.zeros((n + 1, 3))
-        self._no_wind = np.zeros((n + 1, 3))
-        self._wind = np.zeros((n + 1, 3))  # one wind for every body, spread (per-body: as is)
+        self._wind = np.zeros((n + 1, 3))  # a wind for all bodies (or none), spread to each
         # Reused every step: valid until the next call (copy what you keep).
         self._in_contact = np.full(n + 1, -1, dtype=np.int8)  # not known before a step
         self._flipped = np.zeros(n + 1, dtype=bool)
@@ -305,10 +304,8 @@ class Physics:
     def _per_body(self, wind_m_s) -> np.ndarray:
         """The wind at each body, (N + 1, 3) ENU m/s (UAVs, then the payload), from one
         vector for all or one per body."""
-        if wind_m_s is None:
-            return self._no_wind
-        w = np.asarray(wind_m_s, dtype=float)
-        if w.ndim == 2:
+        w = 0.0 if wind_m_s is None else np.asarray(wind_m_s, dtype=float)
+        if np.ndim(w) == 2:
             return w
         self._wind[:] = w
         return self._wind
