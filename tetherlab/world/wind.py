@@ -7,7 +7,9 @@ the formation as Taylor's frozen turbulence does (`FrozenTurbulence`): the gusts
 the mean wind, so a body d metres downwind of another meets the same gust d / U later (U the
 mean wind speed; outdoors the M210s 15 m apart in a 1.6 m/s wind: up to 9 s). Bodies side
 by side across the wind still share their gusts: the spec's lateral correlation is not
-modelled.
+modelled. The delays count from the most upwind body, and the filters run at the UAVs'
+airspeed: the formation's own motion through the field is in that airspeed, not in the
+delays (Taylor's hypothesis exactly would take them from a fixed point, at the wind's speed).
 """
 
 from __future__ import annotations
