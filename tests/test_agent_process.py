@@ -98,6 +98,8 @@ def test_run_flies_autopilots_already_running_elsewhere(tmp_path):
     agent = info["summaries"]["agent1"]
     assert agent["tick_interval_ms_median"] == pytest.approx(100.0, abs=5.0)
     assert agent["jitter_ms_p99"] > 0.0
+    # the vehicle said what it is (AUTOPILOT_VERSION): no wait on ArduCopter parameters
+    assert agent["params"] == {"checked": 0, "skipped": "tetherlab's built-in autopilot"}
 
 
 class _Payload:

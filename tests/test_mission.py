@@ -197,7 +197,14 @@ async def _mavsdk_mission(port: int, fly_mission: bool) -> dict:
             return h if math.isfinite(h.latitude_deg) and h.latitude_deg != 0 else None
 
         home = await until(home_known)
-        p = (await tel.position_velocity_ned()).position
+
+        async def first_local_position():
+            # MAVSDK's getter reads NaN until its first LOCAL_POSITION_NED, which can come
+            # after HOME_POSITION (answered at once when MAVSDK asks for it) on a busy machine
+            p = (await tel.position_velocity_ned()).position
+            return p if math.isfinite(p.north_m) else None
+
+        p = await until(first_local_position)
         out["start_ned"] = (p.north_m, p.east_m, p.down_m)
 
         if fly_mission:

@@ -12,6 +12,12 @@ MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 MAV_AUTOPILOT_PX4 = 12
 MAV_TYPE_QUADROTOR = 2
 
+# AUTOPILOT_VERSION.flight_custom_version of tetherlab's built-in autopilot. The field holds
+# a firmware's own build id (ArduPilot and PX4 put the first 8 characters of their git hash
+# there); ours says what it is, so that a client told only a MAVLink URL can tell it from an
+# ArduCopter without waiting on parameters it does not have.
+BUILTIN_FLIGHT_CUSTOM_VERSION = b"tetherlb"
+
 # ArduPilot Copter custom_mode numbers (ArduCopter/mode.h).
 COPTER_MODES = {
     "STABILIZE": 0,

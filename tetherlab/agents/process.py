@@ -44,7 +44,7 @@ from ..bus.session import (
     world_ended,
 )
 from ..config import Config, ConfigError
-from ..dialects import dialect_of_heartbeat
+from ..dialects import BUILTIN_FLIGHT_CUSTOM_VERSION, dialect_of_heartbeat
 from ..mavlink import mavlink2 as ml
 from ..mavlink import mavutil
 from ..serve import BusyReporter
@@ -148,6 +148,7 @@ class Agent:
         self.write_params = write_params
         self.param_values: dict[str, float] = {}  # what PARAM_VALUE said, by name
         self.params_report: dict = {}
+        self.flight_custom_version: bytes | None = None  # AUTOPILOT_VERSION's build id
         self.dropped: dict[str, int] = {}  # malformed bus samples, by stream
         # the lag model of the autopilot flown (an ArduCopter found by the parameter check
         # of a vehicle flown elsewhere takes [ardupilot] autopilot_lag_s)
@@ -362,6 +363,8 @@ class Agent:
             self.last_text = msg.text
         elif t == "COMMAND_ACK" and msg.result != ml.MAV_RESULT_IN_PROGRESS:
             self.acks[msg.command] = msg.result
+        elif t == "AUTOPILOT_VERSION":
+            self.flight_custom_version = bytes(msg.flight_custom_version)
         elif t == "PARAM_VALUE":
             name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
             self.param_values[name.rstrip("\x00")] = float(msg.param_value)
@@ -478,6 +481,16 @@ class Agent:
             return
         if self.dialect.name != "ardupilot":
             self.params_report = {"checked": 0, "skipped": f"a {self.dialect.name} vehicle"}
+            return
+        # ArduCopter answers this too (its git hash); asked first, it spares tetherlab's own
+        # autopilot the wait for parameters it does not have
+        self.flight_custom_version = None
+        self._command(
+            ml.MAV_CMD_REQUEST_MESSAGE, ml.MAVLINK_MSG_ID_AUTOPILOT_VERSION, timeout=timeout_s
+        )
+        self._wait_autopilot(lambda: self.flight_custom_version is not None, 1.0)
+        if self.flight_custom_version == BUILTIN_FLIGHT_CUSTOM_VERSION:
+            self.params_report = {"checked": 0, "skipped": "tetherlab's built-in autopilot"}
             return
         self._read_params(["GUID_OPTIONS"], timeout_s)
         if "GUID_OPTIONS" not in self.param_values:

@@ -28,7 +28,7 @@ from ..bus.session import (
     world_ended,
 )
 from ..config import Config, ConfigError
-from ..dialects import DIALECTS, MAV_TYPE_QUADROTOR
+from ..dialects import BUILTIN_FLIGHT_CUSTOM_VERSION, DIALECTS, MAV_TYPE_QUADROTOR
 from ..mavlink import mavlink2 as ml
 from ..serve import announce
 from .estimator import Estimator
@@ -564,7 +564,8 @@ class Autopilot:
                 else (1 << 24) | (15 << 16) | (0 << 8) | 255
             )
             return ml.MAVLink_autopilot_version_message(
-                CAPABILITIES, ver, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, self.id
+                CAPABILITIES, ver, 0, 0, 0, list(BUILTIN_FLIGHT_CUSTOM_VERSION), [0] * 8, [0] * 8,
+                0, 0, self.id,
             )
         return None
 
