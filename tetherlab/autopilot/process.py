@@ -564,8 +564,17 @@ class Autopilot:
                 else (1 << 24) | (15 << 16) | (0 << 8) | 255
             )
             return ml.MAVLink_autopilot_version_message(
-                CAPABILITIES, ver, 0, 0, 0, list(BUILTIN_FLIGHT_CUSTOM_VERSION), [0] * 8, [0] * 8,
-                0, 0, self.id,
+                CAPABILITIES,
+                ver,
+                0,
+                0,
+                0,
+                list(BUILTIN_FLIGHT_CUSTOM_VERSION),
+                [0] * 8,
+                [0] * 8,
+                0,
+                0,
+                self.id,
             )
         return None
 
