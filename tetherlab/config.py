@@ -408,6 +408,34 @@ class ArdupilotSection(_Strict):
     instance_base: Annotated[int, Field(ge=0, le=200)] = 0
 
 
+class Px4Section(_Strict):
+    """PX4 SITL flying the UAVs (`tetherlab run --autopilot px4:PATH`) through its simulator
+    interface (world/drivers/px4.py): how the rehearsal changes the scenario for it and how
+    it starts PX4 (gcs/backends.py)."""
+
+    # PX4 steps on each HIL_SENSOR at its IMU rate, 250 Hz: the world's control rate; four
+    # physics steps a frame keep the step at 1 ms
+    physics_rate_hz: Annotated[int, Field(ge=250, le=100_000)] = 1000
+    control_rate_hz: Literal[250] = 250
+    # PX4 starts on the ground and needs sim time to boot, align its EKF on GPS and arm:
+    # added to mission.track_at_s
+    arming_allowance_s: NonNegative = 40.0
+    # PX4's lag from an acceleration setpoint to the acceleration, for the agents' ESO
+    autopilot_lag_s: NonNegative = 0.15
+    # Parameters over the airframe shipped for the UAV profile (profiles/px4/<name>.params)
+    params: dict[str, float] = {}
+    # UAV I is PX4 instance -i{instance_base + I - 1}: simulator tcp 4560 + k, MAVLink udp
+    # 14540 + k (offboard) and 18570 + k (ground station), k the instance
+    instance_base: Annotated[int, Field(ge=0, le=200)] = 0
+    # Barometer (HIL_SENSOR's abs_pressure): white noise and a first-order drift
+    baro_noise_hpa: NonNegative = 0.01  # ≈ 8 cm
+    baro_drift_hpa: NonNegative = 0.02  # σ of the drift, correlated over baro_drift_tau_s
+    baro_drift_tau_s: Positive = 30.0
+    # GNSS for PX4's EKF when the scenario's position sensors are motion capture only (the
+    # agents still fly by those): this receiver profile feeds HIL_GPS
+    gnss_profile: str = "rtk"
+
+
 class EsoSection(_Strict):
     """Eq. 35's gains; defaults are section 5's (exponents: see agents/observer.py)."""
 
@@ -507,6 +535,7 @@ class Scenario(_Strict):
     bus: BusSection = BusSection()
     autopilot: AutopilotSection = AutopilotSection()
     ardupilot: ArdupilotSection = ArdupilotSection()
+    px4: Px4Section = Px4Section()
     agent: AgentSection = AgentSection()
     mission: MissionSection = MissionSection()
     report: ReportSection = ReportSection()

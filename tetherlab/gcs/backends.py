@@ -143,6 +143,143 @@ class Mavlink(Backend):
         return args + (["--write-params"] if self.write_params else [])
 
 
+class Px4(Backend):
+    """One PX4 SITL per UAV, physics through the world's simulator link (drivers/px4.py)."""
+
+    kind = "px4"
+
+    def __init__(self, build: Path):
+        self.build = build  # PX4's build directory: bin/px4 and etc/
+        self.instance_base = 0  # the scenario's [px4] instance_base (overrides)
+
+    def describe(self) -> str:
+        return f"{self.kind}:{self.build}"
+
+    def overrides(self, sc) -> dict:
+        px = sc.px4
+        self.instance_base = px.instance_base
+        o = {
+            "world.physics_rate_hz": px.physics_rate_hz,
+            "world.control_rate_hz": px.control_rate_hz,
+            "sensors.imu_rate_hz": px.control_rate_hz,  # one HIL_SENSOR per frame
+            "initial.kind": "ground",
+            "mission.track_at_s": sc.mission.track_at_s + px.arming_allowance_s,
+            "agent.arm_timeout_s": max(sc.agent.arm_timeout_s, px.arming_allowance_s),
+            "agent.autopilot_lag_s": px.autopilot_lag_s,
+        }
+        # PX4's EKF wants a GNSS receiver: motion capture alone (the agents still fly by
+        # it) gets the [px4] gnss_profile's as well
+        kinds = {r.split(":")[0] for r in sc.sensors.position}
+        if not kinds & {"rtk", "gps"}:
+            o["sensors.position"] = [*sc.sensors.position, px.gnss_profile]
+        return o
+
+    def world_args(self) -> list:
+        # the world records a sample of the exchange in its record directory
+        return ["--driver", "px4:all", "--gate-agents"]
+
+    def start(self, group, cfg, cfg_args, links, out, lockstep) -> dict:
+        children = {}
+        px = cfg.scenario.px4
+        for i in range(1, cfg.n_uavs + 1):
+            cwd = out / f"px4{i}"
+            root = px4_rootfs(cfg, self.build, i, cwd)
+            env = {"PX4_SIM_MODEL": PX4_MODEL}
+            if not lockstep:
+                env["PX4_SIM_SPEED_FACTOR"] = "1"
+            argv = [str(self.build / "bin" / "px4"), "-i", str(px.instance_base + i - 1), "-d"]
+            children[f"px4_{i}"] = group.start(
+                f"px4_{i}", [*argv, "-w", str(cwd), str(root)], cwd=cwd, control=False, env=env
+            )
+        for c in children.values():
+            group.wait_ready(c, marker=PX4_READY)
+        return children
+
+    def gcs_args(self) -> list:
+        return ["--no-tlog"]
+
+    def agent_args(self, uav, out) -> list:
+        return ["--sim-time-waits", "--mavlink", f"udpin:127.0.0.1:{self._offboard_port(uav)}"]
+
+    def _offboard_port(self, uav: int) -> int:
+        return PX4_OFFBOARD_PORT + self.instance_base + uav - 1
+
+
+PX4_MODEL = "tetherlab"  # PX4_SIM_MODEL: the airframe px4_rootfs writes (22000_tetherlab)
+PX4_AIRFRAME_ID = 22000
+PX4_BASE_AIRFRAME = "10016_none_iris"  # PX4's quad-X for an external simulator
+PX4_READY = "Waiting for simulator"  # PX4's line once its simulator module connects out
+PX4_OFFBOARD_PORT = 14540  # PX4 -i k sends its onboard MAVLink link to udp 14540 + k
+PX4_PARAMS = PROFILE_DIR / "px4"
+
+
+def read_px4_params(path: Path) -> dict[str, float]:
+    """NAME VALUE lines (# comments), or ConfigError naming the file and line."""
+    out = {}
+    for n, line in enumerate(path.read_text().splitlines(), 1):
+        text = line.split("#", 1)[0].strip()
+        if not text:
+            continue
+        parts = text.split()
+        try:
+            if len(parts) != 2:
+                raise ValueError
+            out[parts[0]] = float(parts[1])
+        except ValueError:
+            raise ConfigError(f"{path}:{n}: expected NAME VALUE, got {line.strip()!r}") from None
+    return out
+
+
+def px4_params(cfg: Config, uav: int) -> dict[str, float]:
+    """What UAV I's PX4 runs with: its system id, the UAV profile's airframe (rotor
+    positions in PX4's FRD body frame and motor order, thrust and yaw-moment coefficients,
+    hover thrust), common.params, the profile's <name>.params if shipped, [px4] params."""
+    u = cfg.uav
+    l_phi, l_theta = u.arm_length_m
+    # world/physics.py's quad-X (FLU): motor 1 front right, 2 rear left, 3 front left, 4
+    # rear right; 1 and 2 turn CCW (PX4: KM > 0)
+    pos_frd = [(l_theta, l_phi), (-l_theta, -l_phi), (l_theta, -l_phi), (-l_theta, l_phi)]
+    km = [u.rotor_yaw_torque_m, u.rotor_yaw_torque_m, -u.rotor_yaw_torque_m, -u.rotor_yaw_torque_m]
+    p: dict[str, float] = {"MAV_SYS_ID": float(uav), "CA_ROTOR_COUNT": 4.0}
+    for k, ((px, py), m) in enumerate(zip(pos_frd, km, strict=True)):
+        p |= {
+            f"CA_ROTOR{k}_PX": px,
+            f"CA_ROTOR{k}_PY": py,
+            f"CA_ROTOR{k}_CT": u.thrust_max_n / 4.0,
+            f"CA_ROTOR{k}_KM": m,
+        }
+    # the UAV's own weight: PX4's hover-thrust estimator learns the tethers' share
+    p["MPC_THR_HOVER"] = round(min(0.8, max(0.1, u.hover_thrust_n / u.thrust_max_n)), 3)
+    p |= read_px4_params(PX4_PARAMS / "common.params")
+    own = PX4_PARAMS / f"{u.name}.params"
+    if own.is_file():
+        p |= read_px4_params(own)
+    return p | {k: float(v) for k, v in cfg.scenario.px4.params.items()}
+
+
+def px4_rootfs(cfg: Config, build: Path, uav: int, cwd: Path) -> Path:
+    """UAV I's PX4 working directory: `etc` a tree of links into the build's etc with one
+    file more, the run's airframe (PX4 takes an `etc` directory it finds as it is)."""
+    etc = cwd / "etc"
+    src = build / "etc"
+    for d, _dirs, files in os.walk(src):
+        rel = Path(d).relative_to(src)
+        (etc / rel).mkdir(parents=True, exist_ok=True)
+        for f in files:
+            link = etc / rel / f
+            if not link.exists():
+                link.symlink_to(Path(d) / f)
+    lines = [
+        "#!/bin/sh",
+        f"# @name tetherlab {cfg.uav.name} (UAV {uav}), generated by the run",
+        f". ${{R}}etc/init.d-posix/airframes/{PX4_BASE_AIRFRAME}",
+    ]
+    lines += [f"param set {k} {v:g}" for k, v in px4_params(cfg, uav).items()]
+    air = etc / "init.d-posix" / "airframes" / f"{PX4_AIRFRAME_ID}_{PX4_MODEL}"
+    air.write_text("\n".join(lines) + "\n")
+    return etc
+
+
 def ardupilot_param_file(cfg: Config) -> Path:
     """The ArduCopter parameter file for the UAV profile (or [ardupilot] param_file)."""
     ap = cfg.scenario.ardupilot
@@ -225,6 +362,17 @@ def _ardupilot(rest: str, n_uavs: int, write_params: bool) -> Backend:
     return Ardupilot(path.resolve())
 
 
+def _px4(rest: str, n_uavs: int, write_params: bool) -> Backend:
+    path = Path(rest).expanduser()
+    build = path.parent.parent if path.name == "px4" and path.parent.name == "bin" else path
+    if not (build / "bin" / "px4").is_file() or not (build / "etc").is_dir():
+        raise ConfigError(
+            f"--autopilot px4:{rest}: no bin/px4 and etc/ there (build PX4 SITL: make "
+            "px4_sitl_default, then give build/px4_sitl_default or its bin/px4)"
+        )
+    return Px4(build.resolve())
+
+
 def _mavlink(rest: str, n_uavs: int, write_params: bool) -> Backend:
     urls = tuple(u.strip() for u in rest.split(","))
     if not rest or len(urls) != n_uavs or not all(urls):
@@ -236,16 +384,17 @@ def _mavlink(rest: str, n_uavs: int, write_params: bool) -> Backend:
 
 
 # --autopilot KIND[:ARGS] -> a parser of ARGS into its backend
-BACKENDS = {"builtin": _builtin, "ardupilot": _ardupilot, "mavlink": _mavlink}
+BACKENDS = {"builtin": _builtin, "ardupilot": _ardupilot, "px4": _px4, "mavlink": _mavlink}
 
 
 def parse_autopilot(spec: str | None, n_uavs: int, write_params: bool = False) -> Backend:
-    """--autopilot builtin | ardupilot:PATH | mavlink:URL,URL,..."""
+    """--autopilot builtin | ardupilot:PATH | px4:PATH | mavlink:URL,URL,..."""
     kind, _, rest = (spec or "builtin").partition(":")
     if write_params and kind != "mavlink":
         raise ConfigError("--write-params: only with --autopilot mavlink:URL,...")
     if kind not in BACKENDS or (kind != "builtin" and not rest):
         raise ConfigError(
-            f"--autopilot {spec!r}: expected builtin, ardupilot:PATH or mavlink:URL,URL,..."
+            f"--autopilot {spec!r}: expected builtin, ardupilot:PATH, px4:PATH or "
+            "mavlink:URL,URL,..."
         )
     return BACKENDS[kind](rest, n_uavs, write_params)

@@ -73,10 +73,16 @@ class ProcessGroup:
             log_dir.mkdir(parents=True, exist_ok=True)
 
     def start(
-        self, name: str, argv: list[str], cwd: Path | None = None, control: bool = True
+        self,
+        name: str,
+        argv: list[str],
+        cwd: Path | None = None,
+        control: bool = True,
+        env: dict[str, str] | None = None,
     ) -> Child:
-        """Start a child; `control`: a tetherlab process that reports on a control pipe."""
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        """Start a child, with `env` added to this environment; `control`: a tetherlab
+        process that reports on a control pipe."""
+        env = dict(os.environ, PYTHONUNBUFFERED="1", **(env or {}))
         env.pop(CONTROL_FD_ENV, None)
         fds: tuple[int, ...] = ()
         if control:

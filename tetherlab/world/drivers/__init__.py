@@ -3,6 +3,7 @@
 - `bus` (commands.py): tetherlab autopilot processes over Zenoh (every UAV not named);
 - `hosted` (hosted.py): tetherlab's autopilots stepped in the world's process;
 - `ardupilot` (ardupilot.py): ArduCopter SITL through its JSON physics backend;
+- `px4` (px4.py): PX4 SITL through its simulator interface (HIL_SENSOR / HIL_ACTUATOR_CONTROLS);
 - `scripted` (scripted.py): the world's own controller on truth ([world.scripted]).
 
 The world loop calls each driver's hooks (base.py) and never asks which kind it has. A new
@@ -17,10 +18,11 @@ from .ardupilot import ArdupilotSitl
 from .base import Counters, Driver, WorldPort
 from .commands import BusAutopilots
 from .hosted import HostedAutopilots
+from .px4 import Px4Sitl
 from .scripted import Scripted
 
 DRIVERS: dict[str, type[Driver]] = {
-    d.kind: d for d in (BusAutopilots, HostedAutopilots, ArdupilotSitl, Scripted)
+    d.kind: d for d in (BusAutopilots, HostedAutopilots, ArdupilotSitl, Px4Sitl, Scripted)
 }
 DEFAULT = "bus"  # a UAV that no flag and no [world.scripted] names
 # the kinds `world --driver` names (scripted UAVs are the scenario's, [world.scripted])

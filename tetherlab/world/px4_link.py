@@ -1,0 +1,205 @@
+"""The world's end of PX4 SITL's simulator link: one TCP listener per UAV flown by PX4 (the
+protocol's messages are in px4_hil.py).
+
+PX4 instance b + I - 1 connects to 4560 + b + I - 1 and retries until it can; it sends
+HEARTBEAT, a COMMAND_LONG asking for HIL_STATE_QUATERNION, then one HIL_ACTUATOR_CONTROLS per
+HIL_SENSOR once its modules run. A receiver thread parses what each PX4 sends and keeps, under
+the world's condition, the newest actuator message of each UAV; the world sends on the
+world's thread. A second connection on a UAV's port is a restarted PX4: it replaces the first
+(drivers/px4.py resets that vehicle). PX4 does not reconnect on its own after its link
+closes: one PX4 process per UAV per run.
+"""
+
+from __future__ import annotations
+
+import logging
+import selectors
+import socket
+import threading
+from dataclasses import dataclass, field
+
+from ..mavlink import mavlink2 as ml
+from . import px4_hil as ph
+
+log = logging.getLogger("tetherlab.world.px4")
+CAPTURE_MESSAGES = 4000  # per UAV and direction: a sample of the exchange, not a recording
+
+
+@dataclass
+class Px4Peer:
+    """One UAV's PX4: its connection and what it has sent."""
+
+    uav: int
+    conn: socket.socket | None = None
+    parser: object = None
+    connections: int = 0  # 2 and up: PX4 restarted
+    actuators: object = None  # newest HIL_ACTUATOR_CONTROLS
+    actuator_count: int = 0
+    heartbeat: object = None
+    state_interval_us: float | None = None  # HIL_STATE_QUATERNION, if PX4 asked for it
+    closed: bool = False  # its link closed (PX4 exited)
+    captured: dict = field(default_factory=lambda: {"in": 0, "out": 0})
+    # the simulator's MAVLink identity towards this PX4 (system 0, as PX4's own simulators),
+    # with its own sequence numbers
+    encoder: object = field(default_factory=lambda: ml.MAVLink(None, srcSystem=0, srcComponent=0))
+
+
+class Px4Link:
+    def __init__(self, uavs: list[int], cond: threading.Condition, drop, *, instance_base: int = 0):
+        self.cond = cond  # the world's: one wait covers every UAV's answer
+        self.drop = drop  # drop(reason, detail): a refused message, counted by the world
+        self.peers = {u: Px4Peer(u) for u in uavs}
+        self.restarted: set[int] = set()
+        self.capture = None
+        self.capture_lock = threading.Lock()
+        self.sel = selectors.DefaultSelector()
+        self.listeners: dict[int, socket.socket] = {}
+        for u in uavs:
+            s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            port = ph.port_for(u, instance_base)
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError as err:
+                s.close()
+                self.close()
+                raise OSError(
+                    f"UAV {u}: cannot listen for PX4 SITL on tcp 127.0.0.1:{port} "
+                    f"({err.strerror}): is another world or simulator using it?"
+                ) from err
+            s.listen(2)
+            s.setblocking(False)
+            self.listeners[u] = s
+            self.sel.register(s, selectors.EVENT_READ, ("listen", u))
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._serve, name="px4-link", daemon=True)
+
+    def start(self, capture_path=None) -> None:
+        if capture_path is not None:
+            self.capture = open(capture_path, "w")  # noqa: SIM115 - closed in close()
+        self._thread.start()
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=2.0)
+        for s in self.listeners.values():
+            s.close()
+        for p in self.peers.values():
+            if p.conn is not None:
+                p.conn.close()
+        if self.capture is not None:
+            self.capture.close()
+            self.capture = None
+
+    # ---- the world's side ---------------------------------------------------------------
+
+    def send(self, uav: int, msg) -> bool:
+        """One message to UAV I's PX4 (False: not connected). Blocking: a few hundred
+        bytes into a local TCP socket, answered before the next frame."""
+        p = self.peers[uav]
+        conn = p.conn
+        if conn is None:
+            return False
+        enc = p.encoder
+        data = msg.pack(enc)
+        enc.seq = (enc.seq + 1) % 256
+        try:
+            conn.sendall(data)
+        except OSError as err:
+            log.warning("UAV %d: could not send %s to PX4 (%s)", uav, msg.get_type(), err)
+            return False
+        self._record(p, "out", data)
+        return True
+
+    # ---- the receiver thread ------------------------------------------------------------
+
+    def _serve(self) -> None:
+        while not self._stop.is_set():
+            for key, _ in self.sel.select(timeout=0.1):
+                kind, u = key.data
+                if kind == "listen":
+                    self._accept(u)
+                else:
+                    self._read(u, key.fileobj)
+
+    def _accept(self, u: int) -> None:
+        try:
+            conn, _ = self.listeners[u].accept()
+        except BlockingIOError:
+            return
+        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        conn.setblocking(True)
+        p = self.peers[u]
+        with self.cond:
+            if p.conn is not None:  # a new PX4 on this UAV's port: the old one is gone
+                self._unregister(p)
+            p.conn = conn
+            p.parser = ml.MAVLink(None)
+            p.parser.robust_parsing = True
+            p.connections += 1
+            p.actuators, p.heartbeat, p.closed = None, None, False
+            if p.connections > 1:
+                self.restarted.add(u)
+            self.cond.notify_all()
+        conn.setblocking(False)
+        self.sel.register(conn, selectors.EVENT_READ, ("conn", u))
+        log.info("UAV %d: PX4 connected (connection %d)", u, p.connections)
+
+    def _unregister(self, p: Px4Peer) -> None:
+        try:
+            self.sel.unregister(p.conn)
+        except (KeyError, ValueError):
+            pass
+        p.conn.close()
+        p.conn = None
+
+    def _read(self, u: int, conn) -> None:
+        p = self.peers[u]
+        try:
+            data = conn.recv(65536)
+        except BlockingIOError:
+            return
+        except OSError:
+            data = b""
+        if not data:
+            with self.cond:
+                if p.conn is conn:
+                    self._unregister(p)
+                    p.closed = True
+                    self.cond.notify_all()
+            log.warning("UAV %d: PX4's simulator link closed", u)
+            return
+        self._record(p, "in", data)
+        try:
+            msgs = p.parser.parse_buffer(data) or []
+        except Exception as err:  # noqa: BLE001 - garbage must never stop the world
+            self.drop("px4_bad_frame", f"UAV {u}: {err}")
+            return
+        for msg in msgs:
+            self._on_message(p, msg)
+
+    def _on_message(self, p: Px4Peer, msg) -> None:
+        t = msg.get_type()
+        if t == "HIL_ACTUATOR_CONTROLS":
+            with self.cond:
+                p.actuators = msg
+                p.actuator_count += 1
+                self.cond.notify_all()
+        elif t == "HEARTBEAT":
+            p.heartbeat = msg
+        elif t == "COMMAND_LONG" and msg.command == ml.MAV_CMD_SET_MESSAGE_INTERVAL:
+            if int(msg.param1) == ml.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
+                p.state_interval_us = float(msg.param2) if msg.param2 > 0 else None
+        elif t == "BAD_DATA":
+            self.drop("px4_bad_frame", f"UAV {p.uav}: {getattr(msg, 'reason', '')}")
+
+    def _record(self, p: Px4Peer, direction: str, data: bytes) -> None:
+        """The exchange's first messages per UAV and direction, as hex lines (JSON): the
+        sample a protocol test replays."""
+        if self.capture is None or p.captured[direction] >= CAPTURE_MESSAGES:
+            return
+        with self.capture_lock:  # both threads write: whole lines
+            p.captured[direction] += 1
+            line = f'{{"uav": {p.uav}, "dir": "{direction}", "hex": "{data.hex()}"}}\n'
+            self.capture.write(line)
