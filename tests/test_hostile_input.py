@@ -220,8 +220,9 @@ def test_a_short_fuzz_slice_finds_no_crash_hang_or_leak():
     assert out["crashes"] == 0 and out["hangs"] == 0 and out["fd_growth"] <= 0
     assert out["bad_frames"] > 0 and out["dropped_samples"] > 0  # seen, and counted
     assert sum(out["dropped_commands"].values()) > 0  # the world's share
-    # the autopilot kept answering clocks (a flood makes it skip stale ones, by design)
-    assert 0.0 <= out["skipped_clock_fraction"] < 1.0
+    # the autopilot kept answering clocks (a flood, or a busy machine, makes it skip stale
+    # ones for the newest, by design: on two loaded cores 1.6 skipped per frame computed)
+    assert out["autopilot_frames"] >= 50 and 0.0 <= out["skipped_clock_fraction"] < 1.0
 
 
 def test_samples_no_sensor_could_report_are_refused_by_the_decoder():

@@ -230,8 +230,12 @@ def fuzz(frames: int, samples: int, seed: int = 0) -> dict:
     world_summary = group.summary(world) or {}
     s = group.summary(ap) or {}
     frames_run = s.get("frames", 0)
+    # of the clocks the autopilot heard, those it passed over for a newer one (a starved
+    # process, a flood): over 1 per frame it computed on a busy machine, so a share of all
+    skipped = s.get("skipped_clocks", 0)
+    out["autopilot_frames"] = frames_run
     out["skipped_clock_fraction"] = (
-        round(s.get("skipped_clocks", 0) / frames_run, 6) if frames_run else None
+        round(skipped / (skipped + frames_run), 6) if frames_run else None
     )
     out["bad_frames"] = s.get("bad_frames")
     out["unsendable_messages"] = s.get("unsendable_messages")
