@@ -70,11 +70,8 @@ class ArdupilotSitl(Driver):
                 self.answered.append(u)
 
     def _reset_uav(self, u: int, step: int, rotor_cmd) -> None:
-        i, s, s0 = u - 1, self.port.physics.state, self.initial
-        for name in ("uav_pos_m", "uav_vel_m_s", "uav_quat", "uav_omega_rad_s", "rotor_speed"):
-            getattr(s, name)[i] = getattr(s0, name)[i]
-        s.engaged[i] = s0.engaged[i]
-        rotor_cmd[i] = s0.rotor_speed[i]
+        self.restore_vehicle(u, self.initial)
+        rotor_cmd[u - 1] = self.initial.rotor_speed[u - 1]
         self.port.event(step, "autopilot_restart", f"uav{u}", what="ArduPilot SITL restarted")
 
     def end_frame(self, step, rotor_cmd, wind, force) -> None:

@@ -128,6 +128,13 @@ class Driver:
         """The frame has been stepped up to `step` with `rotor_cmd` held, under `wind`
         (m/s) and external `force` (N): answer what is owed for it."""
 
+    def restore_vehicle(self, u: int, initial) -> None:
+        """UAV I's state as `initial` (the run's start): a restarted SITL's vehicle."""
+        i, s = u - 1, self.port.physics.state
+        for name in ("uav_pos_m", "uav_vel_m_s", "uav_quat", "uav_omega_rad_s", "rotor_speed"):
+            getattr(s, name)[i] = getattr(initial, name)[i]
+        s.engaged[i] = initial.engaged[i]
+
     def summary(self) -> dict:
         """Keys merged into the world's summary."""
         return {}

@@ -274,10 +274,7 @@ class Px4Sitl(Driver):
 
     def _restarted(self, u: int) -> None:
         """A new PX4 on UAV I's port: its vehicle as the run began, and a new boot."""
-        i, s, s0 = u - 1, self.port.physics.state, self.initial
-        for name in ("uav_pos_m", "uav_vel_m_s", "uav_quat", "uav_omega_rad_s", "rotor_speed"):
-            getattr(s, name)[i] = getattr(s0, name)[i]
-        s.engaged[i] = s0.engaged[i]
+        self.restore_vehicle(u, self.initial)
         self.offset_us.pop(u, None)
         self.awaiting_us.pop(u, None)
         self.preroll_us[u] = 0
