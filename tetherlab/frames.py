@@ -132,9 +132,16 @@ def rot_enu_flu_to_ned_frd(r) -> np.ndarray:
 # ---- the globe: flat earth about a geodetic origin (runs span metres to a few km) ------------
 
 EARTH_RADIUS_M = 6378137.0
-# Earth's magnetic field in ENU, gauss: a mid-latitude northern field, no declination (what
-# the world's magnetometers measure and the autopilots' estimators expect).
-EARTH_FIELD_ENU_GAUSS = np.array([0.0, 0.21, -0.42])
+# Earth's magnetic field in ENU, gauss, at the default origin ([autopilot] origin_*, CMAC
+# near Canberra) as the World Magnetic Model gives it there (rounded): 0.58 G, inclination
+# -66° (it points up: southern hemisphere), declination +12.5°. What the world's
+# magnetometers measure and the built-in estimator expects; an autopilot with its own field
+# model (PX4's EKF2 checks the measured field against its WMM at the GPS position) finds it
+# where it looks for it.
+_FIELD_G, _INCL, _DECL = 0.58, np.radians(-66.0), np.radians(12.5)
+EARTH_FIELD_ENU_GAUSS = _FIELD_G * np.array(
+    [np.cos(_INCL) * np.sin(_DECL), np.cos(_INCL) * np.cos(_DECL), -np.sin(_INCL)]
+)
 
 
 def enu_to_geodetic(origin, pos_enu) -> tuple[float, float, float]:

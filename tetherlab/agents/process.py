@@ -56,6 +56,8 @@ from .velocity import VelocityKalman
 
 ACC_ONLY = (0b111 << 0) | (0b111 << 3) | (1 << 10) | (1 << 11)
 POS_ONLY = (0b111 << 3) | (0b111 << 6) | (1 << 10) | (1 << 11)
+# velocity targets (zero in _target): "stay", in any frame, before the local origin is known
+VEL_ONLY = (0b111 << 0) | (0b111 << 6) | (1 << 10) | (1 << 11)
 COMPANION_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 RELEASE_ALL = 2**63 - 1  # the gate of an agent that is done
 # Position samples kept between two ticks: 64 at 10 Hz covers a 640 Hz stream (OptiTrack
@@ -148,6 +150,8 @@ class Agent:
         self.write_params = write_params
         self.param_values: dict[str, float] = {}  # what PARAM_VALUE said, by name
         self.params_report: dict = {}
+        self.stream: tuple | None = None  # PX4: the target sent again at each tick
+        self.target_sent = False  # a target went out since the last tick
         self.flight_custom_version: bytes | None = None  # AUTOPILOT_VERSION's build id
         self.dropped: dict[str, int] = {}  # malformed bus samples, by stream
         # the lag model of the autopilot flown (an ArduCopter found by the parameter check
@@ -272,6 +276,9 @@ class Agent:
     def _next_tick(self) -> None:
         """Release the world up to the next tick and wait for it; at the tick, read the
         newest position sample (`_read_position`)."""
+        if self.stream is not None and not self.target_sent:
+            self._target(*self.stream)
+        self.target_sent = False
         target = self.step + self.tick_steps
         self._publish_state(target)
         if self.wall_clock:
@@ -423,7 +430,12 @@ class Agent:
         return AgentFailed(f"the autopilot refused {what}{said}")
 
     def _target(self, mask: int, pos=(0.0, 0.0, 0.0), acc=(0.0, 0.0, 0.0)) -> None:
-        """A target in the autopilot's local NED frame (from its GPS_GLOBAL_ORIGIN)."""
+        """A target in the autopilot's local NED frame (from its GPS_GLOBAL_ORIGIN). PX4
+        leaves OFFBOARD (or refuses it) without a stream of them: to a PX4 the last one is
+        sent again at every tick that sends none (`_next_tick`)."""
+        if self.dialect.name == "px4":
+            self.stream = (mask, pos, acc)
+        self.target_sent = True
         origin = self.local_origin_enu if self.local_origin_enu is not None else np.zeros(3)
         p, a = frames.enu_to_ned(np.asarray(pos, float) - origin), frames.enu_to_ned(acc)
         self.mav.mav.set_position_target_local_ned_send(
@@ -669,6 +681,10 @@ class Agent:
         ready_s = self.cfg.scenario.agent.arm_timeout_s
         if not airborne:
             self._set_phase("takeoff")
+            if self.dialect.name == "px4":  # PX4 switches to OFFBOARD on a setpoint stream
+                self._target(VEL_ONLY)
+                for _ in range(5):
+                    self._next_tick()
         self._set_mode("offboard", ready_s)
         if not airborne:
             self._arm(ready_s)

@@ -132,6 +132,8 @@ class Px4Sitl(Driver):
                 continue  # PX4 exited: nothing will come (the launcher names it)
             if u not in self.offset_us:
                 out.append(u)  # not booted: the start-up barrier waits for it
+            elif self.port.gate_agents and u not in self.port.agent_release:
+                out.append(u)  # booted before its agent is up: its clock waits for it
             elif lockstep and u in self.awaiting_us:
                 act = p.actuators
                 if act is None or act.time_usec < self.awaiting_us[u]:
@@ -147,7 +149,14 @@ class Px4Sitl(Driver):
                 f"PX4 SITL of UAV(s) {booting} not booted"
                 + (f" (never connected: {unconnected})" if unconnected else "")
             )
-        late = [u for u in uavs if u not in booting]
+        no_agent = [
+            u
+            for u in uavs
+            if u not in booting and self.port.gate_agents and u not in self.port.agent_release
+        ]
+        if no_agent:
+            parts.append(f"PX4 SITL of UAV(s) {no_agent} booted, waiting for its agent")
+        late = [u for u in uavs if u not in booting and u not in no_agent]
         if late:
             parts.append(f"no HIL_ACTUATOR_CONTROLS from the PX4 SITL of UAV(s) {late}")
         return "; ".join(parts)
