@@ -728,7 +728,7 @@ INSTANCE_SLOTS = 20  # UAVs per instance (MAVLink and SITL ports: 10 apart per U
 def instance_overrides(cfg: Config, k: int) -> dict[str, Any]:
     """The overrides that make run (or sitl) instance K share a machine with instances
     0..7 of the same scenario, as sim_vehicle.py's -I does: the Zenoh endpoint's port + K,
-    every MAVLink port and every ArduPilot SITL instance moved by 20 K UAV slots."""
+    every MAVLink port and every ArduPilot or PX4 SITL instance moved by 20 K UAV slots."""
     if not 0 <= k < INSTANCES:
         raise ConfigError(f"--instance {k}: expected 0..{INSTANCES - 1}")
     if cfg.n_uavs > INSTANCE_SLOTS:
@@ -748,6 +748,7 @@ def instance_overrides(cfg: Config, k: int) -> dict[str, Any]:
     over: dict[str, Any] = {
         "bus.world_endpoint": f"{proto}/{host}:{int(port) + k}",
         "ardupilot.instance_base": sc.ardupilot.instance_base + INSTANCE_SLOTS * k,
+        "px4.instance_base": sc.px4.instance_base + INSTANCE_SLOTS * k,
         "bus.run": f"{sc.bus.run}-i{k}",
     }
     if sc.autopilot.tcp_base_port:

@@ -1,0 +1,51 @@
+"""Against a real PX4 SITL build (never shipped; CI has none): set TETHERLAB_PX4 to a
+px4_sitl_default build directory built from PX4's source (make px4_sitl_default:
+build/px4_sitl_default, with bin/px4 and etc/). Skipped otherwise.
+
+`tetherlab run configs/simulation.toml --autopilot px4:PATH` flies the three UAVs and the
+payload from the ground through take-off, formation, tracking and landing, every PX4 on the
+world clock; the errors are of the order of the built-in autopilot's (docs/gcs.md)."""
+
+import json
+import os
+from pathlib import Path
+
+import pytest
+from procs import scenario, tetherlab
+
+PX4 = os.environ.get("TETHERLAB_PX4")
+pytestmark = pytest.mark.skipif(
+    not PX4 or not (Path(PX4) / "bin" / "px4").is_file(),
+    reason="set TETHERLAB_PX4 to a PX4 px4_sitl_default build directory",
+)
+
+
+def test_simulation_flown_by_px4(tmp_path):
+    # PX4 instances of its own (their simulator and MAVLink ports move with the instance)
+    base = 20 + 3 * (os.getpid() % 40)
+    path, _ = scenario(tmp_path, f"\n[px4]\ninstance_base = {base}\n")
+    out = tmp_path / "run"
+    with tetherlab(
+        "run", path, "--autopilot", f"px4:{PX4}", "--duration", "30", "--out", out, "--no-plots"
+    ) as run:
+        assert run.p.wait(timeout=1800) == 0, "".join(run.stderr)[-3000:]
+    info = json.loads((out / "run.json").read_text())
+    assert info["status"] == "completed", info["reason"]
+    report = json.loads((out / "report.json").read_text())
+    for u in (1, 2, 3):
+        phases = [
+            e["phase"] for e in report["events"] if e["kind"] == "phase" and e["body"] == f"uav{u}"
+        ]
+        assert phases == ["mission", "takeoff", "formation", "track", "land", "done"]
+    # measured: 9-11 mm (UAVs) and 9 mm (payload), against the built-in autopilot's 9 / 8
+    for u in report["uavs"]:
+        assert u["mean_error_m"] < 0.05
+    assert report["payload"]["mean_error_m"] < 0.05
+    world = json.loads((out / "world_summary.json").read_text())
+    assert world["px4_uavs"] == [1, 2, 3] and world["lockstep_timeouts"] == {"1": 0, "2": 0, "3": 0}
+    assert set(world["px4_connections"].values()) == {1}  # no PX4 restarted
+    # PX4 framed at its 250 Hz, each answering every frame of the flight
+    assert world["frames"] / world["sim_time_s"] == pytest.approx(250, rel=1e-3)
+    assert min(world["px4_actuator_messages"].values()) >= world["frames"] - 1
+    for i in (1, 2, 3):  # PX4's own log, in the run directory
+        assert any((out / f"px4{i}" / "log").rglob("*.ulg"))
