@@ -21,8 +21,9 @@ pytestmark = pytest.mark.skipif(
 
 
 def test_simulation_flown_by_px4(tmp_path):
-    # PX4 instances of its own (their simulator and MAVLink ports move with the instance)
-    base = 20 + 3 * (os.getpid() % 40)
+    # PX4 instances of its own (their simulator and MAVLink ports move with the instance;
+    # PX4 has ten: 3..9 are not a default run's 0..2)
+    base = 3 + os.getpid() % 5
     path, _ = scenario(tmp_path, f"\n[px4]\ninstance_base = {base}\n")
     out = tmp_path / "run"
     with tetherlab(

@@ -425,8 +425,9 @@ class Px4Section(_Strict):
     # Parameters over the airframe shipped for the UAV profile (profiles/px4/<name>.params)
     params: dict[str, float] = {}
     # UAV I is PX4 instance -i{instance_base + I - 1}: simulator tcp 4560 + k, MAVLink udp
-    # 14540 + k (offboard) and 18570 + k (ground station), k the instance
-    instance_base: Annotated[int, Field(ge=0, le=200)] = 0
+    # 14540 + k (offboard) and 18570 + k (ground station), k the instance. PX4 sends the
+    # offboard link of every instance above 9 to one port (14549): k stays in 0..9.
+    instance_base: Annotated[int, Field(ge=0, le=9)] = 0
     # Barometer (HIL_SENSOR's abs_pressure): white noise and a first-order drift
     baro_noise_hpa: NonNegative = 0.01  # ≈ 8 cm
     baro_drift_hpa: NonNegative = 0.02  # σ of the drift, correlated over baro_drift_tau_s
@@ -728,7 +729,8 @@ INSTANCE_SLOTS = 20  # UAVs per instance (MAVLink and SITL ports: 10 apart per U
 def instance_overrides(cfg: Config, k: int) -> dict[str, Any]:
     """The overrides that make run (or sitl) instance K share a machine with instances
     0..7 of the same scenario, as sim_vehicle.py's -I does: the Zenoh endpoint's port + K,
-    every MAVLink port and every ArduPilot or PX4 SITL instance moved by 20 K UAV slots."""
+    every MAVLink port and every ArduPilot SITL instance moved by 20 K UAV slots, PX4 SITL
+    instances by K times the UAV count."""
     if not 0 <= k < INSTANCES:
         raise ConfigError(f"--instance {k}: expected 0..{INSTANCES - 1}")
     if cfg.n_uavs > INSTANCE_SLOTS:
@@ -748,7 +750,8 @@ def instance_overrides(cfg: Config, k: int) -> dict[str, Any]:
     over: dict[str, Any] = {
         "bus.world_endpoint": f"{proto}/{host}:{int(port) + k}",
         "ardupilot.instance_base": sc.ardupilot.instance_base + INSTANCE_SLOTS * k,
-        "px4.instance_base": sc.px4.instance_base + INSTANCE_SLOTS * k,
+        # PX4's own ports stop moving with its instance above 9 (PX4_INSTANCES)
+        "px4.instance_base": sc.px4.instance_base + cfg.n_uavs * k,
         "bus.run": f"{sc.bus.run}-i{k}",
     }
     if sc.autopilot.tcp_base_port:

@@ -158,6 +158,13 @@ class Px4(Backend):
     def overrides(self, sc) -> dict:
         px = sc.px4
         self.instance_base = px.instance_base
+        if px.instance_base + sc.uav.count > PX4_INSTANCES:
+            raise ConfigError(
+                f"px4.instance_base = {px.instance_base} with {sc.uav.count} UAVs: PX4 "
+                f"instances {px.instance_base}..{px.instance_base + sc.uav.count - 1}, but PX4 "
+                f"moves its offboard MAVLink port only for instances 0..{PX4_INSTANCES - 1} "
+                "(above, all share udp 14549)"
+            )
         o = {
             "world.physics_rate_hz": px.physics_rate_hz,
             "world.control_rate_hz": px.control_rate_hz,
@@ -210,6 +217,7 @@ PX4_AIRFRAME_ID = 22000
 PX4_BASE_AIRFRAME = "10016_none_iris"  # PX4's quad-X for an external simulator
 PX4_READY = "Waiting for simulator"  # PX4's line once its simulator module connects out
 PX4_OFFBOARD_PORT = 14540  # PX4 -i k sends its onboard MAVLink link to udp 14540 + k
+PX4_INSTANCES = 10  # ... for k < 10 (px4-rc.mavlink: every k above 9 sends to 14549)
 PX4_PARAMS = PROFILE_DIR / "px4"
 
 
