@@ -308,3 +308,47 @@ def test_the_world_s_px4_driver_against_the_recorded_px4(tmp_path):
                 p.close()
     events = [json.loads(x) for x in (rec / "world_events.jsonl").read_text().splitlines()]
     assert any(e["kind"] == "autopilot_restart" and e["body"] == "uav2" for e in events)
+
+
+def test_the_run_writes_each_px4_an_airframe_of_its_uav_profile(tmp_path):
+    """`--autopilot px4:BUILD`: PX4's etc as links plus the run's airframe, whose rotor
+    geometry is the world's quad-X (world/physics.py's rotor signs, FLU) in PX4's FRD body
+    frame and motor order, with PX4's yaw-moment sign (KM > 0: counter-clockwise, the
+    world's spin -1), the profile's thrust and hover thrust, and the UAV's system id; a
+    build without bin/px4, or instances past PX4's ten, is refused saying why."""
+    from tetherlab.config import ConfigError, load_config
+    from tetherlab.gcs.backends import parse_autopilot, px4_params, px4_rootfs
+    from tetherlab.world.physics import ROTOR_SPIN, ROTOR_X_SIGN, ROTOR_Y_SIGN
+
+    with pytest.raises(ConfigError, match="bin/px4"):
+        parse_autopilot(f"px4:{tmp_path / 'nothing'}", 3)
+    build = tmp_path / "build"
+    (build / "bin").mkdir(parents=True)
+    (build / "bin" / "px4").write_text("")
+    airframes = build / "etc" / "init.d-posix" / "airframes"
+    airframes.mkdir(parents=True)
+    (airframes / "10016_none_iris").write_text("# PX4's\n")
+    backend = parse_autopilot(f"px4:{build / 'bin' / 'px4'}", 3)  # bin/px4 or its build
+    assert backend.build == build.resolve()
+    path, _ = scenario(tmp_path, "\n[px4]\ninstance_base = 8\n")
+    with pytest.raises(ConfigError, match="instances 8..10"):
+        backend.overrides(load_config(path).scenario)
+    cfg = load_config(scenario(tmp_path, name="ok.toml")[0])
+    etc = px4_rootfs(cfg, build, 2, tmp_path / "px42")
+    assert (etc / "init.d-posix" / "airframes" / "10016_none_iris").is_symlink()
+    text = (etc / "init.d-posix" / "airframes" / "22000_tetherlab").read_text()
+    assert ". ${R}etc/init.d-posix/airframes/10016_none_iris" in text
+    p = px4_params(cfg, 2)
+    assert f"param set CA_ROTOR0_PX {p['CA_ROTOR0_PX']:g}" in text
+    l_phi, l_theta = cfg.uav.arm_length_m
+    for k in range(4):
+        # FLU (x forward, y left) -> FRD (x forward, y right)
+        assert p[f"CA_ROTOR{k}_PX"] == pytest.approx(ROTOR_X_SIGN[k] * l_theta)
+        assert p[f"CA_ROTOR{k}_PY"] == pytest.approx(-ROTOR_Y_SIGN[k] * l_phi)
+        assert np.sign(p[f"CA_ROTOR{k}_KM"]) == -ROTOR_SPIN[k]
+        assert p[f"CA_ROTOR{k}_CT"] == pytest.approx(cfg.uav.thrust_max_n / 4)
+    assert p["MAV_SYS_ID"] == 2
+    assert p["MPC_THR_HOVER"] == pytest.approx(
+        cfg.uav.hover_thrust_n / cfg.uav.thrust_max_n, abs=1e-3
+    )
+    assert p["COM_RC_IN_MODE"] == 4  # profiles/px4/common.params: no RC
