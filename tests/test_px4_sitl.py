@@ -48,5 +48,7 @@ def test_simulation_flown_by_px4(tmp_path):
     # PX4 framed at its 250 Hz, each answering every frame of the flight
     assert world["frames"] / world["sim_time_s"] == pytest.approx(250, rel=1e-3)
     assert min(world["px4_actuator_messages"].values()) >= world["frames"] - 1
-    for i in (1, 2, 3):  # PX4's own log, in the run directory
+    for i in (1, 2, 3):  # PX4's own log, in the run directory, and its ground-station link's
         assert any((out / f"px4{i}" / "log").rglob("*.ulg"))
+        assert info["summaries"]["gcs"]["tlog_messages"][f"vehicle{i}"] > 1000
+        assert (out / f"vehicle{i}.tlog").stat().st_size > 10_000

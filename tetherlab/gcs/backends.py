@@ -151,13 +151,14 @@ class Px4(Backend):
     def __init__(self, build: Path):
         self.build = build  # PX4's build directory: bin/px4 and etc/
         self.instance_base = 0  # the scenario's [px4] instance_base (overrides)
+        self.n_uavs = 0
 
     def describe(self) -> str:
         return f"{self.kind}:{self.build}"
 
     def overrides(self, sc) -> dict:
         px = sc.px4
-        self.instance_base = px.instance_base
+        self.instance_base, self.n_uavs = px.instance_base, sc.uav.count
         if px.instance_base + sc.uav.count > PX4_INSTANCES:
             raise ConfigError(
                 f"px4.instance_base = {px.instance_base} with {sc.uav.count} UAVs: PX4 "
@@ -203,7 +204,13 @@ class Px4(Backend):
         return children
 
     def gcs_args(self) -> list:
-        return ["--no-tlog"]
+        # each PX4's ground-station link (udp 18570 + k): it answers the station it hears
+        k0 = self.instance_base
+        return [
+            x
+            for i in range(self.n_uavs)
+            for x in ("--tlog-url", f"udpout:127.0.0.1:{PX4_GCS_PORT + k0 + i}")
+        ]
 
     def agent_args(self, uav, out) -> list:
         return ["--sim-time-waits", "--mavlink", f"udpin:127.0.0.1:{self._offboard_port(uav)}"]
@@ -217,6 +224,7 @@ PX4_AIRFRAME_ID = 22000
 PX4_BASE_AIRFRAME = "10016_none_iris"  # PX4's quad-X for an external simulator
 PX4_READY = "Waiting for simulator"  # PX4's line once its simulator module connects out
 PX4_OFFBOARD_PORT = 14540  # PX4 -i k sends its onboard MAVLink link to udp 14540 + k
+PX4_GCS_PORT = 18570  # PX4 -i k serves its ground-station link on udp 18570 + k
 PX4_INSTANCES = 10  # ... for k < 10 (px4-rc.mavlink: every k above 9 sends to 14549)
 PX4_PARAMS = PROFILE_DIR / "px4"
 

@@ -23,6 +23,7 @@ from __future__ import annotations
 import csv
 import json
 import queue
+import struct
 import threading
 import time
 from pathlib import Path
@@ -37,7 +38,7 @@ from ..bus.session import (
     open_session,
     world_ended,
 )
-from ..config import Config
+from ..config import Config, ConfigError
 from ..mavlink import mavutil
 from ..records import AGENT_COLUMNS, UWB_COLUMNS
 from ..serve import announce
@@ -73,20 +74,33 @@ class _TlogWriter:
                 if self._stop.wait(0.5):
                     return
         self.error = None
-        conn.setup_logfile(str(self.path), mode="wb")
+        # the .tlog format (what MAVProxy writes): each message after its 8-byte big-endian
+        # microsecond time; written here, as pymavlink logs only what a stream link reads
+        log = open(self.path, "wb")  # noqa: SIM115 - closed in the finally below
         flushed = time.monotonic()
+        # a UDP vehicle (PX4's ground-station link) sends to the ground station it has heard:
+        # a ground station's HEARTBEAT once a second, as QGroundControl sends it
+        greet = self.url.startswith("udpout:")
+        greeted = 0.0
         try:
             while not self._stop.is_set():
+                if greet and time.monotonic() - greeted >= 1.0:
+                    greeted = time.monotonic()
+                    conn.mav.heartbeat_send(
+                        mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0
+                    )
                 msg = conn.recv_match(blocking=True, timeout=0.2)
                 if msg is not None and msg.get_type() != "BAD_DATA":  # what the .tlog holds
                     self.count += 1
+                    usec = int(time.time() * 1e6) & ~3
+                    log.write(struct.pack(">Q", usec) + msg.get_msgbuf())
                 if time.monotonic() - flushed >= 1.0:  # a kill -9 loses at most a second
                     flushed = time.monotonic()
-                    conn.logfile.flush()
+                    log.flush()
         except OSError as err:
             self.error = f"{self.url}: {err}"
         finally:
-            conn.logfile.close()  # pymavlink's close() leaves the log file to the collector
+            log.close()
             conn.close()
 
     def stop(self) -> None:
@@ -117,6 +131,7 @@ class GroundStation:
         track_s: float | None = None,
         tlog: bool = True,
         tlog_port_offset: int = 0,
+        tlog_urls: list[str] | None = None,
         listen: bool = False,
     ):
         sc = cfg.scenario
@@ -135,6 +150,11 @@ class GroundStation:
         }
         self.tlog = tlog
         self.tlog_port_offset = tlog_port_offset
+        if tlog_urls is not None and len(tlog_urls) != cfg.n_uavs:
+            raise ConfigError(
+                f"--tlog-url: {len(tlog_urls)} URL(s) for the scenario's {cfg.n_uavs} UAV(s)"
+            )
+        self.tlog_urls = tlog_urls
         # the run's rendezvous when there is no world (autopilots elsewhere): the station
         # listens on the world's endpoint and the agents connect to it
         self.listen = listen
@@ -293,6 +313,8 @@ class GroundStation:
                     for i in range(1, self.n + 1):
                         port = sc.autopilot.tcp_base_port + 10 * (i - 1) + self.tlog_port_offset
                         url = sc.agent.mavlink_url.format(port=port)
+                        if self.tlog_urls:
+                            url = self.tlog_urls[i - 1]
                         w = _TlogWriter(url, self.out / f"vehicle{i}.tlog")
                         w.start()
                         tlogs.append(w)
