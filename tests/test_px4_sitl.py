@@ -8,6 +8,8 @@ world clock; the errors are of the order of the built-in autopilot's (docs/gcs.m
 
 import json
 import os
+import signal
+import time
 from pathlib import Path
 
 import pytest
@@ -52,3 +54,29 @@ def test_simulation_flown_by_px4(tmp_path):
         assert any((out / f"px4{i}" / "log").rglob("*.ulg"))
         assert info["summaries"]["gcs"]["tlog_messages"][f"vehicle{i}"] > 1000
         assert (out / f"vehicle{i}.tlog").stat().st_size > 10_000
+
+
+def test_a_px4_that_dies_is_named_and_the_run_keeps_its_data(tmp_path):
+    base = 3 + os.getpid() % 5
+    path, _ = scenario(tmp_path, f"\n[px4]\ninstance_base = {base}\n")
+    out = tmp_path / "run"
+    with tetherlab("run", path, "--autopilot", f"px4:{PX4}", "--out", out, "--no-plots") as run:
+        # kill UAV 2's PX4 once the UAVs are up: the ground station records each phase
+        deadline = time.monotonic() + 900
+        events = out / "events.jsonl"
+        while not (events.is_file() and '"formation"' in events.read_text()):
+            assert time.monotonic() < deadline and run.p.poll() is None
+            time.sleep(0.5)
+        workdir = str(out / "px42").encode()
+        pid = next(
+            int(p.name)
+            for p in Path("/proc").iterdir()
+            if p.name.isdigit() and b"-w\x00" + workdir + b"\x00" in (p / "cmdline").read_bytes()
+        )
+        os.kill(pid, signal.SIGKILL)
+        assert run.p.wait(timeout=300) == 1
+    info = json.loads((out / "run.json").read_text())
+    assert info["status"] == "failed" and info["reason"].startswith("px4_2 exited"), info
+    assert "SIGKILL" in info["reason"]
+    assert (out / "truth.csv").stat().st_size > 0 and (out / "agent2.csv").stat().st_size > 0
+    assert any((out / "px42" / "log").rglob("*.ulg"))  # PX4's log of it, kept
