@@ -307,7 +307,8 @@ def test_the_world_s_px4_driver_against_the_recorded_px4(tmp_path):
             for p in px4.values():
                 p.close()
     events = [json.loads(x) for x in (rec / "world_events.jsonl").read_text().splitlines()]
-    assert any(e["kind"] == "autopilot_restart" and e["body"] == "uav2" for e in events)
+    (restart,) = [e for e in events if e["kind"] == "autopilot_restart"]
+    assert restart["body"] == "uav2" and restart["step"] > 200  # ~60 frames of 4 steps in
 
 
 def test_the_run_writes_each_px4_an_airframe_of_its_uav_profile(tmp_path):

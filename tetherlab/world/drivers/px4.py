@@ -289,7 +289,8 @@ class Px4Sitl(Driver):
         self.preroll_us[u] = 0
         self.preroll_wall.pop(u, None)
         self.boots[u] += 1
-        self.port.event(0, "autopilot_restart", f"uav{u}", what="PX4 SITL restarted")
+        step = max(self.sent_step.values(), default=0)  # where the world is
+        self.port.event(step, "autopilot_restart", f"uav{u}", what="PX4 SITL restarted")
 
     def summary(self) -> dict:
         link = self.link
