@@ -420,7 +420,9 @@ class Px4Section(_Strict):
     # PX4 starts on the ground and needs sim time to boot, align its EKF on GPS and arm:
     # added to mission.track_at_s
     arming_allowance_s: NonNegative = 40.0
-    # PX4's lag from an acceleration setpoint to the acceleration, for the agents' ESO
+    # PX4's lag from an acceleration setpoint to the acceleration, for the agents' ESO: not
+    # measured yet (ArduCopter's, measured, is 0.2 s; PX4's default jerk and tilt limits are
+    # of the same kind)
     autopilot_lag_s: NonNegative = 0.15
     # Parameters over the airframe shipped for the UAV profile (profiles/px4/<name>.params)
     params: dict[str, float] = {}
