@@ -27,23 +27,44 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def free_instance_base(count: int) -> int:
-    """An ArduPilot SITL instance base b whose JSON ports (udp 9002 + 10 (b + k), k < count)
-    are free now: a test's own, never the default b = 0 a user's run takes."""
-    for b in random.sample(range(20, 199), 100):
+def _free_base(bases, ports_of, sock_type) -> int | None:
+    """The first base of `bases` (tried in random order) whose ports_of(base) all bind now."""
+    for b in random.sample(list(bases), len(bases)):
         socks = []
         try:
-            for k in range(count):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            for port in ports_of(b):
+                s = socket.socket(socket.AF_INET, sock_type)
                 socks.append(s)
-                s.bind(("127.0.0.1", 9002 + 10 * (b + k)))
+                s.bind(("127.0.0.1", port))
             return b
         except OSError:
             continue
         finally:
             for s in socks:
                 s.close()
-    raise RuntimeError("no free ArduPilot JSON ports found")
+    return None
+
+
+def free_instance_base(count: int) -> int:
+    """An ArduPilot SITL instance base b whose JSON ports (udp 9002 + 10 (b + k), k < count)
+    are free now: a test's own, never the default b = 0 a user's run takes."""
+    b = _free_base(
+        range(20, 199), lambda b: [9002 + 10 * (b + k) for k in range(count)], socket.SOCK_DGRAM
+    )
+    if b is None:
+        raise RuntimeError("no free ArduPilot JSON ports found")
+    return b
+
+
+def free_px4_base(count: int) -> int:
+    """A PX4 instance base whose simulator ports (tcp 4560 + b + k, k < count) are free now:
+    PX4 has instances 0..9 and a default run takes 0..2, so one of 3..(10 - count)."""
+    b = _free_base(
+        range(3, 11 - count), lambda b: [4560 + b + k for k in range(count)], socket.SOCK_STREAM
+    )
+    if b is None:
+        raise RuntimeError("no free PX4 simulator ports found")
+    return b
 
 
 class Proc:

@@ -8,14 +8,13 @@ from __future__ import annotations
 import json
 import math
 import os
-import random
 import socket
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
-from procs import scenario, tetherlab
+from procs import free_px4_base, scenario, tetherlab
 
 os.environ.setdefault("MAVLINK20", "1")
 from tetherlab import frames  # noqa: E402
@@ -137,25 +136,6 @@ def test_the_recorded_px4_exchange_follows_the_protocol():
     assert [t for t in sensors if steady[0] <= t <= steady[-1]] == steady
 
 
-def _free_px4_base(count: int) -> int:
-    """A PX4 instance base whose simulator ports are free now: PX4 has instances 0..9, a
-    default run takes 0..2, so one of 3..(10 - count)."""
-    for b in random.sample(range(3, 11 - count), 11 - count - 3):
-        socks = []
-        try:
-            for u in range(1, count + 1):
-                s = socket.socket()
-                socks.append(s)
-                s.bind(("127.0.0.1", ph.port_for(u, b)))
-            return b
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free PX4 simulator ports found")
-
-
 class _ReplayedPx4:
     """PX4's side of the link as recorded, on a real TCP connection to the world: the
     recorded HEARTBEAT and COMMAND_LONG, then the recorded actuator messages, each sent as
@@ -240,7 +220,7 @@ def test_the_world_s_px4_driver_against_the_recorded_px4(tmp_path):
     is one HIL_SENSOR per PX4, the world's time plus that PX4's boot, and in lockstep the
     world sends the next only when both have answered the last. A PX4 that reconnects (a
     restart) boots again from its own time and the world records the restart."""
-    base = _free_px4_base(2)
+    base = free_px4_base(2)
     circle = (
         '\n[[uav_trajectories]]\nkind = "sinusoid"\namplitude_m = [0.5, 0.5, 0.0]\n'
         "omega_rad_s = [0.3, 0.3, 0.0]\n"
