@@ -262,6 +262,10 @@ class GroundStation:
 
     def run(self, ready=None) -> dict:
         self.out.mkdir(parents=True, exist_ok=True)
+        # what `tetherlab report` reads the run by; `tetherlab run` writes it first, a
+        # station started on its own (roles on separate hosts, containers) writes it here
+        if not (self.out / "config.json").is_file():
+            (self.out / "config.json").write_text(json.dumps(self.cfg.resolved(), indent=1) + "\n")
         files = self.files = []
 
         def table(name, cols):

@@ -1,0 +1,13 @@
+# tetherlab: one image for every role (world, autopilot, agent, gcs, report).
+#   docker build -f docker/Dockerfile -t tetherlab .        (from the repository root)
+# The project is installed from this repository; the run directory is /runs (a volume).
+FROM python:3.11-slim
+WORKDIR /app
+COPY pyproject.toml README.md ./
+COPY tetherlab ./tetherlab
+COPY configs ./configs
+RUN pip install --no-cache-dir . \
+    && python -c "import tetherlab.world.process, tetherlab.agents.process"  # numba's cache
+VOLUME /runs
+ENTRYPOINT ["tetherlab"]
+CMD ["--help"]
