@@ -12,6 +12,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import netns
+import pytest
 from conftest import tetherlab_cmd
 from procs import REPO, Proc, free_port
 
@@ -38,38 +40,56 @@ def _services() -> dict:
     return json.loads(res.stdout)["services"]
 
 
-def test_the_compose_rehearsal_s_roles_fly_as_separate_processes(tmp_path):
-    """Each service's command as compose runs it, with what a host would change: the
-    router's and the world's addresses (service names -> this host), the run directory,
-    ports and run name of the test's own; the mission shortened. zenohd is not installed
-    here: a Python session in router mode stands in for it (tests/zenoh_router.py)."""
+# what each role's run changes in the scenario: a short mission (lockstep is a function of
+# the seed: the figures do not depend on the ports or the run name)
+MISSION = ["--set", "mission.track_s=20.0", "--set", "report.settle_s=5.0"]
+
+
+@pytest.fixture(scope="module")
+def one_host(tmp_path_factory):
+    """The compose rehearsal's scenario as `tetherlab run` flies it on one host (peers)."""
+    out = tmp_path_factory.mktemp("one") / "run"
+    own = ["--set", f'bus.world_endpoint="tcp/127.0.0.1:{free_port()}"']
+    own += ["--set", f"autopilot.tcp_base_port={free_port()}"]
+    single = Proc(
+        tetherlab_cmd()
+        + ["run", "configs/simulation.toml", "--out", str(out), "--no-plots", *MISSION, *own],
+        cwd=REPO,
+    )
+    try:
+        assert single.p.wait(timeout=600) == 0, "".join(single.stderr)[-3000:]
+    finally:
+        single.end()
+    return json.loads((out / "report.json").read_text())
+
+
+def _fly_roles(runs: Path, address: dict[str, str], wrap) -> dict:
+    """The compose rehearsal's services as processes, each role's `command` with what a
+    host changes: the router's and the world's addresses for the service names, the run
+    directory, ports of its own; `wrap(role, argv)` runs it where the role lives. zenohd is
+    not installed here: a Python session in router mode stands in for it, in the router's
+    place (tests/zenoh_router.py). The report, once the station and the agents are done."""
     services = _services()
     assert set(services) == {"zenohd", "world", "gcs", "agent1", "agent2", "agent3", "report"}
-    router = f"tcp/127.0.0.1:{free_port()}"
-    run = f"deploy{free_port()}"
-    runs = tmp_path / "runs"
-    own = [
-        *("--set", f"autopilot.tcp_base_port={free_port()}"),
-        *("--set", "mission.track_s=20.0", "--set", "report.settle_s=5.0"),
-    ]
+    assert "--gate-agents" in services["world"]["command"]
+    router = f"tcp/{address['zenohd']}:{free_port()}"
+    own = ["--set", f"autopilot.tcp_base_port={free_port()}", *MISSION]
 
     def argv(name: str) -> list[str]:
         out = []
         for a in services[name]["command"]:
-            a = a.replace('"tcp/zenohd:7447"', f'"{router}"').replace(
-                "tcp:world:", "tcp:127.0.0.1:"
-            )
-            a = a.replace("/runs/", f"{runs}/")
-            out.append(run if a == "compose" else a)
-        return tetherlab_cmd() + out + own
+            a = a.replace('"tcp/zenohd:7447"', f'"{router}"')
+            a = a.replace("tcp:world:", f"tcp:{address['world']}:").replace("/runs/", f"{runs}/")
+            out.append(a)
+        return tetherlab_cmd() + out + (own if name != "report" else [])
 
-    assert "--gate-agents" in services["world"]["command"]
-    procs = {"zenohd": Proc([sys.executable, str(REPO / "tests" / "zenoh_router.py"), router])}
+    router_argv = [sys.executable, str(REPO / "tests" / "zenoh_router.py"), router]
+    procs = {"zenohd": Proc(wrap("zenohd", router_argv))}
     try:
         procs["zenohd"].wait_for("READY")
         # the order compose starts them in (depends_on); each waits for what it needs
         for name in ("world", "gcs", "agent1", "agent2", "agent3"):
-            procs[name] = Proc(argv(name), cwd=REPO)
+            procs[name] = Proc(wrap(name, argv(name)), cwd=REPO)
             procs[name].wait_for("READY ", timeout=180)
         assert procs["gcs"].p.wait(timeout=600) == 0, "".join(procs["gcs"].stderr)[-3000:]
         for i in (1, 2, 3):
@@ -79,26 +99,39 @@ def test_the_compose_rehearsal_s_roles_fly_as_separate_processes(tmp_path):
     finally:
         for p in procs.values():
             p.end()
-    report = subprocess.run(argv("report")[: -len(own)], capture_output=True, text=True, cwd=REPO)
-    assert report.returncode == 0, report.stderr
-    split = json.loads((runs / "compose" / "report.json").read_text())
-    assert all((runs / "compose" / f"vehicle{i}.tlog").stat().st_size > 10_000 for i in (1, 2, 3))
+    res = subprocess.run(argv("report"), capture_output=True, text=True, cwd=REPO)
+    assert res.returncode == 0, res.stderr
+    out = runs / "compose"
+    assert all((out / f"vehicle{i}.tlog").stat().st_size > 10_000 for i in (1, 2, 3))
+    return json.loads((out / "report.json").read_text())
+
+
+def _same_flight(split: dict, alone: dict) -> None:
     phases = [e["phase"] for e in split["events"] if e["kind"] == "phase" and e["body"] == "uav3"]
     assert phases == ["mission", "track", "land", "done"]
     # lockstep is a function of the seed: the roles apart, through a router, fly the run
     # `tetherlab run` flies on one host with its peers, figure for figure
-    one = tmp_path / "one"
-    single = Proc(
-        tetherlab_cmd()
-        + ["run", "configs/simulation.toml", "--out", str(one), "--no-plots", *own]
-        + ["--set", f'bus.world_endpoint="tcp/127.0.0.1:{free_port()}"'],
-        cwd=REPO,
-    )
-    try:
-        assert single.p.wait(timeout=600) == 0, "".join(single.stderr)[-3000:]
-    finally:
-        single.end()
-    alone = json.loads((one / "report.json").read_text())
     for key in ("uavs", "payload", "window_s"):
         assert split[key] == alone[key], key
     assert split["uavs"][0]["samples"] > 100
+
+
+def test_the_compose_rehearsal_s_roles_fly_as_separate_processes(tmp_path, one_host):
+    here = dict.fromkeys(("zenohd", "world"), "127.0.0.1")
+    split = _fly_roles(tmp_path / "runs", here, lambda role, argv: argv)
+    _same_flight(split, one_host)
+
+
+@pytest.mark.skipif(netns.available() is not None, reason=str(netns.available()))
+def test_the_roles_on_hosts_of_their_own_fly_the_same_run(tmp_path, one_host):
+    """Issue 15: the world and the router on one host, the ground station on another, each
+    agent on its own, joined by a bridge (network namespaces and veth pairs, made and
+    removed by the test): the agents reach the world's autopilots and everyone the router
+    over real interfaces, and the lockstep rehearsal is the one-host run's."""
+    roles = ["world", "gcs", "agent1", "agent2", "agent3"]
+    with netns.hosts(roles) as hosts:
+        where = {r: ns for r, (ns, _) in hosts.items()}
+        where["zenohd"] = where["world"]  # the router beside the world, as in the lab
+        address = {"zenohd": hosts["world"][1], "world": hosts["world"][1]}
+        split = _fly_roles(tmp_path / "runs", address, lambda role, a: netns.on(where[role], a))
+    _same_flight(split, one_host)

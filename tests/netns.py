@@ -1,0 +1,74 @@
+"""Network namespaces for tests that put roles on separate "hosts" (root on Linux: `ip netns`,
+a bridge, one veth pair per namespace), all made and removed by the test, with addresses
+only those namespaces see."""
+
+from __future__ import annotations
+
+import os
+import random
+import shutil
+import subprocess
+from contextlib import contextmanager
+
+
+def available() -> str | None:
+    """Why namespaces cannot be made here, or None."""
+    if os.geteuid() != 0:
+        return "network namespaces need root"
+    if shutil.which("ip") is None:
+        return "no `ip` (iproute2)"
+    return None
+
+
+def _ip(*args: str) -> None:
+    res = subprocess.run(["ip", *args], capture_output=True, text=True)
+    if res.returncode != 0:
+        raise RuntimeError(f"ip {' '.join(args)}: {res.stderr.strip()}")
+
+
+@contextmanager
+def hosts(names: list[str]):
+    """{name: (namespace, address)}: one namespace per name, each with eth0 on a bridge in a
+    hub namespace of its own, in a /24 of 10.x.y.0 picked for this test."""
+    tag = f"tl{os.getpid()}-{random.randrange(10**6)}"
+    net = f"10.{random.randrange(100, 250)}.{random.randrange(256)}"
+    made: list[str] = []
+    try:
+        hub = f"{tag}-hub"
+        _ip("netns", "add", hub)
+        made.append(hub)
+        _ip("-n", hub, "link", "add", "br0", "type", "bridge")
+        _ip("-n", hub, "link", "set", "br0", "up")
+        out = {}
+        for k, name in enumerate(names, 1):
+            ns = f"{tag}-{name}"
+            _ip("netns", "add", ns)
+            made.append(ns)
+            _ip(
+                "-n",
+                hub,
+                "link",
+                "add",
+                f"v{k}",
+                "type",
+                "veth",
+                "peer",
+                "name",
+                "eth0",
+                "netns",
+                ns,
+            )
+            _ip("-n", hub, "link", "set", f"v{k}", "master", "br0", "up")
+            _ip("-n", ns, "addr", "add", f"{net}.{k}/24", "dev", "eth0")
+            _ip("-n", ns, "link", "set", "eth0", "up")
+            _ip("-n", ns, "link", "set", "lo", "up")
+            out[name] = (ns, f"{net}.{k}")
+        yield out
+    finally:
+        for ns in reversed(made):
+            subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+
+
+def on(ns: str, argv: list[str]) -> list[str]:
+    """argv run inside namespace ns (ip execs it: the process is argv's own)."""
+    return ["ip", "netns", "exec", ns, *argv]
