@@ -69,6 +69,63 @@ def hosts(names: list[str]):
             subprocess.run(["ip", "netns", "del", ns], capture_output=True)
 
 
+def netem_missing() -> str | None:
+    """Why tc netem cannot shape a link here (a kernel without sch_netem), or None."""
+    why = available()
+    if why:
+        return why
+    ns = f"tlq{os.getpid()}-{random.randrange(10**6)}"
+    try:
+        _ip("netns", "add", ns)
+        _ip("-n", ns, "link", "set", "lo", "up")
+        res = subprocess.run(
+            [
+                "ip",
+                "netns",
+                "exec",
+                ns,
+                "tc",
+                "qdisc",
+                "add",
+                "dev",
+                "lo",
+                "root",
+                "netem",
+                "delay",
+                "1ms",
+            ],
+            capture_output=True,
+            text=True,
+        )
+        return None if res.returncode == 0 else f"tc netem: {res.stderr.strip()} (no sch_netem)"
+    finally:
+        subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+
+
+def netem(ns: str, spec: str) -> None:
+    """Shape ns's eth0 with tc netem, e.g. "delay 5ms 2ms distribution normal"."""
+    res = subprocess.run(
+        [
+            "ip",
+            "netns",
+            "exec",
+            ns,
+            "tc",
+            "qdisc",
+            "add",
+            "dev",
+            "eth0",
+            "root",
+            "netem",
+            *spec.split(),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    if res.returncode != 0:
+        raise RuntimeError(f"tc netem {spec} in {ns}: {res.stderr.strip()}")
+
+
 def on(ns: str, argv: list[str]) -> list[str]:
     """argv run inside namespace ns (ip execs it: the process is argv's own)."""
     return ["ip", "netns", "exec", ns, *argv]

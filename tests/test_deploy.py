@@ -63,7 +63,7 @@ def one_host(tmp_path_factory):
     return json.loads((out / "report.json").read_text())
 
 
-def _fly_roles(runs: Path, address: dict[str, str], wrap) -> dict:
+def _fly_roles(runs: Path, address: dict[str, str], wrap, extra=()) -> dict:
     """The compose rehearsal's services as processes, each role's `command` with what a
     host changes: the router's and the world's addresses for the service names, the run
     directory, ports of its own; `wrap(role, argv)` runs it where the role lives. zenohd is
@@ -73,7 +73,7 @@ def _fly_roles(runs: Path, address: dict[str, str], wrap) -> dict:
     assert set(services) == {"zenohd", "world", "gcs", "agent1", "agent2", "agent3", "report"}
     assert "--gate-agents" in services["world"]["command"]
     router = f"tcp/{address['zenohd']}:{free_port()}"
-    own = ["--set", f"autopilot.tcp_base_port={free_port()}", *MISSION]
+    own = ["--set", f"autopilot.tcp_base_port={free_port()}", *MISSION, *extra]
 
     def argv(name: str) -> list[str]:
         out = []
@@ -87,9 +87,15 @@ def _fly_roles(runs: Path, address: dict[str, str], wrap) -> dict:
     procs = {"zenohd": Proc(wrap("zenohd", router_argv))}
     try:
         procs["zenohd"].wait_for("READY")
-        # the order compose starts them in (depends_on); each waits for what it needs
-        for name in ("world", "gcs", "agent1", "agent2", "agent3"):
+        # the order compose starts them in (depends_on): the agents together (in realtime
+        # the world starts its clock once every agent is up, and an agent is ready only on
+        # its autopilot's first word, which comes on that clock)
+        for name in ("world", "gcs"):
             procs[name] = Proc(wrap(name, argv(name)), cwd=REPO)
+            procs[name].wait_for("READY ", timeout=180)
+        for name in ("agent1", "agent2", "agent3"):
+            procs[name] = Proc(wrap(name, argv(name)), cwd=REPO)
+        for name in ("agent1", "agent2", "agent3"):
             procs[name].wait_for("READY ", timeout=180)
         assert procs["gcs"].p.wait(timeout=600) == 0, "".join(procs["gcs"].stderr)[-3000:]
         for i in (1, 2, 3):
@@ -135,3 +141,34 @@ def test_the_roles_on_hosts_of_their_own_fly_the_same_run(tmp_path, one_host):
         address = {"zenohd": hosts["world"][1], "world": hosts["world"][1]}
         split = _fly_roles(tmp_path / "runs", address, lambda role, a: netns.on(where[role], a))
     _same_flight(split, one_host)
+
+
+# A Wi-Fi link's one-way delay and jitter (a few ms, a couple of ms of jitter), on the link
+# of every role but the world's
+WIFI = "delay 5ms 2ms distribution normal"
+
+
+@pytest.mark.skipif(netns.available() is not None, reason=str(netns.available()))
+@pytest.mark.parametrize("link", ["plain", "wifi"])
+def test_a_realtime_rehearsal_across_hosts(tmp_path, link):
+    """The same hosts in realtime; with `wifi`, each agent's and the ground station's link
+    delayed by netem (5 ms ± 2 ms each way: the agents' MAVLink to the world's autopilots
+    and every Zenoh sample cross it). The rehearsal completes on the wall clock, each agent
+    at its 10 Hz, and the run says what the loop did (tick interval, jitter, misses)."""
+    if link == "wifi" and netns.netem_missing():
+        pytest.skip(str(netns.netem_missing()))
+    roles = ["world", "gcs", "agent1", "agent2", "agent3"]
+    with netns.hosts(roles) as hosts:
+        if link == "wifi":
+            for role in roles[1:]:
+                netns.netem(hosts[role][0], WIFI)
+        where = {r: ns for r, (ns, _) in hosts.items()}
+        where["zenohd"] = where["world"]
+        address = {"zenohd": hosts["world"][1], "world": hosts["world"][1]}
+        realtime = ["--set", 'world.mode="realtime"']
+        runs = tmp_path / "runs"
+        split = _fly_roles(runs, address, lambda role, a: netns.on(where[role], a), realtime)
+    assert split["mode"] == "realtime" and split["status"] == "completed"
+    assert all(u["mean_error_m"] < 0.1 for u in split["uavs"])
+    world = json.loads((runs / "compose" / "world_summary.json").read_text())
+    assert world["real_time_factor"] == pytest.approx(1.0, abs=0.1)
