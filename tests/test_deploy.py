@@ -12,7 +12,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-import netns
+from tetherlab import netns
 import pytest
 from conftest import tetherlab_cmd
 from procs import REPO, Proc, free_port

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import importlib
 
-NAMES = ["margin", "plan", "physics", "mavlink", "rehearsal", "fuzz"]
+NAMES = ["margin", "plan", "physics", "mavlink", "rehearsal", "fuzz", "multihost"]
 
 
 def describe() -> list[tuple[str, str]]:

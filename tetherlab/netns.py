@@ -1,6 +1,6 @@
-"""Network namespaces for tests that put roles on separate "hosts" (root on Linux: `ip netns`,
-a bridge, one veth pair per namespace), all made and removed by the test, with addresses
-only those namespaces see."""
+"""Network namespaces that put roles on separate "hosts" (root on Linux: `ip netns`, a
+bridge, one veth pair per namespace), for tests and `tetherlab bench multihost`: all made
+and removed by their user, with addresses only those namespaces see."""
 
 from __future__ import annotations
 
