@@ -7,36 +7,89 @@ the run directory, as on separate hosts."""
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
 from pathlib import Path
 
-from tetherlab import netns
 import pytest
 from conftest import tetherlab_cmd
 from procs import REPO, Proc, free_port
 
+from tetherlab import netns
+
 COMPOSE = Path(sys.executable).parent / "docker-compose"
-FILES = sorted((REPO / "docker").glob("compose*.yaml"))
+DOCKER = REPO / "docker"
+# the compose files, each stack as it is used: the ArduPilot file over the rehearsal's
+STACKS = [["compose.yaml"], ["compose.yaml", "compose.ardupilot.yaml"]]
 
 
-def test_every_compose_file_is_valid_compose_v2():
-    assert FILES, "no compose file in docker/"
-    for f in FILES:
-        res = subprocess.run(
-            [str(COMPOSE), "-f", str(f), "config", "--quiet"], capture_output=True, text=True
+def _config(stack: list[str], tmp_path: Path, *args: str) -> subprocess.CompletedProcess:
+    files = [x for f in stack for x in ("-f", str(DOCKER / f))]
+    env = {**os.environ, "ARDUPILOT_DIR": str(tmp_path)}  # the user's tree, for the build
+    return subprocess.run(
+        [str(COMPOSE), *files, "config", *args], capture_output=True, text=True, env=env
+    )
+
+
+def test_every_compose_file_is_valid_compose_v2(tmp_path):
+    assert {f.name for f in DOCKER.glob("compose*.yaml")} == {f for st in STACKS for f in st}
+    for stack in STACKS:
+        res = _config(stack, tmp_path, "--quiet")
+        assert res.returncode == 0, f"{stack}: {res.stderr}"
+
+
+def test_the_ardupilot_compose_makes_the_run_s_changes(tmp_path):
+    """compose.ardupilot.yaml writes out by hand what `--autopilot ardupilot:PATH` does: the
+    scenario changes of the backend (gcs/backends.py) in every role's command, the world's
+    ArduPilot driver, each SITL's arguments as sitl_argv makes them (its instance, system
+    id, home, the defaults file, a wiped eeprom, the speed-up), the agents on SERIAL0 and
+    the ground station on SERIAL1 of their UAV's SITL."""
+    from tetherlab.config import load_config, set_args
+    from tetherlab.gcs.backends import Ardupilot, sitl_argv
+
+    res = _config(STACKS[1], tmp_path, "--format", "json")
+    assert res.returncode == 0, res.stderr
+    services = json.loads(res.stdout)["services"]
+    cfg = load_config(REPO / "configs" / "simulation.toml")
+    changes = Ardupilot(Path("arducopter")).overrides(cfg.scenario)
+    wanted = set_args({k: v for k, v in changes.items() if k != "autopilot.tcp_base_port"})
+    pairs = [tuple(wanted[i : i + 2]) for i in range(0, len(wanted), 2)]
+    for role in ("world", "gcs", "agent1", "agent2", "agent3"):
+        cmd = services[role]["command"]
+        have = {(cmd[i], cmd[i + 1]) for i in range(len(cmd) - 1)}
+        assert all(p in have for p in pairs), (role, [p for p in pairs if p not in have])
+    assert "ardupilot:all" in services["world"]["command"]
+    run = tmp_path / "run"
+    run.mkdir()
+    for i in (1, 2, 3):
+        own = sitl_argv(
+            load_config(REPO / "configs" / "simulation.toml", changes), Path("x"), i, run
         )
-        assert res.returncode == 0, f"{f}: {res.stderr}"
+        got = services[f"arducopter{i}"]["command"]
+        for flag in ("-I", "--sysid", "--home", "--speedup"):
+            a, b = got[got.index(flag) + 1], own[own.index(flag) + 1]
+            assert a == b or (flag == "--speedup" and float(a) == float(b)), (i, flag, a, b)
+        assert "--wipe" in got and got[got.index("--model") + 1].startswith("JSON:")
+        port = 5760 + 10 * (i - 1)
+        agent = services[f"agent{i}"]["command"]
+        assert agent[agent.index("--mavlink") + 1] == f"tcp:arducopter{i}:{port}"
+        assert f"tcp:arducopter{i}:{port + 2}" in services["gcs"]["command"]
+    # the setup service's defaults file is the one `tetherlab run` writes for each SITL
+    setup = services["setup"]["command"]
+    assert setup[:2] == ["ardupilot-params", "configs/simulation.toml"]
+    out = tmp_path / "ardupilot.parm"
+    res = subprocess.run(
+        tetherlab_cmd() + [*setup[:2], "--out", str(out)], capture_output=True, text=True, cwd=REPO
+    )
+    assert res.returncode == 0, res.stderr
+    assert out.read_text() == (run / "defaults.parm").read_text()
 
 
 def _services() -> dict:
-    res = subprocess.run(
-        [str(COMPOSE), "-f", str(REPO / "docker" / "compose.yaml"), "config", "--format", "json"],
-        capture_output=True,
-        text=True,
-        check=True,
-    )
+    res = _config(STACKS[0], Path("."), "--format", "json")
+    assert res.returncode == 0, res.stderr
     return json.loads(res.stdout)["services"]
 
 

@@ -183,6 +183,22 @@ def cmd_certs(args) -> int:
     return 0
 
 
+def cmd_ardupilot_params(args) -> int:
+    """The ArduCopter defaults of the scenario's UAVs (gcs/backends.sitl_argv writes the same
+    for `run`): for SITLs started elsewhere, in containers or on other hosts."""
+    from .ardupilot_params import defaults_text
+    from .gcs.backends import ardupilot_params
+
+    cfg = _load(args)
+    text = defaults_text(ardupilot_params(cfg))
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(text)
+    else:
+        sys.stdout.write(text)
+    return 0
+
+
 def cmd_check(args) -> int:
     """Everything `run` checks before it starts a process, and the plan the agents will fly
     (the tracked part of it), with no process started: 0 good, 1 infeasible, 2 refused."""
@@ -689,6 +705,16 @@ def build_parser() -> argparse.ArgumentParser:
     _add_set(ck)
     ck.add_argument("--duration", type=float, metavar="S", help="tracking time, as run's")
     ck.set_defaults(func=cmd_check)
+
+    apm = sub.add_parser(
+        "ardupilot-params",
+        help="the defaults file every UAV's ArduCopter SITL takes (--defaults), as `run` "
+        "writes it (the system id goes as --sysid I)",
+    )
+    apm.add_argument("config")
+    _add_set(apm)
+    apm.add_argument("--out", metavar="FILE", help="write it here (default: stdout)")
+    apm.set_defaults(func=cmd_ardupilot_params)
 
     ce = sub.add_parser(
         "certs", help="certificates for a secured bus: a CA and one per role ([bus] certs_dir)"

@@ -406,6 +406,10 @@ class ArdupilotSection(_Strict):
     # JSON physics udp 9002 + 10 k, k the instance) move with it, so that two runs with
     # ArduPilot can share a machine.
     instance_base: Annotated[int, Field(ge=0, le=200)] = 0
+    # Where the world's JSON bridge listens for SITL (a SITL in another container or host:
+    # 0.0.0.0, or that interface's address)
+    json_bind: str = "127.0.0.1"
+    _check_json_bind = field_validator("json_bind")(_host)
 
 
 class Px4Section(_Strict):

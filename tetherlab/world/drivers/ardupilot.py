@@ -35,8 +35,13 @@ class ArdupilotSitl(Driver):
         self.bridge: JsonBridge | None = None
 
     def open(self, session) -> None:
+        ap = self.port.cfg.scenario.ardupilot
         self.bridge = JsonBridge(
-            self.uavs, self.port.cond, self.port.drop, instance_base=self.instance_base
+            self.uavs,
+            self.port.cond,
+            self.port.drop,
+            host=ap.json_bind,
+            instance_base=ap.instance_base,
         )
         rec = self.port.record_dir
         # a sample of the exchange (its first frames), for replay tests and bug reports
