@@ -174,6 +174,7 @@ def test_bench_lists_benchmarks(run_cli):
         "mavlink",
         "rehearsal",
         "fuzz",
+        "multihost",
     }
     res = run_cli("bench", "nope")
     assert res.returncode == 2 and "unknown" in res.stderr

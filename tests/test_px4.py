@@ -176,9 +176,8 @@ class _ReplayedPx4:
             self.pending += _decode(self.sock.recv(65536), self.parser)
         return out
 
-    def newest(self, timeout: float = 10.0):
-        """The newest HIL_SENSOR the world has sent (PX4's clock is the newest sensor's),
-        once at least one new one has come; everything before it is consumed."""
+    def take(self, timeout: float = 10.0) -> list:
+        """Every HIL_SENSOR the world has sent since the last take, once there is one."""
         got = self.sensors(1, timeout)
         self.sock.settimeout(0.02)
         try:
@@ -190,7 +189,7 @@ class _ReplayedPx4:
             self.sock.settimeout(5.0)
         got += [x for x in self.pending if x.get_type() == "HIL_SENSOR"]
         self.pending = []
-        return got[-1]
+        return got
 
     def quiet_for(self, seconds: float) -> list:
         """The HIL_SENSOR messages that come within `seconds` (lockstep: none, while the
@@ -208,6 +207,11 @@ class _ReplayedPx4:
         a = self.answers[k % len(self.answers)]
         msg = ml.MAVLink_hil_actuator_controls_message(time_usec, a.controls, a.mode, a.flags)
         self.sock.sendall(msg.pack(self.enc))
+
+    def answer_each(self, k: int, sensors: list) -> None:
+        """As PX4 once booted: one answer per HIL_SENSOR, with its time."""
+        for x in sensors:
+            self.answer(k, x.time_usec)
 
     def close(self) -> None:
         self.sock.close()
@@ -266,18 +270,18 @@ def test_the_world_s_px4_driver_against_the_recorded_px4(tmp_path):
             # lockstep: one HIL_SENSOR per frame per PX4, each waiting for both answers
             last = {}
             for k in range(1, 60):
-                frame = {u: px4[u].newest() for u in px4}
-                for u, x in frame.items():
-                    if k > 3:  # past the pre-roll's leftovers: one frame a sensor
-                        assert x.time_usec - last[u] == 4000, (k, u)
-                    last[u] = x.time_usec
+                frame = {u: px4[u].take() for u in px4}
+                for u, xs in frame.items():
+                    if k > 3:  # past the pre-roll's leftovers: one sensor a frame
+                        assert [x.time_usec - last[u] for x in xs] == [4000], (k, u)
+                    last[u] = xs[-1].time_usec
                 if k == 30:  # UAV 2 late: nothing more for either until it answers
-                    px4[1].answer(k, frame[1].time_usec)
+                    px4[1].answer_each(k, frame[1])
                     assert px4[1].quiet_for(0.3) == [] and px4[2].quiet_for(0.05) == []
-                    px4[2].answer(k, frame[2].time_usec)
+                    px4[2].answer_each(k, frame[2])
                     continue
-                for u, x in frame.items():
-                    px4[u].answer(k, x.time_usec)
+                for u, xs in frame.items():
+                    px4[u].answer_each(k, xs)
             # a restart: UAV 2's PX4 reconnects and boots again from its own time 0
             px4[2].close()
             px4[2] = _ReplayedPx4(ph.port_for(2, base))
