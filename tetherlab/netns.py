@@ -10,14 +10,24 @@ import shutil
 import subprocess
 from contextlib import contextmanager
 
+_PROBED: list = []
+
 
 def available() -> str | None:
-    """Why namespaces cannot be made here, or None."""
+    """Why namespaces cannot be made here, or None: root, iproute2, and a namespace with a
+    bridge and a veth pair made and removed once (a kernel or a container may refuse)."""
     if os.geteuid() != 0:
         return "network namespaces need root"
     if shutil.which("ip") is None:
         return "no `ip` (iproute2)"
-    return None
+    if not _PROBED:
+        try:
+            with hosts(["probe"]):
+                pass
+            _PROBED.append(None)
+        except RuntimeError as err:
+            _PROBED.append(f"cannot make network namespaces here: {err}")
+    return _PROBED[0]
 
 
 def _ip(*args: str) -> None:
