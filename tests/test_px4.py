@@ -176,32 +176,18 @@ class _ReplayedPx4:
             self.pending += _decode(self.sock.recv(65536), self.parser)
         return out
 
-    def take(self, timeout: float = 10.0) -> list:
-        """Every HIL_SENSOR the world has sent since the last take, once there is one."""
-        got = self.sensors(1, timeout)
-        self.sock.settimeout(0.02)
-        try:
-            while True:
-                self.pending += _decode(self.sock.recv(65536), self.parser)
-        except TimeoutError:
-            pass
-        finally:
-            self.sock.settimeout(5.0)
-        got += [x for x in self.pending if x.get_type() == "HIL_SENSOR"]
-        self.pending = []
-        return got
-
-    def quiet_for(self, seconds: float) -> list:
-        """The HIL_SENSOR messages that come within `seconds` (lockstep: none, while the
-        world waits for another vehicle)."""
-        self.sock.settimeout(seconds)
+    def poll(self) -> list:
+        """The HIL_SENSOR messages that have come (none: at once)."""
+        self.sock.settimeout(0.005)
         try:
             self.pending += _decode(self.sock.recv(65536), self.parser)
         except TimeoutError:
             pass
         finally:
             self.sock.settimeout(5.0)
-        return [x for x in self.pending if x.get_type() == "HIL_SENSOR"]
+        new = [x for x in self.pending if x.get_type() == "HIL_SENSOR"]
+        self.pending = []
+        return new
 
     def answer(self, k: int, time_usec: int) -> None:
         a = self.answers[k % len(self.answers)]
@@ -267,21 +253,32 @@ def test_the_world_s_px4_driver_against_the_recorded_px4(tmp_path):
                 pre[2][-1].time_usec + 4000 * k for k in (1, 2, 3, 4, 5)
             ]
             px4[2].answer(0, more[-1].time_usec)
-            # lockstep: one HIL_SENSOR per frame per PX4, each waiting for both answers
-            last = {}
-            for k in range(1, 60):
-                frame = {u: px4[u].take() for u in px4}
-                for u, xs in frame.items():
-                    if k > 3:  # past the pre-roll's leftovers: one sensor a frame
-                        assert [x.time_usec - last[u] for x in xs] == [4000], (k, u)
-                    last[u] = xs[-1].time_usec
-                if k == 30:  # UAV 2 late: nothing more for either until it answers
-                    px4[1].answer_each(k, frame[1])
-                    assert px4[1].quiet_for(0.3) == [] and px4[2].quiet_for(0.05) == []
-                    px4[2].answer_each(k, frame[2])
-                    continue
-                for u, xs in frame.items():
-                    px4[u].answer_each(k, xs)
+            # lockstep: one HIL_SENSOR per frame per PX4, each waiting for both answers; the
+            # two replayed PX4s answer as they hear, each on its own (as two PX4 processes)
+            got = {1: [], 2: []}
+
+            def pump(answering: set, seconds: float = 0.0, until=lambda: False):
+                limit = time.monotonic() + (seconds or 20.0)
+                while time.monotonic() < limit and not until():
+                    for u in px4:
+                        new = px4[u].poll()
+                        got[u] += [x.time_usec for x in new]
+                        if u in answering:
+                            px4[u].answer_each(len(got[u]), new)
+
+            pump({1, 2}, until=lambda: min(len(got[1]), len(got[2])) >= 30)
+            # UAV 2 late: nothing more for either once UAV 1 has answered its frame
+            stop2 = len(got[2])
+            pump({1}, seconds=0.5)
+            assert len(got[2]) <= stop2 + 1  # at most the frame it has not answered
+            held = {u: len(got[u]) for u in px4}
+            pump({1}, seconds=0.3)
+            assert {u: len(got[u]) for u in px4} == held  # the world waits for UAV 2
+            px4[2].answer(0, got[2][-1])  # now it answers the frame it held
+            pump({1, 2}, until=lambda: min(len(got[1]), len(got[2])) >= 60)
+            for u in px4:  # past the pre-roll's leftovers: one sensor a frame, 4 ms apart
+                steady = np.diff(got[u][5:60])
+                assert np.all(steady == 4000), (u, got[u][:12])
             # a restart: UAV 2's PX4 reconnects and boots again from its own time 0
             px4[2].close()
             px4[2] = _ReplayedPx4(ph.port_for(2, base))
