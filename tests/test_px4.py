@@ -289,7 +289,8 @@ def test_the_world_s_px4_driver_against_the_recorded_px4(tmp_path):
                 p.close()
     events = [json.loads(x) for x in (rec / "world_events.jsonl").read_text().splitlines()]
     (restart,) = [e for e in events if e["kind"] == "autopilot_restart"]
-    assert restart["body"] == "uav2" and restart["step"] > 200  # ~60 frames of 4 steps in
+    # at the world's step then, not 0: after 30 lockstep frames at the least (4 steps each)
+    assert restart["body"] == "uav2" and restart["step"] >= 4 * 30
 
 
 def test_the_run_writes_each_px4_an_airframe_of_its_uav_profile(tmp_path):
