@@ -175,7 +175,11 @@ def _same_flight(split: dict, alone: dict) -> None:
     assert split["uavs"][0]["samples"] > 100
 
 
+@pytest.mark.skipif(
+    netns.available() is None, reason="the roles on hosts of their own (below) cover it"
+)
 def test_the_compose_rehearsal_s_roles_fly_as_separate_processes(tmp_path, one_host):
+    """Where namespaces cannot be made (not root): the roles apart on loopback."""
     here = dict.fromkeys(("zenohd", "world"), "127.0.0.1")
     split = _fly_roles(tmp_path / "runs", here, lambda role, argv: argv)
     _same_flight(split, one_host)
