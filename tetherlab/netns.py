@@ -79,6 +79,13 @@ def hosts(names: list[str]):
             subprocess.run(["ip", "netns", "del", ns], capture_output=True)
 
 
+def _add_netem(ns: str, dev: str, spec: str) -> str | None:
+    """tc netem on ns's dev; what tc said when it refused, or None."""
+    argv = ["ip", "netns", "exec", ns, "tc", "qdisc", "add", "dev", dev, "root", "netem"]
+    res = subprocess.run([*argv, *spec.split()], capture_output=True, text=True)
+    return None if res.returncode == 0 else res.stderr.strip()
+
+
 def netem_missing() -> str | None:
     """Why tc netem cannot shape a link here (a kernel without sch_netem), or None."""
     why = available()
@@ -88,52 +95,17 @@ def netem_missing() -> str | None:
     try:
         _ip("netns", "add", ns)
         _ip("-n", ns, "link", "set", "lo", "up")
-        res = subprocess.run(
-            [
-                "ip",
-                "netns",
-                "exec",
-                ns,
-                "tc",
-                "qdisc",
-                "add",
-                "dev",
-                "lo",
-                "root",
-                "netem",
-                "delay",
-                "1ms",
-            ],
-            capture_output=True,
-            text=True,
-        )
-        return None if res.returncode == 0 else f"tc netem: {res.stderr.strip()} (no sch_netem)"
+        err = _add_netem(ns, "lo", "delay 1ms")
+        return None if err is None else f"tc netem: {err} (no sch_netem)"
     finally:
         subprocess.run(["ip", "netns", "del", ns], capture_output=True)
 
 
 def netem(ns: str, spec: str) -> None:
     """Shape ns's eth0 with tc netem, e.g. "delay 5ms 2ms distribution normal"."""
-    res = subprocess.run(
-        [
-            "ip",
-            "netns",
-            "exec",
-            ns,
-            "tc",
-            "qdisc",
-            "add",
-            "dev",
-            "eth0",
-            "root",
-            "netem",
-            *spec.split(),
-        ],
-        capture_output=True,
-        text=True,
-    )
-    if res.returncode != 0:
-        raise RuntimeError(f"tc netem {spec} in {ns}: {res.stderr.strip()}")
+    err = _add_netem(ns, "eth0", spec)
+    if err is not None:
+        raise RuntimeError(f"tc netem {spec} in {ns}: {err}")
 
 
 def on(ns: str, argv: list[str]) -> list[str]:
