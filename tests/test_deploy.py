@@ -53,7 +53,7 @@ def test_the_ardupilot_compose_makes_the_run_s_changes(tmp_path):
     assert res.returncode == 0, res.stderr
     services = json.loads(res.stdout)["services"]
     cfg = load_config(REPO / "configs" / "simulation.toml")
-    changes = Ardupilot(Path("arducopter")).overrides(cfg.scenario)
+    changes = Ardupilot(Path("arducopter")).overrides(cfg)
     wanted = set_args({k: v for k, v in changes.items() if k != "autopilot.tcp_base_port"})
     pairs = [tuple(wanted[i : i + 2]) for i in range(0, len(wanted), 2)]
     for role in ("world", "gcs", "agent1", "agent2", "agent3"):
@@ -121,7 +121,7 @@ def _fly_roles(runs: Path, address: dict[str, str], wrap, extra=()) -> dict:
     host changes: the router's and the world's addresses for the service names, the run
     directory, ports of its own; `wrap(role, argv)` runs it where the role lives. zenohd is
     not installed here: a Python session in router mode stands in for it, in the router's
-    place (tests/zenoh_router.py). The report, once the station and the agents are done."""
+    place (tetherlab/bus/router.py). The report, once the station and the agents are done."""
     services = _services()
     assert set(services) == {"zenohd", "world", "gcs", "agent1", "agent2", "agent3", "report"}
     assert "--gate-agents" in services["world"]["command"]
@@ -136,7 +136,7 @@ def _fly_roles(runs: Path, address: dict[str, str], wrap, extra=()) -> dict:
             out.append(a)
         return tetherlab_cmd() + out + (own if name != "report" else [])
 
-    router_argv = [sys.executable, str(REPO / "tests" / "zenoh_router.py"), router]
+    router_argv = [sys.executable, "-m", "tetherlab.bus.router", router]
     procs = {"zenohd": Proc(wrap("zenohd", router_argv))}
     try:
         procs["zenohd"].wait_for("READY")

@@ -315,7 +315,7 @@ def test_the_run_writes_each_px4_an_airframe_of_its_uav_profile(tmp_path):
     assert backend.build == build.resolve()
     path, _ = scenario(tmp_path, "\n[px4]\ninstance_base = 8\n")
     with pytest.raises(ConfigError, match="instances 8..10"):
-        backend.overrides(load_config(path).scenario)
+        backend.overrides(load_config(path))
     cfg = load_config(scenario(tmp_path, name="ok.toml")[0])
     etc = px4_rootfs(cfg, build, 2, tmp_path / "px42")
     assert (etc / "init.d-posix" / "airframes" / "10016_none_iris").is_symlink()

@@ -4,7 +4,6 @@ import csv
 import json
 import threading
 from concurrent.futures import ThreadPoolExecutor
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -218,7 +217,7 @@ def test_through_a_zenoh_router(tmp_path):
     path, _ = scenario(tmp_path, SCRIPT_23, bus_extra=f'router = "{router}"\n')
     cfg = load_config(path)
     run = cfg.scenario.bus.run
-    rproc = Proc([sys.executable, str(Path(__file__).parent / "zenoh_router.py"), router])
+    rproc = Proc([sys.executable, "-m", "tetherlab.bus.router", router])
     try:
         rproc.wait_for("READY")
         with open_session("unused", listen=False, router=router) as session:

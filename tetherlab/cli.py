@@ -421,7 +421,6 @@ def cmd_gcs(args) -> int:
             mode=args.mode,
             track_s=args.track_s,
             tlog=not args.no_tlog,
-            tlog_port_offset=args.tlog_port_offset,
             tlog_urls=args.tlog_url,
             listen=args.listen,
             **_links(args),
@@ -842,19 +841,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="listen on the world's endpoint: the run's Zenoh rendezvous when no world runs",
     )
     g.add_argument(
-        "--tlog-port-offset",
-        type=int,
-        default=0,
-        metavar="N",
-        help="record from the autopilot's port + N (ArduPilot SITL: 2, its SERIAL1; SERIAL0 "
-        "takes one client, the agent)",
-    )
-    g.add_argument(
         "--tlog-url",
         action="append",
         metavar="URL",
-        help="record vehicle I from this MAVLink URL (one per UAV, in order; PX4 SITL: its "
-        "ground-station link, udpout:127.0.0.1:18570+k) instead of the autopilot's port",
+        help="record vehicle I from this MAVLink URL (one per UAV, in order; ArduPilot SITL: "
+        "its SERIAL1, tcp 5762 + 10 k; PX4 SITL: its ground-station link, "
+        "udpout:127.0.0.1:18570+k) instead of the autopilot's port",
     )
     g.set_defaults(func=cmd_gcs)
 

@@ -428,7 +428,8 @@ class Px4Section(_Strict):
     # measured yet (ArduCopter's, measured, is 0.2 s; PX4's default jerk and tilt limits are
     # of the same kind)
     autopilot_lag_s: NonNegative = 0.15
-    # Parameters over the airframe shipped for the UAV profile (profiles/px4/<name>.params)
+    # Parameters over the airframe the run writes from the UAV profile, common.params and a
+    # profile's own profiles/px4/<name>.params if one ships (gcs/backends.px4_params)
     params: dict[str, float] = {}
     # UAV I is PX4 instance -i{instance_base + I - 1}: simulator tcp 4560 + k, MAVLink udp
     # 14540 + k (offboard) and 18570 + k (ground station), k the instance. PX4 sends the

@@ -34,11 +34,11 @@ TOPIC_PING, TOPIC_PONG = "tlbench/ping", "tlbench/pong"
 PORT = 7447  # inside the namespaces nothing else listens
 
 
-def _session(endpoint: str, mode: str):
+def _client(endpoint: str):
     import zenoh
 
-    conf = {"mode": mode, "scouting": {"multicast": {"enabled": False}}}
-    conf["listen" if mode == "router" else "connect"] = {"endpoints": [endpoint]}
+    conf = {"mode": "client", "scouting": {"multicast": {"enabled": False}}}
+    conf["connect"] = {"endpoints": [endpoint]}
     return zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
 
 
@@ -46,7 +46,7 @@ def _router_argv(endpoint: str) -> list[str]:
     zenohd = shutil.which("zenohd")
     if zenohd:
         return [zenohd, "--listen", endpoint, "--no-multicast-scouting"]
-    return [sys.executable, "-m", "tetherlab.bench.multihost", "router", endpoint]
+    return [sys.executable, "-m", "tetherlab.bus.router", endpoint]
 
 
 def _role(argv: list[str], ns: str | None) -> list[str]:
@@ -166,15 +166,8 @@ def run() -> dict:
 # ---- the processes the latency figure runs ------------------------------------------------
 
 
-def _serve_router(endpoint: str) -> None:
-    with _session(endpoint, "router"):
-        print("READY", flush=True)
-        while True:
-            time.sleep(3600)
-
-
 def _serve_echo(endpoint: str) -> None:
-    with _session(endpoint, "client") as s:
+    with _client(endpoint) as s:
         pub = s.declare_publisher(TOPIC_PONG)
         s.declare_subscriber(TOPIC_PING, lambda sample: pub.put(sample.payload.to_bytes()))
         print("READY", flush=True)
@@ -186,7 +179,7 @@ def _ping(endpoint: str) -> None:
     import queue
 
     got: queue.Queue = queue.Queue()
-    with _session(endpoint, "client") as s:
+    with _client(endpoint) as s:
         s.declare_subscriber(TOPIC_PONG, lambda sample: got.put(time.perf_counter()))
         pub = s.declare_publisher(TOPIC_PING)
         limit = time.monotonic() + 30
@@ -212,4 +205,4 @@ def _ping(endpoint: str) -> None:
 
 if __name__ == "__main__":
     what, endpoint = sys.argv[1], sys.argv[2]
-    {"router": _serve_router, "echo": _serve_echo, "ping": _ping}[what](endpoint)
+    {"echo": _serve_echo, "ping": _ping}[what](endpoint)

@@ -30,8 +30,9 @@ class Backend:
     def describe(self) -> str:
         return self.kind
 
-    def overrides(self, sc) -> dict:
-        """Dotted-key overrides of the scenario for this way of flying."""
+    def overrides(self, cfg: Config) -> dict:
+        """Dotted-key overrides of the scenario (`cfg`, as the command line gave it) for this
+        way of flying."""
         return {}
 
     def world_args(self) -> list:
@@ -68,14 +69,22 @@ class Ardupilot(Backend):
 
     def __init__(self, binary: Path):
         self.binary = binary
+        self.tlog_urls: list[str] = []  # each SITL's SERIAL1 (overrides)
 
     def describe(self) -> str:
         return f"{self.kind}:{self.binary}"
 
-    def overrides(self, sc) -> dict:
+    def overrides(self, cfg: Config) -> dict:
         # ArduCopter starts on the ground, boots and arms on sim time, and wants frames at
         # its loop rate or above (config.ArdupilotSection)
+        sc = cfg.scenario
         ap = sc.ardupilot
+        serial0 = SITL_TCP_BASE_PORT + 10 * ap.instance_base
+        # the ground station records SERIAL1 (SERIAL0 takes one client, the agent)
+        self.tlog_urls = [
+            sc.agent.mavlink_url.format(port=serial0 + 10 * k + SITL_TLOG_PORT_OFFSET)
+            for k in range(cfg.n_uavs)
+        ]
         return {
             "world.physics_rate_hz": ap.physics_rate_hz,
             "world.control_rate_hz": ap.control_rate_hz,
@@ -84,7 +93,7 @@ class Ardupilot(Backend):
             "agent.arm_timeout_s": max(sc.agent.arm_timeout_s, ap.arming_allowance_s),
             "agent.autopilot_lag_s": ap.autopilot_lag_s,
             # where SITL -I{instance_base} serves SERIAL0
-            "autopilot.tcp_base_port": SITL_TCP_BASE_PORT + 10 * ap.instance_base,
+            "autopilot.tcp_base_port": serial0,
         }
 
     def world_args(self) -> list:
@@ -104,7 +113,7 @@ class Ardupilot(Backend):
         return children
 
     def gcs_args(self) -> list:
-        return ["--tlog-port-offset", SITL_TLOG_PORT_OFFSET]
+        return tlog_args(self.tlog_urls)
 
     def agent_args(self, uav, out) -> list:
         return ["--sim-time-waits", "--params", out / f"ardupilot{uav}" / "defaults.parm"]
@@ -125,7 +134,8 @@ class Mavlink(Backend):
     def __init__(self, urls: tuple[str, ...], write_params: bool):
         self.urls, self.write_params = urls, write_params
 
-    def overrides(self, sc) -> dict:
+    def overrides(self, cfg: Config) -> dict:
+        sc = cfg.scenario
         return {
             "agent.position_source": "mavlink",  # no world: the vehicles' own estimates
             "world.mode": "realtime",
@@ -156,7 +166,8 @@ class Px4(Backend):
     def describe(self) -> str:
         return f"{self.kind}:{self.build}"
 
-    def overrides(self, sc) -> dict:
+    def overrides(self, cfg: Config) -> dict:
+        sc = cfg.scenario
         px = sc.px4
         self.instance_base, self.n_uavs = px.instance_base, sc.uav.count
         if px.instance_base + sc.uav.count > PX4_INSTANCES:
@@ -177,8 +188,7 @@ class Px4(Backend):
         }
         # PX4's EKF wants a GNSS receiver: motion capture alone (the agents still fly by
         # it) gets the [px4] gnss_profile's as well
-        kinds = {r.split(":")[0] for r in sc.sensors.position}
-        if not kinds & {"rtk", "gps"}:
+        if not {p.kind for p in cfg.position_sensors} & {"rtk", "gps"}:
             o["sensors.position"] = [*sc.sensors.position, px.gnss_profile]
         return o
 
@@ -206,11 +216,7 @@ class Px4(Backend):
     def gcs_args(self) -> list:
         # each PX4's ground-station link (udp 18570 + k): it answers the station it hears
         k0 = self.instance_base
-        return [
-            x
-            for i in range(self.n_uavs)
-            for x in ("--tlog-url", f"udpout:127.0.0.1:{PX4_GCS_PORT + k0 + i}")
-        ]
+        return tlog_args(f"udpout:127.0.0.1:{PX4_GCS_PORT + k0 + i}" for i in range(self.n_uavs))
 
     def agent_args(self, uav, out) -> list:
         return ["--sim-time-waits", "--mavlink", f"udpin:127.0.0.1:{self._offboard_port(uav)}"]
@@ -294,6 +300,11 @@ def px4_rootfs(cfg: Config, build: Path, uav: int, cwd: Path) -> Path:
     air = etc / "init.d-posix" / "airframes" / f"{PX4_AIRFRAME_ID}_{PX4_MODEL}"
     air.write_text("\n".join(lines) + "\n")
     return etc
+
+
+def tlog_args(urls) -> list:
+    """The ground station's `--tlog-url` for each vehicle, in UAV order."""
+    return [x for url in urls for x in ("--tlog-url", url)]
 
 
 def ardupilot_param_file(cfg: Config) -> Path:

@@ -65,7 +65,7 @@ def resolve(
         over["mission.track_s"] = track_s
     if controller is not None:
         over["agent.controller"] = controller
-    over.update((autopilot or Builtin()).overrides(sc))
+    over.update((autopilot or Builtin()).overrides(base))
     cfg = load_config(config_path, over)
     check_mission_fits_plan(cfg)
     scenario_params(cfg)  # before any process starts

@@ -130,7 +130,6 @@ class GroundStation:
         mode: str | None = None,
         track_s: float | None = None,
         tlog: bool = True,
-        tlog_port_offset: int = 0,
         tlog_urls: list[str] | None = None,
         listen: bool = False,
     ):
@@ -149,7 +148,6 @@ class GroundStation:
             "land_timeout_s": ms.land_timeout_s,
         }
         self.tlog = tlog
-        self.tlog_port_offset = tlog_port_offset
         if tlog_urls is not None and len(tlog_urls) != cfg.n_uavs:
             raise ConfigError(
                 f"--tlog-url: {len(tlog_urls)} URL(s) for the scenario's {cfg.n_uavs} UAV(s)"
@@ -314,11 +312,12 @@ class GroundStation:
                     ready({"run": run, "out": str(self.out), "agents": agents})
                 if self.tlog:
                     sc = self.cfg.scenario
-                    for i in range(1, self.n + 1):
-                        port = sc.autopilot.tcp_base_port + 10 * (i - 1) + self.tlog_port_offset
-                        url = sc.agent.mavlink_url.format(port=port)
-                        if self.tlog_urls:
-                            url = self.tlog_urls[i - 1]
+                    # each autopilot's MAVLink port, as the agents reach it, unless told
+                    urls = self.tlog_urls or [
+                        sc.agent.mavlink_url.format(port=sc.autopilot.tcp_base_port + 10 * k)
+                        for k in range(self.n)
+                    ]
+                    for i, url in enumerate(urls, 1):
                         w = _TlogWriter(url, self.out / f"vehicle{i}.tlog")
                         w.start()
                         tlogs.append(w)

@@ -41,7 +41,7 @@ class ArdupilotSitl(Driver):
             self.port.cond,
             self.port.drop,
             host=ap.json_bind,
-            instance_base=ap.instance_base,
+            instance_base=self.instance_base,
         )
         rec = self.port.record_dir
         # a sample of the exchange (its first frames), for replay tests and bug reports
@@ -50,7 +50,9 @@ class ArdupilotSitl(Driver):
     def ready_info(self) -> dict:
         return {
             "ardupilot_uavs": {
-                u: f"udp:127.0.0.1:{aj.port_for(u, self.instance_base)}" for u in self.uavs
+                u: f"udp:{self.port.cfg.scenario.ardupilot.json_bind}:"
+                f"{aj.port_for(u, self.instance_base)}"
+                for u in self.uavs
             }
         }
 

@@ -46,7 +46,6 @@ class Px4Sitl(Driver):
         self.origin = (a.origin_lat_deg, a.origin_lon_deg, a.origin_alt_m)
         self.initial = port.physics.state.copy()  # what a restarted PX4's vehicle gets back
         self.frame_us = round(1e6 / sc.world.control_rate_hz)
-        self.steps_per_frame = port.rate_hz // sc.world.control_rate_hz
         self.imu_profile = port.cfg.imu
         seed = sc.seed
         self.rng = {u: np.random.default_rng([seed, zlib.crc32(b"px4-preroll"), u]) for u in uavs}

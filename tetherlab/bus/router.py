@@ -1,6 +1,8 @@
-"""A Zenoh router for tests (a Python session in router mode works as zenohd does).
+"""A Zenoh router where zenohd is absent: a Python session in router mode routes as zenohd
+does (the tests and `tetherlab bench multihost` use it; a lab runs zenohd).
 
-usage: python zenoh_router.py ENDPOINT   -- prints READY once listening, runs until SIGINT/TERM
+usage: python -m tetherlab.bus.router ENDPOINT   -- prints READY once listening, runs until
+SIGINT/TERM
 """
 
 import json
