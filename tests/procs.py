@@ -21,10 +21,26 @@ from conftest import tetherlab_cmd
 REPO = Path(__file__).parents[1]
 
 
+def _ephemeral_low() -> int:
+    try:
+        return int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768
+
+
 def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    """A port free now, below the kernel's ephemeral range: a port the kernel hands out (as
+    every outgoing connection's source) can be taken between this test's pick and its bind,
+    by a test running beside it; one below the range is taken only by a bind."""
+    top = min(_ephemeral_low(), 65535)
+    for port in random.sample(range(20000, top), min(2000, top - 20000)):
+        with socket.socket() as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+            return port
+    raise RuntimeError("no free port below the ephemeral range")
 
 
 def _free_base(bases, ports_of, sock_type) -> int | None:
