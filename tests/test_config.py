@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 
 from tetherlab.config import ConfigError, load_config
+from tetherlab.model.tension import GRAVITY_VEC_M_S2
+from tetherlab.scenario import initial_directions, payload_samples
 
 CONFIGS = Path(__file__).parents[1] / "configs"
 GOOD = (CONFIGS / "simulation.toml").read_text()
@@ -177,7 +179,14 @@ def test_a_payload_too_heavy_is_refused_before_any_process_starts(run_cli, tmp_p
     res = run_cli("run", p, "--out", tmp_path / "run")
     assert res.returncode == 2, res.stderr
     assert "cannot hold its payload at the plan's start" in res.stderr
-    assert "needs 28.757 N of thrust, f_max is 20.000 N" in res.stderr  # 5.5 kg on 3 x 20 N
+    # 5 kg at the start's acceleration on the paper's three directions (3 x 3: the tensions
+    # are W^-1 w exactly), 1 kg UAVs of 20 N: the worst UAV's thrust, by hand.
+    cfg = load_config(CONFIGS / "simulation.toml")
+    q, a0 = initial_directions(cfg), payload_samples(cfg).acc_m_s2[0]
+    tension = np.linalg.solve(q.T, 5.0 * (a0 - GRAVITY_VEC_M_S2))
+    thrust = np.linalg.norm(tension[:, None] * q + 1.0 * (a0 - GRAVITY_VEC_M_S2), axis=1)
+    worst = int(np.argmax(thrust))
+    assert f"UAV {worst + 1} needs {thrust[worst]:.3f} N of thrust, f_max is 20.000 N" in res.stderr
     assert not (tmp_path / "run").exists()
 
 

@@ -291,7 +291,9 @@ def plan_tensions(
             if moved < 1e-10:
                 break
         if not res.success or prob.ineq(x).min() < -FEASIBILITY_TOL:
-            raise _infeasible(payload, lim, k, x, prob.worst_violation(x)[1])
+            # Named at the nominal formation, not at SLSQP's last iterate: where an infeasible
+            # search stops depends on the solver's version, what the nominal needs does not.
+            raise _infeasible(payload, lim, k, nominal, prob.worst_violation(nominal)[1])
         out[k] = x.reshape(n, 3)
         iters[k] = res.nit
         if progress is not None:
@@ -311,7 +313,9 @@ def _infeasible(payload, lim, k, x, what) -> PlanInfeasible:
         accel_m_s2=payload.acc_m_s2[k],
         disturbance_bound_m_s2=lim.disturbance_bound_m_s2,
     )
-    return PlanInfeasible(float(payload.t_s[k]), what, fa.capacity_margin_n)
+    return PlanInfeasible(
+        float(payload.t_s[k]), f"at the nominal formation, {what}", fa.capacity_margin_n
+    )
 
 
 def _assemble(payload: TrajectorySample, lim: FormationLimits, tvec, iters) -> Plan:
