@@ -1,10 +1,29 @@
+import os
+import shutil
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
 
 REPO = Path(__file__).parents[1]
+
+
+def pytest_configure(config):
+    """The suite's own plan cache (tetherlab/plan_cache.py), not the user's: made by the
+    first pytest process and shared by its workers (they inherit the environment), which
+    plan the shipped scenarios again and again; removed when that process ends."""
+    if os.environ.get("_TETHERLAB_SUITE_CACHE") is None:
+        own = tempfile.mkdtemp(prefix="tetherlab-suite-cache-")
+        os.environ["TETHERLAB_CACHE_DIR"] = os.environ["_TETHERLAB_SUITE_CACHE"] = own
+        config._tetherlab_cache = own
+
+
+def pytest_unconfigure(config):
+    own = getattr(config, "_tetherlab_cache", None)
+    if own is not None:
+        shutil.rmtree(own, ignore_errors=True)
 
 
 def tetherlab_cmd() -> list[str]:

@@ -59,11 +59,26 @@ def payload_samples(cfg: Config, horizon_s: float | None = None) -> TrajectorySa
 def plan_scenario(cfg: Config, progress=None, horizon_s: float | None = None) -> Plan:
     """The tension distribution and UAV trajectories for the scenario's payload plan, or for
     its first horizon_s (`progress(done, total)` after each sample, if given). Each sample is
-    warm-started from the ones before it, so a shorter horizon plans the same samples."""
+    warm-started from the ones before it, so a shorter horizon plans the same samples: the
+    solved samples are kept on this host (plan_cache) and a later plan starts from them."""
     from .model.planner import plan_tensions
+    from .plan_cache import cached_plan, plan_key
 
-    return plan_tensions(
-        payload_samples(cfg, horizon_s), formation_limits(cfg), initial_directions(cfg), progress
+    samples, limits = payload_samples(cfg, horizon_s), formation_limits(cfg)
+    q0 = initial_directions(cfg)
+    key = plan_key(
+        cfg.scenario.trajectory.model_dump(mode="json"), cfg.scenario.plan.rate_hz, limits, q0
+    )
+
+    def waiting():
+        if progress is not None:
+            progress(0, samples.t_s.shape[0])
+
+    return cached_plan(
+        key,
+        cfg.n_uavs,
+        lambda solved: plan_tensions(samples, limits, q0, progress, solved),
+        waiting,
     )
 
 

@@ -91,6 +91,7 @@ class Plan:
     uav_acc_m_s2: np.ndarray  # (T, N, 3) r̈_id
     thrust_n: np.ndarray  # (T, N) ||m_i (r̈_id - g) + T_i q_i||
     iterations: np.ndarray  # (T,) SLSQP iterations per sample
+    tension_vec_n: np.ndarray  # (T, N, 3) T_i q_i as solved (what `solved` takes back)
     _q_spline: CubicSpline  # q(t), for evaluating between samples
     tether_length_m: np.ndarray
 
@@ -249,9 +250,15 @@ def plan_tensions(
     limits: FormationLimits,
     initial_directions: np.ndarray,
     progress=None,
+    solved: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> Plan:
     """Solve the tension distribution at every sample of `payload`, warm-started along it.
     `progress(done, total)`, if given, is called after each sample.
+
+    `solved`: (tension_vec_n, iterations) of the first K samples of an earlier plan of the
+    same problem (Plan.tension_vec_n, Plan.iterations). They are kept and the search goes
+    on after them: from the third sample on, a sample's start depends only on the two
+    solved before it, so the plan is the one solved from the first sample, bit for bit.
 
     Raises PlanInfeasible naming the first sample that cannot be held.
     """
@@ -263,11 +270,17 @@ def plan_tensions(
     x = initial_tension_vectors(q0, omega_all[0]).ravel()
     out = np.empty((n_t, n, 3))
     iters = np.empty(n_t, dtype=int)
+    k_start = 0
+    if solved is not None and solved[0].shape[0] >= 2:
+        k_start = min(solved[0].shape[0], n_t)
+        out[:k_start], iters[:k_start] = solved[0][:k_start], solved[1][:k_start]
+        if progress is not None:
+            progress(k_start, n_t)
     cons = (
         {"type": "eq", "fun": prob.eq, "jac": prob.eq_grad},
         {"type": "ineq", "fun": prob.ineq, "jac": prob.ineq_grad},
     )
-    for k in range(n_t):
+    for k in range(k_start, n_t):
         # At the first two samples (before there is a prediction) repeat the proximal step
         # until it stops moving: the plan starts at an optimum, not on the way to one.
         repeats = 50 if k < 2 else 1
@@ -334,4 +347,6 @@ def _assemble(payload: TrajectorySample, lim: FormationLimits, tvec, iters) -> P
     thrust = np.linalg.norm(
         lim.uav_mass_kg[None, :, None] * (acc - GRAVITY_VEC_M_S2) + tvec, axis=2
     )
-    return Plan(payload, tension, q, pos, vel, acc, thrust, iters, spline, lim.tether_length_m)
+    return Plan(
+        payload, tension, q, pos, vel, acc, thrust, iters, tvec, spline, lim.tether_length_m
+    )
