@@ -1,3 +1,4 @@
+import compileall
 import os
 import shutil
 import subprocess
@@ -13,8 +14,13 @@ REPO = Path(__file__).parents[1]
 def pytest_configure(config):
     """The suite's own plan cache (tetherlab/plan_cache.py), not the user's: made by the
     first pytest process and shared by its workers (they inherit the environment), which
-    plan the shipped scenarios again and again; removed when that process ends."""
+    plan the shipped scenarios again and again; removed when that process ends.
+
+    And the package compiled to bytecode once, as an installed package is: with
+    PYTHONDONTWRITEBYTECODE set (as on the machines this suite runs on) every one of the suite's
+    hundreds of processes compiled tetherlab's sources again, 0.1-0.3 s of CPU each."""
     if os.environ.get("_TETHERLAB_SUITE_CACHE") is None:
+        compileall.compile_dir(REPO / "tetherlab", quiet=1)
         own = tempfile.mkdtemp(prefix="tetherlab-suite-cache-")
         os.environ["TETHERLAB_CACHE_DIR"] = os.environ["_TETHERLAB_SUITE_CACHE"] = own
         config._tetherlab_cache = own

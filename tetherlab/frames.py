@@ -11,7 +11,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
 # ENU <-> NED swaps x and y and negates z; FLU <-> FRD negates y and z. Both are involutions.
 _ENU_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
@@ -64,23 +63,6 @@ def rot_to_quat(r) -> np.ndarray:
         q[1 + j] = (r[j, k] + r[k, j]) / s
     q = np.asarray(q)
     return q if q[0] >= 0 else -q
-
-
-@njit(cache=True)
-def quat_to_rot_into(q0, q1, q2, q3, r):
-    """R (body -> world) of the quaternion [q0, q1, q2, q3] (normalised here) into the 3x3
-    array r: the compiled kernels' (physics, estimator) form of quat_to_rot."""
-    nn = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
-    w, x, y, z = q0 / nn, q1 / nn, q2 / nn, q3 / nn
-    r[0, 0] = 1 - 2 * (y * y + z * z)
-    r[0, 1] = 2 * (x * y - w * z)
-    r[0, 2] = 2 * (x * z + w * y)
-    r[1, 0] = 2 * (x * y + w * z)
-    r[1, 1] = 1 - 2 * (x * x + z * z)
-    r[1, 2] = 2 * (y * z - w * x)
-    r[2, 0] = 2 * (x * z - w * y)
-    r[2, 1] = 2 * (y * z + w * x)
-    r[2, 2] = 1 - 2 * (x * x + y * y)
 
 
 def rotate_to_body(quat, v_world) -> np.ndarray:

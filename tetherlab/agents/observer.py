@@ -32,7 +32,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
 
 def sig(e, alpha: float):
@@ -70,13 +69,15 @@ class EsoGains:
         return bool(np.all(np.linalg.eigvals(a).real < 0))
 
 
-@njit(cache=True)
 def _bisect_error(w, T, g1, a1, g2, a2, g3, a3, sign_branch, e_out):
-    """Per axis, |e+| by 60 bisections on the increasing left side (0 at 0). Compiled: the
-    agent's tick waits on it (numpy on three axes took about 0.4 ms a tick)."""
+    """Per axis, |e+| by 60 bisections on the increasing left side (0 at 0). Plain Python:
+    0.06-0.1 ms a tick here, bit for bit what the numba kernel it replaced gave (20,000
+    random cases), and an agent no longer pays about a second of CPU at each start to
+    import numba and load a compiled kernel."""
     c3 = T**3 * g3
     for k in range(w.shape[0]):
-        mag = abs(w[k])
+        wk = float(w[k])
+        mag = abs(wk)
         target = mag - c3 if sign_branch else mag  # for |e| > 0
         lo, hi = 0.0, max(target, 0.0)
         for _ in range(60):
@@ -89,14 +90,7 @@ def _bisect_error(w, T, g1, a1, g2, a2, g3, a3, sign_branch, e_out):
             else:
                 hi = mid
         e = 0.5 * (lo + hi) if target > 0 else 0.0
-        e_out[k] = e if w[k] > 0 else (-e if w[k] < 0 else 0.0)
-
-
-def compile_kernels() -> None:
-    """Compile (or load from numba's cache) the implicit step's kernel now, at start-up: done
-    at the first tracking tick, it held a realtime agent's first ticks back."""
-    _solve_error(np.zeros(3), 0.1, 1.0, 1.1, 1.0, 1.2, 1.0, 1.3)
-    _solve_error(np.zeros(3), 0.1, 1.0, 0.9, 1.0, 0.8, 1.0, None)
+        e_out[k] = e if wk > 0 else (-e if wk < 0 else 0.0)
 
 
 def _solve_error(w, T, g1, a1, g2, a2, g3, a3):

@@ -50,7 +50,6 @@ from ..mavlink import mavutil
 from ..serve import BusyReporter
 from .control import Pid, eso_output_feedback, saturate
 from .observer import EsoGains, FixedTimeEso
-from .observer import compile_kernels as compile_observer_kernels
 from .reference import reference_for
 from .velocity import VelocityKalman
 
@@ -111,7 +110,6 @@ class Agent:
         # on board: plans now, before READY, saying how far it is (the launcher's start-up
         # timeout follows that progress, not the clock)
         self.ref = reference_for(cfg, uav_id, BusyReporter("planning"))
-        compile_observer_kernels()
         kinds = [p.kind for p in cfg.position_sensors]
         src = a.position_source
         if src == "auto":

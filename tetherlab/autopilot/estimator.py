@@ -31,8 +31,8 @@ from ..frames import (
     euler_from_quat,
     quat_from_euler,
     quat_to_rot,
-    quat_to_rot_into,
 )
+from ..frames_kernels import quat_to_rot_into
 
 G = 9.81
 ACC_LP_TAU_S = 0.5  # the low-pass of the estimated acceleration (AHRS reference)

@@ -37,7 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from ..frames import quat_to_rot_into
+from ..frames_kernels import quat_to_rot_into
 
 # Per-UAV parameter columns (array U, shape (N, NU)).
 U_MASS, U_JX, U_JY, U_JZ, U_TROTOR, U_TAU, U_KYAW, U_DRAG, U_GEAR, U_LEN, U_LPHI, U_LTH, U_FIXED = (

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ..frames import quat_to_rot_into
+from ..frames_kernels import quat_to_rot_into
 from . import physics as ph
 from .system import State, SystemParams
 
