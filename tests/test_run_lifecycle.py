@@ -6,6 +6,8 @@ from __future__ import annotations
 import json
 import os
 import signal
+import subprocess
+import sys
 import time
 
 import pytest
@@ -99,8 +101,18 @@ def test_realtime_rehearsal_flies_on_the_wall_clock(tmp_path):
     assert report["real_time_factor"] == pytest.approx(1.0, abs=0.2)
     (uav,) = report["uavs"]
     assert uav["mean_error_m"] < 0.1
-    agent = json.loads((out / "run.json").read_text())["summaries"]["agent1"]
-    assert agent["tick_interval_ms_median"] == pytest.approx(100.0, abs=5.0)
+    summaries = json.loads((out / "run.json").read_text())["summaries"]
+    assert summaries["agent1"]["tick_interval_ms_median"] == pytest.approx(100.0, abs=5.0)
+    # the world asked for SCHED_FIFO ([world] realtime_priority = 10) and says what it got:
+    # what a process of this machine's is granted
+    probe = "import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))"
+    granted = subprocess.run([sys.executable, "-c", probe], capture_output=True).returncode == 0
+    scheduling = summaries["world"]["scheduling"]
+    if granted:
+        assert scheduling == "SCHED_FIFO 10"
+    else:
+        assert scheduling.startswith("normal (SCHED_FIFO 10 refused: "), scheduling
+    assert f"The world ran at {scheduling}." in (out / "report.md").read_text()
 
 
 def test_two_rehearsals_share_the_machine_with_an_instance_option(tmp_path):

@@ -92,6 +92,7 @@ def test_the_report_says_how_well_the_loop_held():
                 "lockstep_timeouts": {"1": 0, "2": 3},
                 "deadline_misses": 58,
                 "stalls": 1,
+                "scheduling": "normal (SCHED_FIFO 10 refused: Operation not permitted)",
                 "autopilots": {"1": {"skipped_clocks": 803}, "2": {"skipped_clocks": 848}},
             },
             "autopilot3": {"skipped_clocks": 0},
@@ -108,10 +109,13 @@ def test_the_report_says_how_well_the_loop_held():
         "skipped_clocks": {"1": 803, "2": 848, "3": 0},
         "agent_jitter_ms_p99": 13.0,
         "missed_ticks": {"1": 2, "2": 0},
+        "world_scheduling": "normal (SCHED_FIFO 10 refused: Operation not permitted)",
     }
     line = health_line(h)
+    assert "The world ran at normal (SCHED_FIFO 10 refused: Operation not permitted)." in line
     assert "3 lockstep timeouts, 58 deadline misses, 1 stalls" in line
     assert "1651 (UAV 1: 803, UAV 2: 848, UAV 3: 0)" in line and "p99 13.00 ms" in line
     assert "not recorded" in health_line(None)
     # in lockstep the ticks' wall intervals are the machine's speed, not the loop's
-    assert run_health({**run, "mode": "lockstep"})["agent_jitter_ms_p99"] is None
+    lockstep = run_health({**run, "mode": "lockstep"})
+    assert lockstep["agent_jitter_ms_p99"] is None and lockstep["world_scheduling"] is None

@@ -249,6 +249,7 @@ def run_health(run: dict) -> dict:
         "skipped_clocks": {u: a.get("skipped_clocks", 0) for u, a in sorted(autopilots.items())},
         "agent_jitter_ms_p99": max(jitter) if jitter else None,
         "missed_ticks": {u: a.get("missed_ticks", 0) for u, a in sorted(agents.items())},
+        "world_scheduling": world.get("scheduling") if run.get("mode") == "realtime" else None,
     }
 
 
@@ -273,6 +274,7 @@ def health_line(h: dict | None) -> str:
             if h["agent_jitter_ms_p99"] is None
             else f"{h['agent_jitter_ms_p99']:.2f} ms."
         )
+        + (f" The world ran at {h['world_scheduling']}." if h.get("world_scheduling") else "")
     )
 
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import threading
 import time
 from pathlib import Path
@@ -45,6 +46,14 @@ from .wind import DrydenTurbulence, FrozenTurbulence, gust_velocity
 
 log = logging.getLogger("tetherlab.world")
 STALL_S = 0.25
+
+
+def _own_threads() -> list[int]:
+    """The ids of this process's threads (Linux's /proc), or [0]: this thread alone."""
+    try:
+        return [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        return [0]
 
 
 class World:
@@ -166,6 +175,7 @@ class World:
         self.events: list[dict] = []
         self.stop_reason: str | None = None
         self._stop = threading.Event()
+        self.scheduling = "normal"  # what _ask_priority got
 
     def _warm_up(self) -> None:
         """Compile (or load from the cache) every numba kernel now, on a copy of the state,
@@ -337,6 +347,7 @@ class World:
             "lockstep_timeouts": self.counters.lockstep_timeouts,
             "deadline_misses": self.counters.deadline_misses,
             "stalls": self.counters.stalls,
+            "scheduling": self.scheduling,
             "dropped_commands": self.counters.dropped_commands,
             # sim time with a rotor of the UAV at its full command (thrust saturated)
             "rotor_saturated_s": {
@@ -423,6 +434,8 @@ class World:
             self.events_file = open(self.record_dir / "world_events.jsonl", "w")  # noqa: SIM115
         wall0 = time.monotonic()
         self._opened = []
+        # before the session and the drivers start their threads: they inherit it
+        self.scheduling = self._ask_priority()
         try:
             with open_session(
                 self.endpoint,
@@ -471,6 +484,25 @@ class World:
                     json.dumps(summary, indent=1) + "\n"
                 )
         return summary
+
+    def _ask_priority(self) -> str:
+        """Realtime: SCHED_FIFO at [world] realtime_priority for this thread and the ones it
+        starts, if Linux grants it. A frame late by more than a control period (a deadline
+        miss) was, at normal priority, mostly the scheduler running another of the run's
+        processes first. What the world got, for its summary."""
+        prio = self.cfg.scenario.world.realtime_priority
+        if self.mode != "realtime" or prio == 0:
+            return "normal"
+        if not hasattr(os, "sched_setscheduler"):
+            return f"normal (SCHED_FIFO {prio} asked: not on this system)"
+        try:
+            # every thread so far (the control channel's too), then the ones started later
+            # inherit it
+            for tid in _own_threads():
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(prio))
+        except OSError as err:
+            return f"normal (SCHED_FIFO {prio} refused: {err.strerror})"
+        return f"SCHED_FIFO {prio}"
 
     def _loop(self) -> None:
         total = int(round(self.duration_s * self.rate))
