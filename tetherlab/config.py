@@ -244,8 +244,8 @@ class WorldSection(_Strict):
     speedup: Positive = 1.0  # realtime mode: sim seconds per wall second
     # realtime mode: the world's threads ask Linux for SCHED_FIFO at this priority (1-99; 0:
     # never), as a flight stack's loop does; refused (not root, no CAP_SYS_NICE) the run
-    # goes on at normal priority and world_summary.json says why. Measured here: 109-152
-    # frames over a control period late in 30 s of tracking at normal priority, 0 with it.
+    # goes on at normal priority and world_summary.json says why. Measured here: 97-152
+    # frames over a control period late in 30 s of tracking at normal priority, 2 with it.
     realtime_priority: Annotated[int, Field(ge=0, le=99)] = 10
     lockstep_timeout_s: Positive = 2.0  # per frame, once every autopilot has answered once
     # for every autopilot's first answer: from the world's start when it runs alone; under

@@ -1,8 +1,8 @@
 """Plans kept on disk between the processes and the runs of one host.
 
 A plan is a pure function of the payload's trajectory, the plan's sample rate, the
-formation's limits and directions, and the planner's code (and numpy's and scipy's: SLSQP's
-iterates moved between scipy releases). Every agent of a run plans the same plan, and the
+formation's limits and directions, and the planner's code (and numpy's and scipy's: a
+solver's path can move with either). Every agent of a run plans the same plan, and the
 report plans it again: 80 s at 100 Hz is seconds of CPU each time. Here the first process
 to plan it keeps its solved samples under a key of all of those; the others on this host
 wait for it (a lock on the key) and take them. A longer horizon extends what is kept, a

@@ -305,7 +305,8 @@ def plan_tensions(
                 break
         if not res.success or prob.ineq(x).min() < -FEASIBILITY_TOL:
             # Named at the nominal formation, not at SLSQP's last iterate: where an infeasible
-            # search stops depends on the solver's version, what the nominal needs does not.
+            # search stops moved between machines (28.757 N in CI, 28.528 N here, with scipy
+            # 1.16 and 1.17 alike), what the nominal needs does not.
             raise _infeasible(payload, lim, k, nominal, prob.worst_violation(nominal)[1])
         out[k] = x.reshape(n, 3)
         iters[k] = res.nit
