@@ -26,9 +26,9 @@ class Calls:
 
 
 def solved_alone(cfg, horizon_s, monkeypatch):
+    """The plan solved from its first sample, with no cache (which stays off after)."""
     monkeypatch.setenv("TETHERLAB_CACHE_DIR", "off")
-    plan = plan_scenario(cfg, horizon_s=horizon_s)
-    return plan
+    return plan_scenario(cfg, horizon_s=horizon_s)
 
 
 @pytest.fixture

@@ -499,7 +499,10 @@ class World:
             # every thread so far (the control channel's too), then the ones started later
             # inherit it
             for tid in _own_threads():
-                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(prio))
+                try:
+                    os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(prio))
+                except ProcessLookupError:
+                    pass  # a thread that ended since the listing: not a refusal
         except OSError as err:
             return f"normal (SCHED_FIFO {prio} refused: {err.strerror})"
         return f"SCHED_FIFO {prio}"
