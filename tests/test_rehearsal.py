@@ -33,11 +33,12 @@ def _rehearse(path, out, *args, timeout=600):
     return report
 
 
-def _rehearse_together(path, runs, timeout=600):
+def _rehearse_together(path, runs, timeout=600, exit_codes=(0,)):
     """Runs [(out, args)] of one scenario at once, each on ports of its own (MAVLink, the
     world's Zenoh endpoint): a lockstep run is a function of its seed
     whatever the load, and two of them waiting on their own round trips share two cores
-    better than one after the other. Their reports, in order."""
+    better than one after the other. Their reports, in order. `exit_codes`: what `run` may
+    exit with (1: a run that is not `completed`, a degraded one)."""
     procs = []
     try:
         for k, (out, args) in enumerate(runs):
@@ -52,7 +53,7 @@ def _rehearse_together(path, runs, timeout=600):
             procs.append(Proc(tetherlab_cmd() + [str(a) for a in cmd]))
         for run, (out, _) in zip(procs, runs, strict=True):
             code = run.p.wait(timeout=timeout)
-            assert code == 0, "".join(run.stderr)[-3000:]
+            assert code in exit_codes, "".join(run.stderr)[-3000:]
             assert f"report: {out / 'report.md'}" in "".join(run.stdout)
     finally:
         for run in procs:

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .config import ConfigError, load_config, parse_overrides, set_args
+from .config import ConfigError, load_config, parse_faults, parse_overrides, set_args
 from .serve import announce
 
 
@@ -436,6 +436,8 @@ def cmd_run(args) -> int:
     if args.duration is not None and args.duration <= 0:
         raise UsageError(f"--duration {args.duration}: must be positive")
     sets = _instance_sets(args, parse_overrides(args.set))
+    if args.fault:
+        sets = with_faults(load_config(args.config, sets), sets, args.fault)
     autopilot = parse_autopilot(
         args.autopilot, load_config(args.config, sets).n_uavs, args.write_params
     )
@@ -469,6 +471,12 @@ def cmd_run(args) -> int:
         print(_report_lines(report))
         print(f"report: {out / 'report.md'}")
     return 0 if info["status"] == "completed" else 1
+
+
+def with_faults(cfg, sets: dict, items: list[str]) -> dict:
+    """The overrides with `--fault` items added to the scenario's own [[faults]]."""
+    own = [f.model_dump(exclude_defaults=True) for f in cfg.scenario.faults]
+    return {**sets, "faults": own + parse_faults(items)}
 
 
 def _instance_sets(args, sets: dict) -> dict:
@@ -884,6 +892,13 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="write the report without its figures (a sweep of seeds; `report DIR` makes "
         "them later)",
+    )
+    r.add_argument(
+        "--fault",
+        action="append",
+        metavar="KIND:KEY=VALUE,...",
+        help="inject a fault as a [[faults]] entry does (docs/faults.md), e.g. "
+        "--fault link_down:uav=2,at_s=5,duration_s=3",
     )
     _add_instance(r)
     r.set_defaults(func=cmd_run)

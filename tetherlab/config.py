@@ -500,6 +500,10 @@ class AgentSection(_Strict):
     # Time the agent waits for its first position (a vehicle's LOCAL_POSITION_NED comes
     # once its EKF has an origin: ArduCopter SITL boots when its first client connects).
     position_timeout_s: Positive = 30.0
+    # While tracking, no new position for this long (an outage, a link down) and the agent
+    # sends no more targets until one comes: then the autopilot's own failsafe acts (its
+    # GUIDED timeout, PX4's offboard loss), not a command from a guessed position.
+    position_loss_s: Positive = 1.0
 
 
 class MissionSection(_Strict):
@@ -522,6 +526,27 @@ class ReportSection(_Strict):
     # a run whose UAV tracks worse than this (mean over the window) is `degraded`, not
     # `completed` (tetherlab.gcs.verdict): the paper's errors are centimetres
     max_mean_error_m: Positive = 0.5
+
+
+FAULT_KINDS = ("link_down", "link_burst", "sensor_outage", "tether_break", "agent_kill")
+# the faults that last a stated time; the others are for good (docs/faults.md)
+TIMED_FAULTS = ("link_down", "link_burst", "sensor_outage")
+
+
+class FaultSection(_Strict):
+    """A fault injected on purpose (docs/faults.md). at_s counts from the start of tracking
+    (the mission's track_at_s), the same moment in lockstep and realtime, with every
+    autopilot (a SITL's boot moves the start in sim time)."""
+
+    kind: Literal["link_down", "link_burst", "sensor_outage", "tether_break", "agent_kill"]
+    uav: Annotated[int, Field(ge=1)]
+    at_s: NonNegative
+    duration_s: Positive | None = None  # link_down, link_burst, sensor_outage
+    # link_burst: each position sample lost with this probability, the others this late
+    loss: Annotated[float, Field(ge=0, le=1)] = 0.0
+    delay_s: NonNegative = 0.0
+    # sensor_outage: which of the scenario's position sensors stops measuring the UAV
+    sensor: Literal["optitrack", "rtk", "gps"] | None = None
 
 
 class Scenario(_Strict):
@@ -552,6 +577,7 @@ class Scenario(_Strict):
     agent: AgentSection = AgentSection()
     mission: MissionSection = MissionSection()
     report: ReportSection = ReportSection()
+    faults: list[FaultSection] = []
 
 
 @dataclass(frozen=True)
@@ -734,6 +760,28 @@ def parse_overrides(items) -> dict[str, Any]:
     return out
 
 
+def parse_faults(items) -> list[dict[str, Any]]:
+    """`--fault KIND:KEY=VALUE,...` items as [[faults]] tables (values TOML, as --set's)."""
+    out = []
+    for item in items or ():
+        kind, _, rest = item.partition(":")
+        fault: dict[str, Any] = {"kind": kind.strip()}
+        for part in filter(None, (x.strip() for x in rest.split(","))):
+            key, sep, text = part.partition("=")
+            if not sep or not key.strip():
+                raise ConfigError(
+                    f"--fault {item!r}: expected KIND:KEY=VALUE,..., e.g. "
+                    "link_down:uav=2,at_s=5,duration_s=3"
+                )
+            try:
+                value = tomllib.loads(f"v = {text.strip()}")["v"]
+            except tomllib.TOMLDecodeError:
+                value = text.strip()
+            fault[key.strip()] = value
+        out.append(fault)
+    return out
+
+
 INSTANCES = 8  # `--instance K`, K in 0..7: every port block below stays apart from the others
 INSTANCE_SLOTS = 20  # UAVs per instance (MAVLink and SITL ports: 10 apart per UAV)
 
@@ -782,7 +830,17 @@ def set_args(overrides: dict[str, Any]) -> list[str]:
         return [(key, value)]
 
     pairs = [kv for key, value in overrides.items() for kv in flat(key, value)]
-    return [x for key, value in pairs for x in ("--set", f"{key}={json.dumps(value)}")]
+    return [x for key, value in pairs for x in ("--set", f"{key}={toml_value(value)}")]
+
+
+def toml_value(value) -> str:
+    """A TOML value for JSON data: JSON's scalars and arrays are TOML already; a table
+    (inside an array: `faults`) is written inline, its keys quoted."""
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{json.dumps(k)} = {toml_value(v)}" for k, v in value.items()) + "}"
+    if isinstance(value, list):
+        return "[" + ", ".join(toml_value(v) for v in value) + "]"
+    return json.dumps(value)
 
 
 def _apply_overrides(data: dict, overrides: dict[str, Any], path: Path) -> None:
@@ -842,6 +900,7 @@ def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> Co
         problems.append(f"{path}: key 'analysis.accel_direction' = [0, 0, 0]: not a direction")
     _check_world(sc, path, problems)
     _check_mission(sc, path, problems)
+    _check_faults(sc, path, problems)
     if problems:
         raise ConfigError("\n".join(problems))
     uav = load_uav_profile(_profile_path(sc.uav.profile, "uav", path, "uav.profile"))
@@ -901,6 +960,12 @@ def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> Co
         raise ConfigError(
             f"{path}: key 'sensors.position' = {list(ss.position)!r}: two sensors of one kind"
         )
+    for k, f in enumerate(sc.faults):
+        if f.kind == "sensor_outage" and f.sensor not in kinds:
+            raise ConfigError(
+                f"{path}: key 'faults[{k}].sensor' = {f.sensor!r}: the scenario's position "
+                f"sensors are {kinds}"
+            )
     return Config(path, sc, uav, payload, imu, pos, pay, dict(overrides or {}))
 
 
@@ -915,6 +980,40 @@ def _check_mission(sc: Scenario, path: Path, problems: list[str]) -> None:
             f"{path}: key 'report.settle_s' = {sc.report.settle_s}: leaves no steady-state "
             f"window in mission.track_s = {sc.mission.track_s}"
         )
+
+
+def _check_faults(sc: Scenario, path: Path, problems: list[str]) -> None:
+    killed: set[int] = set()
+    for k, f in enumerate(sc.faults):
+        key = f"{path}: key 'faults[{k}]"
+        if f.uav > sc.uav.count:
+            problems.append(f"{key}.uav' = {f.uav}: the scenario has UAVs 1..{sc.uav.count}")
+        timed = f.kind in TIMED_FAULTS
+        if timed and f.duration_s is None:
+            problems.append(f"{key}.duration_s': missing (a {f.kind} lasts a stated time)")
+        if not timed and f.duration_s is not None:
+            problems.append(
+                f"{key}.duration_s' = {f.duration_s}: a {f.kind} is for good (no duration)"
+            )
+        if f.kind == "link_burst" and f.loss == 0 and f.delay_s == 0:
+            problems.append(f"{key}': a link_burst needs a loss or a delay_s above 0")
+        if f.kind != "link_burst" and (f.loss or f.delay_s):
+            problems.append(f"{key}': loss and delay_s are a link_burst's, not a {f.kind}'s")
+        if (f.kind == "sensor_outage") != (f.sensor is not None):
+            problems.append(
+                f"{key}.sensor': a sensor_outage names its sensor, and nothing else does"
+            )
+        if f.kind == "tether_break" and sc.tethers is None:
+            problems.append(f"{key}.kind' = 'tether_break': the scenario has no tethers")
+        if f.kind == "agent_kill":
+            if f.uav in killed:
+                problems.append(f"{key}.uav' = {f.uav}: that agent is killed twice")
+            killed.add(f.uav)
+        if f.at_s >= sc.mission.track_s:
+            problems.append(
+                f"{key}.at_s' = {f.at_s}: after the tracking (mission.track_s = "
+                f"{sc.mission.track_s}): it would never happen"
+            )
 
 
 def check_mission_fits_plan(cfg: Config) -> None:

@@ -24,7 +24,10 @@ their ACKs happen while sim time stands still, and a run is a function of its se
 from __future__ import annotations
 
 import json
+import os
 import queue
+import signal
+import sys
 import time
 from pathlib import Path
 
@@ -37,6 +40,7 @@ from ..bus.keys import agent_key, ended_key, mission_key, world_key
 from ..bus.session import (
     bus_links,
     bus_security,
+    declare_presence,
     declare_publisher,
     log_drop,
     newest_samples,
@@ -45,6 +49,7 @@ from ..bus.session import (
 )
 from ..config import Config, ConfigError
 from ..dialects import BUILTIN_FLIGHT_CUSTOM_VERSION, dialect_of_heartbeat
+from ..faults import fault_windows, kill_step, sample_arrival_step
 from ..mavlink import mavlink2 as ml
 from ..mavlink import mavutil
 from ..serve import BusyReporter
@@ -58,7 +63,6 @@ POS_ONLY = (0b111 << 3) | (0b111 << 6) | (1 << 10) | (1 << 11)
 # velocity targets (zero in _target): "stay", in any frame, before the local origin is known
 VEL_ONLY = (0b111 << 0) | (0b111 << 6) | (1 << 10) | (1 << 11)
 COMPANION_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
-RELEASE_ALL = 2**63 - 1  # the gate of an agent that is done
 # Position samples kept between two ticks: 64 at 10 Hz covers a 640 Hz stream (OptiTrack
 # runs at 120 Hz, RTK at 10-20 Hz); older ones are dropped unread.
 POSITION_RING = 64
@@ -193,6 +197,17 @@ class Agent:
         self.tracking = False
         self.tick_started = 0.0  # wall time at which the current tick was taken
         self.missed_ticks = 0  # realtime: tracking ticks passed over, the agent being late
+        # [[faults]] on this agent: its link's (timed when the mission comes), its kill
+        self.faults = [
+            f
+            for f in sc.faults
+            if f.uav == uav_id and f.kind in ("link_down", "link_burst", "agent_kill")
+        ]
+        self.link_windows: list = []
+        self.kill_at_step: int | None = None
+        self.link = {"samples": 0, "lost": 0, "delayed": 0}  # samples in a link fault
+        self.position_loss_s = a.position_loss_s
+        self.position_losses: list[list[float]] = []  # [from, to] sim s: no targets sent
         self.stop_reason: str | None = None
         self._stop = False
 
@@ -245,17 +260,26 @@ class Agent:
             return
         held, later = self.position_later, []
         while (sample := self.position_ring.try_recv()) is not None:
-            held.append(sample.payload.to_bytes())
+            data = sample.payload.to_bytes()
+            # a faulty link decides every sample's fate as it comes, read or not (decoding
+            # each costs ~30 µs: only an agent with link faults does it)
+            held.append(self._through_link(data) if self.link_windows else data)
         latency = self.position_latency_steps
         while held:  # newest first; an older one only if the newer is unusable
-            data = held.pop()
-            try:
-                msg = (m.Pose if self.source == "optitrack" else m.GnssFix).decode(data)
-            except m.DecodeError as err:
-                self._dropped(self.source, err)
-                continue
-            if msg.step + latency > step:
-                later.append(data)
+            item = held.pop()
+            if item is None:
+                continue  # lost on the link, or malformed
+            if isinstance(item, tuple):  # through the link: (arrival step, message)
+                arrival, msg = item
+            else:
+                msg = self._decode_position(item)
+                if msg is None:
+                    continue
+                arrival = msg.step + latency
+            if arrival > step:
+                later.append((arrival, msg))
+            elif self.pos_stamp is not None and msg.step <= self.pos_stamp:
+                break  # a delayed sample older than the one in hand
             elif self.source == "optitrack":
                 self.pos, self.pos_stamp = msg.pos_enu_m, msg.step
                 break
@@ -265,6 +289,31 @@ class Agent:
                 break
         held.clear()  # older than the one read
         held.extend(reversed(later))
+
+    def _decode_position(self, data: bytes):
+        try:
+            return (m.Pose if self.source == "optitrack" else m.GnssFix).decode(data)
+        except m.DecodeError as err:
+            self._dropped(self.source, err)
+            return None
+
+    def _through_link(self, data: bytes) -> tuple | None:
+        """A sample through this agent's faulty link (faults.sample_arrival_step):
+        (arrival step, message), or None if lost."""
+        msg = self._decode_position(data)
+        if msg is None:
+            return None
+        published = msg.step + self.position_latency_steps
+        arrival = sample_arrival_step(
+            self.link_windows, self.cfg.scenario.seed, self.id, published, self.rate
+        )
+        if any(w.active(published / self.rate) for w in self.link_windows):
+            self.link["samples"] += 1
+            if arrival is None:
+                self.link["lost"] += 1
+                return None
+            self.link["delayed"] += arrival > published
+        return None if arrival is None else (arrival, msg)
 
     def _dropped(self, stream: str, err) -> None:
         """A bad sample from the bus: dropped, counted and logged (docs/bus.md)."""
@@ -295,12 +344,26 @@ class Agent:
                 break
         if self.realtime:
             self._catch_up()
+        if self.kill_at_step is not None and self.step >= self.kill_at_step:
+            self._killed()
         self._read_position(self.step)  # once, for the tick this period goes on from
         self.tick_started = time.monotonic()  # the period's start, for its jitter
         self._pump()
         self._companion_heartbeat()
         if self._stop:
             raise AgentFailed(self.stop_reason or "stopped")
+
+    def _killed(self) -> None:
+        """A [[faults]] agent_kill: SIGKILL to this process at the tick's start, before it
+        sends anything for the tick, so that every MAVLink message it ever sent was counted
+        in a state it published (the autopilot's gate: docs/faults.md)."""
+        print(
+            f"agent {self.id}: killed at sim time {self.t:.3f} s by the scenario's faults "
+            "(agent_kill: SIGKILL)",
+            file=sys.stderr,
+            flush=True,
+        )
+        os.kill(os.getpid(), signal.SIGKILL)
 
     def _catch_up(self) -> None:
         """Realtime: the ticks that have arrived since, and on from the newest one.
@@ -571,6 +634,8 @@ class Agent:
 
     def _run(self, session, ready) -> dict:
         self.pub_state = declare_publisher(session, agent_key(self.run_name, self.id))
+        # while this process lives: its autopilot's gate and the ground station hear it go
+        self.presence = declare_presence(session, agent_key(self.run_name, self.id))
         put = self.inbox.put
         subs = [
             self._subscribe(
@@ -619,7 +684,7 @@ class Agent:
             self.stop_reason = self.stop_reason or f"{type(err).__name__}: {err}"
             raise
         finally:
-            self._publish_state(RELEASE_ALL)  # done or failed: never hold the world
+            self._publish_state(m.RELEASE_ALL)  # done or failed: never hold the world
             for s in subs:
                 s.undeclare()
         return self.summary()
@@ -666,6 +731,9 @@ class Agent:
             self._keepalive()
         ms = self.mission
         track_at, track_s = float(ms["track_at_s"]), float(ms["track_s"])
+        windows = fault_windows(self.faults, track_at)
+        self.link_windows = [w for w in windows if w.kind != "agent_kill"]
+        self.kill_at_step = kill_step(windows, self.id, self.rate)
         if self.ref.plan is not None and track_s > self.ref.plan.t_s[-1] + 1e-9:
             raise AgentFailed(
                 f"the mission tracks {track_s} s; this agent planned {self.ref.plan.t_s[-1]} s "
@@ -700,7 +768,8 @@ class Agent:
         self._track(track_at, track_s)
         self.tracking = False
         self._set_phase("land")
-        if self._command(ml.MAV_CMD_NAV_LAND) != 0:
+        # a vehicle that a failsafe has landed and disarmed already (a fault) is down
+        if self.armed and self._command(ml.MAV_CMD_NAV_LAND) != 0:
             raise self._refused("to land")
         self._wait_for(
             "landed and disarmed", lambda: not self.armed, float(ms.get("land_timeout_s", 60))
@@ -770,9 +839,12 @@ class Agent:
         delivered = np.zeros(3)  # the acceleration the autopilot delivered: u through its lag
         lag = self.command_lag_s
         alpha = 1.0 - np.exp(-self.period / lag) if lag > 0 else 1.0
+        last_fresh_s = self.t
         while True:
             tau = self.t - track_at
             if tau > track_s + 1e-9:
+                if self.position_losses and self.position_losses[-1][1] is None:
+                    self.position_losses[-1][1] = self.t
                 return
             rd, vd, ad = self.ref.sample(tau)
             r = self.pos.copy()
@@ -783,9 +855,18 @@ class Agent:
                 # command model carries): an older sample, read when the newer ones were lost,
                 # is not taken for one of the tick's time
                 t_obs = tau if self.wall_clock else self._sample_time(track_at)
+                if self.position_losses and self.position_losses[-1][1] is None:
+                    # back after a loss: the observers start again from this sample (their
+                    # predictions ran open-loop for the whole loss), the vehicle braked
+                    self.position_losses[-1][1] = self.t
+                    eso.reset(r, t_obs)
+                    own_velocity = VelocityKalman(self.pid_accel_sigma, self.position_sigma_m)
+                    u[:] = 0.0
+                    delivered[:] = 0.0
                 eso.update(t_obs, r, delivered)
                 own_velocity.update(t_obs, r)
                 used_stamp = self.pos_stamp
+                last_fresh_s = self.t
             else:
                 # no new sample (an occlusion, a dropped fix): the observers predict instead
                 # of reading a standing UAV into ξ̂, and the laws take the predicted
@@ -795,6 +876,17 @@ class Agent:
                 own_velocity.predict(tau)
                 r = (eso.x if self.controller == "eso" else own_velocity.position).copy()
                 self.stale_ticks += 1
+                if self.t - last_fresh_s > self.position_loss_s + 1e-9:
+                    # lost: no targets, so that the autopilot's own failsafe acts (ArduPilot
+                    # GUIDED: brake and hold after GUID_TIMEOUT; PX4: offboard loss)
+                    if not self.position_losses or self.position_losses[-1][1] is not None:
+                        self.position_losses.append([self.t, None])
+                        self.stream = None
+                    self.log.update(pos_des_m=rd, vel_des_m_s=vd, accel_cmd_m_s2=np.full(3, np.nan))
+                    self.errors.append(float(np.linalg.norm(r - rd)))
+                    self.tick_wall.append(self.tick_started)
+                    self._next_tick()
+                    continue
             if self.controller == "eso":
                 u = eso_output_feedback(r, eso.velocity, eso.xi, rd, vd, ad, self.k1, self.k2)
             else:
@@ -835,6 +927,9 @@ class Agent:
             "mean_error_m": float(err.mean()),
             "max_error_m": float(err.max()),
             "stop_reason": self.stop_reason or "landed",
+            "link_fault_samples": self.link,
+            # [from, to] sim s with no position for over agent.position_loss_s: no targets
+            "position_losses": self.position_losses,
             "params": self.params_report,
             "dropped_samples": self.dropped,
         }

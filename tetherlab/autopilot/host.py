@@ -18,6 +18,7 @@ from collections import deque
 
 from ..bus import messages as m
 from ..bus.keys import agent_key
+from ..bus.session import on_departure
 from ..config import Config
 from .process import Autopilot
 
@@ -76,12 +77,13 @@ class AutopilotHost:
         if self.gate_agents:
             put = self.queue.put
             for u in self.aps:
-                self.subs.append(
+                key = agent_key(self.run_name, u)
+                self.subs += [
                     session.declare_subscriber(
-                        agent_key(self.run_name, u),
-                        lambda s, u=u: put((u, ("agent", None, s.payload.to_bytes()))),
-                    )
-                )
+                        key, lambda s, u=u: put((u, ("agent", None, s.payload.to_bytes())))
+                    ),
+                    on_departure(session, key, lambda _k, u=u: put((u, ("agent_gone", None, b"")))),
+                ]
 
     def ready_info(self) -> list[dict]:
         return [

@@ -24,6 +24,7 @@ from ..bus.session import (
     bus_security,
     declare_publisher,
     log_drop,
+    on_departure,
     open_session,
     world_ended,
 )
@@ -336,6 +337,11 @@ class Autopilot:
             return
         if st.uav == self.id:
             self.gate = (st.release_step, st.mav_sent)
+
+    def on_agent_gone(self) -> None:
+        """The agent's process is gone (its presence token ended: killed, crashed, or done):
+        it holds no step back; what it sent before is still waited for."""
+        self.gate = (m.RELEASE_ALL, self.gate[1] if self.gate else 0)
 
     def _gate_open(self, clock: m.Clock) -> bool:
         """With gate_agent, a clock is answered only once the agent has released its step
@@ -914,6 +920,9 @@ class Autopilot:
         elif kind == "agent":
             self.on_agent(data)
             self._try_clock()
+        elif kind == "agent_gone":
+            self.on_agent_gone()
+            self._try_clock()
         elif kind == "peer_open":
             # a new client hears a HEARTBEAT at once, even while sim time stands still
             self.link.send(self.heartbeat(), only=who)
@@ -947,10 +956,15 @@ class Autopilot:
                     session.declare_subscriber(ended_key(self.run_name), world_ended(self.stop))
                 )
                 if self.gate_agent:
+                    key = agent_key(self.run_name, self.id)
                     subs.append(
                         session.declare_subscriber(
-                            agent_key(self.run_name, self.id),
-                            lambda s: self.inbox.put(("agent", None, s.payload.to_bytes())),
+                            key, lambda s: self.inbox.put(("agent", None, s.payload.to_bytes()))
+                        )
+                    )
+                    subs.append(
+                        on_departure(
+                            session, key, lambda _k: self.inbox.put(("agent_gone", None, b""))
                         )
                     )
                 if ready:

@@ -47,7 +47,8 @@ def access_policy(n_uavs: int) -> dict:
         rules.append(
             {
                 "id": rule,
-                "messages": ["put", "delete"],
+                # a presence token too: no one else may say that an agent is alive
+                "messages": ["put", "delete", "liveliness_token"],
                 "flows": ["ingress"],
                 "permission": "deny",
                 "key_exprs": [f"{PREFIX}/*/{keys}"],

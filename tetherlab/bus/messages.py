@@ -176,6 +176,9 @@ class Pose(Message):
             raise DecodeError("Pose.quat: not a unit quaternion")
 
 
+# AgentStatus.release_step of an agent that is done (or gone): it holds no step back
+RELEASE_ALL = 2**63 - 1
+
 FIX_NONE, FIX_3D, FIX_RTK_FLOAT, FIX_RTK_FIXED = 1, 3, 5, 6  # GPS_RAW_INT's fix_type values
 
 # What a sensor can report at all, per axis: a MEMS IMU's full scale (±16 g, ±2000 °/s,

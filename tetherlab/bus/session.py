@@ -149,6 +149,22 @@ def newest_samples(capacity: int):
     return zenoh.handlers.RingChannel(capacity)
 
 
+def declare_presence(session: zenoh.Session, key: str):
+    """A liveliness token at `key`: while this process's session lives, its peers see it;
+    when the process ends, however (a SIGKILL too: its links close), they hear it go."""
+    return session.liveliness().declare_token(key)
+
+
+def on_departure(session: zenoh.Session, key: str, gone):
+    """`gone(key)` when a presence token at `key` (a wildcard may match several) ends."""
+
+    def handler(sample) -> None:
+        if sample.kind == zenoh.SampleKind.DELETE:
+            gone(str(sample.key_expr))
+
+    return session.liveliness().declare_subscriber(key, handler)
+
+
 def log_drop(who: str, stream: str, why, count: int) -> None:
     """A dropped bus sample on stderr: the first ten of a stream, then every thousandth
     with the count so far (every one is counted; a flood, or a world of another scenario

@@ -254,9 +254,10 @@ class ProcessGroup:
                     return None
         return None
 
-    def first_exit(self, poll_s: float = 0.2, may_finish=(), check=None):
+    def first_exit(self, poll_s: float = 0.2, may_finish=(), check=None, killed=()):
         """Block until a child exits (returns it) or the group is stopping (returns None).
-        Children named in `may_finish` that exit with code 0 are done, not returned.
+        Children named in `may_finish` that exit with code 0 are done, not returned, and so
+        are those named in `killed` that die of SIGKILL (a fault the run injects).
         `check()`, called every poll, may end the wait by raising (a stalled run)."""
         stop = self.stopping
         while not stop.is_set():
@@ -264,7 +265,9 @@ class ProcessGroup:
                 check()
             for c in self.children:
                 code = c.proc.poll()
-                if code is not None and not (code == 0 and c.name in may_finish):
+                done = code == 0 and c.name in may_finish
+                done |= code == -signal.SIGKILL and c.name in killed
+                if code is not None and not done:
                     return c
             stop.wait(poll_s)
         return None

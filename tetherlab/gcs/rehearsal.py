@@ -241,8 +241,9 @@ def rehearse(
             )
             ap.stepping(group, children)
         agents = {f"agent{i}" for i in range(1, n + 1)}
+        killed = {f"agent{f.uav}" for f in sc.faults if f.kind == "agent_kill"}
         stall.start()
-        ended = group.first_exit(may_finish=agents, check=stall.check)
+        ended = group.first_exit(may_finish=agents, check=stall.check, killed=killed)
         if ended is None or interrupted:  # a terminal's Ctrl-C reaches the children too
             reason = f"interrupted ({', '.join(interrupted)})"
         elif ended is children["gcs"] and ended.proc.returncode == 0:

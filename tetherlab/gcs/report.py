@@ -19,7 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import SinusoidTrajectory
+from ..config import FaultSection, SinusoidTrajectory
+from ..faults import FaultWindow, fault_windows
 from ..model.trajectory import Sinusoid
 from ..records import TRUTH_TAIL, agent_columns_of, uav_column
 from .verdict import autopilot_summaries, judge
@@ -95,6 +96,7 @@ def compute_report(run_dir: Path) -> tuple[dict, dict]:
     mass, f_max = cfg["uav"]["mass_kg"], cfg["uav"]["thrust_max_n"]
     series: dict = {"t": tt, "window": (w0, w1), "track_at": t0, "f_max": f_max, "uavs": []}
     uavs = []
+    errors_at: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # UAV: (tick t, true error)
     for i in range(1, n + 1):
         pos = np.column_stack([truth[uav_column(i, f"{a}_m")] for a in "xyz"])
         thrust, tension = truth[uav_column(i, "thrust_n")], truth[uav_column(i, "tension_n")]
@@ -107,6 +109,7 @@ def compute_report(run_dir: Path) -> tuple[dict, dict]:
         xi = np.column_stack([ag[c] for c in agent_columns_of("xi_est_m_s2")])[track]
         true_at = _interp(ta, tt, pos) if ta.size else np.zeros((0, 3))
         err = np.linalg.norm(true_at - des, axis=1)
+        errors_at[i] = (ta, err)
         err_meas = np.linalg.norm(meas - des, axis=1)
         t_true = np.interp(ta, tt, tension) if ta.size else np.zeros(0)
         t_est = mass * np.linalg.norm(xi, axis=1)
@@ -151,7 +154,8 @@ def compute_report(run_dir: Path) -> tuple[dict, dict]:
     events = [e for e in _jsonl(d / "world_events.jsonl") if e.get("t_s", 0.0) <= end_s] + [
         e
         for e in _jsonl(d / "events.jsonl")
-        if e.get("kind") == "phase" and e.get("phase") != "start"  # "start" may be unheard
+        if (e.get("kind") == "phase" and e.get("phase") != "start")  # "start" may be unheard
+        or e.get("kind") in ("vehicle", "agent_lost")
     ]
     events.sort(key=lambda e: (e.get("t_s", 0.0), e.get("kind", ""), e.get("body", "")))
     slack = [e for e in events if e.get("kind") == "tether_slack"]
@@ -210,7 +214,119 @@ def compute_report(run_dir: Path) -> tuple[dict, dict]:
             "uwb": _stats(np.linalg.norm(e_uwb[sel_u], axis=1)),
         }
         series.update(p_true=p_true, p_des=p_des, e_true=e_true, t_uwb=tu, e_uwb=e_uwb)
+    windows = fault_windows([FaultSection.model_validate(f) for f in sc.get("faults", [])], t0)
+    p_err = (tt, np.linalg.norm(series["e_true"], axis=1)) if "e_true" in series else None
+    report["faults"] = [
+        _fault_effect(
+            w,
+            t0 + float(mission["track_s"]),
+            errors_at,
+            p_err,
+            events,
+            run,
+            (tt, series["uavs"][w.uav - 1]["pos"]) if w.uav <= n else None,
+        )
+        for w in windows
+    ]
+    series["faults"] = [(f["start_s"], f["end_s"]) for f in report["faults"]]
     return report, series
+
+
+AFTERMATH_S = 20.0  # how long after a fault its UAV's events are listed with it
+
+
+def _fault_effect(
+    w: FaultWindow, track_end_s: float, errors_at, p_err, events, run, truth_pos=None
+) -> dict:
+    """A fault of the run: its interval, the errors before / during / after it (the UAV's
+    true tracking error at its agent's ticks, the payload's), what the UAV's vehicle, agent
+    and the world recorded from its start on, and the counts the processes kept of it."""
+    end = min(w.end_s if w.end_s is not None else track_end_s, track_end_s)
+    span = max(end - w.start_s, 0.0)
+
+    def stats(series, a, b):
+        if series is None:
+            return None
+        t, e = series
+        sel = (t >= a - 1e-9) & (t < b - 1e-9)
+        return {k: v for k, v in _stats(e[sel]).items() if k in ("mean_error_m", "max_error_m")}
+
+    uav_err = errors_at.get(w.uav)
+    body = f"uav{w.uav}"
+    followed = [
+        e
+        for e in events
+        if e.get("body") == body
+        and e.get("kind") in ("vehicle", "agent_lost", "fault", "phase", "touchdown")
+        and w.start_s - 1e-9 <= e.get("t_s", 0.0) <= end + AFTERMATH_S
+    ]
+    summaries = run.get("summaries") or {}
+    agent = summaries.get(f"agent{w.uav}") or {}
+    world = summaries.get("world") or {}
+    recorded: dict = {}
+    if w.kind in ("link_down", "link_burst"):
+        recorded = {
+            "link_fault_samples": agent.get("link_fault_samples"),
+            "position_losses": agent.get("position_losses"),
+        }
+    elif w.kind == "sensor_outage":
+        given = world.get("fault_samples") or {}
+        recorded = {"samples_not_given": given.get(f"{w.sensor}/{body}")}
+    elif w.kind == "agent_kill":
+        # no agent, no desired position: how far the vehicle went on from where it was
+        moved = None
+        if truth_pos is not None:
+            t, pos = truth_pos
+            sel = (t >= w.start_s) & (t <= end + AFTERMATH_S)
+            if sel.any():
+                moved = float(np.linalg.norm(pos[sel] - pos[sel][0], axis=1).max())
+        recorded = {
+            "exit_code": (run.get("exit_codes") or {}).get(f"agent{w.uav}"),
+            "moved_after_m": moved,
+        }
+    return {
+        "fault": w.kind,
+        "uav": w.uav,
+        "what": w.describe(),
+        "start_s": w.start_s,
+        "end_s": w.end_s,
+        "uav_error": {
+            "before": stats(uav_err, max(w.start_s - span, 0.0), w.start_s),
+            "during": stats(uav_err, w.start_s, end),
+            "after": stats(uav_err, end, end + span) if w.end_s is not None else None,
+        },
+        # the other UAVs' reaction: their errors over the same intervals
+        "other_uav_errors": {
+            str(u): {
+                "before": stats(series, max(w.start_s - span, 0.0), w.start_s),
+                "during": stats(series, w.start_s, end),
+            }
+            for u, series in errors_at.items()
+            if u != w.uav
+        },
+        "payload_error": {
+            "before": stats(p_err, max(w.start_s - span, 0.0), w.start_s),
+            "during": stats(p_err, w.start_s, end),
+        },
+        "followed": [_event_text(e) for e in followed],
+        "recorded": recorded,
+    }
+
+
+def _event_text(e: dict) -> str:
+    kind, t = e.get("kind"), e.get("t_s", 0.0)
+    if kind == "vehicle":
+        at = e.get("vehicle_time_s", t)
+        what = e.get("what")
+        detail = e.get("mode") if what == "mode" else e.get("text") if what == "text" else ""
+        return f"{at:.2f} s vehicle {what} {detail}".rstrip()
+    if kind == "phase":
+        return f"{t:.2f} s agent phase {e.get('phase')}"
+    if kind == "fault":
+        return f"{t:.2f} s fault {e.get('fault')} {e.get('what')}"
+    if kind == "agent_lost":
+        return f"{t:.2f} s agent lost" + (" (killed by the scenario)" if e.get("expected") else "")
+    return f"{t:.2f} s {kind}"
 
 
 def _measured_as_truth(d: Path, n: int) -> dict:
@@ -321,6 +437,7 @@ def report_markdown(r: dict, plots: bool = True) -> str:
             f"| UWB | {_fmt(p['uwb']['mean_error_m'])} | {_fmt(p['uwb']['std_error_m'])} | "
             f"{_fmt(p['uwb']['max_error_m'])} |",
         ]
+    lines += _faults_markdown(r.get("faults") or [])
     lines += [
         "",
         f"Tether slack events: {r['tether_slack_events']} "
@@ -347,6 +464,43 @@ def report_markdown(r: dict, plots: bool = True) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def _faults_markdown(faults: list[dict]) -> list[str]:
+    if not faults:
+        return []
+
+    def pair(s):
+        if not s or s.get("mean_error_m") is None:
+            return "-"
+        return f"{s['mean_error_m']:.3f} / {s['max_error_m']:.3f}"
+
+    lines = [
+        "",
+        "## Injected faults",
+        "",
+        "The scenario's [[faults]] (docs/faults.md): the UAV's true tracking error (mean / max, "
+        "m) over the fault's interval, the same length before it, and after it ends; the other "
+        "UAVs' and the payload's; and what followed on the UAV (its vehicle's mode changes and "
+        "texts, its agent) within 20 s of the fault's end. The report's window above includes "
+        "them.",
+        "",
+        "| fault | UAV before | during | after | other UAVs during | payload before | during "
+        "| what followed |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for f in faults:
+        ue, pe = f["uav_error"], f["payload_error"]
+        others = ", ".join(
+            f"{u}: {pair(o['during'])}" for u, o in f.get("other_uav_errors", {}).items()
+        )
+        followed = "; ".join(f["followed"][:8]) or "-"
+        lines.append(
+            f"| {f['what']} | {pair(ue['before'])} | {pair(ue['during'])} | "
+            f"{pair(ue['after'])} | {others or '-'} | {pair(pe['before'])} | "
+            f"{pair(pe['during'])} | {followed} |"
+        )
+    return lines
 
 
 def _snatch_text(s) -> str:
@@ -391,6 +545,8 @@ def _plots(series: dict, out: Path) -> None:
 
     def shade(ax):
         ax.axvspan(w0, w1, color="0.92", zorder=0, label="_window")
+        for a, b in series.get("faults", []):  # injected faults: red, to the end if for good
+            ax.axvspan(a, b if b is not None else t[-1], color="tab:red", alpha=0.12, zorder=0)
 
     def save(fig, name, legend_axes=None):
         if legend_axes is not None and legend_axes.get_legend_handles_labels()[0]:

@@ -35,23 +35,30 @@ from ..bus.session import (
     bus_security,
     declare_publisher,
     log_drop,
+    on_departure,
     open_session,
     world_ended,
 )
 from ..config import Config, ConfigError
+from ..dialects import dialect_of_heartbeat
 from ..mavlink import mavutil
 from ..records import AGENT_COLUMNS, UWB_COLUMNS
 from ..serve import announce
 
 ENDED = (m.PHASE["done"], m.PHASE["failed"])
+# what the station watches of a vehicle (events.jsonl: mode changes, arming, its texts);
+# the others give its time (time_boot_ms)
+_WATCHED = {"HEARTBEAT", "STATUSTEXT", "ATTITUDE", "LOCAL_POSITION_NED"}
 ALL_LANDED = "every agent landed and disarmed"  # the ground station's one good end
 
 
 class _TlogWriter:
-    """One more MAVLink client of an autopilot; every message it hears goes to a .tlog."""
+    """One more MAVLink client of an autopilot; every message it hears goes to a .tlog, and
+    to `observe` (the station's watch on the vehicle: mode, arming, STATUSTEXT)."""
 
-    def __init__(self, url: str, path: Path):
+    def __init__(self, url: str, path: Path, observe=None):
         self.url, self.path = url, path
+        self.observe = observe
         self.count = 0
         self.error: str | None = None
         self._stop = threading.Event()
@@ -94,6 +101,8 @@ class _TlogWriter:
                     self.count += 1
                     usec = int(time.time() * 1e6) & ~3
                     log.write(struct.pack(">Q", usec) + msg.get_msgbuf())
+                    if self.observe is not None and msg.get_type() in _WATCHED:
+                        self.observe(msg)
                 if time.monotonic() - flushed >= 1.0:  # a kill -9 loses at most a second
                     flushed = time.monotonic()
                     log.flush()
@@ -163,6 +172,14 @@ class GroundStation:
         self.last_row: dict[int, tuple] = {}
         self.last_status: dict = {}
         self.dropped: dict[str, int] = {}  # malformed samples by input
+        # each vehicle as its MAVLink says: armed (None: not heard yet), mode, its clock
+        self.armed: dict[int, bool | None] = dict.fromkeys(range(1, self.n + 1))
+        self.mode: dict[int, str | None] = dict.fromkeys(range(1, self.n + 1))
+        self.vehicle_ms: dict[int, int | None] = dict.fromkeys(range(1, self.n + 1))
+        # agents whose process went without a last state; those a [[faults]] agent_kill
+        # kills are expected to (their vehicles must then land on their own failsafes)
+        self.lost: set[int] = set()
+        self.killed = {f.uav for f in sc.faults if f.kind == "agent_kill"}
         self.stop_reason: str | None = None
         self._stop = False
 
@@ -226,9 +243,57 @@ class GroundStation:
         self.dropped[kind] = self.dropped.get(kind, 0) + 1
         log_drop("gcs", kind, why, self.dropped[kind])
 
-    def _handle(self, kind: str, data: bytes) -> None:
+    def _now_s(self) -> float:
+        """Sim time as the station knows it: its agents' latest tick."""
+        return max(self.agent_step.values()) / self.rate
+
+    def _on_vehicle(self, uav: int, msg) -> None:
+        if msg.get_srcSystem() != uav or msg.get_srcComponent() != 1:
+            return
+        t = msg.get_type()
+        if t in ("ATTITUDE", "LOCAL_POSITION_NED"):
+            self.vehicle_ms[uav] = int(msg.time_boot_ms)
+            return
+        ev = {"t_s": self._now_s(), "kind": "vehicle", "body": f"uav{uav}"}
+        if self.vehicle_ms[uav] is not None:
+            ev["vehicle_time_s"] = self.vehicle_ms[uav] / 1000.0
+        if t == "STATUSTEXT":
+            text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
+            self._event({**ev, "what": "text", "severity": int(msg.severity), "text": text})
+            return
+        armed = bool(msg.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        mode = dialect_of_heartbeat(msg.autopilot).mode_name(msg.custom_mode)
+        if mode != self.mode[uav]:
+            self.mode[uav] = mode
+            self._event({**ev, "what": "mode", "mode": mode})
+        if armed != self.armed[uav]:
+            self.armed[uav] = armed
+            self._event({**ev, "what": "armed" if armed else "disarmed"})
+
+    def _on_gone(self, key: str) -> None:
+        """An agent's presence ended: at its end (done, failed), or without a word (lost)."""
+        try:
+            uav = int(key.split("/")[-2])
+        except (ValueError, IndexError):
+            return
+        if uav in self.phase and self.phase[uav] not in ENDED and uav not in self.lost:
+            self.lost.add(uav)
+            self._event(
+                {
+                    "t_s": self._now_s(),
+                    "kind": "agent_lost",
+                    "body": f"uav{uav}",
+                    "expected": uav in self.killed,  # the scenario kills it
+                }
+            )
+
+    def _handle(self, kind: str, data) -> None:
         if kind == "agent":
             self._on_agent(data)
+        elif kind == "vehicle":
+            self._on_vehicle(*data)
+        elif kind == "gone":
+            self._on_gone(data)
         elif kind == "uwb":
             self._on_uwb(data)
         elif kind in ("events", "status"):
@@ -304,6 +369,9 @@ class GroundStation:
                     ),
                     # nothing more to record: stop with the world, saying so
                     session.declare_subscriber(ended_key(run), world_ended(self.stop)),
+                    on_departure(
+                        session, f"{PREFIX}/{run}/agent/*/state", lambda k: put(("gone", k))
+                    ),
                 ]
                 pub_mission = declare_publisher(session, mission_key(run))
                 if ready:  # before the .tlog writers' threads: pymavlink's prints (stdout,
@@ -318,7 +386,8 @@ class GroundStation:
                         for k in range(self.n)
                     ]
                     for i, url in enumerate(urls, 1):
-                        w = _TlogWriter(url, self.out / f"vehicle{i}.tlog")
+                        observe = lambda msg, i=i: put(("vehicle", (i, msg)))  # noqa: E731
+                        w = _TlogWriter(url, self.out / f"vehicle{i}.tlog", observe)
                         w.start()
                         tlogs.append(w)
                 self._loop(pub_mission)
@@ -345,6 +414,7 @@ class GroundStation:
             "phases": phases,
             "tlog_messages": {f"vehicle{i + 1}": w.count for i, w in enumerate(tlogs)},
             "tlog_errors": [w.error for w in tlogs if w.error],
+            "lost_agents": sorted(self.lost),
             "dropped_samples": self.dropped,
             "wall_time_s": time.monotonic() - wall0,
         }
@@ -383,7 +453,7 @@ class GroundStation:
                 self._progress()
                 for f in self.files:  # a kill -9 loses at most the last half second
                     f.flush()
-            if all(p in ENDED for p in phases):
+            if self._over():
                 # what is still queued belongs to the run
                 while True:
                     try:
@@ -391,5 +461,23 @@ class GroundStation:
                     except queue.Empty:
                         break
                 failed = [i for i, p in self.phase.items() if p == m.PHASE["failed"]]
-                self.stop_reason = f"agent(s) {failed} failed" if failed else ALL_LANDED
+                unexpected = sorted(self.lost - self.killed)
+                if failed:
+                    self.stop_reason = f"agent(s) {failed} failed"
+                elif unexpected:
+                    self.stop_reason = (
+                        f"agent(s) {unexpected} lost: the process ended without a last state"
+                    )
+                else:  # a killed agent's vehicle landed and disarmed on its own failsafes
+                    self.stop_reason = ALL_LANDED
                 return
+
+    def _over(self) -> bool:
+        """Every agent done or failed; an agent that is lost, once its vehicle has
+        disarmed (watched through its .tlog link; without one, at once)."""
+        for i, p in self.phase.items():
+            if p in ENDED:
+                continue
+            if i not in self.lost or (self.tlog and self.armed[i] is not False):
+                return False
+        return True

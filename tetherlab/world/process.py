@@ -30,9 +30,17 @@ from pathlib import Path
 import numpy as np
 
 from ..bus import messages as m
-from ..bus.keys import agent_key, ended_key, world_key
-from ..bus.session import bus_links, bus_security, declare_publisher, log_drop, open_session
+from ..bus.keys import agent_key, ended_key, mission_key, world_key
+from ..bus.session import (
+    bus_links,
+    bus_security,
+    declare_publisher,
+    log_drop,
+    on_departure,
+    open_session,
+)
 from ..config import Config
+from ..faults import fault_windows
 from ..records import truth_columns
 from ..scenario import flight_altitude_m, mean_airspeed_m_s
 from ..serve import announce
@@ -173,6 +181,11 @@ class World:
         self._gusting = False  # a gust was active at the last step
         self._state_drops: dict[int, int] = {}  # malformed agent states, by UAV, for the log
         self.events: list[dict] = []
+        # the faults the world injects (a tether that breaks, a sensor that stops), timed
+        # once the mission says when tracking starts; their state: not yet, on, over
+        self.world_faults = [f for f in sc.faults if f.kind in ("tether_break", "sensor_outage")]
+        self.fault_plan: list | None = None
+        self.fault_state: dict[int, str] = {}
         self.stop_reason: str | None = None
         self._stop = threading.Event()
         self.scheduling = "normal"  # what _ask_priority got
@@ -354,6 +367,10 @@ class World:
                 str(i + 1): float(k) / self.rate for i, k in enumerate(self.saturated_steps)
             },
             "events": len(self.events),
+            # a sensor_outage's effect: the samples each stopped sensor did not give a UAV
+            "fault_samples": {
+                f"{x.stream}/uav{u}": k for x in self.sensors for u, k in x.faulted_samples.items()
+            },
             "stop_reason": self.stop_reason,
             "drivers": self.assignment,
             "autopilots": {},  # the hosted ones' (a driver's summary replaces it)
@@ -392,12 +409,21 @@ class World:
         for d in self.drivers:
             d.open(session)
             self._opened.append(d)
-        self.agent_subs = [
-            session.declare_subscriber(
-                agent_key(run, u), lambda s, u=u: self._agent_state(u, s.payload.to_bytes())
+        self.agent_subs = []
+        for u in self.counters.lockstep_timeouts if self._track_releases() else []:
+            self.agent_subs += [
+                session.declare_subscriber(
+                    agent_key(run, u), lambda s, u=u: self._agent_state(u, s.payload.to_bytes())
+                ),
+                # an agent whose process is gone (killed, crashed) holds nothing back
+                on_departure(session, agent_key(run, u), lambda _key, u=u: self._agent_gone(u)),
+            ]
+        if self.world_faults:
+            self.agent_subs.append(
+                session.declare_subscriber(
+                    mission_key(run), lambda s: self._on_mission(s.payload.to_bytes())
+                )
             )
-            for u in (self.counters.lockstep_timeouts if self._track_releases() else [])
-        ]
 
     def _track_releases(self) -> bool:
         """Whether the world reads the agents' states: for the realtime start gate, or for a
@@ -417,6 +443,43 @@ class World:
             with self.port.cond:
                 self.port.agent_release[uav] = st.release_step
                 self.port.cond.notify_all()
+
+    def _agent_gone(self, uav: int) -> None:
+        with self.port.cond:
+            self.port.agent_release[uav] = m.RELEASE_ALL
+            self.port.cond.notify_all()
+
+    def _on_mission(self, payload: bytes) -> None:
+        """The mission's start of tracking times the world's faults (once)."""
+        if self.fault_plan is not None:
+            return
+        try:
+            track_at = float(json.loads(payload)["track_at_s"])
+        except (ValueError, KeyError, TypeError, RecursionError) as err:
+            log_drop("world", "mission", f"{type(err).__name__}: {err}", 1)
+            return
+        self.fault_plan = fault_windows(self.world_faults, track_at)
+
+    def _apply_faults(self, step: int) -> None:
+        """At a frame's start: the world's faults that begin or end by now."""
+        t = step / self.rate
+        for w in self.fault_plan:
+            state = self.fault_state.get(w.index)
+            if state is None and t >= w.start_s:
+                self.fault_state[w.index] = state = "on"
+                if w.kind == "tether_break":
+                    self.physics.break_tether(w.uav - 1)
+                else:
+                    for x in self.sensors:
+                        if x.stream == w.sensor:
+                            x.faulted.add(w.uav)
+                self._event(step, "fault", f"uav{w.uav}", fault=w.kind, what="start")
+            if state == "on" and w.end_s is not None and t >= w.end_s:
+                self.fault_state[w.index] = "over"
+                for x in self.sensors:
+                    if x.stream == w.sensor:
+                        x.faulted.discard(w.uav)
+                self._event(step, "fault", f"uav{w.uav}", fault=w.kind, what="end")
 
     def run(self, ready=None) -> dict:
         """Run until duration_s of sim time, a stop(), or a fatal error. `ready(info)` is
@@ -531,6 +594,8 @@ class World:
         drivers = self.drivers
         mid_tick = self.tick_steps // 2
         while step < total and not self._stop.is_set():
+            if self.fault_plan is not None:
+                self._apply_faults(step)
             clock = m.Clock(frame, step, self.rate, self.world_id)
             self._announce(clock)  # vehicles computing elsewhere start on it now
             ticking = step % self.tick_steps == 0

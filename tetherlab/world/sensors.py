@@ -131,6 +131,11 @@ class Sensor:
         self.out: np.ndarray | None = None
         self.p_outage_start = 1.0 - np.exp(-profile.outage_per_s * self.dt_s)
         self.p_outage_end = 1.0 - np.exp(-self.dt_s / profile.outage_mean_s)
+        # UAVs this sensor does not measure now (a [[faults]] sensor_outage), and how many of
+        # their samples it did not give; the draws are made all the same, so the noise
+        # after an outage is the run's without it
+        self.faulted: set[int] = set()
+        self.faulted_samples: dict[int, int] = {}
 
     def sample(self, snap: Snapshot) -> None:
         """Measure (if due), queue for publication after the latency, dropping some."""
@@ -148,8 +153,19 @@ class Sensor:
             self.out = np.where(self.out, u >= self.p_outage_end, u < self.p_outage_start)
             keep &= ~self.out
         for msg, k in zip(msgs, keep, strict=True):
+            uav = getattr(msg, "uav", 0)
+            if uav in self.faulted:
+                self.faulted_samples[uav] = self.faulted_samples.get(uav, 0) + 1
+                msg = self.without_signal(msg)
+                if msg is None:
+                    continue
             if k:
                 self.queue.append((snap.step + self.latency_steps, msg))
+
+    def without_signal(self, msg):
+        """What the sensor reports of a UAV it cannot measure (an outage): nothing (a
+        motion-capture body lost from view)."""
+        return None
 
     def pop_due(self, step: int) -> list:
         out = []
@@ -212,10 +228,17 @@ RTK_FIX, RTK_FLOAT, RTK_NONE = 0, 1, 2
 _RTK_FIX_TYPE = {RTK_FIX: m.FIX_RTK_FIXED, RTK_FLOAT: m.FIX_RTK_FLOAT, RTK_NONE: m.FIX_3D}
 
 
+def _no_fix(msg: m.GnssFix) -> m.GnssFix:
+    """A receiver that tracks too few satellites still reports, with fix type NO_FIX."""
+    zero = np.zeros(3)
+    return m.GnssFix(msg.uav, msg.step, m.FIX_NONE, zero, zero, 9999.0, 9999.0)
+
+
 class RtkSensor(Sensor):
     """A fix / float / none (single-point) Markov chain per UAV, each with its own noise."""
 
     stream = "rtk"
+    without_signal = staticmethod(_no_fix)
 
     def __init__(self, profile: RtkProfile, physics_rate_hz, n_uavs, rng):
         super().__init__(profile, physics_rate_hz, n_uavs, rng)
@@ -269,6 +292,7 @@ class GpsSensor(Sensor):
     """White noise on a Gauss-Markov bias (exact discretisation of its first-order process)."""
 
     stream = "gps"
+    without_signal = staticmethod(_no_fix)
 
     def __init__(self, profile: GpsProfile, physics_rate_hz, n_uavs, rng):
         super().__init__(profile, physics_rate_hz, n_uavs, rng)

@@ -360,6 +360,12 @@ class Physics:
             t, a, c, self._none_n, self._none_n, self._none_bodies, self._no_impulse
         )
 
+    def break_tether(self, i: int) -> None:
+        """Tether i (0-based) parts for good: slack now, and never taut again (a line of
+        infinite length carries nothing)."""
+        self.state.engaged[i] = False
+        self.p.U[i, ph.U_LEN] = np.inf
+
     def hover_command(self) -> np.ndarray:
         """The rotor command that keeps the current rotor speeds (open-loop hold)."""
         return self.state.rotor_speed.copy()
