@@ -152,7 +152,10 @@ def compute_report(run_dir: Path) -> tuple[dict, dict]:
     # until the launcher stops it, and that tail is not part of the run's figures
     end_s = max(float(_table(d / f"agent{i}.csv")["t_s"].max(initial=0.0)) for i in range(1, n + 1))
     events = [e for e in _jsonl(d / "world_events.jsonl") if e.get("t_s", 0.0) <= end_s] + [
-        e
+        # a vehicle's event at its own clock (time_boot_ms: sim time, for the built-in
+        # autopilot and ArduPilot SITL), not when the station heard it: a lockstep run's
+        # report is the same every time
+        {**e, "t_s": e["vehicle_time_s"]} if "vehicle_time_s" in e else e
         for e in _jsonl(d / "events.jsonl")
         if (e.get("kind") == "phase" and e.get("phase") != "start")  # "start" may be unheard
         or e.get("kind") in ("vehicle", "agent_lost")
@@ -316,10 +319,9 @@ def _fault_effect(
 def _event_text(e: dict) -> str:
     kind, t = e.get("kind"), e.get("t_s", 0.0)
     if kind == "vehicle":
-        at = e.get("vehicle_time_s", t)
         what = e.get("what")
         detail = e.get("mode") if what == "mode" else e.get("text") if what == "text" else ""
-        return f"{at:.2f} s vehicle {what} {detail}".rstrip()
+        return f"{t:.2f} s vehicle {what} {detail}".rstrip()
     if kind == "phase":
         return f"{t:.2f} s agent phase {e.get('phase')}"
     if kind == "fault":

@@ -168,6 +168,7 @@ class GroundStation:
         self.inbox: queue.Queue = queue.Queue()
         self.phase = dict.fromkeys(range(1, self.n + 1))
         self.agent_step = dict.fromkeys(range(1, self.n + 1), 0)
+        self.agent_release = dict.fromkeys(range(1, self.n + 1), 0)  # the last step released
         self.events: list[dict] = []
         self.last_row: dict[int, tuple] = {}
         self.last_status: dict = {}
@@ -218,6 +219,8 @@ class GroundStation:
             row += [f"{x:.10g}" for x in v]
         self.agent_csv[st.uav].writerow(row)
         self.agent_step[st.uav] = max(self.agent_step[st.uav], st.step)
+        if st.release_step != m.RELEASE_ALL:
+            self.agent_release[st.uav] = st.release_step
         if st.phase != self.phase[st.uav]:
             self.phase[st.uav] = st.phase
             self._event(
@@ -280,7 +283,9 @@ class GroundStation:
             self.lost.add(uav)
             self._event(
                 {
-                    "t_s": self._now_s(),
+                    # where its last state left it: lockstep holds the world there until
+                    # its presence ends (a time that does not depend on when that is heard)
+                    "t_s": self.agent_release[uav] / self.rate,
                     "kind": "agent_lost",
                     "body": f"uav{uav}",
                     "expected": uav in self.killed,  # the scenario kills it
