@@ -4,6 +4,7 @@ sleeping, and always ended."""
 from __future__ import annotations
 
 import json
+import os
 import queue
 import random
 import signal
@@ -84,7 +85,7 @@ def free_px4_base(count: int) -> int:
 
 
 class Proc:
-    def __init__(self, args, cwd=None, new_session=False, stdin=False):
+    def __init__(self, args, cwd=None, new_session=False, stdin=False, env=None):
         self.p = subprocess.Popen(
             args,
             stdin=subprocess.PIPE if stdin else None,
@@ -93,6 +94,7 @@ class Proc:
             text=True,
             cwd=cwd,
             start_new_session=new_session,
+            env={**os.environ, **env} if env else None,
         )
         self.lines: queue.Queue = queue.Queue()
         self.stdout: list[str] = []

@@ -18,6 +18,7 @@ from conftest import tetherlab_cmd
 from procs import REPO, Proc, free_port
 
 from tetherlab import netns
+from tetherlab.bus.router import router_argv, router_env, router_kind, router_marker
 
 COMPOSE = Path(sys.executable).parent / "docker-compose"
 DOCKER = REPO / "docker"
@@ -119,9 +120,9 @@ def one_host(tmp_path_factory):
 def _fly_roles(runs: Path, address: dict[str, str], wrap, extra=()) -> dict:
     """The compose rehearsal's services as processes, each role's `command` with what a
     host changes: the router's and the world's addresses for the service names, the run
-    directory, ports of its own; `wrap(role, argv)` runs it where the role lives. zenohd is
-    not installed here: a Python session in router mode stands in for it, in the router's
-    place (tetherlab/bus/router.py). The report, once the station and the agents are done."""
+    directory, ports of its own; `wrap(role, argv)` runs it where the role lives. The router
+    is zenohd where it is installed, else a Python session in router mode stands in for it
+    (tetherlab/bus/router.py). The report, once the station and the agents are done."""
     services = _services()
     assert set(services) == {"zenohd", "world", "gcs", "agent1", "agent2", "agent3", "report"}
     assert "--gate-agents" in services["world"]["command"]
@@ -136,10 +137,9 @@ def _fly_roles(runs: Path, address: dict[str, str], wrap, extra=()) -> dict:
             out.append(a)
         return tetherlab_cmd() + out + (own if name != "report" else [])
 
-    router_argv = [sys.executable, "-m", "tetherlab.bus.router", router]
-    procs = {"zenohd": Proc(wrap("zenohd", router_argv))}
+    procs = {"zenohd": Proc(wrap("zenohd", router_argv(router)), env=router_env())}
     try:
-        procs["zenohd"].wait_for("READY")
+        procs["zenohd"].wait_for(router_marker())
         # the order compose starts them in (depends_on): the agents together (in realtime
         # the world starts its clock once every agent is up, and an agent is ready only on
         # its autopilot's first word, which comes on that clock)
@@ -227,5 +227,12 @@ def test_a_realtime_rehearsal_across_hosts(tmp_path, link):
         split = _fly_roles(runs, address, lambda role, a: netns.on(where[role], a), realtime)
     assert split["mode"] == "realtime" and split["status"] == "completed"
     assert all(u["mean_error_m"] < 0.1 for u in split["uavs"])
+    # what the network cost, per role: how late each heard the world (one clock here)
+    lags = split["receive_lag_ms"]
+    assert set(lags) >= {"agent1", "agent2", "agent3"}
+    assert all(0.0 <= lag["p50"] <= lag["p99"] for lag in lags.values())
+    if link == "wifi":  # the ticks cross the agents' delayed links: 5 ms at least
+        assert all(lags[f"agent{i}"]["p50"] >= 5.0 for i in (1, 2, 3))
+    print(f"router {router_kind()}: receive lag {json.dumps(lags)}")
     world = json.loads((runs / "compose" / "world_summary.json").read_text())
     assert world["real_time_factor"] == pytest.approx(1.0, abs=0.1)

@@ -109,10 +109,12 @@ def test_an_agent_counts_the_bad_samples_it_drops(tmp_path):
 
     path, _ = scenario(tmp_path, base="single.toml")
     agent = Agent(load_config(path), 1)  # no socket before run()
-    assert agent._take(b"") is None  # a bad tick
-    assert agent._take(m.Clock(1, 10, 1000, agent.cfg.world_id).encode()).step == 10
+    assert agent._take((0, b"")) is None  # a bad tick (inbox items: arrival ns, bytes)
+    sent = m.Clock(1, 10, 1000, agent.cfg.world_id, sent_unix_ns=5_000_000)
+    assert agent._take((7_500_000, sent.encode())).step == 10
+    assert agent.receive_lag.summary()["p50"] == 2.5  # ms, from the world's stamp
     # a tick of a world of another scenario on the same run name and endpoint
-    assert agent._take(m.Clock(2, 20, 1000, agent.cfg.world_id ^ 1).encode()) is None
+    assert agent._take((0, m.Clock(2, 20, 1000, agent.cfg.world_id ^ 1).encode())) is None
     # measured at step 3, published at 3 + the profile's 5 ms latency: before the tick at 10
     good = m.Pose(1, 3, np.array([1.0, 2.0, 3.0]), np.array([1.0, 0, 0, 0])).encode()
     # the newest sample is garbage: dropped, counted, and the one before it is read

@@ -19,7 +19,7 @@ from tetherlab.bus.session import open_session
 from tetherlab.config import load_config
 from tetherlab.scenario import plan_scenario
 
-VOLATILE = ("wall_time_s", "real_time_factor")  # wall-clock figures: never equal twice
+VOLATILE = ("wall_time_s", "real_time_factor", "receive_lag_ms")  # wall-clock: never equal twice
 
 
 def _config(tmp_path, base, name="scenario.toml", extra=""):
@@ -272,3 +272,21 @@ def test_the_report_names_the_largest_snatch_load(simulation):
     assert s["max_peak_tension_n"] == pytest.approx(
         s["max_impulse_n_s"] * np.sqrt(k / mu), rel=1e-3
     )
+
+
+def test_the_report_says_how_late_each_process_heard_the_world(simulation):
+    """Issue 15: each process's receive lag of the world's stamped messages (the world's
+    wall clock at publication against the receiver's at arrival): every agent heard every
+    tick of its flight (a tick per 0.1 s of the 30 s it tracked), the ground station the
+    world's status once a second; on one host the lag is never negative, and the report's
+    line names every process."""
+    _, reports, tmp = simulation
+    for r in reports:
+        lags = r["receive_lag_ms"]
+        assert set(lags) == {"agent1", "agent2", "agent3", "gcs"}
+        for name, lag in lags.items():
+            assert 0.0 <= lag["p50"] <= lag["p99"] <= lag["max"], name
+            assert lag["samples"] >= (300 if name.startswith("agent") else 20), name
+            assert lag["of"] == ("world tick" if name.startswith("agent") else "world status")
+    md = (tmp / "run1" / "report.md").read_text()
+    assert "Receive lag of the world's messages" in md and "agent3 " in md

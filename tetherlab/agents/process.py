@@ -36,7 +36,7 @@ import numpy as np
 from .. import frames
 from ..ardupilot_params import names_of, read_parm, same_value
 from ..bus import messages as m
-from ..bus.keys import agent_key, ended_key, mission_key, world_key
+from ..bus.keys import agent_key, agent_summary_key, ended_key, mission_key, world_key
 from ..bus.session import (
     bus_links,
     bus_security,
@@ -156,6 +156,7 @@ class Agent:
         self.target_sent = False  # a target went out since the last tick
         self.flight_custom_version: bytes | None = None  # AUTOPILOT_VERSION's build id
         self.dropped: dict[str, int] = {}  # malformed bus samples, by stream
+        self.receive_lag = m.ReceiveLag("world tick")
         # the lag model of the autopilot flown (an ArduCopter found by the parameter check
         # of a vehicle flown elsewhere takes [ardupilot] autopilot_lag_s)
         self.autopilot_lag_s = a.autopilot_lag_s
@@ -238,12 +239,14 @@ class Agent:
             self.last_state_wall = time.monotonic()
             self.pub_state.put(self.last_state)
 
-    def _take(self, data: bytes) -> m.Clock | None:
-        """Decode one tick from the inbox."""
+    def _take(self, item: tuple[int, bytes]) -> m.Clock | None:
+        """Decode one tick from the inbox: (its arrival, wall clock ns; its bytes)."""
+        received, data = item
         try:
             tick = m.Clock.decode(data)
             if tick.world != self.cfg.world_id:
                 raise m.DecodeError(m.other_world(tick, self.cfg, self.run_name))
+            self.receive_lag.add(tick.sent_unix_ns, received)
             return tick
         except m.DecodeError as err:
             self._dropped("tick", err)
@@ -634,6 +637,7 @@ class Agent:
 
     def _run(self, session, ready) -> dict:
         self.pub_state = declare_publisher(session, agent_key(self.run_name, self.id))
+        self.pub_summary = declare_publisher(session, agent_summary_key(self.run_name, self.id))
         # while this process lives: its autopilot's gate and the ground station hear it go
         self.presence = declare_presence(session, agent_key(self.run_name, self.id))
         put = self.inbox.put
@@ -652,7 +656,7 @@ class Agent:
                 self._subscribe(
                     session,
                     world_key(self.run_name, "tick", self.id),
-                    lambda s: put(s.payload.to_bytes()),
+                    lambda s: put((time.time_ns(), s.payload.to_bytes())),
                 )
             )
             self.position_ring = self._subscribe(
@@ -684,6 +688,9 @@ class Agent:
             self.stop_reason = self.stop_reason or f"{type(err).__name__}: {err}"
             raise
         finally:
+            # its figures to the ground station first, then the end: the station keeps
+            # what has come when every agent has ended
+            self.pub_summary.put(json.dumps(self.summary()))
             self._publish_state(m.RELEASE_ALL)  # done or failed: never hold the world
             for s in subs:
                 s.undeclare()
@@ -928,6 +935,7 @@ class Agent:
             "max_error_m": float(err.max()),
             "stop_reason": self.stop_reason or "landed",
             "link_fault_samples": self.link,
+            "receive_lag_ms": self.receive_lag.summary(),
             # [from, to] sim s with no position for over agent.position_loss_s: no targets
             "position_losses": self.position_losses,
             "params": self.params_report,

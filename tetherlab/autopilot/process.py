@@ -187,6 +187,7 @@ class Autopilot:
             "skipped_clocks": 0,
             "dropped_samples": 0,  # malformed bus samples (clock, sensors, agent state)
         }
+        self.receive_lag = m.ReceiveLag("world clock")  # a bus autopilot's (hosted: none)
         self.frame = -1
         self.gate_agent = gate_agent
         self.gate: tuple[int, int] | None = None  # the agent's (release_step, mav_sent)
@@ -893,10 +894,12 @@ class Autopilot:
         realtime a backlog of clocks means this process fell behind, and answering stale
         frames would only add latency (lockstep never queues more than one)."""
         clocks: dict[int, m.Clock | None] = {}  # batch index -> its clock (None: malformed)
+        now = time.time_ns()  # a batch is taken as soon as its first item has come
         for k, (kind, who, data) in enumerate(batch):
             if kind == "world" and who.endswith("/clock"):
                 try:  # a malformed sample must not stand in for the real Clock
                     clocks[k] = self._clock_of(data)
+                    self.receive_lag.add(clocks[k].sent_unix_ns, now)
                 except m.DecodeError as err:
                     clocks[k] = None
                     self._dropped("clock", err)
@@ -1006,4 +1009,5 @@ class Autopilot:
             "dropped_clients": self.link.dropped_clients,
             "ignored_datagrams": self.link.ignored_datagrams,
             "unsendable_messages": self.link.unsendable,
+            "receive_lag_ms": self.receive_lag.summary(),
         }

@@ -4,13 +4,13 @@ own, the world and the Zenoh router on one, the ground station on another, each 
 own, against the same run on one host (`tetherlab run`, peers on loopback); and a small
 sample's one-way latency through the router (half the round trip of a ping answered by an
 echo on another host, p50 and p99), against the same three processes on loopback. The
-router is zenohd when it is on PATH, else a Python session in router mode."""
+router is zenohd where it is installed, else a Python session in router mode
+(tetherlab/bus/router.py)."""
 
 from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
 import sys
 import tempfile
@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import netns
+from ..bus.router import router_argv, router_env, router_kind, router_marker
 from ..gcs.launcher import ProcessGroup, tetherlab_argv
 from ..gcs.rehearsal import rehearse, resolve
 from ..scale import symmetric_scenario
@@ -42,13 +43,6 @@ def _client(endpoint: str):
     return zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
 
 
-def _router_argv(endpoint: str) -> list[str]:
-    zenohd = shutil.which("zenohd")
-    if zenohd:
-        return [zenohd, "--listen", endpoint, "--no-multicast-scouting"]
-    return [sys.executable, "-m", "tetherlab.bus.router", endpoint]
-
-
 def _role(argv: list[str], ns: str | None) -> list[str]:
     return netns.on(ns, argv) if ns else argv
 
@@ -67,11 +61,16 @@ def _latency(router_ns, echo_ns, ping_ns, host: str) -> dict:
     me = [sys.executable, "-m", "tetherlab.bench.multihost"]
     procs = []
     try:
-        procs.append(
-            subprocess.Popen(_role(_router_argv(ep), router_ns), stdout=subprocess.PIPE, text=True)
+        router = subprocess.Popen(
+            _role(router_argv(ep), router_ns),
+            stdout=subprocess.PIPE,
+            text=True,
+            env={**os.environ, **router_env()},
         )
-        if not shutil.which("zenohd"):
-            procs[-1].stdout.readline()  # READY
+        procs.append(router)
+        for line in router.stdout:  # until it listens
+            if router_marker() in line:
+                break
         echo = subprocess.Popen(
             _role([*me, "echo", ep], echo_ns), stdout=subprocess.PIPE, text=True
         )
@@ -104,9 +103,10 @@ def _split_run(cfg_path: Path, hosts: dict, out: Path) -> dict:
     duration = ms.track_at_s + ms.track_s + ms.land_timeout_s + 30.0
     group = ProcessGroup(out / "logs")
     try:
-        r = group.start("router", netns.on(world_ns, _router_argv(router)), control=False)
-        if not shutil.which("zenohd"):
-            group.wait_ready(r, marker="READY")
+        r = group.start(
+            "router", netns.on(world_ns, router_argv(router)), control=False, env=router_env()
+        )
+        group.wait_ready(r, marker=router_marker())
         base = [str(cfg_path), *sets, "--run", run]
         world = ["world", *base, "--driver", "hosted:all", "--gate-agents", "--supervised"]
         world += ["--record", str(out), "--duration", str(duration)]
@@ -159,7 +159,7 @@ def run() -> dict:
         cfg = resolve(simulation, mode="lockstep", track_s=TRACK_S, sets=_own_ports(3))
         info = rehearse(cfg, tmp / "one")
         out["real_time_factor_one_host"] = info["real_time_factor"]
-        out["router"] = "zenohd" if shutil.which("zenohd") else "python (zenoh router mode)"
+        out["router"] = router_kind()
     return out
 
 

@@ -23,7 +23,8 @@ STREAMS = {
     "rtk": "GnssFix",
     "gps": "GnssFix",
     "actuators": "ActuatorCommand",
-    "state": "AgentStatus",
+    "state": "AgentStatus",  # also a liveliness token: agent i's process is alive
+    "summary": "JSON",  # agent/<i>/summary: its summary as it ends
     "mission": "JSON",
 }
 
@@ -50,6 +51,12 @@ def actuator_key(run: str, uav: int) -> str:
 
 def agent_key(run: str, uav: int) -> str:
     return key(run, "agent", uav, "state")
+
+
+def agent_summary_key(run: str, uav: int) -> str:
+    """Agent I's summary (JSON) as it ends: the ground station keeps it in the run directory,
+    so a run whose roles are on other hosts has every agent's figures where its report is."""
+    return key(run, "agent", uav, "summary")
 
 
 def mission_key(run: str) -> str:

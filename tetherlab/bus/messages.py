@@ -8,14 +8,16 @@ is the world's physics step at which the quantity was measured (time = step / ph
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import struct
+import time
 from dataclasses import dataclass, fields
 from typing import ClassVar
 
 import numpy as np
 
-SCHEMA_VERSION = 2  # 2: Clock carries its world's scenario digest
+SCHEMA_VERSION = 3  # 2: Clock carries its world's scenario digest; 3: and its send time
 _HEADER = struct.Struct("<BB")
 
 
@@ -115,11 +117,24 @@ class Clock(Message):
     """The world's clock at the start of control frame `frame` (lockstep: answer it)."""
 
     TYPE_ID = 1
-    LAYOUT = [("frame", "Q", 1), ("step", "Q", 1), ("physics_rate_hz", "I", 1), ("world", "I", 1)]
+    LAYOUT = [
+        ("frame", "Q", 1),
+        ("step", "Q", 1),
+        ("physics_rate_hz", "I", 1),
+        ("world", "I", 1),
+        ("sent_unix_ns", "Q", 1),
+    ]
     frame: int
     step: int
     physics_rate_hz: int
     world: int = 0  # the world's scenario digest (config.Config.world_id)
+    # the world's wall clock (CLOCK_REALTIME) as it published this clock: a receiver's lag
+    # (across hosts: plus the offset of their clocks, NTP's or PTP's business); 0: unstamped
+    sent_unix_ns: int = 0
+
+    def stamped(self) -> Clock:
+        """This clock as it leaves the world now."""
+        return dataclasses.replace(self, sent_unix_ns=time.time_ns())
 
     @property
     def time_s(self) -> float:
@@ -132,6 +147,33 @@ class Clock(Message):
             raise DecodeError(
                 f"Clock.step = {self.step}: {self.time_s:.4g} s, beyond MAVLink's time_boot_ms"
             )
+
+
+class ReceiveLag:
+    """How late a process receives the world's stamped messages, on the wall clock (ms):
+    the network's and the middleware's cost, as a user of a multi-host run needs to see it."""
+
+    CAP = 1_000_000  # samples kept (8 MB): an hour of 200 Hz clocks and more
+
+    def __init__(self, of: str):
+        self.of = of
+        self.ms: list[float] = []
+
+    def add(self, sent_unix_ns: int, received_unix_ns: int) -> None:
+        if sent_unix_ns and len(self.ms) < self.CAP:
+            self.ms.append((received_unix_ns - sent_unix_ns) / 1e6)
+
+    def summary(self) -> dict:
+        if not self.ms:
+            return {"of": self.of, "samples": 0}
+        a = np.asarray(self.ms)
+        return {
+            "of": self.of,
+            "samples": int(a.size),
+            "p50": float(np.percentile(a, 50)),
+            "p99": float(np.percentile(a, 99)),
+            "max": float(a.max()),
+        }
 
 
 @dataclass(frozen=True)

@@ -86,6 +86,10 @@ def compute_report(run_dir: Path) -> tuple[dict, dict]:
         if (d / "world_summary.json").is_file()
         else {}
     )
+    if not run.get("summaries") and (d / "summaries.json").is_file():
+        # the roles ran apart (no launcher): the summaries the ground station kept
+        kept = json.loads((d / "summaries.json").read_text())
+        run = {**run, "summaries": {**kept, **({"world": world} if world else {})}}
     saturated = world.get("rotor_saturated_s", {})
     t0 = float(mission["track_at_s"])
     w0, w1 = t0 + sc["report"]["settle_s"], t0 + float(mission["track_s"])
@@ -158,7 +162,8 @@ def compute_report(run_dir: Path) -> tuple[dict, dict]:
         {**e, "t_s": e["vehicle_time_s"]} if "vehicle_time_s" in e else e
         for e in _jsonl(d / "events.jsonl")
         if (e.get("kind") == "phase" and e.get("phase") != "start")  # "start" may be unheard
-        or e.get("kind") in ("vehicle", "agent_lost")
+        or e.get("kind") == "agent_lost"
+        or (e.get("kind") == "vehicle" and e.get("vehicle_time_s", 0.0) <= end_s)
     ]
     events.sort(key=lambda e: (e.get("t_s", 0.0), e.get("kind", ""), e.get("body", "")))
     slack = [e for e in events if e.get("kind") == "tether_slack"]
@@ -202,6 +207,13 @@ def compute_report(run_dir: Path) -> tuple[dict, dict]:
     verdict = judge(run, report, sc)
     report["status"], report["reason"] = verdict.status.value, verdict.reason
     report["health"] = run_health(run)
+    # what the network costs: how late each process received the world's stamped clock,
+    # tick or status (wall clock, so a figure of this run alone, as wall_time_s is)
+    report["receive_lag_ms"] = {
+        name: s["receive_lag_ms"]
+        for name, s in sorted((run.get("summaries") or {}).items())
+        if s and (s.get("receive_lag_ms") or {}).get("samples")
+    }
     if sc.get("trajectory") is not None and has_truth:
         traj = Sinusoid.from_config(SinusoidTrajectory.model_validate(sc["trajectory"]))
         p_true = np.column_stack([truth[c] for c in TRUTH_TAIL[:3]])  # payload x, y, z
@@ -396,6 +408,20 @@ def health_line(h: dict | None) -> str:
     )
 
 
+def _lag_line(lags: dict | None) -> str:
+    if not lags:
+        return "Receive lag: not recorded."
+    parts = [
+        f"{name} {v['p50']:.2f} / {v['p99']:.2f} / {v['max']:.2f} ({v['of']})"
+        for name, v in lags.items()
+    ]
+    return (
+        "Receive lag of the world's messages (wall clock, p50 / p99 / max ms): "
+        + "; ".join(parts)
+        + "."
+    )
+
+
 def _fmt(v, digits=4) -> str:
     return "—" if v is None else f"{v:.{digits}f}"
 
@@ -415,6 +441,7 @@ def report_markdown(r: dict, plots: bool = True) -> str:
         f"Tracking from {r['track_at_s']:.1f} s; steady-state window "
         f"{r['window_s'][0]:.1f}–{r['window_s'][1]:.1f} s (eqs. 48–49, n − 1).",
         health_line(r.get("health")),
+        _lag_line(r.get("receive_lag_ms")),
         "",
         "| UAV | mean error (m) | std (m) | max error (m) | max thrust (N) | thrust saturated (s) "
         "| mean tension (N) | ESO tension error (mean, %) |",

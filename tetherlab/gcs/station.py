@@ -173,6 +173,8 @@ class GroundStation:
         self.last_row: dict[int, tuple] = {}
         self.last_status: dict = {}
         self.dropped: dict[str, int] = {}  # malformed samples by input
+        self.receive_lag = m.ReceiveLag("world status")
+        self.agent_summaries: dict[str, dict] = {}  # as each agent ended (summaries.json)
         # each vehicle as its MAVLink says: armed (None: not heard yet), mode, its clock
         self.armed: dict[int, bool | None] = dict.fromkeys(range(1, self.n + 1))
         self.mode: dict[int, str | None] = dict.fromkeys(range(1, self.n + 1))
@@ -299,6 +301,13 @@ class GroundStation:
             self._on_vehicle(*data)
         elif kind == "gone":
             self._on_gone(data)
+        elif kind == "agent_summary":
+            obj = _json_object(data)
+            uav = obj.get("uav") if obj else None
+            if isinstance(uav, int) and 1 <= uav <= self.n:
+                self.agent_summaries[f"agent{uav}"] = obj
+            else:
+                self._dropped("agent summary", "not an agent's summary")
         elif kind == "uwb":
             self._on_uwb(data)
         elif kind in ("events", "status"):
@@ -309,6 +318,8 @@ class GroundStation:
                 self._event(obj)
             else:
                 self.last_status = obj
+                if isinstance(obj.get("sent_unix_ns"), int):
+                    self.receive_lag.add(obj["sent_unix_ns"], time.time_ns())
 
     # ---- the run ------------------------------------------------------------------------
 
@@ -367,6 +378,10 @@ class GroundStation:
                         world_key(run, "uwb"), lambda s: put(("uwb", s.payload.to_bytes()))
                     ),
                     session.declare_subscriber(
+                        f"{PREFIX}/{run}/agent/*/summary",
+                        lambda s: put(("agent_summary", s.payload.to_bytes())),
+                    ),
+                    session.declare_subscriber(
                         world_key(run, "events"), lambda s: put(("events", s.payload.to_bytes()))
                     ),
                     session.declare_subscriber(
@@ -396,6 +411,7 @@ class GroundStation:
                         w.start()
                         tlogs.append(w)
                 self._loop(pub_mission)
+                self._catch_up(tlogs)
                 for s in subs:
                     s.undeclare()
         finally:
@@ -413,16 +429,22 @@ class GroundStation:
             for f in files:
                 f.close()
         phases = {f"uav{i}": m.PHASES[p] if p is not None else None for i, p in self.phase.items()}
-        return {
+        summary = {
             "stop_reason": self.stop_reason,
             "mission": self.mission,
             "phases": phases,
             "tlog_messages": {f"vehicle{i + 1}": w.count for i, w in enumerate(tlogs)},
             "tlog_errors": [w.error for w in tlogs if w.error],
             "lost_agents": sorted(self.lost),
+            "receive_lag_ms": self.receive_lag.summary(),
             "dropped_samples": self.dropped,
             "wall_time_s": time.monotonic() - wall0,
         }
+        # every agent's summary as it came over the bus, and this one: the report's process
+        # figures when the roles ran on other hosts (no launcher's run.json to hold them)
+        kept = {**self.agent_summaries, "gcs": summary}
+        (self.out / "summaries.json").write_text(json.dumps(kept, indent=1) + "\n")
+        return summary
 
     def _loop(self, pub_mission) -> None:
         sent = False
@@ -476,6 +498,26 @@ class GroundStation:
                 else:  # a killed agent's vehicle landed and disarmed on its own failsafes
                     self.stop_reason = ALL_LANDED
                 return
+
+    def _catch_up(self, tlogs, timeout_s: float = 3.0) -> None:
+        """At the end, whatever order the bus's and the links' threads ran in: every ended
+        agent's summary is here, and what each vehicle sent up to the agents' last tick is
+        recorded (its disarm, say): wait until every watched vehicle's clock has passed that
+        tick (the world runs on meanwhile), a few seconds at most."""
+        if self._stop:  # stopped from outside (the world ended, a signal): no waiting
+            return
+        end_ms = self._now_s() * 1000.0
+        watched = [i for i, w in enumerate(tlogs, 1) if w.error is None and w.count]
+        ended = [f"agent{i}" for i, p in self.phase.items() if p in ENDED]
+        limit = time.monotonic() + timeout_s
+        while time.monotonic() < limit:
+            vehicles = all((self.vehicle_ms[i] or 0) > end_ms for i in watched)
+            if vehicles and all(a in self.agent_summaries for a in ended):
+                return
+            try:
+                self._handle(*self.inbox.get(timeout=0.05))
+            except queue.Empty:
+                pass
 
     def _over(self) -> bool:
         """Every agent done or failed; an agent that is lost, once its vehicle has

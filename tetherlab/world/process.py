@@ -645,7 +645,7 @@ class World:
             if since > 1.0 and (step % self.tick_steps >= mid_tick or since > 1.5):
                 last_status = now
                 summary = self.summary(now - self.step_wall0)
-                self.pub_status.put(json.dumps(summary))
+                self.pub_status.put(json.dumps({**summary, "sent_unix_ns": time.time_ns()}))
                 self._flush(summary)
         if self.stop_reason is None:
             self.stop_reason = "duration reached"
@@ -690,7 +690,7 @@ class World:
 
     def _tick(self, clock: m.Clock) -> None:
         """Agent I's tick on world/I/tick: its period begins."""
-        tick = clock.encode()
+        tick = clock.stamped().encode()
         for pub in self.pub_ticks:
             pub.put(tick)
 
@@ -698,6 +698,7 @@ class World:
         """The frame's Clock to every driver, then to observers (world/0/clock): a driver
         takes answers for the frame only once it has been announced to it, and anyone may
         answer what they hear on world/0."""
+        clock = clock.stamped()
         for d in self.drivers:
             d.announce(clock)
         self.pub_clock.put(clock.encode())
