@@ -280,9 +280,9 @@ def test_the_report_says_how_late_each_process_heard_the_world(simulation):
     tick of its flight (a tick per 0.1 s of the 30 s it tracked), the ground station the
     world's status once a second; on one host the lag is never negative, and the report's
     line names every process."""
-    _, reports, tmp = simulation
-    for r in reports:
-        lags = r["receive_lag_ms"]
+    _, _, tmp = simulation
+    for k in (1, 2):  # from the files: another test drops the wall-clock figures it was given
+        lags = json.loads((tmp / f"run{k}" / "report.json").read_text())["receive_lag_ms"]
         assert set(lags) == {"agent1", "agent2", "agent3", "gcs"}
         for name, lag in lags.items():
             assert 0.0 <= lag["p50"] <= lag["p99"] <= lag["max"], name

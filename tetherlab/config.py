@@ -752,12 +752,16 @@ def parse_overrides(items) -> dict[str, Any]:
         key = key.strip()
         if not sep or not key or any(not part for part in key.split(".")):
             raise ConfigError(f"--set {item!r}: expected KEY=VALUE, KEY like world.mode")
-        try:
-            value = tomllib.loads(f"v = {text.strip()}")["v"]
-        except tomllib.TOMLDecodeError:
-            value = text.strip()
-        out[key] = value
+        out[key] = _toml_or_text(text)
     return out
+
+
+def _toml_or_text(text: str) -> Any:
+    """A command line's VALUE: a TOML value (400, "ground", [1, 2]), or else the bare string."""
+    try:
+        return tomllib.loads(f"v = {text.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text.strip()
 
 
 def parse_faults(items) -> list[dict[str, Any]]:
@@ -773,11 +777,7 @@ def parse_faults(items) -> list[dict[str, Any]]:
                     f"--fault {item!r}: expected KIND:KEY=VALUE,..., e.g. "
                     "link_down:uav=2,at_s=5,duration_s=3"
                 )
-            try:
-                value = tomllib.loads(f"v = {text.strip()}")["v"]
-            except tomllib.TOMLDecodeError:
-                value = text.strip()
-            fault[key.strip()] = value
+            fault[key.strip()] = _toml_or_text(text)
         out.append(fault)
     return out
 
