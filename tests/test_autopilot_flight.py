@@ -160,13 +160,16 @@ def test_the_autopilot_as_a_process_of_its_own_still_flies(tmp_path):
     """`tetherlab run` and `sitl` step the built-in autopilots inside the world's process;
     `tetherlab autopilot` is the same vehicle in a process of its own, talking Zenoh to the
     world (another host, a hardware-in-the-loop rig): it takes off as before, here on a
-    secured bus (its role's certificate, the access policy: docs/bus.md)."""
+    secured bus (its role's certificate, the access policy: docs/bus.md). In lockstep: the
+    world waits for its every answer, so a busy machine slows the flight, not its control
+    (in realtime at 3x, on a machine running a second suite, its answers came too late to
+    climb: 3 failures in 3 runs, at this test's code of before today too)."""
     from tetherlab.bus.access import roles_for
     from tetherlab.bus.certs import make_certs
 
     make_certs(tmp_path / "certs", roles_for(1))
     path, port = sitl_config(tmp_path, bus_extra=f'certs_dir = "{tmp_path / "certs"}"', proto="tls")
-    world_args = ["world", path, "--realtime", "--speedup", SPEEDUP, "--duration", 600]
+    world_args = ["world", path, "--lockstep", "--duration", 600]
     with tetherlab(*world_args) as world:
         world.json_line("READY ")
         with tetherlab("autopilot", path, "--id", 1) as ap:
