@@ -319,5 +319,7 @@ def test_a_killed_agent_leaves_its_vehicle_to_brake_hold_and_land(faulty):
     f = _fault(reports["b"], "agent_kill")
     assert f["recorded"]["exit_code"] == -9 and f["recorded"]["moved_after_m"] > 0
     assert "agent lost (killed by the scenario)" in f["followed"][0]
+    # the report follows the killed agent's vehicle to its disarm, past the mission's end
+    assert f["followed"][-1].endswith("vehicle disarmed")
     md = (tmp / "b" / "report.md").read_text()
     assert "## Injected faults" in md and "UAV 3: agent killed (SIGKILL) at 6 s" in md

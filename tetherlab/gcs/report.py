@@ -155,15 +155,33 @@ def compute_report(run_dir: Path) -> tuple[dict, dict]:
     # the mission ends at the agents' last state (sim time); the world may run on a little
     # until the launcher stops it, and that tail is not part of the run's figures
     end_s = max(float(_table(d / f"agent{i}.csv")["t_s"].max(initial=0.0)) for i in range(1, n + 1))
-    events = [e for e in _jsonl(d / "world_events.jsonl") if e.get("t_s", 0.0) <= end_s] + [
+    station = _jsonl(d / "events.jsonl")
+    # a vehicle's events count up to the mission's end, or, whose agent was lost, up to its
+    # disarm on its own failsafes (what the ground station waited for)
+    vehicle_end = dict.fromkeys((f"uav{i}" for i in range(1, n + 1)), end_s)
+    for e in station:
+        lost = vehicle_end.get(e.get("body")) == float("inf")
+        if e.get("kind") == "agent_lost":
+            vehicle_end[e["body"]] = float("inf")
+        elif lost and e.get("kind") == "vehicle" and e.get("what") == "disarmed":
+            vehicle_end[e["body"]] = max(e.get("vehicle_time_s", end_s), end_s)
+    vehicle_end = {b: (end_s if t == float("inf") else t) for b, t in vehicle_end.items()}
+    events = [
+        e
+        for e in _jsonl(d / "world_events.jsonl")
+        if e.get("t_s", 0.0) <= vehicle_end.get(e.get("body"), end_s)
+    ] + [
         # a vehicle's event at its own clock (time_boot_ms: sim time, for the built-in
         # autopilot and ArduPilot SITL), not when the station heard it: a lockstep run's
         # report is the same every time
         {**e, "t_s": e["vehicle_time_s"]} if "vehicle_time_s" in e else e
-        for e in _jsonl(d / "events.jsonl")
+        for e in station
         if (e.get("kind") == "phase" and e.get("phase") != "start")  # "start" may be unheard
         or e.get("kind") == "agent_lost"
-        or (e.get("kind") == "vehicle" and e.get("vehicle_time_s", 0.0) <= end_s)
+        or (
+            e.get("kind") == "vehicle"
+            and e.get("vehicle_time_s", 0.0) <= vehicle_end.get(e.get("body"), end_s)
+        )
     ]
     events.sort(key=lambda e: (e.get("t_s", 0.0), e.get("kind", ""), e.get("body", "")))
     slack = [e for e in events if e.get("kind") == "tether_slack"]
