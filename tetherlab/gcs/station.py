@@ -50,6 +50,7 @@ ENDED = (m.PHASE["done"], m.PHASE["failed"])
 # the others give its time (time_boot_ms)
 _WATCHED = {"HEARTBEAT", "STATUSTEXT", "ATTITUDE", "LOCAL_POSITION_NED"}
 ALL_LANDED = "every agent landed and disarmed"  # the ground station's one good end
+GONE_GRACE_S = 1.0  # an agent's presence gone this long without its last state: lost
 
 
 class _TlogWriter:
@@ -182,6 +183,7 @@ class GroundStation:
         # agents whose process went without a last state; those a [[faults]] agent_kill
         # kills are expected to (their vehicles must then land on their own failsafes)
         self.lost: set[int] = set()
+        self.gone_at: dict[int, float] = {}  # presence ended (wall clock), not yet judged
         self.killed = {f.uav for f in sc.faults if f.kind == "agent_kill"}
         self.stop_reason: str | None = None
         self._stop = False
@@ -276,12 +278,24 @@ class GroundStation:
             self._event({**ev, "what": "armed" if armed else "disarmed"})
 
     def _on_gone(self, key: str) -> None:
-        """An agent's presence ended: at its end (done, failed), or without a word (lost)."""
+        """An agent's presence ended: at its end (done, failed), or without a word (lost).
+        Which one is judged GONE_GRACE_S later: the end of a presence can overtake the last
+        state that the agent published before it (they travel apart)."""
         try:
             uav = int(key.split("/")[-2])
         except (ValueError, IndexError):
             return
-        if uav in self.phase and self.phase[uav] not in ENDED and uav not in self.lost:
+        if uav in self.phase:
+            self.gone_at.setdefault(uav, time.monotonic())
+
+    def _judge_gone(self) -> None:
+        now = time.monotonic()
+        for uav, at in list(self.gone_at.items()):
+            if now - at < GONE_GRACE_S:
+                continue
+            del self.gone_at[uav]
+            if self.phase[uav] in ENDED or uav in self.lost:
+                continue
             self.lost.add(uav)
             self._event(
                 {
@@ -480,6 +494,7 @@ class GroundStation:
                 self._progress()
                 for f in self.files:  # a kill -9 loses at most the last half second
                     f.flush()
+            self._judge_gone()
             if self._over():
                 # what is still queued belongs to the run
                 while True:
