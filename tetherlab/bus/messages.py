@@ -8,7 +8,6 @@ is the world's physics step at which the quantity was measured (time = step / ph
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import struct
 import time
@@ -134,7 +133,8 @@ class Clock(Message):
 
     def stamped(self) -> Clock:
         """This clock as it leaves the world now."""
-        return dataclasses.replace(self, sent_unix_ns=time.time_ns())
+        # built directly: dataclasses.replace costs twice as much, once a frame
+        return Clock(self.frame, self.step, self.physics_rate_hz, self.world, time.time_ns())
 
     @property
     def time_s(self) -> float:

@@ -344,9 +344,7 @@ class GroundStation:
             "PROGRESS",
             {
                 # the world's time, or with no world the agents' (their wall-clock ticks)
-                "sim_time_s": max(
-                    st.get("sim_time_s", 0.0), max(self.agent_step.values()) / self.rate
-                ),
+                "sim_time_s": max(st.get("sim_time_s", 0.0), self._now_s()),
                 "real_time_factor": st.get("real_time_factor", 0.0),
                 "end_s": self.mission["track_at_s"] + self.mission["track_s"],
                 "phases": phases,
@@ -433,7 +431,7 @@ class GroundStation:
                 w.stop()
             self._event(
                 {
-                    "t_s": max(self.agent_step.values()) / self.rate,
+                    "t_s": self._now_s(),
                     "kind": "gcs",
                     "body": "gcs",
                     "what": "run over",
@@ -478,7 +476,7 @@ class GroundStation:
                 # with built-in autopilots it stood still at 0. Now = the world's last
                 # status, or an agent's tick if later.
                 self.mission["track_at_s"] += max(
-                    max(self.agent_step.values()) / self.rate,
+                    self._now_s(),
                     float(self.last_status.get("sim_time_s", 0.0)),
                 )
                 sent = True
