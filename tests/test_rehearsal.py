@@ -278,7 +278,7 @@ def test_the_report_says_how_late_each_process_heard_the_world(simulation):
     """Issue 15: each process's receive lag of the world's stamped messages (the world's
     wall clock at publication against the receiver's at arrival): every agent heard every
     tick of its flight (a tick per 0.1 s of the 30 s it tracked), the ground station the
-    world's status once a second; on one host the lag is never negative, and the report's
+    world's status (once a second of wall time); on one host the lag is never negative, and the report's
     line names every process."""
     _, _, tmp = simulation
     for k in (1, 2):  # from the files: another test drops the wall-clock figures it was given
@@ -286,7 +286,9 @@ def test_the_report_says_how_late_each_process_heard_the_world(simulation):
         assert set(lags) == {"agent1", "agent2", "agent3", "gcs"}
         for name, lag in lags.items():
             assert 0.0 <= lag["p50"] <= lag["p99"] <= lag["max"], name
-            assert lag["samples"] >= (300 if name.startswith("agent") else 20), name
+            # agents: a tick per 0.1 s of sim time; the status: once a second of wall time,
+            # however fast the run went
+            assert lag["samples"] >= (300 if name.startswith("agent") else 2), name
             assert lag["of"] == ("world tick" if name.startswith("agent") else "world status")
     md = (tmp / "run1" / "report.md").read_text()
     assert "Receive lag of the world's messages" in md and "agent3 " in md
