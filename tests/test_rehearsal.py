@@ -278,8 +278,8 @@ def test_the_report_says_how_late_each_process_heard_the_world(simulation):
     """Issue 15: each process's receive lag of the world's stamped messages (the world's
     wall clock at publication against the receiver's at arrival): every agent heard every
     tick of its flight (a tick per 0.1 s of the 30 s it tracked), the ground station the
-    world's status (once a second of wall time); on one host the lag is never negative, and the report's
-    line names every process."""
+    world's status (once a second of wall time); on one host the lag is never negative, and
+    the report's line names every process."""
     _, _, tmp = simulation
     for k in (1, 2):  # from the files: another test drops the wall-clock figures it was given
         lags = json.loads((tmp / f"run{k}" / "report.json").read_text())["receive_lag_ms"]
