@@ -59,6 +59,7 @@ class Child:
     info: dict | None = None
     last_busy: str | None = None
     started: bool = False  # an external program past its ready marker
+    pumps: list[threading.Thread] = field(default_factory=list)  # its output into its log
 
 
 class ProcessGroup:
@@ -110,13 +111,13 @@ class ProcessGroup:
         child = Child(name, proc, control)
         log = open(self.log_dir / f"{name}.log", "w") if self.log_dir else None  # noqa: SIM115
         lock = threading.Lock()
-        threading.Thread(target=self._pump_out, args=(child, log, lock), daemon=True).start()
-        threading.Thread(target=self._pump_err, args=(child, log, lock), daemon=True).start()
+        pumps = [(self._pump_out, (child, log, lock)), (self._pump_err, (child, log, lock))]
         if control:
             stream = os.fdopen(read_fd, "r", errors="replace")
-            threading.Thread(
-                target=self._pump_control, args=(child, stream, log, lock), daemon=True
-            ).start()
+            pumps.append((self._pump_control, (child, stream, log, lock)))
+        for target, args in pumps:
+            child.pumps.append(threading.Thread(target=target, args=args, daemon=True))
+            child.pumps[-1].start()
         self.children.append(child)
         return child
 
@@ -126,7 +127,6 @@ class ProcessGroup:
             with lock:
                 log.write(line if line.endswith("\n") else line + "\n")
                 log.flush()  # a log is read while the run goes on, and after a kill
-                log.flush()
 
     def _pump_control(self, child: Child, stream, log, lock) -> None:
         for line in stream:
@@ -291,3 +291,9 @@ class ProcessGroup:
             except subprocess.TimeoutExpired:
                 c.proc.kill()
                 c.proc.wait()
+        # a child's last output (a long line without a newline reaches the log only at its
+        # end) is in its log when stop_all returns; bounded: a grandchild may hold the pipes
+        limit = time.monotonic() + 2.0
+        for c in self.children:
+            for pump in c.pumps:
+                pump.join(timeout=max(limit - time.monotonic(), 0.0))
