@@ -15,7 +15,14 @@ SAMPLES = [
     ),
     m.Pose(1, 5, np.array([1.0, 2.0, 3.0]), np.array([1.0, 0.0, 0.0, 0.0])),
     m.GnssFix(
-        3, 100, m.FIX_RTK_FIXED, np.array([1.0, 2.0, 3.0]), np.array([0.0, 0.1, 0.0]), 0.01, 0.02
+        3,
+        100,
+        m.FIX_RTK_FIXED,
+        23,
+        np.array([1.0, 2.0, 3.0]),
+        np.array([0.0, 0.1, 0.0]),
+        0.01,
+        0.02,
     ),
     m.PayloadPosition(20, np.array([0.5, 0.5, -0.5])),
     m.ActuatorCommand(1, 3, m.ACT_WRENCH, np.array([12.0, 0.01, -0.02, 0.0])),

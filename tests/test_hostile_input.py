@@ -238,7 +238,7 @@ def test_samples_no_sensor_could_report_are_refused_by_the_decoder():
         (m.Imu(1, 5, z3, np.array([40.0, 0, 0]), z3), "gyro_flu_rad_s: beyond"),
         (m.Pose(1, 5, np.array([1e300, 0, 0]), q), "pos_enu_m: beyond ±100000"),
         (m.Pose(1, 5, z3, 2 * q), "not a unit quaternion"),
-        (m.GnssFix(1, 5, m.FIX_3D, z3, z3, -1.0, 0.5), "h_acc_m = -1.0: not an accuracy"),
+        (m.GnssFix(1, 5, m.FIX_3D, 12, z3, z3, -1.0, 0.5), "h_acc_m = -1.0: not an accuracy"),
         (m.Clock(1, 2**52, 1000), "beyond MAVLink's time_boot_ms"),
     ]
     for msg, needle in bad:

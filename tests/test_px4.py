@@ -72,7 +72,9 @@ def test_hil_sensor_decodes_as_px4_reads_it():
 
 def test_hil_gps_from_a_fix_in_px4_units():
     """lat/lon 1e-7 deg, alt mm AMSL, accuracies and velocities cm(/s), NED, course cdeg."""
-    fix = m.GnssFix(1, 0, 6, np.array([10.0, 20.0, 5.0]), np.array([1.0, 2.0, -0.5]), 0.012, 0.021)
+    fix = m.GnssFix(
+        1, 0, 6, 21, np.array([10.0, 20.0, 5.0]), np.array([1.0, 2.0, -0.5]), 0.012, 0.021
+    )
     (got,) = _decode(ph.hil_gps(123456, ORIGIN, fix).pack(ml.MAVLink(None)))
     lat, lon, alt = frames.enu_to_geodetic(ORIGIN, fix.pos_enu_m)
     assert (got.lat, got.lon, got.alt) == (round(lat * 1e7), round(lon * 1e7), round(alt * 1e3))
@@ -80,7 +82,7 @@ def test_hil_gps_from_a_fix_in_px4_units():
     assert (got.vn, got.ve, got.vd) == (200, 100, 50)  # ENU (1, 2, -0.5) -> NED cm/s
     assert (got.eph, got.epv, got.fix_type) == (1, 2, 6)
     assert got.cog == round(math.degrees(math.atan2(1.0, 2.0)) * 100)
-    assert got.satellites_visible >= 6  # PX4's EKF2_REQ_NSATS default
+    assert got.satellites_visible == 21  # the receiver's count (PX4's EKF2_REQ_NSATS: 6)
 
 
 def test_actuator_outputs_become_rotor_speeds():

@@ -223,3 +223,31 @@ def test_uwb_error_is_anisotropic_as_ground_anchors_make_it():
     err = np.array([msg.pos_enu_m for _, msg in out]) - snapshot(0).payload_pos_m
     assert err.std(axis=0) == pytest.approx([h, h, v], rel=0.05)
     assert np.abs(err.mean(axis=0)).max() < 0.01
+
+
+def test_rtk_reports_the_satellites_of_its_state_as_a_receiver_does():
+    """Issue 13: the count goes out with the fix, each state's (22 fixed, 18 float, 12
+    single-point) within ±2, stepping by one at the profile's rate (0.05 / s shipped); the
+    count's own draws leave the position noise as it was."""
+    chain = dict(
+        fix_to_float_per_s=0.05,
+        float_to_fix_per_s=0.1,
+        float_to_none_per_s=0.05,
+        none_to_float_per_s=0.2,
+    )
+    _, out = run_sensor(rtk(**chain, satellites_change_per_s=0.5), 2000.0, rate=10)
+    nominal = {m.FIX_RTK_FIXED: 22, m.FIX_RTK_FLOAT: 18, m.FIX_3D: 12}
+    ones = [msg for _, msg in out if msg.uav == 1]
+    for msg in ones:
+        assert abs(msg.satellites - nominal[msg.fix_type]) <= 2
+    offsets = np.array([msg.satellites - nominal[msg.fix_type] for msg in ones])
+    assert set(offsets) == {-2, -1, 0, 1, 2}
+    # the offset steps at 0.5 / s: 1 - e^(-0.05) a sample, less the steps a bound stops
+    changes = np.count_nonzero(np.diff(offsets))
+    # (the walk's stationary law is uniform on -2..2: at ±2, half the steps are stopped)
+    expected = len(ones) * (1 - np.exp(-0.5 / 10)) * (1 - 0.5 * 2 / 5)
+    assert changes == pytest.approx(expected, rel=0.12)  # ~780 steps: Poisson σ 3.6 %
+    _, still = run_sensor(rtk(**chain, satellites_change_per_s=0.0), 2000.0, rate=10)
+    assert all(msg.satellites == nominal[msg.fix_type] for _, msg in still if msg.uav == 1)
+    for (_, a), (_, b) in zip(out, still, strict=True):
+        assert np.array_equal(a.pos_enu_m, b.pos_enu_m) and a.fix_type == b.fix_type

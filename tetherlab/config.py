@@ -110,6 +110,12 @@ class OptiTrackProfile(_SensorBase):
     attitude_noise_rad: NonNegative  # σ of a small random rotation, each axis
 
 
+# Satellites a GNSS solution uses, as a receiver reports them (GPS_RAW_INT's
+# satellites_visible): each state's count, and per UAV an offset that steps by one now and
+# then (a satellite rising, setting or masked by the airframe), at most 2 either way.
+Satellites = Annotated[int, Field(ge=0, le=40)]
+
+
 class RtkProfile(_SensorBase):
     kind: Literal["rtk"]
     # σ [horizontal, vertical] in each RTK state; "none" is a single-point GPS fix.
@@ -128,6 +134,9 @@ class RtkProfile(_SensorBase):
     float_to_fix_per_s: NonNegative = 0.2
     float_to_none_per_s: NonNegative = 0.0
     none_to_float_per_s: NonNegative = 0.5
+    # per state [fix, float, none] (see Satellites)
+    satellites: Annotated[list[Satellites], Field(min_length=3, max_length=3)] = [22, 18, 12]
+    satellites_change_per_s: NonNegative = 0.05
 
 
 class GpsProfile(_SensorBase):
@@ -136,6 +145,8 @@ class GpsProfile(_SensorBase):
     bias_m: Annotated[list[NonNegative], Field(min_length=2, max_length=2)]  # Gauss-Markov σ
     bias_time_constant_s: Positive = 60.0
     velocity_noise_m_s: NonNegative = 0.1
+    satellites: Satellites = 12
+    satellites_change_per_s: NonNegative = 0.05
 
 
 class UwbProfile(_SensorBase):

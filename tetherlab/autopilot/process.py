@@ -506,7 +506,7 @@ class Autopilot:
                 int(min(g.v_acc_m * 100, 65535)),
                 _saturated(np.hypot(vn[0], vn[1]) * 100, 0, 65534),  # cm/s, uint16
                 int(round(math.degrees(math.atan2(vn[1], vn[0])) % 360 * 100)),
-                20,
+                g.satellites,
                 h_acc=int(g.h_acc_m * 1000),
                 v_acc=int(g.v_acc_m * 1000),
             )

@@ -16,7 +16,8 @@ from typing import ClassVar
 
 import numpy as np
 
-SCHEMA_VERSION = 3  # 2: Clock carries its world's scenario digest; 3: and its send time
+# 2: Clock carries its world's scenario digest; 3: and its send time; 4: GnssFix its satellites
+SCHEMA_VERSION = 4
 _HEADER = struct.Struct("<BB")
 
 
@@ -243,13 +244,15 @@ def _within(msg, field: str, limit: float) -> None:
 @dataclass(frozen=True)
 class GnssFix(Message):
     """A GNSS (plain or RTK) solution in local ENU metres from the world origin. fix_type is
-    MAVLink's GPS_FIX_TYPE (1 no fix, 3 3-D, 5 RTK float, 6 RTK fixed); accuracies are 1 σ."""
+    MAVLink's GPS_FIX_TYPE (1 no fix, 3 3-D, 5 RTK float, 6 RTK fixed); accuracies are 1 σ;
+    satellites: the number the solution uses, as a receiver reports it (GPS_RAW_INT's)."""
 
     TYPE_ID = 4
     LAYOUT = [
         ("uav", "B", 1),
         ("step", "Q", 1),
         ("fix_type", "B", 1),
+        ("satellites", "B", 1),
         ("pos_enu_m", "d", 3),
         ("vel_enu_m_s", "d", 3),
         ("h_acc_m", "d", 1),
@@ -258,6 +261,7 @@ class GnssFix(Message):
     uav: int
     step: int
     fix_type: int
+    satellites: int
     pos_enu_m: np.ndarray
     vel_enu_m_s: np.ndarray
     h_acc_m: float

@@ -73,12 +73,6 @@ def hil_sensor(
     )
 
 
-def satellites_for(fix_type: int) -> int:
-    """What a receiver reports as satellites used, by fix (a constant per state: the world
-    models the solution's error and state, not the constellation)."""
-    return {0: 0, 1: 0, 2: 6, 3: 12, 4: 14, 5: 18, 6: 22}.get(int(fix_type), 0)
-
-
 def hil_gps(time_usec: int, origin, fix, gps_id: int = 0):
     """HIL_GPS from a GNSS fix of the world's receiver (bus/messages.GnssFix: ENU metres from
     the origin, 1-σ accuracies) at the geodetic `origin` (lat, lon deg, alt m AMSL)."""
@@ -103,7 +97,7 @@ def hil_gps(time_usec: int, origin, fix, gps_id: int = 0):
         cm(ve),
         cm(-vu),
         cog,
-        satellites_for(fix.fix_type),
+        int(fix.satellites),
         gps_id,
         0,  # no heading from this receiver
     )

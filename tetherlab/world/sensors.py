@@ -228,10 +228,32 @@ RTK_FIX, RTK_FLOAT, RTK_NONE = 0, 1, 2
 _RTK_FIX_TYPE = {RTK_FIX: m.FIX_RTK_FIXED, RTK_FLOAT: m.FIX_RTK_FLOAT, RTK_NONE: m.FIX_3D}
 
 
+NO_FIX_SATELLITES = 3  # fewer than a 3-D solution needs
+
+
 def _no_fix(msg: m.GnssFix) -> m.GnssFix:
     """A receiver that tracks too few satellites still reports, with fix type NO_FIX."""
     zero = np.zeros(3)
-    return m.GnssFix(msg.uav, msg.step, m.FIX_NONE, zero, zero, 9999.0, 9999.0)
+    return m.GnssFix(msg.uav, msg.step, m.FIX_NONE, NO_FIX_SATELLITES, zero, zero, 9999.0, 9999.0)
+
+
+class SatelliteCount:
+    """Satellites used per UAV: the solution state's count plus an offset within ±2 that
+    steps by one at `change_per_s` (config.Satellites). Its own generator, spawned from the
+    sensor's without drawing from it: the position noise is what it was without counts."""
+
+    SPREAD = 2
+
+    def __init__(self, n_uavs: int, change_per_s: float, dt_s: float, rng):
+        self.rng = rng.spawn(1)[0]
+        self.p_change = 1.0 - np.exp(-change_per_s * dt_s)
+        self.offset = np.zeros(n_uavs, dtype=int)
+
+    def count(self, nominal) -> np.ndarray:
+        step = np.where(self.rng.random(self.offset.size) < self.p_change, 1, 0)
+        step *= self.rng.choice((-1, 1), self.offset.size)
+        self.offset = np.clip(self.offset + step, -self.SPREAD, self.SPREAD)
+        return np.clip(np.asarray(nominal) + self.offset, NO_FIX_SATELLITES + 1, 40)
 
 
 class RtkSensor(Sensor):
@@ -255,6 +277,7 @@ class RtkSensor(Sensor):
         # draws stay as they were)
         self.decay = np.exp(-dt / p.correlation_time_s)
         self.wander = rng.standard_normal((n_uavs, 3)) if p.correlated_fraction > 0 else None
+        self.satellites = SatelliteCount(n_uavs, p.satellites_change_per_s, dt, rng)
 
     def measure(self, snap: Snapshot) -> list:
         u = self.rng.random(self.n)
@@ -274,11 +297,13 @@ class RtkSensor(Sensor):
         else:
             err = white * std
         pos = snap.uav_pos_m + err
+        sats = self.satellites.count(np.asarray(self.profile.satellites)[self.state])
         return [
             m.GnssFix(
                 i + 1,
                 snap.step,
                 _RTK_FIX_TYPE[int(self.state[i])],
+                int(sats[i]),
                 pos[i],
                 vel[i],
                 float(sig[i, 0]),
@@ -302,6 +327,7 @@ class GpsSensor(Sensor):
         self.decay = np.exp(-self.dt_s / profile.bias_time_constant_s)
         w = profile.noise_m
         self.white = np.array([w[0], w[0], w[1]])
+        self.satellites = SatelliteCount(n_uavs, profile.satellites_change_per_s, self.dt_s, rng)
 
     def measure(self, snap: Snapshot) -> list:
         p = self.profile
@@ -312,7 +338,11 @@ class GpsSensor(Sensor):
         vel = snap.uav_vel_m_s + self.rng.normal(0.0, p.velocity_noise_m_s, (self.n, 3))
         h = float(np.hypot(p.noise_m[0], p.bias_m[0]))
         v = float(np.hypot(p.noise_m[1], p.bias_m[1]))
-        return [m.GnssFix(i + 1, snap.step, m.FIX_3D, pos[i], vel[i], h, v) for i in range(self.n)]
+        sats = self.satellites.count(np.full(self.n, p.satellites))
+        return [
+            m.GnssFix(i + 1, snap.step, m.FIX_3D, int(sats[i]), pos[i], vel[i], h, v)
+            for i in range(self.n)
+        ]
 
 
 class UwbSensor(Sensor):
