@@ -54,6 +54,20 @@ def test_simulation_is_the_papers():
     )
 
 
+def test_outdoor_observer_gains_are_section_4s_rule():
+    """γ11 = 2 ξ̄^(1/3), γ21 = 1.5 √2 ξ̄^(2/3), γ31 = 1.1 ξ̄ and the exponents 2/3, 1/3 (the
+    paper's section 4, after Levant), for the ξ̄ = 5 m/s³ that outdoor.toml states."""
+    from tetherlab.agents.observer import EsoGains
+
+    e = load_config(CONFIGS / "outdoor.toml").scenario.agent.eso
+    xi_bar = 5.0
+    assert (e.g11, e.g21, e.g31) == pytest.approx(
+        (2 * xi_bar ** (1 / 3), 1.5 * 2**0.5 * xi_bar ** (2 / 3), 1.1 * xi_bar)
+    )
+    g = EsoGains(e.g11, e.g21, e.g31, e.g12, e.g22, e.g32, e.a11, e.a12, e.t_u_s)
+    assert (g.a11, g.a21) == pytest.approx((2 / 3, 1 / 3))
+
+
 def test_profiles_ship_with_sources():
     from tetherlab.config import PROFILE_DIR, load_uav_profile
 

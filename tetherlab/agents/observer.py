@@ -8,7 +8,8 @@
 
 Exponents. Section 5 gives α11 = 0.9 and α12 = 1.1 and not the others; we complete each
 branch as a homogeneous chain, α_i = i α_1 − (i − 1) (so α21 = 0.8, α22 = 1.2, α32 = 1.3), and
-keep eq. 35's sign(e) in the third equation of the θ branch.
+keep eq. 35's sign(e) in the third equation of the θ branch. The chain holds section 4's set
+too: α11 = 2/3 gives its α21 = 1/3 (Levant's differentiator; outdoor.toml, docs/agents.md).
 
 Discretisation. The agent samples at 10 Hz (T = 0.1 s). Explicit Euler of eq. 35 at that
 step chatters (sign: ξ̂ jumps by γ31 T = 5 m/s²) or diverges, even with sub-steps: the finite-
