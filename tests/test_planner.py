@@ -211,6 +211,8 @@ def test_hold_weight_keeps_a_pair_level():
     from tetherlab.scenario import plan_scenario
 
     cfg = load_config(Path(__file__).parents[1] / "configs" / "outdoor.toml")
+    # the first 20 s of the plan: the free pair has tilted by then (43.7° off at 20 s)
+    cfg = cfg.with_scenario(plan=cfg.scenario.plan.model_copy(update={"duration_s": 20.0}))
     held = plan_scenario(cfg)
     loose = cfg.scenario.formation.model_copy(update={"hold_weight": 0.0})
     free = plan_scenario(cfg.with_scenario(formation=loose))

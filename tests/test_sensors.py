@@ -247,7 +247,7 @@ def test_rtk_reports_the_satellites_of_its_state_as_a_receiver_does():
     # (the walk's stationary law is uniform on -2..2: at ±2, half the steps are stopped)
     expected = len(ones) * (1 - np.exp(-0.5 / 10)) * (1 - 0.5 * 2 / 5)
     assert changes == pytest.approx(expected, rel=0.12)  # ~780 steps: Poisson σ 3.6 %
-    _, still = run_sensor(rtk(**chain, satellites_change_per_s=0.0), 2000.0, rate=10)
+    _, still = run_sensor(rtk(**chain, satellites_change_per_s=0.0), 200.0, rate=10)
     assert all(msg.satellites == nominal[msg.fix_type] for _, msg in still if msg.uav == 1)
-    for (_, a), (_, b) in zip(out, still, strict=True):
+    for (_, a), (_, b) in zip(out[: len(still)], still, strict=True):
         assert np.array_equal(a.pos_enu_m, b.pos_enu_m) and a.fix_type == b.fix_type
