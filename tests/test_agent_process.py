@@ -146,3 +146,27 @@ def test_a_tick_reads_the_newest_sample_published_before_it(tmp_path):
     assert agent.pos[0] == 96
     agent._read_position(120)
     assert agent.pos[0] == 112 and agent.position_later == []
+
+
+def test_an_agent_started_before_its_autopilot_waits_for_it(tmp_path):
+    """An onboard computer boots before its autopilot, and containers (compose's depends_on
+    waits for a start, not a port) start in any order: the agent tries the autopilot's
+    MAVLink endpoint each second for [agent] connect_timeout_s, saying so, and connects
+    once it listens; past the timeout it stops, naming the URL and the key."""
+    import socket
+
+    port = free_port()
+    path, _ = scenario(tmp_path, "", base="single.toml")
+    url = f'agent.mavlink_url="tcp:127.0.0.1:{port}"'
+    common = ("agent", path, "--run", f"boot{port}", "--id", "1", "--set", url)
+    with tetherlab(*common, "--set", "agent.connect_timeout_s=120") as agent:
+        agent.wait_for_text("waiting for the autopilot at tcp:127.0.0.1:")
+        with socket.create_server(("127.0.0.1", port)) as server:
+            server.settimeout(30.0)
+            conn, _ = server.accept()  # the agent's retry reached the autopilot's port
+            conn.close()
+    with tetherlab(*common, "--set", "agent.connect_timeout_s=2") as agent:
+        assert agent.p.wait(timeout=60) != 0
+        said = "".join(agent.stderr)
+    assert f"the autopilot at tcp:127.0.0.1:{port} accepted no connection within 2 s" in said
+    assert "connect_timeout_s" in said

@@ -511,6 +511,9 @@ class AgentSection(_Strict):
     # Time the agent waits for its first position (a vehicle's LOCAL_POSITION_NED comes
     # once its EKF has an origin: ArduCopter SITL boots when its first client connects).
     position_timeout_s: Positive = 30.0
+    # Wall time the agent keeps trying to connect to its autopilot's MAVLink endpoint (an
+    # onboard computer boots before its autopilot; containers start in any order).
+    connect_timeout_s: Positive = 120.0
     # While tracking, no new position for this long (an outage, a link down) and the agent
     # sends no more targets until one comes: then the autopilot's own failsafe acts (its
     # GUIDED timeout, PX4's offboard loss), not a command from a guessed position.

@@ -323,6 +323,32 @@ class Agent:
         self.dropped[stream] = self.dropped.get(stream, 0) + 1
         log_drop(f"agent {self.id}", stream, err, self.dropped[stream])
 
+    def _open_mavlink(self):
+        """The autopilot's MAVLink endpoint, tried each second for [agent] connect_timeout_s
+        of wall time: an onboard computer may boot before its autopilot, and the roles on
+        their own hosts or containers start in any order (compose's depends_on waits for a
+        start, not for a listening port)."""
+        timeout_s = self.cfg.scenario.agent.connect_timeout_s
+        start = time.monotonic()
+        busy = BusyReporter(f"waiting for the autopilot at {self.mavlink_url}", every_s=5.0)
+        while True:
+            try:
+                return mavutil.mavlink_connection(
+                    self.mavlink_url,
+                    source_system=self.id,
+                    source_component=COMPANION_COMPID,
+                    retries=0,  # one attempt a call (pymavlink's own retries print and sleep)
+                )
+            except OSError as err:
+                waited = time.monotonic() - start
+                if waited > timeout_s or self._stop:
+                    raise AgentFailed(
+                        f"the autopilot at {self.mavlink_url} accepted no connection within "
+                        f"{timeout_s:.0f} s ([agent] connect_timeout_s): {err}"
+                    ) from None
+                busy(int(waited), int(timeout_s))
+                time.sleep(1.0)
+
     def _next_tick(self) -> None:
         """Release the world up to the next tick and wait for it; at the tick, read the
         newest position sample (`_read_position`)."""
@@ -507,9 +533,7 @@ class Agent:
         )
 
     def _connect(self) -> None:
-        self.mav = mavutil.mavlink_connection(
-            self.mavlink_url, source_system=self.id, source_component=COMPANION_COMPID
-        )
+        self.mav = self._open_mavlink()
         self.mav.mav.set_send_callback(self._count_sent)
         if self.sim_time_waits:
             self._wait_autopilot(lambda: self.hb is not None, 60.0)
