@@ -1,12 +1,14 @@
 # tetherlab: one image for every role (world, autopilot, agent, gcs, report).
 #   docker build -f docker/Dockerfile -t tetherlab .        (from the repository root)
 # The project is installed from this repository; the run directory is /runs (a volume).
-FROM python:3.11-slim
+# BASE: any image with Python 3.11 and pip (tests/test_containers.py makes one locally).
+ARG BASE=python:3.11-slim
+FROM ${BASE}
 WORKDIR /app
 COPY pyproject.toml README.md ./
 COPY tetherlab ./tetherlab
 COPY configs ./configs
-RUN pip install --no-cache-dir . \
+RUN python -m pip install --no-cache-dir . \
     && python -c "import tetherlab.world.process, tetherlab.agents.process"  # numba's cache
 VOLUME /runs
 ENTRYPOINT ["tetherlab"]

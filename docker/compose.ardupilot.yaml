@@ -37,7 +37,7 @@ x-arducopter: &arducopter
 
 services:
   setup:  # the ArduCopter defaults every SITL loads, as `tetherlab run` writes them
-    image: tetherlab:latest
+    image: ${TETHERLAB_IMAGE:-tetherlab:latest}
     volumes:
       - runs:/runs
     command: [ardupilot-params, configs/simulation.toml, --out, /runs/compose/ardupilot.parm]

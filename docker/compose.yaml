@@ -13,7 +13,7 @@
 name: tetherlab
 
 x-tetherlab: &tetherlab
-  image: tetherlab:latest
+  image: ${TETHERLAB_IMAGE:-tetherlab:latest}
   build:
     context: ..
     dockerfile: docker/Dockerfile
