@@ -170,6 +170,24 @@ def test_the_rebuilt_report_judges_a_recorded_run(simulation, tmp_path):
     assert "Status **degraded**" in (run / "report.md").read_text()
 
 
+def test_a_run_that_recorded_nothing_yet_is_reported_failed_not_a_traceback(simulation, tmp_path):
+    """A report made while the run starts (its tables only headers: the compose file's
+    report service run by an engine that did not wait for the station) says why it failed."""
+    _, _, tmp = simulation
+    run = tmp_path / "run"
+    run.mkdir()
+    for name in ("config.json", "mission.json"):
+        shutil.copy(tmp / "run1" / name, run / name)
+    for table in ("truth.csv", "agent1.csv", "agent2.csv", "agent3.csv", "uwb.csv"):
+        lines = (tmp / "run1" / table).read_text().splitlines()
+        (run / table).write_text(lines[0] + "\n")
+    with tetherlab("report", run) as rp:
+        assert rp.p.wait(timeout=120) == 0, "".join(rp.stderr)
+    report = json.loads((run / "report.json").read_text())
+    assert report["status"] == "failed"
+    assert report["reason"] == "UAV 1 has no tracking sample in the report's window"
+
+
 def test_indoor_proposed_controller_beats_pid_as_in_table_2(tmp_path):
     path = _config(tmp_path, "indoor.toml")
     eso, pid = _rehearse_together(

@@ -122,7 +122,7 @@ def compute_report(run_dir: Path) -> tuple[dict, dict]:
             "id": i,
             **{k: v for k, v in _stats(err[sel]).items()},
             "measured": _stats(err_meas[sel]),
-            "max_thrust_n": float(thrust.max()) if has_truth else None,
+            "max_thrust_n": float(thrust.max()) if has_truth and thrust.size else None,
             "mean_thrust_n": float(thrust[in_w].mean()) if has_truth and in_w.any() else None,
             # the thrust asked for beyond what the rotors give: sim time with a rotor at its
             # full command (the truth's thrust is clipped at f_max and cannot show it)
