@@ -170,3 +170,18 @@ def test_an_agent_started_before_its_autopilot_waits_for_it(tmp_path):
         said = "".join(agent.stderr)
     assert f"the autopilot at tcp:127.0.0.1:{port} accepted no connection within 2 s" in said
     assert "connect_timeout_s" in said
+
+
+def test_run_says_soon_when_a_vehicle_elsewhere_does_not_answer(tmp_path):
+    """`tetherlab run` starts each agent once its autopilot is ready (or, with mavlink:URL,
+    running elsewhere): a refused connection fails the run in 10 s, naming the URL, not
+    after an onboard computer's boot allowance of 120 s."""
+    port = free_port()
+    path, _ = scenario(tmp_path, "", base="single.toml")
+    out = tmp_path / "run"
+    url = f"tcp:127.0.0.1:{port}"
+    with tetherlab("run", path, "--autopilot", f"mavlink:{url}", "--out", out) as run:
+        assert run.p.wait(timeout=120) != 0
+    info = json.loads((out / "run.json").read_text())
+    assert info["status"] == "failed"
+    assert f"the autopilot at {url} accepted no connection within 10 s" in info["reason"]

@@ -165,6 +165,9 @@ class Progress:
             self.stream.flush()
 
 
+CONNECT_SOON = ["--set", "agent.connect_timeout_s=10.0"]
+
+
 def rehearse(
     cfg: Config,
     out: Path,
@@ -226,8 +229,12 @@ def rehearse(
         gcs = ["gcs", *cfg_args, *links, "--out", out, *ap.gcs_args()]
         children["gcs"] = group.start("gcs", tetherlab_argv(*gcs))
         group.wait_ready(children["gcs"])
+        # every autopilot is ready (or already running elsewhere) before its agent starts: a
+        # refused connection is a wrong URL or a dead vehicle, said within seconds, not a
+        # boot to wait for (unless the scenario sets its own [agent] connect_timeout_s)
+        connect = [] if "connect_timeout_s" in sc.agent.model_fields_set else CONNECT_SOON
         for i in range(1, n + 1):
-            agent = ["agent", *cfg_args, "--id", i, *links, *ap.agent_args(i, out)]
+            agent = ["agent", *cfg_args, *connect, "--id", i, *links, *ap.agent_args(i, out)]
             children[f"agent{i}"] = group.start(f"agent{i}", tetherlab_argv(*agent))
         for i in range(1, n + 1):
             group.wait_ready(children[f"agent{i}"])
