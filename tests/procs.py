@@ -99,12 +99,13 @@ class Proc:
         self.lines: queue.Queue = queue.Queue()
         self.stdout: list[str] = []
         self.stderr: list[str] = []
-        threading.Thread(
-            target=self._pump, args=(self.p.stdout, self.stdout, True), daemon=True
-        ).start()
-        threading.Thread(
-            target=self._pump, args=(self.p.stderr, self.stderr, False), daemon=True
-        ).start()
+        self.pumps = [
+            threading.Thread(target=self._pump, args=(self.p.stdout, self.stdout, True)),
+            threading.Thread(target=self._pump, args=(self.p.stderr, self.stderr, False)),
+        ]
+        for pump in self.pumps:
+            pump.daemon = True
+            pump.start()
 
     def _pump(self, stream, sink, notify):
         for line in stream:
@@ -161,6 +162,8 @@ class Proc:
             except subprocess.TimeoutExpired:
                 self.p.kill()
                 self.p.wait()
+        for pump in self.pumps:  # its last output read (a grandchild may hold the pipes)
+            pump.join(timeout=2.0)
         return self.p.returncode
 
 

@@ -153,6 +153,7 @@ def test_an_agent_started_before_its_autopilot_waits_for_it(tmp_path):
     waits for a start, not a port) start in any order: the agent tries the autopilot's
     MAVLink endpoint each second for [agent] connect_timeout_s, saying so, and connects
     once it listens; past the timeout it stops, naming the URL and the key."""
+    import signal
     import socket
 
     port = free_port()
@@ -164,10 +165,15 @@ def test_an_agent_started_before_its_autopilot_waits_for_it(tmp_path):
         with socket.create_server(("127.0.0.1", port)) as server:
             server.settimeout(30.0)
             conn, _ = server.accept()  # the agent's retry reached the autopilot's port
+            # connected, waiting for a HEARTBEAT that does not come: a stop ends the wait
+            # (it used to run out its 60 s first)
+            agent.p.send_signal(signal.SIGINT)
+            assert agent.p.wait(timeout=20) == 1
             conn.close()
+        assert "stopped: AgentFailed: signal SIGINT" in "".join(agent.stderr)
     with tetherlab(*common, "--set", "agent.connect_timeout_s=2") as agent:
         assert agent.p.wait(timeout=60) != 0
-        said = "".join(agent.stderr)
+    said = "".join(agent.stderr)  # read whole once the context has ended it
     assert f"the autopilot at tcp:127.0.0.1:{port} accepted no connection within 2 s" in said
     assert "connect_timeout_s" in said
 

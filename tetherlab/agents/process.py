@@ -491,18 +491,21 @@ class Agent:
         return self.acks.get(cmd)
 
     def _wait_autopilot(self, cond, timeout_s: float) -> bool:
-        """Wait for something the autopilot sends; False at the timeout."""
+        """Wait for something the autopilot sends; False at the timeout. A stop (SIGINT,
+        SIGTERM) ends the wait: on wall time it used to run out its timeout first."""
         if self.sim_time_waits:
             limit = self.t + timeout_s
             while not cond() and self.t <= limit:
-                self._next_tick()
+                self._next_tick()  # raises on a stop
             return cond()
         limit = time.monotonic() + timeout_s
-        while not cond() and time.monotonic() < limit:
+        while not cond() and time.monotonic() < limit and not self._stop:
             msg = self.mav.recv_match(blocking=True, timeout=0.05)
             self._keepalive()
             if msg is not None:
                 self._on_mav(msg)
+        if self._stop:
+            raise AgentFailed(self.stop_reason or "stopped")
         return cond()
 
     def _until_accepted(self, what: str, timeout_s: float, cmd: int, *p: float) -> None:
@@ -535,14 +538,7 @@ class Agent:
     def _connect(self) -> None:
         self.mav = self._open_mavlink()
         self.mav.mav.set_send_callback(self._count_sent)
-        if self.sim_time_waits:
-            self._wait_autopilot(lambda: self.hb is not None, 60.0)
-        else:
-            limit = time.monotonic() + 60
-            while self.hb is None and time.monotonic() < limit:
-                self.mav.select(0.05)
-                self._pump()
-                self._keepalive()
+        self._wait_autopilot(lambda: self.hb is not None, 60.0)
         if self.hb is None:
             raise AgentFailed(f"no HEARTBEAT from system {self.id} on {self.mavlink_url}")
         self.dialect = dialect_of_heartbeat(self.hb.autopilot)
