@@ -224,3 +224,25 @@ def test_hold_weight_keeps_a_pair_level():
     assert np.abs(inclination(free) - 48.59).max() > 30.0
     assert held.tension_n.min() > 0.8 * held.tension_n.max()  # shared
     assert (free.tension_n**2).sum(axis=1).mean() < (held.tension_n**2).sum(axis=1).mean()
+
+
+def test_the_plan_s_cubic_is_scipy_s_spline_between_and_beyond_the_samples():
+    """A plan keeps q_i(t) as its values and slopes at the samples (model/spline.py); the
+    cubics they give must be scipy's not-a-knot spline's, with its first two derivatives,
+    between samples of uneven spacing and past both ends."""
+    from scipy.interpolate import CubicSpline
+
+    from tetherlab.model.spline import HermiteCubic
+
+    rng = np.random.default_rng(7)
+    t = np.cumsum(rng.uniform(0.005, 0.02, 60))
+    y = rng.normal(size=(60, 4, 3))
+    fit = CubicSpline(t, y, axis=0)
+    cubic = HermiteCubic(t, y, fit(t, 1))
+    at = np.concatenate([rng.uniform(t[0] - 0.01, t[-1] + 0.01, 500), t])
+    for nu in (0, 1, 2):
+        want = fit(at, nu)
+        assert np.allclose(cubic(at, nu), want, rtol=1e-9, atol=1e-9 * np.abs(want).max()), nu
+        assert np.allclose(cubic(at[3], nu), want[3], rtol=1e-9, atol=1e-9 * np.abs(want).max())
+    with pytest.raises(ValueError, match="derivative order 3"):
+        cubic(t[1], 3)

@@ -7,7 +7,9 @@ report plans it again: 80 s at 100 Hz is seconds of CPU each time. Here the firs
 to plan it keeps its solved samples under a key of all of those; the others on this host
 wait for it (a lock on the key) and take them. A longer horizon extends what is kept, a
 shorter one is its prefix (plan_tensions' `solved`): the plan is the one solved from the
-first sample, bit for bit.
+first sample, bit for bit. The spline through a horizon's samples depends on where it ends,
+so its slopes are kept per horizon: a process that finds both evaluates the plan without
+importing scipy (model/spline.py).
 
 Where: $TETHERLAB_CACHE_DIR, else $XDG_CACHE_HOME/tetherlab, else ~/.cache/tetherlab, in
 plans/; TETHERLAB_CACHE_DIR=off solves every time. Where the directory cannot be written the
@@ -70,23 +72,28 @@ def plan_key(
     return h.hexdigest()[:32]
 
 
+Solve = Callable[[tuple[np.ndarray, np.ndarray] | None, np.ndarray | None], Plan]
+
+
 def cached_plan(
     key: str,
     n_uavs: int,
-    solve: Callable[[tuple[np.ndarray, np.ndarray] | None], Plan],
+    n_samples: int,
+    solve: Solve,
     waiting: Callable[[], None] | None = None,
 ) -> Plan:
-    """solve(solved) with what is kept under `key` (None if nothing), keeping the result if
-    it is longer. Another process solving the same key is waited for: `waiting()` about
-    once a second meanwhile."""
+    """solve(solved, q_rate) with what is kept under `key` (None if nothing): the solved
+    samples, and the spline's slopes of a plan of `n_samples` samples if they were kept.
+    Keeps the samples if the plan has more, and its slopes. Another process solving the
+    same key is waited for: `waiting()` about once a second meanwhile."""
     d = cache_dir()
     if d is None:
-        return solve(None)
+        return solve(None, None)
     try:
         d.mkdir(parents=True, exist_ok=True)
         lock = open(d / f"{key}.lock", "a")  # noqa: SIM115 (held across the solve)
     except OSError:
-        return solve(None)
+        return solve(None, None)
     with lock:
         while True:
             try:
@@ -96,11 +103,16 @@ def cached_plan(
                 if waiting is not None:
                     waiting()
                 time.sleep(0.2)
-        path = d / f"{key}.npz"
+        path, rates = d / f"{key}.npz", d / f"{key}.{n_samples}.slopes.npz"
         solved = _load(path, n_uavs)
-        plan = solve(solved)
+        q_rate = None
+        if solved is not None and solved[0].shape[0] >= n_samples:
+            q_rate = _load_array(rates, "q_rate", (n_samples, n_uavs, 3))
+        plan = solve(solved, q_rate)
         if solved is None or plan.t_s.shape[0] > solved[0].shape[0]:
-            _store(path, plan)
+            _store(path, tension_vec_n=plan.tension_vec_n, iterations=plan.iterations)
+        if q_rate is None and plan.t_s.shape[0] == n_samples:
+            _store(rates, q_rate=plan.q_rate)
         return plan  # the lock goes with the file's closing (and with the process)
 
 
@@ -118,12 +130,22 @@ def _load(path: Path, n_uavs: int) -> tuple[np.ndarray, np.ndarray] | None:
     return tvec.astype(float), iters.astype(int)
 
 
-def _store(path: Path, plan: Plan) -> None:
+def _load_array(path: Path, name: str, shape: tuple) -> np.ndarray | None:
+    """The array `name` kept at `path` if it is there with this shape, else None."""
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            a = f[name]
+    except (OSError, KeyError, ValueError):
+        return None
+    return a.astype(float) if a.shape == shape else None
+
+
+def _store(path: Path, **arrays: np.ndarray) -> None:
     tmp = None
     try:
         fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.part")
         with os.fdopen(fd, "wb") as f:
-            np.savez(f, tension_vec_n=plan.tension_vec_n, iterations=plan.iterations)
+            np.savez(f, **arrays)
         os.replace(tmp, path)  # a process killed while writing leaves the old file whole
     except OSError:  # a cache that cannot be written costs time, not the plan
         if tmp is not None:

@@ -60,7 +60,8 @@ def plan_scenario(cfg: Config, progress=None, horizon_s: float | None = None) ->
     """The tension distribution and UAV trajectories for the scenario's payload plan, or for
     its first horizon_s (`progress(done, total)` after each sample, if given). Each sample is
     warm-started from the ones before it, so a shorter horizon plans the same samples: the
-    solved samples are kept on this host (plan_cache) and a later plan starts from them."""
+    solved samples are kept on this host (plan_cache) and a later plan starts from them; a
+    plan found there whole is evaluated without scipy."""
     from .model.planner import plan_tensions
     from .plan_cache import cached_plan, plan_key
 
@@ -77,7 +78,8 @@ def plan_scenario(cfg: Config, progress=None, horizon_s: float | None = None) ->
     return cached_plan(
         key,
         cfg.n_uavs,
-        lambda solved: plan_tensions(samples, limits, q0, progress, solved),
+        samples.t_s.shape[0],
+        lambda solved, q_rate: plan_tensions(samples, limits, q0, progress, solved, q_rate),
         waiting,
     )
 

@@ -28,7 +28,9 @@ Decisions, and why:
   nearest that prediction: the formation's heading is continuous. Centring the proximal term
   on the prediction rather than on the previous sample removes its lag along smooth motion.
 - Smoothness. q_i(t) is fitted with a C² cubic spline; ṙ_id, r̈_id come from its derivatives,
-  so r̈_id, which eq. 37 feeds forward, is continuous.
+  so r̈_id, which eq. 37 feeds forward, is continuous. The plan keeps the spline as its values
+  and slopes at the samples (model/spline.py), which a process that only flies the plan
+  evaluates without scipy; scipy's optimiser and splines are imported only to solve and fit.
 """
 
 from __future__ import annotations
@@ -36,10 +38,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.interpolate import CubicSpline
-from scipy.optimize import minimize
 
 from .formation import analyze_formation
+from .spline import HermiteCubic
 from .tension import GRAVITY_VEC_M_S2
 from .trajectory import TrajectorySample
 
@@ -92,7 +93,8 @@ class Plan:
     thrust_n: np.ndarray  # (T, N) ||m_i (r̈_id - g) + T_i q_i||
     iterations: np.ndarray  # (T,) SLSQP iterations per sample
     tension_vec_n: np.ndarray  # (T, N, 3) T_i q_i as solved (what `solved` takes back)
-    _q_spline: CubicSpline  # q(t), for evaluating between samples
+    q_rate: np.ndarray  # (T, N, 3) q̇_i at the samples, of the spline fitted to q_i
+    _q_spline: HermiteCubic  # q(t) from the samples' q_i and q̇_i, between samples
     tether_length_m: np.ndarray
 
     @property
@@ -251,6 +253,7 @@ def plan_tensions(
     initial_directions: np.ndarray,
     progress=None,
     solved: tuple[np.ndarray, np.ndarray] | None = None,
+    q_rate: np.ndarray | None = None,
 ) -> Plan:
     """Solve the tension distribution at every sample of `payload`, warm-started along it.
     `progress(done, total)`, if given, is called after each sample.
@@ -259,6 +262,8 @@ def plan_tensions(
     same problem (Plan.tension_vec_n, Plan.iterations). They are kept and the search goes
     on after them: from the third sample on, a sample's start depends only on the two
     solved before it, so the plan is the one solved from the first sample, bit for bit.
+    `q_rate`: Plan.q_rate of a plan of exactly these samples, when `solved` covers them all
+    (the spline is then not fitted again).
 
     Raises PlanInfeasible naming the first sample that cannot be held.
     """
@@ -276,6 +281,8 @@ def plan_tensions(
         out[:k_start], iters[:k_start] = solved[0][:k_start], solved[1][:k_start]
         if progress is not None:
             progress(k_start, n_t)
+    if k_start < n_t:
+        from scipy.optimize import minimize
     cons = (
         {"type": "eq", "fun": prob.eq, "jac": prob.eq_grad},
         {"type": "ineq", "fun": prob.ineq, "jac": prob.ineq_grad},
@@ -312,7 +319,9 @@ def plan_tensions(
         iters[k] = res.nit
         if progress is not None:
             progress(k + 1, n_t)
-    return _assemble(payload, lim, out, iters)
+    if k_start < n_t or (q_rate is not None and q_rate.shape != out.shape):
+        q_rate = None
+    return _assemble(payload, lim, out, iters, q_rate)
 
 
 def _infeasible(payload, lim, k, x, what) -> PlanInfeasible:
@@ -332,16 +341,25 @@ def _infeasible(payload, lim, k, x, what) -> PlanInfeasible:
     )
 
 
-def _assemble(payload: TrajectorySample, lim: FormationLimits, tvec, iters) -> Plan:
+def _assemble(payload: TrajectorySample, lim: FormationLimits, tvec, iters, q_rate=None) -> Plan:
     tension = np.linalg.norm(tvec, axis=2)
     q = tvec / tension[:, :, None]
     L = lim.tether_length_m[None, :, None]
     if payload.t_s.shape[0] >= 2:
-        spline = CubicSpline(payload.t_s, q, axis=0)
-        dq, ddq = spline(payload.t_s, 1), spline(payload.t_s, 2)
+        if q_rate is None:  # fitted here: scipy's not-a-knot C² spline through q_i
+            from scipy.interpolate import CubicSpline
+
+            q_rate = CubicSpline(payload.t_s, q, axis=0)(payload.t_s, 1)
+        spline = HermiteCubic(payload.t_s, q, q_rate)
+        dq, ddq = q_rate, spline(payload.t_s, 2)
     else:  # one sample: a constant formation
-        spline = CubicSpline([payload.t_s[0], payload.t_s[0] + 1.0], np.stack([q[0], q[0]]))
-        dq = ddq = np.zeros_like(q)
+        q_rate = np.zeros_like(q)
+        spline = HermiteCubic(
+            [payload.t_s[0], payload.t_s[0] + 1.0],
+            np.stack([q[0], q[0]]),
+            np.zeros((2,) + q.shape[1:]),
+        )
+        dq = ddq = q_rate
     pos = payload.pos_m[:, None, :] + L * q
     vel = payload.vel_m_s[:, None, :] + L * dq
     acc = payload.acc_m_s2[:, None, :] + L * ddq
@@ -349,5 +367,16 @@ def _assemble(payload: TrajectorySample, lim: FormationLimits, tvec, iters) -> P
         lim.uav_mass_kg[None, :, None] * (acc - GRAVITY_VEC_M_S2) + tvec, axis=2
     )
     return Plan(
-        payload, tension, q, pos, vel, acc, thrust, iters, tvec, spline, lim.tether_length_m
+        payload,
+        tension,
+        q,
+        pos,
+        vel,
+        acc,
+        thrust,
+        iters,
+        tvec,
+        q_rate,
+        spline,
+        lim.tether_length_m,
     )

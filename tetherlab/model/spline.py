@@ -1,0 +1,52 @@
+"""A piecewise cubic given by its values and slopes at the knots (cubic Hermite form).
+
+The plan's q_i(t) is scipy's C² CubicSpline; a cubic on an interval is fixed by its end
+values and end slopes, so the spline's values and first derivatives at the knots give back
+the same polynomials. Kept as those arrays, a plan is evaluated with numpy alone: the
+processes that only fly a plan (every agent) do not import scipy's interpolation and
+optimisation packages (about a second of CPU at each start), and a plan loaded from the
+cache is the same arrays in every process, so every process evaluates it alike."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class HermiteCubic:
+    """y(t) through (t_k, y_k) with slopes dy_k; y_k of any shape (K, ...). Past the ends it
+    continues the end intervals' cubics (as scipy's splines extrapolate)."""
+
+    def __init__(self, t: np.ndarray, y: np.ndarray, dy: np.ndarray):
+        self.t = np.asarray(t, float)
+        self.y = np.asarray(y, float)
+        self.dy = np.asarray(dy, float)
+        if self.t.ndim != 1 or self.t.shape[0] < 2 or np.any(np.diff(self.t) <= 0):
+            raise ValueError("knots: at least two, strictly increasing")
+        if self.y.shape != self.dy.shape or self.y.shape[0] != self.t.shape[0]:
+            raise ValueError(f"values {self.y.shape} and slopes {self.dy.shape} per knot")
+
+    def __call__(self, t, nu: int = 0) -> np.ndarray:
+        """The nu-th derivative (0, 1 or 2) at t (a scalar, or an array of times)."""
+        t = np.asarray(t, float)
+        k = np.clip(np.searchsorted(self.t, t, side="right") - 1, 0, self.t.shape[0] - 2)
+        h = self.t[k + 1] - self.t[k]
+        s = (t - self.t[k]) / h
+        extra = (1,) * (self.y.ndim - 1)  # broadcast the per-time factors over y's shape
+        h, s = np.reshape(h, h.shape + extra), np.reshape(s, s.shape + extra)
+        y0, y1, m0, m1 = self.y[k], self.y[k + 1], self.dy[k] * h, self.dy[k + 1] * h
+        if nu == 0:
+            return (
+                (2 * s**3 - 3 * s**2 + 1) * y0
+                + (s**3 - 2 * s**2 + s) * m0
+                + (-2 * s**3 + 3 * s**2) * y1
+                + (s**3 - s**2) * m1
+            )
+        if nu == 1:
+            return (
+                (6 * s**2 - 6 * s) * (y0 - y1)
+                + (3 * s**2 - 4 * s + 1) * m0
+                + (3 * s**2 - 2 * s) * m1
+            ) / h
+        if nu == 2:
+            return ((12 * s - 6) * (y0 - y1) + (6 * s - 4) * m0 + (6 * s - 2) * m1) / h**2
+        raise ValueError(f"derivative order {nu}: 0, 1 or 2")
