@@ -304,3 +304,43 @@ def _tlog_types(tlog) -> set[str]:
         types.add(msg.get_type())
     reader.close()
     return types
+
+
+def test_a_batch_reaches_a_tcp_client_in_one_write_and_udp_a_datagram_a_message():
+    """Link.batch (a frame's telemetry): every message, in order, to a TCP client as one
+    write; to a UDP client still one datagram a message (as a serial-style client expects)."""
+    import queue
+
+    from tetherlab.autopilot.link import Link
+
+    udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    udp.bind(("127.0.0.1", 0))
+    udp.settimeout(5.0)
+    inbox = queue.Queue()
+    link = Link(1, 1, "127.0.0.1", free_port(), [("127.0.0.1", udp.getsockname()[1])], inbox)
+    link.start()
+    try:
+        tcp = socket.create_connection(link.tcp_addr, timeout=5.0)
+        assert inbox.get(timeout=5.0)[0] == "peer_open"
+        msgs = [ml.MAVLink_attitude_message(k, 0.1 * k, 0, 0, 0, 0, 0) for k in range(12)]
+        with link.batch():
+            for msg in msgs:
+                link.send(msg)
+            time.sleep(0.1)  # an absence: nothing reaches the TCP client before the end
+            tcp.setblocking(False)
+            with pytest.raises(BlockingIOError):
+                tcp.recv(4096)
+            tcp.setblocking(True)
+        parser = ml.MAVLink(None)
+        got = []
+        while len(got) < len(msgs):
+            got += parser.parse_buffer(tcp.recv(65536)) or []
+        assert [m.time_boot_ms for m in got] == list(range(12))
+        datagrams = [udp.recv(65536) for _ in msgs]
+        decoded = [ml.MAVLink(None).parse_buffer(d) for d in datagrams]
+        assert [len(d) for d in decoded] == [1] * 12  # one message each
+        assert [d[0].time_boot_ms for d in decoded] == list(range(12))
+        tcp.close()
+    finally:
+        link.close()
+        udp.close()

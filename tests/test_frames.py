@@ -39,3 +39,17 @@ def test_heading_north_in_both_conventions():
     # and the world z of the nose: down in both
     nose = r_enu @ [1.0, 0.0, 0.0]
     assert nose[2] < 0
+
+
+def test_the_telemetry_s_scalar_quaternion_is_the_matrix_path_s():
+    """quat_enu_flu_to_ned_frd, written out as two half turns, against the rotation matrices
+    it replaces (every autopilot's telemetry converts its attitude with it)."""
+    rng = np.random.default_rng(3)
+    for q in rng.normal(size=(2000, 4)):
+        q /= np.linalg.norm(q)
+        want = f.rot_to_quat(f.rot_enu_flu_to_ned_frd(f.quat_to_rot(q)))
+        got = np.array(f.quat_enu_flu_to_ned_frd(q))
+        assert got[0] >= 0
+        assert np.allclose(got, want, atol=1e-12) or (
+            abs(want[0]) < 1e-9 and np.allclose(got, -want, atol=1e-12)  # w = 0: either sign
+        )

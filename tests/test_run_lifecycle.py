@@ -108,11 +108,15 @@ def test_realtime_rehearsal_flies_on_the_wall_clock(tmp_path):
     probe = "import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))"
     granted = subprocess.run([sys.executable, "-c", probe], capture_output=True).returncode == 0
     scheduling = summaries["world"]["scheduling"]
+    # and the agent for its flight, below the world ([agent] realtime_priority = 5)
+    agent = summaries["agent1"]["scheduling"]
     if granted:
-        assert scheduling == "SCHED_FIFO 10"
+        assert scheduling == "SCHED_FIFO 10" and agent == "SCHED_FIFO 5"
     else:
         assert scheduling.startswith("normal (SCHED_FIFO 10 refused: "), scheduling
-    assert f"The world ran at {scheduling}." in (out / "report.md").read_text()
+        assert agent.startswith("normal (SCHED_FIFO 5 refused: "), agent
+    text = (out / "report.md").read_text()
+    assert f"The world ran at {scheduling}." in text and f"The agents ran at {agent}." in text
 
 
 def test_two_rehearsals_share_the_machine_with_an_instance_option(tmp_path):

@@ -96,8 +96,8 @@ def test_the_report_says_how_well_the_loop_held():
                 "autopilots": {"1": {"skipped_clocks": 803}, "2": {"skipped_clocks": 848}},
             },
             "autopilot3": {"skipped_clocks": 0},
-            "agent1": {"jitter_ms_p99": 11.2, "missed_ticks": 2},
-            "agent2": {"jitter_ms_p99": 13.0, "missed_ticks": 0},
+            "agent1": {"jitter_ms_p99": 11.2, "missed_ticks": 2, "scheduling": "SCHED_FIFO 5"},
+            "agent2": {"jitter_ms_p99": 13.0, "missed_ticks": 0, "scheduling": "SCHED_FIFO 5"},
             "gcs": {},
         },
     }
@@ -110,12 +110,15 @@ def test_the_report_says_how_well_the_loop_held():
         "agent_jitter_ms_p99": 13.0,
         "missed_ticks": {"1": 2, "2": 0},
         "world_scheduling": "normal (SCHED_FIFO 10 refused: Operation not permitted)",
+        "agent_scheduling": ["SCHED_FIFO 5"],
     }
     line = health_line(h)
     assert "The world ran at normal (SCHED_FIFO 10 refused: Operation not permitted)." in line
+    assert "The agents ran at SCHED_FIFO 5." in line
     assert "3 lockstep timeouts, 58 deadline misses, 1 stalls" in line
     assert "1651 (UAV 1: 803, UAV 2: 848, UAV 3: 0)" in line and "p99 13.00 ms" in line
     assert "not recorded" in health_line(None)
     # in lockstep the ticks' wall intervals are the machine's speed, not the loop's
     lockstep = run_health({**run, "mode": "lockstep"})
     assert lockstep["agent_jitter_ms_p99"] is None and lockstep["world_scheduling"] is None
+    assert lockstep["agent_scheduling"] is None

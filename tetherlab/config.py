@@ -514,6 +514,14 @@ class AgentSection(_Strict):
     # Wall time the agent keeps trying to connect to its autopilot's MAVLink endpoint (an
     # onboard computer boots before its autopilot; containers start in any order).
     connect_timeout_s: Positive = 120.0
+    # realtime mode (and a vehicle elsewhere, on the wall clock): from its flight's start to
+    # its landing the agent's threads ask Linux for SCHED_FIFO at this priority (0: never),
+    # below the world's [world] realtime_priority: above every normal process, so its tick
+    # is not queued behind the ground station or a build, and below the world, whose frames
+    # have a 5 ms deadline (above it, three agents' ticks held world frames 5-8 ms late).
+    # Measured here: agent tick jitter p99 9.6-12.8 ms at normal priority, 2.8-4.6 ms with
+    # it (docs/vehicle-loop.md).
+    realtime_priority: Annotated[int, Field(ge=0, le=99)] = 5
     # While tracking, no new position for this long (an outage, a link down) and the agent
     # sends no more targets until one comes: then the autopilot's own failsafe acts (its
     # GUIDED timeout, PX4's offboard loss), not a command from a guessed position.

@@ -111,6 +111,20 @@ def rot_enu_flu_to_ned_frd(r) -> np.ndarray:
     return _ENU_NED @ np.asarray(r, dtype=float) @ _FLU_FRD
 
 
+_HALF_SQRT2 = math.sqrt(0.5)
+
+
+def quat_enu_flu_to_ned_frd(q) -> tuple[float, float, float, float]:
+    """rot_to_quat(rot_enu_flu_to_ned_frd(quat_to_rot(q))) in scalar math (w >= 0): both
+    changes of frame are half turns, ENU -> NED about (x + y)/√2 and FLU -> FRD about x,
+    so the quaternion is q_M ⊗ q ⊗ q_F with q_M = [0, √½, √½, 0], q_F = [0, 1, 0, 0].
+    Every autopilot's telemetry converts its attitude once a frame."""
+    w, x, y, z = (float(c) for c in q)
+    a = _HALF_SQRT2
+    out = (-a * (w + z), -a * (x + y), a * (y - x), a * (z - w))
+    return out if out[0] >= 0 else (-out[0], -out[1], -out[2], -out[3])
+
+
 # ---- the globe: flat earth about a geodetic origin (runs span metres to a few km) ------------
 
 EARTH_RADIUS_M = 6378137.0

@@ -52,6 +52,7 @@ from ..dialects import BUILTIN_FLIGHT_CUSTOM_VERSION, dialect_of_heartbeat
 from ..faults import fault_windows, kill_step, sample_arrival_step
 from ..mavlink import mavlink2 as ml
 from ..mavlink import mavutil
+from ..sched import ask_fifo, back_to_normal, freeze_start_up_objects
 from ..serve import BusyReporter
 from .control import Pid, eso_output_feedback, saturate
 from .observer import EsoGains, FixedTimeEso
@@ -198,6 +199,7 @@ class Agent:
         self.tracking = False
         self.tick_started = 0.0  # wall time at which the current tick was taken
         self.missed_ticks = 0  # realtime: tracking ticks passed over, the agent being late
+        self.scheduling = "normal"  # what the flight got (realtime: sched.ask_fifo)
         # [[faults]] on this agent: its link's (timed when the mission comes), its kill
         self.faults = [
             f
@@ -700,6 +702,9 @@ class Agent:
                     "subscriptions": self.subscriptions,
                 }
             )
+        freeze_start_up_objects()
+        if self.realtime or self.wall_clock:  # from here on its period is the wall clock's
+            self.scheduling = ask_fifo(self.cfg.scenario.agent.realtime_priority)
         try:
             self._fly()
             self.phase = m.PHASE["done"]
@@ -708,6 +713,7 @@ class Agent:
             self.stop_reason = self.stop_reason or f"{type(err).__name__}: {err}"
             raise
         finally:
+            back_to_normal()  # its records and its exit must not hold back the world's frames
             # its figures to the ground station first, then the end: the station keeps
             # what has come when every agent has ended
             self.pub_summary.put(json.dumps(self.summary()))
@@ -956,6 +962,7 @@ class Agent:
             "stop_reason": self.stop_reason or "landed",
             "link_fault_samples": self.link,
             "receive_lag_ms": self.receive_lag.summary(),
+            "scheduling": self.scheduling,
             # [from, to] sim s with no position for over agent.position_loss_s: no targets
             "position_losses": self.position_losses,
             "params": self.params_report,

@@ -8,6 +8,7 @@ with that key; unsigned or wrongly signed messages are rejected (counted, not ha
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import hmac
 import queue
@@ -148,6 +149,10 @@ class Link:
         self.dropped_clients = 0  # TCP clients a send found gone or not reading
         self.ignored_datagrams = 0  # UDP from an address that is not the peer's
         self.unsendable = 0  # messages whose values do not fit their fields
+        # a frame's telemetry to each TCP client in one write (`batch`): bytes per client,
+        # kept by the thread that opened the batch
+        self._batch: dict[Peer, list[bytes]] | None = None
+        self._batch_thread: int | None = None
 
     # ---- lifecycle ----------------------------------------------------------------------
 
@@ -257,13 +262,36 @@ class Link:
                 targets = list(self.peers)
         else:
             targets = only if isinstance(only, list) else [only]
+        batch = self._batch if self._batch_thread == threading.get_ident() else None
         for p in targets:
-            gone = p.send(data)
-            if gone and not p.name.startswith("udp"):
-                self.dropped_clients += 1
-                print(f"MAVLink client {p.name} dropped: {gone}", file=sys.stderr)
+            if batch is not None and not p.name.startswith("udp"):
+                batch.setdefault(p, []).append(data)
+                continue
+            self._send_to(p, data)
         with self.lock:
             self.peers = [p for p in self.peers if p.alive or p.name.startswith("udp")]
+
+    def _send_to(self, p: Peer, data: bytes) -> None:
+        gone = p.send(data)
+        if gone and not p.name.startswith("udp"):
+            self.dropped_clients += 1
+            print(f"MAVLink client {p.name} dropped: {gone}", file=sys.stderr)
+
+    @contextlib.contextmanager
+    def batch(self):
+        """What this thread sends meanwhile goes to each TCP client in one write at the
+        end, in order: a frame's telemetry is one system call and one wake-up of each
+        client, not one per message (at a 1 Hz boundary a dozen messages are due at once).
+        A UDP client still gets a datagram a message."""
+        self._batch, self._batch_thread = {}, threading.get_ident()
+        try:
+            yield
+        finally:
+            batch, self._batch, self._batch_thread = self._batch, None, None
+            for p, chunks in batch.items():
+                self._send_to(p, b"".join(chunks))
+            with self.lock:
+                self.peers = [p for p in self.peers if p.alive or p.name.startswith("udp")]
 
     def clients(self) -> list[Peer]:
         with self.lock:

@@ -385,10 +385,11 @@ class Autopilot:
                     d if d > t - interval else (math.floor(t / interval) + 1) * interval
                 )
                 due.setdefault(name, []).append(peer)
-        for name, peers in due.items():
-            msg = self.build(name, est)
-            if msg is not None:
-                self.link.send(msg, only=peers)
+        with self.link.batch():
+            for name, peers in due.items():
+                msg = self.build(name, est)
+                if msg is not None:
+                    self.link.send(msg, only=peers)
 
     @staticmethod
     def _default_streams(peer: Peer) -> None:
@@ -423,15 +424,19 @@ class Autopilot:
         """The estimate in MAVLink's frames (NED, body FRD), once per estimate: several
         messages of one frame share it."""
         if self._ned_of is not est:
-            r_ned = frames.rot_enu_flu_to_ned_frd(frames.quat_to_rot(est.quat))
-            q_ned = frames.rot_to_quat(r_ned)
+            # scalar math: at a 1 Hz boundary every stream is due at once, for every UAV,
+            # in the frame an agent's tick starts (realtime: the frame that must not run late)
+            q_ned = frames.quat_enu_flu_to_ned_frd(est.quat)
+            p, q, r = (float(c) for c in est.rates_flu_rad_s)
+            e, n, u = (float(c) for c in est.pos_enu_m)
+            ve, vn, vu = (float(c) for c in est.vel_enu_m_s)
             self._ned_of = est
             self._ned_cache = (
                 q_ned,
                 frames.euler_from_quat(q_ned),
-                frames.flu_to_frd(est.rates_flu_rad_s),
-                frames.enu_to_ned(est.pos_enu_m),
-                frames.enu_to_ned(est.vel_enu_m_s),
+                (p, -q, -r),
+                (n, e, -u),
+                (vn, ve, -vu),
             )
         return self._ned_cache
 

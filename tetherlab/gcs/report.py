@@ -398,6 +398,10 @@ def run_health(run: dict) -> dict:
         "agent_jitter_ms_p99": max(jitter) if jitter else None,
         "missed_ticks": {u: a.get("missed_ticks", 0) for u, a in sorted(agents.items())},
         "world_scheduling": world.get("scheduling") if run.get("mode") == "realtime" else None,
+        # what each agent's flight got ([agent] realtime_priority), one entry per kind
+        "agent_scheduling": sorted({a["scheduling"] for a in agents.values() if "scheduling" in a})
+        if run.get("mode") == "realtime"
+        else None,
     }
 
 
@@ -423,6 +427,11 @@ def health_line(h: dict | None) -> str:
             else f"{h['agent_jitter_ms_p99']:.2f} ms."
         )
         + (f" The world ran at {h['world_scheduling']}." if h.get("world_scheduling") else "")
+        + (
+            f" The agents ran at {' / '.join(h['agent_scheduling'])}."
+            if h.get("agent_scheduling")
+            else ""
+        )
     )
 
 

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import threading
 import time
 from pathlib import Path
@@ -43,6 +42,7 @@ from ..config import Config
 from ..faults import fault_windows
 from ..records import truth_columns
 from ..scenario import flight_altitude_m, mean_airspeed_m_s
+from ..sched import ask_fifo, freeze_start_up_objects
 from ..serve import announce
 from . import physics as ph
 from .disturbance import GaussMarkovForce
@@ -54,14 +54,6 @@ from .wind import DrydenTurbulence, FrozenTurbulence, gust_velocity
 
 log = logging.getLogger("tetherlab.world")
 STALL_S = 0.25
-
-
-def _own_threads() -> list[int]:
-    """The ids of this process's threads (Linux's /proc), or [0]: this thread alone."""
-    try:
-        return [int(t) for t in os.listdir("/proc/self/task")]
-    except OSError:
-        return [0]
 
 
 class World:
@@ -553,22 +545,10 @@ class World:
         starts, if Linux grants it. A frame late by more than a control period (a deadline
         miss) was, at normal priority, mostly the scheduler running another of the run's
         processes first. What the world got, for its summary."""
-        prio = self.cfg.scenario.world.realtime_priority
-        if self.mode != "realtime" or prio == 0:
+        if self.mode != "realtime":
             return "normal"
-        if not hasattr(os, "sched_setscheduler"):
-            return f"normal (SCHED_FIFO {prio} asked: not on this system)"
-        try:
-            # every thread so far (the control channel's too), then the ones started later
-            # inherit it
-            for tid in _own_threads():
-                try:
-                    os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(prio))
-                except ProcessLookupError:
-                    pass  # a thread that ended since the listing: not a refusal
-        except OSError as err:
-            return f"normal (SCHED_FIFO {prio} refused: {err.strerror})"
-        return f"SCHED_FIFO {prio}"
+        # every thread so far (the control channel's too); the ones started later inherit it
+        return ask_fifo(self.cfg.scenario.world.realtime_priority)
 
     def _loop(self) -> None:
         total = int(round(self.duration_s * self.rate))
@@ -584,6 +564,7 @@ class World:
             self._startup_barrier()
         # The real-time factor and realtime pacing count from here: the barrier waits for
         # the other processes to start, which is not stepping.
+        freeze_start_up_objects()
         self.step_wall0 = time.monotonic()
         self.wall0 = self.step_wall0  # the pacing base (moves forward after a stall)
         # after the barrier, so that every process is listening to the first samples
