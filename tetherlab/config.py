@@ -257,6 +257,7 @@ class WorldSection(_Strict):
     # never), as a flight stack's loop does; refused (not root, no CAP_SYS_NICE) the run
     # goes on at normal priority and world_summary.json says why. Measured here: 97-152
     # frames over a control period late in 30 s of tracking at normal priority, 2 with it.
+    # The agents' [agent] realtime_priority (5) is below it.
     realtime_priority: Annotated[int, Field(ge=0, le=99)] = 10
     lockstep_timeout_s: Positive = 2.0  # per frame, once every autopilot has answered once
     # for every autopilot's first answer: from the world's start when it runs alone; under
