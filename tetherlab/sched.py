@@ -59,6 +59,7 @@ def freeze_start_up_objects() -> None:
     configuration, compiled kernels, the bus's and MAVLink's tables). Python's full
     collection walks them all: about 150,000 objects in the world, a 55 ms pause at the same
     sim time of every realtime run (11 world frames late at once); frozen, a full collection
-    walks only what the loop made since. Called where a process's loop starts."""
+    walks only what the loop made since. Called where a realtime loop starts (in lockstep the
+    pause costs no deadline)."""
     gc.collect()
     gc.freeze()

@@ -702,8 +702,8 @@ class Agent:
                     "subscriptions": self.subscriptions,
                 }
             )
-        freeze_start_up_objects()
         if self.realtime or self.wall_clock:  # from here on its period is the wall clock's
+            freeze_start_up_objects()
             self.scheduling = ask_fifo(self.cfg.scenario.agent.realtime_priority)
         try:
             self._fly()

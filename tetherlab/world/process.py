@@ -564,7 +564,8 @@ class World:
             self._startup_barrier()
         # The real-time factor and realtime pacing count from here: the barrier waits for
         # the other processes to start, which is not stepping.
-        freeze_start_up_objects()
+        if not lockstep:  # a realtime loop's deadlines: no full collection's pause
+            freeze_start_up_objects()
         self.step_wall0 = time.monotonic()
         self.wall0 = self.step_wall0  # the pacing base (moves forward after a stall)
         # after the barrier, so that every process is listening to the first samples
