@@ -261,7 +261,7 @@ class Px4Sitl(Driver):
         """HIL_STATE_QUATERNION: the truth, which PX4 logs as its ground truth."""
         s = self.port.physics.state
         i = u - 1
-        q_ned = frames.rot_to_quat(frames.rot_enu_flu_to_ned_frd(frames.quat_to_rot(s.uav_quat[i])))
+        q_ned = frames.quat_enu_flu_to_ned_frd(s.uav_quat[i])
         om = frames.flu_to_frd(s.uav_omega_rad_s[i])
         lat, lon, alt = frames.enu_to_geodetic(self.origin, s.uav_pos_m[i])
         v = frames.enu_to_ned(s.uav_vel_m_s[i])
