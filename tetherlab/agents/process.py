@@ -713,7 +713,8 @@ class Agent:
             self.stop_reason = self.stop_reason or f"{type(err).__name__}: {err}"
             raise
         finally:
-            back_to_normal()  # its records and its exit must not hold back the world's frames
+            if self.scheduling.startswith("SCHED_FIFO"):
+                back_to_normal()  # its records and its exit must not hold back the world's
             # its figures to the ground station first, then the end: the station keeps
             # what has come when every agent has ended
             self.pub_summary.put(json.dumps(self.summary()))
