@@ -168,3 +168,38 @@ def test_attitude_target_thrust_semantics():
     p.landed_state, p.behaviour = IN_AIR, "offboard"
     p.set_target(Target(0.0, att_quat=q, thrust=0.6))
     assert p.update(est(0.01, (0, 0, 1.0)), 0.002).thrust_n == pytest.approx(12.0)
+
+
+def test_the_compiled_cascade_is_its_laws_one_after_the_other():
+    """control.cascade (one compiled call a frame) against eqs. 27 and 38 and the position
+    loop called one by one, from each level a setpoint can start at."""
+    from tetherlab.autopilot import control as c
+    from tetherlab.frames_kernels import euler_zyx
+
+    rng = np.random.default_rng(3)
+    J, k3, k4 = np.array([0.01, 0.0082, 0.0148]), np.array([45.0, 40.0, 14.0]), np.ones(3) * 9
+    for _ in range(50):
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        assert euler_zyx(*q) == pytest.approx(frames.euler_from_quat(q), abs=1e-12)
+        pos, vel, rates, sp, ff, acc = (rng.normal(size=3) for _ in range(6))
+        yaw, dt, tilt = rng.uniform(-3, 3), 0.005, np.radians(35)
+        for start in (c.FROM_POSITION, c.FROM_VELOCITY, c.FROM_ACCELERATION):
+            ref, fast = c.PositionLoop(), c.PositionLoop()
+            ref.integ[:] = fast.integ[:] = rng.normal(size=3)
+            a = acc
+            if start == c.FROM_POSITION:
+                a = ref.acceleration_setpoint(vel, ref.velocity_setpoint(pos, sp, ff), ff, dt)
+            elif start == c.FROM_VELOCITY:
+                a = ref.acceleration_setpoint(vel, sp, ff, dt)
+            f, roll, pitch = thrust_and_attitude(limit_tilt(a, tilt), yaw, 1.3)
+            f = min(max(f, 0.0), 25.0)
+            tau = attitude_torques(frames.euler_from_quat(q), (roll, pitch, yaw), rates, J, k3, k4)
+            out = np.empty(3)
+            thrust = c.cascade(
+                start, pos, vel, q, rates, sp, sp, acc, ff, ff, yaw, np.zeros(3),
+                fast.gains, fast.integ, tilt, 1.3, 25.0, J, k3, k4, dt, out,
+            )  # fmt: skip
+            assert thrust == pytest.approx(f, rel=1e-12)
+            np.testing.assert_allclose(out, tau, rtol=1e-10, atol=1e-12)
+            np.testing.assert_array_equal(fast.integ, ref.integ)

@@ -478,3 +478,31 @@ def test_the_taut_set_is_the_exact_complementarity_solution():
             g[act] = np.linalg.solve(K[np.ix_(act, act)], -q[act])
         greedy_wrong += not np.allclose(g, expected[0], atol=1e-8)
     assert greedy_wrong > 0  # the random states include ones the old rule got wrong
+
+
+def test_steps_held_in_one_call_are_the_single_steps_and_stop_at_a_change():
+    """The world steps between its outputs in one compiled call (Physics.step with steps=k):
+    bit for bit the k single steps, and it returns right after a step in which a tether
+    went slack or taut, with that step's flags."""
+    p, s = formation(3, 30.0, ground=False)
+    s.payload_vel_m_s[:] = [0.3, -0.2, 4.0]  # thrown up: slack, then taut again
+    one, held = Physics(p, s.copy()), Physics(p, s.copy())
+    cmd = one.hover_command()
+    wind = np.array([1.0, -0.5, 0.2])
+    changes_seen = 0
+    while one.step_count < 2000:
+        out = held.step(cmd, wind, steps=7)
+        flags = (out.slackened.copy(), out.tautened.copy(), out.tension_n.copy())
+        for _ in range(held.steps_done):
+            single = one.step(cmd, wind)
+        assert one.step_count == held.step_count
+        np.testing.assert_array_equal(held.state.y, one.state.y)
+        np.testing.assert_array_equal(flags[0], single.slackened)
+        np.testing.assert_array_equal(flags[1], single.tautened)
+        np.testing.assert_array_equal(flags[2], single.tension_n)
+        assert single.changes == out.changes
+        if out.changes:
+            changes_seen += 1
+        else:
+            assert held.steps_done == 7  # no early return without a change
+    assert changes_seen >= 2  # went slack, and taut again

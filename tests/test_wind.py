@@ -111,3 +111,43 @@ def test_the_field_reaches_a_downwind_uav_d_over_u_later():
     r0 = np.corrcoef(u_a, u_b)[0, 1]
     assert r0 == pytest.approx(np.exp(-d / L_u), abs=0.1)
     assert r0 < 0.95  # no longer one wind for both
+
+
+def test_the_world_steps_in_one_call_only_while_its_inputs_hold():
+    """Between two outputs the world steps in one call with the wind and forces of the
+    first step: `_inputs_change` must name every step at which they change (a turbulence
+    or disturbance update, each step of a gust, a timed force's start and end)."""
+    from pathlib import Path
+
+    from tetherlab.config import load_config
+    from tetherlab.world.process import World
+
+    path = Path(__file__).parents[1] / "configs" / "outdoor.toml"
+    cfg = load_config(
+        path,
+        {
+            "wind.gusts": [{"start_s": 0.1234, "duration_s": 0.05, "peak_m_s": [2.0, 0.0, 0.0]}],
+            "forces": [
+                {"body": "uav2", "start_s": 0.0505, "duration_s": 0.0333, "force_n": [0, 1, 0]},
+                {"body": "payload", "start_s": 0.2, "duration_s": 0.1, "force_n": [1, 0, 0]},
+            ],
+        },
+    )
+    world = World(cfg)  # built, not run
+    assert world.turbulence is not None and world.disturbance is not None
+    steps = int(0.4 * world.rate)
+    wind = [world.wind_at(k).copy() for k in range(steps)]
+    force = [world.forces_at(k).copy() for k in range(steps)]
+    fresh = World(cfg)  # the same draws, asked only where a batch starts
+    k, batches = 0, 0
+    while k < steps:
+        w, f = fresh.wind_at(k).copy(), fresh.forces_at(k).copy()
+        np.testing.assert_array_equal(w, wind[k])
+        np.testing.assert_array_equal(f, force[k])
+        end = min(fresh._inputs_change(k), steps)
+        assert end > k
+        for j in range(k, end):  # held over the batch: what the step-by-step world had
+            np.testing.assert_array_equal(wind[j], w)
+            np.testing.assert_array_equal(force[j], f)
+        k, batches = end, batches + 1
+    assert batches < steps / 2  # and batches they are, outside the gust

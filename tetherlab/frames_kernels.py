@@ -24,3 +24,13 @@ def quat_to_rot_into(q0, q1, q2, q3, r):
     r[2, 0] = 2 * (x * z - w * y)
     r[2, 1] = 2 * (y * z + w * x)
     r[2, 2] = 1 - 2 * (x * x + y * y)
+
+
+@njit(cache=True)
+def euler_zyx(w, x, y, z):
+    """[w, x, y, z] to Z-Y-X Euler angles (roll, pitch, yaw) in radians: frames.euler_from_quat
+    in the form the compiled control laws call."""
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(min(max(2 * (w * y - z * x), -1.0), 1.0))
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return roll, pitch, yaw

@@ -6,7 +6,13 @@
   acceleration φ̈_d (the paper writes θ̈_d), and we return body torques (the paper's l u_2i,
   l u_3i, u_4i) rather than rotor force differences. Euler rates are taken as body rates (the
   small-angle form under which eq. 26 holds).
-- PositionLoop: position -> velocity (P) -> acceleration (PI) with feed-forwards and limits.
+- velocity_setpoint, acceleration_setpoint: position -> velocity (P) -> acceleration (PI)
+  with feed-forwards and limits; PositionLoop holds their gains and integrator.
+- cascade: all of it for one control step, in one compiled call.
+
+They run every control frame of every hosted UAV (three to sixteen in the world's thread):
+compiled, so that a frame's control is one call instead of a few hundred Python operations
+on 3-vectors.
 """
 
 from __future__ import annotations
@@ -15,96 +21,221 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
+
+from ..frames_kernels import euler_zyx
 
 G = 9.81
 
+# what `cascade` starts from (the setpoints before it are ignored)
+FROM_POSITION, FROM_VELOCITY, FROM_ACCELERATION, FROM_ATTITUDE = 0, 1, 2, 3
 
+# PositionLoop.gains, in this order
+KP_XY, KV_XY, KI_XY, KP_Z, KV_Z, KI_Z, V_XY_MAX, V_UP_MAX, V_DN_MAX, A_XY_MAX = range(10)
+INTEGRATOR_LIMIT_M_S2 = 4.0  # anti-windup of the velocity loop's integrator, per axis
+
+
+@njit(cache=True)
 def wrap_pi(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
 
 
-# These run every control frame of every UAV on 3-vectors: scalar math, not numpy (whose
-# per-call overhead on three numbers was most of a frame's control cost).
-
-
-def limit_tilt(acc_enu, max_tilt_rad: float) -> np.ndarray:
-    """Scale the horizontal part of a commanded acceleration so the thrust vector
-    a - g stays within max_tilt of the vertical (vertical part kept, and kept above -g)."""
-    ax, ay, az = float(acc_enu[0]), float(acc_enu[1]), float(acc_enu[2])
+@njit(cache=True)
+def _limit_tilt(ax, ay, az, max_tilt_rad):
     up = max(az + G, 0.1 * G)
     h = math.hypot(ax, ay)
     hmax = up * math.tan(max_tilt_rad)
     if h > hmax:
         ax, ay = ax * hmax / h, ay * hmax / h
-    return np.array([ax, ay, up - G])
+    return ax, ay, up - G
 
 
-def thrust_and_attitude(acc_enu, yaw_rad: float, mass_kg: float):
-    """Eq. 27: (f_d in N, roll_d, pitch_d in rad) making f R e3 = m (a - g)."""
-    ux, uy, uz = mass_kg * acc_enu[0], mass_kg * acc_enu[1], mass_kg * (acc_enu[2] + G)
+@njit(cache=True)
+def limit_tilt(acc_enu, max_tilt_rad: float) -> np.ndarray:
+    """Scale the horizontal part of a commanded acceleration so the thrust vector
+    a - g stays within max_tilt of the vertical (vertical part kept, and kept above -g)."""
+    ax, ay, az = _limit_tilt(acc_enu[0], acc_enu[1], acc_enu[2], max_tilt_rad)
+    return np.array([ax, ay, az])
+
+
+@njit(cache=True)
+def _thrust_and_attitude(ax, ay, az, yaw_rad, mass_kg):
+    ux, uy, uz = mass_kg * ax, mass_kg * ay, mass_kg * (az + G)
     c, s = math.cos(yaw_rad), math.sin(yaw_rad)
     pitch = math.atan2(ux * c + uy * s, uz)
     roll = math.atan2((ux * s - uy * c) * math.cos(pitch), uz)
     thrust = uz / (math.cos(roll) * math.cos(pitch))
-    return float(thrust), float(roll), float(pitch)
+    return thrust, roll, pitch
 
 
-def attitude_torques(
-    euler, euler_d, rates, inertia, k3, k4, euler_dd=(0.0, 0.0, 0.0), rates_d=(0.0, 0.0, 0.0)
-) -> np.ndarray:
-    """Eq. 38 (corrected, see module doc): body torques in N m."""
+@njit(cache=True)
+def thrust_and_attitude(acc_enu, yaw_rad: float, mass_kg: float):
+    """Eq. 27: (f_d in N, roll_d, pitch_d in rad) making f R e3 = m (a - g)."""
+    return _thrust_and_attitude(acc_enu[0], acc_enu[1], acc_enu[2], yaw_rad, mass_kg)
+
+
+@njit(cache=True)
+def _attitude_torques_into(out, euler, euler_d, rates, inertia, k3, k4, euler_dd, rates_d):
     e0, e1 = euler[0] - euler_d[0], euler[1] - euler_d[1]
-    e2 = wrap_pi(float(euler[2] - euler_d[2]))
-    p, q, r = float(rates[0]), float(rates[1]), float(rates[2])
+    e2 = wrap_pi(euler[2] - euler_d[2])
+    p, q, r = rates[0], rates[1], rates[2]
     de0, de1, de2 = p - rates_d[0], q - rates_d[1], r - rates_d[2]
-    ix, iy, iz = inertia
-    return np.array(
-        [
-            -q * r * (iy - iz) + ix * (euler_dd[0] - k3[0] * de0 - k4[0] * e0),
-            -p * r * (iz - ix) + iy * (euler_dd[1] - k3[1] * de1 - k4[1] * e1),
-            -p * q * (ix - iy) + iz * (euler_dd[2] - k3[2] * de2 - k4[2] * e2),
-        ]
+    ix, iy, iz = inertia[0], inertia[1], inertia[2]
+    out[0] = -q * r * (iy - iz) + ix * (euler_dd[0] - k3[0] * de0 - k4[0] * e0)
+    out[1] = -p * r * (iz - ix) + iy * (euler_dd[1] - k3[1] * de1 - k4[1] * e1)
+    out[2] = -p * q * (ix - iy) + iz * (euler_dd[2] - k3[2] * de2 - k4[2] * e2)
+
+
+_ZERO3 = (0.0, 0.0, 0.0)
+
+
+@njit(cache=True)
+def attitude_torques(euler, euler_d, rates, inertia, k3, k4) -> np.ndarray:
+    """Eq. 38 (corrected, see module doc): body torques in N m, with no feed-forward of
+    the desired Euler accelerations and rates (the paper's step and hold targets)."""
+    out = np.empty(3)
+    _attitude_torques_into(out, euler, euler_d, rates, inertia, k3, k4, _ZERO3, _ZERO3)
+    return out
+
+
+@njit(cache=True)
+def _velocity_setpoint(gains, pos, pos_sp, vel_ff):
+    vx = vel_ff[0] + gains[KP_XY] * (pos_sp[0] - pos[0])
+    vy = vel_ff[1] + gains[KP_XY] * (pos_sp[1] - pos[1])
+    vz = vel_ff[2] + gains[KP_Z] * (pos_sp[2] - pos[2])
+    h = math.hypot(vx, vy)
+    vmax = gains[V_XY_MAX]
+    if h > vmax:
+        vx, vy = vx * vmax / h, vy * vmax / h
+    vz = min(max(vz, -gains[V_DN_MAX]), gains[V_UP_MAX])
+    return vx, vy, vz
+
+
+@njit(cache=True)
+def velocity_setpoint(gains, pos, pos_sp, vel_ff) -> np.ndarray:
+    """P on position with the velocity feed-forward, within the speed limits."""
+    vx, vy, vz = _velocity_setpoint(gains, pos, pos_sp, vel_ff)
+    return np.array([vx, vy, vz])
+
+
+@njit(cache=True)
+def _acceleration_setpoint(gains, integ, vel, vx, vy, vz, acc_ff, dt):
+    a = np.empty(3)
+    sp = (vx, vy, vz)
+    for i in range(3):
+        ki = gains[KI_Z] if i == 2 else gains[KI_XY]
+        kv = gains[KV_Z] if i == 2 else gains[KV_XY]
+        err = sp[i] - vel[i]
+        integ[i] = min(max(integ[i] + ki * err * dt, -INTEGRATOR_LIMIT_M_S2), INTEGRATOR_LIMIT_M_S2)
+        a[i] = acc_ff[i] + kv * err + integ[i]
+    h = math.hypot(a[0], a[1])
+    amax = gains[A_XY_MAX]
+    if h > amax:
+        a[0], a[1] = a[0] * amax / h, a[1] * amax / h
+    return a[0], a[1], a[2]
+
+
+@njit(cache=True)
+def acceleration_setpoint(gains, integ, vel, vel_sp, acc_ff, dt: float) -> np.ndarray:
+    """PI on velocity with the acceleration feed-forward (integ updated in place), within
+    the horizontal acceleration limit."""
+    ax, ay, az = _acceleration_setpoint(
+        gains, integ, vel, vel_sp[0], vel_sp[1], vel_sp[2], acc_ff, dt
     )
+    return np.array([ax, ay, az])
+
+
+@njit(cache=True)
+def cascade(
+    start,
+    pos,
+    vel,
+    quat,
+    rates,
+    pos_sp,
+    vel_sp,
+    acc_sp,
+    vel_ff,
+    acc_ff,
+    yaw_sp,
+    attitude,
+    gains,
+    integ,
+    max_tilt_rad,
+    mass_kg,
+    thrust_max_n,
+    inertia,
+    k3,
+    k4,
+    dt,
+    torque_out,
+):
+    """One control step: position -> velocity -> acceleration -> thrust and attitude (eq.
+    27) -> torques (eq. 38), from the level `start` says (FROM_*: the setpoints above it are
+    not read; FROM_ATTITUDE takes (thrust N, roll, pitch) from `attitude`). The estimate is
+    pos, vel (ENU), quat (FLU -> ENU) and rates (FLU). Returns the thrust (N, within
+    [0, thrust_max_n]); the torques go to torque_out."""
+    if start == FROM_ATTITUDE:
+        thrust, roll_d, pitch_d = attitude[0], attitude[1], attitude[2]
+    else:
+        if start == FROM_ACCELERATION:
+            ax, ay, az = acc_sp[0], acc_sp[1], acc_sp[2]
+        else:
+            if start == FROM_POSITION:
+                vx, vy, vz = _velocity_setpoint(gains, pos, pos_sp, vel_ff)
+            else:
+                vx, vy, vz = vel_sp[0], vel_sp[1], vel_sp[2]
+            ax, ay, az = _acceleration_setpoint(gains, integ, vel, vx, vy, vz, acc_ff, dt)
+        ax, ay, az = _limit_tilt(ax, ay, az, max_tilt_rad)
+        thrust, roll_d, pitch_d = _thrust_and_attitude(ax, ay, az, yaw_sp, mass_kg)
+    thrust = min(max(thrust, 0.0), thrust_max_n)
+    euler = euler_zyx(quat[0], quat[1], quat[2], quat[3])
+    _attitude_torques_into(
+        torque_out, euler, (roll_d, pitch_d, yaw_sp), rates, inertia, k3, k4, _ZERO3, _ZERO3
+    )
+    return thrust
 
 
 @dataclass
 class PositionLoop:
-    """P on position, PI on velocity, feed-forward of velocity and acceleration. Gains and
-    limits from the parameter table (set_gains)."""
+    """P on position, PI on velocity, feed-forward of velocity and acceleration: the gains
+    and limits (from the parameter table, Vehicle.set_gains; the index names above) and the
+    velocity integrator the compiled laws read and update."""
 
-    kp_xy: float = 1.2
-    kv_xy: float = 2.5
-    ki_xy: float = 0.8
-    kp_z: float = 1.5
-    kv_z: float = 4.0
-    ki_z: float = 2.0
-    v_xy_max: float = 5.0
-    v_up_max: float = 1.5
-    v_dn_max: float = 1.0
-    a_xy_max: float = 5.0
+    gains: np.ndarray = field(
+        default_factory=lambda: np.array([1.2, 2.5, 0.8, 1.5, 4.0, 2.0, 5.0, 1.5, 1.0, 5.0])
+    )
     integ: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     def reset(self) -> None:
         self.integ[:] = 0.0
 
     def velocity_setpoint(self, pos, pos_sp, vel_ff) -> np.ndarray:
-        k = (self.kp_xy, self.kp_xy, self.kp_z)
-        v = [float(vel_ff[i]) + k[i] * (float(pos_sp[i]) - float(pos[i])) for i in range(3)]
-        h = math.hypot(v[0], v[1])
-        if h > self.v_xy_max:
-            v[0], v[1] = v[0] * self.v_xy_max / h, v[1] * self.v_xy_max / h
-        v[2] = min(max(v[2], -self.v_dn_max), self.v_up_max)
-        return np.array(v)
+        return velocity_setpoint(self.gains, _vec(pos), _vec(pos_sp), _vec(vel_ff))
 
     def acceleration_setpoint(self, vel, vel_sp, acc_ff, dt: float) -> np.ndarray:
-        ki = (self.ki_xy, self.ki_xy, self.ki_z)
-        kv = (self.kv_xy, self.kv_xy, self.kv_z)
-        integ, a = self.integ, [0.0, 0.0, 0.0]
-        for i in range(3):
-            err = float(vel_sp[i]) - float(vel[i])
-            integ[i] = min(max(integ[i] + ki[i] * err * dt, -4.0), 4.0)  # anti-windup, m/s²
-            a[i] = float(acc_ff[i]) + kv[i] * err + integ[i]
-        h = math.hypot(a[0], a[1])
-        if h > self.a_xy_max:
-            a[0], a[1] = a[0] * self.a_xy_max / h, a[1] * self.a_xy_max / h
-        return np.array(a)
+        return acceleration_setpoint(
+            self.gains, self.integ, _vec(vel), _vec(vel_sp), _vec(acc_ff), float(dt)
+        )
+
+
+def _vec(v) -> np.ndarray:
+    """A 3-vector as the compiled laws take it (one type each, so one compilation)."""
+    return np.asarray(v, dtype=np.float64)
+
+
+def compile_kernels() -> None:
+    """Compile (or load from numba's cache) the control laws, on a scratch vehicle state."""
+    z, q = np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0])
+    loop = PositionLoop()
+    out = np.zeros(3)
+    for start in (FROM_POSITION, FROM_ATTITUDE):
+        cascade(
+            start, z, z, q, z, z, z, z, z, z, 0.0, z, loop.gains, loop.integ, 0.5, 1.0, 20.0,
+            np.ones(3), z, z, 0.01, out,
+        )  # fmt: skip
+    loop.acceleration_setpoint(z, z, z, 0.01)
+    loop.velocity_setpoint(z, z, z)
+    thrust_and_attitude(z, 0.0, 1.0)
+    limit_tilt(z, 0.5)
+    attitude_torques(z, z, z, np.ones(3), z, z)

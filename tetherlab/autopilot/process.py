@@ -32,6 +32,7 @@ from ..config import Config, ConfigError
 from ..dialects import BUILTIN_FLIGHT_CUSTOM_VERSION, DIALECTS, MAV_TYPE_QUADROTOR
 from ..mavlink import mavlink2 as ml
 from ..serve import announce
+from .control import compile_kernels as compile_control_kernels
 from .estimator import Estimator
 from .estimator import compile_kernels as compile_estimator_kernels
 from .link import Link, Peer
@@ -64,6 +65,15 @@ DEFAULT_INTERVALS = {
     "MISSION_CURRENT": 1.0,
     "POSITION_TARGET_LOCAL_NED": 0.5,
 }
+
+
+def compile_kernels() -> None:
+    """Compile (or load from numba's cache) the autopilot's kernels: the estimator's and the
+    control laws'."""
+    compile_estimator_kernels()
+    compile_control_kernels()
+
+
 MSG_IDS = {
     name: getattr(ml, f"MAVLINK_MSG_ID_{name}")
     for name in [*DEFAULT_INTERVALS, "AUTOPILOT_VERSION", "GPS_GLOBAL_ORIGIN"]
@@ -941,8 +951,8 @@ class Autopilot:
         self.inbox.put(("stop", None, b""))
 
     def run(self, ready=None) -> dict:
-        announce("BUSY", {"what": "compiling the estimator"})
-        compile_estimator_kernels()
+        announce("BUSY", {"what": "compiling the estimator and the control laws"})
+        compile_kernels()
         self.link.start()
         try:
             with open_session(

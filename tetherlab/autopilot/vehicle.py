@@ -28,11 +28,30 @@ import numpy as np
 
 from ..dialects import Dialect
 from ..frames import euler_from_quat
-from .control import G, PositionLoop, attitude_torques, limit_tilt, thrust_and_attitude
+from .control import (
+    FROM_ACCELERATION,
+    FROM_ATTITUDE,
+    FROM_POSITION,
+    FROM_VELOCITY,
+    G,
+    PositionLoop,
+    cascade,
+)
 from .estimator import Estimate
 from .mission import Leg
 
 ON_GROUND, IN_AIR, TAKEOFF, LANDING = 1, 2, 3, 4  # MAV_LANDED_STATE
+# a setpoint the cascade does not read (writeable all the same: a read-only array would be
+# another type for numba, and another compilation)
+_NONE3 = np.zeros(3)
+
+
+def _vec(v) -> np.ndarray:
+    """A setpoint as control.cascade takes it: a contiguous float 3-vector (one type, one
+    compilation), zeros for one not given (the cascade does not read it)."""
+    return _NONE3 if v is None else np.ascontiguousarray(v, dtype=np.float64)
+
+
 SEV_CRITICAL, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 4, 5, 6  # MAV_SEVERITY
 
 
@@ -68,9 +87,9 @@ class Vehicle:
         self, dialect: Dialect, mass_kg: float, inertia_kg_m2, thrust_max_n: float, params
     ):
         self.dialect = dialect
-        self.mass = mass_kg
+        self.mass = float(mass_kg)
         self.inertia = np.asarray(inertia_kg_m2, float)
-        self.thrust_max = thrust_max_n
+        self.thrust_max = float(thrust_max_n)
         self.params = params
         self.armed = False
         self.behaviour = "stabilize" if dialect.name == "ardupilot" else "hold"
@@ -125,13 +144,24 @@ class Vehicle:
         self.texts.append((severity, text[:50]))
 
     def set_gains(self) -> None:
-        p, lp = self.params, self.loop
-        lp.kp_xy, lp.kv_xy, lp.ki_xy = p["PSC_POSXY_P"], p["PSC_VELXY_P"], p["PSC_VELXY_I"]
-        lp.kp_z, lp.kv_z, lp.ki_z = p["PSC_POSZ_P"], p["PSC_VELZ_P"], p["PSC_VELZ_I"]
-        lp.v_xy_max = p["WPNAV_SPEED"] / 100
-        lp.v_up_max = p["WPNAV_SPEED_UP"] / 100
-        lp.v_dn_max = p["WPNAV_SPEED_DN"] / 100
-        lp.a_xy_max = p["WPNAV_ACCEL"] / 100
+        """The control laws' gains and limits from the parameter table (again after every
+        PARAM_SET)."""
+        p = self.params
+        self.loop.gains[:] = [
+            p["PSC_POSXY_P"],
+            p["PSC_VELXY_P"],
+            p["PSC_VELXY_I"],
+            p["PSC_POSZ_P"],
+            p["PSC_VELZ_P"],
+            p["PSC_VELZ_I"],
+            p["WPNAV_SPEED"] / 100,
+            p["WPNAV_SPEED_UP"] / 100,
+            p["WPNAV_SPEED_DN"] / 100,
+            p["WPNAV_ACCEL"] / 100,
+        ]
+        self.k3 = np.array([p["ATC_RAT_RLL_K3"], p["ATC_RAT_PIT_K3"], p["ATC_RAT_YAW_K3"]])
+        self.k4 = np.array([p["ATC_ANG_RLL_K4"], p["ATC_ANG_PIT_K4"], p["ATC_ANG_YAW_K4"]])
+        self.max_tilt_rad = math.radians(p["ANGLE_MAX"] / 100)
 
     @property
     def flying(self) -> bool:
@@ -521,28 +551,45 @@ class Vehicle:
 
     def _cascade(self, est, pos_sp, vel_sp, acc_sp, vel_ff, att, yaw_sp, dt, acc_ff=None):
         """Position -> velocity -> acceleration (or an attitude target) -> thrust and
-        attitude (eq. 27) -> torques (eq. 38)."""
-        p = self.params
-        pos, vel = est.pos_enu_m, est.vel_enu_m_s
-        acc_ff = (0.0, 0.0, 0.0) if acc_ff is None else acc_ff
-        euler = est.euler
+        attitude (eq. 27) -> torques (eq. 38): control.cascade from the highest setpoint
+        given (an acceleration before a velocity before a position)."""
+        attitude = _NONE3
         if att is not None:
             roll_d, pitch_d = 0.0, 0.0
             if att.att_quat is not None:
                 roll_d, pitch_d, yaw_sp = euler_from_quat(att.att_quat)
-            thrust = self._attitude_thrust(att.thrust, vel, roll_d, pitch_d, dt)
+            thrust = self._attitude_thrust(att.thrust, est.vel_enu_m_s, roll_d, pitch_d, dt)
+            start, attitude = FROM_ATTITUDE, np.array([thrust, roll_d, pitch_d], dtype=float)
+        elif acc_sp is not None:
+            start = FROM_ACCELERATION
+        elif vel_sp is not None:
+            start = FROM_VELOCITY
         else:
-            if acc_sp is None:
-                if vel_sp is None:
-                    vel_sp = self.loop.velocity_setpoint(pos, pos_sp, vel_ff)
-                acc_sp = self.loop.acceleration_setpoint(vel, vel_sp, acc_ff, dt)
-            acc_sp = limit_tilt(acc_sp, math.radians(p["ANGLE_MAX"] / 100))
-            thrust, roll_d, pitch_d = thrust_and_attitude(acc_sp, yaw_sp, self.mass)
-        thrust = min(max(float(thrust), 0.0), self.thrust_max)
-        k3 = [p["ATC_RAT_RLL_K3"], p["ATC_RAT_PIT_K3"], p["ATC_RAT_YAW_K3"]]
-        k4 = [p["ATC_ANG_RLL_K4"], p["ATC_ANG_PIT_K4"], p["ATC_ANG_YAW_K4"]]
-        torque = attitude_torques(
-            euler, (roll_d, pitch_d, yaw_sp), est.rates_flu_rad_s, self.inertia, k3, k4
+            start = FROM_POSITION
+        torque = np.empty(3)
+        thrust = cascade(
+            start,
+            est.pos_enu_m,
+            est.vel_enu_m_s,
+            est.quat,
+            est.rates_flu_rad_s,
+            _vec(pos_sp),
+            _vec(vel_sp),
+            _vec(acc_sp),
+            _vec(vel_ff),
+            _vec(acc_ff),
+            float(yaw_sp),
+            attitude,
+            self.loop.gains,
+            self.loop.integ,
+            self.max_tilt_rad,
+            self.mass,
+            self.thrust_max,
+            self.inertia,
+            self.k3,
+            self.k4,
+            float(dt),
+            torque,
         )
         self.last_thrust = thrust
         return Output(True, thrust, torque)

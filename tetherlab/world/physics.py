@@ -385,7 +385,7 @@ def step_and_engage(
     impulse,
 ):
     """One step (RK4 if rk4, else semi-implicit Euler), then the tethers' discrete modes: one
-    compiled call per physics step (the world makes five per control frame). Returns how
+    compiled call per physics step. Returns how
     many things changed: tethers that went slack or taut, and bodies whose ground contact
     (`in_contact`, 1/0, -1 not known yet; its changes flagged in `flipped`) began or ended,
     so that the caller looks at the flags only when there is something to see."""
@@ -405,6 +405,58 @@ def step_and_engage(
             changes += 1
         in_contact[i] = now
     return changes
+
+
+@njit(cache=True)
+def steps_and_engage(
+    rk4,
+    y,
+    dt,
+    n,
+    U,
+    G,
+    c_cmd,
+    wind,
+    f_ext,
+    engaged,
+    tension,
+    accel,
+    contact_n,
+    dropped,
+    engaged_now,
+    in_contact,
+    flipped,
+    impulse,
+    k_steps,
+):
+    """Up to k_steps steps with the inputs held (`step_and_engage` each), ending early after
+    a step in which something changed, so that its flags are seen at that step: one compiled
+    call for the steps between the world's outputs (a sensor sample, a truth row). Returns
+    (steps done, changes of the last step)."""
+    for k in range(k_steps):
+        changes = step_and_engage(
+            rk4,
+            y,
+            dt,
+            n,
+            U,
+            G,
+            c_cmd,
+            wind,
+            f_ext,
+            engaged,
+            tension,
+            accel,
+            contact_n,
+            dropped,
+            engaged_now,
+            in_contact,
+            flipped,
+            impulse,
+        )
+        if changes:
+            return k + 1, changes
+    return k_steps, 0
 
 
 @njit(cache=True)

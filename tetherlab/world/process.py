@@ -171,6 +171,7 @@ class World:
         self._wind = self._force = None  # wind_at's and forces_at's last values
         self._active_forces: list[int] = []
         self._gusting = False  # a gust was active at the last step
+        self._input_steps = self._timed_input_steps()
         self._state_drops: dict[int, int] = {}  # malformed agent states, by UAV, for the log
         self.events: list[dict] = []
         # the faults the world injects (a tether that breaks, a sensor that stops), timed
@@ -253,6 +254,52 @@ class World:
                 f[idx] += fs.force_n
             self._force = f
         return self._force
+
+    def _inputs_change(self, step: int) -> int:
+        """The first step after `step` at which `wind_at` or `forces_at` may give something
+        else: a turbulence or disturbance update, a gust (every step while one blows), a
+        timed force's start or end."""
+        nxt = step + 1 + self.frame_steps  # past any frame's end: no limit
+        if self.turbulence is not None:
+            nxt = min(nxt, (step // self.turb_every + 1) * self.turb_every)
+        if self.disturbance is not None:
+            nxt = min(nxt, (step // self.dist_every + 1) * self.dist_every)
+        if self._gusting:
+            return step + 1
+        for s in self._input_steps:
+            if s > step:
+                return min(nxt, s)
+        return nxt
+
+    def _timed_input_steps(self) -> list[int]:
+        """Steps at which a gust starts or a timed force starts or ends, by the same tests
+        `wind_at` and `forces_at` make of a step's time (sorted)."""
+
+        def first(test, t_s: float) -> int:
+            s = max(0, int(t_s * self.rate) - 2)
+            while not test(s / self.rate):
+                s += 1
+            return s
+
+        steps = [
+            first(lambda t, g=g: 0.0 <= t - g.start_s, g.start_s)
+            for g in self.cfg.scenario.wind.gusts
+        ]
+        for _, fs in self.forces:
+            steps.append(first(lambda t, fs=fs: fs.start_s <= t, fs.start_s))
+            end = fs.start_s + fs.duration_s
+            steps.append(first(lambda t, fs=fs: not t < fs.start_s + fs.duration_s, end))
+        return sorted(steps)
+
+    def _next_output_step(self, step: int) -> int:
+        """The next step after which the world has something to do: a sensor's sample or
+        publication, a truth row (never `step` itself: what was due there is done)."""
+        nxt = (step // self.truth_every + 1) * self.truth_every
+        for x in self.sensors:
+            nxt = min(nxt, x.next_step)
+            if x.queue:
+                nxt = min(nxt, x.queue[0][0])
+        return max(nxt, step + 1)
 
     # ---- outputs ------------------------------------------------------------------------
 
@@ -603,11 +650,15 @@ class World:
             # a rotor at its full command: the thrust asked for is more than it gives (the
             # truth's thrust, clipped, cannot show it)
             self.saturated_steps += (self.rotor_cmd >= 1.0 - 1e-9).any(axis=1) * self.frame_steps
-            for _ in range(self.frame_steps):
+            frame_end = step + self.frame_steps
+            while step < frame_end:
                 wind = self.wind_at(step)
                 force = self.forces_at(step)
-                out = self.physics.step(self.rotor_cmd, wind, force)
-                step += 1
+                # one compiled call up to the next step with an output or new inputs: the
+                # same steps, in the same order, as one call each
+                upto = min(frame_end, self._next_output_step(step), self._inputs_change(step))
+                out = self.physics.step(self.rotor_cmd, wind, force, upto - step)
+                step += self.physics.steps_done
                 if out.changes:
                     self._mode_events(step, out)
                 self._sample_sensors(step, wind, force)

@@ -272,6 +272,7 @@ class Physics:
         self.p = p
         self.state = state
         self.step_count = 0
+        self.steps_done = 0  # by the last `step` call
         if p.integrator not in ("rk4", "euler"):
             raise ValueError(f"integrator {p.integrator!r}: rk4 or euler")
         self._rk4 = p.integrator == "rk4"
@@ -310,10 +311,14 @@ class Physics:
         self._wind[:] = w
         return self._wind
 
-    def step(self, rotor_cmd: np.ndarray, wind_m_s=None, force_n=None) -> ph.StepOutputs:
-        """One step; wind_m_s: one ENU vector for all bodies or one per body (N + 1, 3)."""
+    def step(
+        self, rotor_cmd: np.ndarray, wind_m_s=None, force_n=None, steps: int = 1
+    ) -> ph.StepOutputs:
+        """`steps` steps with the inputs held (one by default), fewer if something changes
+        (a tether's mode, a ground contact): the outputs of the last one, and `steps_done`
+        says how many. wind_m_s: one ENU vector for all bodies or one per body (N + 1, 3)."""
         p, s = self.p, self.state
-        self._outputs.changes = ph.step_and_engage(
+        self.steps_done, self._outputs.changes = ph.steps_and_engage(
             self._rk4,
             s.y,
             p.dt_s,
@@ -332,8 +337,9 @@ class Physics:
             self._in_contact,
             self._flipped,
             self._impulse,
+            steps,
         )
-        self.step_count += 1
+        self.step_count += self.steps_done
         return self._outputs
 
     def evaluate(self, rotor_cmd: np.ndarray, wind_m_s=None, force_n=None) -> ph.StepOutputs:

@@ -5,8 +5,8 @@ frame. The world hands each its samples and Clock by a call; its command comes b
 
 from __future__ import annotations
 
-from ...autopilot.estimator import compile_kernels
 from ...autopilot.host import AutopilotHost
+from ...autopilot.process import compile_kernels
 from .commands import CommandDriver
 
 
