@@ -8,6 +8,7 @@ names it. Every error is a ConfigError naming the file, the key and the value.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import ipaddress
 import json
 import math
@@ -620,7 +621,7 @@ class Config:
     def n_uavs(self) -> int:
         return self.scenario.uav.count
 
-    @property
+    @functools.cached_property  # a frozen config: once (an agent checks every tick's)
     def world_id(self) -> int:
         """A 32-bit digest of what a vehicle must share with its world (the scenario's name,
         UAV count and profile, tether lengths, physics and control rates): every Clock

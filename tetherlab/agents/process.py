@@ -51,7 +51,7 @@ from ..config import Config, ConfigError
 from ..dialects import BUILTIN_FLIGHT_CUSTOM_VERSION, dialect_of_heartbeat
 from ..faults import fault_windows, kill_step, sample_arrival_step
 from ..mavlink import mavlink2 as ml
-from ..mavlink import mavutil
+from ..mavlink import mavutil, received
 from ..sched import ask_fifo, back_to_normal, freeze_start_up_objects
 from ..serve import BusyReporter
 from .control import Pid, eso_output_feedback, saturate
@@ -437,10 +437,7 @@ class Agent:
         self.mav_sent += 1
 
     def _pump(self) -> None:
-        while True:
-            msg = self.mav.recv_match(blocking=False)
-            if msg is None:
-                return
+        for msg in received(self.mav):
             self._on_mav(msg)
 
     def _on_mav(self, msg) -> None:

@@ -41,7 +41,7 @@ from ..bus.session import (
 )
 from ..config import Config, ConfigError
 from ..dialects import dialect_of_heartbeat
-from ..mavlink import mavutil
+from ..mavlink import mavutil, received
 from ..records import AGENT_COLUMNS, UWB_COLUMNS
 from ..serve import announce
 
@@ -97,10 +97,14 @@ class _TlogWriter:
                     conn.mav.heartbeat_send(
                         mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0
                     )
-                msg = conn.recv_match(blocking=True, timeout=0.2)
-                if msg is not None and msg.get_type() != "BAD_DATA":  # what the .tlog holds
+                msgs = received(conn)
+                if not msgs:
+                    conn.select(0.2)  # until bytes arrive (or a while, for the checks here)
+                usec = int(time.time() * 1e6) & ~3
+                for msg in msgs:
+                    if msg.get_type() == "BAD_DATA":  # not what a .tlog holds
+                        continue
                     self.count += 1
-                    usec = int(time.time() * 1e6) & ~3
                     log.write(struct.pack(">Q", usec) + msg.get_msgbuf())
                     if self.observe is not None and msg.get_type() in _WATCHED:
                         self.observe(msg)
