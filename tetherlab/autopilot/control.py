@@ -225,17 +225,13 @@ def _vec(v) -> np.ndarray:
 
 
 def compile_kernels() -> None:
-    """Compile (or load from numba's cache) the control laws, on a scratch vehicle state."""
+    """Compile (or load from numba's cache) what a control step calls: the cascade (every
+    start level is one compilation) and the velocity loop an attitude target's climb rate
+    uses. The laws' other entry points compile when first called (about 0.6 s more)."""
     z, q = np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0])
     loop = PositionLoop()
-    out = np.zeros(3)
-    for start in (FROM_POSITION, FROM_ATTITUDE):
-        cascade(
-            start, z, z, q, z, z, z, z, z, z, 0.0, z, loop.gains, loop.integ, 0.5, 1.0, 20.0,
-            np.ones(3), z, z, 0.01, out,
-        )  # fmt: skip
+    cascade(
+        FROM_POSITION, z, z, q, z, z, z, z, z, z, 0.0, z, loop.gains, loop.integ, 0.5, 1.0,
+        20.0, np.ones(3), z, z, 0.01, np.zeros(3),
+    )  # fmt: skip
     loop.acceleration_setpoint(z, z, z, 0.01)
-    loop.velocity_setpoint(z, z, z)
-    thrust_and_attitude(z, 0.0, 1.0)
-    limit_tilt(z, 0.5)
-    attitude_torques(z, z, z, np.ones(3), z, z)
