@@ -408,52 +408,13 @@ def step_and_engage(
 
 
 @njit(cache=True)
-def steps_and_engage(
-    rk4,
-    y,
-    dt,
-    n,
-    U,
-    G,
-    c_cmd,
-    wind,
-    f_ext,
-    engaged,
-    tension,
-    accel,
-    contact_n,
-    dropped,
-    engaged_now,
-    in_contact,
-    flipped,
-    impulse,
-    k_steps,
-):
-    """Up to k_steps steps with the inputs held (`step_and_engage` each), ending early after
-    a step in which something changed, so that its flags are seen at that step: one compiled
-    call for the steps between the world's outputs (a sensor sample, a truth row). Returns
-    (steps done, changes of the last step)."""
+def steps_and_engage(k_steps, *step_args):
+    """Up to k_steps steps with the inputs held (`step_and_engage(*step_args)` each), ending
+    early after a step in which something changed, so that its flags are seen at that step:
+    one compiled call for the steps between the world's outputs (a sensor sample, a truth
+    row). Returns (steps done, changes of the last step)."""
     for k in range(k_steps):
-        changes = step_and_engage(
-            rk4,
-            y,
-            dt,
-            n,
-            U,
-            G,
-            c_cmd,
-            wind,
-            f_ext,
-            engaged,
-            tension,
-            accel,
-            contact_n,
-            dropped,
-            engaged_now,
-            in_contact,
-            flipped,
-            impulse,
-        )
+        changes = step_and_engage(*step_args)
         if changes:
             return k + 1, changes
     return k_steps, 0

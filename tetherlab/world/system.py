@@ -319,6 +319,7 @@ class Physics:
         says how many. wind_m_s: one ENU vector for all bodies or one per body (N + 1, 3)."""
         p, s = self.p, self.state
         self.steps_done, self._outputs.changes = ph.steps_and_engage(
+            steps,
             self._rk4,
             s.y,
             p.dt_s,
@@ -337,7 +338,6 @@ class Physics:
             self._in_contact,
             self._flipped,
             self._impulse,
-            steps,
         )
         self.step_count += self.steps_done
         return self._outputs
