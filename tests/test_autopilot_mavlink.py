@@ -15,6 +15,7 @@ from procs import Proc, free_port
 from test_autopilot_flight import FAST, sitl_config, start_sitl
 
 from tetherlab.autopilot.params import TABLE
+from tetherlab.mavlink import mavutil, received
 
 
 def param_value(c, name, timeout=10):
@@ -344,3 +345,58 @@ def test_a_batch_reaches_a_tcp_client_in_one_write_and_udp_a_datagram_a_message(
     finally:
         link.close()
         udp.close()
+
+
+def test_received_gives_every_message_that_arrived_in_order_over_tcp_and_udp():
+    """mavlink.received (the agents' pump, the ground station's recorder) against the
+    messages one by one: a frame's telemetry in one TCP write, a message split over two
+    writes (handed out once whole), and what recv_match leaves in the parser of a UDP
+    datagram that carries three messages."""
+    enc = ml.MAVLink(None, srcSystem=1, srcComponent=1)
+    enc.robust_parsing = True
+    msgs = [
+        ml.MAVLink_attitude_message(k, 0.1 * k, 0.2, 0.3, 0.01, 0.02, 0.03) for k in range(1, 6)
+    ]
+    wire = [m.pack(enc) for m in msgs]
+
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(1)
+    conn = mavutil.mavlink_connection(f"tcp:127.0.0.1:{srv.getsockname()[1]}", retries=0)
+    peer, _ = srv.accept()
+    try:
+        assert received(conn) == []
+        peer.sendall(b"".join(wire[:4]) + wire[4][:7])
+        got = _received_by(conn, 4)
+        assert [m.time_boot_ms for m in got] == [1, 2, 3, 4]
+        peer.sendall(wire[4][7:])
+        assert [m.time_boot_ms for m in _received_by(conn, 1)] == [5]
+    finally:
+        peer.close()
+        conn.close()
+        srv.close()
+
+    port = free_port()
+    udp = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}")
+    out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        out.sendto(b"".join(wire[:3]), ("127.0.0.1", port))
+        first = udp.recv_match(blocking=True, timeout=5)
+        assert first.time_boot_ms == 1  # one a read: the other two stay in the parser
+        assert [m.time_boot_ms for m in received(udp)] == [2, 3]
+        out.sendto(wire[3], ("127.0.0.1", port))
+        assert [m.time_boot_ms for m in _received_by(udp, 1)] == [4]
+    finally:
+        out.close()
+        udp.close()
+
+
+def _received_by(conn, n: int, timeout_s: float = 5.0) -> list:
+    """`received` until n messages have come (the sender's bytes are on their way)."""
+    got: list = []
+    limit = time.monotonic() + timeout_s
+    while len(got) < n and time.monotonic() < limit:
+        got += received(conn)
+        if len(got) < n:
+            conn.select(0.05)
+    return got

@@ -21,9 +21,18 @@ def received(conn) -> list:
     the socket read in large pieces and each piece parsed at once. recv_match reads a
     message's bytes in two or three reads of what it needs next, and took 1.7 times the CPU
     of this for a frame's telemetry (five messages; docs/vehicle-loop.md)."""
-    out: list = []
+    # what an earlier recv_match left in the parser (the rest of a datagram: recv_match
+    # hands out one message a read)
+    out: list = conn.mav.parse_buffer(b"") or []
+    for msg in out:
+        conn.post_message(msg)
     for _ in range(_READS_AT_MOST):
-        data = conn.recv(_READ_BYTES)
+        try:
+            data = conn.recv(_READ_BYTES)
+        except OSError:
+            if out:  # what came before the error first; the error again at the next read
+                return out
+            raise
         if not data:
             break
         if conn.first_byte:
