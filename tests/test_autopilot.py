@@ -189,7 +189,8 @@ def test_the_compiled_cascade_is_its_laws_one_after_the_other():
             ref.integ[:] = fast.integ[:] = rng.normal(size=3)
             a = acc
             if start == c.FROM_POSITION:
-                a = ref.acceleration_setpoint(vel, ref.velocity_setpoint(pos, sp, ff), ff, dt)
+                v = c.velocity_setpoint(ref.gains, pos, sp, ff)
+                a = ref.acceleration_setpoint(vel, v, ff, dt)
             elif start == c.FROM_VELOCITY:
                 a = ref.acceleration_setpoint(vel, sp, ff, dt)
             f, roll, pitch = thrust_and_attitude(limit_tilt(a, tilt), yaw, 1.3)

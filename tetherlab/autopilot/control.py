@@ -75,18 +75,15 @@ def thrust_and_attitude(acc_enu, yaw_rad: float, mass_kg: float):
 
 
 @njit(cache=True)
-def _attitude_torques_into(out, euler, euler_d, rates, inertia, k3, k4, euler_dd, rates_d):
+def _attitude_torques_into(out, euler, euler_d, rates, inertia, k3, k4):
+    # the desired Euler accelerations and rates are zero: the paper's step and hold targets
     e0, e1 = euler[0] - euler_d[0], euler[1] - euler_d[1]
     e2 = wrap_pi(euler[2] - euler_d[2])
     p, q, r = rates[0], rates[1], rates[2]
-    de0, de1, de2 = p - rates_d[0], q - rates_d[1], r - rates_d[2]
     ix, iy, iz = inertia[0], inertia[1], inertia[2]
-    out[0] = -q * r * (iy - iz) + ix * (euler_dd[0] - k3[0] * de0 - k4[0] * e0)
-    out[1] = -p * r * (iz - ix) + iy * (euler_dd[1] - k3[1] * de1 - k4[1] * e1)
-    out[2] = -p * q * (ix - iy) + iz * (euler_dd[2] - k3[2] * de2 - k4[2] * e2)
-
-
-_ZERO3 = (0.0, 0.0, 0.0)
+    out[0] = -q * r * (iy - iz) + ix * (-k3[0] * p - k4[0] * e0)
+    out[1] = -p * r * (iz - ix) + iy * (-k3[1] * q - k4[1] * e1)
+    out[2] = -p * q * (ix - iy) + iz * (-k3[2] * r - k4[2] * e2)
 
 
 @njit(cache=True)
@@ -94,7 +91,7 @@ def attitude_torques(euler, euler_d, rates, inertia, k3, k4) -> np.ndarray:
     """Eq. 38 (corrected, see module doc): body torques in N m, with no feed-forward of
     the desired Euler accelerations and rates (the paper's step and hold targets)."""
     out = np.empty(3)
-    _attitude_torques_into(out, euler, euler_d, rates, inertia, k3, k4, _ZERO3, _ZERO3)
+    _attitude_torques_into(out, euler, euler_d, rates, inertia, k3, k4)
     return out
 
 
@@ -190,9 +187,7 @@ def cascade(
         thrust, roll_d, pitch_d = _thrust_and_attitude(ax, ay, az, yaw_sp, mass_kg)
     thrust = min(max(thrust, 0.0), thrust_max_n)
     euler = euler_zyx(quat[0], quat[1], quat[2], quat[3])
-    _attitude_torques_into(
-        torque_out, euler, (roll_d, pitch_d, yaw_sp), rates, inertia, k3, k4, _ZERO3, _ZERO3
-    )
+    _attitude_torques_into(torque_out, euler, (roll_d, pitch_d, yaw_sp), rates, inertia, k3, k4)
     return thrust
 
 
@@ -210,18 +205,21 @@ class PositionLoop:
     def reset(self) -> None:
         self.integ[:] = 0.0
 
-    def velocity_setpoint(self, pos, pos_sp, vel_ff) -> np.ndarray:
-        return velocity_setpoint(self.gains, _vec(pos), _vec(pos_sp), _vec(vel_ff))
-
     def acceleration_setpoint(self, vel, vel_sp, acc_ff, dt: float) -> np.ndarray:
         return acceleration_setpoint(
-            self.gains, self.integ, _vec(vel), _vec(vel_sp), _vec(acc_ff), float(dt)
+            self.gains, self.integ, vec3(vel), vec3(vel_sp), vec3(acc_ff), float(dt)
         )
 
 
-def _vec(v) -> np.ndarray:
-    """A 3-vector as the compiled laws take it (one type each, so one compilation)."""
-    return np.asarray(v, dtype=np.float64)
+# a setpoint the cascade does not read (writeable all the same: a read-only array would be
+# another type for numba, and another compilation)
+_UNUSED3 = np.zeros(3)
+
+
+def vec3(v) -> np.ndarray:
+    """A 3-vector as the compiled laws take it: contiguous float64 (one type, so one
+    compilation); None (a setpoint not given, which the cascade does not read) as zeros."""
+    return _UNUSED3 if v is None else np.ascontiguousarray(v, dtype=np.float64)
 
 
 def compile_kernels() -> None:

@@ -36,22 +36,12 @@ from .control import (
     G,
     PositionLoop,
     cascade,
+    vec3,
 )
 from .estimator import Estimate
 from .mission import Leg
 
 ON_GROUND, IN_AIR, TAKEOFF, LANDING = 1, 2, 3, 4  # MAV_LANDED_STATE
-# a setpoint the cascade does not read (writeable all the same: a read-only array would be
-# another type for numba, and another compilation)
-_NONE3 = np.zeros(3)
-
-
-def _vec(v) -> np.ndarray:
-    """A setpoint as control.cascade takes it: a contiguous float 3-vector (one type, one
-    compilation), zeros for one not given (the cascade does not read it)."""
-    return _NONE3 if v is None else np.ascontiguousarray(v, dtype=np.float64)
-
-
 SEV_CRITICAL, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 4, 5, 6  # MAV_SEVERITY
 
 
@@ -553,7 +543,7 @@ class Vehicle:
         """Position -> velocity -> acceleration (or an attitude target) -> thrust and
         attitude (eq. 27) -> torques (eq. 38): control.cascade from the highest setpoint
         given (an acceleration before a velocity before a position)."""
-        attitude = _NONE3
+        attitude = vec3(None)
         if att is not None:
             roll_d, pitch_d = 0.0, 0.0
             if att.att_quat is not None:
@@ -573,11 +563,11 @@ class Vehicle:
             est.vel_enu_m_s,
             est.quat,
             est.rates_flu_rad_s,
-            _vec(pos_sp),
-            _vec(vel_sp),
-            _vec(acc_sp),
-            _vec(vel_ff),
-            _vec(acc_ff),
+            vec3(pos_sp),
+            vec3(vel_sp),
+            vec3(acc_sp),
+            vec3(vel_ff),
+            vec3(acc_ff),
             float(yaw_sp),
             attitude,
             self.loop.gains,

@@ -259,13 +259,13 @@ class World:
         """The first step after `step` at which `wind_at` or `forces_at` may give something
         else: a turbulence or disturbance update, a gust (every step while one blows), a
         timed force's start or end."""
+        if self._gusting:
+            return step + 1
         nxt = step + 1 + self.frame_steps  # past any frame's end: no limit
         if self.turbulence is not None:
             nxt = min(nxt, (step // self.turb_every + 1) * self.turb_every)
         if self.disturbance is not None:
             nxt = min(nxt, (step // self.dist_every + 1) * self.dist_every)
-        if self._gusting:
-            return step + 1
         for s in self._input_steps:
             if s > step:
                 return min(nxt, s)
