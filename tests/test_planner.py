@@ -246,3 +246,8 @@ def test_the_plan_s_cubic_is_scipy_s_spline_between_and_beyond_the_samples():
         assert np.allclose(cubic(at[3], nu), want[3], rtol=1e-9, atol=1e-9 * np.abs(want).max())
     with pytest.raises(ValueError, match="derivative order 3"):
         cubic(t[1], 3)
+    # one time, all three at once (an agent's tick): the three calls' numbers, bit for bit,
+    # so that a run's report does not depend on which way its reference was sampled
+    for x in at[::5]:
+        for nu, got in enumerate(cubic.at(x)):
+            assert np.array_equal(got, cubic(x, nu)), (x, nu)

@@ -105,9 +105,7 @@ class Plan:
         """(r_id, ṙ_id, r̈_id), each (N, 3), at time t from the spline and the payload's
         reference at that time (for agents sampling at their own rate)."""
         L = self.tether_length_m[:, None]
-        q = self._q_spline(t_s)
-        dq = self._q_spline(t_s, 1)
-        ddq = self._q_spline(t_s, 2)
+        q, dq, ddq = self._q_spline.at(t_s)
         return (
             payload_ref.pos_m[0] + L * q,
             payload_ref.vel_m_s[0] + L * dq,

@@ -50,3 +50,26 @@ class HermiteCubic:
         if nu == 2:
             return ((12 * s - 6) * (y0 - y1) + (6 * s - 4) * m0 + (6 * s - 2) * m1) / h**2
         raise ValueError(f"derivative order {nu}: 0, 1 or 2")
+
+    def at(self, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(y, y', y'') at one time: what three calls of `self(t_s, nu)` give, bit for bit
+        (the same operations on the same numbers), in a fraction of their time (an agent
+        samples its reference at every tick; three calls with numpy's small-array overheads
+        were 0.15 ms of it)."""
+        t, knots = float(t_s), self.t
+        k = min(max(int(np.searchsorted(knots, t, side="right")) - 1, 0), knots.shape[0] - 2)
+        t0 = float(knots[k])
+        h = float(knots[k + 1]) - t0
+        s = (t - t0) / h
+        s2, s3 = s * s, s**3  # numpy squares s**2 of an array, and takes pow for s**3
+        y0, y1, m0, m1 = self.y[k], self.y[k + 1], self.dy[k] * h, self.dy[k + 1] * h
+        d = y0 - y1
+        y = (
+            (2 * s3 - 3 * s2 + 1) * y0
+            + (s3 - 2 * s2 + s) * m0
+            + (-2 * s3 + 3 * s2) * y1
+            + (s3 - s2) * m1
+        )
+        dy = ((6 * s2 - 6 * s) * d + (3 * s2 - 4 * s + 1) * m0 + (3 * s2 - 2 * s) * m1) / h
+        ddy = ((12 * s - 6) * d + (6 * s - 4) * m0 + (6 * s - 2) * m1) / (h * h)
+        return y, dy, ddy
