@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import hmac
+import math
 import queue
 import select
 import socket
@@ -101,6 +102,7 @@ class Peer:
         self.alive = True
         self.intervals: dict[str, float] | None = None
         self.next_due: dict[str, float] = {}
+        self.first_due = -math.inf  # the earliest of next_due's streams that are on
         self.parser = mavlink2.MAVLink(None)
         self.parser.robust_parsing = True
         if signing:

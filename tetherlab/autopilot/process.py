@@ -379,8 +379,11 @@ class Autopilot:
         ArduPilot's: what one asks for changes nobody else's); a message due for several
         is built once."""
         t = self.t
+        peers = self.link.clients()
+        if all(t < peer.first_due for peer in peers):
+            return  # most frames: nothing is due for anyone (streams run at 1-50 Hz)
         due: dict[str, list] = {}
-        for peer in self.link.clients():
+        for peer in peers:
             if peer.intervals is None:  # a new client: the default streams
                 self._default_streams(peer)
             next_due = peer.next_due
@@ -395,6 +398,10 @@ class Autopilot:
                     d if d > t - interval else (math.floor(t / interval) + 1) * interval
                 )
                 due.setdefault(name, []).append(peer)
+            peer.first_due = min(
+                (next_due[n] for n, interval in peer.intervals.items() if interval > 0),
+                default=math.inf,
+            )
         with self.link.batch():
             for name, peers in due.items():
                 msg = self.build(name, est)
@@ -408,6 +415,7 @@ class Autopilot:
         timing) hears the same frames' telemetry."""
         peer.intervals = dict(DEFAULT_INTERVALS)
         peer.next_due = dict.fromkeys(DEFAULT_INTERVALS, 0.0)
+        peer.first_due = -math.inf
 
     def _set_interval(self, peer: Peer, name: str, interval_s: float) -> None:
         """One client's stream: interval_s > 0, or -1 (off)."""
@@ -415,6 +423,7 @@ class Autopilot:
             self._default_streams(peer)
         peer.intervals[name] = interval_s
         peer.next_due[name] = self.t
+        peer.first_due = -math.inf  # the next frame looks at every stream again
 
     def heartbeat(self):
         v = self.vehicle
