@@ -23,12 +23,12 @@ pytestmark = pytest.mark.skipif(
 )
 
 
-def simulation_with_arducopter(tmp_path: Path, out: Path):
+def simulation_with_arducopter(tmp_path: Path, out: Path, *args: str):
     """The shipped simulation on a bus and SITL instances of its own (instance_base moves
     every SITL port), so that it shares the machine with a user's run."""
     base = 20 + 3 * (os.getpid() % 40)
     path, _ = scenario(tmp_path, f"\n[ardupilot]\ninstance_base = {base}\n")
-    return tetherlab("run", path, "--autopilot", f"ardupilot:{ARDUCOPTER}", "--out", out)
+    return tetherlab("run", path, "--autopilot", f"ardupilot:{ARDUCOPTER}", "--out", out, *args)
 
 
 def test_simulation_flown_by_arducopter(tmp_path):
@@ -94,3 +94,28 @@ def test_a_sitl_that_dies_is_named_and_the_run_keeps_its_data(tmp_path):
     assert info["status"] == "failed" and info["reason"].startswith("ardupilot2 exited")
     assert "SIGKILL" in info["reason"] and "Waiting for connection" not in info["reason"]
     assert (out / "truth.csv").stat().st_size > 0 and (out / "agent2.csv").stat().st_size > 0
+
+
+def test_a_lockstep_run_with_arducopter_is_the_same_every_time(tmp_path):
+    """Same seed, same report, with ArduPilot too: SITL answers on sim time, and what the
+    agents do with its answers and with the mission lands on the same steps every run (its
+    parameters given a fixed time, the mission's start_s; docs/agents.md). Before, runs of one
+    commit ended in one of five reports."""
+    reports = []
+    for k in (1, 2):
+        out = tmp_path / f"run{k}"
+        with simulation_with_arducopter(tmp_path, out, "--duration", "21", "--no-plots") as run:
+            assert run.p.wait(timeout=1800) == 0, "".join(run.stderr)[-3000:]
+        report = json.loads((out / "report.json").read_text())
+        reports.append(
+            (
+                [u["mean_error_m"] for u in report["uavs"]],
+                report["payload"],
+                # the agents' phases and the world's events (the station's view of each
+                # vehicle's MAVLink is ordered by when its links delivered)
+                [e for e in report["events"] if e["kind"] != "vehicle"],
+            )
+        )
+        info = json.loads((out / "run.json").read_text())
+        assert all(info["summaries"][f"agent{i}"]["mission_late_s"] is None for i in (1, 2, 3))
+    assert reports[0] == reports[1]

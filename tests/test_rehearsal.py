@@ -125,10 +125,16 @@ def test_simulation_converges_within_the_paper_s_limits(simulation):
 
 
 def test_same_seed_in_lockstep_gives_the_same_report(simulation):
-    _, (a, b), _ = simulation
+    _, (a, b), tmp = simulation
     for k in VOLATILE:
         a.pop(k), b.pop(k)
     assert a == b
+    # the schedule counts from the step at which the last agent began to wait (here 0: the
+    # agents hold sim time still), not from the world's status of that wall-clock second;
+    # start_s is for agents that tick while they wait (ArduPilot), 0.5 s after it
+    missions = [json.loads((tmp / f"run{k}" / "mission.json").read_text()) for k in (1, 2)]
+    assert missions[0] == missions[1]
+    assert missions[0]["track_at_s"] == 0.0 and missions[0]["start_s"] == 0.5
 
 
 def test_report_rebuilt_from_the_run_directory_equals_the_one_written(simulation):

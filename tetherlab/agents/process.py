@@ -68,6 +68,13 @@ COMPANION_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 # runs at 120 Hz, RTK at 10-20 Hz); older ones are dropped unread.
 POSITION_RING = 64
 IN_AIR = 2  # MAV_LANDED_STATE_IN_AIR
+# Sim time given to each batch of PARAM_REQUEST_READ when the autopilot answers in sim time
+# (ArduPilot SITL in lockstep). SITL takes each request at the same sim time every run (a
+# TIMESYNC sent after a batch comes back with the same SITL time), but its PARAM_VALUEs reach
+# the agent a tick earlier or later from run to run; going on as soon as the last one is in
+# made every later step of the flight a tick early or late, and the run not reproducible. The
+# answers take 0.1-0.2 s: every batch is given this long, and then looked at.
+PARAM_ANSWER_S = 0.5
 MAVLINK_POSITION_SIGMA_M = 0.01  # a vehicle's own estimate: of RTK's order (not published)
 
 
@@ -199,6 +206,7 @@ class Agent:
         self.tracking = False
         self.tick_started = 0.0  # wall time at which the current tick was taken
         self.missed_ticks = 0  # realtime: tracking ticks passed over, the agent being late
+        self.mission_late_s: float | None = None  # lockstep, sim time running: see _fly
         self.scheduling = "normal"  # what the flight got (realtime: sched.ask_fifo)
         # [[faults]] on this agent: its link's (timed when the mission comes), its kill
         self.faults = [
@@ -489,12 +497,15 @@ class Agent:
         self._wait_autopilot(lambda: cmd in self.acks, timeout)
         return self.acks.get(cmd)
 
-    def _wait_autopilot(self, cond, timeout_s: float) -> bool:
+    def _wait_autopilot(self, cond, timeout_s: float, at_least_s: float = 0.0) -> bool:
         """Wait for something the autopilot sends; False at the timeout. A stop (SIGINT,
-        SIGTERM) ends the wait: on wall time it used to run out its timeout first."""
+        SIGTERM) ends the wait: on wall time it used to run out its timeout first. In sim
+        time, not before `at_least_s` has passed either: for an answer whose sim time is not
+        the autopilot's own to fix (below, `_read_params`)."""
         if self.sim_time_waits:
-            limit = self.t + timeout_s
-            while not cond() and self.t <= limit:
+            start = self.t
+            limit = start + timeout_s
+            while (not cond() or self.t < start + at_least_s - 1e-9) and self.t <= limit:
                 self._next_tick()  # raises on a stop
             return cond()
         limit = time.monotonic() + timeout_s
@@ -564,7 +575,11 @@ class Agent:
                 for name in part:
                     self.mav.mav.param_request_read_send(self.id, 1, name.encode(), -1)
                 wait = timeout_s if attempt == 0 else timeout_s / 5
-                self._wait_autopilot(lambda p=part: all(n in self.param_values for n in p), wait)
+                self._wait_autopilot(
+                    lambda p=part: all(n in self.param_values for n in p),
+                    wait,
+                    at_least_s=PARAM_ANSWER_S,
+                )
 
     def _check_params(self, timeout_s: float = 5.0) -> None:
         """An ArduCopter must run with every parameter of `params_file`: read each under the
@@ -724,6 +739,7 @@ class Agent:
         try:
             mission = json.loads(payload.to_bytes())
             float(mission["track_at_s"]), float(mission["track_s"])
+            float(mission.get("start_s", 0.0))
         except (ValueError, KeyError, TypeError, RecursionError) as err:
             self._dropped("mission", f"{type(err).__name__}: {err}")
             return
@@ -762,6 +778,21 @@ class Agent:
             self._keepalive()
         ms = self.mission
         track_at, track_s = float(ms["track_at_s"]), float(ms["track_s"])
+        start_s = ms.get("start_s")
+        if start_s is not None and self.sim_time_waits and not self.realtime:
+            # sim time ran while the mission travelled (ArduPilot in lockstep): go on at the
+            # step the ground station named, not at the tick that happened to bring it
+            if self.t > start_s + 1e-9:
+                self.mission_late_s = self.t - start_s
+                print(
+                    f"agent {self.id}: the mission came {self.mission_late_s:.1f} s of sim "
+                    f"time after its start_s ({start_s:.1f} s): this run's schedule is not "
+                    "the one every run with this seed has",
+                    file=sys.stderr,
+                    flush=True,
+                )
+            while self.t + 1e-9 < start_s:
+                self._next_tick()
         windows = fault_windows(self.faults, track_at)
         self.link_windows = [w for w in windows if w.kind != "agent_kill"]
         self.kill_at_step = kill_step(windows, self.id, self.rate)
@@ -949,6 +980,7 @@ class Agent:
             "jitter_ms_p50": float(np.percentile(jitter_ms, 50)),
             "jitter_ms_p99": float(np.percentile(jitter_ms, 99)),
             "missed_ticks": self.missed_ticks,
+            "mission_late_s": self.mission_late_s,
             "stale_ticks": self.stale_ticks,
             "uav": self.id,
             "controller": self.controller,

@@ -46,6 +46,11 @@ from ..records import AGENT_COLUMNS, UWB_COLUMNS
 from ..serve import announce
 
 ENDED = (m.PHASE["done"], m.PHASE["failed"])
+# Lockstep: sim time from the moment every agent waits for the mission to the step at which
+# they go on with it (`start_s`), for the mission to reach them while an agent that ticks
+# while it waits (ArduPilot) ticks on: about 50 ms of wall time at ArduPilot's speed, against
+# the few ms the mission takes.
+MISSION_START_S = 0.5
 # what the station watches of a vehicle (events.jsonl: mode changes, arming, its texts);
 # the others give its time (time_boot_ms)
 _WATCHED = {"HEARTBEAT", "STATUSTEXT", "ATTITUDE", "LOCAL_POSITION_NED"}
@@ -152,7 +157,7 @@ class GroundStation:
         self.out = Path(out_dir)
         self.run_name, self.endpoint, self.router = bus_links(sc.bus, run, endpoint, router)
         self.security = bus_security(cfg, "gcs")
-        self.mode = mode or sc.world.mode
+        self.world_mode = mode or sc.world.mode
         self.n = cfg.n_uavs
         self.rate = sc.world.physics_rate_hz
         ms = sc.mission
@@ -477,12 +482,19 @@ class GroundStation:
             if not sent and all(p == waiting for p in phases):
                 # The schedule counts from now: sim time has run while the processes started
                 # in realtime, and with ArduPilot SITL (which boots on sim time); in lockstep
-                # with built-in autopilots it stood still at 0. Now = the world's last
-                # status, or an agent's tick if later.
-                self.mission["track_at_s"] += max(
-                    self._now_s(),
-                    float(self.last_status.get("sim_time_s", 0.0)),
-                )
+                # with built-in autopilots it stood still at 0. Now = the last agent's tick
+                # (in lockstep the step at which the last of them began to wait: the world
+                # cannot pass it, so it is the same every run), in realtime the world's last
+                # status if later (the world's time, a wall-clock matter there anyway).
+                now = self._now_s()
+                if self.world_mode != "lockstep":
+                    now = max(now, float(self.last_status.get("sim_time_s", 0.0)))
+                else:
+                    # agents that tick while they wait (ArduPilot) go on at this step, not
+                    # at whichever tick brings them the mission; those that hold sim time
+                    # still need not (agents' _fly)
+                    self.mission["start_s"] = now + MISSION_START_S
+                self.mission["track_at_s"] += now
                 sent = True
                 (self.out / "mission.json").write_text(json.dumps(self.mission, indent=1) + "\n")
                 self._event(
