@@ -68,11 +68,11 @@ COMPANION_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 # runs at 120 Hz, RTK at 10-20 Hz); older ones are dropped unread.
 POSITION_RING = 64
 IN_AIR = 2  # MAV_LANDED_STATE_IN_AIR
-# Sim time given to each batch of PARAM_REQUEST_READ when the autopilot answers in sim time
-# (ArduPilot SITL in lockstep). SITL takes each request at the same sim time every run (a
-# TIMESYNC sent after a batch comes back with the same SITL time), but its PARAM_VALUEs reach
-# the agent a tick earlier or later from run to run; going on as soon as the last one is in
-# made every later step of the flight a tick early or late, and the run not reproducible. The
+# Sim time given to each batch of PARAM_REQUEST_READ when the agent waits in sim time
+# (ArduPilot SITL). SITL takes each request at the same sim time every run (a TIMESYNC sent
+# after a batch comes back with the same SITL time), but its PARAM_VALUEs reach the agent a
+# tick earlier or later from run to run; going on as soon as the last one was in made every
+# later step of the flight a tick early or late, and a lockstep run not reproducible. The
 # answers take 0.1-0.2 s: every batch is given this long, and then looked at.
 PARAM_ANSWER_S = 0.5
 MAVLINK_POSITION_SIGMA_M = 0.01  # a vehicle's own estimate: of RTK's order (not published)
