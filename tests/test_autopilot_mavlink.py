@@ -391,12 +391,79 @@ def test_received_gives_every_message_that_arrived_in_order_over_tcp_and_udp():
         udp.close()
 
 
-def _received_by(conn, n: int, timeout_s: float = 5.0) -> list:
+def test_received_passes_over_what_the_reader_does_not_want_and_keeps_the_rest():
+    """`received(conn, only)` (the agents read 7 of the dozen streams): against pymavlink's
+    own parser of the whole stream, filtered afterwards. The stream holds MAVLink 2 frames,
+    signed ones (13 more bytes), MAVLink 1 frames and stray bytes, and reaches the reader over
+    TCP cut at every few bytes (a frame's part waits for the next read)."""
+    v2 = ml.MAVLink(None, srcSystem=1, srcComponent=1)
+    signed = ml.MAVLink(None, srcSystem=1, srcComponent=1)
+    signed.signing.secret_key = bytes(range(32))
+    signed.signing.link_id, signed.signing.sign_outgoing = 1, True
+    v1 = ml.MAVLink(None, srcSystem=1, srcComponent=1)
+    v1.WIRE_PROTOCOL_VERSION = "1.0"
+    rng = np.random.default_rng(5)
+    wire, want = b"", []
+    for k in range(120):
+        kind = rng.integers(4)
+        msg = (
+            ml.MAVLink_heartbeat_message(2, 3, 0, k, 4, 3)
+            if kind == 0
+            else ml.MAVLink_command_ack_message(k % 500, 0)
+            if kind == 1
+            else ml.MAVLink_attitude_message(k, 0.1, 0.2, 0.3, 0.01, 0.02, 0.03)
+            if kind == 2
+            else ml.MAVLink_statustext_message(6, f"text {k}".encode())
+        )
+        enc = (v2, signed, v1)[int(rng.integers(3))] if kind != 3 else v2
+        wire += msg.pack(enc)
+        if rng.random() < 0.1:
+            wire += b"\x00\x11\x22"  # stray bytes between frames
+        if msg.get_type() != "ATTITUDE":
+            want.append((msg.get_type(), k))
+    only = frozenset(
+        [ml.MAVLINK_MSG_ID_HEARTBEAT, ml.MAVLINK_MSG_ID_COMMAND_ACK, ml.MAVLINK_MSG_ID_STATUSTEXT]
+    )
+
+    def key(m):
+        t = m.get_type()
+        return t, (
+            m.custom_mode if t == "HEARTBEAT" else m.command if t == "COMMAND_ACK" else m.text
+        )
+
+    whole = ml.MAVLink(None)
+    whole.robust_parsing = True
+    everything = [m for m in whole.parse_buffer(wire) if m.get_type() != "BAD_DATA"]
+    assert len(everything) == 120
+    expected = [key(m) for m in everything if m.get_type() != "ATTITUDE"]
+
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(1)
+    conn = mavutil.mavlink_connection(f"tcp:127.0.0.1:{srv.getsockname()[1]}", retries=0)
+    conn.mav.robust_parsing = True
+    peer, _ = srv.accept()
+    got = []
+    try:
+        for i in range(0, len(wire), 37):  # a read ends inside a frame most times
+            peer.sendall(wire[i : i + 37])
+            conn.select(1.0)
+            got += received(conn, only)
+        got += _received_by(conn, len(expected) - len(got), only=only)
+    finally:
+        peer.close()
+        conn.close()
+        srv.close()
+    assert [key(m) for m in got if m.get_type() != "BAD_DATA"] == expected
+    assert len(expected) == len(want)
+
+
+def _received_by(conn, n: int, timeout_s: float = 5.0, only=None) -> list:
     """`received` until n messages have come (the sender's bytes are on their way)."""
     got: list = []
     limit = time.monotonic() + timeout_s
     while len(got) < n and time.monotonic() < limit:
-        got += received(conn)
+        got += received(conn, only)
         if len(got) < n:
             conn.select(0.05)
     return got

@@ -29,6 +29,7 @@ import queue
 import signal
 import sys
 import time
+from collections import deque
 from pathlib import Path
 
 import numpy as np
@@ -64,6 +65,20 @@ POS_ONLY = (0b111 << 3) | (0b111 << 6) | (1 << 10) | (1 << 11)
 # velocity targets (zero in _target): "stay", in any frame, before the local origin is known
 VEL_ONLY = (0b111 << 0) | (0b111 << 6) | (1 << 10) | (1 << 11)
 COMPANION_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
+# What `_on_mav` acts on: every other message is passed over unparsed (mavlink.received)
+AGENT_READS = frozenset(
+    getattr(ml, f"MAVLINK_MSG_ID_{name}")
+    for name in (
+        "HEARTBEAT",
+        "EXTENDED_SYS_STATE",
+        "LOCAL_POSITION_NED",
+        "STATUSTEXT",
+        "COMMAND_ACK",
+        "AUTOPILOT_VERSION",
+        "PARAM_VALUE",
+        "GPS_GLOBAL_ORIGIN",
+    )
+)
 # Position samples kept between two ticks: 64 at 10 Hz covers a 640 Hz stream (OptiTrack
 # runs at 120 Hz, RTK at 10-20 Hz); older ones are dropped unread.
 POSITION_RING = 64
@@ -136,6 +151,10 @@ class Agent:
             (p.latency_steps(self.rate) for p in cfg.position_sensors if p.kind == src), 0
         )
         self.wall_clock = src == "mavlink"  # a real vehicle: no world tick
+        # its own position is read from LOCAL_POSITION_NED only without a world
+        self.reads = AGENT_READS - (
+            set() if self.wall_clock else {ml.MAVLINK_MSG_ID_LOCAL_POSITION_NED}
+        )
         self.position_sigma_m = next(
             (_position_sigma_m(p) for p in cfg.position_sensors if p.kind == src),
             MAVLINK_POSITION_SIGMA_M,
@@ -171,6 +190,7 @@ class Agent:
         self.position_latency_s = self.position_latency_steps / self.rate
         self.acks: dict[int, int] = {}  # command -> its last final COMMAND_ACK result
         self.hb_count = 0
+        self.mav_pending: deque = deque()  # read, not yet handled (`_wait_autopilot`)
         e = a.eso
         self.gains = EsoGains(e.g11, e.g21, e.g31, e.g12, e.g22, e.g32, e.a11, e.a12, e.t_u_s)
         self.pid = Pid(a.pid_kp, a.pid_kd, a.pid_ki)
@@ -445,7 +465,9 @@ class Agent:
         self.mav_sent += 1
 
     def _pump(self) -> None:
-        for msg in received(self.mav):
+        while self.mav_pending:
+            self._on_mav(self.mav_pending.popleft())
+        for msg in received(self.mav, self.reads):
             self._on_mav(msg)
 
     def _on_mav(self, msg) -> None:
@@ -510,7 +532,13 @@ class Agent:
             return cond()
         limit = time.monotonic() + timeout_s
         while not cond() and time.monotonic() < limit and not self._stop:
-            msg = self.mav.recv_match(blocking=True, timeout=0.05)
+            # one message at a time, the condition looked at after each (as recv_match
+            # gave them): what it does next must not depend on how many had come by then
+            if not self.mav_pending:
+                self.mav_pending.extend(received(self.mav, self.reads))
+            msg = self.mav_pending.popleft() if self.mav_pending else None
+            if msg is None:
+                self.mav.select(0.05)
             self._keepalive()
             if msg is not None:
                 self._on_mav(msg)
