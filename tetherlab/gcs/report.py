@@ -397,7 +397,7 @@ def run_health(run: dict) -> dict:
         "skipped_clocks": {u: a.get("skipped_clocks", 0) for u, a in sorted(autopilots.items())},
         "agent_jitter_ms_p99": max(jitter) if jitter else None,
         "missed_ticks": {u: a.get("missed_ticks", 0) for u, a in sorted(agents.items())},
-        "world_scheduling": world.get("scheduling") if run.get("mode") == "realtime" else None,
+        "world_scheduling": world.get("scheduling"),
         # what each agent's flight got ([agent] realtime_priority), one entry per kind
         "agent_scheduling": sorted({a["scheduling"] for a in agents.values() if "scheduling" in a})
         if run.get("mode") == "realtime"

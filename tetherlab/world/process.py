@@ -588,14 +588,14 @@ class World:
         return summary
 
     def _ask_priority(self) -> str:
-        """Realtime: SCHED_FIFO at [world] realtime_priority for this thread and the ones it
-        starts, if Linux grants it. A frame late by more than a control period (a deadline
-        miss) was, at normal priority, mostly the scheduler running another of the run's
-        processes first. What the world got, for its summary."""
-        if self.mode != "realtime":
-            return "normal"
+        """SCHED_FIFO at [world] realtime_priority (realtime) or lockstep_priority for this
+        thread and the ones it starts, if Linux grants it. A realtime frame late by more
+        than a control period (a deadline miss) was, at normal priority, mostly the
+        scheduler running another of the run's processes first; in lockstep the same
+        preemptions slowed the run. What the world got, for its summary."""
+        w = self.cfg.scenario.world
         # every thread so far (the control channel's too); the ones started later inherit it
-        return ask_fifo(self.cfg.scenario.world.realtime_priority)
+        return ask_fifo(w.realtime_priority if self.mode == "realtime" else w.lockstep_priority)
 
     def _loop(self) -> None:
         total = int(round(self.duration_s * self.rate))
