@@ -149,6 +149,17 @@ def test_two_rehearsals_share_the_machine_with_an_instance_option(tmp_path):
         for key in VOLATILE:
             r.pop(key)
     assert reports[0]["status"] == "completed" and reports[0] == reports[1]
+    # two lockstep worlds on the machine at once, each at [world] lockstep_nice (-10) if
+    # granted: a world no agent holds back any more steps flat out, and at a realtime
+    # priority it starved the other run's processes; it says what it got
+    probe = "import os; os.setpriority(os.PRIO_PROCESS, 0, -10)"
+    granted = subprocess.run([sys.executable, "-c", probe], capture_output=True).returncode == 0
+    for k in runs:
+        world = json.loads((tmp_path / f"i{k}" / "world_summary.json").read_text())
+        if granted:
+            assert world["scheduling"] == "nice -10"
+        else:
+            assert world["scheduling"].startswith("normal (nice -10 refused: ")
 
 
 def test_a_hung_agent_is_a_stalled_run_not_a_completed_one(tmp_path):

@@ -119,7 +119,7 @@ def test_the_report_says_how_well_the_loop_held():
     assert "1651 (UAV 1: 803, UAV 2: 848, UAV 3: 0)" in line and "p99 13.00 ms" in line
     assert "not recorded" in health_line(None)
     # in lockstep the ticks' wall intervals are the machine's speed, not the loop's; the
-    # world asks for its priority in both modes ([world] lockstep_priority)
+    # world asks for its scheduling in both modes ([world] lockstep_nice)
     lockstep = run_health({**run, "mode": "lockstep"})
     assert lockstep["agent_jitter_ms_p99"] is None and lockstep["agent_scheduling"] is None
     assert lockstep["world_scheduling"] == h["world_scheduling"]

@@ -260,13 +260,16 @@ class WorldSection(_Strict):
     # frames over a control period late in 30 s of tracking at normal priority, 2 with it.
     # The agents' [agent] realtime_priority (5) is below it.
     realtime_priority: Annotated[int, Field(ge=0, le=99)] = 10
-    # lockstep mode: the same, at this priority (0: never). Nothing has a deadline there, but
-    # the world's loop is the run's pace (its thread busy about 90 % of a rehearsal's wall
-    # time with three UAVs, waiting on the agents the rest), and at normal priority the
-    # agents and the ground station preempted it mid-frame. Measured here: real-time factor
-    # 9.4-9.7 at normal priority, 9.7-10.3 with it. Granted only to root or CAP_SYS_NICE;
-    # the world still waits (sleeps) whenever it waits on anyone.
-    lockstep_priority: Annotated[int, Field(ge=0, le=99)] = 10
+    # lockstep mode: the world's threads ask for this nice value (-20..19; 0: leave it).
+    # Nothing has a deadline there, but the world's loop is the run's pace (its thread busy
+    # about 90 % of a rehearsal's wall time with three UAVs, waiting on the agents the rest),
+    # and at the agents' and the ground station's priority they preempted it mid-frame. Not
+    # SCHED_FIFO: a world that no agent holds back any more steps flat out, and at a realtime
+    # priority it starved the run's other processes (a second run on the machine, the
+    # launcher that stops it). Measured here: real-time factor 9.4-9.9 at 0, 10.4-10.6 at
+    # -10 (SCHED_FIFO 10: 9.9-10.3). Granted to root or CAP_SYS_NICE; refused, the run goes
+    # on and world_summary.json says why.
+    lockstep_nice: Annotated[int, Field(ge=-20, le=19)] = -10
     lockstep_timeout_s: Positive = 2.0  # per frame, once every autopilot has answered once
     # for every autopilot's first answer: from the world's start when it runs alone; under
     # `tetherlab run`, from the moment every process of the run is ready

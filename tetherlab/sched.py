@@ -1,4 +1,5 @@
-"""Realtime scheduling for a process's threads (Linux SCHED_FIFO), asked for and given back.
+"""Scheduling for a process's threads: Linux SCHED_FIFO (realtime runs), asked for and given
+back, or a nice value (the lockstep world).
 
 A realtime run's processes share the machine's cores: at normal priority the scheduler
 often ran another of the run's processes first when a world frame or an agent tick was due
@@ -41,6 +42,19 @@ def ask_fifo(priority: int) -> str:
     except OSError as err:
         return f"normal (SCHED_FIFO {priority} refused: {err.strerror})"
     return f"SCHED_FIFO {priority}"
+
+
+def ask_nice(nice: int) -> str:
+    """This nice value for every thread of this process (Linux: nice is a thread's, and a
+    new thread takes its creator's), if Linux grants it; 0 asks nothing."""
+    if nice == 0:
+        return "normal"
+    try:
+        for tid in own_threads():
+            os.setpriority(os.PRIO_PROCESS, tid, nice)
+    except OSError as err:
+        return f"normal (nice {nice} refused: {err.strerror})"
+    return f"nice {nice}"
 
 
 def back_to_normal() -> None:

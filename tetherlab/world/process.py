@@ -42,7 +42,7 @@ from ..config import Config
 from ..faults import fault_windows
 from ..records import truth_columns
 from ..scenario import flight_altitude_m, mean_airspeed_m_s
-from ..sched import ask_fifo, freeze_start_up_objects
+from ..sched import ask_fifo, ask_nice, freeze_start_up_objects
 from ..serve import announce
 from . import physics as ph
 from .disturbance import GaussMarkovForce
@@ -588,14 +588,16 @@ class World:
         return summary
 
     def _ask_priority(self) -> str:
-        """SCHED_FIFO at [world] realtime_priority (realtime) or lockstep_priority for this
-        thread and the ones it starts, if Linux grants it. A realtime frame late by more
-        than a control period (a deadline miss) was, at normal priority, mostly the
-        scheduler running another of the run's processes first; in lockstep the same
-        preemptions slowed the run. What the world got, for its summary."""
+        """Realtime: SCHED_FIFO at [world] realtime_priority; lockstep: the nice value
+        [world] lockstep_nice; for this thread and the ones it starts, if Linux grants it.
+        A realtime frame late by more than a control period (a deadline miss) was, at normal
+        priority, mostly the scheduler running another of the run's processes first; in
+        lockstep the same preemptions slowed the run. What the world got, for its summary."""
         w = self.cfg.scenario.world
         # every thread so far (the control channel's too); the ones started later inherit it
-        return ask_fifo(w.realtime_priority if self.mode == "realtime" else w.lockstep_priority)
+        if self.mode == "realtime":
+            return ask_fifo(w.realtime_priority)
+        return ask_nice(w.lockstep_nice)
 
     def _loop(self) -> None:
         total = int(round(self.duration_s * self.rate))
