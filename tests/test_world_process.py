@@ -7,7 +7,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
-from procs import scenario, tetherlab
+from procs import REPO, scenario, tetherlab
 
 from tetherlab.bus import messages as m
 from tetherlab.bus.keys import actuator_key, world_key
@@ -23,11 +23,11 @@ class Responder:
     """Plays UAV 1's autopilot: answers every Clock with a fixed rotor command (the initial
     static hover), optionally preceded by bad messages."""
 
-    def __init__(self, session, run, cfg_path, garbage=(), answer=True):
+    def __init__(self, session, run, cfg_path, garbage=(), answer=True, rotor=None):
         # garbage: functions of the frame, each giving bytes to put before the answer (or None)
         cfg = load_config(cfg_path)
         p = params_from_config(cfg)
-        self.hover = initial_state(cfg, p).rotor_speed[0].copy()
+        self.hover = initial_state(cfg, p).rotor_speed[0].copy() if rotor is None else rotor
         self.pub = session.declare_publisher(actuator_key(run, 1))
         self.garbage = list(garbage)
         self.answer = answer
@@ -75,6 +75,7 @@ def run_world(
     streams=(),
     record=None,
     answer=True,
+    rotor=None,
 ):
     path, endpoint = scenario(tmp_path, extra + SCRIPT_23, name=name)
     cfg = load_config(path)
@@ -86,7 +87,7 @@ def run_world(
         args += ["--record", record]
     with open_session(endpoint, listen=False) as session:
         rec = Recorder(session, run, streams)
-        resp = Responder(session, run, path, garbage, answer)
+        resp = Responder(session, run, path, garbage, answer, rotor)
         with tetherlab(*args) as proc:
             ready = proc.json_line("READY ")
             summary = proc.json_line("SUMMARY ")
@@ -178,6 +179,35 @@ def test_bad_actuator_messages_are_dropped_counted_and_survived(tmp_path):
     assert d["out_of_range"] >= frames
     assert summary["stop_reason"] == "duration reached"
     assert summary["lockstep_timeouts"] == {"1": 0}  # the good command still counted
+
+
+def test_a_rotor_at_its_full_command_is_counted_for_its_uav_alone(tmp_path):
+    # UAV 1 one rotor at full from the first frame (the others at the hover's speed), UAVs
+    # 2 and 3 scripted at hover: every frame of UAV 1's flight counts, none of theirs
+    hover = initial_state(*_cfg_params()).rotor_speed[0]
+    rotor = np.array([1.0, *hover[1:]])
+    _, summary, _, _ = run_world(tmp_path, duration=0.5, rotor=rotor)
+    sat = summary["rotor_saturated_s"]
+    assert sat["1"] == pytest.approx(summary["frames"] / 200.0)  # 200 Hz control frames
+    assert sat["2"] == sat["3"] == 0.0
+
+
+def _cfg_params():
+    cfg = load_config(REPO / "configs" / "simulation.toml")
+    return cfg, params_from_config(cfg)
+
+
+def test_a_non_finite_state_stops_the_world_a_huge_finite_one_does_not():
+    from tetherlab.world.process import World
+
+    world = World(_cfg_params()[0])
+    y = world.physics.state.y
+    y[:] = 1e308  # finite, but its sum overflows: not a reason to stop
+    with np.errstate(over="ignore"):
+        world._check_finite(7)
+    y[3] = np.nan
+    with pytest.raises(FloatingPointError, match="non-finite at step 8"):
+        world._check_finite(8)
 
 
 def test_lockstep_timeout_is_counted_and_last_command_held(tmp_path):

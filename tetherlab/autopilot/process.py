@@ -313,9 +313,9 @@ class Autopilot:
         est = self.clock_est = self.est.estimate(self.t)
         out = self.vehicle.update(est, self.dt)
         if out.armed and out.thrust_n > 0:
-            cmd = m.ActuatorCommand(
-                self.id, clock.frame, m.ACT_WRENCH, np.array([out.thrust_n, *out.torque_nm])
-            )
+            wrench = np.empty(4)  # [thrust, torques]; not np.array([t, *torque]): 3 µs
+            wrench[0], wrench[1:] = out.thrust_n, out.torque_nm
+            cmd = m.ActuatorCommand(self.id, clock.frame, m.ACT_WRENCH, wrench)
         else:
             cmd = m.ActuatorCommand(self.id, clock.frame, m.ACT_ROTOR, np.zeros(4))
         self.mission.tick(self.t)

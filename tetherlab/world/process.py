@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import threading
 import time
 from pathlib import Path
@@ -54,6 +55,7 @@ from .wind import DrydenTurbulence, FrozenTurbulence, gust_velocity
 
 log = logging.getLogger("tetherlab.world")
 STALL_S = 0.25
+ROTOR_FULL = 1.0 - 1e-9  # a rotor command this high is at full speed
 
 
 class World:
@@ -651,7 +653,9 @@ class World:
                 d.apply(step, self.rotor_cmd, tension)
             # a rotor at its full command: the thrust asked for is more than it gives (the
             # truth's thrust, clipped, cannot show it)
-            self.saturated_steps += (self.rotor_cmd >= 1.0 - 1e-9).any(axis=1) * self.frame_steps
+            if self.rotor_cmd.max() >= ROTOR_FULL:  # rare: one reduction a frame otherwise
+                full = (self.rotor_cmd >= ROTOR_FULL).any(axis=1)
+                self.saturated_steps += full * self.frame_steps
             frame_end = step + self.frame_steps
             while step < frame_end:
                 wind = self.wind_at(step)
@@ -794,5 +798,8 @@ class World:
             )
 
     def _check_finite(self, step: int) -> None:
-        if not np.all(np.isfinite(self.physics.state.y)):
+        # a non-finite value makes the sum non-finite (inf - inf is nan): one reduction a
+        # frame, and the exact test only then (huge finite values can overflow a sum)
+        y = self.physics.state.y
+        if not math.isfinite(y.sum()) and not np.isfinite(y).all():
             raise FloatingPointError(f"the state became non-finite at step {step}")

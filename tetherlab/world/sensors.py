@@ -152,7 +152,7 @@ class Sensor:
             u = self.rng.random(len(msgs))
             self.out = np.where(self.out, u >= self.p_outage_end, u < self.p_outage_start)
             keep &= ~self.out
-        for msg, k in zip(msgs, keep, strict=True):
+        for msg, k in zip(msgs, keep.tolist(), strict=True):  # Python bools: quicker
             uav = getattr(msg, "uav", 0)
             if uav in self.faulted:
                 self.faulted_samples[uav] = self.faulted_samples.get(uav, 0) + 1
