@@ -191,3 +191,47 @@ def test_run_says_soon_when_a_vehicle_elsewhere_does_not_answer(tmp_path):
     info = json.loads((out / "run.json").read_text())
     assert info["status"] == "failed"
     assert f"the autopilot at {url} accepted no connection within 10 s" in info["reason"]
+
+
+def test_in_lockstep_a_tick_s_mavlink_goes_out_after_the_state_that_counts_it(tmp_path):
+    """_state_first: the target packed during a tick is written only once the state that
+    counts it (mav_sent) is published, in one write; outside it, writes go at once."""
+    from pymavlink.dialects.v20 import ardupilotmega as ml
+
+    from tetherlab.agents.process import Agent
+    from tetherlab.bus import messages as m
+
+    path, _ = scenario(tmp_path, base="single.toml")
+    agent = Agent(load_config(path), 1)
+    assert not agent.wall_clock
+    order = []
+
+    class Conn:  # the connection pymavlink's packer writes to
+        def write(self, buf):
+            order.append(("mav", bytes(buf)))
+
+    conn = Conn()
+    conn.mav = ml.MAVLink(conn, srcSystem=1, srcComponent=191)
+    agent.mav = conn
+    agent.mav.mav.set_send_callback(agent._count_sent)
+    agent.mav_write, conn.write = conn.write, agent._mav_write
+    agent.pub_state = types.SimpleNamespace(put=lambda data: order.append(("state", data)))
+    agent.dialect = types.SimpleNamespace(name="ardupilot")
+
+    with agent._state_first():
+        agent._target(0b110000111111, acc=(0.1, 0.2, 0.3))
+        agent._companion_heartbeat()
+        assert order == [] and agent.mav_sent == 2  # counted, not written
+        agent._publish_state(100)
+        assert [k for k, _ in order] == ["state", "mav"]
+        assert m.AgentStatus.decode(order[0][1]).mav_sent == 2
+        parsed = ml.MAVLink(None).parse_buffer(order[1][1])
+        assert [p.get_type() for p in parsed] == [
+            "SET_POSITION_TARGET_LOCAL_NED",
+            "HEARTBEAT",
+        ]
+        agent._target(0b110000111111)  # held until the block ends, then written
+        assert len(order) == 2
+    assert len(order) == 3 and order[2][0] == "mav"
+    agent._target(0b110000111111)  # outside: at once
+    assert len(order) == 4

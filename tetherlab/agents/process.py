@@ -30,6 +30,7 @@ import signal
 import sys
 import time
 from collections import deque
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -209,6 +210,7 @@ class Agent:
         self.step = 0  # the current tick's world step
         self.phase = m.PHASE["start"]
         self.mav_sent = 0
+        self.mav_held: list[bytes] | None = None  # MAVLink written after the state: _state_first
         self.hb = None
         self.landed_state: int | None = None
         self.last_text = ""
@@ -261,6 +263,32 @@ class Agent:
         self.last_state = msg.encode()
         self.last_state_wall = time.monotonic()
         self.pub_state.put(self.last_state)
+        if self.mav_held:
+            held, self.mav_held = self.mav_held, []
+            self.mav_write(b"".join(held))
+
+    @contextmanager
+    def _state_first(self):
+        """Lockstep, while flying targets: a tick's MAVLink goes out just after the state
+        that counts it, not before. The gate waits for both (release_step and mav_sent), so
+        what the world sees is the same; its two hops, Zenoh and TCP, overlap instead of one
+        waiting for the other (measured: docs/vehicle-loop.md)."""
+        if self.wall_clock:
+            yield
+            return
+        self.mav_held = []
+        try:
+            yield
+        finally:
+            held, self.mav_held = self.mav_held, None
+            if held:
+                self.mav_write(b"".join(held))
+
+    def _mav_write(self, buf: bytes) -> None:
+        if self.mav_held is not None:
+            self.mav_held.append(bytes(buf))
+        else:
+            self.mav_write(buf)
 
     def _keepalive(self) -> None:
         """While waiting, repeat the last state now and then: a sample published before a
@@ -576,6 +604,9 @@ class Agent:
     def _connect(self) -> None:
         self.mav = self._open_mavlink()
         self.mav.mav.set_send_callback(self._count_sent)
+        # every message pymavlink packs is written through _mav_write (MAVLink.send writes
+        # to its file, this connection)
+        self.mav_write, self.mav.write = self.mav.write, self._mav_write
         self._wait_autopilot(lambda: self.hb is not None, 60.0)
         if self.hb is None:
             raise AgentFailed(f"no HEARTBEAT from system {self.id} on {self.mavlink_url}")
@@ -849,13 +880,14 @@ class Agent:
         if not airborne:
             self._takeoff(start)
         self._set_phase("formation")
-        while self.t + 1e-9 < track_at:
-            self.log["pos_des_m"] = start
-            self._target(POS_ONLY, pos=start)
-            self._next_tick()
-        self._set_phase("track")
-        self.tracking = True
-        self._track(track_at, track_s)
+        with self._state_first():
+            while self.t + 1e-9 < track_at:
+                self.log["pos_des_m"] = start
+                self._target(POS_ONLY, pos=start)
+                self._next_tick()
+            self._set_phase("track")
+            self.tracking = True
+            self._track(track_at, track_s)
         self.tracking = False
         self._set_phase("land")
         # a vehicle that a failsafe has landed and disarmed already (a fault) is down
@@ -923,7 +955,9 @@ class Agent:
 
     def _track(self, track_at: float, track_s: float) -> None:
         eso = FixedTimeEso(self.gains, self.period)
-        own_velocity = VelocityKalman(self.pid_accel_sigma, self.position_sigma_m)
+        # the PID baseline's velocity from positions (the ESO estimates its own): only for it
+        pid = self.controller == "pid"
+        own_velocity = VelocityKalman(self.pid_accel_sigma, self.position_sigma_m) if pid else None
         used_stamp = None
         u = np.zeros(3)
         delivered = np.zeros(3)  # the acceleration the autopilot delivered: u through its lag
@@ -950,11 +984,13 @@ class Agent:
                     # predictions ran open-loop for the whole loss), the vehicle braked
                     self.position_losses[-1][1] = self.t
                     eso.reset(r, t_obs)
-                    own_velocity = VelocityKalman(self.pid_accel_sigma, self.position_sigma_m)
+                    if pid:
+                        own_velocity = VelocityKalman(self.pid_accel_sigma, self.position_sigma_m)
                     u[:] = 0.0
                     delivered[:] = 0.0
                 eso.update(t_obs, r, delivered)
-                own_velocity.update(t_obs, r)
+                if pid:
+                    own_velocity.update(t_obs, r)
                 used_stamp = self.pos_stamp
                 last_fresh_s = self.t
             else:
@@ -963,8 +999,9 @@ class Agent:
                 # position for the measured one (a held one would be further behind every
                 # tick of an outage)
                 eso.predict(tau, delivered)
-                own_velocity.predict(tau)
-                r = (eso.x if self.controller == "eso" else own_velocity.position).copy()
+                if pid:
+                    own_velocity.predict(tau)
+                r = (own_velocity.position if pid else eso.x).copy()
                 self.stale_ticks += 1
                 if self.t - last_fresh_s > self.position_loss_s + 1e-9:
                     # lost: no targets, so that the autopilot's own failsafe acts (ArduPilot
