@@ -235,3 +235,10 @@ def test_in_lockstep_a_tick_s_mavlink_goes_out_after_the_state_that_counts_it(tm
     assert len(order) == 3 and order[2][0] == "mav"
     agent._target(0b110000111111)  # outside: at once
     assert len(order) == 4
+    # a SITL's bridge waits for the release alone: its agent writes first, as before
+    agent.autopilot_counts_mavlink = False
+    with agent._state_first():
+        agent._target(0b110000111111)
+        assert len(order) == 5
+    sitl = Agent(load_config(path), 1, sim_time_waits=True)
+    assert not sitl.autopilot_counts_mavlink

@@ -167,6 +167,10 @@ class Agent:
         # time runs, and in realtime sim time runs anyway: then every wait for it lets the
         # world tick on (docs/agents.md).
         self.sim_time_waits = (sim_time_waits or self.realtime) and not self.wall_clock
+        # Lockstep with the built-in autopilot: it answers no frame past the release before
+        # it has handled the mav_sent messages the state counts. A SITL's bridge waits for the
+        # release alone, so there the MAVLink must be in SITL's socket before the state.
+        self.autopilot_counts_mavlink = not self.sim_time_waits and not self.wall_clock
         self.geo_origin = (
             sc.autopilot.origin_lat_deg,
             sc.autopilot.origin_lon_deg,
@@ -269,11 +273,12 @@ class Agent:
 
     @contextmanager
     def _state_first(self):
-        """Lockstep, while flying targets: a tick's MAVLink goes out just after the state
-        that counts it, not before. The gate waits for both (release_step and mav_sent), so
+        """While flying targets: a tick's MAVLink goes out just after the state that
+        counts it, not before. The gate waits for both (release_step and mav_sent), so
         what the world sees is the same; its two hops, Zenoh and TCP, overlap instead of one
-        waiting for the other (measured: docs/vehicle-loop.md)."""
-        if self.wall_clock:
+        waiting for the other (measured: docs/vehicle-loop.md). Only with an autopilot that
+        counts them (autopilot_counts_mavlink)."""
+        if not self.autopilot_counts_mavlink:
             yield
             return
         self.mav_held = []
