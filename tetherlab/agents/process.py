@@ -14,7 +14,8 @@ at the agent rate with the ESO (eq. 35) and eq. 37 (or the PID baseline) as acce
 targets; land; wait for the disarm. An airborne start (armed, in the air) skips the take-off.
 
 Lockstep. The agent publishes its state when it is about to wait for its next tick, with
-release_step = that tick's step and mav_sent = MAVLink messages sent so far; an autopilot
+release_step = that tick's step and mav_sent = MAVLink messages sent so far (with the
+built-in autopilot, a tick's own are written just after it: _state_first); an autopilot
 started with gate_agent answers no clock past release_step before it has handled mav_sent
 messages from the agent. So every target lands on a determined control frame, commands and
 their ACKs happen while sim time stands still, and a run is a function of its seed
