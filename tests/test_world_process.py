@@ -205,9 +205,9 @@ def test_a_non_finite_state_stops_the_world_a_huge_finite_one_does_not():
     y[:] = 1e308  # finite, but its sum overflows: not a reason to stop
     with np.errstate(over="ignore"):
         world._check_finite(7)
-    y[3] = np.nan
-    with pytest.raises(FloatingPointError, match="non-finite at step 8"):
-        world._check_finite(8)
+        y[3] = np.nan
+        with pytest.raises(FloatingPointError, match="non-finite at step 8"):
+            world._check_finite(8)
 
 
 def test_lockstep_timeout_is_counted_and_last_command_held(tmp_path):
