@@ -269,8 +269,7 @@ class Agent:
         self.last_state_wall = time.monotonic()
         self.pub_state.put(self.last_state)
         if self.mav_held:
-            held, self.mav_held = self.mav_held, []
-            self.mav_write(b"".join(held))
+            self._write_held(hold_on=True)
 
     @contextmanager
     def _state_first(self):
@@ -286,13 +285,17 @@ class Agent:
         try:
             yield
         finally:
-            held, self.mav_held = self.mav_held, None
-            if held:
-                self.mav_write(b"".join(held))
+            self._write_held(hold_on=False)
+
+    def _write_held(self, hold_on: bool) -> None:
+        """What _state_first held, in one write; go on holding or not."""
+        held, self.mav_held = self.mav_held, [] if hold_on else None
+        if held:
+            self.mav_write(b"".join(held))
 
     def _mav_write(self, buf: bytes) -> None:
         if self.mav_held is not None:
-            self.mav_held.append(bytes(buf))
+            self.mav_held.append(buf)  # pymavlink packs each message into a buffer of its own
         else:
             self.mav_write(buf)
 

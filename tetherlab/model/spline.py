@@ -34,22 +34,7 @@ class HermiteCubic:
         extra = (1,) * (self.y.ndim - 1)  # broadcast the per-time factors over y's shape
         h, s = np.reshape(h, h.shape + extra), np.reshape(s, s.shape + extra)
         y0, y1, m0, m1 = self.y[k], self.y[k + 1], self.dy[k] * h, self.dy[k + 1] * h
-        if nu == 0:
-            return (
-                (2 * s**3 - 3 * s**2 + 1) * y0
-                + (s**3 - 2 * s**2 + s) * m0
-                + (-2 * s**3 + 3 * s**2) * y1
-                + (s**3 - s**2) * m1
-            )
-        if nu == 1:
-            return (
-                (6 * s**2 - 6 * s) * (y0 - y1)
-                + (3 * s**2 - 4 * s + 1) * m0
-                + (3 * s**2 - 2 * s) * m1
-            ) / h
-        if nu == 2:
-            return ((12 * s - 6) * (y0 - y1) + (6 * s - 4) * m0 + (6 * s - 2) * m1) / h**2
-        raise ValueError(f"derivative order {nu}: 0, 1 or 2")
+        return _derivative(nu, s, s**2, s**3, y0, y1, m0, m1, h)
 
     def at(self, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(y, y', y'') at one time: what three calls of `self(t_s, nu)` give, bit for bit
@@ -61,15 +46,25 @@ class HermiteCubic:
         t0 = float(knots[k])
         h = float(knots[k + 1]) - t0
         s = (t - t0) / h
-        s2, s3 = s * s, s**3  # numpy squares s**2 of an array, and takes pow for s**3
+        s2, s3 = s * s, s**3  # as numpy takes s**2 (a square) and s**3 (pow) of an array
         y0, y1, m0, m1 = self.y[k], self.y[k + 1], self.dy[k] * h, self.dy[k + 1] * h
-        d = y0 - y1
-        y = (
+        return tuple(_derivative(nu, s, s2, s3, y0, y1, m0, m1, h) for nu in (0, 1, 2))
+
+
+def _derivative(nu: int, s, s2, s3, y0, y1, m0, m1, h):
+    """The cubic Hermite piece's nu-th derivative at s in [0, 1] of an interval h long (end
+    values y0, y1, end slopes times h m0, m1); s2, s3 = s squared and cubed."""
+    if nu == 0:
+        return (
             (2 * s3 - 3 * s2 + 1) * y0
             + (s3 - 2 * s2 + s) * m0
             + (-2 * s3 + 3 * s2) * y1
             + (s3 - s2) * m1
         )
-        dy = ((6 * s2 - 6 * s) * d + (3 * s2 - 4 * s + 1) * m0 + (3 * s2 - 2 * s) * m1) / h
-        ddy = ((12 * s - 6) * d + (6 * s - 4) * m0 + (6 * s - 2) * m1) / (h * h)
-        return y, dy, ddy
+    if nu == 1:
+        return (
+            (6 * s2 - 6 * s) * (y0 - y1) + (3 * s2 - 4 * s + 1) * m0 + (3 * s2 - 2 * s) * m1
+        ) / h
+    if nu == 2:
+        return ((12 * s - 6) * (y0 - y1) + (6 * s - 4) * m0 + (6 * s - 2) * m1) / (h * h)
+    raise ValueError(f"derivative order {nu}: 0, 1 or 2")
