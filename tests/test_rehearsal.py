@@ -316,3 +316,25 @@ def test_the_report_says_how_late_each_process_heard_the_world(simulation):
             assert lag["of"] == ("world tick" if name.startswith("agent") else "world status")
     md = (tmp / "run1" / "report.md").read_text()
     assert "Receive lag of the world's messages" in md and "agent3 " in md
+
+
+def test_the_world_stops_stepping_when_the_run_is_over(simulation):
+    """Issue 32: the world stepped on, ungated, from the ground station's "run over" to the
+    launcher's SIGINT (96.8 s of sim for a run over at 88.0 s), and the real-time factor
+    counted it. Now it stops on the station's word: its sim time ends within a few frames of
+    the station's last record, and the figure is that sim time over the wall time to it."""
+    _, _, tmp = simulation
+    for k in (1, 2):
+        d = tmp / f"run{k}"
+        run = json.loads((d / "run.json").read_text())
+        world = run["summaries"]["world"]
+        events = [json.loads(x) for x in (d / "events.jsonl").read_text().splitlines()]
+        (over,) = [e for e in events if e.get("what") == "run over"]
+        assert world["stop_reason"] == f"run over ({over['reason']})"
+        # the station's catch-up (its vehicles' telemetry past the agents' last tick) and
+        # the hop of its word to the world: well under a second of sim time
+        assert over["t_s"] <= world["sim_time_s"] < over["t_s"] + 1.0
+        assert run["sim_time_s"] == world["sim_time_s"]
+        rtf = world["sim_time_s"] / world["wall_time_s"]
+        assert run["real_time_factor"] == pytest.approx(rtf)
+        assert world["wall_time_s"] < run["wall_time_s"]

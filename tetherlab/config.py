@@ -278,6 +278,13 @@ class WorldSection(_Strict):
     # stalled run (a hung process): it fails, naming the stall
     stall_timeout_s: Positive = 60.0
     truth_rate_hz: Annotated[int, Field(ge=1)] = 100
+    # realtime mode: a run that fell behind the wall clock is `degraded` (gcs/verdict.py):
+    # its real-time factor more than this fraction below speedup, any stall, or a larger
+    # share than realtime_max_late_share of the world's frames late by over a control
+    # period (deadline misses) or of an agent's tracking ticks passed over. Both chosen
+    # (no source): the figures a run on a quiet machine kept here, with room
+    realtime_rtf_tolerance: Annotated[float, Field(gt=0, lt=1)] = 0.02
+    realtime_max_late_share: Annotated[float, Field(ge=0, le=1)] = 0.01
     ground: GroundSection = GroundSection()
     scripted: ScriptedSection | None = None
 

@@ -26,6 +26,7 @@ STREAMS = {
     "state": "AgentStatus",  # also a liveliness token: agent i's process is alive
     "summary": "JSON",  # agent/<i>/summary: its summary as it ends
     "mission": "JSON",
+    "over": "text",  # gcs/0/over: the run is over (why); the world stops stepping on it
 }
 
 
@@ -61,3 +62,9 @@ def agent_summary_key(run: str, uav: int) -> str:
 
 def mission_key(run: str) -> str:
     return key(run, "gcs", 0, "mission")
+
+
+def over_key(run: str) -> str:
+    """The ground station's word that the run is over (text: why). The world stops stepping
+    on it, so that no figure of the run counts sim time stepped after its end."""
+    return key(run, "gcs", 0, "over")

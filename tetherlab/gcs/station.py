@@ -29,7 +29,7 @@ import time
 from pathlib import Path
 
 from ..bus import messages as m
-from ..bus.keys import PREFIX, agent_key, ended_key, mission_key, world_key
+from ..bus.keys import PREFIX, agent_key, ended_key, mission_key, over_key, world_key
 from ..bus.session import (
     bus_links,
     bus_security,
@@ -415,6 +415,7 @@ class GroundStation:
                     ),
                 ]
                 pub_mission = declare_publisher(session, mission_key(run))
+                pub_over = declare_publisher(session, over_key(run))
                 if ready:  # before the .tlog writers' threads: pymavlink's prints (stdout,
                     # not always a whole line) cannot come before it on the same line
                     agents = [agent_key(run, i) for i in range(1, self.n + 1)]
@@ -433,6 +434,8 @@ class GroundStation:
                         tlogs.append(w)
                 self._loop(pub_mission)
                 self._catch_up(tlogs)
+                # the world stops stepping: what it steps after this is no part of the run
+                pub_over.put(self.stop_reason or "stopped")
                 for s in subs:
                     s.undeclare()
         finally:

@@ -7,7 +7,9 @@ the run's invariants, checked on the report and on every process's summary:
   that sat on the ground or an autopilot integrating its targets wrongly track by metres);
 - no lockstep timeouts (a process stalled, and determinism is lost), no dropped actuator
   commands at the world, no rejected MAVLink frames or targets at an autopilot (else
-  `degraded`).
+  `degraded`);
+- realtime: the run kept the wall clock (`fell_behind`: its real-time factor, stalls,
+  deadline misses, agents' ticks passed over; else `degraded`, with the figure).
 
 Pure: dictionaries in, a Verdict out; the report and `tetherlab run` write it.
 """
@@ -42,6 +44,42 @@ def autopilot_summaries(summaries: dict) -> dict:
     return out
 
 
+def fell_behind(world: dict, summaries: dict, section: dict) -> list[str]:
+    """A realtime run's failures to keep the wall clock, each with its figure: a real-time
+    factor below the pace asked for, stalls, deadline misses or agents' ticks passed over
+    above `realtime_max_late_share` of the frames (ticks). `section`: [world]."""
+    out: list[str] = []
+    if not world:
+        return out
+    pace = world.get("speedup") or section.get("speedup", 1.0)
+    tolerance = section.get("realtime_rtf_tolerance", 0.02)
+    share = section.get("realtime_max_late_share", 0.01)
+    rtf = world.get("real_time_factor")
+    if rtf is not None and rtf < pace * (1.0 - tolerance):
+        out.append(
+            f"realtime fell behind: real-time factor {rtf:.3f} for a pace of {pace:g} "
+            f"(world.realtime_rtf_tolerance = {tolerance:g})"
+        )
+    if world.get("stalls"):
+        out.append(f"realtime fell behind: {world['stalls']} stall(s) of the world's loop")
+    frames, late = world.get("frames") or 0, world.get("deadline_misses") or 0
+    if frames and late / frames > share:
+        out.append(
+            f"realtime fell behind: {late} of {frames} frames late by over a control period "
+            f"({100 * late / frames:.2f} % > world.realtime_max_late_share = {share:g})"
+        )
+    for name, s in sorted(summaries.items()):
+        if not (name.startswith("agent") and s):
+            continue
+        ticks, missed = s.get("ticks") or 0, s.get("missed_ticks") or 0
+        if missed and missed / max(ticks + missed, 1) > share:
+            out.append(
+                f"realtime fell behind: {name} passed over {missed} of "
+                f"{ticks + missed} tracking ticks (> world.realtime_max_late_share = {share:g})"
+            )
+    return out
+
+
 def judge(run: dict, report: dict, scenario: dict) -> Verdict:
     """`run`: run.json (status, reason, summaries); `report`: the report's figures;
     `scenario`: the resolved scenario (config.json's)."""
@@ -68,6 +106,9 @@ def judge(run: dict, report: dict, scenario: dict) -> Verdict:
     dropped = {r: k for r, k in (world.get("dropped_commands") or {}).items() if k}
     if dropped:
         degraded.append(f"the world dropped actuator commands {dropped}")
+    section = scenario.get("world") or {}
+    if (run.get("mode") or section.get("mode")) == "realtime":
+        degraded += fell_behind(world, summaries, section)
     for u, s in sorted(autopilot_summaries(summaries).items()):
         name = f"autopilot{u}"
         if not s:

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from ..bus import messages as m
-from ..bus.keys import agent_key, ended_key, mission_key, world_key
+from ..bus.keys import agent_key, ended_key, mission_key, over_key, world_key
 from ..bus.session import (
     bus_links,
     bus_security,
@@ -182,7 +182,9 @@ class World:
         self.fault_plan: list | None = None
         self.fault_state: dict[int, str] = {}
         self.stop_reason: str | None = None
-        self._stop = threading.Event()
+        self.over_reason: str | None = None  # the ground station's word that the run is over
+        self._stop = threading.Event()  # stepping ends
+        self._ended = threading.Event()  # the process ends (stop(): a signal, a launcher)
         self.scheduling = "normal"  # what _ask_priority got
 
     def _warm_up(self) -> None:
@@ -421,7 +423,13 @@ class World:
     # ---- the loop -----------------------------------------------------------------------
 
     def stop(self, reason: str) -> None:
-        self.stop_reason = reason
+        if self.over_reason is None:  # after the run's end a signal is the expected stop
+            self.stop_reason = reason
+        self._ended.set()
+        self._halt()
+
+    def _halt(self) -> None:
+        """Stepping ends (every wait with it)."""
         self._stop.set()
         with self.port.cond:  # an RLock: safe from a signal handler in the waiting thread
             self.stopping = True
@@ -459,6 +467,10 @@ class World:
                 # an agent whose process is gone (killed, crashed) holds nothing back
                 on_departure(session, agent_key(run, u), lambda _key, u=u: self._agent_gone(u)),
             ]
+        # the ground station's end of the run: no step after it counts, none is made
+        self.agent_subs.append(
+            session.declare_subscriber(over_key(run), lambda s: self._on_over(s.payload.to_bytes()))
+        )
         if self.world_faults:
             self.agent_subs.append(
                 session.declare_subscriber(
@@ -489,6 +501,15 @@ class World:
         with self.port.cond:
             self.port.agent_release[uav] = m.RELEASE_ALL
             self.port.cond.notify_all()
+
+    def _on_over(self, payload: bytes) -> None:
+        """The ground station's end of the run: stepping ends, and under a launcher the
+        world waits for its stop with its drivers open (a SITL that lost its simulator
+        would exit first and be taken for a failure)."""
+        if self.over_reason is None and not self._ended.is_set():
+            self.over_reason = payload.decode(errors="replace")[:200]
+            self.stop_reason = f"run over ({self.over_reason})"
+        self._halt()
 
     def _on_mission(self, payload: bytes) -> None:
         """The mission's start of tracking times the world's faults (once)."""
@@ -562,6 +583,8 @@ class World:
                         ready(info)
                     wall0 = time.monotonic()
                     self._loop()
+                    while self.over_reason and self.supervised and not self._ended.wait(0.2):
+                        pass
                 except Exception as err:
                     self.stop_reason = f"error: {type(err).__name__}: {err}"
                     raise
@@ -579,7 +602,8 @@ class World:
             self.stop_reason = self.stop_reason or f"error: {type(err).__name__}: {err}"
             raise
         finally:
-            wall = time.monotonic() - getattr(self, "step_wall0", wall0)
+            end = getattr(self, "step_wall1", None) or time.monotonic()
+            wall = end - getattr(self, "step_wall0", wall0)
             summary = self.summary(wall)
             if truth_file:
                 truth_file.close()
@@ -686,6 +710,7 @@ class World:
                 summary = self.summary(now - self.step_wall0)
                 self.pub_status.put(json.dumps({**summary, "sent_unix_ns": time.time_ns()}))
                 self._flush(summary)
+        self.step_wall1 = time.monotonic()  # the figures' end: stepping ended here
         if self.stop_reason is None:
             self.stop_reason = "duration reached"
 
