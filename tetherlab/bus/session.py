@@ -44,7 +44,7 @@ class Security:
             )
         return path
 
-    def zenoh_config(self) -> dict:
+    def zenoh_config(self, via_router: bool = False) -> dict:
         ca, cert, key = (
             self.file("ca.pem"),
             self.file(f"{self.role}.pem"),
@@ -61,7 +61,9 @@ class Security:
         }
         return {
             "transport": {"link": {"tls": tls}},
-            "access_control": access_policy(self.n_uavs),
+            "access_control": access_policy(
+                self.n_uavs, via_router=self.role if via_router else None
+            ),
         }
 
 
@@ -112,7 +114,7 @@ def session_config(
             "connect": {"endpoints": [] if listen else [world_endpoint]},
         }
     if security is not None:
-        conf.update(security.zenoh_config())
+        conf.update(security.zenoh_config(via_router=bool(router)))
     return zenoh.Config.from_json5(json.dumps(conf))
 
 
