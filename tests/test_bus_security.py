@@ -135,3 +135,49 @@ def test_only_the_run_s_roles_reach_the_bus_and_each_only_its_part(tmp_path):
         # nothing from the run: a session hears only its own put, delivered locally
         own = [f"{prefix}/agent/3/state"]
         assert at_stranger.keys in ([], own) and at_anonymous.keys in ([], own)
+
+
+def test_certs_needs_the_uav_count_and_keeps_the_ca_key_out_of_the_roles_directory(
+    tmp_path, run_cli
+):
+    """`tetherlab certs DIR` made 16 UAVs' roles by default and wrote ca.key into DIR, beside
+    every role's key: now the count is required and exact, the CA's key goes beside DIR
+    (or to --ca-key), and a run refuses a certs_dir that holds a ca.key."""
+    certs = tmp_path / "certs"
+    res = run_cli("certs", certs)
+    assert res.returncode == 2 and "--uavs" in res.stderr
+    res = run_cli("certs", certs, "--uavs", 3)
+    assert res.returncode == 0, res.stderr
+    names = {p.name for p in certs.iterdir()}
+    assert "ca.key" not in names and "ca.pem" in names
+    roles = roles_for(3) + ["router"]
+    assert names == {"ca.pem"} | {f"{r}.{x}" for r in roles for x in ("pem", "key")}
+    ca_key = tmp_path / "certs.ca.key"
+    assert ca_key.stat().st_mode & 0o077 == 0 and str(ca_key) in res.stdout
+    # the same CA again, for a UAV more: ca.pem kept, agent4 signed by it
+    ca = (certs / "ca.pem").read_bytes()
+    assert run_cli("certs", certs, "--uavs", 4).returncode == 0
+    assert (certs / "ca.pem").read_bytes() == ca and (certs / "agent4.pem").exists()
+    ca_cert = x509.load_pem_x509_certificate(ca)
+    agent4 = x509.load_pem_x509_certificate((certs / "agent4.pem").read_bytes())
+    ca_cert.public_key().verify(
+        agent4.signature, agent4.tbs_certificate_bytes, ec.ECDSA(agent4.signature_hash_algorithm)
+    )
+    # --ca-key elsewhere, and never inside DIR
+    other = tmp_path / "other"
+    offline = tmp_path / "offline" / "run-ca.key"
+    assert run_cli("certs", other, "--uavs", 1, "--ca-key", offline).returncode == 0
+    assert offline.exists() and not (other / "ca.key").exists()
+    res = run_cli("certs", other, "--uavs", 1, "--ca-key", other / "x.key")
+    assert res.returncode == 2 and f"{other / 'x.key'} is inside {other}" in res.stderr
+    res = run_cli("certs", tmp_path / "third", "--uavs", 1, "--ca-key", offline)
+    assert res.returncode == 2 and "is there but not" in res.stderr  # no ca.pem for that key
+    # a directory of the old layout: refused by certs and by every role of a run
+    ca_key.rename(certs / "ca.key")
+    res = run_cli("certs", certs, "--uavs", 3)
+    assert res.returncode == 2 and f"{certs / 'ca.key'}: the CA's key is in" in res.stderr
+    with pytest.raises(BusError, match=f"{certs / 'ca.key'} is the CA's private key"):
+        Security(certs, "world", 3).zenoh_config()
+    path, _ = scenario(tmp_path, bus_extra=f'certs_dir = "{certs}"', proto="tls")
+    res = run_cli("world", path, "--duration", 1)
+    assert res.returncode == 2 and f"{certs / 'ca.key'} is the CA's private key" in res.stderr

@@ -166,19 +166,26 @@ def cmd_plan(args) -> int:
 
 def cmd_certs(args) -> int:
     """A CA and a certificate per role for a secured bus ([bus] certs_dir)."""
-    from .bus.access import roles_for
-    from .bus.certs import make_certs
+    from .bus.access import ROUTER, roles_for
+    from .bus.certs import CertsError, default_ca_key, make_certs
 
     out = Path(args.dir)
     if out.exists() and not out.is_dir():
         raise UsageError(f"tetherlab certs: {out} is not a directory")
+    if args.uavs < 1:
+        raise UsageError(f"--uavs {args.uavs}: a run flies at least one UAV")
     hosts = args.host or ["127.0.0.1", "localhost"]
-    written = make_certs(out, roles_for(args.uavs), hosts)
-    reused = "" if (out / "ca.key") in written else " (signed by the CA already there)"
+    ca_key = Path(args.ca_key) if args.ca_key else default_ca_key(out)
+    try:
+        written = make_certs(out, roles_for(args.uavs) + [ROUTER], hosts, ca_key=ca_key)
+    except CertsError as err:
+        raise UsageError(str(err)) from None
+    reused = "" if ca_key in written else " (signed by the CA already there)"
     print(
         f"{out}: {len(written)} files for roles world, gcs, observer, agent1..{args.uavs}, "
-        f"autopilot1..{args.uavs}{reused}, valid for {', '.join(hosts)}; keep ca.key "
-        "and each role's .key private. Use: [bus] certs_dir and tls/HOST:PORT endpoints"
+        f"autopilot1..{args.uavs}, {ROUTER}{reused}, valid for {', '.join(hosts)}. "
+        f"The CA's key is {ca_key}, outside {out}: keep it (and each role's .key) private, "
+        "off the run's hosts. Use: [bus] certs_dir and tls/HOST:PORT endpoints"
     )
     return 0
 
@@ -728,7 +735,18 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ce.add_argument("dir", help="where to write them (an existing CA there is reused)")
     ce.add_argument(
-        "--uavs", type=int, default=16, metavar="N", help="agents and autopilots 1..N (16)"
+        "--uavs",
+        type=int,
+        required=True,
+        metavar="N",
+        help="agents and autopilots 1..N: the scenario's UAV count (a certificate for a UAV "
+        "the run does not fly is refused by the run, so make exactly these)",
+    )
+    ce.add_argument(
+        "--ca-key",
+        metavar="PATH",
+        help="the CA's private key, made there or reused from there; never inside DIR "
+        "(default: DIR.ca.key beside DIR)",
     )
     ce.add_argument(
         "--host",

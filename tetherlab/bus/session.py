@@ -44,7 +44,21 @@ class Security:
             )
         return path
 
+    def check(self) -> None:
+        """A CA key beside the roles' keys lets whoever reads the directory (every host of
+        the run) mint any role: refused, not warned, since a warning in a log goes unread
+        and the remedy is one move."""
+        ca_key = self.certs_dir / "ca.key"
+        if ca_key.exists():
+            raise BusError(
+                f"secured bus: {ca_key} is the CA's private key, in the directory every role "
+                "reads: with it any process there can make itself any role's certificate. "
+                f"Move it out of {self.certs_dir} (e.g. to {self.certs_dir}.ca.key, where "
+                "`tetherlab certs` now keeps it) and keep it where only you make certificates"
+            )
+
     def zenoh_config(self, via_router: bool = False) -> dict:
+        self.check()
         ca, cert, key = (
             self.file("ca.pem"),
             self.file(f"{self.role}.pem"),
@@ -72,7 +86,9 @@ def bus_security(cfg, role: str) -> Security | None:
     d = cfg.scenario.bus.certs_dir
     if d is None:
         return None
-    return Security((cfg.path.parent / d).resolve(), role, cfg.n_uavs)
+    security = Security((cfg.path.parent / d).resolve(), role, cfg.n_uavs)
+    security.check()  # as the process is made, before it opens anything
+    return security
 
 
 def bus_links(bus, run=None, endpoint=None, router=None) -> tuple[str, str, str | None]:
