@@ -137,6 +137,112 @@ def test_only_the_run_s_roles_reach_the_bus_and_each_only_its_part(tmp_path):
         assert at_stranger.keys in ([], own) and at_anonymous.keys in ([], own)
 
 
+class Witness(Listener):
+    """A Listener that keeps the newest payload of each key as well."""
+
+    def __init__(self, session, key):
+        self.last: dict[str, bytes] = {}
+        super().__init__(session, key)
+
+    def _on(self, sample):
+        with self.lock:
+            self.last[str(sample.key_expr)] = sample.payload.to_bytes()
+        super()._on(sample)
+
+
+def _world_status_after(witness: Witness, prefix: str, count: int) -> dict:
+    """The world's status JSON (its summary so far, 1 Hz) `count` times from now: the world
+    was stepping for at least count - 1 s after the call."""
+    try:
+        witness.wait_for("/world/0/status", count, timeout=20.0)
+    except queue.Empty:
+        raise AssertionError("the world sent no status for 20 s: it stopped") from None
+    with witness.lock:
+        return json.loads(witness.last[f"{prefix}/world/0/status"])
+
+
+@pytest.mark.parametrize("name", ["mallory", "agent4"])
+def test_a_certificate_of_the_run_s_ca_for_no_role_of_the_run_reaches_nothing(tmp_path, name):
+    """Issue 31: the policy allowed by default, with rules bound to the run's roles only, so
+    any other certificate the run's CA signed (`mallory`, or `agent4` from a directory made
+    for 16 UAVs and used by a 3-UAV run) heard truth, UWB, status and every state, and its
+    put on world/0/ended (or gcs/0/over) stopped the run. Now it hears and stops nothing,
+    and the world counts it (bus_denied, in its status and its summary)."""
+    certs = tmp_path / "certs"
+    make_certs(certs, roles_for(3) + [name])  # the same CA signs the intruder
+    path, endpoint = scenario(tmp_path, bus_extra=f'certs_dir = "{certs}"', proto="tls")
+    run = load_config(path).scenario.bus.run
+    prefix = f"tetherlab/{run}"
+    with tetherlab("world", path, "--script", "hold", "--realtime", "--duration", "120") as w:
+        w.json_line("READY")
+        gcs = open_session(endpoint, False, security=Security(certs, "gcs", 3))
+        intruder = open_session(endpoint, False, security=Security(certs, name, 3))
+        try:
+            at_gcs = Witness(gcs, f"{prefix}/**")
+            at_intruder = Listener(intruder, f"{prefix}/**")
+            presence = intruder.liveliness().declare_subscriber(f"{prefix}/**", lambda s: None)
+            at_gcs.wait_for("/world/0/truth", 20)
+            assert at_intruder.keys == [], at_intruder.keys[:5]  # nothing of the run
+            own = [f"{prefix}/world/0/ended", f"{prefix}/gcs/0/over", f"{prefix}/agent/1/state"]
+            for k in own:
+                intruder.put(k, b"forged")
+            token = intruder.liveliness().declare_token(f"{prefix}/agent/1/state")
+            # the world steps on, over two of its statuses from now, and counts the intruder
+            status = _world_status_after(at_gcs, prefix, 2)
+            assert status["bus_denied"] == {"strangers": {name: 1}}, status["bus_denied"]
+            at_gcs.wait_for("/world/0/truth", 20)
+            token.undeclare()
+            presence.undeclare()
+        finally:
+            gcs.close()
+            intruder.close()
+        assert w.p.poll() is None  # the world still runs: no "run over" taken from it
+        # nothing of the run reached it: what it heard is its own puts, delivered locally
+        assert set(at_intruder.keys) <= set(own), at_intruder.keys[:5]
+        assert at_gcs.heard("/world/0/ended") == 0 and at_gcs.heard("/gcs/0/over") == 0
+        assert at_gcs.heard("/agent/1/state") == 0
+        w.end()
+        summary = w.json_line("SUMMARY ")
+        assert not (summary["stop_reason"] or "").startswith("run over"), summary["stop_reason"]
+        assert summary["bus_denied"] == {"strangers": {name: 1}}
+        assert any(f"for {name!r}, no role of this run" in line for line in w.stderr)
+
+
+def test_a_role_s_certificate_in_two_processes_at_once_is_counted(tmp_path):
+    """A copied role key: the policy cannot tell the copy from the role, but the world sees
+    two processes showing agent1's certificate at once, and says so (shared_roles)."""
+    certs = tmp_path / "certs"
+    make_certs(certs, roles_for(2))
+    path, endpoint = scenario(tmp_path, bus_extra=f'certs_dir = "{certs}"', proto="tls")
+    run = load_config(path).scenario.bus.run
+    with tetherlab("world", path, "--script", "hold", "--realtime", "--duration", "120") as w:
+        w.json_line("READY")
+        sessions = [
+            open_session(endpoint, False, security=Security(certs, role, 2))
+            for role in ("gcs", "agent1", "agent1")
+        ]
+        try:
+            at_gcs = Witness(sessions[0], f"tetherlab/{run}/world/0/status")
+            status = _world_status_after(at_gcs, f"tetherlab/{run}", 2)
+        finally:
+            for s in sessions:
+                s.close()
+    assert status["bus_denied"] == {"shared_roles": {"agent1": 2}}
+
+
+def test_any_bus_refusal_makes_the_run_degraded_with_its_counts():
+    from tetherlab.gcs.verdict import Status, judge
+
+    denied = {"strangers": {"mallory": 1}}
+    run = {"status": "completed", "summaries": {"world": {"bus_denied": denied}, "gcs": {}}}
+    report = {"uavs": [{"id": 1, "mean_error_m": 0.01}]}
+    v = judge(run, report, {"report": {"max_mean_error_m": 0.5}})
+    assert v.status is Status.DEGRADED
+    assert v.reasons == ["world saw intruders on the secured bus {'strangers': {'mallory': 1}}"]
+    clean = {"status": "completed", "summaries": {"world": {"bus_denied": {}}, "gcs": {}}}
+    assert judge(clean, report, {"report": {"max_mean_error_m": 0.5}}).status is Status.COMPLETED
+
+
 def test_certs_needs_the_uav_count_and_keeps_the_ca_key_out_of_the_roles_directory(
     tmp_path, run_cli
 ):

@@ -14,13 +14,14 @@ from __future__ import annotations
 
 import json
 import sys
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 
 import zenoh
 
 from ..config import ConfigError
-from .access import access_policy
+from .access import ROUTER, access_policy, roles_for
 
 
 class BusError(ConfigError):
@@ -147,7 +148,91 @@ def open_session(
     router: str | None = None,
     security: Security | None = None,
 ) -> zenoh.Session:
-    return zenoh.open(session_config(world_endpoint, listen, router, security))
+    session = zenoh.open(session_config(world_endpoint, listen, router, security))
+    if security is not None:
+        _watch_peers(session, security, via_router=bool(router))
+    return session
+
+
+class _PeerWatch:
+    """The peers of one secured session, by the common name on the certificate each showed
+    (Zenoh's link `auth_identifier`). The access policy refuses, silently, everything from
+    a peer whose certificate names no role of this run and sends it nothing; this is how a
+    process learns that such a peer was there. Zenoh itself logs its refusals only at trace
+    level (every allowed message too) and zenoh-python 1.10 does not pass its logs to
+    Python's logging, so the link is the one cheap signal: one callback a link."""
+
+    def __init__(self, roles: list[str], own: str):
+        self.roles, self.own = set(roles), own
+        self.live: dict[str, set[tuple[str, str, str]]] = {}  # name -> (zid, src, dst)
+        self.strangers: dict[str, set[str]] = {}  # name -> every zid that showed it
+        self.shared: dict[str, int] = {}  # role -> most processes showing it at once
+        self.listener = None
+
+    def on_link(self, event) -> None:
+        link = event.link
+        name = link.auth_identifier or "(no name)"
+        zid = str(link.zid)
+        new = False
+        with _WATCH_LOCK:
+            links = self.live.setdefault(name, set())
+            if event.kind != zenoh.SampleKind.PUT:
+                links.discard((zid, link.src, link.dst))
+                return
+            links.add((zid, link.src, link.dst))
+            if name not in self.roles:
+                new = zid not in self.strangers.setdefault(name, set())
+                self.strangers[name].add(zid)
+            elif name != "observer":  # several watching tools are no intrusion
+                at_once = len({z for z, _, _ in links}) + (name == self.own)
+                if at_once > 1:
+                    self.shared[name] = max(at_once, self.shared.get(name, 0))
+        if new:
+            print(
+                f"bus ({self.own}): peer {zid} shows a certificate of the run's CA for "
+                f"{name!r}, no role of this run: the access policy refuses all it sends "
+                "and sends it nothing",
+                file=sys.stderr,
+            )
+
+
+_WATCH_LOCK = threading.Lock()
+_WATCHES: dict[str, _PeerWatch] = {}  # session zid -> its watch
+
+
+def _watch_peers(session: zenoh.Session, security: Security, via_router: bool) -> None:
+    roles = roles_for(security.n_uavs) + ([ROUTER] if via_router else [])
+    watch = _PeerWatch(roles, security.role)
+    with _WATCH_LOCK:
+        _WATCHES[str(session.info.zid())] = watch
+    # kept with the watch, and ended with the session (history: the links already open)
+    watch.listener = session.info.declare_link_events_listener(watch.on_link, history=True)
+
+
+def denied_counts(session: zenoh.Session | None = None) -> dict:
+    """What this process's secured sessions (or `session` alone) refused, by certificate
+    name: `strangers`, the processes whose certificate names no role of this run (the policy
+    refused everything they sent); `shared_roles`, a role's certificate shown by more than
+    one process at once (a copied key: the policy cannot tell them apart, so only the count
+    says it). Empty on an open bus, or when nothing was refused."""
+    with _WATCH_LOCK:
+        if session is None:
+            watches = list(_WATCHES.values())
+        else:
+            watches = [w for z, w in _WATCHES.items() if z == str(session.info.zid())]
+        strangers: dict[str, set[str]] = {}
+        shared: dict[str, int] = {}
+        for w in watches:
+            for name, zids in w.strangers.items():
+                strangers.setdefault(name, set()).update(zids)
+            for name, k in w.shared.items():
+                shared[name] = max(k, shared.get(name, 0))
+    out: dict = {}
+    if strangers:
+        out["strangers"] = {name: len(z) for name, z in sorted(strangers.items())}
+    if shared:
+        out["shared_roles"] = dict(sorted(shared.items()))
+    return out
 
 
 def declare_publisher(session: zenoh.Session, key: str):

@@ -9,7 +9,11 @@ the run's invariants, checked on the report and on every process's summary:
   commands at the world, no rejected MAVLink frames or targets at an autopilot (else
   `degraded`);
 - realtime: the run kept the wall clock (`fell_behind`: its real-time factor, stalls,
-  deadline misses, agents' ticks passed over; else `degraded`, with the figure).
+  deadline misses, agents' ticks passed over; else `degraded`, with the figure);
+- a secured bus had no intruder: no peer whose certificate names no role of the run (the
+  policy refused it everything) and no role's certificate in two processes at once
+  (`bus_denied` of the world and the ground station; else `degraded`: a run under attack
+  is not a good run, even one that flew well).
 
 Pure: dictionaries in, a Verdict out; the report and `tetherlab run` write it.
 """
@@ -121,6 +125,9 @@ def judge(run: dict, report: dict, scenario: dict) -> Verdict:
     for name, s in sorted(summaries.items()):
         if name.startswith(("agent", "gcs")) and s and s.get("dropped_samples"):
             degraded.append(f"{name} dropped malformed bus samples {s['dropped_samples']}")
+    for name, s in sorted(summaries.items()):  # a secured bus's refusals (bus/session.py)
+        if s and s.get("bus_denied"):
+            degraded.append(f"{name} saw intruders on the secured bus {s['bus_denied']}")
     if failed:
         return Verdict(Status.FAILED, failed + degraded)
     if degraded:
