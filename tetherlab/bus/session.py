@@ -41,7 +41,7 @@ class Security:
         if not path.is_file():
             raise BusError(
                 f"secured bus: no {path} for role {self.role!r} (make the certificates "
-                f"with: tetherlab certs {self.certs_dir})"
+                f"with: tetherlab certs {self.certs_dir} --uavs {self.n_uavs})"
             )
         return path
 
