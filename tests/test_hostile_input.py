@@ -64,7 +64,8 @@ def test_the_ground_station_survives_arrays_nulls_and_deep_json(tmp_path):
             for bad in (b"[]", b"null", b"[" * 3000 + b"]" * 3000, b"\xff\xfe"):
                 status.put(bad)
                 events.put(bad)
-            events.put(json.dumps({"t_s": 1.0, "kind": "touchdown", "body": "uav1"}))
+            # a world's event, as it sends one (1 kHz physics: step 1000)
+            events.put(json.dumps({"t_s": 1.0, "step": 1000, "kind": "touchdown", "body": "uav1"}))
             limit = time.monotonic() + 30
             while "touchdown" not in (out / "events.jsonl").read_text():
                 assert gcs.p.poll() is None, "".join(gcs.stderr)[-2000:]

@@ -13,33 +13,26 @@ Writes report.json, report.md and plots/ (Figs. 9-12, 14-15 / 17-18, 19-20 of th
 
 from __future__ import annotations
 
-import csv
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
 
+from ..bus import schemas
+from ..bus.messages import PHASES
 from ..config import FaultSection, SinusoidTrajectory
 from ..faults import FaultWindow, fault_windows
 from ..model.trajectory import Sinusoid
-from ..records import TRUTH_TAIL, agent_columns_of, uav_column
+from ..records import (
+    AGENT_COLUMNS,
+    TRUTH_TAIL,
+    UWB_COLUMNS,
+    agent_columns_of,
+    truth_columns,
+    uav_column,
+)
 from .verdict import autopilot_summaries, judge
-
-
-def _table(path: Path) -> dict[str, np.ndarray]:
-    with open(path, newline="") as f:
-        rows = list(csv.reader(f))
-    if not rows:
-        raise ValueError(f"{path}: empty (no header)")
-    head, body = rows[0], rows[1:]
-    cols: dict[str, np.ndarray] = {}
-    for j, name in enumerate(head):
-        vals = [r[j] for r in body if len(r) == len(head)]
-        try:
-            cols[name] = np.array(vals, dtype=float)
-        except ValueError:
-            cols[name] = np.array(vals, dtype=object)
-    return cols
 
 
 def _stats(err: np.ndarray) -> dict:
@@ -53,16 +46,78 @@ def _stats(err: np.ndarray) -> dict:
     }
 
 
-def _jsonl(path: Path) -> list[dict]:
-    if not path.is_file():
-        return []
-    out = []
-    for line in path.read_text().splitlines():
-        try:
-            out.append(json.loads(line))
-        except ValueError:
-            continue  # a line cut short by a crash
-    return out
+NAMED_SKIPS = 50  # skipped records named in the report (every one is counted by file)
+TORN = "torn last line (no line end: its writer stopped while writing it)"
+
+
+class _RunFiles:
+    """A run directory's tables and event logs, read line by line against their schemas
+    (bus/schemas.py): a line that does not fit is skipped and named (file and line number),
+    and so is a last line without its line end, whatever it holds (docs/gcs.md)."""
+
+    def __init__(self, d: Path, n_uavs: int, physics_rate_hz: int):
+        self.d, self.n, self.rate = d, n_uavs, physics_rate_hz
+        self.counts: dict[str, int] = {}
+        self.named: list[dict] = []
+        self._tables: dict[str, dict[str, np.ndarray]] = {}
+
+    def skip(self, name: str, line: int, why: str) -> None:
+        self.counts[name] = self.counts.get(name, 0) + 1
+        if len(self.named) < NAMED_SKIPS:
+            self.named.append({"file": name, "line": line, "why": why})
+
+    def _lines(self, name: str) -> list[tuple[int, bytes]]:
+        lines = (self.d / name).read_bytes().split(b"\n")
+        torn = lines.pop()  # what follows the last line end: nothing, or a torn line
+        if torn:
+            self.skip(name, len(lines) + 1, TORN)
+        return list(enumerate(lines, 1))
+
+    def table(self, name: str) -> dict[str, np.ndarray]:
+        """A table's columns (records.py's), its numbers as floats; read once."""
+        if name in self._tables:
+            return self._tables[name]
+        if name == "truth.csv":
+            header, words, nan_ok = truth_columns(self.n), {}, False
+        elif name == "uwb.csv":
+            header, words, nan_ok = UWB_COLUMNS, {}, False
+        else:  # agent<I>.csv: a vector the agent does not know yet is nan
+            header, words, nan_ok = AGENT_COLUMNS, {"phase": PHASES}, True
+        lines = self._lines(name)
+        if not lines or lines[0][1].decode(errors="replace").rstrip("\r").split(",") != header:
+            # read on against the columns it should have: a row that fits them is the run's
+            self.skip(name, 1, f"not the table's header ({', '.join(header[:3])}, ...)")
+        rows = []
+        for no, raw in lines[1:]:
+            try:
+                fields = raw.decode().removesuffix("\r").split(",")
+                rows.append(schemas.table_row(header, fields, words=words, nan_ok=nan_ok))
+            except UnicodeDecodeError:
+                self.skip(name, no, "not UTF-8 text")
+            except schemas.RecordError as err:
+                self.skip(name, no, str(err))
+        cols = {
+            col: np.array([r[j] for r in rows], dtype=object if col in words else float)
+            for j, col in enumerate(header)
+        }
+        self._tables[name] = cols
+        return cols
+
+    def events(self, name: str, check) -> list[dict]:
+        """An event log's events, each checked by `check` (a bus/schemas.py function)."""
+        if not (self.d / name).is_file():
+            return []
+        out = []
+        for no, raw in self._lines(name):
+            try:
+                obj = schemas.json_object(raw, schemas.EVENT_MAX_BYTES)
+                out.append(check(obj, n_uavs=self.n, physics_rate_hz=self.rate))
+            except schemas.RecordError as err:
+                self.skip(name, no, str(err))
+        return out
+
+    def summary(self) -> dict:
+        return {"counts": self.counts, "records": self.named}
 
 
 def _interp(t, tt, values):
@@ -93,8 +148,9 @@ def compute_report(run_dir: Path) -> tuple[dict, dict]:
     saturated = world.get("rotor_saturated_s", {})
     t0 = float(mission["track_at_s"])
     w0, w1 = t0 + sc["report"]["settle_s"], t0 + float(mission["track_s"])
+    files = _RunFiles(d, n, sc["world"]["physics_rate_hz"])
     has_truth = (d / "truth.csv").is_file()
-    truth = _table(d / "truth.csv") if has_truth else _measured_as_truth(d, n)
+    truth = files.table("truth.csv") if has_truth else _measured_as_truth(files, n)
     tt = truth["t_s"]
     in_w = (tt >= w0 - 1e-9) & (tt <= w1 + 1e-9)
     mass, f_max = cfg["uav"]["mass_kg"], cfg["uav"]["thrust_max_n"]
@@ -104,7 +160,7 @@ def compute_report(run_dir: Path) -> tuple[dict, dict]:
     for i in range(1, n + 1):
         pos = np.column_stack([truth[uav_column(i, f"{a}_m")] for a in "xyz"])
         thrust, tension = truth[uav_column(i, "thrust_n")], truth[uav_column(i, "tension_n")]
-        ag = _table(d / f"agent{i}.csv")
+        ag = files.table(f"agent{i}.csv")
         track = (ag["phase"] == "track") if ag["t_s"].size else np.zeros(0, bool)
         ta = ag["t_s"][track]
         sel = (ta >= w0 - 1e-9) & (ta <= w1 + 1e-9)
@@ -154,8 +210,10 @@ def compute_report(run_dir: Path) -> tuple[dict, dict]:
         )
     # the mission ends at the agents' last state (sim time); the world may run on a little
     # until the launcher stops it, and that tail is not part of the run's figures
-    end_s = max(float(_table(d / f"agent{i}.csv")["t_s"].max(initial=0.0)) for i in range(1, n + 1))
-    station = _jsonl(d / "events.jsonl")
+    end_s = max(
+        float(files.table(f"agent{i}.csv")["t_s"].max(initial=0.0)) for i in range(1, n + 1)
+    )
+    station = files.events("events.jsonl", schemas.recorded_event)
     # a vehicle's events count up to the mission's end, or, whose agent was lost, up to its
     # disarm on its own failsafes (what the ground station waited for)
     vehicle_end = dict.fromkeys((f"uav{i}" for i in range(1, n + 1)), end_s)
@@ -168,7 +226,7 @@ def compute_report(run_dir: Path) -> tuple[dict, dict]:
     vehicle_end = {b: (end_s if t == float("inf") else t) for b, t in vehicle_end.items()}
     events = [
         e
-        for e in _jsonl(d / "world_events.jsonl")
+        for e in files.events("world_events.jsonl", schemas.world_event)
         if e.get("t_s", 0.0) <= vehicle_end.get(e.get("body"), end_s)
     ] + [
         # a vehicle's event at its own clock (time_boot_ms: sim time, for the built-in
@@ -237,7 +295,7 @@ def compute_report(run_dir: Path) -> tuple[dict, dict]:
         p_true = np.column_stack([truth[c] for c in TRUTH_TAIL[:3]])  # payload x, y, z
         p_des = traj.sample(np.maximum(tt - t0, 0.0)).pos_m
         e_true = p_true - p_des
-        uwb = _table(d / "uwb.csv")
+        uwb = files.table("uwb.csv")
         tu = uwb["t_s"]
         p_uwb = np.column_stack([uwb[f"{a}_m"] for a in "xyz"]) if tu.size else np.zeros((0, 3))
         e_uwb = p_uwb - traj.sample(np.maximum(tu - t0, 0.0)).pos_m if tu.size else p_uwb
@@ -262,6 +320,8 @@ def compute_report(run_dir: Path) -> tuple[dict, dict]:
         for w in windows
     ]
     series["faults"] = [(f["start_s"], f["end_s"]) for f in report["faults"]]
+    # the lines left out above, each named (all read by now)
+    report["skipped_records"] = files.summary()
     return report, series
 
 
@@ -361,10 +421,10 @@ def _event_text(e: dict) -> str:
     return f"{t:.2f} s {kind}"
 
 
-def _measured_as_truth(d: Path, n: int) -> dict:
+def _measured_as_truth(files: _RunFiles, n: int) -> dict:
     """Without a world there is no truth: the agents' measured positions on agent 1's ticks
     stand in for the UAVs' (thrust, tension and the payload are unknown: NaN)."""
-    ags = [_table(d / f"agent{i}.csv") for i in range(1, n + 1)]
+    ags = [files.table(f"agent{i}.csv") for i in range(1, n + 1)]
     t = ags[0]["t_s"]
     out = {"t_s": t}
     for i, ag in enumerate(ags, start=1):
@@ -494,6 +554,7 @@ def report_markdown(r: dict, plots: bool = True) -> str:
             f"{_fmt(p['uwb']['max_error_m'])} |",
         ]
     lines += _faults_markdown(r.get("faults") or [])
+    lines += _skipped_markdown(r.get("skipped_records"))
     lines += [
         "",
         f"Tether slack events: {r['tether_slack_events']} "
@@ -556,6 +617,25 @@ def _faults_markdown(faults: list[dict]) -> list[str]:
             f"{pair(ue['after'])} | {others or '-'} | {pair(pe['before'])} | "
             f"{pair(pe['during'])} | {followed} |"
         )
+    return lines
+
+
+def _skipped_markdown(skipped: dict | None) -> list[str]:
+    if not skipped or not skipped["counts"]:
+        return []
+    total = sum(skipped["counts"].values())
+    lines = [
+        "",
+        "## Skipped records",
+        "",
+        f"{total} line(s) of the run's files do not fit their schema, or are a torn last line "
+        "(docs/gcs.md): left out of every figure above.",
+        "",
+    ]
+    lines += [f"- {r['file']} line {r['line']}: {r['why']}" for r in skipped["records"]]
+    if total > len(skipped["records"]):
+        counts = ", ".join(f"{k}: {v}" for k, v in skipped["counts"].items())
+        lines.append(f"- and {total - len(skipped['records'])} more ({counts})")
     return lines
 
 
@@ -766,6 +846,18 @@ def _plots(series: dict, out: Path) -> None:
 def build_report(run_dir: Path, plots: bool = True) -> dict:
     run_dir = Path(run_dir)
     report, series = compute_report(run_dir)
+    skipped = report["skipped_records"]
+    for r in skipped["records"]:
+        print(
+            f"tetherlab report: {run_dir / r['file']}:{r['line']}: skipped: {r['why']}",
+            file=sys.stderr,
+        )
+    unnamed = sum(skipped["counts"].values()) - len(skipped["records"])
+    if unnamed:
+        print(
+            f"tetherlab report: {unnamed} more records skipped: {skipped['counts']}",
+            file=sys.stderr,
+        )
     (run_dir / "report.json").write_text(json.dumps(report, indent=1) + "\n")
     (run_dir / "report.md").write_text(report_markdown(report, plots))
     if plots:

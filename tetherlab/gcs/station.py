@@ -29,6 +29,7 @@ import time
 from pathlib import Path
 
 from ..bus import messages as m
+from ..bus import schemas
 from ..bus.keys import PREFIX, agent_key, ended_key, mission_key, over_key, world_key
 from ..bus.session import (
     bus_links,
@@ -126,16 +127,6 @@ class _TlogWriter:
     def stop(self) -> None:
         self._stop.set()
         self.thread.join(timeout=5)
-
-
-def _json_object(data: bytes) -> dict | None:
-    """A world event or status: a JSON object, or None for anything else (an array, null,
-    garbage, nesting too deep to parse)."""
-    try:
-        obj = json.loads(data)
-    except (ValueError, RecursionError):
-        return None
-    return obj if isinstance(obj, dict) else None
 
 
 class GroundStation:
@@ -325,25 +316,21 @@ class GroundStation:
             self._on_vehicle(*data)
         elif kind == "gone":
             self._on_gone(data)
-        elif kind == "agent_summary":
-            obj = _json_object(data)
-            uav = obj.get("uav") if obj else None
-            if isinstance(uav, int) and 1 <= uav <= self.n:
-                self.agent_summaries[f"agent{uav}"] = obj
-            else:
-                self._dropped("agent summary", "not an agent's summary")
+        elif kind in ("agent_summary", "events", "status"):
+            # JSON records: each checked by its schema before it is kept (bus/schemas.py)
+            try:
+                if kind == "agent_summary":
+                    obj = schemas.agent_summary(data, n_uavs=self.n)
+                    self.agent_summaries[f"agent{obj['uav']}"] = obj
+                elif kind == "events":
+                    self._event(schemas.world_event(data, n_uavs=self.n, physics_rate_hz=self.rate))
+                else:
+                    self.last_status = schemas.world_status(data)
+                    self.receive_lag.add(self.last_status["sent_unix_ns"], time.time_ns())
+            except schemas.RecordError as err:
+                self._dropped("agent summary" if kind == "agent_summary" else kind, err)
         elif kind == "uwb":
             self._on_uwb(data)
-        elif kind in ("events", "status"):
-            obj = _json_object(data)
-            if obj is None:
-                self._dropped(kind, "not a JSON object")
-            elif kind == "events":
-                self._event(obj)
-            else:
-                self.last_status = obj
-                if isinstance(obj.get("sent_unix_ns"), int):
-                    self.receive_lag.add(obj["sent_unix_ns"], time.time_ns())
 
     # ---- the run ------------------------------------------------------------------------
 
