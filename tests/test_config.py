@@ -404,7 +404,8 @@ def test_the_configuration_reference_is_the_schema_s():
     for key in ("| `mass_kg` |", "| `certs_dir` |", "## `[[forces]]`", "## `[agent.eso]`"):
         assert key in text
     assert "| `seed` | int | 0 | ≥ 0 |" in text
-    assert "| `amplitude_m` | list of float | **required** | 3 values |" in text
+    row = "| `amplitude_m` | list of float | **required** | 3 values, each ≥ -100000, ≤ 100000 |"
+    assert row in text
 
 
 def test_the_planner_says_when_it_moves_the_nominal_formation(tmp_path, run_cli):

@@ -13,7 +13,14 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .config import ConfigError, load_config, parse_faults, parse_overrides, set_args
+from .config import (
+    ConfigError,
+    load_config,
+    name_problem,
+    parse_faults,
+    parse_overrides,
+    set_args,
+)
 from .serve import announce
 
 
@@ -961,6 +968,11 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        # a run name is a Zenoh key's chunk, as [bus] run is; room for what a launcher
+        # appends to a scenario's (-<pid>, -i<K>)
+        why = getattr(args, "run", None) and name_problem(args.run, max_length=80)
+        if why:
+            raise UsageError(f"--run {args.run!r}: {why}")
         return args.func(args)
     except (ConfigError, UsageError) as err:
         print(f"tetherlab {args.command}: {err}", file=sys.stderr)

@@ -19,15 +19,123 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+)
 
 from .model.tension import GRAVITY_M_S2
 
 PROFILE_DIR = Path(__file__).parent / "profiles"
 
+# unbounded: a scenario's or a profile's float takes one of the physical ranges below
 Positive = Annotated[float, Field(gt=0)]
 NonNegative = Annotated[float, Field(ge=0)]
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+
+
+# ---- physical ranges ----------------------------------------------------------------------
+# Every float of a scenario or a profile lies in a range a real rig could need, the reason
+# beside it: a typo or a hostile value is refused at its key, not deep in a run (a 1e308 m
+# tether planned an infinite thrust; a 1e308 s plan overflowed the world's step count).
+POSITION_RANGE_M = 100_000.0  # from the origin, per axis: what the bus decoder takes (docs/bus.md)
+# a week: a tethered UAV on ground power flies for days; far inside MAVLink's time_boot_ms
+# (49.7 days), which every vehicle's clock counts in
+MAX_DURATION_S = 7 * 86_400.0
+FORCE_RANGE_N = 100_000.0  # 10 t-force: beyond the thrust of the largest multirotors
+ACCEL_RANGE_M_S2 = 16 * 9.80665  # an IMU's full scale (±16 g), as the bus decoder's
+GYRO_RANGE_RAD_S = math.radians(2000.0)  # an IMU's full scale, as the bus decoder's
+SPEED_RANGE_M_S = 100.0  # beyond the strongest gusts measured near the ground
+GAIN_MAX = 1e6  # a controller's or observer's gain: far beyond it every command saturates
+# A float parameter of an autopilot travels as MAVLink's float32 (PARAM_SET's param_value).
+FLOAT32_MAX = 3.4028234663852886e38
+
+Position = Annotated[float, Field(ge=-POSITION_RANGE_M, le=POSITION_RANGE_M)]
+PositionVec = Annotated[list[Position], Field(min_length=3, max_length=3)]
+Length = Annotated[float, Field(gt=0, le=POSITION_RANGE_M)]  # a distance, an altitude
+Duration = Annotated[float, Field(gt=0, le=MAX_DURATION_S)]
+TimeOffset = Annotated[float, Field(ge=0, le=MAX_DURATION_S)]  # from a moment of the run
+# a sample or a command a minute late is no feedback: a sensor's latency, a link's delay, an
+# autopilot's lag
+Latency = Annotated[float, Field(ge=0, le=60.0)]
+# a gram (a tag) to a tonne (the heaviest multirotors take off at about half of it)
+Mass = Annotated[float, Field(ge=0.001, le=1000.0)]
+Force = Annotated[float, Field(ge=0, le=FORCE_RANGE_N)]
+Thrust = Annotated[float, Field(gt=0, le=FORCE_RANGE_N)]
+ForceVec = Annotated[
+    list[Annotated[float, Field(ge=-FORCE_RANGE_N, le=FORCE_RANGE_N)]],
+    Field(min_length=3, max_length=3),
+]
+Accel = Annotated[float, Field(ge=0, le=ACCEL_RANGE_M_S2)]
+PositiveAccel = Annotated[float, Field(gt=0, le=ACCEL_RANGE_M_S2)]
+Speed = Annotated[float, Field(ge=0, le=SPEED_RANGE_M_S)]
+SpeedVec = Annotated[
+    list[Annotated[float, Field(ge=-SPEED_RANGE_M_S, le=SPEED_RANGE_M_S)]],
+    Field(min_length=3, max_length=3),
+]
+AngularRate = Annotated[float, Field(ge=0, le=GYRO_RANGE_RAD_S)]
+MagneticField = Annotated[float, Field(ge=0, le=16.0)]  # gauss: a magnetometer's full scale
+# a σ of metres: a GNSS fix without corrections is metres off, never kilometres
+PositionNoise = Annotated[float, Field(ge=0, le=1000.0)]
+NoiseHV = Annotated[list[PositionNoise], Field(min_length=2, max_length=2)]  # [h, v]
+AttitudeNoise = Annotated[float, Field(ge=0, le=math.pi)]
+# events a second (outages, fix changes): more is not an event, it is every sample
+PerSecond = Annotated[float, Field(ge=0, le=1000.0)]
+RateHz = Annotated[int, Field(ge=1, le=100_000)]  # at most the physics rate's ceiling
+Gain = Annotated[float, Field(gt=0, le=GAIN_MAX)]
+Weight = Annotated[float, Field(ge=0, le=GAIN_MAX)]  # a gain that may be off (0)
+Angle = Annotated[float, Field(ge=-360, le=360)]  # degrees: a turn either way
+Inclination = Annotated[float, Field(ge=0, le=180)]  # degrees from +z
+SignedInclination = Annotated[float, Field(ge=-180, le=180)]
+# rad/s: a payload moved faster than 16 Hz is beyond any multirotor's position bandwidth
+AngularFrequencyVec = Annotated[
+    list[Annotated[float, Field(ge=-100, le=100)]], Field(min_length=3, max_length=3)
+]
+# rad: a phase counts modulo 2π; two turns either way leave room for any way of writing one
+PhaseVec = Annotated[
+    list[Annotated[float, Field(ge=-4 * math.pi, le=4 * math.pi)]],
+    Field(min_length=3, max_length=3),
+]
+DirectionVec = Annotated[  # only its direction counts; bounded so its norm cannot overflow
+    list[Annotated[float, Field(ge=-1000, le=1000)]], Field(min_length=3, max_length=3)
+]
+# kg m²: a 30 g micro quadrotor's 1e-5 to a heavy lifter's hundreds
+Inertia = Annotated[float, Field(ge=1e-6, le=10_000.0)]
+DragArea = Annotated[float, Field(ge=0, le=100.0)]  # m², C_d A: a parachute's is tens
+# m: the ground's height under the origin, from the Dead Sea's shore to above Everest
+Altitude = Annotated[float, Field(ge=-1000.0, le=10_000.0)]
+# 1/s, Hz: a step must resolve it (_check_world), and the physics rate ends at 100 kHz
+StepResolved = Annotated[float, Field(gt=0, le=100_000.0)]
+Coefficient = Annotated[float, Field(ge=0, le=10.0)]  # damping ratios, friction: real ones < 2
+Speedup = Annotated[float, Field(gt=0, le=1000.0)]  # sim seconds per wall second
+Pressure = Annotated[float, Field(ge=0, le=100.0)]  # hPa: 100 hPa is a kilometre of height
+ParamValue = Annotated[float, Field(ge=-FLOAT32_MAX, le=FLOAT32_MAX)]
+# a name that becomes a directory (runs/<name>-<time>), a Zenoh key's chunk
+# (tetherlab/<run>/...) or a shipped file's (profiles/ardupilot/<name>.parm): what a
+# directory name may be anywhere, neither hidden nor a way out of its parent
+NAME_RULE = "1-64 of [A-Za-z0-9._-], not starting with a dot, no '..'"
+_NAME = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9._-]*")
+
+
+def name_problem(value: str, max_length: int = 64) -> str | None:
+    """Why `value` cannot be a name (None: it can)."""
+    if not (_NAME.fullmatch(value) and len(value) <= max_length and ".." not in value):
+        return f"expected {NAME_RULE.replace('64', str(max_length))}"
+    return None
+
+
+def _name(value: str) -> str:
+    why = name_problem(value)
+    if why:
+        raise ValueError(why)
+    return value
+
+
+Name = Annotated[str, AfterValidator(_name)]
 
 
 class ConfigError(Exception):
@@ -47,21 +155,25 @@ class _Strict(BaseModel):
 class UavProfile(_Strict):
     """A multi-rotor's parameters as the model and the simulation use them."""
 
-    name: str
+    name: Name
     description: str = ""
     source: str = ""  # where the numbers come from
-    mass_kg: Positive
-    thrust_max_n: Positive  # f_max: all rotors at full thrust
-    thrust_min_n: NonNegative = 0.0
-    inertia_kg_m2: Annotated[list[Positive], Field(min_length=3, max_length=3)]  # Ixx Iyy Izz
+    mass_kg: Mass
+    thrust_max_n: Thrust  # f_max: all rotors at full thrust
+    thrust_min_n: Force = 0.0
+    inertia_kg_m2: Annotated[list[Inertia], Field(min_length=3, max_length=3)]  # Ixx Iyy Izz
     # l_phi, l_theta of eq. 26: half the roll and pitch motor-to-motor distances. The four
     # rotors of the quad-X sit at (±l_theta, ±l_phi) in the body frame (x forward, y left).
-    arm_length_m: Annotated[list[Positive], Field(min_length=2, max_length=2)]
-    rotor_time_constant_s: Positive = 0.02  # first-order lag of each rotor's speed
+    # (1 cm: under a tiny whoop's; 10 m: beyond a heavy lifter's)
+    arm_length_m: Annotated[
+        list[Annotated[float, Field(ge=0.01, le=10.0)]], Field(min_length=2, max_length=2)
+    ]
+    # first-order lag of each rotor's speed (real rotors spin up in 10-100 ms)
+    rotor_time_constant_s: Annotated[float, Field(ge=1e-3, le=1.0)] = 0.02
     # Drag torque of a rotor per newton of its thrust (k_m / k_f).
-    rotor_yaw_torque_m: NonNegative = 0.016
-    drag_area_m2: NonNegative = 0.02  # C_d A of the airframe, for wind and motion drag
-    landing_gear_height_m: NonNegative = 0.1  # centre of mass above the ground when landed
+    rotor_yaw_torque_m: Annotated[float, Field(ge=0, le=1.0)] = 0.016  # real ones: cm
+    drag_area_m2: DragArea = 0.02  # C_d A of the airframe, for wind and motion drag
+    landing_gear_height_m: Annotated[float, Field(ge=0, le=10.0)] = 0.1  # CoM when landed
 
     @property
     def hover_thrust_n(self) -> float:
@@ -69,25 +181,25 @@ class UavProfile(_Strict):
 
 
 class PayloadProfile(_Strict):
-    name: str
+    name: Name
     description: str = ""
     source: str = ""
-    mass_kg: Positive
-    drag_area_m2: NonNegative = 0.01  # C_d A
+    mass_kg: Mass
+    drag_area_m2: DragArea = 0.01  # C_d A
 
 
 class _SensorBase(_Strict):
-    name: str
+    name: Name
     description: str = ""
     source: str = ""
-    rate_hz: Annotated[int, Field(ge=1)]
-    latency_s: NonNegative = 0.0  # from measurement to publication
+    rate_hz: RateHz
+    latency_s: Latency = 0.0  # from measurement to publication
     dropout_prob: Annotated[float, Field(ge=0, lt=1)] = 0.0  # each sample lost independently
     # Outages (a motion-capture body occluded, a receiver that loses lock): each UAV's (or
     # tag's) stream stops for an exponentially distributed time of mean outage_mean_s,
     # starting at outage_per_s on average (a two-state Markov chain on the samples).
-    outage_per_s: NonNegative = 0.0
-    outage_mean_s: Positive = 0.2
+    outage_per_s: PerSecond = 0.0
+    outage_mean_s: Duration = 0.2
 
     def latency_steps(self, physics_rate_hz: int) -> int:
         """The world publishes a sample measured at step k at step k + this."""
@@ -96,19 +208,19 @@ class _SensorBase(_Strict):
 
 class ImuProfile(_SensorBase):
     kind: Literal["imu"]
-    accel_noise_m_s2: NonNegative  # σ per sample, each axis
-    gyro_noise_rad_s: NonNegative
-    accel_bias_m_s2: NonNegative = 0.0  # σ of the constant per-run bias, each axis
-    gyro_bias_rad_s: NonNegative = 0.0
-    accel_bias_walk_m_s2_sqrt_s: NonNegative = 0.0  # bias random walk
-    gyro_bias_walk_rad_s_sqrt_s: NonNegative = 0.0
-    mag_noise_gauss: NonNegative = 0.003  # σ per sample, each axis
+    accel_noise_m_s2: Accel  # σ per sample, each axis
+    gyro_noise_rad_s: AngularRate
+    accel_bias_m_s2: Accel = 0.0  # σ of the constant per-run bias, each axis
+    gyro_bias_rad_s: AngularRate = 0.0
+    accel_bias_walk_m_s2_sqrt_s: Accel = 0.0  # bias random walk
+    gyro_bias_walk_rad_s_sqrt_s: AngularRate = 0.0
+    mag_noise_gauss: MagneticField = 0.003  # σ per sample, each axis
 
 
 class OptiTrackProfile(_SensorBase):
     kind: Literal["optitrack"]
-    position_noise_m: NonNegative  # σ, each axis
-    attitude_noise_rad: NonNegative  # σ of a small random rotation, each axis
+    position_noise_m: PositionNoise  # σ, each axis
+    attitude_noise_rad: AttitudeNoise  # σ of a small random rotation, each axis
 
 
 # Satellites a GNSS solution uses, as a receiver reports them (GPS_RAW_INT's
@@ -120,41 +232,41 @@ Satellites = Annotated[int, Field(ge=0, le=40)]
 class RtkProfile(_SensorBase):
     kind: Literal["rtk"]
     # σ [horizontal, vertical] in each RTK state; "none" is a single-point GPS fix.
-    fix_noise_m: Annotated[list[NonNegative], Field(min_length=2, max_length=2)]
-    float_noise_m: Annotated[list[NonNegative], Field(min_length=2, max_length=2)]
-    none_noise_m: Annotated[list[NonNegative], Field(min_length=2, max_length=2)]
-    velocity_noise_m_s: NonNegative = 0.02
+    fix_noise_m: NoiseHV
+    float_noise_m: NoiseHV
+    none_noise_m: NoiseHV
+    velocity_noise_m_s: Speed = 0.02
     # The share of each state's variance in an error correlated over correlation_time_s (a
     # first-order Gauss-Markov process: multipath makes an RTK fix wander, not jitter); the
     # rest is white. The correlated part is kept in units of the state's σ, so a fix <-> float
     # change makes the error jump with it. 0: white, as before.
     correlated_fraction: Annotated[float, Field(ge=0, le=1)] = 0.0
-    correlation_time_s: Positive = 5.0
+    correlation_time_s: Duration = 5.0
     # Continuous-time transition rates of the fix -> float -> none chain, per second.
-    fix_to_float_per_s: NonNegative = 0.0
-    float_to_fix_per_s: NonNegative = 0.2
-    float_to_none_per_s: NonNegative = 0.0
-    none_to_float_per_s: NonNegative = 0.5
+    fix_to_float_per_s: PerSecond = 0.0
+    float_to_fix_per_s: PerSecond = 0.2
+    float_to_none_per_s: PerSecond = 0.0
+    none_to_float_per_s: PerSecond = 0.5
     # per state [fix, float, none] (see Satellites)
     satellites: Annotated[list[Satellites], Field(min_length=3, max_length=3)] = [22, 18, 12]
-    satellites_change_per_s: NonNegative = 0.05
+    satellites_change_per_s: PerSecond = 0.05
 
 
 class GpsProfile(_SensorBase):
     kind: Literal["gps"]
-    noise_m: Annotated[list[NonNegative], Field(min_length=2, max_length=2)]  # white, [h, v]
-    bias_m: Annotated[list[NonNegative], Field(min_length=2, max_length=2)]  # Gauss-Markov σ
-    bias_time_constant_s: Positive = 60.0
-    velocity_noise_m_s: NonNegative = 0.1
+    noise_m: NoiseHV  # white, [h, v]
+    bias_m: NoiseHV  # Gauss-Markov σ
+    bias_time_constant_s: Duration = 60.0
+    velocity_noise_m_s: Speed = 0.1
     satellites: Satellites = 12
-    satellites_change_per_s: NonNegative = 0.05
+    satellites_change_per_s: PerSecond = 0.05
 
 
 class UwbProfile(_SensorBase):
     kind: Literal["uwb"]
     # σ [horizontal, vertical]: anchors on the ground see the tag from below, so the vertical
     # error is several times the horizontal (a position's vertical dilution)
-    noise_m: Annotated[list[NonNegative], Field(min_length=2, max_length=2)]
+    noise_m: NoiseHV
 
 
 SENSOR_KINDS = {
@@ -176,64 +288,69 @@ class UavSection(_Strict):
 
 class PayloadSection(_Strict):
     profile: str
-    mass_kg: Positive | None = None  # over the profile's: a heavier load on the same rig
+    mass_kg: Mass | None = None  # over the profile's: a heavier load on the same rig
 
 
 class TethersSection(_Strict):
-    length_m: list[Positive]  # one per UAV
-    tension_min_n: NonNegative = 0.5  # T_min of eq. 4: keeps a tether taut
+    # one per UAV; 0.1 m: shorter, the payload hangs in the rotors' wash; 1 km: beyond the
+    # longest lines tethered UAVs fly on (a few hundred metres)
+    length_m: list[Annotated[float, Field(ge=0.1, le=1000.0)]]
+    tension_min_n: Force = 0.5  # T_min of eq. 4: keeps a tether taut
     # Axial stiffness EA / L of each tether, for the peak tension a snatch (slack -> taut)
     # would reach on a real line: the world's tethers are rigid, and record the impulse
     # J; the peak is J sqrt(k / μ), μ the UAV's and payload's reduced mass (a spring's
     # impact). 10 kN/m: about a 1 m, 2 mm nylon line (E ≈ 3 GPa); set it for your line.
-    stiffness_n_m: Positive = 10_000.0
+    # Up to 1e9 N/m: a short steel cable's is about 1e8.
+    stiffness_n_m: Annotated[float, Field(gt=0, le=1e9)] = 10_000.0
 
 
 class FormationSection(_Strict):
     """Nominal tether directions (the planner's starting formation) and its constraints."""
 
-    inclination_deg: list[NonNegative]  # from +z, one per UAV
-    azimuth_deg: list[float]  # from +x toward +y, one per UAV
+    inclination_deg: list[Inclination]  # from +z, one per UAV
+    azimuth_deg: list[Angle]  # from +x toward +y, one per UAV
     min_tether_angle_deg: Annotated[float, Field(ge=0, lt=180)] = 30.0  # β of section 3
     # d̃ of Assumption 1: if set, T_max is eq. 12's worst case instead of eq. 7.
-    disturbance_bound_m_s2: NonNegative | None = None
+    disturbance_bound_m_s2: Accel | None = None
     # The planner's pull toward the nominal formation (w of w Σ ||T_i - T_i°||², 0 = off)
-    hold_weight: NonNegative = 0.0
+    hold_weight: Weight = 0.0
 
 
 class SinusoidTrajectory(_Strict):
     """r(t) = offset + amplitude * sin(omega t + phase), per axis of F0 (z up)."""
 
     kind: Literal["sinusoid"]
-    amplitude_m: Vec3
-    omega_rad_s: Vec3
-    phase_rad: Vec3 = [0.0, 0.0, 0.0]
-    offset_m: Vec3 = [0.0, 0.0, 0.0]
+    amplitude_m: PositionVec
+    omega_rad_s: AngularFrequencyVec
+    phase_rad: PhaseVec = [0.0, 0.0, 0.0]
+    offset_m: PositionVec = [0.0, 0.0, 0.0]
 
 
 class PlanSection(_Strict):
-    duration_s: Positive = 120.0
-    rate_hz: Positive = 100.0
+    duration_s: Duration = 120.0
+    # a sample a second is the coarsest a flight's motion could be planned on
+    rate_hz: Annotated[float, Field(ge=1.0, le=10_000.0)] = 100.0
 
 
 class AnalysisSection(_Strict):
     """The paper's configuration cases (section 2.3); defaults are the paper's values."""
 
-    payload_masses_kg: list[Positive] = [0.5, 1.0, 1.5, 2.0]
-    inclinations_deg: list[NonNegative] = [60.0, 45.0, 30.0, 15.0]  # case three
-    azimuths_deg: list[float] = [0.0, 120.0, -120.0]  # case two
-    planar_inclinations_deg: list[float] = [60.0, 0.0, -60.0]  # case one, signed
-    accelerations_m_s2: list[NonNegative] = [0.0, 2.0, 4.0]  # case four, magnitudes
-    accel_direction: Vec3 = [1.0, 0.0, 0.0]
-    tension_min_n: NonNegative = 0.0
+    payload_masses_kg: list[Mass] = [0.5, 1.0, 1.5, 2.0]
+    inclinations_deg: list[Inclination] = [60.0, 45.0, 30.0, 15.0]  # case three
+    azimuths_deg: list[Angle] = [0.0, 120.0, -120.0]  # case two
+    planar_inclinations_deg: list[SignedInclination] = [60.0, 0.0, -60.0]  # case one, signed
+    accelerations_m_s2: list[Accel] = [0.0, 2.0, 4.0]  # case four, magnitudes
+    accel_direction: DirectionVec = [1.0, 0.0, 0.0]
+    tension_min_n: Force = 0.0
 
 
 class GroundSection(_Strict):
     enabled: bool = True
-    height_m: float = 0.0  # the ground plane's z in F0
-    contact_frequency_hz: Positive = 30.0  # natural frequency of a body on the contact spring
-    damping_ratio: NonNegative = 0.9
-    friction: NonNegative = 0.6  # Coulomb coefficient
+    height_m: Position = 0.0  # the ground plane's z in F0
+    # natural frequency of a body on the contact spring
+    contact_frequency_hz: StepResolved = 30.0
+    damping_ratio: Coefficient = 0.9
+    friction: Coefficient = 0.6  # Coulomb coefficient
 
 
 class ScriptedSection(_Strict):
@@ -246,14 +363,15 @@ class ScriptedSection(_Strict):
 class WorldSection(_Strict):
     physics_rate_hz: Annotated[int, Field(ge=10, le=100_000)] = 1000
     # The world takes one actuator command per UAV per control frame; divides physics_rate_hz.
-    control_rate_hz: Annotated[int, Field(ge=1)] = 500
+    control_rate_hz: RateHz = 500
     integrator: Literal["rk4", "euler"] = "rk4"
     baumgarte: bool = True
-    baumgarte_alpha_per_s: Positive = 20.0  # α of eq. 32
-    baumgarte_beta_per_s: Positive = 20.0  # β of eq. 32
-    air_density_kg_m3: Positive = 1.225
+    baumgarte_alpha_per_s: StepResolved = 20.0  # α of eq. 32
+    baumgarte_beta_per_s: StepResolved = 20.0  # β of eq. 32
+    # (sea level 1.225; where multirotors fly 0.4-1.4; 5 leaves room for a test)
+    air_density_kg_m3: Annotated[float, Field(gt=0, le=5.0)] = 1.225
     mode: Literal["lockstep", "realtime"] = "lockstep"
-    speedup: Positive = 1.0  # realtime mode: sim seconds per wall second
+    speedup: Speedup = 1.0  # realtime mode: sim seconds per wall second
     # realtime mode: the world's threads ask Linux for SCHED_FIFO at this priority (1-99; 0:
     # never), as a flight stack's loop does; refused (not root, no CAP_SYS_NICE) the run
     # goes on at normal priority and world_summary.json says why. Measured here: 97-152
@@ -270,14 +388,14 @@ class WorldSection(_Strict):
     # -10 (SCHED_FIFO 10: 9.9-10.3). Granted to root or CAP_SYS_NICE; refused, the run goes
     # on and world_summary.json says why.
     lockstep_nice: Annotated[int, Field(ge=-20, le=19)] = -10
-    lockstep_timeout_s: Positive = 2.0  # per frame, once every autopilot has answered once
+    lockstep_timeout_s: Duration = 2.0  # per frame, once every autopilot has answered once
     # for every autopilot's first answer: from the world's start when it runs alone; under
     # `tetherlab run`, from the moment every process of the run is ready
-    startup_timeout_s: Positive = 60.0
+    startup_timeout_s: Duration = 60.0
     # `tetherlab run`: sim time advancing less than 1 % of the wall time for this long is a
     # stalled run (a hung process): it fails, naming the stall
-    stall_timeout_s: Positive = 60.0
-    truth_rate_hz: Annotated[int, Field(ge=1)] = 100
+    stall_timeout_s: Duration = 60.0
+    truth_rate_hz: RateHz = 100
     # realtime mode: a run that fell behind the wall clock is `degraded` (gcs/verdict.py):
     # its real-time factor more than this fraction below speedup, any stall, or a larger
     # share than realtime_max_late_share of the world's frames late by over a control
@@ -295,43 +413,43 @@ class InitialSection(_Strict):
     at the same horizontal offset L_i sin(θ_i) (tethers slack)."""
 
     kind: Literal["airborne", "ground"] = "airborne"
-    payload_pos_m: Vec3 = [0.0, 0.0, 0.0]
-    yaw_deg: float = 0.0
+    payload_pos_m: PositionVec = [0.0, 0.0, 0.0]
+    yaw_deg: Angle = 0.0
 
 
 class GustSection(_Strict):
     """A 1 - cos discrete gust (MIL-F-8785C shape) of peak velocity peak_m_s."""
 
-    start_s: NonNegative
-    duration_s: Positive
-    peak_m_s: Vec3
+    start_s: TimeOffset
+    duration_s: Duration
+    peak_m_s: SpeedVec
 
 
 class ForceSection(_Strict):
     body: str  # "payload" or "uav<i>"
-    start_s: NonNegative
-    duration_s: Positive
-    force_n: Vec3  # F0
+    start_s: TimeOffset
+    duration_s: Duration
+    force_n: ForceVec  # F0
 
 
 class WindSection(_Strict):
-    steady_m_s: Vec3 = [0.0, 0.0, 0.0]
+    steady_m_s: SpeedVec = [0.0, 0.0, 0.0]
     # Dryden turbulence (MIL-F-8785C, low altitude): wind speed at 20 ft, 0 = none.
-    turbulence_w20_m_s: NonNegative = 0.0
+    turbulence_w20_m_s: Speed = 0.0
     # The altitude the turbulence is built for (L and σ depend on it); none: the UAVs'
     # flight altitude over the ground while tracking (scenario.flight_altitude_m), not where
     # they start (a ground start gave a 3 m field for a 10 m flight: its bandwidth 3.5x high)
-    turbulence_altitude_m: Positive | None = None
-    turbulence_rate_hz: Annotated[int, Field(ge=1)] = 100
+    turbulence_altitude_m: Length | None = None
+    turbulence_rate_hz: RateHz = 100
     gusts: list[GustSection] = []
 
 
 class DisturbanceSection(_Strict):
     """d_i of eqs. 2 and 34 on every UAV: a Gauss-Markov force per axis (world/disturbance.py)."""
 
-    uav_force_sigma_n: NonNegative = 0.0
-    correlation_time_s: Positive = 1.0
-    rate_hz: Annotated[int, Field(ge=1)] = 100
+    uav_force_sigma_n: Force = 0.0
+    correlation_time_s: Duration = 1.0
+    rate_hz: RateHz = 100
 
 
 class SensorsSection(_Strict):
@@ -339,7 +457,7 @@ class SensorsSection(_Strict):
     `position` sensor; `payload` sensors see the payload (validation only)."""
 
     imu: str | None = "imu"
-    imu_rate_hz: Annotated[int, Field(ge=1)] | None = None  # overrides the IMU profile's rate
+    imu_rate_hz: RateHz | None = None  # overrides the IMU profile's rate
     position: list[str] = ["rtk"]
     payload: list[str] = ["uwb"]
 
@@ -382,7 +500,7 @@ HOSTNAME = re.compile(r"[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?(?:\.[A-Za-
 class BusSection(_Strict):
     """Zenoh. Default: peers on loopback, the world listening, no multicast scouting."""
 
-    run: str = "default"  # the <run> of every key
+    run: Name = "default"  # the <run> of every key
     world_endpoint: str = "tcp/127.0.0.1:7447"
     router: str | None = None  # connect every process to this zenohd endpoint instead
     # A secured bus: mutual TLS between the run's roles and an access policy by role
@@ -407,10 +525,10 @@ class AutopilotSection(_Strict):
     # The world's ENU origin on the globe (ArduPilot SITL's default home, CMAC).
     origin_lat_deg: Annotated[float, Field(ge=-90, le=90)] = -35.363261
     origin_lon_deg: Annotated[float, Field(ge=-180, le=180)] = 149.165230
-    origin_alt_m: float = 584.0
+    origin_alt_m: Altitude = 584.0
     signing_key_hex: str | None = None  # 32-byte MAVLink 2 signing key, 64 hex digits
     position_source: Literal["auto", "optitrack", "rtk", "gps"] = "auto"
-    params: dict[str, float] = {}
+    params: dict[str, ParamValue] = {}
 
 
 class ArdupilotSection(_Strict):
@@ -424,19 +542,19 @@ class ArdupilotSection(_Strict):
     # trip through every SITL, so fewer frames are what makes three SITLs faster than real
     # time (docs/vehicle-loop.md). Two physics steps a frame keep the step under 1 ms.
     physics_rate_hz: Annotated[int, Field(ge=10, le=100_000)] = 1600
-    control_rate_hz: Annotated[int, Field(ge=100)] = 800
+    control_rate_hz: Annotated[int, Field(ge=100, le=100_000)] = 800
     # ArduCopter starts on the ground and needs sim time to boot, converge its EKF, arm and
     # take off (about 45 s to arm from a wiped eeprom): added to mission.track_at_s.
-    arming_allowance_s: NonNegative = 75.0
+    arming_allowance_s: TimeOffset = 75.0
     # ArduCopter's lag from an acceleration target to the acceleration, for the agents' ESO
     # (agent.autopilot_lag_s): longer than the built-in autopilot's (docs/agents.md).
-    autopilot_lag_s: NonNegative = 0.2
+    autopilot_lag_s: Latency = 0.2
     # The parameter file shipped for the UAV profile (tetherlab/profiles/ardupilot/<name>.parm)
     # or a path; `params` then override single parameters.
     param_file: str | None = None
-    params: dict[str, float] = {}
+    params: dict[str, ParamValue] = {}
     # Lockstep: SITL must not pace itself to the wall clock (the world paces, or not).
-    speedup: Positive = 100.0
+    speedup: Speedup = 100.0
     # UAV I is SITL instance -I{instance_base + I - 1}: its ports (MAVLink tcp 5760 + 10 k,
     # JSON physics udp 9002 + 10 k, k the instance) move with it, so that two runs with
     # ArduPilot can share a machine.
@@ -458,22 +576,22 @@ class Px4Section(_Strict):
     control_rate_hz: Literal[250] = 250
     # PX4 starts on the ground and needs sim time to boot, align its EKF on GPS and arm:
     # added to mission.track_at_s
-    arming_allowance_s: NonNegative = 40.0
+    arming_allowance_s: TimeOffset = 40.0
     # PX4's lag from an acceleration setpoint to the acceleration, for the agents' ESO: not
     # measured yet (ArduCopter's, measured, is 0.2 s; PX4's default jerk and tilt limits are
     # of the same kind)
-    autopilot_lag_s: NonNegative = 0.15
+    autopilot_lag_s: Latency = 0.15
     # Parameters over the airframe the run writes from the UAV profile, common.params and a
     # profile's own profiles/px4/<name>.params if one ships (gcs/backends.px4_params)
-    params: dict[str, float] = {}
+    params: dict[str, ParamValue] = {}
     # UAV I is PX4 instance -i{instance_base + I - 1}: simulator tcp 4560 + k, MAVLink udp
     # 14540 + k (offboard) and 18570 + k (ground station), k the instance. PX4 sends the
     # offboard link of every instance above 9 to one port (14549): k stays in 0..9.
     instance_base: Annotated[int, Field(ge=0, le=9)] = 0
     # Barometer (HIL_SENSOR's abs_pressure): white noise and a first-order drift
-    baro_noise_hpa: NonNegative = 0.01  # ≈ 8 cm
-    baro_drift_hpa: NonNegative = 0.02  # σ of the drift, correlated over baro_drift_tau_s
-    baro_drift_tau_s: Positive = 30.0
+    baro_noise_hpa: Pressure = 0.01  # ≈ 8 cm
+    baro_drift_hpa: Pressure = 0.02  # σ of the drift, correlated over baro_drift_tau_s
+    baro_drift_tau_s: Duration = 30.0
     # GNSS for PX4's EKF when the scenario's position sensors are motion capture only (the
     # agents still fly by those): this receiver profile feeds HIL_GPS
     gnss_profile: str = "rtk"
@@ -482,15 +600,15 @@ class Px4Section(_Strict):
 class EsoSection(_Strict):
     """Eq. 35's gains; defaults are section 5's (exponents: see agents/observer.py)."""
 
-    g11: Positive = 5.0
-    g21: Positive = 20.0
-    g31: Positive = 50.0
-    g12: Positive = 5.0
-    g22: Positive = 20.0
-    g32: Positive = 50.0
+    g11: Gain = 5.0
+    g21: Gain = 20.0
+    g31: Gain = 50.0
+    g12: Gain = 5.0
+    g22: Gain = 20.0
+    g32: Gain = 50.0
     a11: Annotated[float, Field(gt=0.5, lt=1)] = 0.9
     a12: Annotated[float, Field(gt=1, lt=2)] = 1.1
-    t_u_s: NonNegative = 1.0  # θ switches at t_u after tracking starts
+    t_u_s: TimeOffset = 1.0  # θ switches at t_u after tracking starts
 
 
 class AgentSection(_Strict):
@@ -498,25 +616,25 @@ class AgentSection(_Strict):
 
     rate_hz: Annotated[int, Field(ge=1, le=100)] = 10
     controller: Literal["eso", "pid"] = "eso"
-    k1: Positive = 1.0  # eq. 37 (section 5)
-    k2: Positive = 2.0
+    k1: Gain = 1.0  # eq. 37 (section 5)
+    k2: Gain = 2.0
     eso: EsoSection = EsoSection()
-    pid_kp: Positive = 2.0
-    pid_kd: Positive = 1.5
-    pid_ki: NonNegative = 0.5
+    pid_kp: Gain = 2.0
+    pid_kd: Gain = 1.5
+    pid_ki: Weight = 0.5
     # The PID's velocity when the positioning measures none (motion capture): its own
     # constant-velocity Kalman filter on the measured position (agents/velocity.py), driven by
     # white acceleration of this σ; the position's σ is the sensor profile's.
-    pid_accel_sigma_m_s2: Positive = 2.0
+    pid_accel_sigma_m_s2: PositiveAccel = 2.0
     # What the autopilot can fly: both controllers' commands are saturated to this, and the
     # ESO is fed the saturated command (it would otherwise take the shortfall for a
     # disturbance and wind up). Horizontal norm; vertical either way.
-    accel_max_xy_m_s2: Positive = 5.0
-    accel_max_z_m_s2: Positive = 5.0
+    accel_max_xy_m_s2: PositiveAccel = 5.0
+    accel_max_z_m_s2: PositiveAccel = 5.0
     # The autopilot's lag from an acceleration target to the acceleration (its tilt loop):
     # the ESO is fed the command through this first-order lag, so that it does not take the
     # lag for a disturbance and oscillate with it at 10 Hz (docs/agents.md). 0: no lag model.
-    autopilot_lag_s: NonNegative = 0.1
+    autopilot_lag_s: Latency = 0.1
     # pymavlink connection string of UAV I's autopilot; {port} is 5760 + 10 (I - 1) (or the
     # autopilot's tcp_base_port + 10 (I - 1)).
     mavlink_url: str = "tcp:127.0.0.1:{port}"
@@ -526,13 +644,13 @@ class AgentSection(_Strict):
     position_source: Literal["auto", "optitrack", "rtk", "gps", "mavlink"] = "auto"
     # Sim time the autopilot may take to accept the offboard mode and arming (ArduPilot
     # refuses both until its EKF has converged; ardupilot.arming_allowance_s sets this).
-    arm_timeout_s: Positive = 30.0
+    arm_timeout_s: Duration = 30.0
     # Time the agent waits for its first position (a vehicle's LOCAL_POSITION_NED comes
     # once its EKF has an origin: ArduCopter SITL boots when its first client connects).
-    position_timeout_s: Positive = 30.0
+    position_timeout_s: Duration = 30.0
     # Wall time the agent keeps trying to connect to its autopilot's MAVLink endpoint (an
     # onboard computer boots before its autopilot; containers start in any order).
-    connect_timeout_s: Positive = 120.0
+    connect_timeout_s: Duration = 120.0
     # realtime mode (and a vehicle elsewhere, on the wall clock): from its flight's start to
     # its landing the agent's threads ask Linux for SCHED_FIFO at this priority (0: never),
     # below the world's [world] realtime_priority: above every normal process, so its tick
@@ -544,7 +662,7 @@ class AgentSection(_Strict):
     # While tracking, no new position for this long (an outage, a link down) and the agent
     # sends no more targets until one comes: then the autopilot's own failsafe acts (its
     # GUIDED timeout, PX4's offboard loss), not a command from a guessed position.
-    position_loss_s: Positive = 1.0
+    position_loss_s: Duration = 1.0
 
 
 class MissionSection(_Strict):
@@ -554,19 +672,19 @@ class MissionSection(_Strict):
 
     # tracking starts this long after the mission (the payload plan's t = 0); the mission
     # starts when every agent is ready (sim time 0 in lockstep with built-in autopilots)
-    track_at_s: NonNegative = 15.0
-    track_s: Positive = 60.0  # then tracks this long, then lands
-    land_timeout_s: Positive = 60.0  # sim time allowed from the land command to disarmed
+    track_at_s: TimeOffset = 15.0
+    track_s: Duration = 60.0  # then tracks this long, then lands
+    land_timeout_s: Duration = 60.0  # sim time allowed from the land command to disarmed
 
 
 class ReportSection(_Strict):
     """The steady-state window of the report (eqs. 48-49, Table 2): from settle_s after
     tracking starts to the end of tracking."""
 
-    settle_s: NonNegative = 10.0
+    settle_s: TimeOffset = 10.0
     # a run whose UAV tracks worse than this (mean over the window) is `degraded`, not
     # `completed` (tetherlab.gcs.verdict): the paper's errors are centimetres
-    max_mean_error_m: Positive = 0.5
+    max_mean_error_m: Length = 0.5
 
 
 FAULT_KINDS = ("link_down", "link_burst", "sensor_outage", "tether_break", "agent_kill")
@@ -581,17 +699,17 @@ class FaultSection(_Strict):
 
     kind: Literal["link_down", "link_burst", "sensor_outage", "tether_break", "agent_kill"]
     uav: Annotated[int, Field(ge=1)]
-    at_s: NonNegative
-    duration_s: Positive | None = None  # link_down, link_burst, sensor_outage
+    at_s: TimeOffset
+    duration_s: Duration | None = None  # link_down, link_burst, sensor_outage
     # link_burst: each position sample lost with this probability, the others this late
     loss: Annotated[float, Field(ge=0, le=1)] = 0.0
-    delay_s: NonNegative = 0.0
+    delay_s: Latency = 0.0
     # sensor_outage: which of the scenario's position sensors stops measuring the UAV
     sensor: Literal["optitrack", "rtk", "gps"] | None = None
 
 
 class Scenario(_Strict):
-    name: str
+    name: Name
     description: str = ""
     seed: Annotated[int, Field(ge=0)] = 0  # numpy's generators take no negative seed
     uav: UavSection
@@ -746,6 +864,12 @@ def _profile_path(ref: str, kind: str, referrer: Path, key: str) -> Path:
         if not found.exists():
             raise ConfigError(f"{referrer}: key '{key}' = {ref!r}: no such file {found}")
         return found
+    why = name_problem(ref)
+    if why:  # a bare name is a file name under profiles/: not a way out of it
+        raise ConfigError(
+            f"{referrer}: key '{key}' = {ref!r}: a built-in profile's name ({why}), or a "
+            "path ending in .toml"
+        )
     builtin = PROFILE_DIR / kind / f"{ref}.toml"
     if not builtin.exists():
         known = ", ".join(sorted(p.stem for p in (PROFILE_DIR / kind).glob("*.toml")))

@@ -28,6 +28,18 @@ Units are in the names. Bad values stop every command with exit code 2, naming t
 key and the value; `--set KEY=VALUE` reaches every key (`--set payload.mass_kg=0.8`).
 Checks across keys (list lengths against the UAV count, rates that divide, a formation the
 payload can hang from) are in `config.py`'s `_check_*` functions.
+
+Every number has a range a real experiment could need, so that a typo or a hostile value is
+refused at its key instead of deep in a run; each range's reason is beside it in `config.py`
+("physical ranges"). The main ones: a position within 100 km of the origin along each axis
+(what the bus decoder takes, docs/bus.md); a duration or a time in the run up to a week (a
+tethered UAV on ground power flies for days; MAVLink's clock ends at 49.7 days); a tether of
+0.1-1000 m; a mass of 1 g to 1 t; a force up to 100 kN; an acceleration up to an IMU's 16 g;
+a wind up to 100 m/s; a latency or lag up to a minute; a rate up to the physics rate's
+100 kHz; a gain up to 10^6. The profiles' numbers (tetherlab/profiles) have theirs, of the
+same kinds. A name that becomes a directory or a bus key (`name`, `bus.run`, a profile's
+`name`, a built-in profile's reference, `--run`) is a directory name: 1-64 of
+[A-Za-z0-9._-], not starting with a dot, no '..'.
 """
 
 
@@ -86,13 +98,32 @@ def _type_name(annotation) -> str:
     return getattr(annotation, "__name__", str(annotation))
 
 
+def _bounds(metadata) -> list[str]:
+    parts = []
+    for m in metadata:
+        for c in getattr(m, "metadata", None) or [m]:  # a nested Field(...) holds its own
+            for attr, sym in (("ge", "≥"), ("gt", ">"), ("le", "≤"), ("lt", "<")):
+                v = getattr(c, attr, None)
+                if v is not None and isinstance(c, getattr(annotated_types, attr.capitalize())):
+                    parts.append(f"{sym} {v:g}" if isinstance(v, float) else f"{sym} {v}")
+    return parts
+
+
+def _item_bounds(annotation) -> list[str]:
+    """The bounds of a list's items (a table's values), or of the value of an optional."""
+    for arg in typing.get_args(annotation):
+        if typing.get_origin(arg) is typing.Annotated:
+            return _bounds(typing.get_args(arg)[1:]) or _item_bounds(typing.get_args(arg)[0])
+        if typing.get_args(arg):
+            found = _item_bounds(arg)
+            if found:
+                return found
+    return []
+
+
 def _range(field) -> str:
-    parts, lengths = [], {}
+    parts, lengths = _bounds(field.metadata), {}
     for m in field.metadata:
-        for attr, sym in (("ge", "≥"), ("gt", ">"), ("le", "≤"), ("lt", "<")):
-            v = getattr(m, attr, None)
-            if v is not None and isinstance(m, getattr(annotated_types, attr.capitalize())):
-                parts.append(f"{sym} {v:g}" if isinstance(v, float) else f"{sym} {v}")
         for attr in ("min_length", "max_length"):
             if getattr(m, attr, None) is not None:
                 lengths[attr] = getattr(m, attr)
@@ -100,6 +131,13 @@ def _range(field) -> str:
         parts.append(f"{lengths['min_length']} values")
     elif lengths:
         parts.append(" ".join(f"{k.split('_')[0]} {v} values" for k, v in lengths.items()))
+    if any(getattr(m, "func", None) is config._name for m in field.metadata):
+        parts.append(config.NAME_RULE)
+    items = _item_bounds(field.annotation)
+    if items:
+        origin = typing.get_origin(field.annotation)
+        many = origin in (list, dict) or parts
+        parts.append(("each " if many else "") + ", ".join(items))
     return ", ".join(parts)
 
 
