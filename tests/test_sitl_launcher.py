@@ -4,6 +4,7 @@ and the launcher exits non-zero; a signal to its process group ends every proces
 import os
 import signal
 import sys
+import threading
 import time
 
 from procs import free_port, scenario, tetherlab
@@ -81,3 +82,24 @@ def test_a_ready_line_survives_a_noisy_third_party_print(tmp_path):
         group.stop_all()
     log = (tmp_path / "logs" / "noisy.log").read_text()
     assert "Connection refused" in log  # the noise is kept, in the log
+
+
+def test_a_second_signal_kills_what_the_first_could_not_stop(tmp_path):
+    """stop_all waits for clean ends (SIGINT) up to its timeout; the launcher's `hurry`
+    (set by a second Ctrl-C) kills what is left at once."""
+    from tetherlab.gcs.launcher import ProcessGroup
+
+    stubborn = (
+        "import signal, time\n"
+        "signal.signal(signal.SIGINT, signal.SIG_IGN)\n"
+        "print('up', flush=True)\n"
+        "time.sleep(600)\n"
+    )
+    group = ProcessGroup(tmp_path / "logs")
+    child = group.start("stubborn", [sys.executable, "-c", stubborn], control=False)
+    group.wait_ready(child, idle_s=60, marker="up")
+    stopper = threading.Thread(target=group.stop_all, kwargs={"timeout_s": 600})
+    stopper.start()
+    group.hurry.set()
+    stopper.join(timeout=60)
+    assert not stopper.is_alive() and child.proc.returncode == -signal.SIGKILL

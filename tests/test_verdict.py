@@ -123,3 +123,32 @@ def test_the_report_says_how_well_the_loop_held():
     lockstep = run_health({**run, "mode": "lockstep"})
     assert lockstep["agent_jitter_ms_p99"] is None and lockstep["agent_scheduling"] is None
     assert lockstep["world_scheduling"] == h["world_scheduling"]
+
+
+def test_a_realtime_run_that_fell_behind_is_degraded_with_its_figures():
+    """Issue 32: a normal user's realtime run on a busy machine (RTF 0.77, 7,192 deadline
+    misses, 45 stalls) ended `completed`. Each way of falling behind degrades it, naming the
+    figure; a run that kept the clock (a few late frames, RTF 0.999) stays completed."""
+    sc = {**SCENARIO, "world": {"mode": "realtime", "speedup": 1.0}}
+    kept = {"real_time_factor": 0.999, "speedup": 1.0, "frames": 45_000, "deadline_misses": 40}
+    agent = {"ticks": 900, "missed_ticks": 2}
+    run = {**_run(kept, agent1=agent), "mode": "realtime"}
+    assert judge(run, _report(0.01), sc).status is Status.COMPLETED
+    behind = {**kept, "real_time_factor": 0.77, "stalls": 45, "deadline_misses": 7192}
+    run = {**_run(behind, agent1={"ticks": 900, "missed_ticks": 60}), "mode": "realtime"}
+    v = judge(run, _report(0.01), sc)
+    assert v.status is Status.DEGRADED
+    assert v.reasons == [
+        "realtime fell behind: real-time factor 0.770 for a pace of 1 "
+        "(world.realtime_rtf_tolerance = 0.02)",
+        "realtime fell behind: 45 stall(s) of the world's loop",
+        "realtime fell behind: 7192 of 45000 frames late by over a control period "
+        "(15.98 % > world.realtime_max_late_share = 0.01)",
+        "realtime fell behind: agent1 passed over 60 of 960 tracking ticks "
+        "(> world.realtime_max_late_share = 0.01)",
+    ]
+    # at 3x, an RTF of 2.5 is behind; in lockstep there is no clock to keep
+    fast = {**kept, "speedup": 3.0, "real_time_factor": 2.5}
+    assert "pace of 3" in judge({**_run(fast), "mode": "realtime"}, _report(0.01), sc).reason
+    lockstep = {**_run(behind), "mode": "lockstep"}
+    assert judge(lockstep, _report(0.01), {**sc, "world": {"mode": "lockstep"}}).reasons == []

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import shutil
 import signal
 import sys
@@ -467,16 +468,27 @@ def cmd_run(args) -> int:
     out = Path(args.out) if args.out else default_out(cfg)
     claim_run_dir(out, args.force)
     info = rehearse(cfg, out, Progress(), autopilot)
+    interrupted = bool(info.get("interrupted"))
+    # a signal now (a second Ctrl-C, a service manager's stop) ends the command at once;
+    # after one, the plots (a minute on a loaded machine) are left to `tetherlab report`
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda signum, _f: _stop_reporting(out, info, signum))
+    plots = not args.no_plots and not interrupted
     no_report = None
     try:
-        report = build_report(out, plots=not args.no_plots)
+        report = build_report(out, plots=plots)
         # the verdict, from the recorded run's invariants as well (tetherlab.gcs.verdict)
         info["status"], info["reason"] = report["status"], report["reason"]
     except Exception as err:  # noqa: BLE001 - the run's data stays; say why no report
         report, no_report = None, f"{type(err).__name__}: {err}"
         if info["status"] == "completed":
             info["status"], info["reason"] = "failed", f"no report: {no_report}"
-    (out / "run.json").write_text(json.dumps(info, indent=1) + "\n")
+    _write_run_json(out, info)
+    if interrupted and not args.no_plots:
+        print(
+            f"tetherlab run: plots skipped (interrupted): `tetherlab report {out}` makes them",
+            file=sys.stderr,
+        )
     if info["status"] != "completed":  # the cause first; a missing report follows from it
         print(f"tetherlab run: {info['status']}: {info['reason']}", file=sys.stderr)
     if no_report:
@@ -485,6 +497,34 @@ def cmd_run(args) -> int:
         print(_report_lines(report))
         print(f"report: {out / 'report.md'}")
     return 0 if info["status"] == "completed" else 1
+
+
+def _write_run_json(out: Path, info: dict) -> None:
+    from .files import write_atomic
+
+    try:
+        write_atomic(out / "run.json", json.dumps(info, indent=1) + "\n")
+    except OSError as err:  # a full disk: the launcher's run.json stays
+        print(f"tetherlab run: run.json not updated: {err}", file=sys.stderr)
+
+
+def _stop_reporting(out: Path, info: dict, signum: int) -> None:
+    """A signal while the report is made: run.json says so, and the command ends now."""
+    name = signal.Signals(signum).name
+    if info["status"] == "completed":  # its invariants were not judged
+        info = {
+            **info,
+            "status": "failed",
+            "reason": f"interrupted ({name}) while the report was made: no verdict; "
+            f"`tetherlab report {out}` judges the run",
+        }
+    _write_run_json(out, info)
+    print(
+        f"\ntetherlab run: {name}: stopped; `tetherlab report {out}` makes the report",
+        file=sys.stderr,
+        flush=True,
+    )
+    os._exit(128 + signum)
 
 
 def with_faults(cfg, sets: dict, items: list[str]) -> dict:
@@ -657,7 +697,12 @@ def cmd_bench(args) -> int:
         return 0
     if args.name not in bench.NAMES:
         raise UsageError(f"bench {args.name!r}: unknown; known: {', '.join(bench.NAMES)}")
-    print(json.dumps(bench.run(args.name)))
+    try:
+        figures = bench.run(args.name)
+    except (RuntimeError, OSError) as err:  # a process of the bench that failed: say which
+        print(f"tetherlab bench {args.name}: failed: {err}", file=sys.stderr)
+        return 1
+    print(json.dumps(figures))
     return 0
 
 

@@ -392,6 +392,11 @@ class WorldSection(_Strict):
     # for every autopilot's first answer: from the world's start when it runs alone; under
     # `tetherlab run`, from the moment every process of the run is ready
     startup_timeout_s: Duration = 60.0
+    # `tetherlab run`: a process still starting (compiling, planning, booting) that shows no
+    # sign of progress (a BUSY line, any output) for this long is stuck; counted from its
+    # last sign, however long the whole start-up takes. Chosen: a first run's slowest
+    # silent step (one kernel's compile) took a few seconds here, tens on a loaded machine
+    startup_idle_s: Duration = 120.0
     # `tetherlab run`: sim time advancing less than 1 % of the wall time for this long is a
     # stalled run (a hung process): it fails, naming the stall
     stall_timeout_s: Duration = 60.0

@@ -35,12 +35,26 @@ def _control():
 
 
 def announce(kind: str, info=None) -> None:
-    """One protocol line, whole, on the control channel."""
+    """One protocol line, whole, on the control channel, and (PROGRESS aside) in the
+    process's log: its stdout when a launcher gave it a control channel. A launcher that is
+    gone (killed) leaves the log alone: the process goes on to its end."""
+    global _stream
     line = kind if info is None else f"{kind} {json.dumps(info)}"
     with _lock:
         out = _control()
-        out.write(line + "\n")
-        out.flush()
+        try:
+            out.write(line + "\n")
+            out.flush()
+        except (BrokenPipeError, ValueError):  # the launcher's end is closed
+            if out is sys.stdout:
+                return
+            _stream, out = sys.stdout, None  # from now on the log alone
+        if out is not sys.stdout and kind != "PROGRESS":
+            try:
+                sys.stdout.write(line + "\n")
+                sys.stdout.flush()
+            except (OSError, ValueError):  # a full disk: the control channel has it
+                pass
 
 
 class BusyReporter:

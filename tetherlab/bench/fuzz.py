@@ -4,7 +4,9 @@ autopilot: MAVLink 2 of every message the dialect knows, half with random field 
 inf, extremes; addressed to the vehicle), the rest mutated, truncated or random bytes. Then
 samples on every bus key the two read: the autopilot's clock, IMU and motion capture, the
 world's actuator commands. Counts crashes (either process exited), hangs (a clean client's
-PARAM_REQUEST_READ not answered within HANG_S), the growth of the autopilot's open
+PARAM_REQUEST_READ not answered within HANG_S, asked again meanwhile), slow answers (later
+than SLOW_S: a starved process on a loaded machine answers, late), the growth of the
+autopilot's open
 descriptors, and the share of control clocks the autopilot skipped. The fuzzing client keeps
 reading what it is sent, so it is not dropped as a client that does not read."""
 
@@ -23,7 +25,8 @@ DESCRIPTION = (
     "hostile input: 100,000 MAVLink frames and 100,000 bus samples; crashes, hangs, "
     "descriptor growth, skipped clocks"
 )
-HANG_S = 10.0
+SLOW_S = 10.0
+HANG_S = 60.0  # a loaded machine (load 37 on two cores) delayed answers past 10 s
 PROBE_EVERY = 1000  # frames or samples between two liveness probes
 
 _FLOATS = (float("nan"), float("inf"), float("-inf"), 0.0, -0.0, 1e38, -1e38, 1e-45)
@@ -108,17 +111,38 @@ class _Probe:
         self.m = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=251)
         self.m.wait_heartbeat(timeout=30)
 
-    def alive(self) -> bool:
+    def answer_s(self) -> float | None:
+        """Seconds to the vehicle's answer, None if it gave none within HANG_S."""
         try:
-            self.m.mav.param_request_read_send(1, 1, b"LAND_SPEED", -1)
-            limit = time.monotonic() + HANG_S
-            while time.monotonic() < limit:
+            self._skip_backlog()
+            start = time.monotonic()
+            asked = 0.0
+            while time.monotonic() - start < HANG_S:
+                if time.monotonic() - asked >= SLOW_S:  # again: a request can be lost
+                    asked = time.monotonic()
+                    self.m.mav.param_request_read_send(1, 1, b"LAND_SPEED", -1)
                 p = self.m.recv_match(type="PARAM_VALUE", blocking=True, timeout=1.0)
                 if p is not None and p.param_id == "LAND_SPEED":
-                    return True
+                    return time.monotonic() - start
         except OSError:  # the vehicle is gone: check() finds out whether it crashed
             pass
-        return False
+        return None
+
+    def _skip_backlog(self) -> None:
+        """The telemetry sent since the last probe, unread: not parsed, passed over (on a
+        loaded machine parsing it took longer than the answer)."""
+        sock = self.m.port
+        sock.setblocking(False)
+        try:
+            while sock.recv(1 << 20):
+                pass
+        except (BlockingIOError, InterruptedError):
+            pass
+        finally:
+            sock.setblocking(True)
+        mav = self.m.mav  # the parser from scratch, as pymavlink makes it
+        mav.buf, mav.buf_index = bytearray(), 0
+        mav.expected_length = sys.modules[type(mav).__module__].HEADER_LEN_V1 + 2
 
 
 def _drain(sock: socket.socket, stop: threading.Event) -> None:
@@ -156,7 +180,7 @@ def fuzz(frames: int, samples: int, seed: int = 0) -> dict:
     rng = np.random.default_rng(seed)
     cfg, port, zport, run = single_scenario("fuzz")
     tmp = cfg.parent
-    out = {"mavlink_frames": 0, "bus_samples": 0, "crashes": 0, "hangs": 0}
+    out = {"mavlink_frames": 0, "bus_samples": 0, "crashes": 0, "hangs": 0, "slow_answers": 0}
     group = ProcessGroup(tmp / "logs")
     world = group.start("world", tetherlab_argv("world", cfg, "--realtime", "--duration", 3600))
     try:
@@ -176,8 +200,11 @@ def fuzz(frames: int, samples: int, seed: int = 0) -> dict:
             if world.proc.poll() is not None or ap.proc.poll() is not None:
                 out["crashes"] += 1
                 return False
-            if not probe.alive():
+            took = probe.answer_s()
+            if took is None:
                 out["hangs"] += 1
+            elif took > SLOW_S:
+                out["slow_answers"] += 1
             return True
 
         stop = threading.Event()

@@ -3,9 +3,10 @@ stepped in its process, each agent and the ground station in its own): the real-
 in lockstep (world sim time over its wall time) of simulation.toml and of generated
 scenarios with 8 and 16 UAVs (tetherlab/scale.py), and the agents' loop jitter in realtime
 (each tick's wall interval against the median interval, p50 and p99 over every agent's
-ticks) with the world's deadline misses. Runs on ports and a run name of its own, so it can
-share the machine with a user's run. Targets (issue 11): RTF 10 / 4 / 2 at N = 3 / 8 / 16,
-jitter p99 under 5 ms, no miss."""
+ticks) with the world's deadline misses and the realtime run's verdict. Each real-time factor
+counts the world's stepping from its first step to the run's end (docs/gcs.md). Runs on ports
+and a run name of its own, so it can share the machine with a user's run. Targets (issue 11):
+RTF 10 / 4 / 2 at N = 3 / 8 / 16, jitter p99 under 5 ms, no miss."""
 
 from __future__ import annotations
 
@@ -85,4 +86,9 @@ def run() -> dict:
         out["agent_jitter_ms_p50"] = float(np.mean([s["jitter_ms_p50"] for s in agents]))
         out["agent_jitter_ms_p99"] = float(np.max([s["jitter_ms_p99"] for s in agents]))
         out["deadline_misses"] = (info["summaries"].get("world") or {}).get("deadline_misses")
+        # the run's verdict: a realtime run that fell behind the clock is degraded
+        from ..gcs.report import build_report
+
+        judged = build_report(tmp / "realtime", plots=False)
+        out["realtime_status"], out["realtime_reason"] = judged["status"], judged["reason"]
     return out

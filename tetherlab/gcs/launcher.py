@@ -3,8 +3,10 @@
 Every child is a separate OS process; the launcher stays their parent (ArduPilot SITL exits
 when its parent dies) and they die with it (PR_SET_PDEATHSIG). A tetherlab child reports on
 its own control pipe (tetherlab.serve: READY, BUSY, PROGRESS, SUMMARY), so that nothing it or
-a library prints on stdout can corrupt the protocol; stdout and stderr go to its log.
-A program of someone else's (ArduPilot SITL) is read from its stdout instead.
+a library prints on stdout can corrupt the protocol. A child writes its stdout and stderr
+into its log file itself (the file is its stdout), so that what it says as it stops is kept
+even when the launcher was killed first; the launcher follows the file for a child's last
+words and, for a program of someone else's (ArduPilot SITL), its ready marker.
 
 Start-up waits follow the work: a child that is not ready yet fails only after `idle_s` with
 no sign of progress (a BUSY line, or any output of an external program), however long the
@@ -21,6 +23,7 @@ import queue
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
@@ -29,7 +32,10 @@ from pathlib import Path
 from ..serve import CONTROL_FD_ENV
 
 PR_SET_PDEATHSIG = 1
-IDLE_S = 60.0  # a starting child with no sign of progress for this long is stuck
+# a starting child with no sign of progress for this long is stuck ([world] startup_idle_s)
+IDLE_S = 120.0
+FOLLOW_S = 0.05  # how often a child's log is read for new lines
+PROTOCOL = {"READY", "BUSY", "STEPPING", "SUMMARY"}  # tetherlab.serve's lines in a log
 
 
 def tetherlab_argv(*args) -> list[str]:
@@ -54,24 +60,43 @@ class Child:
     proc: subprocess.Popen
     control: bool  # a tetherlab process with a control pipe (else: lines are its stdout)
     lines: queue.Queue = field(default_factory=queue.Queue)
-    stderr_tail: list[str] = field(default_factory=list)
-    stdout_tail: list[str] = field(default_factory=list)
+    tail: list[str] = field(default_factory=list)  # its output's last lines
     info: dict | None = None
     last_busy: str | None = None
     started: bool = False  # an external program past its ready marker
-    pumps: list[threading.Thread] = field(default_factory=list)  # its output into its log
+    pumps: list[threading.Thread] = field(default_factory=list)  # its log and control pipe
 
 
 class ProcessGroup:
-    def __init__(self, log_dir: Path | None = None, echo=None):
+    def __init__(self, log_dir: Path | None = None, echo=None, witness: Path | None = None):
+        """`witness`: a run.json that a watcher process (tetherlab.gcs.watch) marks
+        `killed` if this launcher dies before it says how the run ended."""
         self.children: list[Child] = []
         self.log_dir = log_dir
         self.echo = echo  # callable(name, kind, info) for a child's PROGRESS lines, or None
         # set from a signal handler: every wait of the group ends (Interrupted from a wait
         # for readiness, None from first_exit), so the launcher goes on to stop_all
         self.stopping = threading.Event()
+        # a second signal: stop_all kills at once instead of waiting for clean ends
+        self.hurry = threading.Event()
+        self.idle_s = IDLE_S  # a starting child's longest silence
         if log_dir:
             log_dir.mkdir(parents=True, exist_ok=True)
+        self._witness = None
+        if witness is not None:
+            self._witness = subprocess.Popen(
+                [sys.executable, "-m", "tetherlab.gcs.watch", str(witness), str(os.getpid())],
+                stdin=subprocess.PIPE,
+                stdout=subprocess.DEVNULL,
+                start_new_session=True,  # a kill of the launcher's process group spares it
+            )
+
+    def close(self) -> None:
+        """The launcher has said how the run ended: the watcher goes (it reads EOF)."""
+        if self._witness is not None:
+            self._witness.stdin.close()
+            self._witness.wait()
+            self._witness = None
 
     def start(
         self,
@@ -90,76 +115,98 @@ class ProcessGroup:
             read_fd, write_fd = os.pipe()
             env[CONTROL_FD_ENV] = str(write_fd)
             fds = (write_fd,)
+        if self.log_dir:
+            path = self.log_dir / f"{name}.log"
+            path.write_bytes(b"")
+        else:  # no log asked for: a file all the same, for its last words, gone at once
+            fd, tmp = tempfile.mkstemp(prefix=f"tetherlab-{name}-", suffix=".log")
+            os.close(fd)
+            path = Path(tmp)
+        out = open(path, "ab")  # noqa: SIM115 - the child's from here
+        follow = open(path, "rb")  # noqa: SIM115 - closed by its pump
+        if not self.log_dir:
+            path.unlink()
         try:
             proc = subprocess.Popen(
                 argv,
-                stdout=subprocess.PIPE,
-                stderr=subprocess.PIPE,
+                stdout=out,
+                stderr=subprocess.STDOUT,
                 stdin=subprocess.DEVNULL,
-                text=True,
-                errors="replace",
                 env=env,
                 cwd=cwd,
                 pass_fds=fds,
                 preexec_fn=_die_with_parent,
             )
         except OSError as err:
+            follow.close()
             raise RuntimeError(f"{name}: cannot start {argv[0]}: {err}") from None
         finally:
+            out.close()
             for fd in fds:
                 os.close(fd)
         child = Child(name, proc, control)
-        log = open(self.log_dir / f"{name}.log", "w") if self.log_dir else None  # noqa: SIM115
-        lock = threading.Lock()
-        pumps = [(self._pump_out, (child, log, lock)), (self._pump_err, (child, log, lock))]
+        if self._witness is not None:
+            self._witness.stdin.write(f"{proc.pid}\n".encode())
+            self._witness.stdin.flush()
+        pumps = [(self._follow_log, (child, follow))]
         if control:
             stream = os.fdopen(read_fd, "r", errors="replace")
-            pumps.append((self._pump_control, (child, stream, log, lock)))
+            pumps.append((self._pump_control, (child, stream)))
         for target, args in pumps:
             child.pumps.append(threading.Thread(target=target, args=args, daemon=True))
             child.pumps[-1].start()
         self.children.append(child)
         return child
 
-    @staticmethod
-    def _log(log, lock, line: str) -> None:
-        if log:
-            with lock:
-                log.write(line if line.endswith("\n") else line + "\n")
-                log.flush()  # a log is read while the run goes on, and after a kill
-
-    def _pump_control(self, child: Child, stream, log, lock) -> None:
-        for line in stream:
-            kind = line.split(" ", 1)[0].strip()
-            if kind == "PROGRESS":
-                if self.echo:
-                    try:
-                        self.echo(child.name, kind, json.loads(line[len(kind) + 1 :]))
-                    except ValueError:
-                        pass
-                continue  # progress is shown, not logged
-            self._log(log, lock, line)
-            child.lines.put(line)
+    def _pump_control(self, child: Child, stream) -> None:
+        """The child's protocol lines (it also writes them into its log, PROGRESS aside)."""
+        with stream:
+            for line in stream:
+                kind = line.split(" ", 1)[0].strip()
+                if kind == "PROGRESS":
+                    if self.echo:
+                        try:
+                            self.echo(child.name, kind, json.loads(line[len(kind) + 1 :]))
+                        except ValueError:
+                            pass
+                    continue
+                child.lines.put(line)
         child.lines.put(None)
 
-    def _pump_out(self, child: Child, log, lock) -> None:
-        for line in child.proc.stdout:
-            child.stdout_tail = (child.stdout_tail + [line])[-40:]
-            self._log(log, lock, line)
-            if not child.control:
-                child.lines.put(line)
+    def _follow_log(self, child: Child, log) -> None:
+        """The child's log as it grows: its last lines, and a program of someone else's
+        lines (its ready marker). Ends when the child has exited and all it wrote is read."""
+        rest = b""
+        with log:
+            while True:
+                exited = child.proc.poll() is not None
+                chunk = log.read()
+                if chunk:
+                    *lines, rest = (rest + chunk).split(b"\n")
+                    self._took(child, [x.decode(errors="replace") + "\n" for x in lines])
+                elif exited:
+                    break
+                else:
+                    time.sleep(FOLLOW_S)
+        if rest:
+            self._took(child, [rest.decode(errors="replace")])
         if not child.control:
             child.lines.put(None)
 
-    def _pump_err(self, child: Child, log, lock) -> None:
-        for line in child.proc.stderr:
-            child.stderr_tail = (child.stderr_tail + [line])[-40:]
-            self._log(log, lock, line)
+    @staticmethod
+    def _took(child: Child, lines: list[str]) -> None:
+        if not child.control:
+            for line in lines:
+                child.lines.put(line)
+        else:  # its protocol lines (in its log too) say nothing of why it stopped
+            lines = [x for x in lines if x.split(" ", 1)[0].strip() not in PROTOCOL]
+        if lines:
+            child.tail = (child.tail + lines)[-40:]
 
     def wait_ready(
         self,
         child: Child,
-        idle_s: float = IDLE_S,
+        idle_s: float | None = None,
         marker: str | None = None,
         kind: str = "READY",
         restart_on_progress: bool = True,
@@ -168,7 +215,8 @@ class ProcessGroup:
         that prints none (ArduPilot SITL), {} once it prints a line containing `marker`.
         Fails when the child has shown no progress for `idle_s` (with restart_on_progress
         False: within `idle_s` at all), or when it or any other child exits first (naming
-        that one)."""
+        that one). `idle_s`: the group's `idle_s` unless given."""
+        idle_s = self.idle_s if idle_s is None else idle_s
         limit = time.monotonic() + idle_s
         while True:
             if self.stopping.is_set():
@@ -212,7 +260,7 @@ class ProcessGroup:
         """From now on the child's last words, if it dies, are what it says from here: what
         it said while starting is in its log (ArduPilot SITL's boot lines say nothing of
         why it stopped)."""
-        child.stdout_tail, child.stderr_tail = [], []
+        child.tail = []
         child.started = True
 
     def _check_others(self, awaited: Child) -> None:
@@ -229,7 +277,7 @@ class ProcessGroup:
         return ""
 
     def _why(self, child: Child) -> str:
-        tail = "".join((child.stderr_tail or child.stdout_tail)[-8:]).strip()
+        tail = "".join(child.tail[-8:]).strip()
         if tail:
             return f": {tail}"
         if child.started:
@@ -274,6 +322,8 @@ class ProcessGroup:
 
     def describe_exit(self, child: Child) -> str:
         code = child.proc.returncode
+        for pump in child.pumps:  # its last words are read (bounded: a grandchild may hold on)
+            pump.join(timeout=0.5)
         return f"{child.name} exited with code {code}{self._signal(code)}{self._why(child)}"
 
     def stop_all(self, timeout_s: float = 10.0) -> None:
@@ -286,9 +336,9 @@ class ProcessGroup:
                     pass
         limit = time.monotonic() + timeout_s
         for c in reversed(self.children):
-            try:
-                c.proc.wait(timeout=max(limit - time.monotonic(), 0.1))
-            except subprocess.TimeoutExpired:
+            while c.proc.poll() is None and time.monotonic() < limit and not self.hurry.is_set():
+                self.hurry.wait(0.05)
+            if c.proc.poll() is None:
                 c.proc.kill()
                 c.proc.wait()
         # a child's last output (a long line without a newline reaches the log only at its

@@ -31,6 +31,7 @@ from pathlib import Path
 
 from ..autopilot.params import scenario_params
 from ..config import Config, ConfigError, check_mission_fits_plan, load_config, set_args
+from ..files import Reserve, disk_full_note, write_atomic
 from ..scenario import formation_moves, plan_scenario
 from .backends import Backend, Builtin
 from .launcher import ProcessGroup, tetherlab_argv
@@ -179,20 +180,15 @@ def rehearse(
     sc = cfg.scenario
     n = cfg.n_uavs
     out.mkdir(parents=True, exist_ok=True)
-    (out / "config.json").write_text(json.dumps(cfg.resolved(), indent=1) + "\n")
+    write_atomic(out / "config.json", json.dumps(cfg.resolved(), indent=1) + "\n")
     shutil.copyfile(cfg.path, out / "scenario.toml")
-    # replaced when the run ends; if the launcher is killed (SIGKILL) this one stays
-    (out / "run.json").write_text(
-        json.dumps(
-            {
-                "scenario": sc.name,
-                "status": "running",
-                "reason": "the launcher did not finish (killed?): its children died with it",
-            },
-            indent=1,
-        )
-        + "\n"
+    # replaced when the run ends; if the launcher is killed (SIGKILL) its watcher (the
+    # group's witness) makes it `killed`
+    write_atomic(
+        out / "run.json",
+        json.dumps({"scenario": sc.name, "status": "running", "reason": None}, indent=1) + "\n",
     )
+    reserve = Reserve(out)  # on a full disk, the room for run.json's last word
     mode = sc.world.mode
     run = f"{sc.bus.run}-{os.getpid()}"
     lockstep = mode == "lockstep"
@@ -206,10 +202,13 @@ def rehearse(
         if progress is not None:
             progress.show(info)
 
-    group = ProcessGroup(out / "logs", echo=echo)
+    group = ProcessGroup(out / "logs", echo=echo, witness=out / "run.json")
+    group.idle_s = sc.world.startup_idle_s
     interrupted: list[str] = []
 
     def on_signal(signum, _frame):
+        if interrupted:  # a second one: no more waiting for clean ends
+            group.hurry.set()
         interrupted.append(signal.Signals(signum).name)
         group.stopping.set()
 
@@ -271,6 +270,11 @@ def rehearse(
     # that ended before every agent landed, is a failed run all the same
     if status == "completed" and gcs.get("stop_reason") not in (None, ALL_LANDED):
         status, reason = "failed", gcs["stop_reason"]
+    if status != "completed":  # a full disk is the cause of what failed after it
+        said = "".join(line for c in children.values() for line in c.tail)
+        full = disk_full_note(out, said)
+        if full:
+            reason = f"{full}: {reason}"
     world = summaries.get("world") or {}
     info = {
         "scenario": sc.name,
@@ -288,8 +292,14 @@ def rehearse(
         "mission": gcs.get("mission"),
         "exit_codes": {name: c.proc.returncode for name, c in children.items()},
         "summaries": summaries,
+        "interrupted": interrupted,  # the signals that ended it (a report is then quick)
     }
-    (out / "run.json").write_text(json.dumps(info, indent=1) + "\n")
+    try:
+        write_atomic(out / "run.json", json.dumps(info, indent=1) + "\n", reserve)
+    except OSError as err:  # a full disk: the run's reason says so; run.json stays as it was
+        print(f"tetherlab run: run.json not written: {err}", file=sys.stderr)
+    group.close()
+    reserve.release()
     return info
 
 

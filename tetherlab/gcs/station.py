@@ -43,6 +43,7 @@ from ..bus.session import (
 )
 from ..config import Config, ConfigError
 from ..dialects import dialect_of_heartbeat
+from ..files import write_atomic
 from ..mavlink import mavutil, received
 from ..records import AGENT_COLUMNS, UWB_COLUMNS
 from ..serve import announce
@@ -353,7 +354,7 @@ class GroundStation:
         # what `tetherlab report` reads the run by; `tetherlab run` writes it first, a
         # station started on its own (roles on separate hosts, containers) writes it here
         if not (self.out / "config.json").is_file():
-            (self.out / "config.json").write_text(json.dumps(self.cfg.resolved(), indent=1) + "\n")
+            write_atomic(self.out / "config.json", json.dumps(self.cfg.resolved(), indent=1) + "\n")
         files = self.files = []
 
         def table(name, cols):
@@ -456,7 +457,7 @@ class GroundStation:
         # every agent's summary as it came over the bus, and this one: the report's process
         # figures when the roles ran on other hosts (no launcher's run.json to hold them)
         kept = {**self.agent_summaries, "gcs": summary}
-        (self.out / "summaries.json").write_text(json.dumps(kept, indent=1) + "\n")
+        write_atomic(self.out / "summaries.json", json.dumps(kept, indent=1) + "\n")
         return summary
 
     def _loop(self, pub_mission) -> None:
@@ -488,7 +489,7 @@ class GroundStation:
                     self.mission["start_s"] = now + MISSION_START_S
                 self.mission["track_at_s"] += now
                 sent = True
-                (self.out / "mission.json").write_text(json.dumps(self.mission, indent=1) + "\n")
+                write_atomic(self.out / "mission.json", json.dumps(self.mission, indent=1) + "\n")
                 self._event(
                     {"t_s": 0.0, "kind": "gcs", "body": "gcs", "what": "mission", **self.mission}
                 )

@@ -42,6 +42,7 @@ from ..bus.session import (
 )
 from ..config import Config
 from ..faults import fault_windows
+from ..files import write_atomic
 from ..records import truth_columns
 from ..scenario import flight_altitude_m, mean_airspeed_m_s
 from ..sched import ask_fifo, ask_nice, freeze_start_up_objects
@@ -191,10 +192,14 @@ class World:
     def _warm_up(self) -> None:
         """Compile (or load from the cache) every numba kernel now, on a copy of the state,
         so that READY means ready to step at full speed."""
-        announce("BUSY", {"what": "compiling the physics"})
+        # a BUSY line before each compile: on a first run under load each takes tens of
+        # seconds, and a launcher counts its start-up timeout from the last one
+        announce("BUSY", {"what": "compiling the physics", "done": 0, "of": 4})
         trial = Physics(self.params, self.physics.state.copy())
         trial.step(self.rotor_cmd)
+        announce("BUSY", {"what": "compiling the physics", "done": 1, "of": 4})
         trial.evaluate(self.rotor_cmd)
+        announce("BUSY", {"what": "compiling the physics", "done": 2, "of": 4})
         p = self.params
         ph.mix_into(
             np.zeros((1, 4)),
@@ -204,8 +209,10 @@ class World:
             p.rotor_thrust_max_n,
             self.rotor_cmd.copy(),
         )
+        announce("BUSY", {"what": "compiling the sensors", "done": 3, "of": 4})
         compile_sensor_kernels()
         for d in self.drivers:
+            announce("BUSY", {"what": f"compiling {type(d).__name__}", "done": 4, "of": 4})
             d.warm_up()
 
     def _body_index(self, body: str) -> int:
@@ -610,8 +617,8 @@ class World:
             if truth_file:
                 truth_file.close()
                 self.events_file.close()
-                (self.record_dir / "world_summary.json").write_text(
-                    json.dumps(summary, indent=1) + "\n"
+                write_atomic(
+                    self.record_dir / "world_summary.json", json.dumps(summary, indent=1) + "\n"
                 )
         return summary
 
@@ -820,8 +827,8 @@ class World:
         if self.truth_file is not None:
             self.truth_file.flush()
             self.events_file.flush()
-            (self.record_dir / "world_summary.json").write_text(
-                json.dumps(summary, indent=1) + "\n"
+            write_atomic(
+                self.record_dir / "world_summary.json", json.dumps(summary, indent=1) + "\n"
             )
 
     def _check_finite(self, step: int) -> None:
