@@ -321,8 +321,8 @@ def test_the_report_says_how_late_each_process_heard_the_world(simulation):
 def test_the_world_stops_stepping_when_the_run_is_over(simulation):
     """Issue 32: the world stepped on, ungated, from the ground station's "run over" to the
     launcher's SIGINT (96.8 s of sim for a run over at 88.0 s), and the real-time factor
-    counted it. Now it stops on the station's word: its sim time ends within a few frames of
-    the station's last record, and the figure is that sim time over the wall time to it."""
+    counted it. Now it stops on the station's word, and its figures end at the agents' last
+    tick, which the station names: that sim time over the wall time the world ticked it at."""
     _, _, tmp = simulation
     for k in (1, 2):
         d = tmp / f"run{k}"
@@ -331,10 +331,10 @@ def test_the_world_stops_stepping_when_the_run_is_over(simulation):
         events = [json.loads(x) for x in (d / "events.jsonl").read_text().splitlines()]
         (over,) = [e for e in events if e.get("what") == "run over"]
         assert world["stop_reason"] == f"run over ({over['reason']})"
-        # the station's catch-up (its vehicles' telemetry past the agents' last tick) and
-        # the hop of its word to the world: well under a second of sim time
-        assert over["t_s"] <= world["sim_time_s"] < over["t_s"] + 1.0
-        assert run["sim_time_s"] == world["sim_time_s"]
+        assert world["sim_time_s"] == over["t_s"] == run["sim_time_s"]
+        # stepped past it: the station's catch-up (its vehicles' telemetry past the agents'
+        # last tick) and the hop of its word to the world, well under a second of sim time
+        assert over["t_s"] <= world["stepped_s"] < over["t_s"] + 1.0
         rtf = world["sim_time_s"] / world["wall_time_s"]
         assert run["real_time_factor"] == pytest.approx(rtf)
         assert world["wall_time_s"] < run["wall_time_s"]

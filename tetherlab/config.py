@@ -509,7 +509,7 @@ class BusSection(_Strict):
     world_endpoint: str = "tcp/127.0.0.1:7447"
     router: str | None = None  # connect every process to this zenohd endpoint instead
     # A secured bus: mutual TLS between the run's roles and an access policy by role
-    # (docs/bus.md). The directory `tetherlab certs DIR` writes (relative to this file);
+    # (docs/bus.md). The directory `tetherlab certs DIR --uavs N` writes (relative to this file);
     # endpoints are then tls/HOST:PORT.
     certs_dir: str | None = None
 
@@ -1223,7 +1223,7 @@ def _check_bus(sc: Scenario, path: Path, problems: list[str]) -> None:
     if not (certs / "ca.pem").is_file():
         problems.append(
             f"{path}: key 'bus.certs_dir' = {bus.certs_dir!r}: no {certs / 'ca.pem'} "
-            f"(make the certificates with: tetherlab certs {certs})"
+            f"(make the certificates with: tetherlab certs {certs} --uavs N)"
         )
     for name in ("world_endpoint", "router"):
         ep = getattr(bus, name)

@@ -424,7 +424,8 @@ class GroundStation:
                 self._loop(pub_mission)
                 self._catch_up(tlogs)
                 # the world stops stepping: what it steps after this is no part of the run
-                pub_over.put(self.stop_reason or "stopped")
+                over = {"reason": self.stop_reason or "stopped", "t_s": self._now_s()}
+                pub_over.put(json.dumps(over))
                 for s in subs:
                     s.undeclare()
         finally:

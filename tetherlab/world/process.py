@@ -25,6 +25,7 @@ import logging
 import math
 import threading
 import time
+from collections import deque
 from pathlib import Path
 
 import numpy as np
@@ -185,6 +186,10 @@ class World:
         self.fault_state: dict[int, str] = {}
         self.stop_reason: str | None = None
         self.over_reason: str | None = None  # the ground station's word that the run is over
+        # (step, monotonic wall time) of the agents' recent ticks, and the one the run ended
+        # at: the figures' end
+        self.tick_walls: deque[tuple[int, float]] = deque(maxlen=4096)
+        self.run_end: tuple[int, float] | None = None
         self._stop = threading.Event()  # stepping ends
         self._ended = threading.Event()  # the process ends (stop(): a signal, a launcher)
         self.scheduling = "normal"  # what _ask_priority got
@@ -397,6 +402,9 @@ class World:
 
     def summary(self, wall_s: float) -> dict:
         steps = self.physics.step_count
+        sim_s = steps / self.rate
+        if self.run_end is not None:  # the figures end where the run did, not where stepping did
+            sim_s, wall_s = self.run_end[0] / self.rate, self.run_end[1] - self.step_wall0
         return {
             "run": self.run_name,
             "scenario": self.cfg.scenario.name,
@@ -404,9 +412,10 @@ class World:
             "speedup": self.speedup if self.mode == "realtime" else None,
             "seed": self.seed,
             "steps": steps,
-            "sim_time_s": steps / self.rate,
+            "stepped_s": steps / self.rate,  # to the stop, past the run's end
+            "sim_time_s": sim_s,
             "wall_time_s": wall_s,
-            "real_time_factor": (steps / self.rate) / max(wall_s, 1e-9),
+            "real_time_factor": sim_s / max(wall_s, 1e-9),
             "frames": self.counters.frames,
             "lockstep_timeouts": self.counters.lockstep_timeouts,
             "deadline_misses": self.counters.deadline_misses,
@@ -512,12 +521,22 @@ class World:
             self.port.cond.notify_all()
 
     def _on_over(self, payload: bytes) -> None:
-        """The ground station's end of the run: stepping ends, and under a launcher the
-        world waits for its stop with its drivers open (a SITL that lost its simulator
-        would exit first and be taken for a failure)."""
+        """The ground station's end of the run (JSON: reason, t_s, the agents' last tick):
+        stepping ends, the figures end at that tick (its step, and the wall time the world
+        ticked it at), and under a launcher the world waits for its stop with its drivers
+        open (a SITL that lost its simulator would exit first and be taken for a failure)."""
         if self.over_reason is None and not self._ended.is_set():
-            self.over_reason = payload.decode(errors="replace")[:200]
-            self.stop_reason = f"run over ({self.over_reason})"
+            try:
+                over = json.loads(payload)
+                reason, t_s = str(over["reason"])[:200], float(over["t_s"])
+            except (ValueError, KeyError, TypeError, RecursionError):
+                reason, t_s = payload.decode(errors="replace")[:200], None
+            self.over_reason = reason
+            self.stop_reason = f"run over ({reason})"
+            if t_s is not None and math.isfinite(t_s):
+                end = round(t_s * self.rate)
+                ticked = [(k, w) for k, w in list(self.tick_walls) if k <= end]
+                self.run_end = ticked[-1] if ticked else None
         self._halt()
 
     def _on_mission(self, payload: bytes) -> None:
@@ -763,6 +782,7 @@ class World:
 
     def _tick(self, clock: m.Clock) -> None:
         """Agent I's tick on world/I/tick: its period begins."""
+        self.tick_walls.append((clock.step, time.monotonic()))
         tick = clock.stamped().encode()
         for pub in self.pub_ticks:
             pub.put(tick)
