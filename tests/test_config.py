@@ -439,3 +439,19 @@ def test_the_planner_says_when_it_moves_the_nominal_formation(tmp_path, run_cli)
     assert "UAV 4: inclination 34.9° -> 5" in res.stderr
     sim = load_config(CONFIGS / "simulation.toml")
     assert formation_moves(sim, plan_scenario(sim, horizon_s=0.0)) == []
+
+
+def test_an_instance_of_a_run_without_px4_is_not_refused_for_px4_s_ports(tmp_path):
+    """`tetherlab run configs/simulation.toml --instance 4` was refused ("px4.instance_base
+    = 12: Input should be less than or equal to 9") with the built-in autopilot; PX4's own
+    limit (its offboard ports move for instances 0..9 only) is its backend's to check."""
+    from tetherlab.config import instance_overrides
+    from tetherlab.gcs.backends import Px4
+
+    cfg = load_config(CONFIGS / "simulation.toml")
+    over = instance_overrides(cfg, 4)
+    moved = load_config(CONFIGS / "simulation.toml", over)
+    assert moved.scenario.px4.instance_base == 12
+    assert moved.scenario.bus.world_endpoint.endswith(":7451")
+    with pytest.raises(ConfigError, match="PX4 instances 12..14, but PX4 moves its offboard"):
+        Px4(tmp_path / "px4").overrides(moved)

@@ -949,6 +949,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--autopilot",
         metavar="KIND",
         help="builtin (default); ardupilot:PATH (an arducopter SITL binary, one per UAV); "
+        "px4:BUILD (a px4_sitl_default build, one PX4 SITL per UAV); "
         "mavlink:URL,... (autopilots already running, one per UAV; no world)",
     )
     r.add_argument(

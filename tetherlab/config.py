@@ -591,8 +591,10 @@ class Px4Section(_Strict):
     params: dict[str, ParamValue] = {}
     # UAV I is PX4 instance -i{instance_base + I - 1}: simulator tcp 4560 + k, MAVLink udp
     # 14540 + k (offboard) and 18570 + k (ground station), k the instance. PX4 sends the
-    # offboard link of every instance above 9 to one port (14549): k stays in 0..9.
-    instance_base: Annotated[int, Field(ge=0, le=9)] = 0
+    # offboard link of every instance above 9 to one port (14549): a PX4 run refuses a k above
+    # 9 (gcs/backends.py). The key takes what `--instance K` makes of it (K times the UAV
+    # count), so a run of another autopilot on instance K is not refused for PX4's sake.
+    instance_base: Annotated[int, Field(ge=0, le=1000)] = 0
     # Barometer (HIL_SENSOR's abs_pressure): white noise and a first-order drift
     baro_noise_hpa: Pressure = 0.01  # ≈ 8 cm
     baro_drift_hpa: Pressure = 0.02  # σ of the drift, correlated over baro_drift_tau_s

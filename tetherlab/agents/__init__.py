@@ -1,2 +1,4 @@
-"""The onboard computer of each UAV (the agent). Here so far: its pure observer (eq. 35) and
-controllers (eq. 37, PID); the agent process itself is issue 5's remaining work."""
+"""The onboard computer of each UAV (the agent): its pure observer (eq. 35, observer.py),
+controllers (eq. 37 and the PID, control.py; velocity.py, the PID's velocity filter), its
+on-board reference r_id (reference.py), and the agent process (process.py: Zenoh in,
+MAVLink out, the lockstep gate)."""
