@@ -467,7 +467,11 @@ def cmd_run(args) -> int:
     )
     out = Path(args.out) if args.out else default_out(cfg)
     claim_run_dir(out, args.force)
-    info = rehearse(cfg, out, Progress(), autopilot)
+    try:
+        info = rehearse(cfg, out, Progress(), autopilot)
+    except OSError as err:  # the run directory cannot be written (a full disk): nothing ran
+        print(f"tetherlab run: {out}: {err}", file=sys.stderr)
+        return 1
     interrupted = bool(info.get("interrupted"))
     # a signal now (a second Ctrl-C, a service manager's stop) ends the command at once;
     # after one, the plots (a minute on a loaded machine) are left to `tetherlab report`

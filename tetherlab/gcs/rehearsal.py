@@ -256,7 +256,7 @@ def rehearse(
             status, reason = "completed", None
         else:
             reason = group.describe_exit(ended)
-    except RuntimeError as err:
+    except (RuntimeError, OSError) as err:  # OSError: a child or its log cannot be made
         reason = f"interrupted ({', '.join(interrupted)})" if interrupted else str(err)
     finally:
         group.stop_all()
