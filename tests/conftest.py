@@ -65,8 +65,9 @@ def repo() -> Path:
 # a `unit` test that starts a process or opens a socket anyway fails (_unit_guard).
 LAYERS = ("unit", "process", "sitl")
 PROCESS_FIXTURES = {"run_cli"}
-# attribute names that mean a process or a socket whatever module they come from
-PROCESS_ATTRS = {"Popen", "open_session", "mavlink_connection", "create_connection"}
+# names (attributes, or imported in a test's body) that mean a process or a socket wherever
+# they come from: tetherlab.gcs.launcher's ProcessGroup starts its children
+PROCESS_ATTRS = {"Popen", "open_session", "mavlink_connection", "create_connection", "ProcessGroup"}
 
 
 def _process_things() -> list:
@@ -90,20 +91,19 @@ def _codes(code):
 
 def _ours(obj) -> bool:
     """A function or class written in this directory (a helper whose body is read too)."""
-    try:
-        return Path(getattr(obj, "__code__", None).co_filename).parent == Path(__file__).parent
-    except AttributeError:
-        return isinstance(obj, type) and getattr(obj, "__module__", "") in sys.modules and (
-            Path(getattr(sys.modules[obj.__module__], "__file__", "") or "").parent
-            == Path(__file__).parent
-        )
+    code = getattr(obj, "__code__", None)
+    if code is not None:
+        return Path(code.co_filename).parent == REPO / "tests"
+    mod = sys.modules.get(getattr(obj, "__module__", None) or "")
+    return (
+        isinstance(obj, type)
+        and Path(getattr(mod, "__file__", None) or "/").parent == REPO / "tests"
+    )
 
 
 def _starts_processes(fn, things, seen) -> bool:
     if isinstance(fn, type):
-        return any(
-            _starts_processes(v, things, seen) for v in vars(fn).values() if callable(v)
-        )
+        return any(_starts_processes(v, things, seen) for v in vars(fn).values() if callable(v))
     fn = getattr(fn, "__wrapped__", fn)
     code = getattr(fn, "__code__", None)
     if code is None or code in seen:
@@ -139,7 +139,7 @@ def pytest_collection_modifyitems(config, items):
             getattr(item, "function", None), things, seen
         )
         if not process and info is not None:
-            for name in names:
+            for name in names - {"_unit_guard"}:
                 for fd in info.name2fixturedefs.get(name, ()):
                     if _ours(fd.func) and _starts_processes(fd.func, things, seen):
                         process = True

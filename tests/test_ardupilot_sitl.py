@@ -17,10 +17,13 @@ from mav import mavutil  # mav sets MAVLINK20 before pymavlink loads (else: v1 f
 from procs import scenario, tetherlab
 
 ARDUCOPTER = os.environ.get("TETHERLAB_ARDUCOPTER")
-pytestmark = pytest.mark.skipif(
-    not ARDUCOPTER or not Path(ARDUCOPTER).is_file(),
-    reason="set TETHERLAB_ARDUCOPTER to an arducopter SITL binary",
-)
+pytestmark = [
+    pytest.mark.sitl,
+    pytest.mark.skipif(
+        not ARDUCOPTER or not Path(ARDUCOPTER).is_file(),
+        reason="set TETHERLAB_ARDUCOPTER to an arducopter SITL binary",
+    ),
+]
 
 
 def simulation_with_arducopter(tmp_path: Path, out: Path, *args: str):

@@ -28,10 +28,13 @@ PODMAN_COMPOSE = shutil.which("podman-compose") or str(
     Path(sys.executable).parent / "podman-compose"
 )
 
-pytestmark = pytest.mark.skipif(
-    ENGINE != "podman" or not shutil.which("podman") or not shutil.which("debootstrap"),
-    reason="set TETHERLAB_CONTAINERS=podman (root, podman, runc, debootstrap; docs in README)",
-)
+pytestmark = [
+    pytest.mark.process,
+    pytest.mark.skipif(
+        ENGINE != "podman" or not shutil.which("podman") or not shutil.which("debootstrap"),
+        reason="set TETHERLAB_CONTAINERS=podman (root, podman, runc, debootstrap; docs in README)",
+    ),
+]
 
 # This machine's sandbox: a hard RLIMIT_NOFILE of 20,000, below the 1,048,576 podman sets
 # by default (crun and runc refuse: "setrlimit: Operation not permitted"), and hybrid

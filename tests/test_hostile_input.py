@@ -209,6 +209,7 @@ def test_the_fuzzer_s_frames_are_mavlink_of_every_kind():
     assert len(kinds) > 0.8 * len(classes)  # nearly every message the dialect has
 
 
+@pytest.mark.process  # tetherlab.bench.fuzz starts a world and an autopilot
 def test_a_short_fuzz_slice_finds_no_crash_hang_or_leak():
     """CI's slice of `tetherlab bench fuzz` (which sends 100,000 of each): a realtime world
     and a `tetherlab autopilot` take hostile MAVLink and hostile bus samples (their clock,

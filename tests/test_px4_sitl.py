@@ -16,10 +16,13 @@ import pytest
 from procs import scenario, tetherlab
 
 PX4 = os.environ.get("TETHERLAB_PX4")
-pytestmark = pytest.mark.skipif(
-    not PX4 or not (Path(PX4) / "bin" / "px4").is_file(),
-    reason="set TETHERLAB_PX4 to a PX4 px4_sitl_default build directory",
-)
+pytestmark = [
+    pytest.mark.sitl,
+    pytest.mark.skipif(
+        not PX4 or not (Path(PX4) / "bin" / "px4").is_file(),
+        reason="set TETHERLAB_PX4 to a PX4 px4_sitl_default build directory",
+    ),
+]
 
 
 def test_simulation_flown_by_px4(tmp_path):
