@@ -23,7 +23,7 @@ from tetherlab.config import (
     set_args,
 )
 from tetherlab.faults import fault_windows, kill_step, sample_arrival_step
-from tetherlab.gcs.report import _table
+from tetherlab.gcs.report import read_table
 from tetherlab.records import agent_columns_of, uav_column
 from tetherlab.world.sensors import RtkSensor, Snapshot
 
@@ -247,7 +247,7 @@ def test_a_link_burst_loses_half_and_what_gets_through_is_its_delay_old(faulty):
     # true one of 0.3 s (and the motion-capture latency) earlier, not of the latency alone.
     cfg = load_config(tmp / "scenario.toml")
     (opti,) = cfg.position_sensors
-    truth, ag = _table(tmp / "a" / "truth.csv"), _table(tmp / "a" / "agent2.csv")
+    truth, ag = read_table(tmp / "a", "truth.csv"), read_table(tmp / "a", "agent2.csv")
     sel = (ag["t_s"] >= 10.5) & (ag["t_s"] < 15.0) & (ag["phase"] == "track")
     meas = np.column_stack([ag[c] for c in agent_columns_of("pos_meas_m")])[sel]
     true = np.column_stack([truth[uav_column(2, f"{a}_m")] for a in "xyz"])
@@ -267,7 +267,7 @@ def test_a_link_burst_loses_half_and_what_gets_through_is_its_delay_old(faulty):
 
 def test_a_broken_tether_carries_nothing_and_its_uav_carries_itself(faulty):
     tmp, reports, _ = faulty
-    truth = _table(tmp / "a" / "truth.csv")
+    truth = read_table(tmp / "a", "truth.csv")
     t = truth["t_s"]
     tension3 = truth[uav_column(3, "tension_n")]
     assert (tension3[t >= 16.0 + 1e-9] == 0).all() and tension3[(t > 14) & (t < 16)].mean() > 1

@@ -54,7 +54,7 @@ def symmetric_scenario(n: int, track_s: float, directory: Path) -> Path:
         "tethers": {"length_m": [length] * n, "tension_min_n": 0.5 * 3 / n},
         "formation": {
             "inclination_deg": [INCLINATION_DEG] * n,
-            "azimuth_deg": [90.0 + 360.0 * i / n for i in range(n)],
+            "azimuth_deg": [(90.0 + 360.0 * i / n) % 360.0 for i in range(n)],
             "min_tether_angle_deg": 0.8 * gamma,
         },
         "trajectory": {

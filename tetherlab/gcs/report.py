@@ -421,6 +421,14 @@ def _event_text(e: dict) -> str:
     return f"{t:.2f} s {kind}"
 
 
+def read_table(run_dir: Path, name: str) -> dict[str, np.ndarray]:
+    """One recorded table of a run (truth.csv, agent<I>.csv, uwb.csv) as the report reads
+    it: columns by name, each row checked by its schema (a row that does not fit is left
+    out)."""
+    sc = json.loads((Path(run_dir) / "config.json").read_text())["scenario"]
+    return _RunFiles(Path(run_dir), sc["uav"]["count"], sc["world"]["physics_rate_hz"]).table(name)
+
+
 def _measured_as_truth(files: _RunFiles, n: int) -> dict:
     """Without a world there is no truth: the agents' measured positions on agent 1's ticks
     stand in for the UAVs' (thrust, tension and the payload are unknown: NaN)."""
