@@ -467,16 +467,30 @@ def cmd_run(args) -> int:
     )
     out = Path(args.out) if args.out else default_out(cfg)
     claim_run_dir(out, args.force)
+    # A signal once the processes are stopped (a second Ctrl-C, a service manager's stop)
+    # ends the command at once; the launcher has its own while the run goes on (it takes
+    # one that came before), and puts these back at its end, before run.json says how the
+    # run went: one then waits for that
+    ran: list[dict] = []
+    waiting: list[int] = []
+
+    def on_signal(signum, _frame) -> None:
+        if ran:
+            _stop_reporting(out, ran[0], signum)
+        waiting.append(signum)
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, on_signal)
     try:
-        info = rehearse(cfg, out, Progress(), autopilot)
+        info = rehearse(cfg, out, Progress(), autopilot, pending=waiting)
     except OSError as err:  # the run directory cannot be written (a full disk): nothing ran
         print(f"tetherlab run: {out}: {err}", file=sys.stderr)
         return 1
+    ran.append(info)
+    if waiting:
+        _stop_reporting(out, info, waiting[0])
     interrupted = bool(info.get("interrupted"))
-    # a signal now (a second Ctrl-C, a service manager's stop) ends the command at once;
-    # after one, the plots (a minute on a loaded machine) are left to `tetherlab report`
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda signum, _f: _stop_reporting(out, info, signum))
+    # after a signal the plots (a minute on a loaded machine) are left to `tetherlab report`
     plots = not args.no_plots and not interrupted
     no_report = None
     try:

@@ -174,8 +174,11 @@ def rehearse(
     out: Path,
     progress: Progress | None = None,
     autopilot: Backend | None = None,
+    pending: list[int] | None = None,
 ) -> dict:
-    """Run the rehearsal of `cfg` into `out`; returns run.json's content."""
+    """Run the rehearsal of `cfg` into `out`; returns run.json's content. `pending`: signals
+    the caller's handlers took before this one's were in place (it empties the list)."""
+    pending = pending if pending is not None else []
     ap = autopilot or Builtin()
     sc = cfg.scenario
     n = cfg.n_uavs
@@ -213,6 +216,8 @@ def rehearse(
         group.stopping.set()
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    while pending:  # what came before these handlers were in place
+        on_signal(pending.pop(0), None)
     cfg_args = [str(cfg.path), *set_args(cfg.overrides)]
     links = ["--run", run]
     status, reason = "failed", None
