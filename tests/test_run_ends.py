@@ -150,3 +150,22 @@ def test_a_full_disk_is_named_and_leaves_no_torn_json(tmp_path):
     for f in kept.rglob("*.json"):
         json.loads(f.read_text())  # whole, or not there at all
     assert not list(kept.rglob(".*.tmp"))  # no half-written file beside them
+
+
+def test_a_start_up_s_silence_is_timed_by_a_setting_the_failure_names(tmp_path):
+    """The launcher's 60 s limit on a starting process's silence was hard-coded (8 of 20
+    starts under load failed at the world's first compile, "no progress for 60 s"), and
+    no setting covered it. [world] startup_idle_s sets it, counted from the last sign of
+    progress, and a start-up that exceeds it names the setting."""
+    path = _config(tmp_path, "single.toml")
+    out = tmp_path / "run"
+    cmd = tetherlab_cmd() + ["run", str(path), "--out", str(out), "--no-plots"]
+    # the world's imports alone are a silence longer than this
+    cmd += ["--set", "world.startup_idle_s=0.05"]
+    run = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 1, run.stderr[-2000:]
+    info = json.loads((out / "run.json").read_text())
+    assert info["status"] == "failed"
+    assert info["reason"].startswith(
+        "world: no READY line, no progress for 0.05 s (world.startup_idle_s = 0.05)"
+    ), info["reason"]

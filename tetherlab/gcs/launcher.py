@@ -80,6 +80,7 @@ class ProcessGroup:
         # a second signal: stop_all kills at once instead of waiting for clean ends
         self.hurry = threading.Event()
         self.idle_s = IDLE_S  # a starting child's longest silence
+        self.idle_key: str | None = None  # the setting it comes from, for the error
         if log_dir:
             log_dir.mkdir(parents=True, exist_ok=True)
         self._witness = None
@@ -216,7 +217,7 @@ class ProcessGroup:
         Fails when the child has shown no progress for `idle_s` (with restart_on_progress
         False: within `idle_s` at all), or when it or any other child exits first (naming
         that one). `idle_s`: the group's `idle_s` unless given."""
-        idle_s = self.idle_s if idle_s is None else idle_s
+        given, idle_s = idle_s, self.idle_s if idle_s is None else idle_s
         limit = time.monotonic() + idle_s
         while True:
             if self.stopping.is_set():
@@ -226,8 +227,10 @@ class ProcessGroup:
             if left <= 0:
                 busy = f" (last: {child.last_busy})" if child.last_busy else ""
                 what = "no progress for" if restart_on_progress else "not within"
+                key = f" ({self.idle_key} = {idle_s:g})" if self.idle_key and given is None else ""
                 raise RuntimeError(
-                    f"{child.name}: no {kind} line, {what} {idle_s:.0f} s{busy}{self._why(child)}"
+                    f"{child.name}: no {kind} line, {what} {idle_s:g} s{key}{busy}"
+                    f"{self._why(child)}"
                 )
             try:
                 line = child.lines.get(timeout=min(left, 0.2))

@@ -206,7 +206,7 @@ def rehearse(
             progress.show(info)
 
     group = ProcessGroup(out / "logs", echo=echo, witness=out / "run.json")
-    group.idle_s = sc.world.startup_idle_s
+    group.idle_s, group.idle_key = sc.world.startup_idle_s, "world.startup_idle_s"
     interrupted: list[str] = []
 
     def on_signal(signum, _frame):
