@@ -32,7 +32,7 @@ pytestmark = [
     pytest.mark.process,
     pytest.mark.skipif(
         ENGINE != "podman" or not shutil.which("podman") or not shutil.which("debootstrap"),
-        reason="set TETHERLAB_CONTAINERS=podman (root, podman, runc, debootstrap; docs in README)",
+        reason="set TETHERLAB_CONTAINERS=podman (root, podman, runc, debootstrap; docs/deploy.md)",
     ),
 ]
 
