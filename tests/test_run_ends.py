@@ -88,7 +88,8 @@ def test_a_signal_while_the_report_is_made_ends_at_once_without_a_traceback(tmp_
     not judged, rather than the launcher's `completed`."""
     path = _config(tmp_path, "single.toml")
     out = tmp_path / "run"
-    run = Proc(tetherlab_cmd() + ["run", str(path), "--out", str(out), "--duration", "21"])
+    short = ["--duration", "2", "--set", "report.settle_s=1"]  # the shortest whole run
+    run = Proc(tetherlab_cmd() + ["run", str(path), "--out", str(out), *short])
 
     def launcher_done() -> bool:  # run.json's second writing: the report comes next
         try:
@@ -125,7 +126,7 @@ def _tmpfs_namespace() -> str | None:
 
 @pytest.mark.skipif(_tmpfs_namespace() is not None, reason=str(_tmpfs_namespace()))
 def test_a_full_disk_is_named_and_leaves_no_torn_json(tmp_path):
-    """A run on a 2 MB disk: the reason named the world's "Bad file descriptor" (ENOSPC was
+    """A run on a small disk (1 MB here, 2 MB in the issue): the reason named the world's "Bad file descriptor" (ENOSPC was
     only in agents' logs), the launcher's log pumps died with tracebacks, and report.json
     and summaries.json were left at 0 bytes. Now the reason names the full disk, and every
     JSON file is whole or absent. The disk is a tmpfs in a mount namespace of the test's
@@ -134,7 +135,7 @@ def test_a_full_disk_is_named_and_leaves_no_torn_json(tmp_path):
     mnt, kept = tmp_path / "disk", tmp_path / "kept"
     mnt.mkdir()
     script = (
-        f'mount -t tmpfs -o size=2m tmpfs "{mnt}" || exit 99; '
+        f'mount -t tmpfs -o size=1m tmpfs "{mnt}" || exit 99; '
         f'"$@" > "{tmp_path}/stdout" 2> "{tmp_path}/stderr"; code=$?; '
         f'cp -r "{mnt}/run" "{kept}"; exit $code'
     )
