@@ -126,11 +126,12 @@ def _tmpfs_namespace() -> str | None:
 
 @pytest.mark.skipif(_tmpfs_namespace() is not None, reason=str(_tmpfs_namespace()))
 def test_a_full_disk_is_named_and_leaves_no_torn_json(tmp_path):
-    """A run on a small disk (1 MB here, 2 MB in the issue): the reason named the world's "Bad file descriptor" (ENOSPC was
-    only in agents' logs), the launcher's log pumps died with tracebacks, and report.json
-    and summaries.json were left at 0 bytes. Now the reason names the full disk, and every
-    JSON file is whole or absent. The disk is a tmpfs in a mount namespace of the test's
-    own (no root needed); what was written is copied out before the namespace goes."""
+    """A run on a small disk (1 MB here, 2 MB in the issue): the reason named the world's
+    "Bad file descriptor" (ENOSPC was only in agents' logs), the launcher's log pumps died
+    with tracebacks, and report.json and summaries.json were left at 0 bytes. Now the
+    reason names the full disk, and every JSON file is whole or absent. The disk is a tmpfs
+    in a mount namespace of the test's own (no root needed); what was written is copied out
+    before the namespace goes."""
     path = _config(tmp_path, "single.toml")
     mnt, kept = tmp_path / "disk", tmp_path / "kept"
     mnt.mkdir()
