@@ -423,9 +423,10 @@ class GroundStation:
                         tlogs.append(w)
                 self._loop(pub_mission)
                 self._catch_up(tlogs)
-                # the world stops stepping: what it steps after this is no part of the run
-                over = {"reason": self.stop_reason or "stopped", "t_s": self._now_s()}
-                pub_over.put(json.dumps(over))
+                if not self._stop:  # the run ended on its own (not a signal, not the world):
+                    # the world stops stepping; what it steps after this is no part of the run
+                    over = {"reason": self.stop_reason, "t_s": self._now_s()}
+                    pub_over.put(json.dumps(over))
                 for s in subs:
                     s.undeclare()
         finally:
