@@ -213,3 +213,18 @@ def test_a_world_killed_with_sigkill_keeps_its_last_second(tmp_path):
     assert summary["sim_time_s"] > 10.0  # what was on disk before the kill is still there
     rows = (out / "truth.csv").read_text().splitlines()
     assert float(rows[-1].split(",")[0]) >= summary["sim_time_s"] - 0.01  # a truth period
+
+
+def test_a_tetherlab_folder_in_the_working_directory_is_not_what_the_run_starts(tmp_path):
+    """The launcher starts its children with `python -m tetherlab`, which puts the working
+    directory first on the import path: run from a folder holding another checkout's
+    tetherlab/, the children were that one. They are the installed tetherlab (-P)."""
+    decoy = tmp_path / "tetherlab"
+    decoy.mkdir()
+    (decoy / "__init__.py").write_text('raise SystemExit("the tetherlab/ of the folder")\n')
+    path = _config(tmp_path, "single.toml")
+    cmd = tetherlab_cmd() + ["run", str(path), "--out", str(tmp_path / "run"), "--no-plots"]
+    cmd += ["--duration", "2", "--set", "report.settle_s=1"]
+    run = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert json.loads((tmp_path / "run" / "run.json").read_text())["status"] == "completed"

@@ -39,7 +39,9 @@ PROTOCOL = {"READY", "BUSY", "STEPPING", "SUMMARY"}  # tetherlab.serve's lines i
 
 
 def tetherlab_argv(*args) -> list[str]:
-    return [sys.executable, "-m", "tetherlab", *[str(a) for a in args]]
+    # -P: the installed tetherlab, not a tetherlab/ folder in the working directory (another
+    # checkout there was imported instead)
+    return [sys.executable, "-P", "-m", "tetherlab", *[str(a) for a in args]]
 
 
 def _die_with_parent() -> None:
@@ -86,7 +88,7 @@ class ProcessGroup:
         self._witness = None
         if witness is not None:
             self._witness = subprocess.Popen(
-                [sys.executable, "-m", "tetherlab.gcs.watch", str(witness), str(os.getpid())],
+                [sys.executable, "-P", "-m", "tetherlab.gcs.watch", str(witness), str(os.getpid())],
                 stdin=subprocess.PIPE,
                 stdout=subprocess.DEVNULL,
                 start_new_session=True,  # a kill of the launcher's process group spares it
