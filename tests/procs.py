@@ -204,3 +204,16 @@ def scenario(
     path = tmp_path / name
     path.write_text(merge_toml(text, bus + extra))
     return path, endpoint
+
+
+def stop_station_once_recorded(gcs: Proc, events_file: Path, word: str) -> dict:
+    """A `tetherlab gcs` process's SUMMARY once `word` is in its events file: what was sent
+    before the sample that carries `word` has been handled by then (one ordered intake)."""
+    limit = time.monotonic() + 30
+    while word not in events_file.read_text():
+        assert gcs.p.poll() is None, "".join(gcs.stderr)[-2000:]
+        assert time.monotonic() < limit
+        time.sleep(0.05)
+    gcs.p.send_signal(signal.SIGINT)
+    assert gcs.p.wait(timeout=30) == 0, "".join(gcs.stderr)[-2000:]
+    return gcs.json_line("SUMMARY ")

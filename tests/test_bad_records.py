@@ -8,7 +8,7 @@ import json
 import time
 
 import pytest
-from procs import REPO, scenario, tetherlab
+from procs import REPO, scenario, stop_station_once_recorded, tetherlab
 
 from tetherlab.bus.keys import agent_summary_key, world_key
 from tetherlab.bus.session import declare_publisher, open_session
@@ -125,14 +125,7 @@ def test_a_forged_event_through_zenoh_is_dropped_by_the_ground_station(tmp_path)
             status.put(json.dumps({"sim_time_s": "x", "real_time_factor": 1.0}))
             summary.put(json.dumps({"uav": 1, "ticks": "x"}))
             events.put(json.dumps(TOUCHDOWN))  # after them: they have been handled by then
-            limit = time.monotonic() + 30
-            while "touchdown" not in (out / "events.jsonl").read_text():
-                assert gcs.p.poll() is None, "".join(gcs.stderr)[-2000:]
-                assert time.monotonic() < limit
-                time.sleep(0.05)
-            gcs.p.send_signal(2)
-            assert gcs.p.wait(timeout=30) == 0, "".join(gcs.stderr)[-2000:]
-            end = gcs.json_line("SUMMARY ")
+            end = stop_station_once_recorded(gcs, out / "events.jsonl", "touchdown")
     assert end["dropped_samples"] == {"events": 1, "status": 1, "agent summary": 1}
     stderr = "".join(gcs.stderr)
     assert "kind = 'phase': not an event the world sends" in stderr

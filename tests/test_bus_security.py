@@ -7,6 +7,7 @@ session against a real world process."""
 import json
 import queue
 import threading
+from contextlib import contextmanager
 
 import numpy as np
 import pytest
@@ -80,14 +81,21 @@ class Listener:
             return sum(k.endswith(suffix) for k in self.keys)
 
 
-def test_only_the_run_s_roles_reach_the_bus_and_each_only_its_part(tmp_path):
+@contextmanager
+def _secured_world(tmp_path, roles: list[str]):
+    """A real world process (scripted hover, realtime) on a secured bus whose CA signed
+    `roles`: (certs directory, endpoint, the run's key prefix, the world's Proc)."""
     certs = tmp_path / "certs"
-    make_certs(certs, roles_for(3))
+    make_certs(certs, roles)
     path, endpoint = scenario(tmp_path, bus_extra=f'certs_dir = "{certs}"', proto="tls")
-    run = load_config(path).scenario.bus.run
-    prefix = f"tetherlab/{run}"
+    prefix = f"tetherlab/{load_config(path).scenario.bus.run}"
     with tetherlab("world", path, "--script", "hold", "--realtime", "--duration", "120") as w:
         w.json_line("READY")
+        yield certs, endpoint, prefix, w
+
+
+def test_only_the_run_s_roles_reach_the_bus_and_each_only_its_part(tmp_path):
+    with _secured_world(tmp_path, roles_for(3)) as (certs, endpoint, prefix, w):
         gcs = open_session(endpoint, False, security=Security(certs, "gcs", 3))
         agent = open_session(endpoint, False, security=Security(certs, "agent1", 3))
         # a stranger: a certificate of its own CA for a role's name, and one with none
@@ -168,13 +176,8 @@ def test_a_certificate_of_the_run_s_ca_for_no_role_of_the_run_reaches_nothing(tm
     for 16 UAVs and used by a 3-UAV run) heard truth, UWB, status and every state, and its
     put on world/0/ended (or gcs/0/over) stopped the run. Now it hears and stops nothing,
     and the world counts it (bus_denied, in its status and its summary)."""
-    certs = tmp_path / "certs"
-    make_certs(certs, roles_for(3) + [name])  # the same CA signs the intruder
-    path, endpoint = scenario(tmp_path, bus_extra=f'certs_dir = "{certs}"', proto="tls")
-    run = load_config(path).scenario.bus.run
-    prefix = f"tetherlab/{run}"
-    with tetherlab("world", path, "--script", "hold", "--realtime", "--duration", "120") as w:
-        w.json_line("READY")
+    # the same CA signs the intruder
+    with _secured_world(tmp_path, roles_for(3) + [name]) as (certs, endpoint, prefix, w):
         gcs = open_session(endpoint, False, security=Security(certs, "gcs", 3))
         intruder = open_session(endpoint, False, security=Security(certs, name, 3))
         try:
@@ -211,19 +214,14 @@ def test_a_certificate_of_the_run_s_ca_for_no_role_of_the_run_reaches_nothing(tm
 def test_a_role_s_certificate_in_two_processes_at_once_is_counted(tmp_path):
     """A copied role key: the policy cannot tell the copy from the role, but the world sees
     two processes showing agent1's certificate at once, and says so (shared_roles)."""
-    certs = tmp_path / "certs"
-    make_certs(certs, roles_for(2))
-    path, endpoint = scenario(tmp_path, bus_extra=f'certs_dir = "{certs}"', proto="tls")
-    run = load_config(path).scenario.bus.run
-    with tetherlab("world", path, "--script", "hold", "--realtime", "--duration", "120") as w:
-        w.json_line("READY")
+    with _secured_world(tmp_path, roles_for(2)) as (certs, endpoint, prefix, w):
         sessions = [
             open_session(endpoint, False, security=Security(certs, role, 2))
             for role in ("gcs", "agent1", "agent1")
         ]
         try:
-            at_gcs = Witness(sessions[0], f"tetherlab/{run}/world/0/status")
-            status = _world_status_after(at_gcs, f"tetherlab/{run}", 2)
+            at_gcs = Witness(sessions[0], f"{prefix}/world/0/status")
+            status = _world_status_after(at_gcs, prefix, 2)
         finally:
             for s in sessions:
                 s.close()

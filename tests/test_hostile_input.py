@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 import pytest
-from procs import REPO, free_port, scenario, tetherlab
+from procs import REPO, free_port, scenario, stop_station_once_recorded, tetherlab
 
 from tetherlab.autopilot.process import Autopilot
 from tetherlab.bus import messages as m
@@ -66,14 +66,7 @@ def test_the_ground_station_survives_arrays_nulls_and_deep_json(tmp_path):
                 events.put(bad)
             # a world's event, as it sends one (1 kHz physics: step 1000)
             events.put(json.dumps({"t_s": 1.0, "step": 1000, "kind": "touchdown", "body": "uav1"}))
-            limit = time.monotonic() + 30
-            while "touchdown" not in (out / "events.jsonl").read_text():
-                assert gcs.p.poll() is None, "".join(gcs.stderr)[-2000:]
-                assert time.monotonic() < limit
-                time.sleep(0.05)
-            gcs.p.send_signal(2)
-            assert gcs.p.wait(timeout=30) == 0, "".join(gcs.stderr)[-2000:]
-            summary = gcs.json_line("SUMMARY ")
+            summary = stop_station_once_recorded(gcs, out / "events.jsonl", "touchdown")
     assert summary["dropped_samples"] == {"status": 4, "events": 4}
     lines = (out / "events.jsonl").read_text().splitlines()
     assert all(isinstance(json.loads(x), dict) for x in lines)
