@@ -203,7 +203,7 @@ def _report(run_cli, d):
 
 def test_a_clean_run_directory_has_no_skipped_records(run_cli, tmp_path):
     res, report, md = _report(run_cli, _run_dir(tmp_path / "run"))
-    assert report["skipped_records"] == {"counts": {}, "records": []}
+    assert report["skipped_records"] == {"counts": {}, "unfit": {}, "records": []}
     assert "skipped" not in res.stderr and "Skipped records" not in md
     assert report["uavs"][0]["mean_error_m"] == pytest.approx(0.01)
 
@@ -226,6 +226,8 @@ def test_report_skips_and_names_records_that_do_not_fit(run_cli, tmp_path):
     _insert(d / "agent1.csv", 10, "0.8,800,track," + ",".join(["x"] * 18) + "\r\n")
     _insert(d / "agent1.csv", 12, "0.9,900,hover," + ",".join(["0"] * 18) + "\r\n")
     _insert(d / "truth.csv", 5, "0.35,350\n")  # a row cut short, mid-file
+    row = (d / "truth.csv").read_text().splitlines()[7].split(",")
+    _insert(d / "truth.csv", 9, ",".join([*row[:-1], "inf"]) + "\n")  # parses, not finite
     res, report, md = _report(run_cli, d)
     skipped = {(r["file"], r["line"]) for r in report["skipped_records"]["records"]}
     assert skipped == {
@@ -236,18 +238,20 @@ def test_report_skips_and_names_records_that_do_not_fit(run_cli, tmp_path):
         ("agent1.csv", 10),
         ("agent1.csv", 12),
         ("truth.csv", 5),
+        ("truth.csv", 9),
     }
-    assert report["skipped_records"]["counts"] == {
-        "events.jsonl": 2,
-        "world_events.jsonl": 2,
-        "agent1.csv": 2,
-        "truth.csv": 1,
-    }
+    counts = {"events.jsonl": 2, "world_events.jsonl": 2, "agent1.csv": 2, "truth.csv": 2}
+    assert report["skipped_records"]["counts"] == counts
+    assert report["skipped_records"]["unfit"] == counts  # none of them torn
+    # data the report could not use: not a completed run
+    assert report["status"] == "degraded"
+    assert "recorded lines that do not fit their schema, left out {" in report["reason"]
     why = {(r["file"], r["line"]): r["why"] for r in report["skipped_records"]["records"]}
     assert "kind = 'phase'" not in why["events.jsonl", 3]  # the station's own kind...
     assert "key 't_s' = 'x'" in why["events.jsonl", 3]  # ...with a string for its time
     assert "key 'phase' = 'hover'" in why["agent1.csv", 12]
     assert "2 fields, the header has" in why["truth.csv", 5]
+    assert "= 'inf': not finite" in why["truth.csv", 9]
     for name, line in skipped:
         assert f"{d / name}:{line}: skipped" in res.stderr
         assert f"{name} line {line}" in md
@@ -275,4 +279,5 @@ def test_a_torn_last_line_is_skipped_and_said_so(run_cli, tmp_path):
         ("events.jsonl", 6),
     }
     assert all("torn last line" in r["why"] for r in records)
+    assert report["skipped_records"]["unfit"] == {}  # a kill's trace, not bad data
     assert report["sim_time_s"] == 20.0  # not the torn 20.1

@@ -175,7 +175,7 @@ def test_a_certificate_of_the_run_s_ca_for_no_role_of_the_run_reaches_nothing(tm
     any other certificate the run's CA signed (`mallory`, or `agent4` from a directory made
     for 16 UAVs and used by a 3-UAV run) heard truth, UWB, status and every state, and its
     put on world/0/ended (or gcs/0/over) stopped the run. Now it hears and stops nothing,
-    and the world counts it (bus_denied, in its status and its summary)."""
+    and the world counts it (bus_intruders, in its status and its summary)."""
     # the same CA signs the intruder
     with _secured_world(tmp_path, roles_for(3) + [name]) as (certs, endpoint, prefix, w):
         gcs = open_session(endpoint, False, security=Security(certs, "gcs", 3))
@@ -183,7 +183,14 @@ def test_a_certificate_of_the_run_s_ca_for_no_role_of_the_run_reaches_nothing(tm
         try:
             at_gcs = Witness(gcs, f"{prefix}/**")
             at_intruder = Listener(intruder, f"{prefix}/**")
-            presence = intruder.liveliness().declare_subscriber(f"{prefix}/**", lambda s: None)
+            seen_by_intruder: list[str] = []  # presences (liveliness tokens) of the run
+            presence = intruder.liveliness().declare_subscriber(
+                f"{prefix}/**", lambda s: seen_by_intruder.append(str(s.key_expr))
+            )
+            seen_by_gcs: list[str] = []  # agents' presences, as the station watches them
+            gcs_presence = gcs.liveliness().declare_subscriber(
+                f"{prefix}/agent/*/state", lambda s: seen_by_gcs.append(str(s.key_expr))
+            )
             at_gcs.wait_for("/world/0/truth", 20)
             assert at_intruder.keys == [], at_intruder.keys[:5]  # nothing of the run
             own = [f"{prefix}/world/0/ended", f"{prefix}/gcs/0/over", f"{prefix}/agent/1/state"]
@@ -192,22 +199,26 @@ def test_a_certificate_of_the_run_s_ca_for_no_role_of_the_run_reaches_nothing(tm
             token = intruder.liveliness().declare_token(f"{prefix}/agent/1/state")
             # the world steps on, over two of its statuses from now, and counts the intruder
             status = _world_status_after(at_gcs, prefix, 2)
-            assert status["bus_denied"] == {"strangers": {name: 1}}, status["bus_denied"]
+            assert status["bus_intruders"] == {"strangers": {name: 1}}, status["bus_intruders"]
             at_gcs.wait_for("/world/0/truth", 20)
+            # its forged presence of agent 1 is not taken: no agent runs, so none is seen
+            assert seen_by_gcs == [], seen_by_gcs
             token.undeclare()
             presence.undeclare()
+            gcs_presence.undeclare()
         finally:
             gcs.close()
             intruder.close()
         assert w.p.poll() is None  # the world still runs: no "run over" taken from it
         # nothing of the run reached it: what it heard is its own puts, delivered locally
         assert set(at_intruder.keys) <= set(own), at_intruder.keys[:5]
+        assert set(seen_by_intruder) <= {f"{prefix}/agent/1/state"}, seen_by_intruder[:5]
         assert at_gcs.heard("/world/0/ended") == 0 and at_gcs.heard("/gcs/0/over") == 0
         assert at_gcs.heard("/agent/1/state") == 0
         w.end()
         summary = w.json_line("SUMMARY ")
         assert not (summary["stop_reason"] or "").startswith("run over"), summary["stop_reason"]
-        assert summary["bus_denied"] == {"strangers": {name: 1}}
+        assert summary["bus_intruders"] == {"strangers": {name: 1}}
         assert any(f"for {name!r}, no role of this run" in line for line in w.stderr)
 
 
@@ -225,19 +236,19 @@ def test_a_role_s_certificate_in_two_processes_at_once_is_counted(tmp_path):
         finally:
             for s in sessions:
                 s.close()
-    assert status["bus_denied"] == {"shared_roles": {"agent1": 2}}
+    assert status["bus_intruders"] == {"shared_roles": {"agent1": 2}}
 
 
 def test_any_bus_refusal_makes_the_run_degraded_with_its_counts():
     from tetherlab.gcs.verdict import Status, judge
 
     denied = {"strangers": {"mallory": 1}}
-    run = {"status": "completed", "summaries": {"world": {"bus_denied": denied}, "gcs": {}}}
+    run = {"status": "completed", "summaries": {"world": {"bus_intruders": denied}, "gcs": {}}}
     report = {"uavs": [{"id": 1, "mean_error_m": 0.01}]}
     v = judge(run, report, {"report": {"max_mean_error_m": 0.5}})
     assert v.status is Status.DEGRADED
     assert v.reasons == ["world saw intruders on the secured bus {'strangers': {'mallory': 1}}"]
-    clean = {"status": "completed", "summaries": {"world": {"bus_denied": {}}, "gcs": {}}}
+    clean = {"status": "completed", "summaries": {"world": {"bus_intruders": {}}, "gcs": {}}}
     assert judge(clean, report, {"report": {"max_mean_error_m": 0.5}}).status is Status.COMPLETED
 
 
@@ -267,6 +278,10 @@ def test_certs_needs_the_uav_count_and_keeps_the_ca_key_out_of_the_roles_directo
     ca_cert.public_key().verify(
         agent4.signature, agent4.tbs_certificate_bytes, ec.ECDSA(agent4.signature_hash_algorithm)
     )
+    # back to 3 UAVs in the same directory: agent4's keys would lie about, unused
+    res = run_cli("certs", certs, "--uavs", 3)
+    assert res.returncode == 2, res.stderr
+    assert "beyond --uavs 3 (agent4.key, agent4.pem, autopilot4.key, autopilot4.pem)" in res.stderr
     # --ca-key elsewhere, and never inside DIR
     other = tmp_path / "other"
     offline = tmp_path / "offline" / "run-ca.key"
@@ -278,7 +293,7 @@ def test_certs_needs_the_uav_count_and_keeps_the_ca_key_out_of_the_roles_directo
     assert res.returncode == 2 and "is there but not" in res.stderr  # no ca.pem for that key
     # a directory of the old layout: refused by certs and by every role of a run
     ca_key.rename(certs / "ca.key")
-    res = run_cli("certs", certs, "--uavs", 3)
+    res = run_cli("certs", certs, "--uavs", 4)
     assert res.returncode == 2 and f"{certs / 'ca.key'}: the CA's key is in" in res.stderr
     with pytest.raises(BusError, match=f"{certs / 'ca.key'} is the CA's private key"):
         Security(certs, "world", 3).zenoh_config()

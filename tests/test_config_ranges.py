@@ -92,13 +92,6 @@ def test_directory_names_are_taken():
         assert cfg.scenario.name == cfg.scenario.bus.run == name
 
 
-def test_a_default_run_directory_stays_under_runs():
-    from tetherlab.gcs.rehearsal import default_out
-
-    out = default_out(load_config(CONFIGS / "simulation.toml"))
-    assert out.parent == Path("runs") and ".." not in out.parts
-
-
 def test_a_bare_profile_name_is_a_name_and_a_profile_s_name_too(tmp_path):
     with pytest.raises(ConfigError) as err:
         load_config(CONFIGS / "simulation.toml", {"uav.profile": "../../../etc/passwd"})

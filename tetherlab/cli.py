@@ -182,6 +182,24 @@ def cmd_certs(args) -> int:
         raise UsageError(f"tetherlab certs: {out} is not a directory")
     if args.uavs < 1:
         raise UsageError(f"--uavs {args.uavs}: a run flies at least one UAV")
+    # a directory made for more UAVs keeps their keys: certificates no run of N needs
+    beyond = sorted(
+        f.name
+        for f in (out.glob("*") if out.is_dir() else [])
+        if f.suffix in (".pem", ".key")
+        and any(
+            f.stem.startswith(k)
+            and f.stem[len(k) :].isdigit()
+            and int(f.stem[len(k) :]) > args.uavs
+            for k in ("agent", "autopilot")
+        )
+    )
+    if beyond:
+        raise UsageError(
+            f"tetherlab certs: {out} holds certificates of UAVs beyond --uavs {args.uavs} "
+            f"({', '.join(beyond[:4])}{', ...' if len(beyond) > 4 else ''}): remove them, "
+            "or use a directory of its own for this UAV count"
+        )
     hosts = args.host or ["127.0.0.1", "localhost"]
     ca_key = Path(args.ca_key) if args.ca_key else default_ca_key(out)
     try:

@@ -22,7 +22,6 @@ import math
 from typing import Annotated, Any, ClassVar, Literal
 
 from pydantic import (
-    BaseModel,
     ConfigDict,
     Field,
     ValidationError,
@@ -31,7 +30,7 @@ from pydantic import (
     model_validator,
 )
 
-from ..config import FAULT_KINDS
+from ..config import FAULT_KINDS, _key, _lookup, _Strict
 from .messages import MAX_TIME_MS, PHASES
 
 
@@ -56,9 +55,9 @@ Word = Annotated[str, Field(max_length=64)]  # a name: a mode, a scheduling clas
 Text = Annotated[str, Field(max_length=4096)]  # a sentence: a STATUSTEXT, a stop reason
 
 
-class _Record(BaseModel):
-    # as config.py's: no "1" -> 1 coercion (ints stand for floats), no nan or inf
-    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
+class _Record(_Strict):
+    """A record's schema: as a scenario's (no "1" -> 1 coercion, ints stand for floats, no
+    nan or inf, no unknown key)."""
 
 
 def _body_of_run(body: str, bodies: tuple[str, ...], info: ValidationInfo) -> str:
@@ -240,22 +239,6 @@ class AgentSummary(_Record):
 def _short(value: Any) -> str:
     text = repr(value)
     return text if len(text) <= 80 else text[:60] + f"... ({len(text)} characters)"
-
-
-def _key(loc: tuple) -> str:
-    parts = (
-        f"[{p}]" if isinstance(p, int) else f".{p}" if i else str(p) for i, p in enumerate(loc)
-    )
-    return "".join(parts)
-
-
-def _lookup(obj: Any, loc: tuple) -> Any:
-    for part in loc:
-        try:
-            obj = obj[part]
-        except (KeyError, IndexError, TypeError):
-            return None
-    return obj
 
 
 def _check(model: type[_Record], obj: Any, context: dict) -> dict:

@@ -209,17 +209,14 @@ def _watch_peers(session: zenoh.Session, security: Security, via_router: bool) -
     watch.listener = session.info.declare_link_events_listener(watch.on_link, history=True)
 
 
-def denied_counts(session: zenoh.Session | None = None) -> dict:
-    """What this process's secured sessions (or `session` alone) refused, by certificate
-    name: `strangers`, the processes whose certificate names no role of this run (the policy
-    refused everything they sent); `shared_roles`, a role's certificate shown by more than
-    one process at once (a copied key: the policy cannot tell them apart, so only the count
-    says it). Empty on an open bus, or when nothing was refused."""
+def intruder_counts() -> dict:
+    """The intruders this process's secured sessions saw, by certificate name: `strangers`,
+    the processes whose certificate names no role of this run (linked, and refused all they
+    send by the policy: what they tried is not seen); `shared_roles`, a role's certificate
+    shown by more than one process at once (a copied key: the policy cannot tell them apart,
+    so only the count says it). Empty on an open bus, or when no intruder linked."""
     with _WATCH_LOCK:
-        if session is None:
-            watches = list(_WATCHES.values())
-        else:
-            watches = [w for z, w in _WATCHES.items() if z == str(session.info.zid())]
+        watches = list(_WATCHES.values())
         strangers: dict[str, set[str]] = {}
         shared: dict[str, int] = {}
         for w in watches:

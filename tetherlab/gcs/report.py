@@ -58,11 +58,14 @@ class _RunFiles:
     def __init__(self, d: Path, n_uavs: int, physics_rate_hz: int):
         self.d, self.n, self.rate = d, n_uavs, physics_rate_hz
         self.counts: dict[str, int] = {}
+        self.unfit: dict[str, int] = {}  # skipped for what they hold (not torn last lines)
         self.named: list[dict] = []
         self._tables: dict[str, dict[str, np.ndarray]] = {}
 
     def skip(self, name: str, line: int, why: str) -> None:
         self.counts[name] = self.counts.get(name, 0) + 1
+        if why != TORN:
+            self.unfit[name] = self.unfit.get(name, 0) + 1
         if len(self.named) < NAMED_SKIPS:
             self.named.append({"file": name, "line": line, "why": why})
 
@@ -87,21 +90,55 @@ class _RunFiles:
         if not lines or lines[0][1].decode(errors="replace").rstrip("\r").split(",") != header:
             # read on against the columns it should have: a row that fits them is the run's
             self.skip(name, 1, f"not the table's header ({', '.join(header[:3])}, ...)")
-        rows = []
-        for no, raw in lines[1:]:
-            try:
-                fields = raw.decode().removesuffix("\r").split(",")
-                rows.append(schemas.table_row(header, fields, words=words, nan_ok=nan_ok))
-            except UnicodeDecodeError:
-                self.skip(name, no, "not UTF-8 text")
-            except schemas.RecordError as err:
-                self.skip(name, no, str(err))
-        cols = {
-            col: np.array([r[j] for r in rows], dtype=object if col in words else float)
-            for j, col in enumerate(header)
-        }
+        if not words:  # numbers only (truth, uwb: the long ones): checked as one array
+            cols = self._numbers(name, header, lines[1:])
+        else:
+            rows = [
+                r for no, raw in lines[1:] if (r := self._row(name, no, raw, header, words, nan_ok))
+            ]
+            cols = {
+                col: np.array([r[j] for r in rows], dtype=object if col in words else float)
+                for j, col in enumerate(header)
+            }
         self._tables[name] = cols
         return cols
+
+    def _row(self, name, no, raw, header, words=None, nan_ok=False) -> list | None:
+        """One row checked by its schema (schemas.table_row), or None, skipped and named."""
+        try:
+            fields = raw.decode().removesuffix("\r").split(",")
+            return schemas.table_row(header, fields, words=words, nan_ok=nan_ok)
+        except UnicodeDecodeError:
+            self.skip(name, no, "not UTF-8 text")
+        except schemas.RecordError as err:
+            self.skip(name, no, str(err))
+        return None
+
+    def _numbers(self, name, header, lines) -> dict[str, np.ndarray]:
+        """A table of numbers: each row parsed at once, the whole checked as one array
+        against schemas.table_row's rules (finite; t_s and step a time of the run); a row
+        that does not parse or fit goes through table_row, which names why it is skipped."""
+        rows, nos = [], []
+        for no, raw in lines:
+            fields = raw.split(b",")
+            if len(fields) == len(header):
+                try:
+                    rows.append([float(x) for x in fields])
+                    nos.append(no)
+                    continue
+                except ValueError:
+                    pass
+            self._row(name, no, raw, header)  # it raises the reason: skipped
+        arr = np.array(rows, dtype=float).reshape(len(rows), len(header))
+        ok = np.isfinite(arr).all(axis=1)
+        for col, limit in (("t_s", schemas.MAX_SIM_TIME_S), ("step", schemas.MAX_STEP)):
+            if col in header:
+                x = arr[:, header.index(col)]
+                ok &= (x >= 0.0) & (x <= limit)
+        for k in np.flatnonzero(~ok):
+            self._row(name, nos[k], lines[nos[k] - 2][1], header)
+        arr = arr[ok]
+        return {col: arr[:, j].copy() for j, col in enumerate(header)}
 
     def events(self, name: str, check) -> list[dict]:
         """An event log's events, each checked by `check` (a bus/schemas.py function)."""
@@ -117,7 +154,7 @@ class _RunFiles:
         return out
 
     def summary(self) -> dict:
-        return {"counts": self.counts, "records": self.named}
+        return {"counts": self.counts, "unfit": self.unfit, "records": self.named}
 
 
 def _interp(t, tt, values):
@@ -280,6 +317,9 @@ def compute_report(run_dir: Path) -> tuple[dict, dict]:
         },
         "events": events,
     }
+    if (d / "uwb.csv").is_file():  # read before the verdict, which counts what was skipped
+        files.table("uwb.csv")
+    report["skipped_records"] = files.summary()
     verdict = judge(run, report, sc)
     report["status"], report["reason"] = verdict.status.value, verdict.reason
     report["health"] = run_health(run)

@@ -35,7 +35,7 @@ from ..bus.session import (
     bus_links,
     bus_security,
     declare_publisher,
-    denied_counts,
+    intruder_counts,
     log_drop,
     on_departure,
     open_session,
@@ -453,7 +453,7 @@ class GroundStation:
             "lost_agents": sorted(self.lost),
             "receive_lag_ms": self.receive_lag.summary(),
             "dropped_samples": self.dropped,
-            "bus_denied": denied_counts(),  # intruders a secured bus refused (bus/session.py)
+            "bus_intruders": intruder_counts(),  # a secured bus's intruders (bus/session.py)
             "wall_time_s": time.monotonic() - wall0,
         }
         # every agent's summary as it came over the bus, and this one: the report's process

@@ -12,7 +12,7 @@ the run's invariants, checked on the report and on every process's summary:
   deadline misses, agents' ticks passed over; else `degraded`, with the figure);
 - a secured bus had no intruder: no peer whose certificate names no role of the run (the
   policy refused it everything) and no role's certificate in two processes at once
-  (`bus_denied` of the world and the ground station; else `degraded`: a run under attack
+  (`bus_intruders` of the world and the ground station; else `degraded`: a run under attack
   is not a good run, even one that flew well).
 
 Pure: dictionaries in, a Verdict out; the report and `tetherlab run` write it.
@@ -125,9 +125,13 @@ def judge(run: dict, report: dict, scenario: dict) -> Verdict:
     for name, s in sorted(summaries.items()):
         if name.startswith(("agent", "gcs")) and s and s.get("dropped_samples"):
             degraded.append(f"{name} dropped malformed bus samples {s['dropped_samples']}")
-    for name, s in sorted(summaries.items()):  # a secured bus's refusals (bus/session.py)
-        if s and s.get("bus_denied"):
-            degraded.append(f"{name} saw intruders on the secured bus {s['bus_denied']}")
+        if s and s.get("bus_intruders"):  # a secured bus's intruders (bus/session.py)
+            degraded.append(f"{name} saw intruders on the secured bus {s['bus_intruders']}")
+    # a record that does not fit its schema (not a torn last line: a kill's) is data the
+    # report could not use, as a dropped bus sample is
+    unfit = (report.get("skipped_records") or {}).get("unfit") or {}
+    if unfit:
+        degraded.append(f"recorded lines that do not fit their schema, left out {unfit}")
     if failed:
         return Verdict(Status.FAILED, failed + degraded)
     if degraded:

@@ -36,7 +36,7 @@ from ..bus.session import (
     bus_links,
     bus_security,
     declare_publisher,
-    denied_counts,
+    intruder_counts,
     log_drop,
     on_departure,
     open_session,
@@ -422,7 +422,7 @@ class World:
             "stalls": self.counters.stalls,
             "scheduling": self.scheduling,
             "dropped_commands": self.counters.dropped_commands,
-            "bus_denied": denied_counts(),  # intruders a secured bus refused (bus/session.py)
+            "bus_intruders": intruder_counts(),  # a secured bus's intruders (bus/session.py)
             # sim time with a rotor of the UAV at its full command (thrust saturated)
             "rotor_saturated_s": {
                 str(i + 1): float(k) / self.rate for i, k in enumerate(self.saturated_steps)
