@@ -13,7 +13,9 @@ the run's invariants, checked on the report and on every process's summary:
 - a secured bus had no intruder: no peer whose certificate names no role of the run (the
   policy refused it everything) and no role's certificate in two processes at once
   (`bus_intruders` of the world and the ground station; else `degraded`: a run under attack
-  is not a good run, even one that flew well).
+  is not a good run, even one that flew well);
+- every recorded line fits its schema (a torn last line aside: else `degraded`, the report
+  having left data out).
 
 Pure: dictionaries in, a Verdict out; the report and `tetherlab run` write it.
 """
