@@ -9,7 +9,10 @@ import numpy as np
 import pytest
 from procs import free_port, scenario, tetherlab
 
+from tetherlab import backends
+from tetherlab.backends import TimeMode
 from tetherlab.config import load_config
+from tetherlab.dialects import ARDUPILOT
 
 
 @pytest.mark.parametrize("dialect", ["ardupilot", "px4"])
@@ -216,7 +219,7 @@ def test_in_lockstep_a_tick_s_mavlink_goes_out_after_the_state_that_counts_it(tm
     agent.mav.mav.set_send_callback(agent._count_sent)
     agent.mav_write, conn.write = conn.write, agent._mav_write
     agent.pub_state = types.SimpleNamespace(put=lambda data: order.append(("state", data)))
-    agent.dialect = types.SimpleNamespace(name="ardupilot")
+    agent.dialect = ARDUPILOT
 
     with agent._state_first():
         agent._target(0b110000111111, acc=(0.1, 0.2, 0.3))
@@ -236,9 +239,14 @@ def test_in_lockstep_a_tick_s_mavlink_goes_out_after_the_state_that_counts_it(tm
     agent._target(0b110000111111)  # outside: at once
     assert len(order) == 4
     # a SITL's bridge waits for the release alone: its agent writes first, as before
-    agent.autopilot_counts_mavlink = False
+    agent.time_mode = TimeMode.LOCKSTEP_SIM_TIME
     with agent._state_first():
         agent._target(0b110000111111)
         assert len(order) == 5
     sitl = Agent(load_config(path), 1, sim_time_waits=True)
     assert not sitl.autopilot_counts_mavlink
+    for kind, mode in (("builtin", TimeMode.LOCKSTEP_GATED), ("px4", TimeMode.LOCKSTEP_SIM_TIME)):
+        assert Agent(load_config(path), 1, backend=backends.get(kind)).time_mode is mode
+    # PX4's offboard link: the backend names it, from [px4] instance_base
+    px4 = Agent(load_config(path, {"px4.instance_base": 3}), 2, backend=backends.get("px4"))
+    assert px4.mavlink_url == "udpin:127.0.0.1:14544"

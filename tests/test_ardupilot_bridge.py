@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from procs import free_instance_base, scenario, tetherlab
 
-from tetherlab.world import ardupilot_json as aj
+from tetherlab.backends.ardupilot import json_frames as aj
 
 CAPTURE = Path(__file__).parent / "data" / "ardupilot_json_capture.jsonl"
 FRAME_HZ = 1200

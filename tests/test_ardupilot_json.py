@@ -1,4 +1,4 @@
-"""ArduPilot SITL's JSON protocol, the world's side (tetherlab/world/ardupilot_json.py):
+"""ArduPilot SITL's JSON protocol, the world's side (tetherlab/backends/ardupilot/json_frames.py):
 packets built as SIM_JSON.cpp sends them, replies checked by its parser's rules."""
 
 import json
@@ -8,7 +8,7 @@ import struct
 import numpy as np
 import pytest
 
-from tetherlab.world import ardupilot_json as aj
+from tetherlab.backends.ardupilot import json_frames as aj
 
 
 def servo_packet(count, pwm, magic=aj.MAGIC_16, rate=400):

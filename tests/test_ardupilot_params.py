@@ -1,9 +1,9 @@
-"""ArduCopter parameter names across versions (tetherlab/ardupilot_params.py) and the
+"""ArduCopter parameter names across versions (tetherlab/backends/ardupilot/params.py) and the
 parameter files shipped for SITL."""
 
 import pytest
 
-from tetherlab.ardupilot_params import (
+from tetherlab.backends.ardupilot.params import (
     ParamFileError,
     canonical,
     defaults_text,

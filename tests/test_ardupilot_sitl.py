@@ -69,7 +69,7 @@ def test_simulation_flown_by_arducopter(tmp_path):
 
 def _param_names(parm_text: str) -> list[str]:
     """The names a defaults.parm holds, each old name counted as its parameter's."""
-    from tetherlab.ardupilot_params import canonical
+    from tetherlab.backends.ardupilot.params import canonical
 
     rows = [ln.split()[0] for ln in parm_text.splitlines() if ln.strip() and ln[0] != "#"]
     return [canonical(n) for n in rows]

@@ -289,7 +289,7 @@ def test_set_overrides_are_validated_like_the_files_keys(tmp_path):
 def test_ardupilot_param_file_matches_the_profiles(name):
     """The hover throttle ArduCopter starts from is the UAV's share of the weight over its
     thrust: the world's thrust is linear in throttle (MOT_THST_EXPO 0)."""
-    from tetherlab.gcs.backends import ardupilot_params
+    from tetherlab.backends.ardupilot.sitl import ardupilot_params
 
     cfg = load_config(CONFIGS / name)
     params = ardupilot_params(cfg)
@@ -302,7 +302,7 @@ def test_ardupilot_param_file_matches_the_profiles(name):
 
 
 def test_autopilot_choice_names_what_is_wrong(tmp_path):
-    from tetherlab.gcs.backends import parse_autopilot
+    from tetherlab.backends import parse_autopilot
     from tetherlab.gcs.rehearsal import resolve
 
     assert parse_autopilot(None, 3).kind == "builtin"
@@ -344,7 +344,7 @@ def test_overrides_reach_child_processes_unchanged():
 def test_sitl_frames_at_the_world_s_control_rate():
     """SITL's SIM_RATE_HZ is set from [ardupilot] control_rate_hz (800 Hz: two frames per
     400 Hz ArduCopter loop), and one that disagrees is refused by name."""
-    from tetherlab.gcs.backends import ardupilot_params
+    from tetherlab.backends.ardupilot.sitl import ardupilot_params
 
     cfg = load_config(CONFIGS / "simulation.toml")
     ap = cfg.scenario.ardupilot
@@ -445,8 +445,8 @@ def test_an_instance_of_a_run_without_px4_is_not_refused_for_px4_s_ports(tmp_pat
     """`tetherlab run configs/simulation.toml --instance 4` was refused ("px4.instance_base
     = 12: Input should be less than or equal to 9") with the built-in autopilot; PX4's own
     limit (its offboard ports move for instances 0..9 only) is its backend's to check."""
+    from tetherlab.backends.px4 import Px4
     from tetherlab.config import instance_overrides
-    from tetherlab.gcs.backends import Px4
 
     cfg = load_config(CONFIGS / "simulation.toml")
     over = instance_overrides(cfg, 4)

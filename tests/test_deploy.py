@@ -43,12 +43,12 @@ def test_every_compose_file_is_valid_compose_v2(tmp_path):
 
 def test_the_ardupilot_compose_makes_the_run_s_changes(tmp_path):
     """compose.ardupilot.yaml writes out by hand what `--autopilot ardupilot:PATH` does: the
-    scenario changes of the backend (gcs/backends.py) in every role's command, the world's
+    scenario changes of the backend (tetherlab/backends/) in every role's command, the world's
     ArduPilot driver, each SITL's arguments as sitl_argv makes them (its instance, system
     id, home, the defaults file, a wiped eeprom, the speed-up), the agents on SERIAL0 and
     the ground station on SERIAL1 of their UAV's SITL."""
+    from tetherlab.backends.ardupilot import Ardupilot, sitl_argv
     from tetherlab.config import load_config, set_args
-    from tetherlab.gcs.backends import Ardupilot, sitl_argv
 
     res = _config(STACKS[1], tmp_path, "--format", "json")
     assert res.returncode == 0, res.stderr

@@ -1,5 +1,5 @@
 """PX4 SITL's simulator interface, without a PX4 binary: the messages the world builds
-(world/px4_hil.py) decoded as PX4 decodes them, a short exchange recorded from a real PX4
+(backends/px4/hil.py) decoded as PX4 decodes them, a short exchange recorded from a real PX4
 SITL checked for the protocol's rules, and the world's PX4 driver (a real `tetherlab world`
 process on a real TCP link) driven by a client that replays PX4's recorded side."""
 
@@ -18,10 +18,10 @@ from procs import free_px4_base, scenario, tetherlab
 
 os.environ.setdefault("MAVLINK20", "1")
 from tetherlab import frames  # noqa: E402
+from tetherlab.backends.px4 import hil as ph  # noqa: E402
+from tetherlab.backends.px4.barometer import Barometer, isa_pressure_hpa, pressure_altitude_m  # noqa: E402
 from tetherlab.bus import messages as m  # noqa: E402
 from tetherlab.mavlink import mavlink2 as ml  # noqa: E402
-from tetherlab.world import px4_hil as ph  # noqa: E402
-from tetherlab.world.sensors import Barometer, isa_pressure_hpa, pressure_altitude_m  # noqa: E402
 
 RECORDED = Path(__file__).parent / "data" / "px4_sitl_exchange.jsonl"
 ORIGIN = (-35.363261, 149.165230, 584.0)
@@ -301,8 +301,9 @@ def test_the_run_writes_each_px4_an_airframe_of_its_uav_profile(tmp_path):
     frame and motor order, with PX4's yaw-moment sign (KM > 0: counter-clockwise, the
     world's spin -1), the profile's thrust and hover thrust, and the UAV's system id; a
     build without bin/px4, or instances past PX4's ten, is refused saying why."""
+    from tetherlab.backends import parse_autopilot
+    from tetherlab.backends.px4 import px4_params, px4_rootfs
     from tetherlab.config import ConfigError, load_config
-    from tetherlab.gcs.backends import parse_autopilot, px4_params, px4_rootfs
     from tetherlab.world.physics import ROTOR_SPIN, ROTOR_X_SIGN, ROTOR_Y_SIGN
 
     with pytest.raises(ConfigError, match="bin/px4"):

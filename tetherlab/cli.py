@@ -217,10 +217,11 @@ def cmd_certs(args) -> int:
 
 
 def cmd_ardupilot_params(args) -> int:
-    """The ArduCopter defaults of the scenario's UAVs (gcs/backends.sitl_argv writes the same
-    for `run`): for SITLs started elsewhere, in containers or on other hosts."""
-    from .ardupilot_params import defaults_text
-    from .gcs.backends import ardupilot_params
+    """The ArduCopter defaults of the scenario's UAVs (backends/ardupilot/sitl.sitl_argv
+    writes the same for `run`): for SITLs started elsewhere, in containers or on other
+    hosts."""
+    from .backends.ardupilot.params import defaults_text
+    from .backends.ardupilot.sitl import ardupilot_params
 
     cfg = _load(args)
     text = defaults_text(ardupilot_params(cfg))
@@ -347,7 +348,13 @@ def cmd_world(args) -> int:
         raise UsageError(f"--duration {args.duration}: must be positive")
     record = Path(args.record) if args.record else None
     w = cfg.scenario.world
-    drivers = _drivers(args.driver or [], cfg.n_uavs, list(w.scripted.uavs) if w.scripted else [])
+    specs, gate_agents = list(args.driver or []), args.gate_agents
+    if args.backend:  # the backend's driver flies every UAV, gated on the run's agents
+        driver = _backend(args.backend).driver()
+        if driver is None:
+            raise UsageError(f"--backend {args.backend}: its vehicles are not simulated")
+        specs, gate_agents = [*specs, f"{driver.kind}:all"], True
+    drivers = _drivers(specs, cfg.n_uavs, list(w.scripted.uavs) if w.scripted else [])
     return _serve(
         "world",
         lambda: World(
@@ -358,23 +365,33 @@ def cmd_world(args) -> int:
             record_dir=record,
             speedup=args.speedup,
             drivers=drivers,
-            gate_agents=args.gate_agents,
+            gate_agents=gate_agents,
             supervised=args.supervised,
             **_links(args),
         ),
     )
 
 
+def _backend(kind: str):
+    from . import backends
+
+    try:
+        return backends.get(kind)
+    except ConfigError as err:
+        raise UsageError(f"--backend {kind}: {err}") from None
+
+
 def _drivers(specs: list[str], n: int, scripted: list[int]) -> dict[str, list[int]]:
     """`--driver KIND:UAVS` (repeated) as {kind: UAVs}; an error names the flag's value."""
-    from .world.drivers import CHOOSABLE, assign
+    from .world.drivers import assign, choosable
 
     out: dict[str, list[int]] = {}
+    kinds = choosable()
     for spec in specs:
         kind, _, uavs = spec.partition(":")
-        if kind not in CHOOSABLE or not uavs:
+        if kind not in kinds or not uavs:
             raise UsageError(
-                f"--driver {spec!r}: expected KIND:UAVS, KIND one of {', '.join(CHOOSABLE)} "
+                f"--driver {spec!r}: expected KIND:UAVS, KIND one of {', '.join(kinds)} "
                 "and UAVS like 1,2,3 or 'all'"
             )
         out.setdefault(kind, []).extend(_uav_list(uavs, n, f"--driver {kind}:"))
@@ -432,6 +449,7 @@ def cmd_agent(args) -> int:
             args.id,
             mavlink_url=args.mavlink,
             controller=args.controller,
+            backend=_backend(args.backend or "builtin"),
             sim_time_waits=args.sim_time_waits,
             params_file=Path(args.params) if args.params else None,
             write_params=args.write_params,
@@ -462,7 +480,7 @@ def cmd_gcs(args) -> int:
 
 
 def cmd_run(args) -> int:
-    from .gcs.backends import parse_autopilot
+    from .backends import parse_autopilot
     from .gcs.rehearsal import Progress, default_out, rehearse, resolve
     from .gcs.report import build_report
 
@@ -879,6 +897,13 @@ def build_parser() -> argparse.ArgumentParser:
         "instance_base; bus (every UAV not named): `tetherlab autopilot` processes over Zenoh",
     )
     w.add_argument(
+        "--backend",
+        metavar="KIND",
+        help="fly every UAV with backend KIND's driver, gated on the run's agents (what "
+        "`tetherlab run --autopilot KIND` starts the world with): builtin, ardupilot, px4, "
+        "or a registered plugin's",
+    )
+    w.add_argument(
         "--gate-agents",
         action="store_true",
         help="the run has an agent per UAV: in lockstep step no hosted autopilot and answer no "
@@ -919,10 +944,16 @@ def build_parser() -> argparse.ArgumentParser:
     ag.add_argument("--mavlink", metavar="URL", help="the autopilot (pymavlink string)")
     ag.add_argument("--controller", choices=["eso", "pid"], help="default: [agent] controller")
     ag.add_argument(
+        "--backend",
+        metavar="KIND",
+        help="what flies this UAV (default builtin): the agent looks up how its time runs "
+        "against the autopilot and, where the backend fixes it, the autopilot's address",
+    )
+    ag.add_argument(
         "--sim-time-waits",
         action="store_true",
-        help="the autopilot is not gated on this agent (ArduPilot SITL): let sim time run "
-        "while waiting for it",
+        help="the autopilot is not gated on this agent (a SITL started by hand): let sim "
+        "time run while waiting for it, as --backend ardupilot and px4 do",
     )
     ag.add_argument(
         "--params",

@@ -25,6 +25,7 @@ from pydantic import (
     ConfigDict,
     Field,
     ValidationError,
+    create_model,
     field_validator,
 )
 
@@ -536,74 +537,6 @@ class AutopilotSection(_Strict):
     params: dict[str, ParamValue] = {}
 
 
-class ArdupilotSection(_Strict):
-    """ArduPilot SITL flying the UAVs (`tetherlab run --autopilot ardupilot:PATH`): how the
-    rehearsal changes the scenario for it (gcs/rehearsal.py) and how it starts SITL."""
-
-    # SITL's frame rate (its SIM_RATE_HZ, set from this) is the world's control rate.
-    # ArduCopter wants it above its 400 Hz loop: at 400 Hz frames its loop ran at 290 Hz and
-    # its pre-arm check refused ("Main loop slow"); at 800 Hz (two frames a loop) it ran at
-    # 400 Hz with fewer long loops than at SITL's default 1200 Hz, and each frame is a round
-    # trip through every SITL, so fewer frames are what makes three SITLs faster than real
-    # time (docs/vehicle-loop.md). Two physics steps a frame keep the step under 1 ms.
-    physics_rate_hz: Annotated[int, Field(ge=10, le=100_000)] = 1600
-    control_rate_hz: Annotated[int, Field(ge=100, le=100_000)] = 800
-    # ArduCopter starts on the ground and needs sim time to boot, converge its EKF, arm and
-    # take off (about 45 s to arm from a wiped eeprom): added to mission.track_at_s.
-    arming_allowance_s: TimeOffset = 75.0
-    # ArduCopter's lag from an acceleration target to the acceleration, for the agents' ESO
-    # (agent.autopilot_lag_s): longer than the built-in autopilot's (docs/agents.md).
-    autopilot_lag_s: Latency = 0.2
-    # The parameter file shipped for the UAV profile (tetherlab/profiles/ardupilot/<name>.parm)
-    # or a path; `params` then override single parameters.
-    param_file: str | None = None
-    params: dict[str, ParamValue] = {}
-    # Lockstep: SITL must not pace itself to the wall clock (the world paces, or not).
-    speedup: Speedup = 100.0
-    # UAV I is SITL instance -I{instance_base + I - 1}: its ports (MAVLink tcp 5760 + 10 k,
-    # JSON physics udp 9002 + 10 k, k the instance) move with it, so that two runs with
-    # ArduPilot can share a machine.
-    instance_base: Annotated[int, Field(ge=0, le=200)] = 0
-    # Where the world's JSON bridge listens for SITL (a SITL in another container or host:
-    # 0.0.0.0, or that interface's address)
-    json_bind: str = "127.0.0.1"
-    _check_json_bind = field_validator("json_bind")(_host)
-
-
-class Px4Section(_Strict):
-    """PX4 SITL flying the UAVs (`tetherlab run --autopilot px4:PATH`) through its simulator
-    interface (world/drivers/px4.py): how the rehearsal changes the scenario for it and how
-    it starts PX4 (gcs/backends.py)."""
-
-    # PX4 steps on each HIL_SENSOR at its IMU rate, 250 Hz: the world's control rate; four
-    # physics steps a frame keep the step at 1 ms
-    physics_rate_hz: Annotated[int, Field(ge=250, le=100_000)] = 1000
-    control_rate_hz: Literal[250] = 250
-    # PX4 starts on the ground and needs sim time to boot, align its EKF on GPS and arm:
-    # added to mission.track_at_s
-    arming_allowance_s: TimeOffset = 40.0
-    # PX4's lag from an acceleration setpoint to the acceleration, for the agents' ESO: not
-    # measured yet (ArduCopter's, measured, is 0.2 s; PX4's default jerk and tilt limits are
-    # of the same kind)
-    autopilot_lag_s: Latency = 0.15
-    # Parameters over the airframe the run writes from the UAV profile, common.params and a
-    # profile's own profiles/px4/<name>.params if one ships (gcs/backends.px4_params)
-    params: dict[str, ParamValue] = {}
-    # UAV I is PX4 instance -i{instance_base + I - 1}: simulator tcp 4560 + k, MAVLink udp
-    # 14540 + k (offboard) and 18570 + k (ground station), k the instance. PX4 sends the
-    # offboard link of every instance above 9 to one port (14549): a PX4 run refuses a k above
-    # 9 (gcs/backends.py). The key takes what `--instance K` makes of it (K times the UAV
-    # count), so a run of another autopilot on instance K is not refused for PX4's sake.
-    instance_base: Annotated[int, Field(ge=0, le=1000)] = 0
-    # Barometer (HIL_SENSOR's abs_pressure): white noise and a first-order drift
-    baro_noise_hpa: Pressure = 0.01  # ≈ 8 cm
-    baro_drift_hpa: Pressure = 0.02  # σ of the drift, correlated over baro_drift_tau_s
-    baro_drift_tau_s: Duration = 30.0
-    # GNSS for PX4's EKF when the scenario's position sensors are motion capture only (the
-    # agents still fly by those): this receiver profile feeds HIL_GPS
-    gnss_profile: str = "rtk"
-
-
 class EsoSection(_Strict):
     """Eq. 35's gains; defaults are section 5's (exponents: see agents/observer.py)."""
 
@@ -715,7 +648,9 @@ class FaultSection(_Strict):
     sensor: Literal["optitrack", "rtk", "gps"] | None = None
 
 
-class Scenario(_Strict):
+# The scenario's sections but its backends' (`scenario_model` adds theirs). No docstring:
+# the configuration reference prints a model's, and the top level has none.
+class ScenarioBase(_Strict):
     name: Name
     description: str = ""
     seed: Annotated[int, Field(ge=0)] = 0  # numpy's generators take no negative seed
@@ -738,12 +673,31 @@ class Scenario(_Strict):
     sensors: SensorsSection = SensorsSection()
     bus: BusSection = BusSection()
     autopilot: AutopilotSection = AutopilotSection()
-    ardupilot: ArdupilotSection = ArdupilotSection()
-    px4: Px4Section = Px4Section()
     agent: AgentSection = AgentSection()
     mission: MissionSection = MissionSection()
     report: ReportSection = ReportSection()
     faults: list[FaultSection] = []
+
+
+_SCENARIO_MODELS: dict[tuple, type[ScenarioBase]] = {}
+
+
+def scenario_model() -> type[ScenarioBase]:
+    """The scenario's schema: ScenarioBase and a section `[KIND]` for every registered backend
+    that has one (tetherlab/backends/), made once for each set of backends."""
+    from . import backends
+
+    sections = {k: b.section for k, b in backends.registered().items() if b.section is not None}
+    key = tuple((k, id(v)) for k, v in sections.items())
+    model = _SCENARIO_MODELS.get(key)
+    if model is None:
+        fields: dict[str, Any] = {k: (v, v()) for k, v in sections.items()}
+        model = create_model("Scenario", __base__=ScenarioBase, **fields)
+        _SCENARIO_MODELS[key] = model
+    return model
+
+
+Scenario = ScenarioBase  # the type of a loaded scenario (its backends' sections as attributes)
 
 
 @dataclass(frozen=True)
@@ -961,8 +915,8 @@ INSTANCE_SLOTS = 20  # UAVs per instance (MAVLink and SITL ports: 10 apart per U
 def instance_overrides(cfg: Config, k: int) -> dict[str, Any]:
     """The overrides that make run (or sitl) instance K share a machine with instances
     0..7 of the same scenario, as sim_vehicle.py's -I does: the Zenoh endpoint's port + K,
-    every MAVLink port and every ArduPilot SITL instance moved by 20 K UAV slots, PX4 SITL
-    instances by K times the UAV count."""
+    the built-in autopilots' MAVLink ports moved by 20 K UAV slots, and each backend's own
+    ports as it says (Backend.instance_overrides)."""
     if not 0 <= k < INSTANCES:
         raise ConfigError(f"--instance {k}: expected 0..{INSTANCES - 1}")
     if cfg.n_uavs > INSTANCE_SLOTS:
@@ -981,11 +935,12 @@ def instance_overrides(cfg: Config, k: int) -> dict[str, Any]:
         )
     over: dict[str, Any] = {
         "bus.world_endpoint": f"{proto}/{host}:{int(port) + k}",
-        "ardupilot.instance_base": sc.ardupilot.instance_base + INSTANCE_SLOTS * k,
-        # PX4's own ports stop moving with its instance above 9 (PX4_INSTANCES)
-        "px4.instance_base": sc.px4.instance_base + cfg.n_uavs * k,
         "bus.run": f"{sc.bus.run}-i{k}",
     }
+    from . import backends
+
+    for b in backends.registered().values():
+        over |= b.instance_overrides(cfg, k, INSTANCE_SLOTS)
     if sc.autopilot.tcp_base_port:
         over["autopilot.tcp_base_port"] = sc.autopilot.tcp_base_port + 10 * INSTANCE_SLOTS * k
     return over
@@ -1034,7 +989,7 @@ def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> Co
     path = Path(path)
     data = read_toml(path)
     _apply_overrides(data, overrides or {}, path)
-    sc: Scenario = _validate(Scenario, data, path)
+    sc: Scenario = _validate(scenario_model(), data, path)
     n = sc.uav.count
     has_payload = sc.payload.profile != "none"
     for section in ("tethers", "formation", "trajectory"):

@@ -45,7 +45,16 @@ same kinds. A name that becomes a directory or a bus key (`name`, `bus.run`, a p
 
 def _comments(cls) -> dict[str, str]:
     """Each field's comment in the class source: the lines just above it and the one at its
-    end, joined."""
+    end, joined; a field a base class declares, from that class's source (the scenario's
+    model is made at run time from its base and the backends' sections)."""
+    out: dict[str, str] = {}
+    for base in reversed(cls.__mro__):
+        if isinstance(base, type) and issubclass(base, BaseModel) and base is not BaseModel:
+            out |= _own_comments(base)
+    return out
+
+
+def _own_comments(cls) -> dict[str, str]:
     try:
         src = inspect.getsource(cls)
     except (OSError, TypeError):
@@ -192,7 +201,7 @@ def _section(key: str, cls: type[BaseModel], out: list[str], seen: set, many: bo
 
 def reference() -> str:
     out = [HEADER]
-    _section("", config.Scenario, out, set())
+    _section("", config.scenario_model(), out, set())
     return "\n".join(out).rstrip() + "\n"
 
 

@@ -6,6 +6,7 @@ these tables. Modes are named by what they do (GUIDED-like offboard control, hol
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
@@ -60,82 +61,135 @@ def px4_split(custom_mode: int) -> tuple[int, int]:
 BEHAVIOURS = ("offboard", "hold", "land", "takeoff", "stabilize", "auto", "rtl")
 
 
-@dataclass(frozen=True)
+def _ardupilot_mode(behaviour: str) -> int:
+    return COPTER_MODES[
+        {
+            "offboard": "GUIDED",
+            "hold": "LOITER",
+            "land": "LAND",
+            "takeoff": "GUIDED",
+            "stabilize": "STABILIZE",
+            "auto": "AUTO",
+            "rtl": "RTL",
+        }[behaviour]
+    ]
+
+
+def _px4_mode(behaviour: str) -> int:
+    main, sub = {
+        "offboard": ("OFFBOARD", 0),
+        "hold": ("AUTO", "LOITER"),
+        "land": ("AUTO", "LAND"),
+        "takeoff": ("AUTO", "TAKEOFF"),
+        "stabilize": ("STABILIZED", 0),
+        "auto": ("AUTO", "MISSION"),
+        "rtl": ("AUTO", "RTL"),
+    }[behaviour]
+    return px4_custom_mode(PX4_MAIN[main], PX4_AUTO_SUB[sub] if isinstance(sub, str) else 0)
+
+
+def _ardupilot_mode_name(custom_mode: int) -> str:
+    return next((k for k, v in COPTER_MODES.items() if v == custom_mode), f"MODE{custom_mode}")
+
+
+def _px4_mode_name(custom_mode: int) -> str:
+    main, sub = px4_split(custom_mode)
+    mn = next((k for k, v in PX4_MAIN.items() if v == main), f"MAIN{main}")
+    if mn == "AUTO":
+        return "AUTO." + next((k for k, v in PX4_AUTO_SUB.items() if v == sub), str(sub))
+    return mn
+
+
+@dataclass(frozen=True, eq=False)
 class Dialect:
+    """One firmware's MAVLink, and how a client flies it: every ArduPilot/PX4 difference the
+    agent and the built-in autopilot act on is a field here, so neither asks which it is."""
+
     name: str  # "ardupilot" or "px4"
     autopilot: int  # HEARTBEAT.autopilot
+    modes: dict  # behaviour -> custom_mode
+    # custom modes that fly as "hold" beside the hold behaviour's own (ArduCopter's POSHOLD and
+    # BRAKE); PX4's are by main mode alone (POSCTL, ALTCTL), any sub mode
+    also_hold: frozenset
+    also_hold_mains: frozenset
+    mode_name: Callable[[int], str]
+    # MAV_CMD_DO_SET_MODE's params 2 and 3: the custom mode whole (ArduPilot), or PX4's main
+    # and sub mode
+    mode_split: bool
+    # PX4 leaves OFFBOARD (or refuses it) without a stream of setpoints: the agent sends its
+    # last target again at every tick, and starts the stream before asking for the mode
+    streams_setpoints: bool
+    # ArduCopter takes off in GUIDED on MAV_CMD_NAV_TAKEOFF (param 7: the altitude above
+    # home); PX4 in OFFBOARD climbs to a position target (param 7 of its take-off command: AMSL)
+    takeoff_by_command: bool
+    takeoff_alt_amsl: bool
+    # ArduCopter's parameters the agents' acceleration targets depend on are checked by name
+    # (profiles/ardupilot/*.parm); another firmware's are not
+    checks_parameters: bool
+    boot_behaviour: str  # the built-in autopilot's mode at boot
+    # AUTOPILOT_VERSION.flight_sw_version the built-in autopilot reports in this dialect
+    flight_sw_version: int
 
     def custom_mode(self, behaviour: str) -> int:
-        if self.name == "ardupilot":
-            return COPTER_MODES[
-                {
-                    "offboard": "GUIDED",
-                    "hold": "LOITER",
-                    "land": "LAND",
-                    "takeoff": "GUIDED",
-                    "stabilize": "STABILIZE",
-                    "auto": "AUTO",
-                    "rtl": "RTL",
-                }[behaviour]
-            ]
-        main, sub = {
-            "offboard": ("OFFBOARD", 0),
-            "hold": ("AUTO", "LOITER"),
-            "land": ("AUTO", "LAND"),
-            "takeoff": ("AUTO", "TAKEOFF"),
-            "stabilize": ("STABILIZED", 0),
-            "auto": ("AUTO", "MISSION"),
-            "rtl": ("AUTO", "RTL"),
-        }[behaviour]
-        return px4_custom_mode(PX4_MAIN[main], PX4_AUTO_SUB[sub] if isinstance(sub, str) else 0)
+        return self.modes[behaviour]
 
     def behaviour(self, custom_mode: int) -> str | None:
-        """The behaviour a custom_mode selects, or None if this autopilot does not fly it."""
+        """The behaviour a custom_mode selects, or None if this autopilot does not fly it.
+        (ArduCopter's take-off is GUIDED's: the mode means offboard.)"""
         for b in BEHAVIOURS:
-            if self.custom_mode(b) == custom_mode and not (
-                self.name == "ardupilot" and b == "takeoff"
-            ):
+            if self.modes[b] == custom_mode and not (b == "takeoff" and self.takeoff_by_command):
                 return b
-        if self.name == "ardupilot" and custom_mode in (
-            COPTER_MODES["POSHOLD"],
-            COPTER_MODES["BRAKE"],
-        ):
+        if custom_mode in self.also_hold or px4_split(custom_mode)[0] in self.also_hold_mains:
             return "hold"
-        if self.name == "px4":
-            main, sub = px4_split(custom_mode)
-            if main in (PX4_MAIN["POSCTL"], PX4_MAIN["ALTCTL"]):
-                return "hold"
         return None
-
-    def mode_name(self, custom_mode: int) -> str:
-        if self.name == "ardupilot":
-            for k, v in COPTER_MODES.items():
-                if v == custom_mode:
-                    return k
-            return f"MODE{custom_mode}"
-        main, sub = px4_split(custom_mode)
-        mn = next((k for k, v in PX4_MAIN.items() if v == main), f"MAIN{main}")
-        if mn == "AUTO":
-            return "AUTO." + next((k for k, v in PX4_AUTO_SUB.items() if v == sub), str(sub))
-        return mn
 
     def do_set_mode_params(self, behaviour: str) -> tuple[float, float, float]:
         """MAV_CMD_DO_SET_MODE params 1-3 that select `behaviour`."""
         cm = self.custom_mode(behaviour)
-        if self.name == "ardupilot":
+        if not self.mode_split:
             return 1.0, float(cm), 0.0
         main, sub = px4_split(cm)
         return 1.0, float(main), float(sub)
 
     def custom_mode_from_command(self, p2: float, p3: float) -> int:
         i = lambda x: int(x) if x == x and abs(x) < 2**31 else 0  # noqa: E731 (NaN -> 0)
-        if self.name == "ardupilot":
-            return i(p2)
-        return px4_custom_mode(i(p2), i(p3))
+        return px4_custom_mode(i(p2), i(p3)) if self.mode_split else i(p2)
 
 
-ARDUPILOT = Dialect("ardupilot", MAV_AUTOPILOT_ARDUPILOTMEGA)
-PX4 = Dialect("px4", MAV_AUTOPILOT_PX4)
+def _version(major: int, minor: int, patch: int) -> int:
+    return (major << 24) | (minor << 16) | (patch << 8) | 255  # 255: a release
+
+
+ARDUPILOT = Dialect(
+    "ardupilot",
+    MAV_AUTOPILOT_ARDUPILOTMEGA,
+    modes={b: _ardupilot_mode(b) for b in BEHAVIOURS},
+    also_hold=frozenset({COPTER_MODES["POSHOLD"], COPTER_MODES["BRAKE"]}),
+    also_hold_mains=frozenset(),
+    mode_name=_ardupilot_mode_name,
+    mode_split=False,
+    streams_setpoints=False,
+    takeoff_by_command=True,
+    takeoff_alt_amsl=False,
+    checks_parameters=True,
+    boot_behaviour="stabilize",
+    flight_sw_version=_version(4, 5, 0),
+)
+PX4 = Dialect(
+    "px4",
+    MAV_AUTOPILOT_PX4,
+    modes={b: _px4_mode(b) for b in BEHAVIOURS},
+    also_hold=frozenset(),
+    also_hold_mains=frozenset({PX4_MAIN["POSCTL"], PX4_MAIN["ALTCTL"]}),
+    mode_name=_px4_mode_name,
+    mode_split=True,
+    streams_setpoints=True,
+    takeoff_by_command=False,
+    takeoff_alt_amsl=True,
+    checks_parameters=False,
+    boot_behaviour="hold",
+    flight_sw_version=_version(1, 15, 0),
+)
 DIALECTS = {"ardupilot": ARDUPILOT, "px4": PX4}
 
 

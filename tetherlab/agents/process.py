@@ -37,7 +37,9 @@ from pathlib import Path
 import numpy as np
 
 from .. import frames
-from ..ardupilot_params import names_of, read_parm, same_value
+from ..backends import AgentProfile, Backend, TimeMode
+from ..backends.ardupilot.params import names_of, read_parm, same_value
+from ..backends.builtin import Builtin
 from ..bus import messages as m
 from ..bus.keys import agent_key, agent_summary_key, ended_key, mission_key, world_key
 from ..bus.session import (
@@ -119,6 +121,7 @@ class Agent:
         router: str | None = None,
         mavlink_url: str | None = None,
         controller: str | None = None,
+        backend: type[Backend] = Builtin,
         sim_time_waits: bool = False,
         params_file: Path | None = None,
         write_params: bool = False,
@@ -131,8 +134,10 @@ class Agent:
         self.security = bus_security(cfg, f"agent{uav_id}")
         a = sc.agent
         self.controller = controller or a.controller
+        self.backend = backend
         port = sc.autopilot.tcp_base_port + 10 * (uav_id - 1)
-        self.mavlink_url = (mavlink_url or a.mavlink_url).format(port=port)
+        url = mavlink_url or backend.mavlink_url(cfg, uav_id) or a.mavlink_url
+        self.mavlink_url = url.format(port=port)
         self.rate = sc.world.physics_rate_hz
         self.tick_steps = self.rate // a.rate_hz
         self.period = self.tick_steps / self.rate
@@ -152,7 +157,11 @@ class Agent:
         self.position_latency_steps = next(
             (p.latency_steps(self.rate) for p in cfg.position_sensors if p.kind == src), 0
         )
-        self.wall_clock = src == "mavlink"  # a real vehicle: no world tick
+        profile = backend.agent
+        if sim_time_waits and profile.lockstep_time is TimeMode.LOCKSTEP_GATED:
+            profile = AgentProfile(lockstep_time=TimeMode.LOCKSTEP_SIM_TIME)
+        # docs/agents.md: how each mode waits, ticks and releases the world
+        self.time_mode = profile.time_mode(sc.world.mode, src)
         # its own position is read from LOCAL_POSITION_NED only without a world
         self.reads = AGENT_READS - (
             set() if self.wall_clock else {ml.MAVLINK_MSG_ID_LOCAL_POSITION_NED}
@@ -161,17 +170,6 @@ class Agent:
             (_position_sigma_m(p) for p in cfg.position_sensors if p.kind == src),
             MAVLINK_POSITION_SIGMA_M,
         )
-        # Realtime: the world paces to the wall clock and waits for no agent, so a tick this
-        # agent is late for is stale (`_catch_up`), and sim time runs while it waits.
-        self.realtime = sc.world.mode == "realtime" and not self.wall_clock
-        # An autopilot that is not gated on this agent (ArduPilot SITL) answers only as sim
-        # time runs, and in realtime sim time runs anyway: then every wait for it lets the
-        # world tick on (docs/agents.md).
-        self.sim_time_waits = (sim_time_waits or self.realtime) and not self.wall_clock
-        # Lockstep with the built-in autopilot: it answers no frame past the release before
-        # it has handled the mav_sent messages the state counts. A SITL's bridge waits for the
-        # release alone, so there the MAVLink must be in SITL's socket before the state.
-        self.autopilot_counts_mavlink = not self.sim_time_waits and not self.wall_clock
         self.geo_origin = (
             sc.autopilot.origin_lat_deg,
             sc.autopilot.origin_lon_deg,
@@ -248,6 +246,32 @@ class Agent:
         self.position_losses: list[list[float]] = []  # [from, to] sim s: no targets sent
         self.stop_reason: str | None = None
         self._stop = False
+
+    # The time mode's parts, as the flight asks them:
+    @property
+    def wall_clock(self) -> bool:
+        """A real vehicle: no world tick."""
+        return self.time_mode is TimeMode.WALL_CLOCK
+
+    @property
+    def realtime(self) -> bool:
+        """The world paces to the wall clock and waits for no agent, so a tick this agent is
+        late for is stale (`_catch_up`), and sim time runs while it waits."""
+        return self.time_mode is TimeMode.REALTIME
+
+    @property
+    def sim_time_waits(self) -> bool:
+        """An autopilot that is not gated on this agent (a SITL) answers only as sim time
+        runs, and in realtime sim time runs anyway: then every wait for it lets the world tick
+        on."""
+        return self.time_mode.waits_in_sim_time
+
+    @property
+    def autopilot_counts_mavlink(self) -> bool:
+        """Lockstep with the built-in autopilot: it answers no frame past the release before
+        it has handled the mav_sent messages the state counts. A SITL's bridge waits for the
+        release alone, so there the MAVLink must be in SITL's socket before the state."""
+        return self.time_mode.autopilot_counts_mavlink
 
     @property
     def t(self) -> float:
@@ -601,7 +625,7 @@ class Agent:
         """A target in the autopilot's local NED frame (from its GPS_GLOBAL_ORIGIN). PX4
         leaves OFFBOARD (or refuses it) without a stream of them: to a PX4 the last one is
         sent again at every tick that sends none (`_next_tick`)."""
-        if self.dialect.name == "px4":
+        if self.dialect.streams_setpoints:
             self.stream = (mask, pos, acc)
         self.target_sent = True
         origin = self.local_origin_enu if self.local_origin_enu is not None else np.zeros(3)
@@ -657,7 +681,7 @@ class Agent:
         checked."""
         if not self.required_params:
             return
-        if self.dialect.name != "ardupilot":
+        if not self.dialect.checks_parameters:
             self.params_report = {"checked": 0, "skipped": f"a {self.dialect.name} vehicle"}
             return
         # ArduCopter answers this too (its git hash); asked first, it spares tetherlab's own
@@ -877,7 +901,7 @@ class Agent:
         ready_s = self.cfg.scenario.agent.arm_timeout_s
         if not airborne:
             self._set_phase("takeoff")
-            if self.dialect.name == "px4":  # PX4 switches to OFFBOARD on a setpoint stream
+            if self.dialect.streams_setpoints:  # (PX4) OFFBOARD on a setpoint stream
                 self._target(VEL_ONLY)
                 for _ in range(5):
                     self._next_tick()
@@ -941,7 +965,7 @@ class Agent:
 
     def _takeoff(self, start: np.ndarray) -> None:
         alt = float(start[2] - self.pos[2])
-        if self.dialect.name == "ardupilot":
+        if self.dialect.takeoff_by_command:  # (ArduCopter) in GUIDED
             self._until_accepted(
                 "the take-off", 10.0, ml.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt
             )

@@ -589,11 +589,7 @@ class Autopilot:
                 0.0,
             )
         if name == "AUTOPILOT_VERSION":
-            ver = (
-                (4 << 24) | (5 << 16) | (0 << 8) | 255
-                if self.dialect.name == "ardupilot"
-                else (1 << 24) | (15 << 16) | (0 << 8) | 255
-            )
+            ver = self.dialect.flight_sw_version
             return ml.MAVLink_autopilot_version_message(
                 CAPABILITIES,
                 ver,
@@ -752,7 +748,7 @@ class Autopilot:
                 self.link.send(self.heartbeat())
         elif cmd == ml.MAV_CMD_NAV_TAKEOFF:
             alt = p[6]
-            if self.dialect.name == "px4" and math.isfinite(alt):
+            if self.dialect.takeoff_alt_amsl and math.isfinite(alt):
                 alt = alt - self.origin[2] - (v.home[2] if v.home is not None else 0.0)
             reason = v.takeoff(alt if math.isfinite(alt) else None)
             self.ack(peer, cmd, denied if reason else ok, reason)

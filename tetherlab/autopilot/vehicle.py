@@ -82,7 +82,7 @@ class Vehicle:
         self.thrust_max = float(thrust_max_n)
         self.params = params
         self.armed = False
-        self.behaviour = "stabilize" if dialect.name == "ardupilot" else "hold"
+        self.behaviour = dialect.boot_behaviour
         self.custom_mode = dialect.custom_mode(self.behaviour)
         self.landed_state = ON_GROUND
         self.loop = PositionLoop()

@@ -11,7 +11,7 @@ and report.json, report.md, plots/ (tetherlab.gcs.report). With ArduPilot SITL:
 ardupilot<I>/ (SITL's working directory: eeprom.bin, its dataflash logs, defaults.parm) and
 ardupilot_json.jsonl (the first frames of each UAV's JSON-backend exchange).
 
-Autopilots (`--autopilot`, one backend each in tetherlab/gcs/backends.py): "builtin"
+Autopilots (`--autopilot`, one backend each in tetherlab/backends/): "builtin"
 (tetherlab's, one process per UAV); "ardupilot:PATH" (one ArduCopter SITL per UAV, physics
 through the world's JSON bridge); "mavlink:URL,..."
 (autopilots already running elsewhere, one URL per UAV: real vehicles or SITL started by
@@ -30,10 +30,11 @@ from datetime import datetime
 from pathlib import Path
 
 from ..autopilot.params import scenario_params
+from ..backends import Backend
+from ..backends.builtin import Builtin
 from ..config import Config, ConfigError, check_mission_fits_plan, load_config, set_args
 from ..files import Reserve, disk_full_note, write_atomic
 from ..scenario import formation_moves, plan_scenario
-from .backends import Backend, Builtin
 from .launcher import ProcessGroup, tetherlab_argv
 from .station import ALL_LANDED
 

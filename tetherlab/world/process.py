@@ -48,9 +48,10 @@ from ..records import truth_columns
 from ..scenario import flight_altitude_m, mean_airspeed_m_s
 from ..sched import ask_fifo, ask_nice, freeze_start_up_objects
 from ..serve import announce
+from . import drivers as vehicle_drivers
 from . import physics as ph
 from .disturbance import GaussMarkovForce
-from .drivers import DRIVERS, Counters, WorldPort, assign
+from .drivers import Counters, WorldPort, assign
 from .sensors import Snapshot, make_sensors
 from .sensors import compile_kernels as compile_sensor_kernels
 from .system import Physics, initial_state, params_from_config
@@ -131,7 +132,8 @@ class World:
         )
         scripted = list(w.scripted.uavs) if w.scripted else []
         self.assignment = assign(n, scripted, drivers or {})  # ValueError names the flag
-        self.drivers = [DRIVERS[k](self.port, uavs) for k, uavs in self.assignment.items()]
+        kinds = vehicle_drivers.drivers()
+        self.drivers = [kinds[k](self.port, uavs) for k, uavs in self.assignment.items()]
         self.driver_of = {u: d for d in self.drivers for u in d.uavs}
         self.counters.lockstep_timeouts = {u: 0 for d in self.drivers if d.answers for u in d.uavs}
         self.rotor_cmd = self.physics.hover_command()

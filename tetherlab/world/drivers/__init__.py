@@ -1,34 +1,44 @@
 """World-side vehicle drivers: one per way a UAV's actuator commands reach the physics.
 
+The world's own:
 - `bus` (commands.py): tetherlab autopilot processes over Zenoh (every UAV not named);
-- `hosted` (hosted.py): tetherlab's autopilots stepped in the world's process;
-- `ardupilot` (ardupilot.py): ArduCopter SITL through its JSON physics backend;
-- `px4` (px4.py): PX4 SITL through its simulator interface (HIL_SENSOR / HIL_ACTUATOR_CONTROLS);
 - `scripted` (scripted.py): the world's own controller on truth ([world.scripted]).
 
-The world loop calls each driver's hooks (base.py) and never asks which kind it has. A new
-way to fly is a module here with a `Driver` subclass and an entry in DRIVERS; the run-side
-half (which processes to start) is its backend in gcs/backends.py (docs/world.md, "Vehicle
-drivers").
+And each backend's (tetherlab/backends/<kind>/driver.py, `Backend.driver()`): `hosted`
+(the built-in autopilots stepped in the world's process), `ardupilot` (ArduCopter SITL
+through its JSON physics backend), `px4` (PX4 SITL through its simulator interface), and
+any a registered plugin brings.
+
+The world loop calls each driver's hooks (base.py) and never asks which kind it has
+(docs/world.md, "Vehicle drivers"; docs/backends.md, adding one).
 """
 
 from __future__ import annotations
 
-from .ardupilot import ArdupilotSitl
 from .base import Counters, Driver, WorldPort
 from .commands import BusAutopilots
-from .hosted import HostedAutopilots
-from .px4 import Px4Sitl
 from .scripted import Scripted
 
-DRIVERS: dict[str, type[Driver]] = {
-    d.kind: d for d in (BusAutopilots, HostedAutopilots, ArdupilotSitl, Px4Sitl, Scripted)
-}
 DEFAULT = "bus"  # a UAV that no flag and no [world.scripted] names
-# the kinds `world --driver` names (scripted UAVs are the scenario's, [world.scripted])
-CHOOSABLE = [k for k in DRIVERS if k != "scripted"]
 
-__all__ = ["DRIVERS", "DEFAULT", "CHOOSABLE", "Counters", "Driver", "WorldPort", "assign"]
+__all__ = ["DEFAULT", "Counters", "Driver", "WorldPort", "assign", "choosable", "drivers"]
+
+
+def drivers() -> dict[str, type[Driver]]:
+    """{kind: Driver class}: the world's own and every registered backend's."""
+    from ... import backends
+
+    out: dict[str, type[Driver]] = {d.kind: d for d in (BusAutopilots, Scripted)}
+    for b in backends.registered().values():
+        d = b.driver()
+        if d is not None:
+            out[d.kind] = d
+    return out
+
+
+def choosable() -> list[str]:
+    """The kinds `world --driver` names (scripted UAVs are the scenario's, [world.scripted])."""
+    return [k for k in drivers() if k != "scripted"]
 
 
 def assign(n: int, scripted: list[int], chosen: dict[str, list[int]]) -> dict[str, list[int]]:
@@ -36,9 +46,10 @@ def assign(n: int, scripted: list[int], chosen: dict[str, list[int]]) -> dict[st
     (from `world --driver KIND:UAVS`), the rest by DEFAULT. A UAV named twice, or a
     scripted one named, is a ValueError that says which."""
     owner = dict.fromkeys(scripted, "scripted")
+    kinds = choosable()
     for kind, uavs in chosen.items():
-        if kind not in CHOOSABLE:
-            raise ValueError(f"--driver {kind}: not one of {', '.join(CHOOSABLE)}")
+        if kind not in kinds:
+            raise ValueError(f"--driver {kind}: not one of {', '.join(kinds)}")
         for u in uavs:
             if not 1 <= u <= n:
                 raise ValueError(f"--driver {kind}: UAV {u} is not in the scenario's 1..{n}")

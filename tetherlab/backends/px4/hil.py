@@ -1,6 +1,6 @@
 """PX4 SITL's simulator interface (PX4's simulator_mavlink module), as the world's side of it:
 pure functions from the world's state and samples to the MAVLink messages PX4 reads, and from
-its actuator message to rotor commands. No sockets (drivers/px4.py does the I/O).
+its actuator message to rotor commands. No sockets (driver.py does the I/O).
 
 PX4 instance i is the TCP client: it connects to 127.0.0.1:4560 + i and retries; the world
 listens. PX4's clock is HIL_SENSOR's time_usec (id 0): each one is a lockstep step, and once
@@ -16,9 +16,9 @@ import math
 
 import numpy as np
 
-from ..frames import enu_to_geodetic
-from ..mavlink import mavlink2 as ml
-from .sensors import pressure_altitude_m
+from ...frames import enu_to_geodetic
+from ...mavlink import mavlink2 as ml
+from .barometer import pressure_altitude_m
 
 BASE_PORT = 4560  # PX4 -i i connects to 4560 + i
 SENSOR_RATE_HZ = 250  # PX4's lockstep rate with an external simulator (its IMU rate)

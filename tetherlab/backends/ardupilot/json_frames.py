@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..model.tension import GRAVITY_M_S2
+from ...model.tension import GRAVITY_M_S2
 
 MAGIC_16 = 18458
 MAGIC_32 = 29569

@@ -1,5 +1,5 @@
-"""PX4 SITL through its simulator interface (world/px4_link.py, the messages in
-world/px4_hil.py): one PX4 instance per UAV, -i{b + I - 1} with b = [px4] instance_base,
+"""PX4 SITL through its simulator interface (link.py, the messages in
+hil.py): one PX4 instance per UAV, -i{b + I - 1} with b = [px4] instance_base,
 connecting to tcp 4560 + b + I - 1.
 
 PX4 boots on its own clock first: until its first HIL_ACTUATOR_CONTROLS it does not answer
@@ -25,10 +25,10 @@ from ...bus import messages as m
 from ...frames import EARTH_FIELD_ENU_GAUSS
 from ...mavlink import mavlink2 as ml
 from ...model.tension import GRAVITY_VEC_M_S2
-from .. import px4_hil as ph
-from ..px4_link import Px4Link
-from ..sensors import Barometer
-from .base import Driver
+from ...world.drivers.base import Driver
+from . import hil as ph
+from .barometer import Barometer
+from .link import Px4Link
 
 PREROLL_BURST = 50  # most pre-roll sensor messages per call (a late wait catches up)
 

@@ -1,5 +1,5 @@
 """The world's end of ArduPilot SITL's JSON physics backend: one UDP socket per UAV flown by
-an ArduCopter SITL (the protocol itself is in ardupilot_json.py).
+an ArduCopter SITL (the protocol itself is in json_frames.py).
 
 SITL instance -I{b+I-1} sends a servo packet to 9002 + 10 (b + I - 1) (b = [ardupilot]
 instance_base) and blocks until it has a reply; it then advances its clock to the reply's
@@ -10,7 +10,7 @@ ArduPilot's own multi-vehicle SITL does not give.
 
 A repeated frame count is a resend (SITL lost or could not parse the reply): the last reply
 is sent again, the world does not step. A lower count is a restarted SITL: the world resets
-that vehicle (drivers/ardupilot.py handles `restarted`).
+that vehicle (driver.py handles `restarted`).
 
 A receiver thread fills `fresh` under the world's condition; the world loop waits on it,
 `take`s the packets, steps, and `reply`s.
@@ -25,7 +25,7 @@ import socket
 import threading
 import time
 
-from . import ardupilot_json as aj
+from . import json_frames as aj
 
 log = logging.getLogger("tetherlab.world.json")
 CAPTURE_FRAMES = 2000  # per UAV: a capture is a sample of the exchange, not a recording

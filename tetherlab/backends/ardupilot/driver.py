@@ -1,5 +1,5 @@
-"""ArduCopter SITL through its JSON physics backend (world/json_bridge.py, the protocol in
-world/ardupilot_json.py): one SITL instance per UAV, -I{b + I - 1} with b = [ardupilot]
+"""ArduCopter SITL through its JSON physics backend (json_bridge.py, the protocol in
+json_frames.py): one SITL instance per UAV, -I{b + I - 1} with b = [ardupilot]
 instance_base, on udp 9002 + 10 (b + I - 1).
 
 SITL blocks on its reply, in both modes: each new servo packet is one frame, answered after
@@ -16,9 +16,9 @@ import time
 
 import numpy as np
 
-from .. import ardupilot_json as aj
-from ..json_bridge import JsonBridge
-from .base import Driver
+from ...world.drivers.base import Driver
+from . import json_frames as aj
+from .json_bridge import JsonBridge
 
 
 class ArdupilotSitl(Driver):

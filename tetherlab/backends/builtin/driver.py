@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from ...autopilot.host import AutopilotHost
 from ...autopilot.process import compile_kernels
-from .commands import CommandDriver
+from ...world.drivers.commands import CommandDriver
 
 
 class HostedAutopilots(CommandDriver):

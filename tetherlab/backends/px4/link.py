@@ -1,12 +1,12 @@
 """The world's end of PX4 SITL's simulator link: one TCP listener per UAV flown by PX4 (the
-protocol's messages are in px4_hil.py).
+protocol's messages are in hil.py).
 
 PX4 instance b + I - 1 connects to 4560 + b + I - 1 and retries until it can; it sends
 HEARTBEAT, a COMMAND_LONG asking for HIL_STATE_QUATERNION, then one HIL_ACTUATOR_CONTROLS per
 HIL_SENSOR once its modules run. A receiver thread parses what each PX4 sends and keeps, under
 the world's condition, the newest actuator message of each UAV; the world sends on the
 world's thread. A second connection on a UAV's port is a restarted PX4: it replaces the first
-(drivers/px4.py resets that vehicle). PX4 does not reconnect on its own after its link
+(driver.py resets that vehicle). PX4 does not reconnect on its own after its link
 closes: one PX4 process per UAV per run.
 """
 
@@ -18,8 +18,8 @@ import socket
 import threading
 from dataclasses import dataclass, field
 
-from ..mavlink import mavlink2 as ml
-from . import px4_hil as ph
+from ...mavlink import mavlink2 as ml
+from . import hil as ph
 
 log = logging.getLogger("tetherlab.world.px4")
 CAPTURE_MESSAGES = 4000  # per UAV and direction: a sample of the exchange, not a recording

@@ -1,0 +1,115 @@
+"""The backends: one package per way of flying the UAVs, and their registry.
+
+- `builtin`: tetherlab's own autopilots, stepped in the world's process;
+- `ardupilot`: one ArduCopter SITL per UAV, through the world's JSON physics bridge;
+- `px4`: one PX4 SITL per UAV, through the world's simulator link;
+- `mavlink`: vehicles flown elsewhere (real ones, SITL started by hand): no world.
+
+Each is a `Backend` (base.py) registered here by its kind. Backends of other packages
+register the same way: a module named in the environment variable TETHERLAB_BACKENDS
+(comma-separated module names, imported by every process, so children see the same
+registry), or an entry point in the group `tetherlab.backends` naming a Backend subclass.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+from importlib.metadata import entry_points
+
+from ..config import ConfigError
+from .ardupilot import Ardupilot
+from .base import AgentProfile, Backend, TimeMode, tlog_args
+from .builtin import Builtin
+from .mavlink import Mavlink
+from .px4 import Px4
+
+PLUGINS_ENV = "TETHERLAB_BACKENDS"
+ENTRY_POINT_GROUP = "tetherlab.backends"
+
+_REGISTRY: dict[str, type[Backend]] = {}
+_plugins_loaded = False
+
+
+def register(backend: type[Backend]) -> type[Backend]:
+    """Make `backend` what `--autopilot KIND` and `--backend KIND` name (usable as a class
+    decorator). A kind registered twice by different classes is refused."""
+    kind = backend.kind
+    if not kind or not kind.isidentifier():
+        raise ConfigError(f"backend {backend.__name__}: kind {kind!r} is not a name")
+    have = _REGISTRY.get(kind)
+    if have is not None and have is not backend:
+        raise ConfigError(
+            f"backend {backend.__module__}.{backend.__name__}: kind {kind!r} is "
+            f"{have.__module__}.{have.__name__}'s already"
+        )
+    _REGISTRY[kind] = backend
+    return backend
+
+
+for _b in (Builtin, Ardupilot, Px4, Mavlink):
+    register(_b)
+
+
+def load_plugins() -> None:
+    """Import the modules TETHERLAB_BACKENDS names and the entry points of the group
+    `tetherlab.backends` (once); an import that fails names the variable and the module."""
+    global _plugins_loaded
+    if _plugins_loaded:
+        return
+    _plugins_loaded = True
+    for name in filter(None, (s.strip() for s in os.environ.get(PLUGINS_ENV, "").split(","))):
+        try:
+            importlib.import_module(name)
+        except Exception as err:  # noqa: BLE001 - any failure of a plugin is the user's to see
+            raise ConfigError(
+                f"{PLUGINS_ENV}: module {name!r} does not import: {type(err).__name__}: {err}"
+            ) from err
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        try:
+            backend = ep.load()
+        except Exception as err:  # noqa: BLE001
+            raise ConfigError(
+                f"entry point {ep.name} = {ep.value} ({ENTRY_POINT_GROUP}) does not load: "
+                f"{type(err).__name__}: {err}"
+            ) from err
+        register(backend)
+
+
+def registered() -> dict[str, type[Backend]]:
+    """{kind: Backend class}, the plugins' included."""
+    load_plugins()
+    return dict(_REGISTRY)
+
+
+def get(kind: str) -> type[Backend]:
+    known = registered()
+    if kind not in known:
+        raise ConfigError(f"backend {kind!r}: not one of {', '.join(known)}")
+    return known[kind]
+
+
+def parse_autopilot(spec: str | None, n_uavs: int, write_params: bool = False) -> Backend:
+    """`--autopilot KIND[:ARGS]` (builtin | ardupilot:PATH | px4:PATH | mavlink:URL,...)."""
+    kind, _, rest = (spec or "builtin").partition(":")
+    known = registered()
+    if write_params and kind != "mavlink":
+        raise ConfigError("--write-params: only with --autopilot mavlink:URL,...")
+    backend = known.get(kind)
+    if backend is None or (backend.args_usage and not rest):
+        usage = ", ".join(f"{k}:{b.args_usage}" if b.args_usage else k for k, b in known.items())
+        raise ConfigError(f"--autopilot {spec!r}: expected {usage}")
+    return backend.parse(rest, n_uavs, write_params)
+
+
+__all__ = [
+    "AgentProfile",
+    "Backend",
+    "TimeMode",
+    "get",
+    "load_plugins",
+    "parse_autopilot",
+    "register",
+    "registered",
+    "tlog_args",
+]
