@@ -66,7 +66,7 @@ def repo() -> Path:
 LAYERS = ("unit", "process", "sitl")
 PROCESS_FIXTURES = {"run_cli"}
 # names (attributes, or imported in a test's body) that mean a process or a socket wherever
-# they come from: tetherlab.gcs.launcher's ProcessGroup starts its children
+# they come from: tetherlab.runtime.launcher's ProcessGroup starts its children
 PROCESS_ATTRS = {"Popen", "open_session", "mavlink_connection", "create_connection", "ProcessGroup"}
 
 

@@ -248,5 +248,5 @@ def test_in_lockstep_a_tick_s_mavlink_goes_out_after_the_state_that_counts_it(tm
     for kind, mode in (("builtin", TimeMode.LOCKSTEP_GATED), ("px4", TimeMode.LOCKSTEP_SIM_TIME)):
         assert Agent(load_config(path), 1, backend=backends.get(kind)).time_mode is mode
     # PX4's offboard link: the backend names it, from [px4] instance_base
-    px4 = Agent(load_config(path, {"px4.instance_base": 3}), 2, backend=backends.get("px4"))
-    assert px4.mavlink_url == "udpin:127.0.0.1:14544"
+    px4 = Agent(load_config(path, {"px4.instance_base": 3}), 1, backend=backends.get("px4"))
+    assert px4.mavlink_url == "udpin:127.0.0.1:14543"

@@ -17,8 +17,8 @@ import pytest
 from conftest import tetherlab_cmd
 from procs import REPO, Proc, free_port
 
-from tetherlab import netns
 from tetherlab.bus.router import router_argv, router_env, router_kind, router_marker
+from tetherlab.runtime import netns
 
 COMPOSE = Path(sys.executable).parent / "docker-compose"
 DOCKER = REPO / "docker"

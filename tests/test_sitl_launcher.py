@@ -57,11 +57,11 @@ def test_a_ready_line_survives_a_noisy_third_party_print(tmp_path):
     """pymavlink prints connection errors on stdout without a newline from its own threads
     ("[Errno 111] Connection refusedREADY {...}" broke the ground station's start). Protocol
     lines travel on the launcher's control pipe, where nothing else writes."""
-    from tetherlab.gcs.launcher import ProcessGroup
+    from tetherlab.runtime.launcher import ProcessGroup
 
     noisy = (
         "import sys, threading\n"
-        "from tetherlab.serve import announce\n"
+        "from tetherlab.runtime.serve import announce\n"
         "def noise():\n"
         "    for _ in range(20000):\n"
         "        sys.stdout.write('[Errno 111] Connection refused')\n"
@@ -87,7 +87,7 @@ def test_a_ready_line_survives_a_noisy_third_party_print(tmp_path):
 def test_a_second_signal_kills_what_the_first_could_not_stop(tmp_path):
     """stop_all waits for clean ends (SIGINT) up to its timeout; the launcher's `hurry`
     (set by a second Ctrl-C) kills what is left at once."""
-    from tetherlab.gcs.launcher import ProcessGroup
+    from tetherlab.runtime.launcher import ProcessGroup
 
     stubborn = (
         "import signal, time\n"

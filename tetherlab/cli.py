@@ -22,7 +22,8 @@ from .config import (
     parse_overrides,
     set_args,
 )
-from .serve import announce
+from .model.tension import GRAVITY_M_S2
+from .runtime.serve import announce
 
 
 class UsageError(Exception):
@@ -59,7 +60,7 @@ def cmd_margin(args) -> int:
         raise UsageError(f"--tension-min {args.tension_min}: must not be negative")
     if args.disturbance is not None and args.disturbance < 0:
         raise UsageError(f"--disturbance {args.disturbance}: must not be negative")
-    hover = args.uav_mass * 9.81
+    hover = args.uav_mass * GRAVITY_M_S2
     if args.thrust_max <= hover:
         raise UsageError(
             f"--thrust-max {args.thrust_max}: below the hover thrust m g = {hover:.3f} N"
@@ -307,9 +308,9 @@ def _where(err: Exception) -> str:
 
 
 def _serve(name: str, make) -> int:
-    """Build a process body and serve it (tetherlab.serve); its summary as a SUMMARY line,
+    """Build a process body and serve it (tetherlab.runtime.serve); its summary as a SUMMARY line,
     or why it stopped (exit 1). Bad input still ends with exit 2 in main()."""
-    from .serve import serve
+    from .runtime.serve import serve
 
     try:
         summary = serve(make())
@@ -554,7 +555,7 @@ def cmd_run(args) -> int:
 
 
 def _write_run_json(out: Path, info: dict) -> None:
-    from .files import write_atomic
+    from .runtime.files import write_atomic
 
     try:
         write_atomic(out / "run.json", json.dumps(info, indent=1) + "\n")
@@ -679,7 +680,7 @@ def cmd_compare(args) -> int:
 
 def cmd_sitl(args) -> int:
     from .autopilot.params import scenario_params
-    from .gcs.launcher import ProcessGroup, tetherlab_argv
+    from .runtime.launcher import ProcessGroup, tetherlab_argv
 
     over = _instance_sets(args, parse_overrides(args.set))
     if args.out:  # like sim_vehicle.py --out: UAV I's telemetry to each, port + 10 (I - 1)

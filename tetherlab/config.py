@@ -909,7 +909,16 @@ def parse_faults(items) -> list[dict[str, Any]]:
 
 
 INSTANCES = 8  # `--instance K`, K in 0..7: every port block below stays apart from the others
-INSTANCE_SLOTS = 20  # UAVs per instance (MAVLink and SITL ports: 10 apart per UAV)
+INSTANCE_SLOTS = 20  # UAVs per instance (MAVLink and SITL ports: PORT_STRIDE apart per UAV)
+# consecutive UAVs' ports are this far apart, as ArduPilot SITL's -I moves an instance's
+PORT_STRIDE = 10
+
+
+def uav_port(base: int, uav: int, slots_before: int = 0) -> int:
+    """UAV I's port (I from 1) in the block of ports that starts at `base`, the block moved
+    by `slots_before` UAV slots (a SITL instance -I{slots_before + I - 1}, an instance's
+    share): every per-UAV port of the project is this one function."""
+    return base + PORT_STRIDE * (slots_before + uav - 1)
 
 
 def instance_overrides(cfg: Config, k: int) -> dict[str, Any]:
@@ -942,7 +951,9 @@ def instance_overrides(cfg: Config, k: int) -> dict[str, Any]:
     for b in backends.registered().values():
         over |= b.instance_overrides(cfg, k, INSTANCE_SLOTS)
     if sc.autopilot.tcp_base_port:
-        over["autopilot.tcp_base_port"] = sc.autopilot.tcp_base_port + 10 * INSTANCE_SLOTS * k
+        over["autopilot.tcp_base_port"] = uav_port(
+            sc.autopilot.tcp_base_port, 1, INSTANCE_SLOTS * k
+        )
     return over
 
 

@@ -52,13 +52,13 @@ from ..bus.session import (
     open_session,
     world_ended,
 )
-from ..config import Config, ConfigError
+from ..config import Config, ConfigError, uav_port
 from ..dialects import BUILTIN_FLIGHT_CUSTOM_VERSION, dialect_of_heartbeat
 from ..faults import fault_windows, kill_step, sample_arrival_step
 from ..mavlink import mavlink2 as ml
 from ..mavlink import mavutil, received
-from ..sched import ask_fifo, back_to_normal, freeze_start_up_objects
-from ..serve import BusyReporter
+from ..runtime.sched import ask_fifo, back_to_normal, freeze_start_up_objects
+from ..runtime.serve import BusyReporter
 from .control import Pid, eso_output_feedback, saturate
 from .observer import EsoGains, FixedTimeEso
 from .reference import reference_for
@@ -68,7 +68,6 @@ ACC_ONLY = (0b111 << 0) | (0b111 << 3) | (1 << 10) | (1 << 11)
 POS_ONLY = (0b111 << 3) | (0b111 << 6) | (1 << 10) | (1 << 11)
 # velocity targets (zero in _target): "stay", in any frame, before the local origin is known
 VEL_ONLY = (0b111 << 0) | (0b111 << 6) | (1 << 10) | (1 << 11)
-COMPANION_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 # What `_on_mav` acts on: every other message is passed over unparsed (mavlink.received)
 AGENT_READS = frozenset(
     getattr(ml, f"MAVLINK_MSG_ID_{name}")
@@ -135,7 +134,7 @@ class Agent:
         a = sc.agent
         self.controller = controller or a.controller
         self.backend = backend
-        port = sc.autopilot.tcp_base_port + 10 * (uav_id - 1)
+        port = uav_port(sc.autopilot.tcp_base_port, uav_id)
         url = mavlink_url or backend.mavlink_url(cfg, uav_id) or a.mavlink_url
         self.mavlink_url = url.format(port=port)
         self.rate = sc.world.physics_rate_hz
@@ -427,7 +426,7 @@ class Agent:
                 return mavutil.mavlink_connection(
                     self.mavlink_url,
                     source_system=self.id,
-                    source_component=COMPANION_COMPID,
+                    source_component=ml.MAV_COMP_ID_ONBOARD_COMPUTER,
                     retries=0,  # one attempt a call (pymavlink's own retries print and sleep)
                 )
             except OSError as err:

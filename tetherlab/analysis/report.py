@@ -10,7 +10,7 @@ import numpy as np
 from ..config import Config
 from ..model.formation import analyze_formation
 from ..model.planner import PlanInfeasible
-from ..model.tension import GRAVITY_VEC_M_S2
+from ..model.tension import GRAVITY_M_S2, GRAVITY_VEC_M_S2
 from ..scenario import formation_limits, plan_scenario
 from . import cases, figures
 
@@ -160,7 +160,7 @@ def run_analysis(cfg: Config, out: Path) -> dict:
     ]
 
     # Fig. 8: best inclination and largest margin against payload mass.
-    capacity = len(az) * (uav.thrust_max_n - uav.mass_kg * 9.81) / 9.81
+    capacity = len(az) * (uav.thrust_max_n - uav.mass_kg * GRAVITY_M_S2) / GRAVITY_M_S2
     mgrid = np.linspace(0.05, capacity * 1.02, 40)
     best = np.array([cases.best_inclination(uav, az, m, t_min) for m in mgrid])
     fig = figures.figure(figsize=(6, 4))

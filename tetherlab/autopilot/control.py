@@ -24,8 +24,9 @@ import numpy as np
 from numba import njit
 
 from ..frames_kernels import euler_zyx
+from ..model.tension import GRAVITY_M_S2
 
-G = 9.81
+G = GRAVITY_M_S2
 
 # what `cascade` starts from (the setpoints before it are ignored)
 FROM_POSITION, FROM_VELOCITY, FROM_ACCELERATION, FROM_ATTITUDE = 0, 1, 2, 3

@@ -33,8 +33,9 @@ from ..frames import (
     quat_to_rot,
 )
 from ..frames_kernels import quat_to_rot_into
+from ..model.tension import GRAVITY_M_S2
 
-G = 9.81
+G = GRAVITY_M_S2
 ACC_LP_TAU_S = 0.5  # the low-pass of the estimated acceleration (AHRS reference)
 ACC_LP_CLIP_M_S2 = 20.0
 

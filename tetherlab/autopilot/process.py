@@ -28,10 +28,10 @@ from ..bus.session import (
     open_session,
     world_ended,
 )
-from ..config import Config, ConfigError
+from ..config import Config, ConfigError, uav_port
 from ..dialects import BUILTIN_FLIGHT_CUSTOM_VERSION, DIALECTS, MAV_TYPE_QUADROTOR
 from ..mavlink import mavlink2 as ml
-from ..serve import announce
+from ..runtime.serve import announce
 from .control import compile_kernels as compile_control_kernels
 from .estimator import Estimator
 from .estimator import compile_kernels as compile_estimator_kernels
@@ -93,7 +93,6 @@ _DECODERS = {
     "rtk": m.GnssFix,
     "gps": m.GnssFix,
 }
-COMPANION_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER: the agent
 FORCE_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: force
 
 
@@ -148,14 +147,14 @@ class Autopilot:
         self.rate = sc.world.physics_rate_hz
         self.frame_steps = sc.world.physics_rate_hz // sc.world.control_rate_hz
         base = ap.tcp_base_port if tcp_port is None else tcp_port
-        self.tcp_port = (base + 10 * (uav_id - 1)) if base else None
+        self.tcp_port = uav_port(base, uav_id) if base else None
         if tcp_port is not None:
             self.tcp_port = tcp_port
         udp = []
         self.udp_out = udp
         for ep in ap.udp_out:
             host, _, port = ep.rpartition(":")
-            udp.append((host, int(port) + 10 * (uav_id - 1)))
+            udp.append((host, uav_port(int(port), uav_id)))
         key_hex = signing_key_hex or ap.signing_key_hex
         # what the MAVLink threads (and, in its own process, Zenoh) hand to the one thread
         # that does the work; a host of several autopilots passes one that tags each item
@@ -616,7 +615,10 @@ class Autopilot:
             peer.parser.buf_index = 0
             return
         for msg in msgs:
-            if (msg.get_srcSystem(), msg.get_srcComponent()) == (self.id, COMPANION_COMPID):
+            if (msg.get_srcSystem(), msg.get_srcComponent()) == (
+                self.id,
+                ml.MAV_COMP_ID_ONBOARD_COMPUTER,
+            ):
                 self.companion_msgs += 1
             if msg.get_type() == "BAD_DATA":
                 reason = str(getattr(msg, "reason", ""))

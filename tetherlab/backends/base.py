@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 if TYPE_CHECKING:
     from ..config import Config
-    from ..gcs.launcher import Child, ProcessGroup
+    from ..runtime.launcher import Child, ProcessGroup
     from ..world.drivers.base import Driver
 
 

@@ -173,8 +173,8 @@ def fuzz(frames: int, samples: int, seed: int = 0) -> dict:
     from ..bus.keys import actuator_key, world_key
     from ..bus.session import declare_publisher, open_session
     from ..config import load_config
-    from ..gcs.launcher import ProcessGroup, tetherlab_argv
     from ..mavlink import mavlink2 as ml
+    from ..runtime.launcher import ProcessGroup, tetherlab_argv
     from .mavlink import single_scenario
 
     rng = np.random.default_rng(seed)

@@ -8,7 +8,7 @@ import time
 import numpy as np
 
 from ..model.formation import analyze_formation
-from ..model.tension import tension_max
+from ..model.tension import GRAVITY_M_S2, tension_max
 from ..model.wrench import capacity_margin_by_hull
 
 DESCRIPTION = "capacity margin time for N = 3..16 (ms), facet method vs 2^N hull"
@@ -45,7 +45,7 @@ def run() -> dict:
         )
         if hull_on:
             t_max = tension_max(q, 1.0, 20.0)
-            w = np.array([0.0, 0.0, mp * 9.81])
+            w = np.array([0.0, 0.0, mp * GRAVITY_M_S2])
             ms = _best_of(
                 lambda q=q, t_max=t_max, w=w: capacity_margin_by_hull(q, 0.5, t_max, w), 1
             )

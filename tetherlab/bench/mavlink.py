@@ -80,8 +80,8 @@ def single_scenario(prefix: str) -> tuple[Path, int, int, str]:
 
 
 def run() -> dict:
-    from ..gcs.launcher import ProcessGroup, tetherlab_argv
     from ..mavlink import mavutil
+    from ..runtime.launcher import ProcessGroup, tetherlab_argv
 
     cfg, port, _, _ = single_scenario("bench")
     group = ProcessGroup()

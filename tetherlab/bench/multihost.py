@@ -1,4 +1,4 @@
-"""Across hosts (network namespaces joined by a bridge, tetherlab/netns.py; root on Linux):
+"""Across hosts (network namespaces joined by a bridge, tetherlab/runtime/netns.py; root on Linux):
 the lockstep rehearsal of simulation.toml (30 s of tracking) with its roles on hosts of their
 own, the world and the Zenoh router on one, the ground station on another, each agent on its
 own, against the same run on one host (`tetherlab run`, peers on loopback); and a small
@@ -19,10 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import netns
 from ..bus.router import router_argv, router_env, router_kind, router_marker
-from ..gcs.launcher import ProcessGroup, tetherlab_argv
 from ..gcs.rehearsal import rehearse, resolve
+from ..runtime import netns
+from ..runtime.launcher import ProcessGroup, tetherlab_argv
 from ..scale import symmetric_scenario
 from .rehearsal import SIMULATION, TRACK_S, _own_ports
 

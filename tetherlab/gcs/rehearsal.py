@@ -33,9 +33,9 @@ from ..autopilot.params import scenario_params
 from ..backends import Backend
 from ..backends.builtin import Builtin
 from ..config import Config, ConfigError, check_mission_fits_plan, load_config, set_args
-from ..files import Reserve, disk_full_note, write_atomic
+from ..runtime.files import Reserve, disk_full_note, write_atomic
+from ..runtime.launcher import ProcessGroup, tetherlab_argv
 from ..scenario import formation_moves, plan_scenario
-from .launcher import ProcessGroup, tetherlab_argv
 from .station import ALL_LANDED
 
 

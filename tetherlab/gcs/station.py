@@ -41,12 +41,12 @@ from ..bus.session import (
     open_session,
     world_ended,
 )
-from ..config import Config, ConfigError
+from ..config import Config, ConfigError, uav_port
 from ..dialects import dialect_of_heartbeat
-from ..files import write_atomic
 from ..mavlink import mavutil, received
 from ..records import AGENT_COLUMNS, UWB_COLUMNS
-from ..serve import announce
+from ..runtime.files import write_atomic
+from ..runtime.serve import announce
 
 ENDED = (m.PHASE["done"], m.PHASE["failed"])
 # Lockstep: sim time from the moment every agent waits for the mission to the step at which
@@ -413,8 +413,8 @@ class GroundStation:
                     sc = self.cfg.scenario
                     # each autopilot's MAVLink port, as the agents reach it, unless told
                     urls = self.tlog_urls or [
-                        sc.agent.mavlink_url.format(port=sc.autopilot.tcp_base_port + 10 * k)
-                        for k in range(self.n)
+                        sc.agent.mavlink_url.format(port=uav_port(sc.autopilot.tcp_base_port, i))
+                        for i in range(1, self.n + 1)
                     ]
                     for i, url in enumerate(urls, 1):
                         observe = lambda msg, i=i: put(("vehicle", (i, msg)))  # noqa: E731

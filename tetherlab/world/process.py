@@ -43,11 +43,11 @@ from ..bus.session import (
 )
 from ..config import Config
 from ..faults import fault_windows
-from ..files import write_atomic
 from ..records import truth_columns
+from ..runtime.files import write_atomic
+from ..runtime.sched import ask_fifo, ask_nice, freeze_start_up_objects
+from ..runtime.serve import announce
 from ..scenario import flight_altitude_m, mean_airspeed_m_s
-from ..sched import ask_fifo, ask_nice, freeze_start_up_objects
-from ..serve import announce
 from . import drivers as vehicle_drivers
 from . import physics as ph
 from .disturbance import GaussMarkovForce

@@ -7,7 +7,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from ...config import ConfigError
+from ...config import ConfigError, uav_port
 from ..base import AgentProfile, Backend, TimeMode, tlog_args
 from .section import ArdupilotSection
 from .sitl import SITL_READY, SITL_TCP_BASE_PORT, SITL_TLOG_PORT_OFFSET, sitl_argv
@@ -49,11 +49,11 @@ class Ardupilot(Backend):
         # its loop rate or above (section.py)
         sc = cfg.scenario
         ap = sc.ardupilot
-        serial0 = SITL_TCP_BASE_PORT + 10 * ap.instance_base
+        serial0 = uav_port(SITL_TCP_BASE_PORT, 1, ap.instance_base)
         # the ground station records SERIAL1 (SERIAL0 takes one client, the agent)
         self.tlog_urls = [
-            sc.agent.mavlink_url.format(port=serial0 + 10 * k + SITL_TLOG_PORT_OFFSET)
-            for k in range(cfg.n_uavs)
+            sc.agent.mavlink_url.format(port=uav_port(serial0, i) + SITL_TLOG_PORT_OFFSET)
+            for i in range(1, cfg.n_uavs + 1)
         ]
         return {
             "world.physics_rate_hz": ap.physics_rate_hz,

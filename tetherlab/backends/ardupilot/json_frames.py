@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ...config import uav_port
 from ...model.tension import GRAVITY_M_S2
 
 MAGIC_16 = 18458
@@ -34,7 +35,7 @@ BASE_PORT = 9002
 def port_for(uav_id: int, instance_base: int = 0) -> int:
     """UDP port of UAV I's bridge: SITL instance -I{b+I-1} sends to 9002 + 10 (b + I - 1),
     b = [ardupilot] instance_base."""
-    return BASE_PORT + 10 * (instance_base + uav_id - 1)
+    return uav_port(BASE_PORT, uav_id, instance_base)
 
 
 @dataclass(frozen=True)

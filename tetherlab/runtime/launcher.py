@@ -2,7 +2,7 @@
 
 Every child is a separate OS process; the launcher stays their parent (ArduPilot SITL exits
 when its parent dies) and they die with it (PR_SET_PDEATHSIG). A tetherlab child reports on
-its own control pipe (tetherlab.serve: READY, BUSY, PROGRESS, SUMMARY), so that nothing it or
+its own control pipe (serve.py: READY, BUSY, PROGRESS, SUMMARY), so that nothing it or
 a library prints on stdout can corrupt the protocol. A child writes its stdout and stderr
 into its log file itself (the file is its stdout), so that what it says as it stops is kept
 even when the launcher was killed first; the launcher follows the file for a child's last
@@ -29,13 +29,13 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..serve import CONTROL_FD_ENV
+from .serve import CONTROL_FD_ENV
 
 PR_SET_PDEATHSIG = 1
 # a starting child with no sign of progress for this long is stuck ([world] startup_idle_s)
 IDLE_S = 120.0
 FOLLOW_S = 0.05  # how often a child's log is read for new lines
-PROTOCOL = {"READY", "BUSY", "STEPPING", "SUMMARY"}  # tetherlab.serve's lines in a log
+PROTOCOL = {"READY", "BUSY", "STEPPING", "SUMMARY"}  # tetherlab.runtime.serve's lines in a log
 
 
 def tetherlab_argv(*args) -> list[str]:
@@ -71,7 +71,7 @@ class Child:
 
 class ProcessGroup:
     def __init__(self, log_dir: Path | None = None, echo=None, witness: Path | None = None):
-        """`witness`: a run.json that a watcher process (tetherlab.gcs.watch) marks
+        """`witness`: a run.json that a watcher process (tetherlab.runtime.watch) marks
         `killed` if this launcher dies before it says how the run ended."""
         self.children: list[Child] = []
         self.log_dir = log_dir
@@ -88,7 +88,14 @@ class ProcessGroup:
         self._witness = None
         if witness is not None:
             self._witness = subprocess.Popen(
-                [sys.executable, "-P", "-m", "tetherlab.gcs.watch", str(witness), str(os.getpid())],
+                [
+                    sys.executable,
+                    "-P",
+                    "-m",
+                    "tetherlab.runtime.watch",
+                    str(witness),
+                    str(os.getpid()),
+                ],
                 stdin=subprocess.PIPE,
                 stdout=subprocess.DEVNULL,
                 start_new_session=True,  # a kill of the launcher's process group spares it

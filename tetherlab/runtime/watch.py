@@ -8,7 +8,7 @@ told by the kernel (PR_SET_PDEATHSIG: SIGTERM) and stop on their own, writing wh
 recorded and their logs themselves; the watcher waits for them a while (their summaries
 name the end) before it writes.
 
-`python -m tetherlab.gcs.watch RUN_JSON LAUNCHER_PID` with the pipe as stdin, on which the
+`python -m tetherlab.runtime.watch RUN_JSON LAUNCHER_PID` with the pipe as stdin, on which the
 launcher writes the pid of each child it starts, a line each. Imports nothing heavy.
 """
 
@@ -59,7 +59,7 @@ def main(argv: list[str]) -> int:
     limit = time.monotonic() + CHILDREN_S
     while time.monotonic() < limit and any(_alive(p) for p in children):
         time.sleep(0.2)
-    from ..files import write_atomic
+    from .files import write_atomic
 
     record = killed_record(info, launcher, [p for p in children if _alive(p)])
     (run_json.parent / ".reserve").unlink(missing_ok=True)  # the launcher's room for this
