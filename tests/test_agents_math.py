@@ -184,3 +184,69 @@ def test_a_lost_sample_is_predicted_not_read_as_a_standing_uav(gap):
         assert jump < 0.05
     else:
         assert jump > 1.0
+
+
+def _law(controller="eso", lag_s=0.0, k1=1.0, k2=2.0):
+    from tetherlab.agents.tracking import TrackingLaw
+
+    return TrackingLaw(
+        controller,
+        EsoGains(),
+        PERIOD,
+        k1=k1,
+        k2=k2,
+        pid=Pid(),
+        pid_accel_sigma_m_s2=0.5,
+        position_sigma_m=0.001,
+        accel_max_m_s2=(1e9, 1e9),
+        command_lag_s=lag_s,
+    )
+
+
+def _fly_law(law, xi_fn, seconds=30.0):
+    """simulate()'s truth and circle, flown by a TrackingLaw (the agent's, tick by tick)."""
+    r, v = np.array([0.5, 0.0, 1.0]), np.zeros(3)
+    w, dt, log = 0.3, 1e-3, []
+    for k in range(int(seconds / PERIOD)):
+        t = k * PERIOD
+        rd = np.array([0.5 * np.cos(w * t), 0.5 * np.sin(w * t), 1.0])
+        vd = np.array([-0.5 * w * np.sin(w * t), 0.5 * w * np.cos(w * t), 0.0])
+        ad = np.array([-0.5 * w * w * np.cos(w * t), -0.5 * w * w * np.sin(w * t), 0.0])
+        law.tick()
+        law.measured(t, r)
+        u = law.command(r, rd, vd, ad, v)
+        log.append((t, np.linalg.norm(r - rd), law.disturbance_estimate.copy(), xi_fn(t)))
+        for j in range(100):
+            v = v + dt * (u + xi_fn(t + j * dt))  # delivered at once: no lag
+            r = r + dt * v
+        assert u is law.u
+    return log
+
+
+@pytest.mark.parametrize("controller", ["eso", "pid"])
+def test_the_agent_s_tracking_law_is_the_paper_s_equations_composed(controller):
+    """agents/tracking.TrackingLaw, with an autopilot that delivers the command at once, flies
+    what eq. 35 and eq. 37 (or the PID) composed by hand fly (simulate above), and
+    under a constant pull its ESO estimates the pull within 1 %."""
+    by_hand = simulate(lambda t: CONST, controller=controller)
+    law = _fly_law(_law(controller), lambda t: CONST)
+    # (to rounding: the delivered acceleration is u through a lag of factor 1, d + 1 (u - d))
+    np.testing.assert_allclose([e for _, e, *_ in law], [e for _, e, *_ in by_hand], rtol=1e-9)
+    if controller == "eso":
+        for _, _, xi_hat, xi in tail(law, 20):
+            assert np.linalg.norm(xi_hat - xi) < 0.01 * np.linalg.norm(xi)
+
+
+def test_the_tracking_law_s_delivered_acceleration_lags_the_command():
+    """The ESO's input is the command through the autopilot's first-order lag: after a step
+    of u, the delivered acceleration covers 1 - e^(-n T / τ) of it in n ticks; a restart (back
+    after a position loss) zeroes both."""
+    law = _law(lag_s=0.3)
+    law.u = np.array([1.0, 0.0, 0.0])
+    for n in range(1, 6):
+        law.tick()
+        assert law.delivered[0] == pytest.approx(1.0 - np.exp(-n * PERIOD / 0.3))
+    law.restart(np.zeros(3), 0.0)
+    assert not law.u.any() and not law.delivered.any()
+    with pytest.raises(ValueError, match="controller 'lqr'"):
+        _law("lqr")

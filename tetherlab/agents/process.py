@@ -59,10 +59,10 @@ from ..mavlink import mavlink2 as ml
 from ..mavlink import mavutil, received
 from ..runtime.sched import ask_fifo, back_to_normal, freeze_start_up_objects
 from ..runtime.serve import BusyReporter
-from .control import Pid, eso_output_feedback, saturate
-from .observer import EsoGains, FixedTimeEso
+from .control import Pid
+from .observer import EsoGains
 from .reference import reference_for
-from .velocity import VelocityKalman
+from .tracking import TrackingLaw
 
 ACC_ONLY = (0b111 << 0) | (0b111 << 3) | (1 << 10) | (1 << 11)
 POS_ONLY = (0b111 << 3) | (0b111 << 6) | (1 << 10) | (1 << 11)
@@ -986,15 +986,19 @@ class Agent:
         return (self.pos_stamp + self.position_latency_steps) / self.rate - track_at
 
     def _track(self, track_at: float, track_s: float) -> None:
-        eso = FixedTimeEso(self.gains, self.period)
-        # the PID baseline's velocity from positions (the ESO estimates its own): only for it
-        pid = self.controller == "pid"
-        own_velocity = VelocityKalman(self.pid_accel_sigma, self.position_sigma_m) if pid else None
+        law = TrackingLaw(
+            self.controller,
+            self.gains,
+            self.period,
+            k1=self.k1,
+            k2=self.k2,
+            pid=self.pid,
+            pid_accel_sigma_m_s2=self.pid_accel_sigma,
+            position_sigma_m=self.position_sigma_m,
+            accel_max_m_s2=self.accel_max,
+            command_lag_s=self.command_lag_s,
+        )
         used_stamp = None
-        u = np.zeros(3)
-        delivered = np.zeros(3)  # the acceleration the autopilot delivered: u through its lag
-        lag = self.command_lag_s
-        alpha = 1.0 - np.exp(-self.period / lag) if lag > 0 else 1.0
         last_fresh_s = self.t
         while True:
             tau = self.t - track_at
@@ -1004,36 +1008,20 @@ class Agent:
                 return
             rd, vd, ad = self.ref.sample(tau)
             r = self.pos.copy()
-            delivered += alpha * (u - delivered)
+            law.tick()
             fresh = self.pos_stamp != used_stamp
             if fresh:
-                # the observers at the sample's own time (measured, plus its latency that the
-                # command model carries): an older sample, read when the newer ones were lost,
-                # is not taken for one of the tick's time
+                # the observers at the sample's own time: an older sample, read when the
+                # newer ones were lost, is not taken for one of the tick's time
                 t_obs = tau if self.wall_clock else self._sample_time(track_at)
                 if self.position_losses and self.position_losses[-1][1] is None:
-                    # back after a loss: the observers start again from this sample (their
-                    # predictions ran open-loop for the whole loss), the vehicle braked
-                    self.position_losses[-1][1] = self.t
-                    eso.reset(r, t_obs)
-                    if pid:
-                        own_velocity = VelocityKalman(self.pid_accel_sigma, self.position_sigma_m)
-                    u[:] = 0.0
-                    delivered[:] = 0.0
-                eso.update(t_obs, r, delivered)
-                if pid:
-                    own_velocity.update(t_obs, r)
+                    self.position_losses[-1][1] = self.t  # back after a loss
+                    law.restart(r, t_obs)
+                law.measured(t_obs, r)
                 used_stamp = self.pos_stamp
                 last_fresh_s = self.t
             else:
-                # no new sample (an occlusion, a dropped fix): the observers predict instead
-                # of reading a standing UAV into ξ̂, and the laws take the predicted
-                # position for the measured one (a held one would be further behind every
-                # tick of an outage)
-                eso.predict(tau, delivered)
-                if pid:
-                    own_velocity.predict(tau)
-                r = (own_velocity.position if pid else eso.x).copy()
+                r = law.predicted(tau)
                 self.stale_ticks += 1
                 if self.t - last_fresh_s > self.position_loss_s + 1e-9:
                     # lost: no targets, so that the autopilot's own failsafe acts (ArduPilot
@@ -1046,20 +1034,13 @@ class Agent:
                     self.tick_wall.append(self.tick_started)
                     self._next_tick()
                     continue
-            if self.controller == "eso":
-                u = eso_output_feedback(r, eso.velocity, eso.xi, rd, vd, ad, self.k1, self.k2)
-            else:
-                v = self.vel if self.vel is not None and fresh else own_velocity.velocity
-                u = self.pid(r, v, rd, vd, ad, self.period)
-            if not np.all(np.isfinite(u)):
-                raise FloatingPointError("the controller produced a non-finite command")
-            u = saturate(u, self.accel_max[0], self.accel_max[1])  # and so the ESO's input
+            u = law.command(r, rd, vd, ad, self.vel if fresh else None)
             self._target(ACC_ONLY, acc=u)
             self.log.update(
                 pos_des_m=rd,
                 vel_des_m_s=vd,
-                vel_est_m_s=eso.velocity,
-                xi_est_m_s2=eso.xi,
+                vel_est_m_s=law.velocity_estimate,
+                xi_est_m_s2=law.disturbance_estimate,
                 accel_cmd_m_s2=u,
             )
             self.errors.append(float(np.linalg.norm(r - rd)))
