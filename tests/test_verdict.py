@@ -131,11 +131,11 @@ def test_a_realtime_run_that_fell_behind_is_degraded_with_its_figures():
     figure; a run that kept the clock (a few late frames, RTF 0.999) stays completed."""
     sc = {**SCENARIO, "world": {"mode": "realtime", "speedup": 1.0}}
     kept = {"real_time_factor": 0.999, "speedup": 1.0, "frames": 45_000, "deadline_misses": 40}
-    agent = {"ticks": 900, "missed_ticks": 2}
+    agent = {"uav": 1, "ticks": 900, "missed_ticks": 2}
     run = {**_run(kept, agent1=agent), "mode": "realtime"}
     assert judge(run, _report(0.01), sc).status is Status.COMPLETED
     behind = {**kept, "real_time_factor": 0.77, "stalls": 45, "deadline_misses": 7192}
-    run = {**_run(behind, agent1={"ticks": 900, "missed_ticks": 60}), "mode": "realtime"}
+    run = {**_run(behind, agent1={"uav": 1, "ticks": 900, "missed_ticks": 60}), "mode": "realtime"}
     v = judge(run, _report(0.01), sc)
     assert v.status is Status.DEGRADED
     assert v.reasons == [
@@ -152,3 +152,15 @@ def test_a_realtime_run_that_fell_behind_is_degraded_with_its_figures():
     assert "pace of 3" in judge({**_run(fast), "mode": "realtime"}, _report(0.01), sc).reason
     lockstep = {**_run(behind), "mode": "lockstep"}
     assert judge(lockstep, _report(0.01), {**sc, "world": {"mode": "lockstep"}}).reasons == []
+
+
+def test_a_summary_that_does_not_fit_its_schema_makes_the_run_degraded_naming_it():
+    """Each process's summary is read by its schema (bus/schemas.py): a count that is no
+    count, an agent summary without its UAV, is named, not taken for a figure or a crash."""
+    run = _run({"lockstep_timeouts": {"1": "many"}}, agent2={"ticks": 3})
+    v = judge(run, _report(0.01), SCENARIO)
+    assert v.status is Status.DEGRADED
+    assert "world: key 'lockstep_timeouts.1'" in v.reason and "agent2: key 'uav'" in v.reason
+    hosted = {"autopilots": {"2": {"bad_frames": 3, "uptime_s": 9.0}}}  # other keys are kept
+    v = judge(_run(hosted), _report(0.01, 0.01), SCENARIO)
+    assert v.reasons == ["autopilot2 rejected MAVLink input {'bad_frames': 3}"]

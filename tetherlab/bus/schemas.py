@@ -233,6 +233,88 @@ class AgentSummary(_Record):
         return uav
 
 
+# ---- every process's summary, as run.json holds it (what the verdict reads) ----------------
+
+
+class AutopilotSummary(_Record):
+    """An autopilot's summary (autopilot/process.py), in a process of its own or hosted by
+    the world: the MAVLink input it refused."""
+
+    model_config = ConfigDict(extra="allow")
+    bad_frames: Count = 0
+    rejected_signature: Count = 0
+    rejected_targets: Count = 0
+    dropped_samples: Count = 0
+
+    def refused(self) -> dict[str, int]:
+        keys = ("bad_frames", "rejected_signature", "rejected_targets", "dropped_samples")
+        return {k: getattr(self, k) for k in keys if getattr(self, k)}
+
+
+class WorldSummary(_Record):
+    """The world's summary as it ends (world/process.py `summary`)."""
+
+    model_config = ConfigDict(extra="allow")
+    sim_time_s: SimTime | None = None
+    real_time_factor: NonNegative | None = None
+    speedup: NonNegative | None = None  # realtime: the pace asked for
+    frames: Count = 0
+    deadline_misses: Count = 0
+    stalls: Count = 0
+    lockstep_timeouts: dict[Word, Count] = {}  # UAV -> count
+    dropped_commands: dict[Word, Count] = {}  # reason -> count
+    autopilots: dict[Word, AutopilotSummary | None] = {}  # hosted, by UAV
+    bus_intruders: dict[Word, Any] | None = None
+
+
+class StationSummary(_Record):
+    """The ground station's summary (gcs/station.py)."""
+
+    model_config = ConfigDict(extra="allow")
+    stop_reason: Text | None = None
+    dropped_samples: dict[Word, Count] | None = None
+    bus_intruders: dict[Word, Any] | None = None
+
+
+class RunSummaries:
+    """run.json's `summaries`, each checked by its process's schema: `world`, `station`,
+    `agents` and `autopilots` by UAV; `unfit` names each that did not fit (a process that
+    died before its summary has none, which is not a misfit)."""
+
+    def __init__(self, summaries: dict | None, n_uavs: int | None = None):
+        self.world: WorldSummary | None = None
+        self.station: StationSummary | None = None
+        self.agents: dict[int, AgentSummary] = {}
+        self.autopilots: dict[int, AutopilotSummary] = {}
+        self.unfit: list[str] = []
+        for name, raw in sorted((summaries or {}).items()):
+            if not raw:
+                continue
+            if name == "world":
+                self.world = self._take(name, WorldSummary, raw, n_uavs)
+            elif name == "gcs":
+                self.station = self._take(name, StationSummary, raw, n_uavs)
+            elif name.startswith("agent") and name[5:].isdigit():
+                agent = self._take(name, AgentSummary, raw, n_uavs)
+                if agent is not None:
+                    self.agents[agent.uav] = agent
+            elif name.startswith("autopilot") and name[9:].isdigit():
+                ap = self._take(name, AutopilotSummary, raw, n_uavs)
+                if ap is not None:
+                    self.autopilots[int(name[9:])] = ap
+        for u, ap in ((self.world.autopilots if self.world else None) or {}).items():
+            if ap is not None and u.isdigit():
+                self.autopilots[int(u)] = ap
+
+    def _take(self, name: str, model: type[_Record], raw: Any, n_uavs: int | None):
+        try:
+            return model.model_validate(raw, context={"n_uavs": n_uavs})
+        except ValidationError as err:
+            e = err.errors()[0]
+            self.unfit.append(f"{name}: key '{_key(tuple(e['loc']))}': {e['msg']}")
+            return None
+
+
 # ---- checking ----------------------------------------------------------------------------
 
 

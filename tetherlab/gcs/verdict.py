@@ -17,13 +17,17 @@ the run's invariants, checked on the report and on every process's summary:
 - every recorded line fits its schema (a torn last line aside: else `degraded`, the report
   having left data out).
 
-Pure: dictionaries in, a Verdict out; the report and `tetherlab run` write it.
+Pure: run.json's content in (each process's summary read by its schema, bus/schemas.py:
+a summary that does not fit makes the run `degraded`), a Verdict out; the report and
+`tetherlab run` write it.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import StrEnum
+
+from ..bus.schemas import AgentSummary, RunSummaries, WorldSummary
 
 
 class Status(StrEnum):
@@ -50,37 +54,33 @@ def autopilot_summaries(summaries: dict) -> dict:
     return out
 
 
-def fell_behind(world: dict, summaries: dict, section: dict) -> list[str]:
+def fell_behind(world: WorldSummary, agents: dict[int, AgentSummary], section: dict) -> list[str]:
     """A realtime run's failures to keep the wall clock, each with its figure: a real-time
     factor below the pace asked for, stalls, deadline misses or agents' ticks passed over
     above `realtime_max_late_share` of the frames (ticks). `section`: [world]."""
     out: list[str] = []
-    if not world:
-        return out
-    pace = world.get("speedup") or section.get("speedup", 1.0)
+    pace = world.speedup or section.get("speedup", 1.0)
     tolerance = section.get("realtime_rtf_tolerance", 0.02)
     share = section.get("realtime_max_late_share", 0.01)
-    rtf = world.get("real_time_factor")
+    rtf = world.real_time_factor
     if rtf is not None and rtf < pace * (1.0 - tolerance):
         out.append(
             f"realtime fell behind: real-time factor {rtf:.3f} for a pace of {pace:g} "
             f"(world.realtime_rtf_tolerance = {tolerance:g})"
         )
-    if world.get("stalls"):
-        out.append(f"realtime fell behind: {world['stalls']} stall(s) of the world's loop")
-    frames, late = world.get("frames") or 0, world.get("deadline_misses") or 0
+    if world.stalls:
+        out.append(f"realtime fell behind: {world.stalls} stall(s) of the world's loop")
+    frames, late = world.frames, world.deadline_misses
     if frames and late / frames > share:
         out.append(
             f"realtime fell behind: {late} of {frames} frames late by over a control period "
             f"({100 * late / frames:.2f} % > world.realtime_max_late_share = {share:g})"
         )
-    for name, s in sorted(summaries.items()):
-        if not (name.startswith("agent") and s):
-            continue
-        ticks, missed = s.get("ticks") or 0, s.get("missed_ticks") or 0
+    for uav, a in sorted(agents.items()):
+        ticks, missed = a.ticks or 0, a.missed_ticks or 0
         if missed and missed / max(ticks + missed, 1) > share:
             out.append(
-                f"realtime fell behind: {name} passed over {missed} of "
+                f"realtime fell behind: agent{uav} passed over {missed} of "
                 f"{ticks + missed} tracking ticks (> world.realtime_max_late_share = {share:g})"
             )
     return out
@@ -104,31 +104,34 @@ def judge(run: dict, report: dict, scenario: dict) -> Verdict:
                 f"UAV {u['id']}: mean tracking error {u['mean_error_m']:.3f} m > "
                 f"report.max_mean_error_m = {limit} m"
             )
-    summaries = run.get("summaries") or {}
-    world = summaries.get("world") or {}
-    timeouts = {u: k for u, k in (world.get("lockstep_timeouts") or {}).items() if k}
-    if timeouts:
-        degraded.append(f"lockstep timeouts (UAV: count) {timeouts}")
-    dropped = {r: k for r, k in (world.get("dropped_commands") or {}).items() if k}
-    if dropped:
-        degraded.append(f"the world dropped actuator commands {dropped}")
-    section = scenario.get("world") or {}
-    if (run.get("mode") or section.get("mode")) == "realtime":
-        degraded += fell_behind(world, summaries, section)
-    for u, s in sorted(autopilot_summaries(summaries).items()):
-        name = f"autopilot{u}"
-        if not s:
-            continue
-        keys = ("bad_frames", "rejected_signature", "rejected_targets", "dropped_samples")
-        bad = {k: s.get(k, 0) for k in keys}
-        bad = {k: v for k, v in bad.items() if v}
+    n_uavs = (scenario.get("uav") or {}).get("count")
+    s = RunSummaries(run.get("summaries"), n_uavs)
+    if s.unfit:
+        degraded.append(f"process summaries that do not fit their schema: {'; '.join(s.unfit)}")
+    world = s.world
+    if world is not None:
+        timeouts = {u: k for u, k in world.lockstep_timeouts.items() if k}
+        if timeouts:
+            degraded.append(f"lockstep timeouts (UAV: count) {timeouts}")
+        dropped = {r: k for r, k in world.dropped_commands.items() if k}
+        if dropped:
+            degraded.append(f"the world dropped actuator commands {dropped}")
+        section = scenario.get("world") or {}
+        if (run.get("mode") or section.get("mode")) == "realtime":
+            degraded += fell_behind(world, s.agents, section)
+    for u, ap in sorted(s.autopilots.items()):
+        bad = ap.refused()
         if bad:
-            degraded.append(f"{name} rejected MAVLink input {bad}")
-    for name, s in sorted(summaries.items()):
-        if name.startswith(("agent", "gcs")) and s and s.get("dropped_samples"):
-            degraded.append(f"{name} dropped malformed bus samples {s['dropped_samples']}")
-        if s and s.get("bus_intruders"):  # a secured bus's intruders (bus/session.py)
-            degraded.append(f"{name} saw intruders on the secured bus {s['bus_intruders']}")
+            degraded.append(f"autopilot{u} rejected MAVLink input {bad}")
+    dropped_by = {f"agent{u}": a.dropped_samples for u, a in sorted(s.agents.items())}
+    if s.station is not None:
+        dropped_by["gcs"] = s.station.dropped_samples
+    for name, d in dropped_by.items():
+        if d:
+            degraded.append(f"{name} dropped malformed bus samples {d}")
+    for name, p in (("gcs", s.station), ("world", world)):
+        if p is not None and p.bus_intruders:  # a secured bus's intruders (bus/session.py)
+            degraded.append(f"{name} saw intruders on the secured bus {p.bus_intruders}")
     # a record that does not fit its schema (not a torn last line: a kill's) is data the
     # report could not use, as a dropped bus sample is
     unfit = (report.get("skipped_records") or {}).get("unfit") or {}
