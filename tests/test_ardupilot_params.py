@@ -63,3 +63,57 @@ def test_shipped_files_use_today_s_names_and_no_removed_parameter(name):
     if name != "guided":  # the GUIDED set is part of every profile's file, with its values
         guided = read_parm(PROFILE_DIR / "ardupilot" / "guided.parm")
         assert {k: params[k] for k in guided} == guided
+
+
+class _Copter:
+    """A 2023 ArduCopter's parameter store as the check meets it over MAVLink: it answers a
+    read of a name it knows (its old names: SYSID_THISMAV, SR1_*), not of one it does not,
+    and takes a set. (A fake inside a unit test; the real one is test_ardupilot_sitl.py's.)"""
+
+    def __init__(self, store, version=b"4c2f8a1b"):
+        self.store, self.version = dict(store), version
+        self.param_values: dict[str, float] = {}
+        self.flight_custom_version = None
+        self.sets: list[str] = []
+
+    def command(self, cmd, *p, timeout=10.0):
+        self.flight_custom_version = self.version
+        return 0
+
+    def wait(self, cond, timeout_s, at_least_s=0.0):
+        return cond()
+
+    def request_param(self, name):
+        if name in self.store:
+            self.param_values[name] = self.store[name]
+
+    def set_param(self, name, value):
+        self.sets.append(name)
+        self.store[name] = value
+        self.param_values[name] = value
+
+
+def test_the_parameter_check_names_what_is_missing_or_differs_under_the_vehicle_s_names():
+    from tetherlab.backends.ardupilot.param_check import ParamCheck
+    from tetherlab.dialects import BUILTIN_FLIGHT_CUSTOM_VERSION
+
+    need = {"GUID_OPTIONS": 48.0, "MAV_SYSID": 2.0, "MAV2_POSITION": 10.0, "PSC_JERK_XY": 20.0}
+    copter = _Copter({"GUID_OPTIONS": 48.0, "SYSID_THISMAV": 3.0, "SR1_POSITION": 10.0})
+    check = ParamCheck(copter, need, write=False)
+    assert check.not_an_ardupilot(5.0) is None
+    checked, written, problems = check.compare(5.0)
+    assert (checked, written) == (4, [])
+    assert problems == [
+        "PSC_JERK_XY: no such parameter",
+        "SYSID_THISMAV = 3, the run needs 2",  # read, and named, under the name it has
+    ]
+    # told to write: the one that differs is set (under its name), the missing one stays
+    checked, written, problems = ParamCheck(copter, need, write=True).compare(5.0)
+    assert written == ["SYSID_THISMAV"] and copter.store["SYSID_THISMAV"] == 2.0
+    assert problems == ["PSC_JERK_XY: no such parameter"]
+    # not checked: tetherlab's own autopilot (its build id says so), a vehicle with no
+    # GUID_OPTIONS
+    own = _Copter({"GUID_OPTIONS": 0.0}, version=BUILTIN_FLIGHT_CUSTOM_VERSION)
+    assert ParamCheck(own, need, False).not_an_ardupilot(5.0) == "tetherlab's built-in autopilot"
+    other = ParamCheck(_Copter({}), need, False).not_an_ardupilot(5.0)
+    assert other == "no GUID_OPTIONS: not an ArduCopter"

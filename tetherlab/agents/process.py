@@ -38,7 +38,8 @@ import numpy as np
 
 from .. import frames
 from ..backends import AgentProfile, Backend, TimeMode
-from ..backends.ardupilot.params import names_of, read_parm, same_value
+from ..backends.ardupilot.param_check import ParamCheck
+from ..backends.ardupilot.params import read_parm
 from ..backends.builtin import Builtin
 from ..bus import messages as m
 from ..bus.keys import agent_key, agent_summary_key, ended_key, mission_key, world_key
@@ -53,7 +54,7 @@ from ..bus.session import (
     world_ended,
 )
 from ..config import Config, ConfigError, uav_port
-from ..dialects import BUILTIN_FLIGHT_CUSTOM_VERSION, dialect_of_heartbeat
+from ..dialects import dialect_of_heartbeat
 from ..faults import fault_windows, kill_step, sample_arrival_step
 from ..mavlink import mavlink2 as ml
 from ..mavlink import mavutil, received
@@ -86,13 +87,6 @@ AGENT_READS = frozenset(
 # runs at 120 Hz, RTK at 10-20 Hz); older ones are dropped unread.
 POSITION_RING = 64
 IN_AIR = 2  # MAV_LANDED_STATE_IN_AIR
-# Sim time given to each batch of PARAM_REQUEST_READ when the agent waits in sim time
-# (ArduPilot SITL). SITL takes each request at the same sim time every run (a TIMESYNC sent
-# after a batch comes back with the same SITL time), but its PARAM_VALUEs reach the agent a
-# tick earlier or later from run to run; going on as soon as the last one was in made every
-# later step of the flight a tick early or late, and a lockstep run not reproducible. The
-# answers take 0.1-0.2 s: every batch is given this long, and then looked at.
-PARAM_ANSWER_S = 0.5
 MAVLINK_POSITION_SIGMA_M = 0.01  # a vehicle's own estimate: of RTK's order (not published)
 
 
@@ -652,93 +646,42 @@ class Agent:
 
     # ---- ArduCopter's parameters --------------------------------------------------------
 
-    def _read_params(self, names: list[str], timeout_s: float, batch: int = 8) -> None:
-        """PARAM_REQUEST_READ of each name, a few at a time (ArduPilot queues a few requests
-        and drops the rest), each batch waited for until it has answered or `timeout_s`
-        has passed (a name this build does not know gets no answer); unanswered names are
-        asked once more."""
-        for name in names:
-            self.param_values.pop(name, None)
-        for attempt in range(2):
-            left = [n for n in names if n not in self.param_values]
-            for k in range(0, len(left), batch):
-                part = left[k : k + batch]
-                for name in part:
-                    self.mav.mav.param_request_read_send(self.id, 1, name.encode(), -1)
-                wait = timeout_s if attempt == 0 else timeout_s / 5
-                self._wait_autopilot(
-                    lambda p=part: all(n in self.param_values for n in p),
-                    wait,
-                    at_least_s=PARAM_ANSWER_S,
-                )
+    # what the parameter check (backends/ardupilot/param_check.py) asks of its client
+    def command(self, cmd: int, *p: float, timeout: float = 10.0) -> int | None:
+        return self._command(cmd, *p, timeout=timeout)
+
+    def wait(self, cond, timeout_s: float, at_least_s: float = 0.0) -> bool:
+        return self._wait_autopilot(cond, timeout_s, at_least_s)
+
+    def request_param(self, name: str) -> None:
+        self.mav.mav.param_request_read_send(self.id, 1, name.encode(), -1)
+
+    def set_param(self, name: str, value: float) -> None:
+        self.mav.mav.param_set_send(self.id, 1, name.encode(), value, ml.MAV_PARAM_TYPE_REAL32)
 
     def _check_params(self, timeout_s: float = 5.0) -> None:
-        """An ArduCopter must run with every parameter of `params_file`: read each under the
-        names it has had (ardupilot_params.names_of), set the ones that differ when
-        write_params, and refuse to fly naming each one that is missing or differs. A vehicle
-        that has no GUID_OPTIONS (not an ArduCopter: tetherlab's own autopilot, PX4) is not
-        checked."""
+        """An ArduCopter must run with every parameter of `params_file` (ParamCheck): a
+        vehicle of another firmware, tetherlab's own autopilot or one without GUID_OPTIONS is
+        not checked; one that differs refuses the flight, naming each parameter."""
         if not self.required_params:
             return
         if not self.dialect.checks_parameters:
             self.params_report = {"checked": 0, "skipped": f"a {self.dialect.name} vehicle"}
             return
-        # ArduCopter answers this too (its git hash); asked first, it spares tetherlab's own
-        # autopilot the wait for parameters it does not have
-        self.flight_custom_version = None
-        self._command(
-            ml.MAV_CMD_REQUEST_MESSAGE, ml.MAVLINK_MSG_ID_AUTOPILOT_VERSION, timeout=timeout_s
-        )
-        self._wait_autopilot(lambda: self.flight_custom_version is not None, 1.0)
-        if self.flight_custom_version == BUILTIN_FLIGHT_CUSTOM_VERSION:
-            self.params_report = {"checked": 0, "skipped": "tetherlab's built-in autopilot"}
-            return
-        self._read_params(["GUID_OPTIONS"], timeout_s)
-        if "GUID_OPTIONS" not in self.param_values:
-            self.params_report = {"checked": 0, "skipped": "no GUID_OPTIONS: not an ArduCopter"}
+        check = ParamCheck(self, self.required_params, self.write_params)
+        skipped = check.not_an_ardupilot(timeout_s)
+        if skipped:
+            self.params_report = {"checked": 0, "skipped": skipped}
             return
         if self.wall_clock:  # an ArduCopter flown elsewhere: its acceleration path's lag
             self.autopilot_lag_s = self.cfg.scenario.ardupilot.autopilot_lag_s
-        names = {canon: names_of(canon) for canon in self.required_params}
-        self._read_params([n for ns in names.values() for n in ns], timeout_s)
-        found = {
-            canon: next((n for n in ns if n in self.param_values), None)
-            for canon, ns in names.items()
-        }
-        missing = [c for c, n in found.items() if n is None]
-        differ = {
-            n: (self.param_values[n], self.required_params[c])
-            for c, n in found.items()
-            if n is not None and not same_value(self.required_params[c], self.param_values[n])
-        }
-        written = []
-        if differ and self.write_params:
-            for name, (_, want) in differ.items():
-                self.param_values.pop(name, None)
-                self.mav.mav.param_set_send(
-                    self.id, 1, name.encode(), want, ml.MAV_PARAM_TYPE_REAL32
-                )
-            self._wait_autopilot(
-                lambda: all(
-                    n in self.param_values and same_value(w, self.param_values[n])
-                    for n, (_, w) in differ.items()
-                ),
-                timeout_s,
-            )
-            written = sorted(differ)
-            differ = {
-                n: (self.param_values.get(n, float("nan")), w)
-                for n, (_, w) in differ.items()
-                if not same_value(w, self.param_values.get(n, float("nan")))
-            }
+        checked, written, problems = check.compare(timeout_s)
         self.params_report = {
-            "checked": len(found),
+            "checked": checked,
             "written": written,
             "autopilot_lag_s": self.autopilot_lag_s,
             "command_lag_s": self.command_lag_s,
         }
-        problems = [" or ".join(names[c]) + ": no such parameter" for c in missing]
-        problems += [f"{n} = {got:g}, the run needs {want:g}" for n, (got, want) in differ.items()]
         if problems:
             hint = (
                 "" if self.write_params else "; set them, or pass --write-params to tetherlab run"
