@@ -12,6 +12,7 @@ import math
 import queue
 import sys
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -110,6 +111,25 @@ def _int(x: float) -> int:
 def _bits(mask: int, *bits: int) -> bool:
     """ArduPilot's rule: any ignore bit of a group ignores the whole group."""
     return any(mask & (1 << b) for b in bits)
+
+
+@dataclass(frozen=True)
+class CommandResult:
+    """What a command gets: its COMMAND_ACK result, the STATUSTEXT that says why (a refusal),
+    and what follows the ACK: the new state to every client, a reply to the asker alone."""
+
+    result: int
+    text: str | None = None
+    heartbeat: bool = False
+    reply: object | None = None
+
+    @classmethod
+    def of(cls, reason: str | None, refused: int = ml.MAV_RESULT_DENIED, heartbeat=False):
+        """Accepted (and then the heartbeat, if asked) when the vehicle gave no reason, else
+        `refused` with the reason."""
+        if reason:
+            return cls(refused, reason)
+        return cls(ml.MAV_RESULT_ACCEPTED, heartbeat=heartbeat)
 
 
 class Autopilot:
@@ -724,80 +744,90 @@ class Autopilot:
             index,
         )
 
-    def command(self, peer: Peer, cmd: int, p: list[float], frame: int) -> None:
-        v = self.vehicle
-        ok, denied, failed, unsup = (
-            ml.MAV_RESULT_ACCEPTED,
-            ml.MAV_RESULT_DENIED,
-            ml.MAV_RESULT_FAILED,
-            ml.MAV_RESULT_UNSUPPORTED,
-        )
+    def command(self, peer: Peer, cmd: int, p: list[float], frame: int) -> CommandResult:
+        """A COMMAND_LONG / COMMAND_INT (params 1-7, positions' `frame`): its handler in
+        COMMANDS decides, the ACK says what it decided (and a STATUSTEXT why, if refused),
+        and what follows the ACK goes after it."""
         est = self._est()
-        v.last_est = est
-        if cmd == ml.MAV_CMD_COMPONENT_ARM_DISARM:
-            force = _int(p[1]) == FORCE_MAGIC
-            reason = v.arm(est, force) if p[0] >= 0.5 else v.disarm(force)
-            self.ack(peer, cmd, failed if reason else ok, reason)
-            if not reason:  # the new state at once, also while sim time stands still
-                self.link.send(self.heartbeat())
-        elif cmd == ml.MAV_CMD_DO_SET_MODE:
-            if not _int(p[0]) & ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-                self.ack(peer, cmd, unsup, "Set mode: only custom modes")
-                return
-            reason = v.set_mode(self.dialect.custom_mode_from_command(p[1], p[2]))
-            self.ack(peer, cmd, denied if reason else ok, reason)
-            if not reason:
-                self.link.send(self.heartbeat())
-        elif cmd == ml.MAV_CMD_NAV_TAKEOFF:
-            alt = p[6]
-            if self.dialect.takeoff_alt_amsl and math.isfinite(alt):
-                alt = alt - self.origin[2] - (v.home[2] if v.home is not None else 0.0)
-            reason = v.takeoff(alt if math.isfinite(alt) else None)
-            self.ack(peer, cmd, denied if reason else ok, reason)
-        elif cmd == ml.MAV_CMD_NAV_LAND:
-            reason = v.land()
-            self.ack(peer, cmd, denied if reason else ok, reason)
-        elif cmd == ml.MAV_CMD_NAV_RETURN_TO_LAUNCH:
-            reason = v.set_mode(self.dialect.custom_mode("rtl"))
-            self.ack(peer, cmd, denied if reason else ok, reason)
-        elif cmd == ml.MAV_CMD_MISSION_START:
-            first = _int(p[0])
-            reason = self.mission.set_current(first) if first > 0 else None
-            self._sync_mission()
-            reason = reason or v.set_mode(self.dialect.custom_mode("auto"))
-            self.ack(peer, cmd, denied if reason else ok, reason)
-        elif cmd == ml.MAV_CMD_DO_SET_MISSION_CURRENT:
-            reason = self.mission.set_current(_int(p[0]))
-            self._sync_mission()
-            self.ack(peer, cmd, denied if reason else ok, reason)
-        elif cmd == ml.MAV_CMD_DO_REPOSITION:
-            goal = self._global_goal(p[4], p[5], p[6], frame, est)
-            reason = "Reposition: frame not supported" if goal is None else v.reposition(goal)
-            self.ack(peer, cmd, denied if reason else ok, reason)
-        elif cmd == ml.MAV_CMD_SET_MESSAGE_INTERVAL:
-            name = next((n for n, i in MSG_IDS.items() if i == _int(p[0])), None)
-            if name is None or name == "AUTOPILOT_VERSION":
-                self.ack(peer, cmd, unsup)
-                return
-            us = p[1]
-            if not math.isfinite(us) or (us < 0 and us != -1):
-                self.ack(peer, cmd, denied, f"interval {us}: not -1, 0 or microseconds")
-                return
-            # no faster than the control frames that carry telemetry
-            interval = DEFAULT_INTERVALS[name] if us == 0 else (-1 if us < 0 else us / 1e6)
-            self._set_interval(peer, name, interval if interval < 0 else max(interval, self.dt))
-            self.ack(peer, cmd, ok)
-        elif cmd in (ml.MAV_CMD_REQUEST_MESSAGE, ml.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
-            mid = _int(p[0]) if cmd == ml.MAV_CMD_REQUEST_MESSAGE else MSG_IDS["AUTOPILOT_VERSION"]
-            name = next((n for n, i in MSG_IDS.items() if i == mid), None)
-            reply = self.build(name, est) if name else None
-            if reply is None:
-                self.ack(peer, cmd, unsup)
-                return
-            self.ack(peer, cmd, ok)
-            self.link.send(reply, only=peer)
-        else:
-            self.ack(peer, cmd, unsup)
+        self.vehicle.last_est = est
+        handler = COMMANDS.get(cmd)
+        r = (
+            handler(self, peer, p, frame, est)
+            if handler
+            else CommandResult(ml.MAV_RESULT_UNSUPPORTED)
+        )
+        self.ack(peer, cmd, r.result, r.text)
+        if r.heartbeat:  # the new state at once, also while sim time stands still
+            self.link.send(self.heartbeat())
+        if r.reply is not None:
+            self.link.send(r.reply, only=peer)
+        return r
+
+    # ---- the commands' handlers: (peer, params, frame, estimate) -> CommandResult ---------
+
+    def _arm_disarm(self, peer, p, frame, est) -> CommandResult:
+        force = _int(p[1]) == FORCE_MAGIC
+        v = self.vehicle
+        reason = v.arm(est, force) if p[0] >= 0.5 else v.disarm(force)
+        return CommandResult.of(reason, refused=ml.MAV_RESULT_FAILED, heartbeat=True)
+
+    def _do_set_mode(self, peer, p, frame, est) -> CommandResult:
+        if not _int(p[0]) & ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return CommandResult(ml.MAV_RESULT_UNSUPPORTED, "Set mode: only custom modes")
+        reason = self.vehicle.set_mode(self.dialect.custom_mode_from_command(p[1], p[2]))
+        return CommandResult.of(reason, heartbeat=True)
+
+    def _takeoff(self, peer, p, frame, est) -> CommandResult:
+        v, alt = self.vehicle, p[6]
+        if self.dialect.takeoff_alt_amsl and math.isfinite(alt):
+            alt = alt - self.origin[2] - (v.home[2] if v.home is not None else 0.0)
+        return CommandResult.of(v.takeoff(alt if math.isfinite(alt) else None))
+
+    def _land(self, peer, p, frame, est) -> CommandResult:
+        return CommandResult.of(self.vehicle.land())
+
+    def _return_to_launch(self, peer, p, frame, est) -> CommandResult:
+        return CommandResult.of(self.vehicle.set_mode(self.dialect.custom_mode("rtl")))
+
+    def _mission_start(self, peer, p, frame, est) -> CommandResult:
+        first = _int(p[0])
+        reason = self.mission.set_current(first) if first > 0 else None
+        self._sync_mission()
+        return CommandResult.of(reason or self.vehicle.set_mode(self.dialect.custom_mode("auto")))
+
+    def _set_mission_current(self, peer, p, frame, est) -> CommandResult:
+        reason = self.mission.set_current(_int(p[0]))
+        self._sync_mission()
+        return CommandResult.of(reason)
+
+    def _reposition(self, peer, p, frame, est) -> CommandResult:
+        goal = self._global_goal(p[4], p[5], p[6], frame, est)
+        return CommandResult.of(
+            "Reposition: frame not supported" if goal is None else self.vehicle.reposition(goal)
+        )
+
+    def _set_message_interval(self, peer, p, frame, est) -> CommandResult:
+        name = next((n for n, i in MSG_IDS.items() if i == _int(p[0])), None)
+        if name is None or name == "AUTOPILOT_VERSION":
+            return CommandResult(ml.MAV_RESULT_UNSUPPORTED)
+        us = p[1]
+        if not math.isfinite(us) or (us < 0 and us != -1):
+            return CommandResult(ml.MAV_RESULT_DENIED, f"interval {us}: not -1, 0 or microseconds")
+        # no faster than the control frames that carry telemetry
+        interval = DEFAULT_INTERVALS[name] if us == 0 else (-1 if us < 0 else us / 1e6)
+        self._set_interval(peer, name, interval if interval < 0 else max(interval, self.dt))
+        return CommandResult(ml.MAV_RESULT_ACCEPTED)
+
+    def _request_message(self, peer, p, frame, est, mid: int | None = None) -> CommandResult:
+        mid = _int(p[0]) if mid is None else mid
+        name = next((n for n, i in MSG_IDS.items() if i == mid), None)
+        reply = self.build(name, est) if name else None
+        if reply is None:
+            return CommandResult(ml.MAV_RESULT_UNSUPPORTED)
+        return CommandResult(ml.MAV_RESULT_ACCEPTED, reply=reply)
+
+    def _request_capabilities(self, peer, p, frame, est) -> CommandResult:
+        return self._request_message(peer, p, frame, est, mid=MSG_IDS["AUTOPILOT_VERSION"])
 
     def _global_goal(self, lat, lon, alt, frame, est) -> np.ndarray | None:
         """A global position (NaN or 0 latitude / longitude: where it is; NaN altitude: its
@@ -1033,3 +1063,19 @@ class Autopilot:
             "unsendable_messages": self.link.unsendable,
             "receive_lag_ms": self.receive_lag.summary(),
         }
+
+
+# MAV_CMD -> its handler (Autopilot._<name>); a command not here is UNSUPPORTED
+COMMANDS = {
+    ml.MAV_CMD_COMPONENT_ARM_DISARM: Autopilot._arm_disarm,
+    ml.MAV_CMD_DO_SET_MODE: Autopilot._do_set_mode,
+    ml.MAV_CMD_NAV_TAKEOFF: Autopilot._takeoff,
+    ml.MAV_CMD_NAV_LAND: Autopilot._land,
+    ml.MAV_CMD_NAV_RETURN_TO_LAUNCH: Autopilot._return_to_launch,
+    ml.MAV_CMD_MISSION_START: Autopilot._mission_start,
+    ml.MAV_CMD_DO_SET_MISSION_CURRENT: Autopilot._set_mission_current,
+    ml.MAV_CMD_DO_REPOSITION: Autopilot._reposition,
+    ml.MAV_CMD_SET_MESSAGE_INTERVAL: Autopilot._set_message_interval,
+    ml.MAV_CMD_REQUEST_MESSAGE: Autopilot._request_message,
+    ml.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: Autopilot._request_capabilities,
+}
