@@ -126,7 +126,20 @@ class Dialect:
     # ArduCopter's parameters the agents' acceleration targets depend on are checked by name
     # (profiles/ardupilot/*.parm); another firmware's are not
     checks_parameters: bool
-    boot_behaviour: str  # the built-in autopilot's mode at boot
+    # The built-in autopilot's flight, as the firmware flies it:
+    boot_behaviour: str  # its mode at boot
+    # the take-off's altitude when the command gives none: (parameter, its units per metre)
+    takeoff_alt_param: tuple[str, float]
+    # ArduPilot's mission item 0 is home (a ground station uploads it, AUTO skips it); PX4's
+    # is the first to fly
+    mission_item0_is_home: bool
+    # PX4 OFFBOARD, on the ground, takes off to a position target above the vehicle
+    offboard_takes_off: bool
+    # ArduCopter's DO_REPOSITION flies in GUIDED (offboard); PX4's holds there (AUTO.LOITER)
+    reposition_behaviour: str
+    # ArduCopter's attitude target thrust is a climb-rate demand (0.5 holds, GUID_OPTIONS bit
+    # 3 clear); PX4's the normalised thrust
+    thrust_is_climb_rate: bool
     # AUTOPILOT_VERSION.flight_sw_version the built-in autopilot reports in this dialect
     flight_sw_version: int
 
@@ -173,6 +186,11 @@ ARDUPILOT = Dialect(
     takeoff_alt_amsl=False,
     checks_parameters=True,
     boot_behaviour="stabilize",
+    takeoff_alt_param=("PILOT_TKOFF_ALT", 100.0),  # cm
+    mission_item0_is_home=True,
+    offboard_takes_off=False,
+    reposition_behaviour="offboard",
+    thrust_is_climb_rate=True,
     flight_sw_version=_version(4, 5, 0),
 )
 PX4 = Dialect(
@@ -188,6 +206,11 @@ PX4 = Dialect(
     takeoff_alt_amsl=True,
     checks_parameters=False,
     boot_behaviour="hold",
+    takeoff_alt_param=("MIS_TAKEOFF_ALT", 1.0),
+    mission_item0_is_home=False,
+    offboard_takes_off=True,
+    reposition_behaviour="hold",
+    thrust_is_climb_rate=False,
     flight_sw_version=_version(1, 15, 0),
 )
 DIALECTS = {"ardupilot": ARDUPILOT, "px4": PX4}

@@ -152,8 +152,8 @@ class MissionService:
     """The mission lists and the transfer protocol of one autopilot. `send(msg, peer)`
     answers a client; `say(text)` is a STATUSTEXT."""
 
-    def __init__(self, dialect_name: str, send, say):
-        self.home_slot = dialect_name == "ardupilot"  # item 0 is home
+    def __init__(self, item0_is_home: bool, send, say):
+        self.home_slot = item0_is_home  # ArduPilot's dialect (dialects.Dialect)
         self.send, self.say = send, say
         self.items: list[Item] = []
         self.current = 1 if self.home_slot else 0

@@ -200,7 +200,7 @@ class Autopilot:
         self.position_source = src
         self.origin = (ap.origin_lat_deg, ap.origin_lon_deg, ap.origin_alt_m)
         self.mission = MissionService(
-            self.dialect.name,
+            self.dialect.mission_item0_is_home,
             send=lambda msg, peer: self.link.send(msg, only=peer),
             say=lambda text: self.statustext(SEV_INFO, text),
         )

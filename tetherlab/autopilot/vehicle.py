@@ -208,7 +208,7 @@ class Vehicle:
         """DO_REPOSITION: go to and hold a position (ArduPilot: in GUIDED; PX4: AUTO.LOITER)."""
         if not self.flying:
             return "Reposition: not flying"
-        if self.dialect.name == "ardupilot":
+        if self.dialect.reposition_behaviour == "offboard":
             if self.behaviour != "offboard":
                 self._enter("offboard")
             return self.set_target(Target(self.t, pos=np.asarray(pos_enu, float)))
@@ -255,23 +255,22 @@ class Vehicle:
         """Climb alt_rel_m above home (None: the dialect's default altitude)."""
         if not self.armed:
             return "Takeoff: not armed"
-        if self.dialect.name == "ardupilot" and self.behaviour not in ("offboard", "takeoff"):
+        # ArduCopter takes off in GUIDED, on the command
+        guided = self.dialect.takeoff_by_command
+        if guided and self.behaviour not in ("offboard", "takeoff"):
             return "Takeoff: need GUIDED"
         if self.landed_state not in (ON_GROUND, TAKEOFF):
             return "Takeoff: already flying"
         p = self.params
         if alt_rel_m is None or not np.isfinite(alt_rel_m) or alt_rel_m <= 0:
-            alt_rel_m = (
-                p["PILOT_TKOFF_ALT"] / 100
-                if self.dialect.name == "ardupilot"
-                else p["MIS_TAKEOFF_ALT"]
-            )
+            name, per_m = self.dialect.takeoff_alt_param
+            alt_rel_m = p[name] / per_m
             alt_rel_m = max(alt_rel_m, 0.5)
         if alt_rel_m > p["FENCE_ALT_MAX"]:
             return f"Takeoff: {alt_rel_m:.1f} m above FENCE_ALT_MAX"
         est = self.last_est
         base = self.home[2] if self.home is not None else est.pos_enu_m[2]
-        cm = self.custom_mode if self.dialect.name == "ardupilot" else None
+        cm = self.custom_mode if guided else None  # (GUIDED it stays)
         self._enter("takeoff", cm)
         self.takeoff_z = base + alt_rel_m
         self.landed_state = TAKEOFF
@@ -344,15 +343,15 @@ class Vehicle:
         else:
             self.est_lost_since = None
         if self.landed_state == ON_GROUND:
-            px4_offboard_go = (
-                self.dialect.name == "px4"
+            offboard_go = (
+                self.dialect.offboard_takes_off
                 and self.behaviour == "offboard"
                 and self.target is not None
                 and self.target.pos is not None
                 and self.target.pos[2] > est.pos_enu_m[2] + 0.3
             )
             auto_go = self.behaviour == "auto" and bool(self.legs) and self.legs[0].kind != "land"
-            if px4_offboard_go or auto_go:
+            if offboard_go or auto_go:
                 self.landed_state = TAKEOFF
             else:
                 if p["DISARM_DELAY"] > 0 and self.t - self.armed_t > p["DISARM_DELAY"]:
@@ -374,10 +373,11 @@ class Vehicle:
             above = pos[2] - (self.home[2] if self.home is not None else 0.0)
             done = abs(pos[2] - self.takeoff_z) < 0.1
             # ArduPilot flies a GUIDED target that arrives during the take-off at once.
-            retarget = self.dialect.name == "ardupilot" and self.target is not None
+            guided = self.dialect.takeoff_by_command
+            retarget = guided and self.target is not None
             if done or (retarget and above > 0.3):
                 self.landed_state = IN_AIR
-                if self.dialect.name == "ardupilot":
+                if guided:
                     self.behaviour = "offboard"  # GUIDED: hold the take-off point, or go on
                     self.hold_pos = pos_sp.copy()
                     if self.target is None:
@@ -443,7 +443,7 @@ class Vehicle:
                 return step
             pos_sp, vel_sp = step
         elif b == "stabilize":
-            att = Target(self.t, thrust=0.5 if self.dialect.name == "ardupilot" else None)
+            att = Target(self.t, thrust=0.5 if self.dialect.thrust_is_climb_rate else None)
         self.setpoint = (pos_sp, vel_sp, acc_sp, yaw_sp)
         return self._cascade(est, pos_sp, vel_sp, acc_sp, vel_ff, att, yaw_sp, dt, acc_ff)
 
@@ -589,7 +589,7 @@ class Vehicle:
     ) -> float:
         """Thrust under an attitude target. PX4: thr is the normalised thrust. ArduPilot
         (GUID_OPTIONS bit 3 clear): thr is a climb-rate demand, 0.5 holds altitude."""
-        if self.dialect.name == "px4":
+        if not self.dialect.thrust_is_climb_rate:
             return (thr if thr is not None else self.mass * G / self.thrust_max) * self.thrust_max
         p = self.params
         demand = 0.5 if thr is None else thr
