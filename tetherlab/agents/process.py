@@ -239,6 +239,17 @@ class Agent:
         self.position_losses: list[list[float]] = []  # [from, to] sim s: no targets sent
         self.stop_reason: str | None = None
         self._stop = False
+        # once the flight opens them: the autopilot's link (its raw write, the dialect its
+        # HEARTBEAT says), the bus side (state and summary publishers, the presence token)
+        self.mav = None
+        self.mav_write = None
+        self.dialect = None
+        self.pub_state = None
+        self.pub_summary = None
+        self.presence = None
+        self.last_state = b""  # the state last published, and when (wall clock)
+        self.last_state_wall = 0.0
+        self.wall0 = 0.0  # the wall time the tick pacing counts from (realtime, wall clock)
 
     # The time mode's parts, as the flight asks them:
     @property
@@ -700,7 +711,7 @@ class Agent:
             ) as session:
                 return self._run(session, ready)
         finally:
-            if hasattr(self, "mav"):
+            if self.mav is not None:
                 self.mav.close()
 
     def _run(self, session, ready) -> dict:

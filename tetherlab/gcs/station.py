@@ -190,6 +190,12 @@ class GroundStation:
         self.stop_reason: str | None = None
         self._stop = False
 
+        # the run directory's files, open while the station runs (`run`)
+        self.files: list = []
+        self.agent_csv: dict = {}
+        self.uwb_csv = None
+        self.events_file = None
+
     def stop(self, reason: str) -> None:
         self.stop_reason = reason
         self._stop = True

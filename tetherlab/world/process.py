@@ -31,11 +31,10 @@ from pathlib import Path
 import numpy as np
 
 from ..bus import messages as m
-from ..bus.keys import agent_key, ended_key, mission_key, over_key, world_key
+from ..bus.keys import agent_key, mission_key, over_key
 from ..bus.session import (
     bus_links,
     bus_security,
-    declare_publisher,
     intruder_counts,
     log_drop,
     on_departure,
@@ -52,6 +51,7 @@ from . import drivers as vehicle_drivers
 from . import physics as ph
 from .disturbance import GaussMarkovForce
 from .drivers import Counters, WorldPort, assign
+from .publishers import WorldPublishers
 from .sensors import Snapshot, make_sensors
 from .sensors import compile_kernels as compile_sensor_kernels
 from .system import Physics, initial_state, params_from_config
@@ -195,6 +195,20 @@ class World:
         self._stop = threading.Event()  # stepping ends
         self._ended = threading.Event()  # the process ends (stop(): a signal, a launcher)
         self.scheduling = "normal"  # what _ask_priority got
+        # the bus side, once `run` has opened its session: publishers, the drivers opened,
+        # the subscriptions to the agents and the station
+        self.pubs: WorldPublishers | None = None
+        self._opened: list = []
+        self.agent_subs: list = []
+        # the record (--record): truth.csv and world_events.jsonl, open while the world runs
+        self.truth_file = None
+        self.events_file = None
+        self._truth_format = ""
+        # monotonic wall times: stepping began, the pacing base (moves on after a stall),
+        # stepping ended
+        self.step_wall0: float | None = None
+        self.wall0: float | None = None
+        self.step_wall1: float | None = None
 
     def _warm_up(self) -> None:
         """Compile (or load from the cache) every numba kernel now, on a copy of the state,
@@ -325,7 +339,7 @@ class World:
     def _event(self, step: int, kind: str, body: str, **detail) -> None:
         ev = {"t_s": step / self.rate, "step": step, "kind": kind, "body": body, **detail}
         self.events.append(ev)
-        self.pub_events.put(json.dumps(ev))
+        self.pubs.events.put(json.dumps(ev))
         if self.events_file:
             self.events_file.write(json.dumps(ev) + "\n")
 
@@ -374,7 +388,7 @@ class World:
                     d = driver_of.get(uav)
                     if d is not None and d.on_sample(uav, x.stream, msg):
                         continue  # its vehicle has it, and no one on the bus reads it
-                    self.sensor_pubs[(x.stream, uav)].put(msg.encode())
+                    self.pubs.sensors[(x.stream, uav)].put(msg.encode())
 
     def _truth(self, step: int, tension, wind) -> None:
         s = self.physics.state
@@ -392,7 +406,7 @@ class World:
             wind[-1],  # the wind at the payload
         )
         values = msg.values()  # once, for the bus and the record
-        self.pub_truth.put(msg.encode(values))
+        self.pubs.truth.put(msg.encode(values))
         if self.truth_file:
             # records.truth_columns' order; one format for the row (a csv writer with a
             # format per value cost a lockstep frame three times as much)
@@ -456,24 +470,8 @@ class World:
             self.port.cond.notify_all()
 
     def _open(self, session) -> None:
+        self.pubs = WorldPublishers.declare(session, self.run_name, self.n, self.sensors)
         run = self.run_name
-        self.pub_clock = declare_publisher(session, world_key(run, "clock"))  # observers
-        # one tick per UAV, under its own key: agent I hears its tick and its sensors on
-        # one subscriber (world/I/*), so in the order they were published
-        self.pub_ticks = [
-            declare_publisher(session, world_key(run, "tick", i)) for i in range(1, self.n + 1)
-        ]
-        self.pub_truth = declare_publisher(session, world_key(run, "truth"))
-        self.pub_events = declare_publisher(session, world_key(run, "events"))
-        self.pub_status = declare_publisher(session, world_key(run, "status"))
-        self.pub_ended = declare_publisher(session, ended_key(run))
-        self.sensor_pubs = {}
-        for x in self.sensors:
-            ids = [0] if x.stream == "uwb" else range(1, self.n + 1)
-            for i in ids:
-                self.sensor_pubs[(x.stream, i)] = declare_publisher(
-                    session, world_key(run, x.stream, i)
-                )
         self._opened = []
         for d in self.drivers:
             d.open(session)
@@ -619,21 +617,21 @@ class World:
                     self.stop_reason = f"error: {type(err).__name__}: {err}"
                     raise
                 finally:  # while the session is still open: drivers undeclare what they hold
-                    if hasattr(self, "pub_ended"):  # the others stop with it, saying why
+                    if self.pubs is not None:  # the others stop with it, saying why
                         try:
-                            self.pub_ended.put(self.stop_reason or "stopped")
+                            self.pubs.ended.put(self.stop_reason or "stopped")
                         except Exception as err:  # noqa: BLE001 - the drivers close all the same
                             log.warning("world/0/ended not sent: %s", err)
                     for d in self._opened:
                         d.close(self.stop_reason)
-                    for s in getattr(self, "agent_subs", []):
+                    for s in self.agent_subs:
                         s.undeclare()
         except Exception as err:
             self.stop_reason = self.stop_reason or f"error: {type(err).__name__}: {err}"
             raise
         finally:
-            end = getattr(self, "step_wall1", None) or time.monotonic()
-            wall = end - getattr(self, "step_wall0", wall0)
+            end = self.step_wall1 or time.monotonic()
+            wall = end - (self.step_wall0 if self.step_wall0 is not None else wall0)
             summary = self.summary(wall)
             if truth_file:
                 truth_file.close()
@@ -738,7 +736,7 @@ class World:
             if since > 1.0 and (step % self.tick_steps >= mid_tick or since > 1.5):
                 last_status = now
                 summary = self.summary(now - self.step_wall0)
-                self.pub_status.put(json.dumps({**summary, "sent_unix_ns": time.time_ns()}))
+                self.pubs.status.put(json.dumps({**summary, "sent_unix_ns": time.time_ns()}))
                 self._flush(summary)
         self.step_wall1 = time.monotonic()  # the figures' end: stepping ended here
         if self.stop_reason is None:
@@ -786,7 +784,7 @@ class World:
         """Agent I's tick on world/I/tick: its period begins."""
         self.tick_walls.append((clock.step, time.monotonic()))
         tick = clock.stamped().encode()
-        for pub in self.pub_ticks:
+        for pub in self.pubs.ticks:
             pub.put(tick)
 
     def _announce(self, clock: m.Clock) -> None:
@@ -796,7 +794,7 @@ class World:
         clock = clock.stamped()
         for d in self.drivers:
             d.announce(clock)
-        self.pub_clock.put(clock.encode())
+        self.pubs.clock.put(clock.encode())
 
     def _startup_barrier(self) -> None:
         """Re-announce frame 0 until every UAV has answered once (an autopilot's command, a
