@@ -34,7 +34,7 @@ def test_both_packet_kinds_parse():
     ],
 )
 def test_bad_packets_are_named(data, needle):
-    with pytest.raises(ValueError, match=needle):
+    with pytest.raises(aj.FrameError, match=needle):
         aj.parse_servo_packet(data)
 
 
@@ -74,7 +74,7 @@ def test_reply_is_one_compact_line_with_what_sitl_requires():
     for key in ('"timestamp":', '"gyro":[', '"accel_body":[', '"position":[', '"velocity":['):
         assert key in text
     assert re.search(r'"quaternion":\[1\.0,0\.0,0\.0,0\.0\]', text)
-    with pytest.raises(ValueError, match="non-finite position"):
+    with pytest.raises(aj.FrameError, match="non-finite position"):
         aj.sensor_reply(0.0, [0] * 3, [0] * 3, [0, float("nan"), 0], [0] * 3, [1, 0, 0, 0])
 
 

@@ -76,7 +76,7 @@ def test_a_long_start_up_is_not_a_stall(monkeypatch):
     for t in range(95, 160, 5):  # then sim time stands still for a minute: a stall
         now[0] = float(t)
         watch.sample(0.0, [])
-    with pytest.raises(RuntimeError, match="stalled: sim time advanced 0.00 s"):
+    with pytest.raises(rehearsal.RunStalled, match="stalled: sim time advanced 0.00 s"):
         watch.check()
 
 

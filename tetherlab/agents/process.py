@@ -121,7 +121,7 @@ class Agent:
     ):
         sc = cfg.scenario
         if not 1 <= uav_id <= cfg.n_uavs:
-            raise ValueError(f"--id {uav_id}: the scenario has UAVs 1..{cfg.n_uavs}")
+            raise ConfigError(f"--id {uav_id}: the scenario has UAVs 1..{cfg.n_uavs}")
         self.cfg, self.id = cfg, uav_id
         self.run_name, self.endpoint, self.router = bus_links(sc.bus, run, endpoint, router)
         self.security = bus_security(cfg, f"agent{uav_id}")

@@ -5,6 +5,11 @@ from __future__ import annotations
 
 import importlib
 
+
+class BenchFailed(RuntimeError):
+    """A benchmark whose run, or a process of it, failed: str() says which and why."""
+
+
 NAMES = ["margin", "plan", "physics", "mavlink", "rehearsal", "fuzz", "multihost"]
 
 

@@ -24,6 +24,7 @@ from ..gcs.rehearsal import rehearse, resolve
 from ..runtime import netns
 from ..runtime.launcher import ProcessGroup, tetherlab_argv
 from ..scale import symmetric_scenario
+from . import BenchFailed
 from .rehearsal import SIMULATION, TRACK_S, _own_ports
 
 DESCRIPTION = (
@@ -80,7 +81,7 @@ def _latency(router_ns, echo_ns, ping_ns, host: str) -> dict:
             _role([*me, "ping", ep], ping_ns), capture_output=True, text=True, timeout=120
         )
         if ping.returncode != 0:
-            raise RuntimeError(f"ping through {ep}: {ping.stderr[-500:]}")
+            raise BenchFailed(f"ping through {ep}: {ping.stderr[-500:]}")
         return json.loads(ping.stdout.splitlines()[-1])
     finally:
         for p in procs:
@@ -126,7 +127,7 @@ def _split_run(cfg_path: Path, hosts: dict, out: Path) -> dict:
         for a in agents:
             group.wait_ready(a)
         if gcs.proc.wait(timeout=1800) != 0:
-            raise RuntimeError(f"the ground station failed: {group.summary(gcs)}")
+            raise BenchFailed(f"the ground station failed: {group.summary(gcs)}")
     finally:
         group.stop_all()
     summary = json.loads((out / "world_summary.json").read_text())
@@ -136,7 +137,7 @@ def _split_run(cfg_path: Path, hosts: dict, out: Path) -> dict:
 def run() -> dict:
     why = netns.available()
     if why:
-        raise RuntimeError(f"bench multihost: {why}")
+        raise BenchFailed(f"bench multihost: {why}")
     out: dict = {}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)

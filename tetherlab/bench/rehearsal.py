@@ -20,6 +20,7 @@ import numpy as np
 
 from ..gcs.rehearsal import rehearse, resolve
 from ..scale import symmetric_scenario
+from . import BenchFailed
 
 DESCRIPTION = (
     "rehearsals: lockstep real-time factor at N = 3 (simulation.toml), 8, 16; realtime agent "
@@ -58,7 +59,7 @@ def _rehearse(path: Path, n: int, out: Path, mode: str, track_s: float) -> dict:
     print(f"{cfg.scenario.name} in {mode}, {track_s:.0f} s of tracking ...", file=sys.stderr)
     info = rehearse(cfg, out)
     if info["status"] != "completed":
-        raise RuntimeError(f"{cfg.scenario.name} {mode} rehearsal failed: {info['reason']}")
+        raise BenchFailed(f"{cfg.scenario.name} {mode} rehearsal failed: {info['reason']}")
     print(f"  real-time factor {info['real_time_factor']:.2f}", file=sys.stderr)
     return info
 

@@ -101,6 +101,10 @@ def _check_formation_lifts(cfg: Config) -> None:
         )
 
 
+class RunStalled(RuntimeError):
+    """Sim time stood still for world.stall_timeout_s of wall time: a process hangs."""
+
+
 class StallWatch:
     """A run whose sim time stands (nearly) still against the wall clock is stalled: a
     process hung (SIGSTOP, a deadlock) and every lockstep wait times out in turn. From the
@@ -128,7 +132,7 @@ class StallWatch:
             return
         (w0, s0), (w1, s1) = self.history[0], self.history[-1]
         if time.monotonic() - w0 >= self.timeout_s and s1 - s0 < 0.01 * (w1 - w0):
-            raise RuntimeError(
+            raise RunStalled(
                 f"stalled: sim time advanced {s1 - s0:.2f} s in {w1 - w0:.0f} s of wall time "
                 f"(world.stall_timeout_s = {self.timeout_s:g}; agents' phases "
                 f"{', '.join(map(str, self.phases))}): a process hangs"

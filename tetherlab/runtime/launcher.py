@@ -52,6 +52,11 @@ def _die_with_parent() -> None:
         pass
 
 
+class LaunchError(RuntimeError):
+    """A child that could not start, said it failed, died or made no progress during its
+    start-up: str() names it and says why (its log's last lines where it printed any)."""
+
+
 class Interrupted(RuntimeError):
     """A wait of the group ended by its `stopping` event (a signal to the launcher)."""
 
@@ -149,7 +154,7 @@ class ProcessGroup:
             )
         except OSError as err:
             follow.close()
-            raise RuntimeError(f"{name}: cannot start {argv[0]}: {err}") from None
+            raise LaunchError(f"{name}: cannot start {argv[0]}: {err}") from None
         finally:
             out.close()
             for fd in fds:
@@ -237,7 +242,7 @@ class ProcessGroup:
                 busy = f" (last: {child.last_busy})" if child.last_busy else ""
                 what = "no progress for" if restart_on_progress else "not within"
                 key = f" ({self.idle_key} = {idle_s:g})" if self.idle_key and given is None else ""
-                raise RuntimeError(
+                raise LaunchError(
                     f"{child.name}: no {kind} line, {what} {idle_s:g} s{key}{busy}"
                     f"{self._why(child)}"
                 )
@@ -247,7 +252,7 @@ class ProcessGroup:
                 continue
             if line is None:
                 code = child.proc.wait()
-                raise RuntimeError(
+                raise LaunchError(
                     f"{child.name} exited with code {code}{self._signal(code)} before it was "
                     f"ready{self._why(child)}"
                 )
@@ -278,7 +283,7 @@ class ProcessGroup:
     def _check_others(self, awaited: Child) -> None:
         for c in self.children:
             if c is not awaited and c.proc.poll() is not None:
-                raise RuntimeError(
+                raise LaunchError(
                     f"{self.describe_exit(c)} (while waiting for {awaited.name} to start)"
                 )
 

@@ -62,6 +62,10 @@ STALL_S = 0.25
 ROTOR_FULL = 1.0 - 1e-9  # a rotor command this high is at full speed
 
 
+class StartupTimeout(RuntimeError):
+    """A vehicle the world waits for gave no first answer within world.startup_timeout_s."""
+
+
 class World:
     """One run of the world. `run()` returns its summary (also on early stop)."""
 
@@ -821,7 +825,7 @@ class World:
                 return
             now = time.monotonic()
             if now >= limit:
-                raise RuntimeError(f"{self._missing_text(missing)} within {timeout} s of start")
+                raise StartupTimeout(f"{self._missing_text(missing)} within {timeout} s of start")
             if now - said >= 5.0:
                 said = now
                 announce(

@@ -32,6 +32,10 @@ _HEAD = struct.Struct("<HHI")
 BASE_PORT = 9002
 
 
+class FrameError(ValueError):
+    """A SITL packet (or a reply) that is not the JSON backend's: str() says what is off."""
+
+
 def port_for(uav_id: int, instance_base: int = 0) -> int:
     """UDP port of UAV I's bridge: SITL instance -I{b+I-1} sends to 9002 + 10 (b + I - 1),
     b = [ardupilot] instance_base."""
@@ -48,14 +52,14 @@ class ServoPacket:
 def parse_servo_packet(data: bytes) -> ServoPacket:
     """A servo packet, or ValueError saying what is wrong with it."""
     if len(data) < _HEAD.size:
-        raise ValueError(f"servo packet of {len(data)} bytes: shorter than its header")
+        raise FrameError(f"servo packet of {len(data)} bytes: shorter than its header")
     magic, rate, count = _HEAD.unpack_from(data)
     channels = {MAGIC_16: 16, MAGIC_32: 32}.get(magic)
     if channels is None:
-        raise ValueError(f"servo packet magic {magic}: expected {MAGIC_16} or {MAGIC_32}")
+        raise FrameError(f"servo packet magic {magic}: expected {MAGIC_16} or {MAGIC_32}")
     want = _HEAD.size + 2 * channels
     if len(data) != want:
-        raise ValueError(f"servo packet magic {magic}: {len(data)} bytes, expected {want}")
+        raise FrameError(f"servo packet magic {magic}: {len(data)} bytes, expected {want}")
     pwm = struct.unpack_from(f"<{channels}H", data, _HEAD.size)
     return ServoPacket(rate, count, pwm)
 
@@ -103,14 +107,14 @@ def sensor_reply(timestamp_s: float, gyro_frd, accel_frd, pos_ned, vel_ned, quat
     groups = (gyro_frd, accel_frd, pos_ned, vel_ned, quat_ned)
     vals = [float(timestamp_s)] + [float(x) for g in groups for x in g]
     if len(vals) != 17:
-        raise ValueError(f"JSON reply: {len(vals) - 1} values, expected 16")
+        raise FrameError(f"JSON reply: {len(vals) - 1} values, expected 16")
     if not all(math.isfinite(v) for v in vals):
         bad = [
             k
             for k, g in zip(_FIELDS, groups, strict=True)
             if not all(math.isfinite(float(x)) for x in g)
         ]
-        raise ValueError(f"JSON reply: non-finite {', '.join(bad) or 'timestamp'}")
+        raise FrameError(f"JSON reply: non-finite {', '.join(bad) or 'timestamp'}")
     return _REPLY.format(*map(repr, vals)).encode()
 
 

@@ -21,7 +21,21 @@ from .scripted import Scripted
 
 DEFAULT = "bus"  # a UAV that no flag and no [world.scripted] names
 
-__all__ = ["DEFAULT", "Counters", "Driver", "WorldPort", "assign", "choosable", "drivers"]
+
+class DriverAssignmentError(ValueError):
+    """`world --driver KIND:UAVS` names a kind, or a UAV, it cannot have: str() says which."""
+
+
+__all__ = [
+    "DEFAULT",
+    "Counters",
+    "DriverAssignmentError",
+    "Driver",
+    "WorldPort",
+    "assign",
+    "choosable",
+    "drivers",
+]
 
 
 def drivers() -> dict[str, type[Driver]]:
@@ -44,18 +58,20 @@ def choosable() -> list[str]:
 def assign(n: int, scripted: list[int], chosen: dict[str, list[int]]) -> dict[str, list[int]]:
     """{kind: UAVs} for every UAV 1..n: the scenario's scripted ones, then `chosen`
     (from `world --driver KIND:UAVS`), the rest by DEFAULT. A UAV named twice, or a
-    scripted one named, is a ValueError that says which."""
+    scripted one named, is a DriverAssignmentError that says which."""
     owner = dict.fromkeys(scripted, "scripted")
     kinds = choosable()
     for kind, uavs in chosen.items():
         if kind not in kinds:
-            raise ValueError(f"--driver {kind}: not one of {', '.join(kinds)}")
+            raise DriverAssignmentError(f"--driver {kind}: not one of {', '.join(kinds)}")
         for u in uavs:
             if not 1 <= u <= n:
-                raise ValueError(f"--driver {kind}: UAV {u} is not in the scenario's 1..{n}")
+                raise DriverAssignmentError(
+                    f"--driver {kind}: UAV {u} is not in the scenario's 1..{n}"
+                )
             if u in owner:
                 why = "scripted by [world.scripted]" if owner[u] == "scripted" else owner[u]
-                raise ValueError(f"--driver {kind}: UAV {u} is already {why}")
+                raise DriverAssignmentError(f"--driver {kind}: UAV {u} is already {why}")
             owner[u] = kind
     out: dict[str, list[int]] = {}
     for u in range(1, n + 1):
