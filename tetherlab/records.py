@@ -1,5 +1,5 @@
 """The columns of the tables a run records: one schema each, used by the process that
-writes the table and by every reader (gcs/report.py, the plots), so a renamed or added column
+writes the table and by every reader (gcs/report/, the plots), so a renamed or added column
 cannot leave them disagreeing."""
 
 from __future__ import annotations

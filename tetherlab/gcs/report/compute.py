@@ -1,0 +1,390 @@
+"""The run report, from a run directory's recorded data alone (never from a live process).
+
+Errors are eqs. 48-49: the mean d̄ and the standard deviation σ (n − 1) of ||r − r_d||, and
+its maximum, over the steady-state window [track_at + settle_s, track_at + track_s] of sim
+time. UAV I: the true position (truth.csv) at each of the agent's ticks against the r_id the
+agent flew to (agent<I>.csv), and the same with the agent's measured position. Payload: the
+true position (truth.csv) and the UWB one (uwb.csv) against r_pd(t − track_at). Thrust and
+tension come from truth.csv; the ESO's tether-force estimate is m_i ||ξ̂_i|| (ξ of eq. 34 is
+−T_i q_i / m_i plus the disturbance per unit mass).
+
+Writes report.json, report.md and plots/ (Figs. 9-12, 14-15 / 17-18, 19-20 of the paper).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ...bus import schemas
+from ...config import FaultSection, SinusoidTrajectory
+from ...faults import FaultWindow, fault_windows
+from ...model.trajectory import Sinusoid
+from ...records import (
+    TRUTH_TAIL,
+    agent_columns_of,
+    uav_column,
+)
+from ..verdict import autopilot_summaries, judge
+from .files import _RunFiles
+
+
+def _interp(t, tt, values):
+    return np.column_stack([np.interp(t, tt, values[:, k]) for k in range(values.shape[1])])
+
+
+def _stats(err: np.ndarray) -> dict:
+    if err.size == 0:
+        return {"mean_error_m": None, "std_error_m": None, "max_error_m": None, "samples": 0}
+    return {
+        "mean_error_m": float(err.mean()),
+        "std_error_m": float(err.std(ddof=1)) if err.size > 1 else 0.0,
+        "max_error_m": float(err.max()),
+        "samples": int(err.size),
+    }
+
+
+def compute_report(run_dir: Path) -> tuple[dict, dict]:
+    """(report.json's content, the series the plots need)."""
+    d = Path(run_dir)
+    cfg = json.loads((d / "config.json").read_text())
+    sc = cfg["scenario"]
+    n = sc["uav"]["count"]
+    mission = (
+        json.loads((d / "mission.json").read_text())
+        if (d / "mission.json").is_file()
+        else {"track_at_s": sc["mission"]["track_at_s"], "track_s": sc["mission"]["track_s"]}
+    )
+    run = json.loads((d / "run.json").read_text()) if (d / "run.json").is_file() else {}
+    world = (
+        json.loads((d / "world_summary.json").read_text())
+        if (d / "world_summary.json").is_file()
+        else {}
+    )
+    if not run.get("summaries") and (d / "summaries.json").is_file():
+        # the roles ran apart (no launcher): the summaries the ground station kept
+        kept = json.loads((d / "summaries.json").read_text())
+        run = {**run, "summaries": {**kept, **({"world": world} if world else {})}}
+    saturated = world.get("rotor_saturated_s", {})
+    t0 = float(mission["track_at_s"])
+    w0, w1 = t0 + sc["report"]["settle_s"], t0 + float(mission["track_s"])
+    files = _RunFiles(d, n, sc["world"]["physics_rate_hz"])
+    has_truth = (d / "truth.csv").is_file()
+    truth = files.table("truth.csv") if has_truth else _measured_as_truth(files, n)
+    tt = truth["t_s"]
+    in_w = (tt >= w0 - 1e-9) & (tt <= w1 + 1e-9)
+    mass, f_max = cfg["uav"]["mass_kg"], cfg["uav"]["thrust_max_n"]
+    series: dict = {"t": tt, "window": (w0, w1), "track_at": t0, "f_max": f_max, "uavs": []}
+    uavs = []
+    errors_at: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # UAV: (tick t, true error)
+    for i in range(1, n + 1):
+        pos = np.column_stack([truth[uav_column(i, f"{a}_m")] for a in "xyz"])
+        thrust, tension = truth[uav_column(i, "thrust_n")], truth[uav_column(i, "tension_n")]
+        ag = files.table(f"agent{i}.csv")
+        track = (ag["phase"] == "track") if ag["t_s"].size else np.zeros(0, bool)
+        ta = ag["t_s"][track]
+        sel = (ta >= w0 - 1e-9) & (ta <= w1 + 1e-9)
+        des = np.column_stack([ag[c] for c in agent_columns_of("pos_des_m")])[track]
+        meas = np.column_stack([ag[c] for c in agent_columns_of("pos_meas_m")])[track]
+        xi = np.column_stack([ag[c] for c in agent_columns_of("xi_est_m_s2")])[track]
+        true_at = _interp(ta, tt, pos) if ta.size else np.zeros((0, 3))
+        err = np.linalg.norm(true_at - des, axis=1)
+        errors_at[i] = (ta, err)
+        err_meas = np.linalg.norm(meas - des, axis=1)
+        t_true = np.interp(ta, tt, tension) if ta.size else np.zeros(0)
+        t_est = mass * np.linalg.norm(xi, axis=1)
+        rel = np.abs(t_est - t_true)[sel] / np.maximum(t_true[sel], 1e-6)
+        u = {
+            "id": i,
+            **{k: v for k, v in _stats(err[sel]).items()},
+            "measured": _stats(err_meas[sel]),
+            "max_thrust_n": float(thrust.max()) if has_truth and thrust.size else None,
+            "mean_thrust_n": float(thrust[in_w].mean()) if has_truth and in_w.any() else None,
+            # the thrust asked for beyond what the rotors give: sim time with a rotor at its
+            # full command (the truth's thrust is clipped at f_max and cannot show it)
+            "rotor_saturated_s": saturated.get(str(i)),
+            "tension_n": {
+                "mean": float(tension[in_w].mean()) if has_truth and in_w.any() else None,
+                "min": float(tension[in_w].min()) if has_truth and in_w.any() else None,
+                "max": float(tension[in_w].max()) if has_truth and in_w.any() else None,
+            },
+            "tension_estimate": {
+                "mean_abs_error_n": float(np.abs(t_est - t_true)[sel].mean())
+                if has_truth and sel.any()
+                else None,
+                "mean_rel_error": float(rel.mean()) if has_truth and rel.size else None,
+                "p95_rel_error": float(np.percentile(rel, 95)) if has_truth and rel.size else None,
+            },
+        }
+        uavs.append(u)
+        series["uavs"].append(
+            {
+                "pos": pos,
+                "thrust": thrust,
+                "tension": tension,
+                "t_track": ta,
+                "des": des,
+                "err_vec": true_at - des,
+                "t_est": t_est,
+            }
+        )
+    # the mission ends at the agents' last state (sim time); the world may run on a little
+    # until the launcher stops it, and that tail is not part of the run's figures
+    end_s = max(
+        float(files.table(f"agent{i}.csv")["t_s"].max(initial=0.0)) for i in range(1, n + 1)
+    )
+    station = files.events("events.jsonl", schemas.recorded_event)
+    # a vehicle's events count up to the mission's end, or, whose agent was lost, up to its
+    # disarm on its own failsafes (what the ground station waited for)
+    vehicle_end = dict.fromkeys((f"uav{i}" for i in range(1, n + 1)), end_s)
+    for e in station:
+        lost = vehicle_end.get(e.get("body")) == float("inf")
+        if e.get("kind") == "agent_lost":
+            vehicle_end[e["body"]] = float("inf")
+        elif lost and e.get("kind") == "vehicle" and e.get("what") == "disarmed":
+            vehicle_end[e["body"]] = max(e.get("vehicle_time_s", end_s), end_s)
+    vehicle_end = {b: (end_s if t == float("inf") else t) for b, t in vehicle_end.items()}
+    events = [
+        e
+        for e in files.events("world_events.jsonl", schemas.world_event)
+        if e.get("t_s", 0.0) <= vehicle_end.get(e.get("body"), end_s)
+    ] + [
+        # a vehicle's event at its own clock (time_boot_ms: sim time, for the built-in
+        # autopilot and ArduPilot SITL), not when the station heard it: a lockstep run's
+        # report is the same every time
+        {**e, "t_s": e["vehicle_time_s"]} if "vehicle_time_s" in e else e
+        for e in station
+        if (e.get("kind") == "phase" and e.get("phase") != "start")  # "start" may be unheard
+        or e.get("kind") == "agent_lost"
+        or (
+            e.get("kind") == "vehicle"
+            and e.get("vehicle_time_s", 0.0) <= vehicle_end.get(e.get("body"), end_s)
+        )
+    ]
+    events.sort(key=lambda e: (e.get("t_s", 0.0), e.get("kind", ""), e.get("body", "")))
+    slack = [e for e in events if e.get("kind") == "tether_slack"]
+    slack_window = [e for e in slack if w0 <= e["t_s"] <= w1]
+    snatches = [e for e in events if e.get("kind") == "tether_taut" and "impulse_n_s" in e]
+    worst = max(snatches, key=lambda e: e["impulse_n_s"], default=None)
+    series["snatch"] = [
+        (e["t_s"], int(e["body"][3:]) - 1, e["peak_tension_n"])
+        for e in snatches
+        if e["body"].startswith("uav")
+    ]
+    report = {
+        "scenario": sc["name"],
+        "seed": sc["seed"],
+        "mode": sc["world"]["mode"],
+        "controller": sc["agent"]["controller"],
+        "status": run.get("status"),
+        "reason": run.get("reason"),
+        "sim_time_s": end_s,
+        "wall_time_s": run.get("world_wall_time_s"),
+        "real_time_factor": run.get("real_time_factor"),
+        "track_at_s": t0,
+        "window_s": [w0, w1],
+        # no world (autopilots elsewhere): UAV errors are from the agents' own measurements
+        "truth": "world" if has_truth else "none: agents' measured positions",
+        "uavs": uavs,
+        "payload": None,
+        "tether_slack_events": len(slack),
+        "tether_slack_events_window": len(slack_window),
+        # every slack -> taut engagement's impulse, and the largest (tethers.stiffness_n_m)
+        "snatch": {
+            "events": len(snatches),
+            "max_impulse_n_s": worst["impulse_n_s"] if worst else None,
+            "max_peak_tension_n": worst["peak_tension_n"] if worst else None,
+            "at_t_s": worst["t_s"] if worst else None,
+            "body": worst["body"] if worst else None,
+            "stiffness_n_m": (sc.get("tethers") or {}).get("stiffness_n_m"),
+        },
+        "events": events,
+    }
+    if (d / "uwb.csv").is_file():  # read before the verdict, which counts what was skipped
+        files.table("uwb.csv")
+    report["skipped_records"] = files.summary()
+    verdict = judge(run, report, sc)
+    report["status"], report["reason"] = verdict.status.value, verdict.reason
+    report["health"] = run_health(run)
+    # what the network costs: how late each process received the world's stamped clock,
+    # tick or status (wall clock, so a figure of this run alone, as wall_time_s is)
+    report["receive_lag_ms"] = {
+        name: s["receive_lag_ms"]
+        for name, s in sorted((run.get("summaries") or {}).items())
+        if s and (s.get("receive_lag_ms") or {}).get("samples")
+    }
+    if sc.get("trajectory") is not None and has_truth:
+        traj = Sinusoid.from_config(SinusoidTrajectory.model_validate(sc["trajectory"]))
+        p_true = np.column_stack([truth[c] for c in TRUTH_TAIL[:3]])  # payload x, y, z
+        p_des = traj.sample(np.maximum(tt - t0, 0.0)).pos_m
+        e_true = p_true - p_des
+        uwb = files.table("uwb.csv")
+        tu = uwb["t_s"]
+        p_uwb = np.column_stack([uwb[f"{a}_m"] for a in "xyz"]) if tu.size else np.zeros((0, 3))
+        e_uwb = p_uwb - traj.sample(np.maximum(tu - t0, 0.0)).pos_m if tu.size else p_uwb
+        sel_u = (tu >= w0 - 1e-9) & (tu <= w1 + 1e-9)
+        report["payload"] = {
+            **_stats(np.linalg.norm(e_true[in_w], axis=1)),
+            "uwb": _stats(np.linalg.norm(e_uwb[sel_u], axis=1)),
+        }
+        series.update(p_true=p_true, p_des=p_des, e_true=e_true, t_uwb=tu, e_uwb=e_uwb)
+    windows = fault_windows([FaultSection.model_validate(f) for f in sc.get("faults", [])], t0)
+    p_err = (tt, np.linalg.norm(series["e_true"], axis=1)) if "e_true" in series else None
+    report["faults"] = [
+        _fault_effect(
+            w,
+            t0 + float(mission["track_s"]),
+            errors_at,
+            p_err,
+            events,
+            run,
+            (tt, series["uavs"][w.uav - 1]["pos"]) if w.uav <= n else None,
+        )
+        for w in windows
+    ]
+    series["faults"] = [(f["start_s"], f["end_s"]) for f in report["faults"]]
+    # the lines left out above, each named (all read by now)
+    report["skipped_records"] = files.summary()
+    return report, series
+
+
+AFTERMATH_S = 20.0  # how long after a fault its UAV's events are listed with it
+
+
+def _fault_effect(
+    w: FaultWindow, track_end_s: float, errors_at, p_err, events, run, truth_pos=None
+) -> dict:
+    """A fault of the run: its interval, the errors before / during / after it (the UAV's
+    true tracking error at its agent's ticks, the payload's), what the UAV's vehicle, agent
+    and the world recorded from its start on, and the counts the processes kept of it."""
+    end = min(w.end_s if w.end_s is not None else track_end_s, track_end_s)
+    span = max(end - w.start_s, 0.0)
+
+    def stats(series, a, b):
+        if series is None:
+            return None
+        t, e = series
+        sel = (t >= a - 1e-9) & (t < b - 1e-9)
+        return {k: v for k, v in _stats(e[sel]).items() if k in ("mean_error_m", "max_error_m")}
+
+    uav_err = errors_at.get(w.uav)
+    body = f"uav{w.uav}"
+    followed = [
+        e
+        for e in events
+        if e.get("body") == body
+        and e.get("kind") in ("vehicle", "agent_lost", "fault", "phase", "touchdown")
+        and w.start_s - 1e-9 <= e.get("t_s", 0.0) <= end + AFTERMATH_S
+    ]
+    summaries = run.get("summaries") or {}
+    agent = summaries.get(f"agent{w.uav}") or {}
+    world = summaries.get("world") or {}
+    recorded: dict = {}
+    if w.kind in ("link_down", "link_burst"):
+        recorded = {
+            "link_fault_samples": agent.get("link_fault_samples"),
+            "position_losses": agent.get("position_losses"),
+        }
+    elif w.kind == "sensor_outage":
+        given = world.get("fault_samples") or {}
+        recorded = {"samples_not_given": given.get(f"{w.sensor}/{body}")}
+    elif w.kind == "agent_kill":
+        # no agent, no desired position: how far the vehicle went on from where it was
+        moved = None
+        if truth_pos is not None:
+            t, pos = truth_pos
+            sel = (t >= w.start_s) & (t <= end + AFTERMATH_S)
+            if sel.any():
+                moved = float(np.linalg.norm(pos[sel] - pos[sel][0], axis=1).max())
+        recorded = {
+            "exit_code": (run.get("exit_codes") or {}).get(f"agent{w.uav}"),
+            "moved_after_m": moved,
+        }
+    return {
+        "fault": w.kind,
+        "uav": w.uav,
+        "what": w.describe(),
+        "start_s": w.start_s,
+        "end_s": w.end_s,
+        "uav_error": {
+            "before": stats(uav_err, max(w.start_s - span, 0.0), w.start_s),
+            "during": stats(uav_err, w.start_s, end),
+            "after": stats(uav_err, end, end + span) if w.end_s is not None else None,
+        },
+        # the other UAVs' reaction: their errors over the same intervals
+        "other_uav_errors": {
+            str(u): {
+                "before": stats(series, max(w.start_s - span, 0.0), w.start_s),
+                "during": stats(series, w.start_s, end),
+            }
+            for u, series in errors_at.items()
+            if u != w.uav
+        },
+        "payload_error": {
+            "before": stats(p_err, max(w.start_s - span, 0.0), w.start_s),
+            "during": stats(p_err, w.start_s, end),
+        },
+        "followed": [_event_text(e) for e in followed],
+        "recorded": recorded,
+    }
+
+
+def _event_text(e: dict) -> str:
+    kind, t = e.get("kind"), e.get("t_s", 0.0)
+    if kind == "vehicle":
+        what = e.get("what")
+        detail = e.get("mode") if what == "mode" else e.get("text") if what == "text" else ""
+        return f"{t:.2f} s vehicle {what} {detail}".rstrip()
+    if kind == "phase":
+        return f"{t:.2f} s agent phase {e.get('phase')}"
+    if kind == "fault":
+        return f"{t:.2f} s fault {e.get('fault')} {e.get('what')}"
+    if kind == "agent_lost":
+        return f"{t:.2f} s agent lost" + (" (killed by the scenario)" if e.get("expected") else "")
+    return f"{t:.2f} s {kind}"
+
+
+def _measured_as_truth(files: _RunFiles, n: int) -> dict:
+    """Without a world there is no truth: the agents' measured positions on agent 1's ticks
+    stand in for the UAVs' (thrust, tension and the payload are unknown: NaN)."""
+    ags = [files.table(f"agent{i}.csv") for i in range(1, n + 1)]
+    t = ags[0]["t_s"]
+    out = {"t_s": t}
+    for i, ag in enumerate(ags, start=1):
+        for a, col in zip("xyz", agent_columns_of("pos_meas_m"), strict=True):
+            out[uav_column(i, f"{a}_m")] = (
+                np.interp(t, ag["t_s"], ag[col]) if ag["t_s"].size else t * np.nan
+            )
+        out[uav_column(i, "thrust_n")] = np.full(t.shape, np.nan)
+        out[uav_column(i, "tension_n")] = np.full(t.shape, np.nan)
+    return out
+
+
+def run_health(run: dict) -> dict:
+    """How well the loop held, from every process's summary in run.json: the figures are
+    worth what these are (a realtime run whose autopilots skipped clocks or whose agents'
+    ticks came late says so here, even when its errors look good)."""
+    s = run.get("summaries") or {}
+    world = s.get("world") or {}
+    autopilots = {u: a for u, a in autopilot_summaries(s).items() if a}
+    agents = {n[len("agent") :]: v for n, v in s.items() if n.startswith("agent") and v}
+    # the agents' tick jitter is the wall clock's: a loop figure only where the loop paces
+    # to it (realtime); in lockstep it is how fast the machine was, and changes run to run
+    jitter = []
+    if run.get("mode") == "realtime":
+        jitter = [a["jitter_ms_p99"] for a in agents.values() if a.get("jitter_ms_p99") is not None]
+    return {
+        "lockstep_timeouts": sum((world.get("lockstep_timeouts") or {}).values()),
+        "deadline_misses": world.get("deadline_misses"),
+        "stalls": world.get("stalls"),
+        "skipped_clocks": {u: a.get("skipped_clocks", 0) for u, a in sorted(autopilots.items())},
+        "agent_jitter_ms_p99": max(jitter) if jitter else None,
+        "missed_ticks": {u: a.get("missed_ticks", 0) for u, a in sorted(agents.items())},
+        "world_scheduling": world.get("scheduling"),
+        # what each agent's flight got ([agent] realtime_priority), one entry per kind
+        "agent_scheduling": sorted({a["scheduling"] for a in agents.values() if "scheduling" in a})
+        if run.get("mode") == "realtime"
+        else None,
+    }
