@@ -62,11 +62,13 @@ def test_turbulence_is_built_for_the_flight_altitude_not_the_start():
     )
     world = World(cfg)  # built, not run: no session, no process
     h_ft = h_m / 0.3048
-    assert world.turbulence.turbulence.length[2] == pytest.approx(h_m)
-    assert world.turbulence.turbulence.length[0] == pytest.approx(
+    assert world.env.turbulence.turbulence.length[2] == pytest.approx(h_m)
+    assert world.env.turbulence.turbulence.length[0] == pytest.approx(
         h_ft / (0.177 + 0.000823 * h_ft) ** 1.2 * 0.3048
     )
-    assert 65.0 < world.turbulence.turbulence.length[0] < 75.0  # the issue's 71 m at about 10.6 m
+    assert (
+        65.0 < world.env.turbulence.turbulence.length[0] < 75.0
+    )  # the issue's 71 m at about 10.6 m
     # the filters' airspeed is the UAVs' through the air (the figure-eight's speed against
     # the 1.6 m/s wind), not the wind's alone
     t = np.arange(0.0, sc.mission.track_s, 0.1)
@@ -77,10 +79,10 @@ def test_turbulence_is_built_for_the_flight_altitude_not_the_start():
         * np.cos(np.outer(t, w.omega_rad_s) + np.array(w.phase_rad))
     )
     airspeed = np.linalg.norm(np.array(sc.wind.steady_m_s) - vel, axis=1).mean()
-    assert world.turbulence.turbulence.airspeed == pytest.approx(airspeed, rel=1e-6)
+    assert world.env.turbulence.turbulence.airspeed == pytest.approx(airspeed, rel=1e-6)
     assert airspeed > 1.15 * np.linalg.norm(sc.wind.steady_m_s)  # 1.9 against 1.6 m/s
     low = World(load_config(path, {"wind.turbulence_altitude_m": 5.0}))
-    assert low.turbulence.turbulence.length[2] == pytest.approx(5.0)
+    assert low.env.turbulence.turbulence.length[2] == pytest.approx(5.0)
 
 
 def test_the_field_reaches_a_downwind_uav_d_over_u_later():
@@ -115,7 +117,7 @@ def test_the_field_reaches_a_downwind_uav_d_over_u_later():
 
 def test_the_world_steps_in_one_call_only_while_its_inputs_hold():
     """Between two outputs the world steps in one call with the wind and forces of the
-    first step: `_inputs_change` must name every step at which they change (a turbulence
+    first step: `Environment.next_change` must name every step at which they change (a turbulence
     or disturbance update, each step of a gust, a timed force's start and end)."""
     from pathlib import Path
 
@@ -134,17 +136,18 @@ def test_the_world_steps_in_one_call_only_while_its_inputs_hold():
         },
     )
     world = World(cfg)  # built, not run
-    assert world.turbulence is not None and world.disturbance is not None
+    assert world.env.turbulence is not None and world.env.disturbance is not None
     steps = int(0.4 * world.rate)
-    wind = [world.wind_at(k).copy() for k in range(steps)]
-    force = [world.forces_at(k).copy() for k in range(steps)]
+    state = world.physics.state
+    wind = [world.env.wind_at(k, state).copy() for k in range(steps)]
+    force = [world.env.forces_at(k).copy() for k in range(steps)]
     fresh = World(cfg)  # the same draws, asked only where a batch starts
     k, batches = 0, 0
     while k < steps:
-        w, f = fresh.wind_at(k).copy(), fresh.forces_at(k).copy()
+        w, f = fresh.env.wind_at(k, state).copy(), fresh.env.forces_at(k).copy()
         np.testing.assert_array_equal(w, wind[k])
         np.testing.assert_array_equal(f, force[k])
-        end = min(fresh._inputs_change(k), steps)
+        end = min(fresh.env.next_change(k), steps)
         assert end > k
         for j in range(k, end):  # held over the batch: what the step-by-step world had
             np.testing.assert_array_equal(wind[j], w)

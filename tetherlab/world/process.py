@@ -46,16 +46,14 @@ from ..records import truth_columns
 from ..runtime.files import write_atomic
 from ..runtime.sched import ask_fifo, ask_nice, freeze_start_up_objects
 from ..runtime.serve import announce
-from ..scenario import flight_altitude_m, mean_airspeed_m_s
 from . import drivers as vehicle_drivers
 from . import physics as ph
-from .disturbance import GaussMarkovForce
 from .drivers import Counters, WorldPort, assign
+from .environment import Environment
 from .publishers import WorldPublishers
 from .sensors import Snapshot, make_sensors
 from .sensors import compile_kernels as compile_sensor_kernels
 from .system import Physics, initial_state, params_from_config
-from .wind import DrydenTurbulence, FrozenTurbulence, gust_velocity
 
 log = logging.getLogger("tetherlab.world")
 STALL_S = 0.25
@@ -142,47 +140,10 @@ class World:
         self.counters.lockstep_timeouts = {u: 0 for d in self.drivers if d.answers for u in d.uavs}
         self.rotor_cmd = self.physics.hover_command()
         self._warm_up()
-        self.wind_rng = np.random.default_rng(np.random.SeedSequence([self.seed, 1]))
-        wc = sc.wind
-        self.steady_wind = np.asarray(wc.steady_m_s, float)
-        self.turbulence = None
-        if wc.turbulence_w20_m_s > 0:
-            alt = wc.turbulence_altitude_m or flight_altitude_m(cfg)
-            if alt is None:  # no flight known: where the UAVs start
-                alt = float(np.mean(self.hold_pos[:, 2]) - w.ground.height_m)
-            dryden = DrydenTurbulence(
-                wc.turbulence_w20_m_s,
-                max(alt, 3.0),
-                self.steady_wind,
-                1.0 / wc.turbulence_rate_hz,
-                self.wind_rng,
-                mean_airspeed_m_s(cfg),
-            )
-            # bodies are never further apart than two tethers' length (with a margin)
-            spread_m = 2.0 * (max(sc.tethers.length_m) if sc.tethers else 0.0) + 2.0
-            self.turbulence = FrozenTurbulence(
-                dryden, 1.0 / wc.turbulence_rate_hz, spread_m / dryden.transport_m_s
-            )
-        self.turb_every = max(1, self.rate // wc.turbulence_rate_hz)
-        self.turb_now = np.zeros((self.n + 1, 3))  # at each body: the UAVs, the payload
+        # the wind, turbulence, disturbance and timed forces the bodies meet
+        self.env = Environment(cfg, n, self.rate, self.frame_steps, self.seed, self.hold_pos)
         self.truth_every = max(1, self.rate // w.truth_rate_hz)
-        dc = sc.disturbance
-        self.disturbance = None
-        if dc.uav_force_sigma_n > 0:
-            self.disturbance = GaussMarkovForce(
-                n,
-                dc.uav_force_sigma_n,
-                dc.correlation_time_s,
-                1.0 / dc.rate_hz,
-                np.random.default_rng(np.random.SeedSequence([self.seed, 2])),
-            )
-        self.dist_every = max(1, self.rate // dc.rate_hz)
         self.tick_steps = self.rate // sc.agent.rate_hz
-        self.forces = [(self._body_index(f.body), f) for f in sc.forces]
-        self._wind = self._force = None  # wind_at's and forces_at's last values
-        self._active_forces: list[int] = []
-        self._gusting = False  # a gust was active at the last step
-        self._input_steps = self._timed_input_steps()
         self._state_drops: dict[int, int] = {}  # malformed agent states, by UAV, for the log
         self.events: list[dict] = []
         # the faults the world injects (a tether that breaks, a sensor that stops), timed
@@ -239,94 +200,6 @@ class World:
         for d in self.drivers:
             announce("BUSY", {"what": f"compiling {type(d).__name__}", "done": 4, "of": 4})
             d.warm_up()
-
-    def _body_index(self, body: str) -> int:
-        return self.n if body == "payload" else int(body[3:]) - 1
-
-    # ---- inputs -------------------------------------------------------------------------
-
-    # Both return the array of the last call while nothing in it changed (most steps): do
-    # not write to it.
-
-    def wind_at(self, step: int) -> np.ndarray:
-        """The wind over the step at each body (N + 1, 3: the UAVs, then the payload; ENU,
-        m/s): steady + turbulence where the body is + gusts."""
-        fresh = self._wind is None
-        if self.turbulence is not None and step % self.turb_every == 0:
-            self.turbulence.step()
-            s = self.physics.state
-            self.turb_now = self.turbulence.at(np.vstack([s.uav_pos_m, s.payload_pos_m]))
-            fresh = True
-        gusts = self.cfg.scenario.wind.gusts
-        if gusts:
-            t = step / self.rate
-            if any(0.0 <= t - g.start_s <= g.duration_s for g in gusts):
-                self._gusting = True
-                return self.steady_wind + self.turb_now + gust_velocity(t, gusts)
-        if fresh or self._gusting:  # a gust just ended: the cache is stale
-            self._gusting = False
-            self._wind = self.steady_wind + self.turb_now
-        return self._wind
-
-    def forces_at(self, step: int) -> np.ndarray:
-        """External force on each body over the step (N, ENU): disturbance d_i and the
-        scenario's timed forces."""
-        fresh = self._force is None
-        if self.disturbance is not None and step % self.dist_every == 0 and step > 0:
-            self.disturbance.step()
-            fresh = True
-        t = step / self.rate
-        active = [
-            k
-            for k, (_, fs) in enumerate(self.forces)
-            if fs.start_s <= t < fs.start_s + fs.duration_s
-        ]
-        if fresh or active != self._active_forces:
-            self._active_forces = active
-            f = np.zeros((self.n + 1, 3))
-            if self.disturbance is not None:
-                f[: self.n] += self.disturbance.force_n
-            for k in active:
-                idx, fs = self.forces[k]
-                f[idx] += fs.force_n
-            self._force = f
-        return self._force
-
-    def _inputs_change(self, step: int) -> int:
-        """The first step after `step` at which `wind_at` or `forces_at` may give something
-        else: a turbulence or disturbance update, a gust (every step while one blows), a
-        timed force's start or end."""
-        if self._gusting:
-            return step + 1
-        nxt = step + 1 + self.frame_steps  # past any frame's end: no limit
-        if self.turbulence is not None:
-            nxt = min(nxt, (step // self.turb_every + 1) * self.turb_every)
-        if self.disturbance is not None:
-            nxt = min(nxt, (step // self.dist_every + 1) * self.dist_every)
-        for s in self._input_steps:
-            if s > step:
-                return min(nxt, s)
-        return nxt
-
-    def _timed_input_steps(self) -> list[int]:
-        """Steps at which a gust starts or a timed force starts or ends, by the same tests
-        `wind_at` and `forces_at` make of a step's time (sorted)."""
-
-        def first(test, t_s: float) -> int:
-            s = max(0, int(t_s * self.rate) - 2)
-            while not test(s / self.rate):
-                s += 1
-            return s
-
-        steps = [
-            first(lambda t, g=g: 0.0 <= t - g.start_s, g.start_s)
-            for g in self.cfg.scenario.wind.gusts
-        ]
-        for _, fs in self.forces:
-            steps.append(first(lambda t, fs=fs: fs.start_s <= t, fs.start_s))
-            end = fs.start_s + fs.duration_s
-            steps.append(first(lambda t, fs=fs: not t < fs.start_s + fs.duration_s, end))
-        return sorted(steps)
 
     def _next_output_step(self, step: int) -> int:
         """The next step after which the world has something to do: a sensor's sample or
@@ -664,8 +537,8 @@ class World:
         first = self.physics.evaluate(self.rotor_cmd)
         tension = first.tension_n.copy()
         step = 0
-        wind = self.wind_at(0)
-        force = self.forces_at(0)
+        wind = self.env.wind_at(0, self.physics.state)
+        force = self.env.forces_at(0)
         if any(d.answers for d in self.drivers):
             # both modes: an airborne start must not fall before anyone flies it
             self._startup_barrier()
@@ -714,11 +587,11 @@ class World:
                 self.saturated_steps += full * self.frame_steps
             frame_end = step + self.frame_steps
             while step < frame_end:
-                wind = self.wind_at(step)
-                force = self.forces_at(step)
+                wind = self.env.wind_at(step, self.physics.state)
+                force = self.env.forces_at(step)
                 # one compiled call up to the next step with an output or new inputs: the
                 # same steps, in the same order, as one call each
-                upto = min(frame_end, self._next_output_step(step), self._inputs_change(step))
+                upto = min(frame_end, self._next_output_step(step), self.env.next_change(step))
                 out = self.physics.step(self.rotor_cmd, wind, force, upto - step)
                 step += self.physics.steps_done
                 if out.changes:
