@@ -30,7 +30,7 @@ from ..bus.session import (
     world_ended,
 )
 from ..config import Config, ConfigError, uav_port
-from ..dialects import BUILTIN_FLIGHT_CUSTOM_VERSION, DIALECTS, MAV_TYPE_QUADROTOR
+from ..dialects import DIALECTS, MAV_TYPE_QUADROTOR
 from ..mavlink import mavlink2 as ml
 from ..runtime.serve import announce
 from .control import compile_kernels as compile_control_kernels
@@ -39,17 +39,9 @@ from .estimator import compile_kernels as compile_estimator_kernels
 from .link import Link, Peer
 from .mission import MissionService, legs_of
 from .params import scenario_params
+from .telemetry import BUILDERS, TelemetryFrame
 from .vehicle import SEV_INFO, SEV_WARNING, Target, Vehicle
 
-CAPABILITIES = (
-    ml.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-    | ml.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-    | ml.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
-    | ml.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-    | ml.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-    | ml.MAV_PROTOCOL_CAPABILITY_MISSION_INT
-    | ml.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
-)
 # Default stream intervals, s of sim time (ArduPilot SITL streams about these to a GCS).
 DEFAULT_INTERVALS = {
     "HEARTBEAT": 1.0,
@@ -95,12 +87,6 @@ _DECODERS = {
     "gps": m.GnssFix,
 }
 FORCE_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: force
-
-
-def _saturated(x: float, lo: int, hi: int) -> int:
-    """A MAVLink integer field at its range's end, as an autopilot reports a speed beyond
-    what the field holds (a speed limit would have stopped the vehicle long before)."""
-    return max(lo, min(hi, int(round(x))))
 
 
 def _int(x: float) -> int:
@@ -479,150 +465,11 @@ class Autopilot:
         return self._ned_cache
 
     def build(self, name: str, est):
-        boot_ms = int(self.t * 1000)
-        v = self.vehicle
-        q_ned, (roll, pitch, yaw), rates, pos_ned, vel_ned = self._ned(est)
-        if name == "HEARTBEAT":
-            return self.heartbeat()
-        if name == "SYS_STATUS":
-            S = ml
-            present = (
-                S.MAV_SYS_STATUS_SENSOR_3D_GYRO
-                | S.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-                | S.MAV_SYS_STATUS_SENSOR_3D_MAG
-                | S.MAV_SYS_STATUS_SENSOR_GPS
-                | S.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
-                | S.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
-                | S.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-                | S.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
-                | S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-                | S.MAV_SYS_STATUS_GEOFENCE  # FENCE_RADIUS / FENCE_ALT_MAX, never breached
-                | S.MAV_SYS_STATUS_PREARM_CHECK
-            )
-            health = present if est.healthy else present & ~S.MAV_SYS_STATUS_SENSOR_GPS
-            if not (est.healthy and est.attitude_ok):
-                health &= ~S.MAV_SYS_STATUS_PREARM_CHECK
-            errors = min(self.counters["bad_frames"] + self.counters["rejected_signature"], 65535)
-            return ml.MAVLink_sys_status_message(
-                present, present, health, 100, 12600, -1, 100, 0, errors, 0, 0, 0, 0
-            )
-        if name == "SYSTEM_TIME":
-            return ml.MAVLink_system_time_message(int(time.time() * 1e6), boot_ms)
-        if name == "EXTENDED_SYS_STATE":
-            return ml.MAVLink_extended_sys_state_message(
-                ml.MAV_VTOL_STATE_UNDEFINED, v.landed_state
-            )
-        if name == "ATTITUDE":
-            return ml.MAVLink_attitude_message(boot_ms, roll, pitch, yaw, *rates)
-        if name == "ATTITUDE_QUATERNION":
-            return ml.MAVLink_attitude_quaternion_message(boot_ms, *q_ned, *rates)
-        if name == "LOCAL_POSITION_NED":
-            return ml.MAVLink_local_position_ned_message(boot_ms, *pos_ned, *vel_ned)
-        if name == "GLOBAL_POSITION_INT":
-            lat, lon, alt = self.to_global(est.pos_enu_m)
-            home_z = v.home[2] if v.home is not None else 0.0
-            hdg = int(round(math.degrees(yaw) % 360 * 100))
-            return ml.MAVLink_global_position_int_message(
-                boot_ms,
-                lat,
-                lon,
-                alt,
-                int(round((est.pos_enu_m[2] - home_z) * 1000)),
-                *(_saturated(c * 100, -32768, 32767) for c in vel_ned),  # cm/s, int16
-                hdg,
-            )
-        if name == "GPS_RAW_INT":
-            g = self.last_gnss
-            if g is None:
-                return ml.MAVLink_gps_raw_int_message(
-                    boot_ms * 1000, ml.GPS_FIX_TYPE_NO_GPS, 0, 0, 0, 65535, 65535, 65535, 65535, 0
-                )
-            lat, lon, alt = self.to_global(g.pos_enu_m)
-            vn = frames.enu_to_ned(g.vel_enu_m_s)
-            return ml.MAVLink_gps_raw_int_message(
-                int(g.step / self.rate * 1e6),
-                g.fix_type,
-                lat,
-                lon,
-                alt,
-                int(min(g.h_acc_m * 100, 65535)),
-                int(min(g.v_acc_m * 100, 65535)),
-                _saturated(np.hypot(vn[0], vn[1]) * 100, 0, 65534),  # cm/s, uint16
-                int(round(math.degrees(math.atan2(vn[1], vn[0])) % 360 * 100)),
-                g.satellites,
-                h_acc=int(g.h_acc_m * 1000),
-                v_acc=int(g.v_acc_m * 1000),
-            )
-        if name == "GPS_GLOBAL_ORIGIN":
-            # the local frame's origin: the world's origin (LOCAL_POSITION_NED is world NED)
-            lat, lon, alt = self.to_global(np.zeros(3))
-            return ml.MAVLink_gps_global_origin_message(lat, lon, alt)
-        if name == "HOME_POSITION":
-            if v.home is None:
-                return None
-            lat, lon, alt = self.to_global(v.home)
-            hn = frames.enu_to_ned(v.home)
-            return ml.MAVLink_home_position_message(lat, lon, alt, *hn, [1.0, 0, 0, 0], 0, 0, 0)
-        if name == "VFR_HUD":
-            speed = math.hypot(vel_ned[0], vel_ned[1])
-            throttle = int(round(100 * v.last_thrust / v.thrust_max)) if v.armed else 0
-            return ml.MAVLink_vfr_hud_message(
-                speed,
-                speed,
-                int(round(math.degrees(yaw) % 360)),
-                throttle,
-                self.to_global(est.pos_enu_m)[2] / 1e3,
-                -vel_ned[2],
-            )
-        if name == "MISSION_CURRENT":
-            ms = self.mission
-            seq = v.mission_seq if v.mission_seq is not None else ms.current
-            total = max(len(ms.items) - ms.first, 0)
-            state = (
-                ml.MISSION_STATE_NO_MISSION
-                if not total
-                else ml.MISSION_STATE_ACTIVE
-                if v.behaviour == "auto" and v.legs
-                else ml.MISSION_STATE_COMPLETE
-                if v.behaviour == "auto"
-                else ml.MISSION_STATE_NOT_STARTED
-            )
-            return ml.MAVLink_mission_current_message(seq, total, state, 0)
-        if name == "POSITION_TARGET_LOCAL_NED":
-            if v.setpoint is None:
-                return None
-            pos_sp, vel_sp, acc_sp, yaw_sp = v.setpoint
-            mask, vals = 0, []
-            for bit, g in ((0, pos_sp), (3, vel_sp), (6, acc_sp)):
-                if g is None:
-                    mask |= 0b111 << bit
-                    vals += [0.0, 0.0, 0.0]
-                else:
-                    vals += list(frames.enu_to_ned(np.asarray(g, float)))
-            return ml.MAVLink_position_target_local_ned_message(
-                boot_ms,
-                ml.MAV_FRAME_LOCAL_NED,
-                mask | (1 << 11),
-                *vals,
-                math.pi / 2 - yaw_sp,
-                0.0,
-            )
-        if name == "AUTOPILOT_VERSION":
-            ver = self.dialect.flight_sw_version
-            return ml.MAVLink_autopilot_version_message(
-                CAPABILITIES,
-                ver,
-                0,
-                0,
-                0,
-                list(BUILTIN_FLIGHT_CUSTOM_VERSION),
-                [0] * 8,
-                [0] * 8,
-                0,
-                0,
-                self.id,
-            )
-        return None
+        """Message `name` of this autopilot's telemetry now, or None (telemetry.BUILDERS)."""
+        builder = BUILDERS.get(name)
+        if builder is None:
+            return None
+        return builder(self, est, TelemetryFrame(int(self.t * 1000), self._ned(est)))
 
     # ---- MAVLink in ---------------------------------------------------------------------
 
