@@ -46,12 +46,12 @@ def _stats(err: np.ndarray) -> dict:
     }
 
 
-def compute_report(run_dir: Path) -> tuple[dict, dict]:
-    """(report.json's content, the series the plots need)."""
-    d = Path(run_dir)
+def _read_run(d: Path) -> tuple[dict, dict, dict, dict]:
+    """config.json, mission.json (or the scenario's mission), run.json and the world's
+    summary of a run directory; where the roles ran apart (no launcher), the summaries the
+    ground station kept."""
     cfg = json.loads((d / "config.json").read_text())
     sc = cfg["scenario"]
-    n = sc["uav"]["count"]
     mission = (
         json.loads((d / "mission.json").read_text())
         if (d / "mission.json").is_file()
@@ -67,74 +67,67 @@ def compute_report(run_dir: Path) -> tuple[dict, dict]:
         # the roles ran apart (no launcher): the summaries the ground station kept
         kept = json.loads((d / "summaries.json").read_text())
         run = {**run, "summaries": {**kept, **({"world": world} if world else {})}}
-    saturated = world.get("rotor_saturated_s", {})
-    t0 = float(mission["track_at_s"])
-    w0, w1 = t0 + sc["report"]["settle_s"], t0 + float(mission["track_s"])
-    files = _RunFiles(d, n, sc["world"]["physics_rate_hz"])
-    has_truth = (d / "truth.csv").is_file()
-    truth = files.table("truth.csv") if has_truth else _measured_as_truth(files, n)
+    return cfg, mission, run, world
+
+
+def _uav_figures(i, files, truth, window, in_w, has_truth, mass, saturated):
+    """UAV I's figures (eqs. 48-49 over the window, thrust, tension and its estimate), its
+    series for the plots, and (tick times, true error) for the faults' effects."""
+    w0, w1 = window
     tt = truth["t_s"]
-    in_w = (tt >= w0 - 1e-9) & (tt <= w1 + 1e-9)
-    mass, f_max = cfg["uav"]["mass_kg"], cfg["uav"]["thrust_max_n"]
-    series: dict = {"t": tt, "window": (w0, w1), "track_at": t0, "f_max": f_max, "uavs": []}
-    uavs = []
-    errors_at: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # UAV: (tick t, true error)
-    for i in range(1, n + 1):
-        pos = np.column_stack([truth[uav_column(i, f"{a}_m")] for a in "xyz"])
-        thrust, tension = truth[uav_column(i, "thrust_n")], truth[uav_column(i, "tension_n")]
-        ag = files.table(f"agent{i}.csv")
-        track = (ag["phase"] == "track") if ag["t_s"].size else np.zeros(0, bool)
-        ta = ag["t_s"][track]
-        sel = (ta >= w0 - 1e-9) & (ta <= w1 + 1e-9)
-        des = np.column_stack([ag[c] for c in agent_columns_of("pos_des_m")])[track]
-        meas = np.column_stack([ag[c] for c in agent_columns_of("pos_meas_m")])[track]
-        xi = np.column_stack([ag[c] for c in agent_columns_of("xi_est_m_s2")])[track]
-        true_at = _interp(ta, tt, pos) if ta.size else np.zeros((0, 3))
-        err = np.linalg.norm(true_at - des, axis=1)
-        errors_at[i] = (ta, err)
-        err_meas = np.linalg.norm(meas - des, axis=1)
-        t_true = np.interp(ta, tt, tension) if ta.size else np.zeros(0)
-        t_est = mass * np.linalg.norm(xi, axis=1)
-        rel = np.abs(t_est - t_true)[sel] / np.maximum(t_true[sel], 1e-6)
-        u = {
-            "id": i,
-            **{k: v for k, v in _stats(err[sel]).items()},
-            "measured": _stats(err_meas[sel]),
-            "max_thrust_n": float(thrust.max()) if has_truth and thrust.size else None,
-            "mean_thrust_n": float(thrust[in_w].mean()) if has_truth and in_w.any() else None,
-            # the thrust asked for beyond what the rotors give: sim time with a rotor at its
-            # full command (the truth's thrust is clipped at f_max and cannot show it)
-            "rotor_saturated_s": saturated.get(str(i)),
-            "tension_n": {
-                "mean": float(tension[in_w].mean()) if has_truth and in_w.any() else None,
-                "min": float(tension[in_w].min()) if has_truth and in_w.any() else None,
-                "max": float(tension[in_w].max()) if has_truth and in_w.any() else None,
-            },
-            "tension_estimate": {
-                "mean_abs_error_n": float(np.abs(t_est - t_true)[sel].mean())
-                if has_truth and sel.any()
-                else None,
-                "mean_rel_error": float(rel.mean()) if has_truth and rel.size else None,
-                "p95_rel_error": float(np.percentile(rel, 95)) if has_truth and rel.size else None,
-            },
-        }
-        uavs.append(u)
-        series["uavs"].append(
-            {
-                "pos": pos,
-                "thrust": thrust,
-                "tension": tension,
-                "t_track": ta,
-                "des": des,
-                "err_vec": true_at - des,
-                "t_est": t_est,
-            }
-        )
-    # the mission ends at the agents' last state (sim time); the world may run on a little
-    # until the launcher stops it, and that tail is not part of the run's figures
-    end_s = max(
-        float(files.table(f"agent{i}.csv")["t_s"].max(initial=0.0)) for i in range(1, n + 1)
-    )
+    pos = np.column_stack([truth[uav_column(i, f"{a}_m")] for a in "xyz"])
+    thrust, tension = truth[uav_column(i, "thrust_n")], truth[uav_column(i, "tension_n")]
+    ag = files.table(f"agent{i}.csv")
+    track = (ag["phase"] == "track") if ag["t_s"].size else np.zeros(0, bool)
+    ta = ag["t_s"][track]
+    sel = (ta >= w0 - 1e-9) & (ta <= w1 + 1e-9)
+    des = np.column_stack([ag[c] for c in agent_columns_of("pos_des_m")])[track]
+    meas = np.column_stack([ag[c] for c in agent_columns_of("pos_meas_m")])[track]
+    xi = np.column_stack([ag[c] for c in agent_columns_of("xi_est_m_s2")])[track]
+    true_at = _interp(ta, tt, pos) if ta.size else np.zeros((0, 3))
+    err = np.linalg.norm(true_at - des, axis=1)
+    err_meas = np.linalg.norm(meas - des, axis=1)
+    t_true = np.interp(ta, tt, tension) if ta.size else np.zeros(0)
+    t_est = mass * np.linalg.norm(xi, axis=1)
+    rel = np.abs(t_est - t_true)[sel] / np.maximum(t_true[sel], 1e-6)
+    u = {
+        "id": i,
+        **{k: v for k, v in _stats(err[sel]).items()},
+        "measured": _stats(err_meas[sel]),
+        "max_thrust_n": float(thrust.max()) if has_truth and thrust.size else None,
+        "mean_thrust_n": float(thrust[in_w].mean()) if has_truth and in_w.any() else None,
+        # the thrust asked for beyond what the rotors give: sim time with a rotor at its
+        # full command (the truth's thrust is clipped at f_max and cannot show it)
+        "rotor_saturated_s": saturated.get(str(i)),
+        "tension_n": {
+            "mean": float(tension[in_w].mean()) if has_truth and in_w.any() else None,
+            "min": float(tension[in_w].min()) if has_truth and in_w.any() else None,
+            "max": float(tension[in_w].max()) if has_truth and in_w.any() else None,
+        },
+        "tension_estimate": {
+            "mean_abs_error_n": float(np.abs(t_est - t_true)[sel].mean())
+            if has_truth and sel.any()
+            else None,
+            "mean_rel_error": float(rel.mean()) if has_truth and rel.size else None,
+            "p95_rel_error": float(np.percentile(rel, 95)) if has_truth and rel.size else None,
+        },
+    }
+    uav_series = {
+        "pos": pos,
+        "thrust": thrust,
+        "tension": tension,
+        "t_track": ta,
+        "des": des,
+        "err_vec": true_at - des,
+        "t_est": t_est,
+    }
+    return u, uav_series, (ta, err)
+
+
+def _run_events(files, n: int, end_s: float) -> list[dict]:
+    """The run's events in sim time: the world's, and those the station recorded (phases,
+    an agent lost, the vehicles' own), each vehicle's up to the mission's end or, whose agent
+    was lost, up to its disarm on its own failsafes."""
     station = files.events("events.jsonl", schemas.recorded_event)
     # a vehicle's events count up to the mission's end, or, whose agent was lost, up to its
     # disarm on its own failsafes (what the ground station waited for)
@@ -164,6 +157,39 @@ def compute_report(run_dir: Path) -> tuple[dict, dict]:
         )
     ]
     events.sort(key=lambda e: (e.get("t_s", 0.0), e.get("kind", ""), e.get("body", "")))
+    return events
+
+
+def compute_report(run_dir: Path) -> tuple[dict, dict]:
+    """(report.json's content, the series the plots need)."""
+    d = Path(run_dir)
+    cfg, mission, run, world = _read_run(d)
+    sc = cfg["scenario"]
+    n = sc["uav"]["count"]
+    saturated = world.get("rotor_saturated_s", {})
+    t0 = float(mission["track_at_s"])
+    w0, w1 = t0 + sc["report"]["settle_s"], t0 + float(mission["track_s"])
+    files = _RunFiles(d, n, sc["world"]["physics_rate_hz"])
+    has_truth = (d / "truth.csv").is_file()
+    truth = files.table("truth.csv") if has_truth else _measured_as_truth(files, n)
+    tt = truth["t_s"]
+    in_w = (tt >= w0 - 1e-9) & (tt <= w1 + 1e-9)
+    mass, f_max = cfg["uav"]["mass_kg"], cfg["uav"]["thrust_max_n"]
+    series: dict = {"t": tt, "window": (w0, w1), "track_at": t0, "f_max": f_max, "uavs": []}
+    uavs = []
+    errors_at: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # UAV: (tick t, true error)
+    for i in range(1, n + 1):
+        u, uav_series, errors_at[i] = _uav_figures(
+            i, files, truth, (w0, w1), in_w, has_truth, mass, saturated
+        )
+        uavs.append(u)
+        series["uavs"].append(uav_series)
+    # the mission ends at the agents' last state (sim time); the world may run on a little
+    # until the launcher stops it, and that tail is not part of the run's figures
+    end_s = max(
+        float(files.table(f"agent{i}.csv")["t_s"].max(initial=0.0)) for i in range(1, n + 1)
+    )
+    events = _run_events(files, n, end_s)
     slack = [e for e in events if e.get("kind") == "tether_slack"]
     slack_window = [e for e in slack if w0 <= e["t_s"] <= w1]
     snatches = [e for e in events if e.get("kind") == "tether_taut" and "impulse_n_s" in e]
