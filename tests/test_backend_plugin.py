@@ -148,3 +148,22 @@ def test_a_plugin_backend_s_section_is_checked_like_the_scenario_s_own(tmp_path)
     done = subprocess.run(cmd, env=broken, capture_output=True, text=True, timeout=120)
     assert done.returncode == 2
     assert f"{PLUGINS_ENV}: module 'no_such_plugin_module' does not import" in done.stderr
+
+
+def test_a_backend_may_not_take_a_kind_or_a_section_that_is_taken():
+    """register() refuses a second class for a kind, and a section named like one of the
+    scenario's own (it would replace [world])."""
+    from tetherlab.backends import get
+    from tetherlab.config import ConfigError
+
+    class World(Recorder):
+        kind = "world"
+
+    class Another(Builtin):
+        kind = "builtin"
+
+    with pytest.raises(ConfigError, match="'world' is a section of the scenario already"):
+        register(World)
+    with pytest.raises(ConfigError, match="kind 'builtin' is tetherlab.backends.builtin.Builtin's"):
+        register(Another)
+    assert get("builtin") is Builtin

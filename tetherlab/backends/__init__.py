@@ -17,7 +17,7 @@ import importlib
 import os
 from importlib.metadata import entry_points
 
-from ..config import ConfigError
+from ..config import ConfigError, ScenarioBase
 from .ardupilot import Ardupilot
 from .base import AgentProfile, Backend, TimeMode, tlog_args
 from .builtin import Builtin
@@ -33,10 +33,15 @@ _plugins_loaded = False
 
 def register(backend: type[Backend]) -> type[Backend]:
     """Make `backend` what `--autopilot KIND` and `--backend KIND` name (usable as a class
-    decorator). A kind registered twice by different classes is refused."""
+    decorator). A kind registered twice by different classes is refused, and so is a
+    section under a name the scenario has already ([world], [agent], ...)."""
     kind = backend.kind
     if not kind or not kind.isidentifier():
         raise ConfigError(f"backend {backend.__name__}: kind {kind!r} is not a name")
+    if backend.section is not None and kind in ScenarioBase.model_fields:
+        raise ConfigError(
+            f"backend {backend.__name__}: kind {kind!r} is a section of the scenario already"
+        )
     have = _REGISTRY.get(kind)
     if have is not None and have is not backend:
         raise ConfigError(

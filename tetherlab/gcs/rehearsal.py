@@ -11,11 +11,13 @@ and report.json, report.md, plots/ (tetherlab.gcs.report). With ArduPilot SITL:
 ardupilot<I>/ (SITL's working directory: eeprom.bin, its dataflash logs, defaults.parm) and
 ardupilot_json.jsonl (the first frames of each UAV's JSON-backend exchange).
 
-Autopilots (`--autopilot`, one backend each in tetherlab/backends/): "builtin"
-(tetherlab's, one process per UAV); "ardupilot:PATH" (one ArduCopter SITL per UAV, physics
-through the world's JSON bridge); "mavlink:URL,..."
-(autopilots already running elsewhere, one URL per UAV: real vehicles or SITL started by
-hand; the world does not simulate them and the agents take their position from MAVLink).
+Autopilots (`--autopilot`, one backend each in tetherlab/backends/, docs/backends.md):
+"builtin" (tetherlab's, stepped in the world's process); "ardupilot:PATH" (one ArduCopter
+SITL per UAV, physics through the world's JSON bridge); "px4:BUILD" (one PX4 SITL per UAV,
+through the world's simulator link); "mavlink:URL,..." (autopilots already running
+elsewhere, one URL per UAV: real vehicles or SITL started by hand; the world does not
+simulate them and the agents take their position from MAVLink); or a plugin's. `rehearse`
+calls the backend's hooks and never asks which kind it has.
 """
 
 from __future__ import annotations
