@@ -24,6 +24,14 @@ def test_sig():
     np.testing.assert_allclose(sig(np.array([-4.0, 0.0, 9.0]), 0.5), [-2.0, 0.0, 3.0])
 
 
+def _circle(t, w):
+    """simulate()'s desired path: a 0.5 m circle at 1 m, w rad/s (position, velocity, acc)."""
+    rd = np.array([0.5 * np.cos(w * t), 0.5 * np.sin(w * t), 1.0])
+    vd = np.array([-0.5 * w * np.sin(w * t), 0.5 * w * np.cos(w * t), 0.0])
+    ad = np.array([-0.5 * w * w * np.cos(w * t), -0.5 * w * w * np.sin(w * t), 0.0])
+    return rd, vd, ad
+
+
 def simulate(xi_fn, seconds=30.0, controller="eso", k1=1.0, k2=2.0, observer=None):
     """Truth at 1 kHz; at each 10 Hz sample the observer takes r and the u held since the
     last sample, then the controller sets the next u. Desired: a slow circle."""
@@ -33,9 +41,7 @@ def simulate(xi_fn, seconds=30.0, controller="eso", k1=1.0, k2=2.0, observer=Non
     w, dt, log = 0.3, 1e-3, []
     for k in range(int(seconds / PERIOD)):
         t = k * PERIOD
-        rd = np.array([0.5 * np.cos(w * t), 0.5 * np.sin(w * t), 1.0])
-        vd = np.array([-0.5 * w * np.sin(w * t), 0.5 * w * np.cos(w * t), 0.0])
-        ad = np.array([-0.5 * w * w * np.cos(w * t), -0.5 * w * w * np.sin(w * t), 0.0])
+        rd, vd, ad = _circle(t, w)
         eso.update(t, r, u)
         if controller == "eso":
             u = eso_output_feedback(r, eso.velocity, eso.xi, rd, vd, ad, k1, k2)
@@ -209,9 +215,7 @@ def _fly_law(law, xi_fn, seconds=30.0):
     w, dt, log = 0.3, 1e-3, []
     for k in range(int(seconds / PERIOD)):
         t = k * PERIOD
-        rd = np.array([0.5 * np.cos(w * t), 0.5 * np.sin(w * t), 1.0])
-        vd = np.array([-0.5 * w * np.sin(w * t), 0.5 * w * np.cos(w * t), 0.0])
-        ad = np.array([-0.5 * w * w * np.cos(w * t), -0.5 * w * w * np.sin(w * t), 0.0])
+        rd, vd, ad = _circle(t, w)
         law.tick()
         law.measured(t, r)
         u = law.command(r, rd, vd, ad, v)

@@ -1,17 +1,7 @@
-"""The run report, from a run directory's recorded data alone (never from a live process);
-one module a part: files (the run directory read and checked), compute, markdown, plots,
-compare.
-
-Errors are eqs. 48-49: the mean d̄ and the standard deviation σ (n − 1) of ||r − r_d||, and
-its maximum, over the steady-state window [track_at + settle_s, track_at + track_s] of sim
-time. UAV I: the true position (truth.csv) at each of the agent's ticks against the r_id the
-agent flew to (agent<I>.csv), and the same with the agent's measured position. Payload: the
-true position (truth.csv) and the UWB one (uwb.csv) against r_pd(t − track_at). Thrust and
-tension come from truth.csv; the ESO's tether-force estimate is m_i ||ξ̂_i|| (ξ of eq. 34 is
-−T_i q_i / m_i plus the disturbance per unit mass).
-
-Writes report.json, report.md and plots/ (Figs. 9-12, 14-15 / 17-18, 19-20 of the paper).
-"""
+"""The run report, from a run directory's recorded data alone (never from a live process):
+report.json, report.md and plots/ (Figs. 9-12, 14-15 / 17-18, 19-20 of the paper). One module
+a part: files (the run directory read, each record checked), compute (the figures, eqs.
+48-49), markdown, plots, compare."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The run report, from a run directory's recorded data alone (never from a live process).
+"""The report's figures, from a run directory's recorded data alone (files.py reads it).
 
 Errors are eqs. 48-49: the mean d̄ and the standard deviation σ (n − 1) of ||r − r_d||, and
 its maximum, over the steady-state window [track_at + settle_s, track_at + track_s] of sim
@@ -6,10 +6,7 @@ time. UAV I: the true position (truth.csv) at each of the agent's ticks against 
 agent flew to (agent<I>.csv), and the same with the agent's measured position. Payload: the
 true position (truth.csv) and the UWB one (uwb.csv) against r_pd(t − track_at). Thrust and
 tension come from truth.csv; the ESO's tether-force estimate is m_i ||ξ̂_i|| (ξ of eq. 34 is
-−T_i q_i / m_i plus the disturbance per unit mass).
-
-Writes report.json, report.md and plots/ (Figs. 9-12, 14-15 / 17-18, 19-20 of the paper).
-"""
+−T_i q_i / m_i plus the disturbance per unit mass)."""
 
 from __future__ import annotations
 
