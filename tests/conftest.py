@@ -78,7 +78,8 @@ def _process_things() -> list:
 
     return [
         subprocess, socket, zenoh, tetherlab_cmd, procs.Proc, procs.tetherlab,
-        procs.free_port, procs.free_instance_base, procs.free_px4_base, procs.scenario,
+        procs.free_port, procs.free_instance_base, procs.free_px4_base, procs.free_mavlink_base,
+        procs.scenario,
     ]  # fmt: skip
 
 

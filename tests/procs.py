@@ -84,6 +84,21 @@ def free_px4_base(count: int) -> int:
     return b
 
 
+def free_mavlink_base(slots: int = 20) -> int:
+    """A base for the built-in autopilots' MAVLink ports ([autopilot] tcp_base_port) where
+    every UAV's port (base + 10 (I - 1), I up to `slots`: an instance's room) is free now and
+    below the kernel's ephemeral range: free_port() alone checks only the first."""
+    top = min(_ephemeral_low(), 65535) - 10 * slots
+    b = _free_base(
+        random.sample(range(20000, top), min(2000, top - 20000)),
+        lambda b: [b + 10 * k for k in range(slots)],
+        socket.SOCK_STREAM,
+    )
+    if b is None:
+        raise RuntimeError("no free block of MAVLink ports found")
+    return b
+
+
 class Proc:
     def __init__(self, args, cwd=None, new_session=False, stdin=False, env=None):
         self.p = subprocess.Popen(

@@ -7,7 +7,7 @@ import types
 
 import numpy as np
 import pytest
-from procs import free_port, scenario, tetherlab
+from procs import free_mavlink_base, free_port, scenario, tetherlab
 
 from tetherlab import backends
 from tetherlab.backends import TimeMode
@@ -18,7 +18,7 @@ from tetherlab.dialects import ARDUPILOT
 @pytest.mark.parametrize("dialect", ["ardupilot", "px4"])
 def test_agent_takes_off_tracks_its_circle_and_lands(tmp_path, dialect):
     extra = (
-        f'\n[autopilot]\ndialect = "{dialect}"\ntcp_base_port = {free_port()}\n'
+        f'\n[autopilot]\ndialect = "{dialect}"\ntcp_base_port = {free_mavlink_base()}\n'
         "\n[mission]\ntrack_at_s = 8.0\ntrack_s = 20.0\n\n[report]\nsettle_s = 10.0\n"
     )
     path, _ = scenario(tmp_path, extra, base="single.toml")

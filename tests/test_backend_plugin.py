@@ -17,7 +17,7 @@ from typing import Annotated
 
 import numpy as np
 import pytest
-from procs import Proc, free_port, scenario, tetherlab_cmd
+from procs import Proc, free_mavlink_base, free_port, scenario, tetherlab_cmd
 from pydantic import BaseModel, ConfigDict, Field
 
 from tetherlab.backends import PLUGINS_ENV, register
@@ -98,7 +98,7 @@ def test_a_backend_defined_outside_tetherlab_flies_a_rehearsal(tmp_path):
     procs = []
     try:
         for autopilot, out in runs.items():
-            own = ["--set", f"autopilot.tcp_base_port={free_port()}"]
+            own = ["--set", f"autopilot.tcp_base_port={free_mavlink_base()}"]
             own += ["--set", f'bus.world_endpoint="tcp/127.0.0.1:{free_port()}"']
             cmd = ["run", path, "--autopilot", autopilot, "--duration", "12", "--out", out]
             procs.append(

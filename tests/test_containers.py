@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 from conftest import tetherlab_cmd
-from procs import REPO, Proc, free_port
+from procs import REPO, Proc, free_mavlink_base, free_port
 
 from tetherlab.bus.router import zenohd_path
 
@@ -125,7 +125,7 @@ def test_the_compose_rehearsal_flies_in_containers(tmp_path):
     # the same scenario flown by `tetherlab run` on this host (lockstep: a function of the seed)
     out = tmp_path / "one"
     own = ["--set", f'bus.world_endpoint="tcp/127.0.0.1:{free_port()}"']
-    own += ["--set", f"autopilot.tcp_base_port={free_port()}"]
+    own += ["--set", f"autopilot.tcp_base_port={free_mavlink_base()}"]
     single = Proc(
         tetherlab_cmd() + ["run", "configs/simulation.toml", "--out", str(out), "--no-plots", *own],
         cwd=REPO,

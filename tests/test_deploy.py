@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 from conftest import tetherlab_cmd
-from procs import REPO, Proc, free_port
+from procs import REPO, Proc, free_mavlink_base, free_port
 
 from tetherlab.bus.router import router_argv, router_env, router_kind, router_marker
 from tetherlab.runtime import netns
@@ -104,7 +104,7 @@ def one_host(tmp_path_factory):
     """The compose rehearsal's scenario as `tetherlab run` flies it on one host (peers)."""
     out = tmp_path_factory.mktemp("one") / "run"
     own = ["--set", f'bus.world_endpoint="tcp/127.0.0.1:{free_port()}"']
-    own += ["--set", f"autopilot.tcp_base_port={free_port()}"]
+    own += ["--set", f"autopilot.tcp_base_port={free_mavlink_base()}"]
     single = Proc(
         tetherlab_cmd()
         + ["run", "configs/simulation.toml", "--out", str(out), "--no-plots", *MISSION, *own],
@@ -127,7 +127,7 @@ def _fly_roles(runs: Path, address: dict[str, str], wrap, extra=()) -> dict:
     assert set(services) == {"zenohd", "world", "gcs", "agent1", "agent2", "agent3", "report"}
     assert "--gate-agents" in services["world"]["command"]
     router = f"tcp/{address['zenohd']}:{free_port()}"
-    own = ["--set", f"autopilot.tcp_base_port={free_port()}", *MISSION, *extra]
+    own = ["--set", f"autopilot.tcp_base_port={free_mavlink_base()}", *MISSION, *extra]
 
     def argv(name: str) -> list[str]:
         out = []

@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 import pytest
-from procs import Proc, free_port, scenario, tetherlab, tetherlab_cmd
+from procs import Proc, free_mavlink_base, free_port, scenario, tetherlab, tetherlab_cmd
 
 from tetherlab.bus.access import roles_for
 from tetherlab.bus.certs import make_certs
@@ -23,7 +23,7 @@ VOLATILE = ("wall_time_s", "real_time_factor", "receive_lag_ms")  # wall-clock: 
 
 
 def _config(tmp_path, base, name="scenario.toml", extra=""):
-    extra += f"\n[autopilot]\ntcp_base_port = {free_port()}\n"
+    extra += f"\n[autopilot]\ntcp_base_port = {free_mavlink_base()}\n"
     path, _ = scenario(tmp_path, extra, base=base, name=name)
     return path
 
@@ -43,7 +43,7 @@ def _rehearse_together(path, runs, timeout=600, exit_codes=(0,)):
     try:
         for k, (out, args) in enumerate(runs):
             own = (
-                ["--set", f"autopilot.tcp_base_port={free_port()}"]
+                ["--set", f"autopilot.tcp_base_port={free_mavlink_base()}"]
                 + ["--set", f'bus.world_endpoint="tcp/127.0.0.1:{free_port()}"']
                 if k
                 else []

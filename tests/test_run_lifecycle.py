@@ -12,7 +12,7 @@ import time
 
 import pytest
 from conftest import tetherlab_cmd
-from procs import Proc, free_port, scenario
+from procs import Proc, free_mavlink_base, scenario
 from test_rehearsal import VOLATILE, _config, _rehearse
 
 from tetherlab.config import load_config
@@ -90,7 +90,9 @@ def test_ctrl_c_stops_every_process_and_keeps_the_run(tmp_path):
 def test_realtime_rehearsal_flies_on_the_wall_clock(tmp_path):
     extra = "\n[mission]\ntrack_at_s = 4.0\ntrack_s = 4.0\n\n[report]\nsettle_s = 2.0\n"
     path, _ = scenario(
-        tmp_path, extra + f"\n[autopilot]\ntcp_base_port = {free_port()}\n", base="single.toml"
+        tmp_path,
+        extra + f"\n[autopilot]\ntcp_base_port = {free_mavlink_base()}\n",
+        base="single.toml",
     )
     out = tmp_path / "run"
     t0 = time.monotonic()

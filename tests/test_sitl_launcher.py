@@ -7,12 +7,12 @@ import sys
 import threading
 import time
 
-from procs import free_port, scenario, tetherlab
+from procs import free_mavlink_base, scenario, tetherlab
 from test_run_lifecycle import _pids_of
 
 
 def _config(tmp_path):
-    extra = f"\n[autopilot]\ntcp_base_port = {free_port()}\n"
+    extra = f"\n[autopilot]\ntcp_base_port = {free_mavlink_base()}\n"
     path, _ = scenario(tmp_path, extra, base="single.toml")
     return path
 
