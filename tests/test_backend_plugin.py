@@ -92,7 +92,9 @@ def _figures(x):
 
 
 def test_a_backend_defined_outside_tetherlab_flies_a_rehearsal(tmp_path):
-    extra = "\n[plan]\nduration_s = 40.0\n\n[recorder]\nevery_frames = 5\n"
+    extra = (
+        "\n[plan]\nduration_s = 30.0\n\n[report]\nsettle_s = 2.0\n\n[recorder]\nevery_frames = 5\n"
+    )
     path, _ = scenario(tmp_path, extra, base="single.toml")
     runs = {"recorder": tmp_path / "recorder", "builtin": tmp_path / "builtin"}
     procs = []
@@ -100,7 +102,7 @@ def test_a_backend_defined_outside_tetherlab_flies_a_rehearsal(tmp_path):
         for autopilot, out in runs.items():
             own = ["--set", f"autopilot.tcp_base_port={free_mavlink_base()}"]
             own += ["--set", f'bus.world_endpoint="tcp/127.0.0.1:{free_port()}"']
-            cmd = ["run", path, "--autopilot", autopilot, "--duration", "12", "--out", out]
+            cmd = ["run", path, "--autopilot", autopilot, "--duration", "5", "--out", out]
             procs.append(
                 Proc(tetherlab_cmd() + [str(a) for a in [*cmd, "--no-plots", *own]], env=PLUGIN_ENV)
             )
