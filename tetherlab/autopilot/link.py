@@ -216,7 +216,8 @@ class Link:
             except BlockingIOError:
                 continue
             except OSError as err:
-                print(f"MAVLink client {peer.name} gone: {err}", file=sys.stderr)
+                if not self._closing:  # (a link closing under its reader: expected, not news)
+                    print(f"MAVLink client {peer.name} gone: {err}", file=sys.stderr)
                 break
             if not data:
                 print(f"MAVLink client {peer.name} closed the connection", file=sys.stderr)
