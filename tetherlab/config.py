@@ -637,7 +637,7 @@ class FaultSection(_Strict):
     (the mission's track_at_s), the same moment in lockstep and realtime, with every
     autopilot (a SITL's boot moves the start in sim time)."""
 
-    kind: Literal["link_down", "link_burst", "sensor_outage", "tether_break", "agent_kill"]
+    kind: Literal[FAULT_KINDS]
     uav: Annotated[int, Field(ge=1)]
     at_s: TimeOffset
     duration_s: Duration | None = None  # link_down, link_burst, sensor_outage
