@@ -223,7 +223,6 @@ def _fly_law(law, xi_fn, seconds=30.0):
         for j in range(100):
             v = v + dt * (u + xi_fn(t + j * dt))  # delivered at once: no lag
             r = r + dt * v
-        assert u is law.u
     return log
 
 

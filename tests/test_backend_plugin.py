@@ -141,15 +141,21 @@ def test_a_plugin_backend_s_section_is_checked_like_the_scenario_s_own(tmp_path)
     ]
     done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120)
     assert done.returncode == 2, done.stderr
-    assert "recorder.every_frames" in done.stderr and "0" in done.stderr
+    assert "key 'recorder.every_frames' = 0: Input should be greater than or equal to 1" in (
+        done.stderr
+    )
     # without the plugin, neither the section nor the backend is known
     bare = {k: v for k, v in env.items() if k != PLUGINS_ENV}
     done = subprocess.run(cmd, env=bare, capture_output=True, text=True, timeout=120)
-    assert done.returncode == 2 and "recorder" in done.stderr
+    assert done.returncode == 2 and "unknown key 'recorder'" in done.stderr
     broken = {**env, PLUGINS_ENV: "no_such_plugin_module"}
     done = subprocess.run(cmd, env=broken, capture_output=True, text=True, timeout=120)
     assert done.returncode == 2
     assert f"{PLUGINS_ENV}: module 'no_such_plugin_module' does not import" in done.stderr
+    # a module that imports but registers nothing (a typo for the plugin's module, say)
+    done = subprocess.run(cmd, env={**env, PLUGINS_ENV: "json"}, capture_output=True, text=True)
+    assert done.returncode == 2
+    assert f"{PLUGINS_ENV}: module 'json' registers no backend" in done.stderr
 
 
 def test_a_backend_may_not_take_a_kind_or_a_section_that_is_taken():
@@ -168,4 +174,17 @@ def test_a_backend_may_not_take_a_kind_or_a_section_that_is_taken():
         register(World)
     with pytest.raises(ConfigError, match="kind 'builtin' is tetherlab.backends.builtin.Builtin's"):
         register(Another)
+
+    class Required(BaseModel):
+        model_config = ConfigDict(extra="forbid")
+        rate_hz: int  # no default: every scenario would need [needy]
+
+    class Needy(Builtin):
+        kind = "needy"
+        section = Required
+
+    with pytest.raises(ConfigError, match=r"section \[needy\] needs a default for every key"):
+        register(Needy)
+    with pytest.raises(ConfigError, match="not a name of"):
+        register(type("Bad", (Builtin,), {"kind": "_hidden"}))
     assert get("builtin") is Builtin

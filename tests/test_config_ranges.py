@@ -172,7 +172,7 @@ def _types(annotation):
 
 def test_every_float_of_a_scenario_and_a_profile_has_a_range():
     """A new key without one fails here: the range and its reason belong beside it."""
-    models = _models(config.Scenario)
+    models = _models(config.scenario_model())  # the backends' sections with it
     models += [config.UavProfile, config.PayloadProfile, *config.SENSOR_KINDS.values()]
     unbounded = [
         f"{cls.__name__}.{name}"

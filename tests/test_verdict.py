@@ -96,8 +96,18 @@ def test_the_report_says_how_well_the_loop_held():
                 "autopilots": {"1": {"skipped_clocks": 803}, "2": {"skipped_clocks": 848}},
             },
             "autopilot3": {"skipped_clocks": 0},
-            "agent1": {"jitter_ms_p99": 11.2, "missed_ticks": 2, "scheduling": "SCHED_FIFO 5"},
-            "agent2": {"jitter_ms_p99": 13.0, "missed_ticks": 0, "scheduling": "SCHED_FIFO 5"},
+            "agent1": {
+                "uav": 1,
+                "jitter_ms_p99": 11.2,
+                "missed_ticks": 2,
+                "scheduling": "SCHED_FIFO 5",
+            },
+            "agent2": {
+                "uav": 2,
+                "jitter_ms_p99": 13.0,
+                "missed_ticks": 0,
+                "scheduling": "SCHED_FIFO 5",
+            },
             "gcs": {},
         },
     }

@@ -688,7 +688,7 @@ def scenario_model() -> type[ScenarioBase]:
     from . import backends
 
     sections = {k: b.section for k, b in backends.registered().items() if b.section is not None}
-    key = tuple((k, id(v)) for k, v in sections.items())
+    key = tuple(sections.items())
     model = _SCENARIO_MODELS.get(key)
     if model is None:
         fields: dict[str, Any] = {k: (v, v()) for k, v in sections.items()}
@@ -697,7 +697,9 @@ def scenario_model() -> type[ScenarioBase]:
     return model
 
 
-Scenario = ScenarioBase  # the type of a loaded scenario (its backends' sections as attributes)
+# a loaded scenario's type, for annotations: an instance of scenario_model(), which adds the
+# backends' sections ([ardupilot], [px4], a plugin's) to these
+Scenario = ScenarioBase
 
 
 @dataclass(frozen=True)
@@ -917,7 +919,8 @@ PORT_STRIDE = 10
 def uav_port(base: int, uav: int, slots_before: int = 0) -> int:
     """UAV I's port (I from 1) in the block of ports that starts at `base`, the block moved
     by `slots_before` UAV slots (a SITL instance -I{slots_before + I - 1}, an instance's
-    share): every per-UAV port of the project is this one function."""
+    share): every port of the project that is 10 apart per UAV is this one function (PX4's,
+    one apart per instance, are its backend's)."""
     return base + PORT_STRIDE * (slots_before + uav - 1)
 
 

@@ -136,7 +136,7 @@ class Dialect:
     # PX4 OFFBOARD, on the ground, takes off to a position target above the vehicle
     offboard_takes_off: bool
     # ArduCopter's DO_REPOSITION flies in GUIDED (offboard); PX4's holds there (AUTO.LOITER)
-    reposition_behaviour: str
+    reposition_in_offboard: bool
     # ArduCopter's attitude target thrust is a climb-rate demand (0.5 holds, GUID_OPTIONS bit
     # 3 clear); PX4's the normalised thrust
     thrust_is_climb_rate: bool
@@ -189,7 +189,7 @@ ARDUPILOT = Dialect(
     takeoff_alt_param=("PILOT_TKOFF_ALT", 100.0),  # cm
     mission_item0_is_home=True,
     offboard_takes_off=False,
-    reposition_behaviour="offboard",
+    reposition_in_offboard=True,
     thrust_is_climb_rate=True,
     flight_sw_version=_version(4, 5, 0),
 )
@@ -209,7 +209,7 @@ PX4 = Dialect(
     takeoff_alt_param=("MIS_TAKEOFF_ALT", 1.0),
     mission_item0_is_home=False,
     offboard_takes_off=True,
-    reposition_behaviour="hold",
+    reposition_in_offboard=False,
     thrust_is_climb_rate=False,
     flight_sw_version=_version(1, 15, 0),
 )

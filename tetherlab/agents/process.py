@@ -24,6 +24,7 @@ their ACKs happen while sim time stands still, and a run is a function of its se
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import queue
@@ -37,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import frames
-from ..backends import AgentProfile, Backend, TimeMode
+from ..backends import Backend, TimeMode
 from ..backends.ardupilot.param_check import ParamCheck
 from ..backends.ardupilot.params import read_parm
 from ..backends.builtin import Builtin
@@ -127,7 +128,6 @@ class Agent:
         self.security = bus_security(cfg, f"agent{uav_id}")
         a = sc.agent
         self.controller = controller or a.controller
-        self.backend = backend
         port = uav_port(sc.autopilot.tcp_base_port, uav_id)
         url = mavlink_url or backend.mavlink_url(cfg, uav_id) or a.mavlink_url
         self.mavlink_url = url.format(port=port)
@@ -152,7 +152,7 @@ class Agent:
         )
         profile = backend.agent
         if sim_time_waits and profile.lockstep_time is TimeMode.LOCKSTEP_GATED:
-            profile = AgentProfile(lockstep_time=TimeMode.LOCKSTEP_SIM_TIME)
+            profile = dataclasses.replace(profile, lockstep_time=TimeMode.LOCKSTEP_SIM_TIME)
         # docs/agents.md: how each mode waits, ticks and releases the world
         self.time_mode = profile.time_mode(sc.world.mode, src)
         # its own position is read from LOCAL_POSITION_NED only without a world
@@ -588,7 +588,7 @@ class Agent:
         """Wait for something the autopilot sends; False at the timeout. A stop (SIGINT,
         SIGTERM) ends the wait: on wall time it used to run out its timeout first. In sim
         time, not before `at_least_s` has passed either: for an answer whose sim time is not
-        the autopilot's own to fix (below, `_read_params`)."""
+        the autopilot's own to fix (a PARAM_VALUE: ParamCheck.read)."""
         if self.sim_time_waits:
             start = self.t
             limit = start + timeout_s

@@ -208,7 +208,7 @@ class Vehicle:
         """DO_REPOSITION: go to and hold a position (ArduPilot: in GUIDED; PX4: AUTO.LOITER)."""
         if not self.flying:
             return "Reposition: not flying"
-        if self.dialect.reposition_behaviour == "offboard":
+        if self.dialect.reposition_in_offboard:
             if self.behaviour != "offboard":
                 self._enter("offboard")
             return self.set_target(Target(self.t, pos=np.asarray(pos_enu, float)))

@@ -15,11 +15,12 @@ from __future__ import annotations
 
 import importlib
 import os
+import re
 from importlib.metadata import entry_points
 
 from ..config import ConfigError, ScenarioBase
 from .ardupilot import Ardupilot
-from .base import AgentProfile, Backend, TimeMode, tlog_args
+from .base import AgentProfile, Backend, TimeMode
 from .builtin import Builtin
 from .mavlink import Mavlink
 from .px4 import Px4
@@ -27,6 +28,7 @@ from .px4 import Px4
 PLUGINS_ENV = "TETHERLAB_BACKENDS"
 ENTRY_POINT_GROUP = "tetherlab.backends"
 
+KIND = re.compile(r"[a-z][a-z0-9_]*")  # a backend's kind: `--autopilot KIND`, section [KIND]
 _REGISTRY: dict[str, type[Backend]] = {}
 _plugins_loaded = False
 
@@ -35,13 +37,25 @@ def register(backend: type[Backend]) -> type[Backend]:
     """Make `backend` what `--autopilot KIND` and `--backend KIND` name (usable as a class
     decorator). A kind registered twice by different classes is refused, and so is a
     section under a name the scenario has already ([world], [agent], ...)."""
+    if not (isinstance(backend, type) and issubclass(backend, Backend)):
+        raise ConfigError(f"{backend!r}: not a tetherlab.backends.Backend subclass")
     kind = backend.kind
-    if not kind or not kind.isidentifier():
-        raise ConfigError(f"backend {backend.__name__}: kind {kind!r} is not a name")
-    if backend.section is not None and kind in ScenarioBase.model_fields:
+    if not KIND.fullmatch(kind or ""):
         raise ConfigError(
-            f"backend {backend.__name__}: kind {kind!r} is a section of the scenario already"
+            f"backend {backend.__name__}: kind {kind!r} is not a name of [a-z][a-z0-9_]*"
         )
+    if backend.section is not None:
+        if kind in ScenarioBase.model_fields:
+            raise ConfigError(
+                f"backend {backend.__name__}: kind {kind!r} is a section of the scenario already"
+            )
+        try:  # a scenario that does not fly it has the section all the same, as its defaults
+            backend.section()
+        except Exception as err:  # noqa: BLE001 - a plugin's section: any failure is named
+            raise ConfigError(
+                f"backend {backend.__name__}: section [{kind}] needs a default for every key "
+                f"({type(err).__name__}: {err})"
+            ) from None
     have = _REGISTRY.get(kind)
     if have is not None and have is not backend:
         raise ConfigError(
@@ -58,27 +72,34 @@ for _b in (Builtin, Ardupilot, Px4, Mavlink):
 
 def load_plugins() -> None:
     """Import the modules TETHERLAB_BACKENDS names and the entry points of the group
-    `tetherlab.backends` (once); an import that fails names the variable and the module."""
+    `tetherlab.backends` (once they all loaded); a module that does not import or registers
+    no backend, and an entry point that does not load or names another kind, are named."""
     global _plugins_loaded
     if _plugins_loaded:
         return
-    _plugins_loaded = True
     for name in filter(None, (s.strip() for s in os.environ.get(PLUGINS_ENV, "").split(","))):
+        before = set(_REGISTRY)
         try:
             importlib.import_module(name)
         except Exception as err:  # noqa: BLE001 - any failure of a plugin is the user's to see
             raise ConfigError(
                 f"{PLUGINS_ENV}: module {name!r} does not import: {type(err).__name__}: {err}"
             ) from err
+        if set(_REGISTRY) == before and not any(b.__module__ == name for b in _REGISTRY.values()):
+            raise ConfigError(
+                f"{PLUGINS_ENV}: module {name!r} registers no backend "
+                "(call tetherlab.backends.register(YourBackend) when it is imported)"
+            )
     for ep in entry_points(group=ENTRY_POINT_GROUP):
+        where = f"entry point {ep.name} = {ep.value} ({ENTRY_POINT_GROUP})"
         try:
             backend = ep.load()
         except Exception as err:  # noqa: BLE001
-            raise ConfigError(
-                f"entry point {ep.name} = {ep.value} ({ENTRY_POINT_GROUP}) does not load: "
-                f"{type(err).__name__}: {err}"
-            ) from err
+            raise ConfigError(f"{where} does not load: {type(err).__name__}: {err}") from err
+        if getattr(backend, "kind", None) != ep.name:
+            raise ConfigError(f"{where}: its kind is {getattr(backend, 'kind', None)!r}")
         register(backend)
+    _plugins_loaded = True
 
 
 def registered() -> dict[str, type[Backend]]:
@@ -98,9 +119,10 @@ def parse_autopilot(spec: str | None, n_uavs: int, write_params: bool = False) -
     """`--autopilot KIND[:ARGS]` (builtin | ardupilot:PATH | px4:PATH | mavlink:URL,...)."""
     kind, _, rest = (spec or "builtin").partition(":")
     known = registered()
-    if write_params and kind != "mavlink":
-        raise ConfigError("--write-params: only with --autopilot mavlink:URL,...")
     backend = known.get(kind)
+    if write_params and not (backend and backend.takes_write_params):
+        takes = [f"{k}:{b.args_usage}" for k, b in known.items() if b.takes_write_params]
+        raise ConfigError(f"--write-params: only with --autopilot {' or '.join(takes)}")
     if backend is None or (backend.args_usage and not rest):
         usage = ", ".join(f"{k}:{b.args_usage}" if b.args_usage else k for k, b in known.items())
         raise ConfigError(f"--autopilot {spec!r}: expected {usage}")
@@ -116,5 +138,4 @@ __all__ = [
     "parse_autopilot",
     "register",
     "registered",
-    "tlog_args",
 ]

@@ -58,10 +58,6 @@ class TimeMode(enum.Enum):
         """The agent's state says how much MAVLink it sent; the autopilot waits for it."""
         return self is TimeMode.LOCKSTEP_GATED
 
-    @property
-    def paced_by_wall_clock(self) -> bool:
-        return self in (TimeMode.REALTIME, TimeMode.WALL_CLOCK)
-
 
 @dataclass(frozen=True)
 class AgentProfile:
@@ -88,6 +84,8 @@ class Backend:
     agent: ClassVar[AgentProfile] = AgentProfile()
     # `--autopilot KIND:ARGS` says what ARGS are, for the usage line
     args_usage: ClassVar[str] = ""
+    # `tetherlab run --write-params`: set the vehicles' parameters that differ
+    takes_write_params: ClassVar[bool] = False
 
     @classmethod
     def parse(cls, args: str, n_uavs: int, write_params: bool) -> Backend:

@@ -238,9 +238,10 @@ class AgentSummary(_Record):
 
 class AutopilotSummary(_Record):
     """An autopilot's summary (autopilot/process.py), in a process of its own or hosted by
-    the world: the MAVLink input it refused."""
+    the world: the MAVLink input it refused, the world's clocks it passed over."""
 
     model_config = ConfigDict(extra="allow")
+    skipped_clocks: Count = 0
     bad_frames: Count = 0
     rejected_signature: Count = 0
     rejected_targets: Count = 0
@@ -265,6 +266,7 @@ class WorldSummary(_Record):
     dropped_commands: dict[Word, Count] = {}  # reason -> count
     autopilots: dict[Word, AutopilotSummary | None] = {}  # hosted, by UAV
     bus_intruders: dict[Word, Any] | None = None
+    scheduling: Text | None = None  # what the world's loop got (sched.py)
 
 
 class StationSummary(_Record):

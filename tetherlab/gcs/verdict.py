@@ -46,14 +46,6 @@ class Verdict:
         return "; ".join(self.reasons) or None
 
 
-def autopilot_summaries(summaries: dict) -> dict:
-    """UAV (as a string) -> its autopilot's summary: those in processes of their own
-    (`autopilotI` in run.json) and those the world hosts (its summary's `autopilots`)."""
-    out = {n[len("autopilot") :]: s for n, s in summaries.items() if n.startswith("autopilot")}
-    out.update((summaries.get("world") or {}).get("autopilots") or {})
-    return out
-
-
 def fell_behind(world: WorldSummary, agents: dict[int, AgentSummary], section: dict) -> list[str]:
     """A realtime run's failures to keep the wall clock, each with its figure: a real-time
     factor below the pace asked for, stalls, deadline misses or agents' ticks passed over

@@ -349,11 +349,9 @@ class World:
     def _open(self, session) -> None:
         self.pubs = WorldPublishers.declare(session, self.run_name, self.n, self.sensors)
         run = self.run_name
-        self._opened = []
         for d in self.drivers:
             d.open(session)
             self._opened.append(d)
-        self.agent_subs = []
         for u in self.counters.lockstep_timeouts if self._track_releases() else []:
             self.agent_subs += [
                 session.declare_subscriber(
@@ -451,8 +449,6 @@ class World:
     def run(self, ready=None) -> dict:
         """Run until duration_s of sim time, a stop(), or a fatal error. `ready(info)` is
         called once the session is up."""
-        self.truth_file = None
-        self.events_file = None
         truth_file = None
         if self.record_dir:
             self.record_dir.mkdir(parents=True, exist_ok=True)
@@ -463,7 +459,6 @@ class World:
             self._truth_format = ",".join(["%.10g"] * len(header)) + "\n"
             self.events_file = open(self.record_dir / "world_events.jsonl", "w")  # noqa: SIM115
         wall0 = time.monotonic()
-        self._opened = []
         # before the session and the drivers start their threads: they inherit it
         self.scheduling = self._ask_priority()
         try:

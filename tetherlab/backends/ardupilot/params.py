@@ -4,7 +4,7 @@ ArduPilot renames parameters now and then, and SITL drops a name it does not kno
 defaults file without a word (so a 2025 build silently ignored the SYSID_THISMAV and
 SR1_* of parameter files written for 2023). Parameter files here use today's names; for
 SITL, `defaults_text` writes every name a parameter has had (each build takes the one it
-knows and drops the others), and an agent's check after boot (agents/process.py) reads a
+knows and drops the others), and an agent's check after boot (param_check.py) reads a
 parameter under each of its names until one answers.
 
 Renames (ArduPilot master, 2025-03; found in its sources, checked against builds of July

@@ -17,6 +17,7 @@ class Mavlink(Backend):
     simulated = False
     agent = AgentProfile(lockstep_time=TimeMode.WALL_CLOCK)
     args_usage = "URL,URL,..."
+    takes_write_params = True
 
     def __init__(self, urls: tuple[str, ...], write_params: bool):
         self.urls, self.write_params = urls, write_params

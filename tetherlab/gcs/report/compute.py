@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ...bus import schemas
+from ...bus.schemas import RunSummaries
 from ...config import FaultSection, SinusoidTrajectory
 from ...faults import FaultWindow, fault_windows
 from ...model.trajectory import Sinusoid
@@ -24,7 +25,7 @@ from ...records import (
     agent_columns_of,
     uav_column,
 )
-from ..verdict import autopilot_summaries, judge
+from ..verdict import judge
 from .files import _RunFiles
 
 
@@ -386,28 +387,26 @@ def _measured_as_truth(files: _RunFiles, n: int) -> dict:
 
 
 def run_health(run: dict) -> dict:
-    """How well the loop held, from every process's summary in run.json: the figures are
-    worth what these are (a realtime run whose autopilots skipped clocks or whose agents'
-    ticks came late says so here, even when its errors look good)."""
-    s = run.get("summaries") or {}
-    world = s.get("world") or {}
-    autopilots = {u: a for u, a in autopilot_summaries(s).items() if a}
-    agents = {n[len("agent") :]: v for n, v in s.items() if n.startswith("agent") and v}
+    """How well the loop held, from every process's summary in run.json (read by its schema,
+    as the verdict reads them): the figures are worth what these are (a realtime run whose
+    autopilots skipped clocks or whose agents' ticks came late says so here, even when its
+    errors look good)."""
+    s = RunSummaries(run.get("summaries"))
+    world = s.world
+    realtime = run.get("mode") == "realtime"
     # the agents' tick jitter is the wall clock's: a loop figure only where the loop paces
     # to it (realtime); in lockstep it is how fast the machine was, and changes run to run
-    jitter = []
-    if run.get("mode") == "realtime":
-        jitter = [a["jitter_ms_p99"] for a in agents.values() if a.get("jitter_ms_p99") is not None]
+    jitter = [a.jitter_ms_p99 for a in s.agents.values() if a.jitter_ms_p99 is not None]
     return {
-        "lockstep_timeouts": sum((world.get("lockstep_timeouts") or {}).values()),
-        "deadline_misses": world.get("deadline_misses"),
-        "stalls": world.get("stalls"),
-        "skipped_clocks": {u: a.get("skipped_clocks", 0) for u, a in sorted(autopilots.items())},
-        "agent_jitter_ms_p99": max(jitter) if jitter else None,
-        "missed_ticks": {u: a.get("missed_ticks", 0) for u, a in sorted(agents.items())},
-        "world_scheduling": world.get("scheduling"),
+        "lockstep_timeouts": sum(world.lockstep_timeouts.values()) if world else 0,
+        "deadline_misses": world.deadline_misses if world else None,
+        "stalls": world.stalls if world else None,
+        "skipped_clocks": {str(u): a.skipped_clocks for u, a in sorted(s.autopilots.items())},
+        "agent_jitter_ms_p99": max(jitter) if realtime and jitter else None,
+        "missed_ticks": {str(u): a.missed_ticks or 0 for u, a in sorted(s.agents.items())},
+        "world_scheduling": world.scheduling if world else None,
         # what each agent's flight got ([agent] realtime_priority), one entry per kind
-        "agent_scheduling": sorted({a["scheduling"] for a in agents.values() if "scheduling" in a})
-        if run.get("mode") == "realtime"
+        "agent_scheduling": sorted({a.scheduling for a in s.agents.values() if a.scheduling})
+        if realtime
         else None,
     }

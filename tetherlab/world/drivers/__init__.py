@@ -15,6 +15,7 @@ The world loop calls each driver's hooks (base.py) and never asks which kind it 
 
 from __future__ import annotations
 
+from ...config import ConfigError
 from .base import Counters, Driver, WorldPort
 from .commands import BusAutopilots
 from .scripted import Scripted
@@ -45,8 +46,14 @@ def drivers() -> dict[str, type[Driver]]:
     out: dict[str, type[Driver]] = {d.kind: d for d in (BusAutopilots, Scripted)}
     for b in backends.registered().values():
         d = b.driver()
-        if d is not None:
-            out[d.kind] = d
+        if d is None or out.get(d.kind) is d:
+            continue
+        if d.kind in out:  # a plugin's driver that kept its base's kind would replace it
+            raise ConfigError(
+                f"backend {b.kind}: its driver {d.__name__} has the kind {d.kind!r} of "
+                f"{out[d.kind].__name__} (give it a kind of its own)"
+            )
+        out[d.kind] = d
     return out
 
 
