@@ -150,7 +150,7 @@ def test_an_rtk_outage_reports_no_fix_and_leaves_the_noise_after_it_as_it_was():
             if k == out_to:
                 sensor.faulted.discard(1)
             sensor.sample(Snapshot(k, pos, vel, quat, omega, None, np.zeros(3)))
-            got += sensor.pop_due(k + 1000)
+            got += [msg for s in sensor.pop_due(k + 1000) for msg in s.messages()]
         return got
 
     steps = range(0, 2000)

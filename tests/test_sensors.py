@@ -26,6 +26,11 @@ def snapshot(step, quat=None, accel=None):
     )
 
 
+def messages(samples) -> list:
+    """Every given row of the sensor's samples as its message, in order."""
+    return [msg for s in samples for msg in s.messages()]
+
+
 def run_sensor(profile, seconds=20.0, seed=0, rate=RATE):
     """Samples of a still scene over `seconds` at physics rate `rate` (step, message)."""
     sensor = make_sensors([profile], rate, N, seed)[0]
@@ -35,7 +40,7 @@ def run_sensor(profile, seconds=20.0, seed=0, rate=RATE):
         snap.step = step
         sensor.sample(snap)  # measures only at the steps where a sample is due
         if sensor.queue:
-            out += [(step, msg) for msg in sensor.pop_due(step)]
+            out += [(step, msg) for msg in messages(sensor.pop_due(step))]
     return sensor, out
 
 
@@ -79,11 +84,11 @@ def test_imu_feels_tether_pull():
     )
     s = make_sensors([prof], RATE, N, 0)[0]
     s.sample(snapshot(0, quat=np.array([1.0, 0, 0, 0]), accel=np.zeros((N, 3))))
-    level = s.pop_due(0)[0].accel_flu_m_s2
+    level = messages(s.pop_due(0))[0].accel_flu_m_s2
     np.testing.assert_allclose(level, [0, 0, 9.81], atol=1e-12)
     a = np.array([[2.0, 0.0, 0.0]] * N)  # 2 m/s² of unbalanced pull on a 1 kg UAV
     s.sample(snapshot(1, quat=np.array([1.0, 0, 0, 0]), accel=a))
-    np.testing.assert_allclose(s.pop_due(1)[0].accel_flu_m_s2, [2.0, 0, 9.81], atol=1e-12)
+    np.testing.assert_allclose(messages(s.pop_due(1))[0].accel_flu_m_s2, [2.0, 0, 9.81], atol=1e-12)
 
 
 def rtk(**kw):
@@ -163,7 +168,8 @@ def test_the_imu_saturates_at_its_full_scale():
     prof = load_sensor_profile(PROFILE_DIR / "sensor" / "imu.toml")
     sensor = make_sensors([prof], RATE, N, 0)[0]
     sensor.sample(snapshot(0, quat=np.array([1.0, 0, 0, 0]), accel=np.full((N, 3), 400.0)))
-    (_, imu), _ = sensor.queue
+    ((_, samples),) = sensor.queue
+    imu = samples.message(0)
     assert imu.accel_flu_m_s2.tolist() == [m.IMU_ACCEL_RANGE_M_S2] * 3
     assert m.Imu.decode(imu.encode()).accel_flu_m_s2.max() == m.IMU_ACCEL_RANGE_M_S2
 

@@ -38,6 +38,8 @@ from ..model.tension import GRAVITY_M_S2
 G = GRAVITY_M_S2
 ACC_LP_TAU_S = 0.5  # the low-pass of the estimated acceleration (AHRS reference)
 ACC_LP_CLIP_M_S2 = 20.0
+MOTION_CAPTURE_SIGMA_M = 0.001  # what the filter takes a motion-capture position's σ for
+GNSS_VELOCITY_SIGMA_M_S = 0.1  # and a GNSS velocity's
 
 
 @njit(cache=True)
@@ -175,6 +177,98 @@ def _fix_step(x, P, q, use_pos, pos, r_pos, use_vel, vel, vel_var, use_quat, qua
         _integrate(q, sgn * 10.0 * qe[1], sgn * 10.0 * qe[2], sgn * 10.0 * qe[3], 0.1)
 
 
+@njit(cache=True)
+def _imu_samples(
+    idx,
+    src,
+    t_s,
+    q,
+    gyro_bias,
+    rates,
+    x,
+    P,
+    acc_lp,
+    prev_vel,
+    t_imu,
+    imu_count,
+    gains,
+    gyro,
+    accel,
+    mag,
+    ref,
+    first,
+):
+    """Estimator row idx[k] takes row src[k] of an IMU sample (every UAV's at once) at
+    t_s: the time since its last, then _imu_step with its gains (AHRS_KP, AHRS_KI,
+    EK_ACC_NOISE). A row with no sample yet (t_imu NaN) is left for the caller's first
+    sample (levelling): their k in first[:count], the count returned."""
+    count = 0
+    for k in range(idx.size):
+        i, j = idx[k], src[k]
+        if math.isnan(t_imu[i]):
+            first[count] = k
+            count += 1
+            continue
+        dt = t_s - t_imu[i]
+        t_imu[i] = t_s
+        if dt <= 0:
+            continue
+        imu_count[i] += 1
+        _imu_step(
+            q[i], gyro_bias[i], rates[i], x[i], P[i], acc_lp[i], prev_vel[i],
+            gyro[j], accel[j], mag[j], ref, dt, gains[i, 0], gains[i, 1], gains[i, 2],
+        )  # fmt: skip
+    return count
+
+
+@njit(cache=True)
+def _position_samples(
+    idx,
+    src,
+    t_s,
+    x,
+    P,
+    q,
+    t_pos,
+    have_pos,
+    fix_type,
+    pos,
+    sigma_h,
+    sigma_v,
+    fix_types,
+    use_vel,
+    vel,
+    vel_var,
+    use_quat,
+    quat,
+):
+    """Estimator row idx[k] takes row src[k] of a position sample at t_s (σ, fix type and,
+    if used, velocity and attitude per row): nothing without a 3-D fix; the first fix
+    starts the filter at its position and variances; then _fix_step."""
+    for k in range(idx.size):
+        i, j = idx[k], src[k]
+        fix_type[i] = fix_types[j]
+        if fix_types[j] < FIX_3D:
+            continue
+        rh, rv = max(sigma_h[j], 1e-3) ** 2, max(sigma_v[j], 1e-3) ** 2
+        r_pos = np.array([rh, rh, rv])
+        first = not have_pos[i]
+        if first:
+            for a in range(3):
+                x[i, a] = pos[j, a]
+                for b in range(3):
+                    P[i, a, b] = r_pos[a] if a == b else 0.0
+            have_pos[i] = True
+        t_pos[i] = t_s
+        _fix_step(
+            x[i], P[i], q[i], not first, pos[j], r_pos, use_vel, vel[j], vel_var, use_quat,
+            quat[j],
+        )  # fmt: skip
+
+
+FIX_3D = m.FIX_3D
+
+
 def compile_kernels() -> None:
     """Compile (or load from numba's cache) the estimator's kernels, on a scratch filter."""
     est = Estimator({"AHRS_KP": 1.0, "AHRS_KI": 0.0, "EK_ACC_NOISE": 1.0, "EK_LOSS_S": 1.0})
@@ -201,69 +295,94 @@ class Estimate:
         return euler_from_quat(self.quat)
 
 
+class EstimatorRows:
+    """The filter states of several UAVs' estimators, a row each (the world's hosted
+    autopilots; a lone autopilot's is one row): `imu_rows` and `position_rows` step every
+    UAV of a sensor's sample in one compiled call. Each Estimator's arrays are views of its
+    row."""
+
+    def __init__(self, n: int):
+        self.q = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
+        self.gyro_bias = np.zeros((n, 3))
+        self.rates = np.zeros((n, 3))
+        self.x = np.zeros((n, 6))  # [p, v] ENU
+        self.P = np.tile(np.diag([100.0] * 3 + [10.0] * 3), (n, 1, 1))
+        self.acc_world_lp = np.zeros((n, 3))
+        self.prev_vel = np.zeros((n, 3))
+        self.t_imu = np.full(n, np.nan)  # the last IMU sample's time; NaN: none yet
+        self.imu_count = np.zeros(n, dtype=np.int64)
+        self.t_pos = np.full(n, np.nan)  # the last 3-D fix's; NaN: none yet
+        self.have_pos = np.zeros(n, dtype=np.bool_)
+        self.fix_type = np.zeros(n, dtype=np.int64)
+        self.gains = np.zeros((n, 3))  # AHRS_KP, AHRS_KI, EK_ACC_NOISE (Estimator.set_gains)
+        self.first = np.empty(n, dtype=np.int64)  # scratch: rows of a first IMU sample
+
+
 class Estimator:
-    def __init__(self, params):
+    def __init__(self, params, rows: EstimatorRows | None = None, row: int = 0):
         self.params = params
-        self.q = np.array([1.0, 0.0, 0.0, 0.0])
-        self.gyro_bias = np.zeros(3)
-        self.rates = np.zeros(3)
-        self.x = np.zeros(6)  # [p, v] ENU
-        self.P = np.diag([100.0] * 3 + [10.0] * 3)
-        self.acc_world_lp = np.zeros(3)
-        self.prev_vel = np.zeros(3)
-        self.t_imu: float | None = None
-        self.t_pos: float | None = None
-        self.have_pos = False
-        self.fix_type = 0
-        self.imu_count = 0
+        self.rows, self.row = rows or EstimatorRows(1), row
+        r = self.rows
+        self.q, self.gyro_bias, self.rates = r.q[row], r.gyro_bias[row], r.rates[row]
+        self.x, self.P = r.x[row], r.P[row]
+        self.acc_world_lp, self.prev_vel = r.acc_world_lp[row], r.prev_vel[row]
+        self.set_gains()
+
+    def set_gains(self) -> None:
+        """The filter's gains from the parameters (again after a PARAM_SET)."""
+        p = self.params
+        self.rows.gains[self.row] = (p["AHRS_KP"], p["AHRS_KI"], p["EK_ACC_NOISE"])
+
+    @property
+    def t_imu(self) -> float | None:
+        t = self.rows.t_imu[self.row]
+        return None if math.isnan(t) else float(t)
+
+    @property
+    def t_pos(self) -> float | None:
+        t = self.rows.t_pos[self.row]
+        return None if math.isnan(t) else float(t)
+
+    @property
+    def have_pos(self) -> bool:
+        return bool(self.rows.have_pos[self.row])
+
+    @property
+    def fix_type(self) -> int:
+        return int(self.rows.fix_type[self.row])
+
+    @property
+    def imu_count(self) -> int:
+        return int(self.rows.imu_count[self.row])
 
     # ---- inputs -------------------------------------------------------------------------
 
     def on_imu(self, msg: m.Imu, t_s: float) -> None:
-        if self.t_imu is None:
-            # level from the first sample that looks like rest (|f| within 20 % of g): a
-            # landed UAV's first samples can read free fall while its gear settles
-            f = np.asarray(msg.accel_flu_m_s2, float)
-            if abs(math.sqrt(f @ f) - G) > 0.2 * G:
-                return
-            self.t_imu = t_s
-            self._init_attitude(msg)
-            return
-        dt = t_s - self.t_imu
-        self.t_imu = t_s
-        if dt <= 0:
-            return
-        self.imu_count += 1
-        p = self.params
-        _imu_step(
-            self.q,
-            self.gyro_bias,
-            self.rates,
-            self.x,
-            self.P,
-            self.acc_world_lp,
-            self.prev_vel,
-            np.asarray(msg.gyro_flu_rad_s, float),
-            np.asarray(msg.accel_flu_m_s2, float),
-            np.asarray(msg.mag_flu_gauss, float),
-            EARTH_FIELD_ENU_GAUSS,
-            dt,
-            p["AHRS_KP"],
-            p["AHRS_KI"],
-            p["EK_ACC_NOISE"],
-        )
+        columns = {
+            "accel_flu_m_s2": np.asarray(msg.accel_flu_m_s2, float)[None, :],
+            "gyro_flu_rad_s": np.asarray(msg.gyro_flu_rad_s, float)[None, :],
+            "mag_flu_gauss": np.asarray(msg.mag_flu_gauss, float)[None, :],
+        }
+        imu_rows([self], self.rows, columns, [0], t_s)
 
-    def _init_attitude(self, msg: m.Imu) -> None:
+    def first_imu(self, accel: np.ndarray, mag: np.ndarray, t_s: float) -> None:
+        """The first IMU sample that looks like rest (|f| within 20 % of g) levels the
+        filter (a landed UAV's first samples can read free fall while its gear settles)."""
+        if abs(math.sqrt(accel @ accel) - G) > 0.2 * G:
+            return
+        self.rows.t_imu[self.row] = t_s
+        self._init_attitude(accel, mag)
+
+    def _init_attitude(self, f: np.ndarray, mag: np.ndarray) -> None:
         """Level from the accelerometer, heading from the magnetometer (at rest)."""
-        f = np.asarray(msg.accel_flu_m_s2, float)
         up_b = f / max(np.linalg.norm(f), 1e-9)
         roll = np.arctan2(up_b[1], up_b[2])
         pitch = np.arctan2(-up_b[0], np.hypot(up_b[1], up_b[2]))
         q0 = quat_from_euler(roll, pitch, 0.0)
-        mag_w = quat_to_rot(q0) @ np.asarray(msg.mag_flu_gauss, float)
+        mag_w = quat_to_rot(q0) @ mag
         ref = EARTH_FIELD_ENU_GAUSS
         yaw = np.arctan2(ref[1], ref[0]) - np.arctan2(mag_w[1], mag_w[0])
-        self.q = np.asarray(quat_from_euler(roll, pitch, yaw), float)
+        self.q[:] = quat_from_euler(roll, pitch, yaw)  # in place: a view of its row
 
     def on_position(
         self,
@@ -272,50 +391,86 @@ class Estimator:
         sigma_h: float,
         sigma_v: float,
         vel_enu=None,
-        vel_sigma: float = 0.1,
+        vel_sigma: float = GNSS_VELOCITY_SIGMA_M_S,
         fix_type: int = m.FIX_3D,
         quat=None,
     ) -> None:
-        self.fix_type = fix_type
-        if fix_type < m.FIX_3D:
-            return
-        r_pos = np.array([max(sigma_h, 1e-3) ** 2] * 2 + [max(sigma_v, 1e-3) ** 2])
-        pos = np.asarray(pos_enu, float)
-        first = not self.have_pos
-        if first:  # the filter starts at the first fix, with its variances
-            self.x[:3] = pos
-            self.P[:3, :3] = np.diag(r_pos)
-            self.have_pos = True
-        _fix_step(
-            self.x,
-            self.P,
-            self.q,
-            not first,
-            pos,
-            r_pos,
+        one = lambda v: np.asarray(v, float)[None, :]  # noqa: E731 - a row of one sample
+        _position_samples(
+            np.array([self.row]),
+            np.zeros(1, dtype=np.int64),
+            t_s,
+            self.rows.x,
+            self.rows.P,
+            self.rows.q,
+            self.rows.t_pos,
+            self.rows.have_pos,
+            self.rows.fix_type,
+            one(pos_enu),
+            np.array([float(sigma_h)]),
+            np.array([float(sigma_v)]),
+            np.array([int(fix_type)]),
             vel_enu is not None,
-            _NO_VECTOR if vel_enu is None else np.asarray(vel_enu, float),
-            vel_sigma**2,
+            one(_NO_VECTOR if vel_enu is None else vel_enu),
+            float(vel_sigma) ** 2,
             quat is not None,
-            _NO_QUAT if quat is None else np.asarray(quat, float),
+            one(_NO_QUAT if quat is None else quat),
         )
-        self.t_pos = t_s
 
     # ---- output -------------------------------------------------------------------------
 
     def estimate(self, t_s: float) -> Estimate:
-        healthy = (
-            self.have_pos
-            and self.t_pos is not None
-            and t_s - self.t_pos <= self.params["EK_LOSS_S"]
-        )
+        r, i = self.rows, self.row
+        # no fix yet: t_pos is NaN, and a comparison with NaN is False
+        healthy = t_s - float(r.t_pos[i]) <= self.params["EK_LOSS_S"]
+        x = self.x
         return Estimate(
             t_s,
-            self.x[:3].copy(),
-            self.x[3:6].copy(),
+            x[:3].copy(),
+            x[3:6].copy(),
             self.q.copy(),
             self.rates.copy(),
-            bool(healthy),
-            self.imu_count > 100,
-            self.fix_type,
+            healthy,
+            int(r.imu_count[i]) > 100,
+            int(r.fix_type[i]),
         )
+
+
+# ---- every UAV of one sensor's sample at once (the world's hosted autopilots) --------------
+
+
+def imu_rows(estimators: list[Estimator], rows: EstimatorRows, columns, sample_rows, t_s):
+    """Estimator k takes row sample_rows[k] of an IMU sample's columns (world/sensors.py
+    Samples) at t_s, all in one compiled call."""
+    accel, mag = columns["accel_flu_m_s2"], columns["mag_flu_gauss"]
+    first = rows.first
+    count = _imu_samples(
+        np.array([e.row for e in estimators]), np.array(sample_rows), t_s, rows.q,
+        rows.gyro_bias, rows.rates, rows.x, rows.P, rows.acc_world_lp, rows.prev_vel,
+        rows.t_imu, rows.imu_count, rows.gains, columns["gyro_flu_rad_s"], accel, mag,
+        EARTH_FIELD_ENU_GAUSS, first,
+    )  # fmt: skip
+    for k in first[:count].tolist():
+        j = sample_rows[k]
+        estimators[k].first_imu(accel[j], mag[j], t_s)
+
+
+def position_rows(estimators, rows: EstimatorRows, stream: str, columns, sample_rows, t_s):
+    """Estimator k takes row sample_rows[k] of a position sample at t_s (motion capture's
+    poses: position and attitude, σ MOTION_CAPTURE_SIGMA_M; a GNSS fix: position,
+    velocity, accuracies, fix type), all in one compiled call."""
+    pos = columns["pos_enu_m"]
+    n = pos.shape[0]
+    mocap = stream == "optitrack"
+    if mocap:
+        sigma = np.full(n, MOTION_CAPTURE_SIGMA_M)
+        gnss = (sigma, sigma, np.full(n, m.FIX_3D), pos)  # no velocity: unread
+        quat = columns["quat"]
+    else:
+        gnss = (columns["h_acc_m"], columns["v_acc_m"], columns["fix_type"], columns["vel_enu_m_s"])
+        quat = pos  # no attitude: unread
+    _position_samples(
+        np.array([e.row for e in estimators]), np.array(sample_rows), t_s, rows.x, rows.P,
+        rows.q, rows.t_pos, rows.have_pos, rows.fix_type, pos, gnss[0], gnss[1], gnss[2],
+        not mocap, gnss[3], GNSS_VELOCITY_SIGMA_M_S**2, mocap, quat,
+    )  # fmt: skip

@@ -20,6 +20,7 @@ from ..bus import messages as m
 from ..bus.keys import agent_key
 from ..bus.session import on_departure
 from ..scenario import Config
+from .estimator import EstimatorRows, imu_rows, position_rows
 from .process import Autopilot
 
 
@@ -56,10 +57,19 @@ class _Tagged:
 class AutopilotHost:
     def __init__(self, cfg: Config, uavs: list[int], *, run: str, gate_agents: bool, cond=None):
         self.queue = _Queue(cond or threading.Condition())
+        self.est_rows = EstimatorRows(len(uavs))  # every estimator's state: a row each
         self.aps = {
-            u: Autopilot(cfg, u, run=run, gate_agent=gate_agents, inbox=_Tagged(self.queue, u))
-            for u in uavs
+            u: Autopilot(
+                cfg,
+                u,
+                run=run,
+                gate_agent=gate_agents,
+                inbox=_Tagged(self.queue, u),
+                estimator_row=(self.est_rows, k),
+            )
+            for k, u in enumerate(uavs)
         }
+        self.rate = cfg.scenario.world.physics_rate_hz
         self.run_name = run
         self.gate_agents = gate_agents
         self.subs: list = []
@@ -100,9 +110,23 @@ class AutopilotHost:
 
     # ---- from the owner's thread ------------------------------------------------------
 
-    def on_sample(self, uav: int, stream: str, msg) -> None:
-        """A sensor sample of `uav`, as the world measured it (no encoding on the way)."""
-        self.aps[uav].on_sample(stream, msg)
+    def on_samples(self, stream: str, samples, rows: list[int]) -> None:
+        """A sensor's sample (world/sensors.py Samples) for the UAVs at `rows` (UAV - 1), as
+        the world measured it (no encoding on the way)."""
+        aps = [self.aps[j + 1] for j in rows]
+        t_s = samples.step / self.rate
+        if stream == "imu":
+            imu_rows([ap.est for ap in aps], self.est_rows, samples.columns, rows, t_s)
+            return
+        if stream in ("rtk", "gps"):  # what GPS_RAW_INT reports
+            for ap, j in zip(aps, rows, strict=True):
+                ap.last_gnss = samples.message(j)
+        fixed = [
+            (ap.est, j) for ap, j in zip(aps, rows, strict=True) if ap.position_source == stream
+        ]
+        if fixed:
+            ests, mine = zip(*fixed, strict=True)
+            position_rows(list(ests), self.est_rows, stream, samples.columns, list(mine), t_s)
 
     def on_clock(self, clock: m.Clock) -> None:
         """The frame's Clock to every autopilot: answered now, or (gated) once its agent

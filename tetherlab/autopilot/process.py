@@ -27,7 +27,7 @@ from ..runtime.serve import busy_while, compile_turn
 from ..runtime.shell import ProcessShell
 from ..scenario import Config, ConfigError, uav_port
 from .control import compile_kernels as compile_control_kernels
-from .estimator import Estimator
+from .estimator import MOTION_CAPTURE_SIGMA_M, Estimator, EstimatorRows
 from .estimator import compile_kernels as compile_estimator_kernels
 from .link import Link, Peer
 from .mission import MissionService, legs_of
@@ -126,6 +126,7 @@ class Autopilot(ProcessShell):
         signing_key_hex: str | None = None,
         gate_agent: bool = False,
         inbox=None,
+        estimator_row: tuple[EstimatorRows, int] | None = None,
     ):
         sc = cfg.scenario
         ap = sc.autopilot
@@ -147,7 +148,8 @@ class Autopilot(ProcessShell):
         self.dialect = DIALECTS[dialect or ap.dialect]
         self.params = scenario_params(cfg)
         self.params.fix("SYSID_THISMAV", uav_id)
-        self.est = Estimator(self.params)
+        # a host's autopilots: rows of one set of arrays, stepped together (host.py)
+        self.est = Estimator(self.params, *(estimator_row or ()))
         self.vehicle = Vehicle(
             self.dialect, cfg.uav.mass_kg, cfg.uav.inertia_kg_m2, cfg.uav.thrust_max_n, self.params
         )
@@ -282,7 +284,8 @@ class Autopilot(ProcessShell):
         elif stream == self.position_source:
             if stream == "optitrack":
                 t = msg.step / self.rate
-                self.est.on_position(msg.pos_enu_m, t, 0.001, 0.001, quat=msg.quat)
+                s = MOTION_CAPTURE_SIGMA_M
+                self.est.on_position(msg.pos_enu_m, t, s, s, quat=msg.quat)
             else:
                 self.last_gnss = msg
                 self.est.on_position(
@@ -560,6 +563,7 @@ class Autopilot(ProcessShell):
                 self.statustext(SEV_WARNING, f"Param refused: {err}")
             if name in self.params.names:
                 self.vehicle.set_gains()
+                self.est.set_gains()
                 self.link.send(self._param_value(name, self.params.names.index(name)))
         elif t == "REQUEST_DATA_STREAM":
             for name in (

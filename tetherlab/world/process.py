@@ -130,7 +130,8 @@ class World(ProcessShell):
         self.assignment = assign(n, scripted, drivers or {})  # ValueError names the flag
         kinds = vehicle_drivers.drivers()
         self.drivers = [kinds[k](self.port, uavs) for k, uavs in self.assignment.items()]
-        self.driver_of = {u: d for d in self.drivers for u in d.uavs}
+        # each driver's rows of a sensor sample (UAV - 1)
+        self.driver_rows = [(d, frozenset(u - 1 for u in d.uavs)) for d in self.drivers]
         self.counters.lockstep_timeouts = {u: 0 for d in self.drivers if d.answers for u in d.uavs}
         self.rotor_cmd = self.physics.hover_command()
         self._warm_up()
@@ -254,15 +255,28 @@ class World(ProcessShell):
             )
             for x in due:
                 x.sample(snap)
-        driver_of = self.driver_of
         for x in self.sensors:
             if x.queue and x.queue[0][0] <= step:
-                for msg in x.pop_due(step):
-                    uav = getattr(msg, "uav", 0)
-                    d = driver_of.get(uav)
-                    if d is not None and d.on_sample(uav, x.stream, msg):
-                        continue  # its vehicle has it, and no one on the bus reads it
-                    self.pubs.sensors[(x.stream, uav)].put(msg.encode())
+                for samples in x.pop_due(step):
+                    self._deliver(x.stream, samples)
+
+    def _deliver(self, stream: str, samples) -> None:
+        """A sample's rows to the drivers of their UAVs, and to the bus the rows nobody's
+        vehicle took for itself (nobody on the bus reads those)."""
+        rows = samples.given_rows()
+        pubs = self.pubs.sensors
+        if not samples.per_uav:  # the payload's
+            pubs[(stream, 0)].put(samples.encoded(rows)[0])
+            return
+        taken: list[int] = []
+        for d, mine in self.driver_rows:
+            theirs = rows if len(mine) == self.n else [j for j in rows if j in mine]
+            if theirs:
+                taken += d.on_samples(stream, samples, theirs)
+        if taken:
+            rows = [j for j in rows if j not in taken]
+        for j, data in zip(rows, samples.encoded(rows), strict=True):
+            pubs[(stream, j + 1)].put(data)
 
     def _truth(self, step: int, tension, wind) -> None:
         s = self.physics.state

@@ -36,6 +36,40 @@ class Snapshot:
     payload_pos_m: np.ndarray  # (3,)
 
 
+class Samples:
+    """One sample of a sensor for every UAV at once: its message's fields as columns, row j
+    for UAV j + 1 (one row for the payload's UWB), and which rows were given (kept by the
+    dropout, not lost to an outage or a fault). A message object is made only for a
+    consumer that takes one (`message`); the bus's encodings come from the columns."""
+
+    __slots__ = ("kind", "step", "columns", "given")
+
+    def __init__(self, kind: type[m.Message], step: int, columns: dict, given: np.ndarray):
+        self.kind, self.step, self.columns, self.given = kind, step, columns, given
+
+    @property
+    def per_uav(self) -> bool:
+        return self.kind.LAYOUT[0][0] == "uav"
+
+    def given_rows(self) -> list[int]:
+        return np.flatnonzero(self.given).tolist()
+
+    def message(self, j: int) -> m.Message:
+        """Row j as the sensor's message (a vector field a view of its row, a scalar a
+        Python number)."""
+        args = [j + 1, self.step] if self.per_uav else [self.step]
+        for name, vector in self.kind._columns:
+            v = self.columns[name][j]
+            args.append(v if vector else v.item())
+        return self.kind(*args)
+
+    def messages(self) -> list[m.Message]:
+        return [self.message(j) for j in self.given_rows()]
+
+    def encoded(self, rows: list[int]) -> list[bytes]:
+        return self.kind.encode_rows(self.step, self.columns, rows)
+
+
 @njit(cache=True)
 def _to_body(q, v):
     """R(q)^T v for one unit quaternion [w, x, y, z] (body FLU -> ENU) and a world vector."""
@@ -49,13 +83,19 @@ def _to_body(q, v):
 
 
 @njit(cache=True)
-def _imu_measure(quat, accel_w, omega_b, accel_bias, gyro_bias, z, g_vec, field, sa, sg, sm):
+def _imu_measure(
+    quat, accel_w, omega_b, accel_bias, gyro_bias, z, g_vec, field, wa, wg, sa, sg, sm
+):
     """Every UAV's specific force R^T (a - g) (the tether's pull included, as an
-    accelerometer reads it), body rate and magnetic field, with their biases and the white
-    noise z[2:5] scaled by the densities sa, sg, sm, each saturated at the full scale of a
-    MEMS IMU (bus/messages.py: a snatch load or a touchdown reads ±16 g, as on a vehicle).
-    Compiled: it runs every IMU sample."""
+    accelerometer reads it), body rate and magnetic field, with their biases (first
+    walked by z[0:2] scaled by wa, wg) and the white noise z[2:5] scaled by the densities
+    sa, sg, sm, each saturated at the full scale of a MEMS IMU (bus/messages.py: a snatch
+    load or a touchdown reads ±16 g, as on a vehicle). Compiled: it runs every IMU sample."""
     n = quat.shape[0]
+    for i in range(n):
+        for k in range(3):
+            accel_bias[i, k] += wa * z[0, i, k]
+            gyro_bias[i, k] += wg * z[1, i, k]
     acc, gyr, mag = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
     for i in range(n):
         f = _to_body(quat[i], accel_w[i] - g_vec)
@@ -98,7 +138,7 @@ def _pose_measure(pos, quat, z, s_pos, s_att):
 def compile_kernels() -> None:
     """Compile (or load from numba's cache) the measurement kernels, on dummy data."""
     q, v, z = np.tile([1.0, 0.0, 0.0, 0.0], (1, 1)), np.zeros((1, 3)), np.zeros((5, 1, 3))
-    _imu_measure(q, v, v, v, v, z, GRAVITY_VEC_M_S2, EARTH_FIELD_ENU_GAUSS, 0.0, 0.0, 0.0)
+    _imu_measure(q, v, v, v, v, z, GRAVITY_VEC_M_S2, EARTH_FIELD_ENU_GAUSS, 0.0, 0.0, 0.0, 0.0, 0.0)
     _pose_measure(v, q, z, 0.0, 0.0)
 
 
@@ -112,7 +152,12 @@ class Sensor:
     """Scheduling, dropouts and latency; subclasses measure."""
 
     stream: str
+    kind: type[m.Message]  # the message of a sample's row
     needs_accel = False
+    # what the sensor reports of a UAV it cannot measure (an outage, a fault): nothing (None:
+    # a motion-capture body lost from view), or these fields (a GNSS receiver that lost lock
+    # reports NO_FIX)
+    NO_SIGNAL: dict | None = None
 
     def __init__(self, profile, physics_rate_hz: int, n_uavs: int, rng: np.random.Generator):
         self.profile = profile
@@ -144,38 +189,46 @@ class Sensor:
         r, p = self.rate_hz, self.physics_rate_hz
         k = (snap.step * r) // p + 1  # the next sample's index: due at ceil(k p / r)
         self.next_step = -(-k * p // r)
-        msgs = self.measure(snap)
-        keep = self.rng.random(len(msgs)) >= self.profile.dropout_prob
-        out = None
+        columns = self.measure(snap)
+        rows = self.rows
+        given = self.rng.random(rows) >= self.profile.dropout_prob
+        lost = None
         if self.p_outage_start > 0:
             if self.out is None:
-                self.out = np.zeros(len(msgs), dtype=bool)
-            u = self.rng.random(len(msgs))
+                self.out = np.zeros(rows, dtype=bool)
+            u = self.rng.random(rows)
             self.out = np.where(self.out, u >= self.p_outage_end, u < self.p_outage_start)
-            out = self.out.tolist()
-        for j, (msg, k) in enumerate(zip(msgs, keep.tolist(), strict=True)):  # Python bools
-            uav = getattr(msg, "uav", 0)
-            if uav in self.faulted:
-                self.faulted_samples[uav] = self.faulted_samples.get(uav, 0) + 1
-                msg = self.without_signal(msg)
-            elif out is not None and out[j]:
-                msg = self.without_signal(msg)  # an outage: what the sensor says without signal
-            if k and msg is not None:
-                self.queue.append((snap.step + self.latency_steps, msg))
+            lost = self.out
+        if self.faulted and self.kind.LAYOUT[0][0] == "uav":
+            faulted = np.zeros(rows, dtype=bool)
+            for uav in self.faulted:
+                if 1 <= uav <= rows:
+                    self.faulted_samples[uav] = self.faulted_samples.get(uav, 0) + 1
+                    faulted[uav - 1] = True
+            lost = faulted if lost is None else lost | faulted
+        if lost is not None and lost.any():
+            if self.NO_SIGNAL is None:
+                given &= ~lost
+            else:
+                for name, value in self.NO_SIGNAL.items():
+                    columns[name][lost] = value
+        if given.any():
+            self.queue.append(
+                (snap.step + self.latency_steps, Samples(self.kind, snap.step, columns, given))
+            )
 
-    def without_signal(self, msg):
-        """What the sensor reports of a UAV it cannot measure (an outage, a fault): nothing
-        (a motion-capture body lost from view); a GNSS receiver that lost lock reports
-        NO_FIX."""
-        return None
+    @property
+    def rows(self) -> int:
+        return self.n
 
-    def pop_due(self, step: int) -> list:
+    def pop_due(self, step: int) -> list[Samples]:
         out = []
         while self.queue and self.queue[0][0] <= step:
             out.append(self.queue.popleft()[1])
         return out
 
-    def measure(self, snap: Snapshot) -> list:
+    def measure(self, snap: Snapshot) -> dict[str, np.ndarray]:
+        """The sample's columns (every row measured: the draws do not depend on who gets it)."""
         raise NotImplementedError
 
 
@@ -183,6 +236,7 @@ class ImuSensor(Sensor):
     """Accelerometer, gyroscope and magnetometer of the flight controller."""
 
     stream = "imu"
+    kind = m.Imu
     needs_accel = True
 
     def __init__(self, profile: ImuProfile, physics_rate_hz, n_uavs, rng):
@@ -190,14 +244,12 @@ class ImuSensor(Sensor):
         self.accel_bias = rng.normal(0.0, profile.accel_bias_m_s2, (n_uavs, 3))
         self.gyro_bias = rng.normal(0.0, profile.gyro_bias_rad_s, (n_uavs, 3))
 
-    def measure(self, snap: Snapshot) -> list:
+    def measure(self, snap: Snapshot) -> dict[str, np.ndarray]:
         p = self.profile
         sq = np.sqrt(self.dt_s)
         # one draw per sample, in this order: accel and gyro bias walks, then accel, gyro
         # and magnetometer white noise
         z = self.rng.standard_normal((5, self.n, 3))
-        self.accel_bias += p.accel_bias_walk_m_s2_sqrt_s * sq * z[0]
-        self.gyro_bias += p.gyro_bias_walk_rad_s_sqrt_s * sq * z[1]
         acc, gyr, mag = _imu_measure(
             snap.uav_quat,
             snap.uav_accel_m_s2,
@@ -207,37 +259,43 @@ class ImuSensor(Sensor):
             z,
             GRAVITY_VEC_M_S2,
             EARTH_FIELD_ENU_GAUSS,
+            float(p.accel_bias_walk_m_s2_sqrt_s * sq),
+            float(p.gyro_bias_walk_rad_s_sqrt_s * sq),
             p.accel_noise_m_s2,
             p.gyro_noise_rad_s,
             p.mag_noise_gauss,
         )
-        return [m.Imu(i + 1, snap.step, acc[i], gyr[i], mag[i]) for i in range(self.n)]
+        return {"accel_flu_m_s2": acc, "gyro_flu_rad_s": gyr, "mag_flu_gauss": mag}
 
 
 class OptiTrackSensor(Sensor):
     stream = "optitrack"
+    kind = m.Pose
 
-    def measure(self, snap: Snapshot) -> list:
+    def measure(self, snap: Snapshot) -> dict[str, np.ndarray]:
         p = self.profile
         z = self.rng.standard_normal((2, self.n, 3))  # position, then attitude noise
         pos, quat = _pose_measure(
             snap.uav_pos_m, snap.uav_quat, z, p.position_noise_m, p.attitude_noise_rad
         )
-        return [m.Pose(i + 1, snap.step, pos[i], quat[i]) for i in range(self.n)]
+        return {"pos_enu_m": pos, "quat": quat}
 
 
 RTK_FIX, RTK_FLOAT, RTK_NONE = 0, 1, 2
-_RTK_FIX_TYPE = {RTK_FIX: m.FIX_RTK_FIXED, RTK_FLOAT: m.FIX_RTK_FLOAT, RTK_NONE: m.FIX_3D}
+_RTK_FIX_TYPE = np.array([m.FIX_RTK_FIXED, m.FIX_RTK_FLOAT, m.FIX_3D])  # by RTK state
 
 
 NO_FIX_SATELLITES = 3  # fewer than a 3-D solution needs
 _PLUS_MINUS = np.array((-1, 1))
-
-
-def _no_fix(msg: m.GnssFix) -> m.GnssFix:
-    """A receiver that tracks too few satellites still reports, with fix type NO_FIX."""
-    zero = np.zeros(3)
-    return m.GnssFix(msg.uav, msg.step, m.FIX_NONE, NO_FIX_SATELLITES, zero, zero, 9999.0, 9999.0)
+# a receiver that tracks too few satellites still reports, with fix type NO_FIX
+GNSS_NO_FIX = {
+    "fix_type": m.FIX_NONE,
+    "satellites": NO_FIX_SATELLITES,
+    "pos_enu_m": 0.0,
+    "vel_enu_m_s": 0.0,
+    "h_acc_m": 9999.0,
+    "v_acc_m": 9999.0,
+}
 
 
 class SatelliteCount:
@@ -265,7 +323,8 @@ class RtkSensor(Sensor):
     """A fix / float / none (single-point) Markov chain per UAV, each with its own noise."""
 
     stream = "rtk"
-    without_signal = staticmethod(_no_fix)
+    kind = m.GnssFix
+    NO_SIGNAL = GNSS_NO_FIX
 
     def __init__(self, profile: RtkProfile, physics_rate_hz, n_uavs, rng):
         super().__init__(profile, physics_rate_hz, n_uavs, rng)
@@ -286,7 +345,7 @@ class RtkSensor(Sensor):
         self.wander = rng.standard_normal((n_uavs, 3)) if p.correlated_fraction > 0 else None
         self.satellites = SatelliteCount(n_uavs, p.satellites_change_per_s, dt, rng)
 
-    def measure(self, snap: Snapshot) -> list:
+    def measure(self, snap: Snapshot) -> dict[str, np.ndarray]:
         u = self.rng.random(self.n)
         worse = u < self.p_worse[self.state]
         better = (~worse) & (u > 1.0 - self.p_better[self.state])
@@ -304,28 +363,22 @@ class RtkSensor(Sensor):
         else:
             err = white * std
         pos = snap.uav_pos_m + err
-        sats = self.satellites.count(self.nominal_satellites[self.state]).tolist()
-        states, acc = self.state.tolist(), sig.tolist()  # Python numbers: quicker per UAV
-        return [
-            m.GnssFix(
-                i + 1,
-                snap.step,
-                _RTK_FIX_TYPE[states[i]],
-                sats[i],
-                pos[i],
-                vel[i],
-                acc[i][0],
-                acc[i][1],
-            )
-            for i in range(self.n)
-        ]
+        return {
+            "fix_type": _RTK_FIX_TYPE[self.state],
+            "satellites": self.satellites.count(self.nominal_satellites[self.state]),
+            "pos_enu_m": pos,
+            "vel_enu_m_s": vel,
+            "h_acc_m": sig[:, 0].copy(),
+            "v_acc_m": sig[:, 1].copy(),
+        }
 
 
 class GpsSensor(Sensor):
     """White noise on a Gauss-Markov bias (exact discretisation of its first-order process)."""
 
     stream = "gps"
-    without_signal = staticmethod(_no_fix)
+    kind = m.GnssFix
+    NO_SIGNAL = GNSS_NO_FIX
 
     def __init__(self, profile: GpsProfile, physics_rate_hz, n_uavs, rng):
         super().__init__(profile, physics_rate_hz, n_uavs, rng)
@@ -337,7 +390,7 @@ class GpsSensor(Sensor):
         self.white = np.array([w[0], w[0], w[1]])
         self.satellites = SatelliteCount(n_uavs, profile.satellites_change_per_s, self.dt_s, rng)
 
-    def measure(self, snap: Snapshot) -> list:
+    def measure(self, snap: Snapshot) -> dict[str, np.ndarray]:
         p = self.profile
         self.bias = gauss_markov(
             self.bias, self.decay, self.bias_sigma * self.rng.standard_normal((self.n, 3))
@@ -346,20 +399,28 @@ class GpsSensor(Sensor):
         vel = snap.uav_vel_m_s + self.rng.normal(0.0, p.velocity_noise_m_s, (self.n, 3))
         h = float(np.hypot(p.noise_m[0], p.bias_m[0]))
         v = float(np.hypot(p.noise_m[1], p.bias_m[1]))
-        sats = self.satellites.count(np.full(self.n, p.satellites)).tolist()
-        return [
-            m.GnssFix(i + 1, snap.step, m.FIX_3D, sats[i], pos[i], vel[i], h, v)
-            for i in range(self.n)
-        ]
+        return {
+            "fix_type": np.full(self.n, m.FIX_3D),
+            "satellites": self.satellites.count(np.full(self.n, p.satellites)),
+            "pos_enu_m": pos,
+            "vel_enu_m_s": vel,
+            "h_acc_m": np.full(self.n, h),
+            "v_acc_m": np.full(self.n, v),
+        }
 
 
 class UwbSensor(Sensor):
     stream = "uwb"
+    kind = m.PayloadPosition
 
-    def measure(self, snap: Snapshot) -> list:
+    @property
+    def rows(self) -> int:
+        return 1  # the payload
+
+    def measure(self, snap: Snapshot) -> dict[str, np.ndarray]:
         h, v = self.profile.noise_m
         pos = snap.payload_pos_m + self.rng.normal(0.0, 1.0, 3) * np.array([h, h, v])
-        return [m.PayloadPosition(snap.step, pos)]
+        return {"pos_enu_m": pos[None, :]}
 
 
 SENSOR_CLASSES = {

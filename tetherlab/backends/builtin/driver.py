@@ -28,9 +28,9 @@ class HostedAutopilots(CommandDriver):
     def ready_info(self) -> dict:
         return {"autopilots": self.host.ready_info()}
 
-    def on_sample(self, uav, stream, msg) -> bool:
-        self.host.on_sample(uav, stream, msg)
-        return stream == "imu"  # only an autopilot reads IMU: no one on the bus
+    def on_samples(self, stream, samples, rows) -> list[int]:
+        self.host.on_samples(stream, samples, rows)
+        return rows if stream == "imu" else []  # only an autopilot reads IMU: no one on the bus
 
     def start_frame(self, clock) -> None:
         # on the frame's wall time, with the MAVLink that arrived since the last frame

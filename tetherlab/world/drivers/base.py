@@ -95,6 +95,12 @@ class Driver:
         """Keys merged into the world's READY line (where clients reach these vehicles)."""
         return {}
 
+    def on_samples(self, stream: str, samples, rows: list[int]) -> list[int]:
+        """A sensor's sample (world/sensors.py Samples: every UAV's row at once) for this
+        driver's UAVs at `rows` (UAV - 1); the rows that need not go on the bus (nobody
+        there reads them). By default each row's message to `on_sample`."""
+        return [j for j in rows if self.on_sample(j + 1, stream, samples.message(j))]
+
     def on_sample(self, uav: int, stream: str, msg) -> bool:
         """A sensor sample of `uav` as the world measured it; True when it needs not go on
         the bus (nobody there reads it)."""
