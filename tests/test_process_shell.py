@@ -122,16 +122,16 @@ def test_a_second_compile_waits_for_the_first_and_says_so(tmp_path, monkeypatch)
 
     from tetherlab.runtime import serve
 
-    monkeypatch.setattr(serve, "_compile_lock_path", lambda: tmp_path / "compile.lock")
+    monkeypatch.setattr(serve, "_compile_lock_path", lambda group: tmp_path / f"{group}.lock")
     said: list = []
     monkeypatch.setattr(serve, "announce", lambda kind, info=None: said.append((kind, info)))
     order: list[str] = []
 
     def second():
-        with serve.compile_turn("the kernels"):
+        with serve.compile_turn("kernels", "the kernels"):
             order.append("second")
 
-    with serve.compile_turn("the kernels"):
+    with serve.compile_turn("kernels", "the kernels"):
         waiter = threading.Thread(target=second)
         waiter.start()
         limit = time.monotonic() + 30
@@ -142,3 +142,37 @@ def test_a_second_compile_waits_for_the_first_and_says_so(tmp_path, monkeypatch)
         order.append("first")
     waiter.join(timeout=30)
     assert order == ["first", "second"]
+
+
+def test_two_starts_compile_different_groups_side_by_side(tmp_path, monkeypatch):
+    """compile_in_turns: while another process holds the physics' turn, a second start
+    compiles what nobody else is compiling (the autopilot) first, then waits for the
+    physics' turn and takes it once the first is done (a load from the cache by then)."""
+    import threading
+
+    from tetherlab.runtime import serve
+
+    monkeypatch.setattr(serve, "_compile_lock_path", lambda group: tmp_path / f"{group}.lock")
+    said: list = []
+    monkeypatch.setattr(serve, "announce", lambda kind, info=None: said.append((kind, info)))
+    order: list[str] = []
+
+    def second():
+        serve.compile_in_turns(
+            [
+                ("physics", "the physics", lambda: order.append("physics")),
+                ("autopilot", "the autopilot", lambda: order.append("autopilot")),
+            ]
+        )
+
+    with serve.compile_turn("physics", "the physics"):  # the first start's turn
+        waiter = threading.Thread(target=second)
+        waiter.start()
+        limit = time.monotonic() + 30
+        while not said:  # the autopilot compiled, now it waits for the physics
+            assert time.monotonic() < limit and waiter.is_alive()
+            time.sleep(0.01)
+        assert order == ["autopilot"]
+        assert said[0] == ("BUSY", {"what": "waiting for another process compiling the physics"})
+    waiter.join(timeout=30)
+    assert order == ["autopilot", "physics"]

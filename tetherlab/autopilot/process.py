@@ -826,7 +826,7 @@ class Autopilot(ProcessShell):
 
     def run(self, ready=None) -> dict:
         with (
-            compile_turn("the autopilot's kernels"),
+            compile_turn("autopilot", "the autopilot's kernels"),
             busy_while("compiling the estimator and the control laws"),
         ):
             compile_kernels()

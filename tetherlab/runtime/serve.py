@@ -23,6 +23,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -101,22 +102,23 @@ def busy_while(what: str, done: int | None = None, of: int | None = None, every_
         thread.join()
 
 
-def _compile_lock_path() -> Path:
-    """Per user and per installed tree (each tree has its own numba cache), in the temporary
-    directory (always writable, unlike a site-packages' __pycache__)."""
+def _compile_lock_path(group: str) -> Path:
+    """Per user, per installed tree (each tree has its own numba cache) and per group of
+    kernels, in the temporary directory (always writable, unlike a site-packages'
+    __pycache__)."""
     tree = hashlib.sha256(str(Path(__file__).resolve().parents[1]).encode()).hexdigest()[:12]
-    return Path(tempfile.gettempdir()) / f"tetherlab-compile-{os.getuid()}-{tree}.lock"
+    return Path(tempfile.gettempdir()) / f"tetherlab-compile-{os.getuid()}-{tree}-{group}.lock"
 
 
 @contextmanager
-def compile_turn(what: str):
-    """One process at a time compiles numba's kernels: one that starts while another
-    compiles waits for it (on BUSY lines, as a compile does) and then loads what the other
-    wrote to the cache, instead of compiling the same kernels beside it. On a fresh install
-    several worlds starting at once (a sweep's jobs, the test suite's workers) each paid
-    tens of seconds of CPU for the same compile. The lock is the kernel's (flock): a process
-    that dies holding it releases it."""
-    with open(_compile_lock_path(), "a") as f:
+def compile_turn(group: str, what: str):
+    """One process at a time compiles a group of numba's kernels: one that starts while
+    another compiles them waits for it (on BUSY lines, as a compile does) and then loads what
+    the other wrote to the cache, instead of compiling the same kernels beside it. On a fresh
+    install several worlds starting at once (a sweep's jobs, the test suite's workers) each
+    paid tens of seconds of CPU for the same compile. The lock is the kernel's (flock): a
+    process that dies holding it releases it."""
+    with open(_compile_lock_path(group), "a") as f:
         try:
             fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -126,6 +128,29 @@ def compile_turn(what: str):
             yield
         finally:
             fcntl.flock(f, fcntl.LOCK_UN)
+
+
+def compile_in_turns(groups: list[tuple[str, str, Callable[[], None]]]) -> None:
+    """Each (group, what it is, its compile) in the group's own turn: first every group no
+    other process is compiling now, then the others as their turns come (by then the other
+    process has written them to the cache, and their compile is a load). Two processes that
+    start together on a fresh install compile different groups side by side, instead of one
+    waiting for all of the other's."""
+    later = []
+    for group, what, compile_ in groups:
+        with open(_compile_lock_path(group), "a") as f:
+            try:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                later.append((group, what, compile_))
+                continue
+            try:
+                compile_()
+            finally:
+                fcntl.flock(f, fcntl.LOCK_UN)
+    for group, what, compile_ in later:
+        with compile_turn(group, what):
+            compile_()
 
 
 def serve(process) -> dict:

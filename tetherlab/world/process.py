@@ -34,7 +34,7 @@ from ..bus import messages as m
 from ..bus.keys import agent_key, mission_key, over_key
 from ..bus.session import intruder_counts, on_departure
 from ..runtime.sched import ask_fifo, ask_nice, freeze_start_up_objects
-from ..runtime.serve import announce, busy_while, compile_turn
+from ..runtime.serve import announce, busy_while, compile_in_turns
 from ..runtime.shell import ProcessShell
 from ..scenario import Config
 from . import drivers as vehicle_drivers
@@ -170,20 +170,27 @@ class World(ProcessShell):
 
     def _warm_up(self) -> None:
         """Compile (or load from the cache) every numba kernel now, on a copy of the state,
-        so that READY means ready to step at full speed."""
-        # BUSY lines through each compile: on a first run under load one takes tens of
-        # seconds, and a launcher counts its start-up timeout from the last line
-        with compile_turn("the world's kernels"):
-            self._compile()
+        so that READY means ready to step at full speed. BUSY lines through each compile:
+        on a first run under load one takes tens of seconds, and a launcher counts its
+        start-up timeout from the last line. Each group in its own turn (serve.py): two
+        worlds starting on a fresh install compile different groups side by side."""
+        groups = [
+            ("physics", "the physics", self._compile_physics),
+            ("sensors", "the sensors", self._compile_sensors),
+        ]
+        groups += [
+            (d.compile_group, f"{type(d).__name__}'s kernels", d.warm_up) for d in self.drivers
+        ]
+        compile_in_turns(groups)
 
-    def _compile(self) -> None:
+    def _compile_physics(self) -> None:
         trial = Physics(self.params, self.physics.state.copy())
-        with busy_while("compiling the physics", 0, 4):
+        with busy_while("compiling the physics", 0, 3):
             trial.step(self.rotor_cmd)
-        with busy_while("compiling the physics", 1, 4):
+        with busy_while("compiling the physics", 1, 3):
             trial.evaluate(self.rotor_cmd)
         p = self.params
-        with busy_while("compiling the physics", 2, 4):
+        with busy_while("compiling the physics", 2, 3):
             ph.mix_into(
                 np.zeros((1, 4)),
                 np.zeros(1, np.int64),
@@ -192,11 +199,10 @@ class World(ProcessShell):
                 p.rotor_thrust_max_n,
                 self.rotor_cmd.copy(),
             )
-        with busy_while("compiling the sensors", 3, 4):
+
+    def _compile_sensors(self) -> None:
+        with busy_while("compiling the sensors"):
             compile_sensor_kernels()
-        for d in self.drivers:
-            with busy_while(f"compiling {type(d).__name__}", 4, 4):
-                d.warm_up()
 
     def _next_output_step(self, step: int) -> int:
         """The next step after which the world has something to do: a sensor's sample or

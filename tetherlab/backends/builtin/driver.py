@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from ...autopilot.host import AutopilotHost
 from ...autopilot.process import compile_kernels
+from ...runtime.serve import busy_while
 from ...world.drivers.commands import CommandDriver
 
 
@@ -19,8 +20,11 @@ class HostedAutopilots(CommandDriver):
             port.cfg, self.uavs, run=port.run, gate_agents=port.gate_agents, cond=port.cond
         )
 
+    compile_group = "autopilot"  # the same kernels as a `tetherlab autopilot` process's
+
     def warm_up(self) -> None:
-        compile_kernels()
+        with busy_while("compiling the estimator and the control laws"):
+            compile_kernels()
 
     def open(self, session) -> None:
         self.host.start(session, self.take)

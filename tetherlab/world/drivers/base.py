@@ -86,7 +86,13 @@ class Driver:
         self.uavs = list(uavs)
 
     def warm_up(self) -> None:
-        """Compile what the driver runs per sample, before the world says READY."""
+        """Compile what the driver runs per sample, before the world says READY (in the
+        turn of `compile_group`: runtime/serve.py compile_in_turns)."""
+
+    @property
+    def compile_group(self) -> str:
+        """Whose kernels warm_up compiles: processes compiling the same group take turns."""
+        return self.kind
 
     def open(self, session) -> None:
         """Subscribe, bind, start threads: before READY."""
