@@ -7,7 +7,10 @@ BUSY lines) and loads them from the cache after that. This does it ahead: for an
 (docker/Dockerfile), or before several worlds start at once on a fresh clone (the test
 suite), which would otherwise each compile them. The kernels' types are the same for every
 scenario; the lumped-mass tether line has kernels of its own, so both kinds of tether are
-built. Nothing is opened: no bus, no port."""
+built, and the built-in autopilot's are built too (the world hosts it; a `tetherlab
+autopilot` process runs the same). Nothing is opened: no bus, no port. Each group of kernels
+in its own turn (runtime/serve.py compile_in_turns): two of these started together compile
+different groups side by side."""
 
 from __future__ import annotations
 
@@ -18,8 +21,8 @@ from pathlib import Path
 
 
 def compile_world_kernels(log=None) -> float:
-    """Every kernel a world of built-in autopilots steps, rigid and lumped-mass tethers;
-    the seconds it took (a fraction of one once they are cached)."""
+    """Every kernel a world of hosted built-in autopilots steps, rigid and lumped-mass
+    tethers; the seconds it took (a fraction of one once they are cached)."""
     from ..scenario import load_config
     from ..scenario.scale import symmetric_scenario
     from .process import World
@@ -29,7 +32,8 @@ def compile_world_kernels(log=None) -> float:
         path = symmetric_scenario(3, 10.0, Path(tmp))
         line = {"tethers.segments": 4, "tethers.mass_per_length_kg_m": 0.005}  # 5 g/m
         for overrides in ({}, line):
-            World(load_config(path, overrides))  # its constructor compiles (World._warm_up)
+            # its constructor compiles (World._warm_up)
+            World(load_config(path, overrides), drivers={"hosted": [1, 2, 3]})
             if log:
                 log(f"compiled: {overrides or 'rigid tethers'}")
     return time.monotonic() - t0
