@@ -46,6 +46,36 @@ def test_round_trip(msg):
     assert len(data) == 2 + type(msg)._struct.size
 
 
+@pytest.mark.parametrize("kind", [m.Imu, m.Pose, m.GnssFix, m.PayloadPosition], ids=str)
+def test_a_sensor_sample_s_rows_encode_as_their_messages_do(kind):
+    """A sensor's sample for every UAV at once (its fields as columns, row j for UAV j + 1:
+    world/sensors.py Samples) encodes each row to the bytes of the row's message, and a
+    decoder reads back that message: the bus cannot tell the two apart."""
+    rng = np.random.default_rng(3)
+    n = 1 if kind is m.PayloadPosition else 4
+    columns = {}
+    for name, code, k in kind.LAYOUT:
+        if name in ("uav", "step"):
+            continue
+        if code == "d":
+            columns[name] = rng.normal(size=(n, k)) if k > 1 else rng.uniform(0.0, 5.0, n)
+        else:
+            columns[name] = rng.integers(3, 7, n)
+    if kind is m.Pose:
+        columns["quat"] /= np.linalg.norm(columns["quat"], axis=1)[:, None]
+    rows = [0] if n == 1 else [0, 2, 3]  # a dropped row (UAV 2) is not encoded
+    step = 2**40 + 7
+    for j, data in zip(rows, kind.encode_rows(step, columns, rows), strict=True):
+        head = [j + 1, step] if kind.PER_UAV else [step]
+        fields = [
+            columns[name][j] if vec else columns[name][j].item() for name, vec in kind.COLUMNS
+        ]
+        msg = kind(*head, *fields)
+        assert data == msg.encode()
+        assert equal(kind.decode(data), msg)
+    assert kind.encode_rows(step, columns, []) == []
+
+
 def test_truth_round_trip():
     rng = np.random.default_rng(0)
     n = 4

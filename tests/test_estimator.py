@@ -102,3 +102,55 @@ def test_constant_climb_acceleration_integrates_to_half_a_t_squared():
     np.testing.assert_allclose(est.x[2], 0.5 * a * t * t, rtol=1e-9)
     np.testing.assert_allclose(est.x[5], a * t, rtol=1e-9)
     np.testing.assert_allclose(est.x[[0, 1, 3, 4]], 0.0, atol=1e-12)
+
+
+def test_estimators_in_rows_each_follow_their_own_uav():
+    """The hosted autopilots' estimators are rows of one set of arrays, stepped for every
+    UAV of a sample at once (imu_rows, position_rows). Each row must end where a lone
+    estimator fed only its UAV's samples ends, whatever rows a sample carries: a UAV whose
+    sample was dropped (here UAV 2's every third IMU sample) or that uses another row."""
+    from tetherlab.autopilot.estimator import EstimatorRows, imu_rows, position_rows
+
+    params = Params()
+    n = 3
+    rows = EstimatorRows(n)
+    fleet = [Estimator(params, rows, k) for k in range(n)]
+    alone = [Estimator(params) for _ in range(n)]
+    rng = np.random.default_rng(11)
+    tilt = [quat_from_euler(0.05 * k, -0.03 * k, 0.4 * k) for k in range(n)]
+    dt = 0.005
+    for s in range(400):
+        t = s * dt
+        accel = np.array([quat_to_rot(q).T @ np.array([0.0, 0.0, G]) for q in tilt])
+        cols = {
+            "accel_flu_m_s2": accel + rng.normal(0, 0.05, (n, 3)),
+            "gyro_flu_rad_s": rng.normal(0, 0.01, (n, 3)),
+            "mag_flu_gauss": np.array([quat_to_rot(q).T @ EARTH_FIELD_ENU_GAUSS for q in tilt]),
+        }
+        given = [j for j in range(n) if not (j == 1 and s % 3 == 0)]
+        imu_rows([fleet[j] for j in given], rows, cols, given, t)
+        for j in given:
+            msg = m.Imu(
+                j + 1,
+                s,
+                cols["accel_flu_m_s2"][j],
+                cols["gyro_flu_rad_s"][j],
+                cols["mag_flu_gauss"][j],
+            )
+            alone[j].on_imu(msg, t)
+        if s % 2 == 0:  # motion capture at half the rate, the UAVs in reverse order
+            pose = {"pos_enu_m": rng.normal(0, 1, (n, 3)), "quat": np.array(tilt)}
+            order = [2, 0, 1]
+            position_rows([fleet[j] for j in order], rows, "optitrack", pose, order, t)
+            for j in order:
+                alone[j].on_position(pose["pos_enu_m"][j], t, 0.001, 0.001, quat=pose["quat"][j])
+    for a, b in zip(fleet, alone, strict=True):
+        for name in ("q", "gyro_bias", "rates", "x", "P"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+        assert (a.t_imu, a.t_pos, a.imu_count, a.fix_type) == (
+            b.t_imu,
+            b.t_pos,
+            b.imu_count,
+            b.fix_type,
+        )
+    assert fleet[1].imu_count < fleet[0].imu_count  # its dropped samples were not stepped

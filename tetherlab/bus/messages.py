@@ -42,6 +42,8 @@ class Message:
     # before its first fix or tick
     MAY_BE_UNKNOWN: ClassVar[frozenset[str]] = frozenset()
     _struct: ClassVar[struct.Struct]
+    COLUMNS: ClassVar[list[tuple[str, bool]]]  # (field, a vector) after uav and step
+    PER_UAV: ClassVar[bool]  # its first field is the UAV's number
 
     def __init_subclass__(cls, **kw):
         super().__init_subclass__(**kw)
@@ -50,7 +52,8 @@ class Message:
                 "<" + "".join(f"{k}{c}" if k > 1 else c for _, c, k in cls.LAYOUT)
             )
             # a sample's columns (encode_rows): the fields after uav and step, vectors or not
-            cls._columns = [(n, k > 1) for n, _, k in cls.LAYOUT if n not in ("uav", "step")]
+            cls.COLUMNS = [(n, k > 1) for n, _, k in cls.LAYOUT if n not in ("uav", "step")]
+            cls.PER_UAV = cls.LAYOUT[0][0] == "uav"
 
     def encode(self) -> bytes:
         vals = []
@@ -71,13 +74,12 @@ class Message:
         every = len(rows) == len(next(iter(columns.values())))  # rows are then 0..n-1
         lists = [
             ((columns[n] if every else columns[n][rows]).tolist(), vector)
-            for n, vector in cls._columns
+            for n, vector in cls.COLUMNS
         ]
         head = _HEADER.pack(SCHEMA_VERSION, cls.TYPE_ID)
-        per_uav = cls.LAYOUT[0][0] == "uav"
         out = []
         for i, j in enumerate(rows):
-            vals = [j + 1, step] if per_uav else [step]
+            vals = [j + 1, step] if cls.PER_UAV else [step]
             for col, vector in lists:
                 if vector:
                     vals.extend(col[i])
@@ -380,30 +382,6 @@ class Truth(Message):
             + self._HEAD.pack(self.step, n)
             + body.tobytes()
         )
-
-    @classmethod
-    def encode_rows(cls, step: int, columns: dict, rows: list[int]) -> list[bytes]:
-        """encode() of the message of each of `rows` of a sensor's sample (its fields as
-        columns, row j for UAV j + 1), without a message object for each."""
-        if not rows:
-            return []
-        every = len(rows) == len(next(iter(columns.values())))  # rows are then 0..n-1
-        lists = [
-            ((columns[n] if every else columns[n][rows]).tolist(), vector)
-            for n, vector in cls._columns
-        ]
-        head = _HEADER.pack(SCHEMA_VERSION, cls.TYPE_ID)
-        per_uav = cls.LAYOUT[0][0] == "uav"
-        out = []
-        for i, j in enumerate(rows):
-            vals = [j + 1, step] if per_uav else [step]
-            for col, vector in lists:
-                if vector:
-                    vals.extend(col[i])
-                else:
-                    vals.append(col[i])
-            out.append(head + cls._struct.pack(*vals))
-        return out
 
     @classmethod
     def decode(cls, data: bytes):

@@ -49,7 +49,7 @@ class Samples:
 
     @property
     def per_uav(self) -> bool:
-        return self.kind.LAYOUT[0][0] == "uav"
+        return self.kind.PER_UAV
 
     def given_rows(self) -> list[int]:
         return np.flatnonzero(self.given).tolist()
@@ -58,7 +58,7 @@ class Samples:
         """Row j as the sensor's message (a vector field a view of its row, a scalar a
         Python number)."""
         args = [j + 1, self.step] if self.per_uav else [self.step]
-        for name, vector in self.kind._columns:
+        for name, vector in self.kind.COLUMNS:
             v = self.columns[name][j]
             args.append(v if vector else v.item())
         return self.kind(*args)
@@ -199,7 +199,7 @@ class Sensor:
             u = self.rng.random(rows)
             self.out = np.where(self.out, u >= self.p_outage_end, u < self.p_outage_start)
             lost = self.out
-        if self.faulted and self.kind.LAYOUT[0][0] == "uav":
+        if self.faulted and self.kind.PER_UAV:
             faulted = np.zeros(rows, dtype=bool)
             for uav in self.faulted:
                 if 1 <= uav <= rows:
