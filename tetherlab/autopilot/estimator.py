@@ -40,6 +40,7 @@ ACC_LP_TAU_S = 0.5  # the low-pass of the estimated acceleration (AHRS reference
 ACC_LP_CLIP_M_S2 = 20.0
 MOTION_CAPTURE_SIGMA_M = 0.001  # what the filter takes a motion-capture position's σ for
 GNSS_VELOCITY_SIGMA_M_S = 0.1  # and a GNSS velocity's
+FIX_3D = m.FIX_3D  # a fix that positions (GPS_FIX_TYPE), as the kernels read it
 
 
 @njit(cache=True)
@@ -264,9 +265,6 @@ def _position_samples(
             x[i], P[i], q[i], not first, pos[j], r_pos, use_vel, vel[j], vel_var, use_quat,
             quat[j],
         )  # fmt: skip
-
-
-FIX_3D = m.FIX_3D
 
 
 def compile_kernels() -> None:
