@@ -26,22 +26,6 @@ def pytest_configure(config):
         config._tetherlab_cache = own
 
 
-def pytest_sessionstart(session):
-    """A worker of the whole suite (`-n 2`) first fills numba's cache, each group of kernels
-    in its own turn (tetherlab/world/compile.py): the two workers compile different groups
-    side by side, instead of the same kernels twice in their first tests' processes. A run
-    of a few tests without workers compiles only what they use."""
-    if os.environ.get("PYTEST_XDIST_WORKER"):
-        done = subprocess.run(
-            [sys.executable, "-m", "tetherlab.world.compile"],
-            capture_output=True,
-            text=True,
-            timeout=1800,
-        )
-        if done.returncode != 0:
-            raise RuntimeError(f"filling numba's cache failed:\n{done.stdout}{done.stderr}")
-
-
 def pytest_unconfigure(config):
     own = getattr(config, "_tetherlab_cache", None)
     if own is not None:

@@ -179,9 +179,15 @@ class World(ProcessShell):
             ("sensors", "the sensors", self._compile_sensors),
         ]
         groups += [
-            (d.compile_group, f"{type(d).__name__}'s kernels", d.warm_up) for d in self.drivers
+            (d.compile_group, f"{type(d).__name__}'s kernels", lambda d=d: self._compile_driver(d))
+            for d in self.drivers
         ]
         compile_in_turns(groups)
+
+    @staticmethod
+    def _compile_driver(driver) -> None:
+        with busy_while(f"compiling {type(driver).__name__}"):
+            driver.warm_up()
 
     def _compile_physics(self) -> None:
         trial = Physics(self.params, self.physics.state.copy())

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 from ...autopilot.host import AutopilotHost
 from ...autopilot.process import compile_kernels
-from ...runtime.serve import busy_while
 from ...world.drivers.commands import CommandDriver
 
 
@@ -23,8 +22,7 @@ class HostedAutopilots(CommandDriver):
     compile_group = "autopilot"  # the same kernels as a `tetherlab autopilot` process's
 
     def warm_up(self) -> None:
-        with busy_while("compiling the estimator and the control laws"):
-            compile_kernels()
+        compile_kernels()
 
     def open(self, session) -> None:
         self.host.start(session, self.take)
