@@ -5,8 +5,8 @@
 A world compiles them at its first start on a machine (tens of seconds, saying so on its
 BUSY lines) and loads them from the cache after that. This does it ahead: for an image
 (docker/Dockerfile), or before several worlds start at once on a fresh clone (a sweep's
-jobs), which would otherwise wait for each other's compile. The kernels' types are the same for every
-scenario; the lumped-mass tether line has kernels of its own, so both kinds of tether are
+jobs), which would otherwise wait for each other's compile. The kernels' types are the same
+for every scenario; the lumped-mass tether line has kernels of its own, so both kinds of tether are
 built, and the built-in autopilot's are built too (the world hosts it; a `tetherlab
 autopilot` process runs the same). Nothing is opened: no bus, no port. Each group of kernels
 in its own turn (runtime/serve.py compile_in_turns): two of these started together compile
