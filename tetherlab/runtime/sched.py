@@ -51,7 +51,10 @@ def ask_nice(nice: int) -> str:
         return "normal"
     try:
         for tid in own_threads():
-            os.setpriority(os.PRIO_PROCESS, tid, nice)
+            try:
+                os.setpriority(os.PRIO_PROCESS, tid, nice)
+            except ProcessLookupError:
+                pass  # a thread that ended since the listing: not a refusal (seen in CI)
     except OSError as err:
         return f"normal (nice {nice} refused: {err.strerror})"
     return f"nice {nice}"
