@@ -3,6 +3,8 @@
 - `builtin`: tetherlab's own autopilots, stepped in the world's process;
 - `ardupilot`: one ArduCopter SITL per UAV, through the world's JSON physics bridge;
 - `px4`: one PX4 SITL per UAV, through the world's simulator link;
+- `px4_hitl` (`--autopilot px4-hitl:`): PX4 boards in HITL on serial links, the same
+  protocol, realtime only;
 - `mavlink`: vehicles flown elsewhere (real ones, SITL started by hand): no world.
 
 Each is a `Backend` (base.py) registered here by its kind. Backends of other packages
@@ -24,6 +26,7 @@ from .base import AgentProfile, Backend, TimeMode
 from .builtin import Builtin
 from .mavlink import Mavlink
 from .px4 import Px4
+from .px4_hitl import Px4Hitl
 
 PLUGINS_ENV = "TETHERLAB_BACKENDS"
 ENTRY_POINT_GROUP = "tetherlab.backends"
@@ -66,7 +69,7 @@ def register(backend: type[Backend]) -> type[Backend]:
     return backend
 
 
-for _b in (Builtin, Ardupilot, Px4, Mavlink):
+for _b in (Builtin, Ardupilot, Px4, Px4Hitl, Mavlink):
     register(_b)
 
 
@@ -116,10 +119,13 @@ def get(kind: str) -> type[Backend]:
 
 
 def parse_autopilot(spec: str | None, n_uavs: int, write_params: bool = False) -> Backend:
-    """`--autopilot KIND[:ARGS]` (builtin | ardupilot:PATH | px4:PATH | mavlink:URL,...)."""
+    """`--autopilot KIND[:ARGS]` (builtin | ardupilot:PATH | px4:PATH |
+    px4-hitl:DEVICE[@BAUD],... | mavlink:URL,...)."""
     kind, _, rest = (spec or "builtin").partition(":")
     known = registered()
-    backend = known.get(kind)
+    # a kind is a name of [a-z0-9_] (its scenario section's); the command line takes the
+    # hyphen that ArduPilot's and PX4's tools use too (px4-hitl)
+    backend = known.get(kind) or known.get(kind.replace("-", "_"))
     if write_params and not (backend and backend.takes_write_params):
         takes = [f"{k}:{b.args_usage}" for k, b in known.items() if b.takes_write_params]
         raise ConfigError(f"--write-params: only with --autopilot {' or '.join(takes)}")

@@ -105,6 +105,10 @@ class Backend:
         way of flying."""
         return {}
 
+    def check(self, cfg: Config) -> None:
+        """The resolved scenario (the overrides applied), before any process starts: a
+        ConfigError refuses it, saying why."""
+
     @classmethod
     def instance_overrides(cls, cfg: Config, k: int, slots: int) -> dict[str, Any]:
         """Where `--instance K` moves this backend's ports (`slots` UAVs per instance)."""

@@ -60,11 +60,10 @@ def resolve(
 ) -> Config:
     """The configuration with the command line's overrides applied. Every override is a
     dotted key (config.parse_overrides), so each process of the run can be given them."""
-    base = load_config(config_path, sets)
+    # the mode first: a backend's overrides may depend on it (a board cannot be lockstepped)
+    base = load_config(config_path, {**(sets or {}), **({"world.mode": mode} if mode else {})})
     sc = base.scenario
     over = dict(base.overrides)
-    if mode is not None:
-        over["world.mode"] = mode
     if seed is not None:
         over["seed"] = seed
     if track_s is not None:
@@ -76,8 +75,10 @@ def resolve(
         over["mission.track_s"] = track_s
     if controller is not None:
         over["agent.controller"] = controller
-    over.update((autopilot or Builtin()).overrides(base))
+    ap = autopilot or Builtin()
+    over.update(ap.overrides(base))
     cfg = load_config(config_path, over)
+    ap.check(cfg)
     check_mission_fits_plan(cfg)
     scenario_params(cfg)  # before any process starts
     _check_formation_lifts(cfg)

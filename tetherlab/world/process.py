@@ -130,6 +130,12 @@ class World(ProcessShell):
         self.assignment = assign(n, scripted, drivers or {})  # ValueError names the flag
         kinds = vehicle_drivers.drivers()
         self.drivers = [kinds[k](self.port, uavs) for k, uavs in self.assignment.items()]
+        for d in self.drivers:
+            if d.realtime_only and self.mode != "realtime":
+                raise ValueError(
+                    f"driver {d.kind}: its vehicles run on their own clocks and cannot be "
+                    "stepped in lockstep; run the world with --realtime"
+                )
         # each driver's rows of a sensor sample (UAV - 1)
         self.driver_rows = [(d, frozenset(u - 1 for u in d.uavs)) for d in self.drivers]
         self.counters.lockstep_timeouts = {u: 0 for d in self.drivers if d.answers for u in d.uavs}

@@ -16,7 +16,29 @@ PX4_OFFBOARD_PORT = 14540  # PX4 -i k sends its onboard MAVLink link to udp 1454
 PX4_GCS_PORT = 18570  # PX4 -i k serves its ground-station link on udp 18570 + k
 PX4_INSTANCES = 10  # ... for k < 10 (px4-rc.mavlink: every k above 9 sends to 14549)
 
-__all__ = ["Px4", "px4_params", "px4_rootfs"]
+__all__ = ["Px4", "px4_overrides", "px4_params", "px4_rootfs"]
+
+
+def px4_overrides(cfg, sensor_rate_hz: int) -> dict:
+    """What flying PX4 through its simulator interface changes in the scenario (SITL, or a
+    board in HITL): one HIL_SENSOR a frame at `sensor_rate_hz`, a ground start with time to
+    boot and arm, PX4's lag for the agents' ESO, and a GNSS receiver for PX4's EKF."""
+    sc = cfg.scenario
+    px = sc.px4
+    o = {
+        "world.physics_rate_hz": px.physics_rate_hz,
+        "world.control_rate_hz": sensor_rate_hz,
+        "sensors.imu_rate_hz": sensor_rate_hz,  # one HIL_SENSOR per frame
+        "initial.kind": "ground",
+        "mission.track_at_s": sc.mission.track_at_s + px.arming_allowance_s,
+        "agent.arm_timeout_s": max(sc.agent.arm_timeout_s, px.arming_allowance_s),
+        "agent.autopilot_lag_s": px.autopilot_lag_s,
+    }
+    # PX4's EKF wants a GNSS receiver: motion capture alone (the agents still fly by it)
+    # gets the [px4] gnss_profile's as well
+    if not {p.kind for p in cfg.position_sensors} & {"rtk", "gps"}:
+        o["sensors.position"] = [*sc.sensors.position, px.gnss_profile]
+    return o
 
 
 class Px4(Backend):
@@ -62,20 +84,7 @@ class Px4(Backend):
                 f"moves its offboard MAVLink port only for instances 0..{PX4_INSTANCES - 1} "
                 "(above, all share udp 14549)"
             )
-        o = {
-            "world.physics_rate_hz": px.physics_rate_hz,
-            "world.control_rate_hz": px.control_rate_hz,
-            "sensors.imu_rate_hz": px.control_rate_hz,  # one HIL_SENSOR per frame
-            "initial.kind": "ground",
-            "mission.track_at_s": sc.mission.track_at_s + px.arming_allowance_s,
-            "agent.arm_timeout_s": max(sc.agent.arm_timeout_s, px.arming_allowance_s),
-            "agent.autopilot_lag_s": px.autopilot_lag_s,
-        }
-        # PX4's EKF wants a GNSS receiver: motion capture alone (the agents still fly by
-        # it) gets the [px4] gnss_profile's as well
-        if not {p.kind for p in cfg.position_sensors} & {"rtk", "gps"}:
-            o["sensors.position"] = [*sc.sensors.position, px.gnss_profile]
-        return o
+        return px4_overrides(cfg, px.control_rate_hz)
 
     @classmethod
     def instance_overrides(cls, cfg, k, slots):

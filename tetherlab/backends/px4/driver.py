@@ -302,6 +302,8 @@ class Px4Sitl(Driver):
             "px4_boot_s": {
                 u: round((o - self.frame_us) * 1e-6, 3) for u, o in self.offset_us.items()
             },
+            # wall ms from a HIL_SENSOR to its HIL_ACTUATOR_CONTROLS (link.py RoundTrips)
+            "px4_round_trip_ms": {u: p.round_trips.summary() for u, p in peers.items()},
         }
 
     def close(self, reason) -> None:

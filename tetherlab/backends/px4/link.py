@@ -16,13 +16,81 @@ import logging
 import selectors
 import socket
 import threading
+import time
+from collections import deque
 from dataclasses import dataclass, field
+
+import numpy as np
 
 from ...mavlink import mavlink2 as ml
 from . import hil as ph
 
 log = logging.getLogger("tetherlab.world.px4")
 CAPTURE_MESSAGES = 4000  # per UAV and direction: a sample of the exchange, not a recording
+ROUND_TRIP_SENDS = 64  # HIL_SENSOR sends kept to match their answers against
+
+
+class RoundTrips:
+    """The wall time from a HIL_SENSOR sent to its HIL_ACTUATOR_CONTROLS: the answer that
+    carries its time_usec (PX4 SITL, whose clock is the sensors'), or else (a board on its
+    own clock, streaming its outputs) the first answer after the oldest sensor message not
+    answered yet. Written by the sending and the receiving thread under the link's
+    condition."""
+
+    def __init__(self):
+        self.sent: deque = deque(maxlen=ROUND_TRIP_SENDS)  # (time_usec, wall s), oldest first
+        self.samples_ms: list[float] = []
+
+    def on_sensor(self, time_usec: int, wall: float) -> None:
+        self.sent.append((time_usec, wall))
+
+    def on_answer(self, time_usec: int, wall: float) -> None:
+        sent = self.sent
+        if not sent:
+            return
+        for k, (t, w) in enumerate(sent):
+            if t == time_usec:
+                self.samples_ms.append((wall - w) * 1e3)
+                for _ in range(k + 1):
+                    sent.popleft()
+                return
+        if time_usec < sent[0][0]:
+            return  # the answer to a sensor message already matched or dropped
+        self.samples_ms.append((wall - sent[0][1]) * 1e3)  # no sensor of its time: the board's
+        sent.clear()
+
+    def summary(self) -> dict | None:
+        x = np.asarray(self.samples_ms)
+        if not x.size:
+            return None
+        p50, p99 = np.percentile(x, [50, 99])
+        return {
+            "p50": round(float(p50), 3),
+            "p99": round(float(p99), 3),
+            "max": round(float(x.max()), 3),
+            "of": int(x.size),
+        }
+
+
+class Capture:
+    """The exchange's first messages per UAV and direction, as hex lines (JSON): the sample
+    a protocol test replays. Both threads write: whole lines under a lock."""
+
+    def __init__(self, path):
+        self.file = open(path, "w") if path is not None else None  # noqa: SIM115 - close()
+        self.lock = threading.Lock()
+
+    def record(self, p: Px4Peer, direction: str, data: bytes) -> None:
+        if self.file is None or p.captured[direction] >= CAPTURE_MESSAGES:
+            return
+        with self.lock:
+            p.captured[direction] += 1
+            self.file.write(f'{{"uav": {p.uav}, "dir": "{direction}", "hex": "{data.hex()}"}}\n')
+
+    def close(self) -> None:
+        if self.file is not None:
+            self.file.close()
+            self.file = None
 
 
 @dataclass
@@ -34,11 +102,13 @@ class Px4Peer:
     parser: object = None
     connections: int = 0  # 2 and up: PX4 restarted
     actuators: object = None  # newest HIL_ACTUATOR_CONTROLS
+    actuator_wall: float = 0.0  # when it came (time.monotonic)
     actuator_count: int = 0
     heartbeat: object = None
     state_interval_us: float | None = None  # HIL_STATE_QUATERNION, if PX4 asked for it
     closed: bool = False  # its link closed (PX4 exited)
     captured: dict = field(default_factory=lambda: {"in": 0, "out": 0})
+    round_trips: RoundTrips = field(default_factory=RoundTrips)
     # the simulator's MAVLink identity towards this PX4 (system 0, as PX4's own simulators),
     # with its own sequence numbers
     encoder: object = field(default_factory=lambda: ml.MAVLink(None, srcSystem=0, srcComponent=0))
@@ -50,8 +120,7 @@ class Px4Link:
         self.drop = drop  # drop(reason, detail): a refused message, counted by the world
         self.peers = {u: Px4Peer(u) for u in uavs}
         self.restarted: set[int] = set()
-        self.capture = None
-        self.capture_lock = threading.Lock()
+        self.capture = Capture(None)
         self.sel = selectors.DefaultSelector()
         self.listeners: dict[int, socket.socket] = {}
         for u in uavs:
@@ -75,8 +144,7 @@ class Px4Link:
         self._thread = threading.Thread(target=self._serve, name="px4-link", daemon=True)
 
     def start(self, capture_path=None) -> None:
-        if capture_path is not None:
-            self.capture = open(capture_path, "w")  # noqa: SIM115 - closed in close()
+        self.capture = Capture(capture_path)
         self._thread.start()
 
     def close(self) -> None:
@@ -88,9 +156,7 @@ class Px4Link:
         for p in self.peers.values():
             if p.conn is not None:
                 p.conn.close()
-        if self.capture is not None:
-            self.capture.close()
-            self.capture = None
+        self.capture.close()
 
     # ---- the world's side ---------------------------------------------------------------
 
@@ -101,15 +167,13 @@ class Px4Link:
         conn = p.conn
         if conn is None:
             return False
-        enc = p.encoder
-        data = msg.pack(enc)
-        enc.seq = (enc.seq + 1) % 256
+        data = pack_for(p, msg, self.cond)
         try:
             conn.sendall(data)
         except OSError as err:
             log.warning("UAV %d: could not send %s to PX4 (%s)", uav, msg.get_type(), err)
             return False
-        self._record(p, "out", data)
+        self.capture.record(p, "out", data)
         return True
 
     # ---- the receiver thread ------------------------------------------------------------
@@ -170,36 +234,55 @@ class Px4Link:
                     self.cond.notify_all()
             log.warning("UAV %d: PX4's simulator link closed", u)
             return
-        self._record(p, "in", data)
-        try:
-            msgs = p.parser.parse_buffer(data) or []
-        except Exception as err:  # noqa: BLE001 - garbage must never stop the world
-            self.drop("px4_bad_frame", f"UAV {u}: {err}")
-            return
-        for msg in msgs:
-            self._on_message(p, msg)
+        self.capture.record(p, "in", data)
+        for msg in parse(p, data, self.drop):
+            on_px4_message(p, msg, self.cond, self.drop)
 
-    def _on_message(self, p: Px4Peer, msg) -> None:
-        t = msg.get_type()
-        if t == "HIL_ACTUATOR_CONTROLS":
-            with self.cond:
-                p.actuators = msg
-                p.actuator_count += 1
-                self.cond.notify_all()
-        elif t == "HEARTBEAT":
-            p.heartbeat = msg
-        elif t == "COMMAND_LONG" and msg.command == ml.MAV_CMD_SET_MESSAGE_INTERVAL:
-            if int(msg.param1) == ml.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
-                p.state_interval_us = float(msg.param2) if msg.param2 > 0 else None
-        elif t == "BAD_DATA":
-            self.drop("px4_bad_frame", f"UAV {p.uav}: {getattr(msg, 'reason', '')}")
 
-    def _record(self, p: Px4Peer, direction: str, data: bytes) -> None:
-        """The exchange's first messages per UAV and direction, as hex lines (JSON): the
-        sample a protocol test replays."""
-        if self.capture is None or p.captured[direction] >= CAPTURE_MESSAGES:
-            return
-        with self.capture_lock:  # both threads write: whole lines
-            p.captured[direction] += 1
-            line = f'{{"uav": {p.uav}, "dir": "{direction}", "hex": "{data.hex()}"}}\n'
-            self.capture.write(line)
+# ---- what both transports do with PX4's messages (this TCP link, a HITL board's serial) ----
+
+
+def pack_for(p: Px4Peer, msg, cond: threading.Condition) -> bytes:
+    """`msg` framed with the simulator's identity and sequence towards UAV I's PX4; a
+    HIL_SENSOR's send time kept for its round trip."""
+    enc = p.encoder
+    data = msg.pack(enc)
+    enc.seq = (enc.seq + 1) % 256
+    if msg.get_msgId() == ml.MAVLINK_MSG_ID_HIL_SENSOR:
+        with cond:
+            p.round_trips.on_sensor(msg.time_usec, time.monotonic())
+    return data
+
+
+def parse(p: Px4Peer, data: bytes, drop) -> list:
+    """The messages in what PX4 sent (garbage counted by `drop`, never raised)."""
+    try:
+        return p.parser.parse_buffer(data) or []
+    except Exception as err:  # noqa: BLE001 - garbage must never stop the world
+        drop("px4_bad_frame", f"UAV {p.uav}: {err}")
+        return []
+
+
+def on_px4_message(p: Px4Peer, msg, cond: threading.Condition, drop) -> bool:
+    """One message from PX4 handled for the simulator; True when it was the simulator's (a
+    HITL link routes the others to the UAV's agent)."""
+    t = msg.get_type()
+    if t == "HIL_ACTUATOR_CONTROLS":
+        now = time.monotonic()
+        with cond:
+            p.actuators = msg
+            p.actuator_wall = now
+            p.actuator_count += 1
+            p.round_trips.on_answer(msg.time_usec, now)
+            cond.notify_all()
+        return True
+    if t == "HEARTBEAT":
+        p.heartbeat = msg
+    elif t == "COMMAND_LONG" and msg.command == ml.MAV_CMD_SET_MESSAGE_INTERVAL:
+        if int(msg.param1) == ml.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
+            p.state_interval_us = float(msg.param2) if msg.param2 > 0 else None
+            return True
+    elif t == "BAD_DATA":
+        drop("px4_bad_frame", f"UAV {p.uav}: {getattr(msg, 'reason', '')}")
+        return True
+    return False

@@ -80,6 +80,7 @@ class Driver:
     kind = ""
     answers = True  # the world waits for these vehicles (the start-up barrier, lockstep)
     reads_agent_release = False  # gated in lockstep by WorldPort.agent_release
+    realtime_only = False  # vehicles on their own clocks (a board in HITL): never lockstep
 
     def __init__(self, port: WorldPort, uavs: list[int]):
         self.port = port

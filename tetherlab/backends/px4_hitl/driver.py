@@ -1,0 +1,127 @@
+"""PX4 boards in HITL: the PX4 SITL driver's protocol (backends/px4/driver.py: the pre-roll
+while a board boots, HIL_SENSOR every frame, HIL_GPS with each fix, the actuator outputs
+applied) over serial links (serial_link.py), in realtime only: a board runs on its own clock,
+so the world paces the sensors at the board's rate and applies the newest outputs as they
+come, never waiting for one.
+
+What a bench needs beyond SITL: a board that stops answering (its link closed, or no output
+for [px4_hitl] board_timeout_s) stops the run, named; a frame flown on outputs older than
+late_after_s is counted late; the round trip from a HIL_SENSOR to its answer is measured
+(link.py RoundTrips), with the bytes each way, for the summary and the report.
+"""
+
+from __future__ import annotations
+
+import time
+
+from ..px4.driver import Px4Sitl
+from .section import parse_device
+from .serial_link import SerialLink
+
+
+class BoardStopped(RuntimeError):
+    """A board stopped answering mid-run: the run fails, naming it."""
+
+
+class Px4Hitl(Px4Sitl):
+    kind = "px4_hitl"
+    reads_agent_release = False  # realtime only: nothing is gated
+    realtime_only = True
+
+    def __init__(self, port, uavs):
+        super().__init__(port, uavs)
+        h = port.cfg.scenario.px4_hitl
+        self.hitl = h
+        self.devices = {u: parse_device(h.devices[u - 1], h.baud) for u in uavs}
+        self.late_frames = dict.fromkeys(uavs, 0)
+
+    @property
+    def compile_group(self) -> str:
+        return "px4"  # nothing of its own to compile
+
+    def open(self, session) -> None:
+        h = self.hitl
+        self.link = SerialLink(
+            self.devices,
+            self.port.cond,
+            self.port.drop,
+            agent_port_base=h.agent_port_base,
+            gcs_port=h.gcs_port,
+        )
+        rec = self.port.record_dir
+        self.link.start(rec / "px4_link.jsonl" if rec else None)
+
+    def ready_info(self) -> dict:
+        return {
+            "px4_hitl_boards": {
+                u: {
+                    "device": dev,
+                    "baud": baud,
+                    "agent": f"udp:127.0.0.1:{self.hitl.agent_port_base + u - 1}",
+                }
+                for u, (dev, baud) in self.devices.items()
+            }
+        }
+
+    # ---- a board that stops -------------------------------------------------------------
+
+    def _check_boards(self) -> None:
+        now = time.monotonic()
+        for u in self.uavs:
+            p = self.link.peers[u]
+            dev = self.devices[u][0]
+            if p.closed:
+                raise BoardStopped(
+                    f"UAV {u}'s board on {dev} stopped: its link closed "
+                    f"({self.link.links[u].error})"
+                )
+            if u in self.offset_us and now - p.actuator_wall > self.hitl.board_timeout_s:
+                raise BoardStopped(
+                    f"UAV {u}'s board on {dev} stopped answering: no HIL_ACTUATOR_CONTROLS "
+                    f"for {now - p.actuator_wall:.1f} s (px4_hitl.board_timeout_s = "
+                    f"{self.hitl.board_timeout_s})"
+                )
+
+    def serve(self) -> None:
+        self._check_boards()
+        super().serve()
+
+    def start_frame(self, clock) -> None:
+        self._check_boards()
+        super().start_frame(clock)
+
+    def missing_text(self, uavs) -> str:
+        booting = [u for u in uavs if u not in self.offset_us]
+        heard = [u for u in booting if self.link.peers[u].heartbeat is not None]
+        silent = [f"UAV {u} on {self.devices[u][0]}" for u in booting if u not in heard]
+        parts = []
+        if silent:
+            parts.append(f"no MAVLink from the board(s) of {', '.join(silent)}")
+        if heard:
+            parts.append(
+                f"the board(s) of UAV(s) {heard} send HEARTBEAT but no HIL_ACTUATOR_CONTROLS "
+                "(SYS_HITL = 1 and a HIL airframe? docs/hitl.md)"
+            )
+        return "; ".join(parts) or super().missing_text(uavs)
+
+    # ---- the frame ----------------------------------------------------------------------
+
+    def apply(self, step, rotor_cmd, tension_n) -> None:
+        super().apply(step, rotor_cmd, tension_n)
+        now = time.monotonic()
+        late = self.hitl.late_after_s
+        for u in self.uavs:
+            if u in self.offset_us and now - self.link.peers[u].actuator_wall > late:
+                self.late_frames[u] += 1
+
+    def summary(self) -> dict:
+        out = super().summary()
+        link = self.link
+        out["px4_hitl"] = {
+            u: {
+                **(link.figures(u) if link else {}),
+                "late_frames": self.late_frames[u],
+            }
+            for u in self.uavs
+        }
+        return out
