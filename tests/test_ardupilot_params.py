@@ -119,3 +119,23 @@ def test_the_parameter_check_names_what_is_missing_or_differs_under_the_vehicle_
     assert ParamCheck(own, need, False).not_an_ardupilot(5.0) == "tetherlab's built-in autopilot"
     other = ParamCheck(_Copter({}), need, False).not_an_ardupilot(5.0)
     assert other == "no GUID_OPTIONS: not an ArduCopter"
+
+
+def test_a_px4_board_s_check_writes_what_takes_effect_and_names_what_needs_a_reboot():
+    """PX4's names are its own (no ArduPilot renames: MAV_SYS_ID is no SR parameter); a
+    parameter PX4 takes at boot is named with what to do, never written."""
+    from tetherlab.backends.ardupilot.param_check import ParamCheck
+
+    board = _Copter({"SYS_HITL": 0.0, "COM_RC_IN_MODE": 0.0, "MAV_SYS_ID": 1.0})
+    need = {"SYS_HITL": 1.0, "COM_RC_IN_MODE": 4.0, "MAV_SYS_ID": 1.0, "IMU_GYRO_FFT_EN": 0.0}
+    check = ParamCheck(
+        board,
+        need,
+        write=True,
+        names=lambda n: (n,),
+        never_write={"SYS_HITL": "reboot it"},
+        may_lack=frozenset({"IMU_GYRO_FFT_EN"}),  # this board has no FFT module: fine
+    )
+    checked, written, problems = check.compare(5.0)
+    assert (checked, written) == (4, ["COM_RC_IN_MODE"]) and board.sets == ["COM_RC_IN_MODE"]
+    assert problems == ["SYS_HITL = 0, the run needs 1 (reboot it)"]

@@ -82,3 +82,35 @@ def test_held_messages_go_out_in_one_write_when_released():
     assert hb.get_type() == "HEARTBEAT"
     # ENU (1, 2, 3) in the local NED frame (origin unknown: the world's): (2, 1, -3)
     assert (target.x, target.y, target.z) == (2.0, 1.0, -3.0)
+
+
+def test_px4_s_integer_parameters_travel_as_their_bytes():
+    """MAVLink's PARAM_ENCODE_BYTEWISE (PX4): an INT32 of 4 is the float whose bytes are
+    04 00 00 00; ArduPilot's C cast sends 4.0. Read back and set under the type PX4 gave."""
+    import struct
+
+    conn = Conn()
+    link = AutopilotLink(
+        conn, 1, local_position=False, geo_origin=(0.0, 0.0, 0.0), on_position=None
+    )
+    link.param_bytewise = True
+    wire = struct.unpack("<f", struct.pack("<i", 4))[0]
+    pv = ml.MAVLink_param_value_message(b"COM_RC_IN_MODE", wire, ml.MAV_PARAM_TYPE_INT32, 900, 5)
+    link.handle(parsed(from_autopilot(1), pv))
+    assert link.param_values["COM_RC_IN_MODE"] == 4.0
+    neg = struct.unpack("<f", struct.pack("<i", -1))[0]
+    link.handle(parsed(from_autopilot(1), ml.MAVLink_param_value_message(
+        b"NAV_DLL_ACT", neg, ml.MAV_PARAM_TYPE_INT32, 900, 6)))  # fmt: skip
+    assert link.param_values["NAV_DLL_ACT"] == -1.0
+    link.handle(parsed(from_autopilot(1), ml.MAVLink_param_value_message(
+        b"MPC_THR_HOVER", 0.42, ml.MAV_PARAM_TYPE_REAL32, 900, 7)))  # fmt: skip
+    assert abs(link.param_values["MPC_THR_HOVER"] - 0.42) < 1e-6
+    link.set_param("COM_RC_IN_MODE", 1.0)
+    (ps,) = ml.MAVLink(None).parse_buffer(b"".join(conn.written))
+    assert ps.param_type == ml.MAV_PARAM_TYPE_INT32
+    assert struct.pack("<f", ps.param_value) == struct.pack("<i", 1)
+    # the C cast (ArduPilot): the float is the value
+    link.param_bytewise = False
+    link.handle(parsed(from_autopilot(1), ml.MAVLink_param_value_message(
+        b"GUID_OPTIONS", 48.0, ml.MAV_PARAM_TYPE_INT32, 900, 8)))  # fmt: skip
+    assert link.param_values["GUID_OPTIONS"] == 48.0

@@ -282,6 +282,10 @@ def test_the_hitl_driver_over_a_pty_against_the_recorded_board(tmp_path):
             err = "".join(world.stderr)
             assert f"UAV 1's board on {dev} stopped answering" in err
             assert "px4_hitl.board_timeout_s = 0.5" in err
+            # its figures until then, for the run's record, though it stopped on an error
+            said = world.json_line("SUMMARY ", timeout=10)
+            assert said["stop_reason"].startswith("error: BoardStopped: UAV 1's board")
+            assert said["px4_hitl"]["1"]["late_frames"] > 0
     finally:
         agent.close()
         os.close(master)

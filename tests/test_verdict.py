@@ -139,6 +139,8 @@ def test_the_report_says_how_well_the_loop_held():
         "missed_ticks": {"1": 2, "2": 0},
         "world_scheduling": "normal (SCHED_FIFO 10 refused: Operation not permitted)",
         "agent_scheduling": ["SCHED_FIFO 5"],
+        "px4_round_trip_ms": {},  # no PX4 flew
+        "hitl_late_frames": None,  # no board in the loop
     }
     line = health_line(h)
     assert "The world ran at normal (SCHED_FIFO 10 refused: Operation not permitted)." in line
@@ -151,6 +153,25 @@ def test_the_report_says_how_well_the_loop_held():
     lockstep = run_health({**run, "mode": "lockstep"})
     assert lockstep["agent_jitter_ms_p99"] is None and lockstep["agent_scheduling"] is None
     assert lockstep["world_scheduling"] == h["world_scheduling"]
+
+
+def test_a_hitl_run_s_health_gives_the_boards_round_trips_and_late_frames():
+    from tetherlab.gcs.report import health_line, run_health
+
+    rt = {"p50": 0.68, "p99": 2.51, "max": 13.7, "of": 30545}
+    world = {
+        "px4_round_trip_ms": {"1": rt, "2": None},  # UAV 2's board never answered
+        "px4_hitl": {
+            "1": {"device": "/dev/ttyACM0", "late_frames": 0},
+            "2": {"device": "/dev/ttyACM1", "late_frames": 7},
+        },
+    }
+    h = run_health({"mode": "realtime", "summaries": {"world": world}})
+    assert h["px4_round_trip_ms"] == {"1": {"p50": 0.68, "p99": 2.51}}
+    assert h["hitl_late_frames"] == {"1": 0, "2": 7}
+    line = health_line(h)
+    assert "HIL_SENSOR to HIL_ACTUATOR_CONTROLS p50 / p99: UAV 1 0.68 / 2.51 ms." in line
+    assert "Frames flown on late board outputs: 7 (UAV 1: 0, UAV 2: 7)." in line
 
 
 def test_a_realtime_run_that_fell_behind_is_degraded_with_its_figures():

@@ -7,6 +7,7 @@ A command's outcome is a CommandAck (mavlink/ack.py), not a bare MAV_RESULT."""
 
 from __future__ import annotations
 
+import struct
 import time
 from collections import deque
 from collections.abc import Callable
@@ -34,6 +35,37 @@ AGENT_READS = frozenset(
         "GPS_GLOBAL_ORIGIN",
     )
 )
+
+
+# MAV_PARAM_TYPE -> struct format of the integer types a bytewise encoding carries
+_INT_FORMATS = {
+    ml.MAV_PARAM_TYPE_UINT8: "<B",
+    ml.MAV_PARAM_TYPE_INT8: "<b",
+    ml.MAV_PARAM_TYPE_UINT16: "<H",
+    ml.MAV_PARAM_TYPE_INT16: "<h",
+    ml.MAV_PARAM_TYPE_UINT32: "<I",
+    ml.MAV_PARAM_TYPE_INT32: "<i",
+}
+
+
+def param_from_wire(value: float, kind: int, bytewise: bool) -> float:
+    """A PARAM_VALUE's number: under a bytewise encoding an integer's bytes are the float's
+    first bytes (PX4); otherwise the float is the value."""
+    fmt = _INT_FORMATS.get(kind)
+    if not bytewise or fmt is None:
+        return float(value)
+    raw = struct.pack("<f", value)
+    return float(struct.unpack(fmt, raw[: struct.calcsize(fmt)])[0])
+
+
+def param_to_wire(value: float, kind: int, bytewise: bool) -> float:
+    """The float PARAM_SET carries for `value` of MAV_PARAM_TYPE `kind` (param_from_wire's
+    inverse)."""
+    fmt = _INT_FORMATS.get(kind)
+    if not bytewise or fmt is None:
+        return float(value)
+    raw = struct.pack(fmt, int(round(value))).ljust(4, b"\0")
+    return struct.unpack("<f", raw)[0]
 
 
 class LinkRefused(RuntimeError):
@@ -90,6 +122,8 @@ class AutopilotLink:
         self.acks: dict[int, int] = {}  # command -> its last final COMMAND_ACK result
         self.flight_custom_version: bytes | None = None  # AUTOPILOT_VERSION's build id
         self.param_values: dict[str, float] = {}  # what PARAM_VALUE said, by name
+        self.param_types: dict[str, int] = {}  # ... and each one's MAV_PARAM_TYPE
+        self.param_bytewise = False  # the firmware's encoding (dialects.Dialect): PX4's
         self.local_origin_enu: np.ndarray | None = None  # the autopilot's local frame, ENU
         self.pending: deque = deque()  # read, not yet handled (`next_message`)
         self.sent = 0  # messages packed (the gate counts them: mav_sent)
@@ -126,7 +160,11 @@ class AutopilotLink:
             self.flight_custom_version = bytes(msg.flight_custom_version)
         elif t == "PARAM_VALUE":
             name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
-            self.param_values[name.rstrip("\x00")] = float(msg.param_value)
+            name = name.rstrip("\x00")
+            self.param_types[name] = msg.param_type
+            self.param_values[name] = param_from_wire(
+                msg.param_value, msg.param_type, self.param_bytewise
+            )
         elif t == "GPS_GLOBAL_ORIGIN":
             self.local_origin_enu = frames.geodetic_to_enu(
                 self.geo_origin, msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3
@@ -208,7 +246,9 @@ class AutopilotLink:
         self.conn.mav.param_request_read_send(self.id, 1, name.encode(), -1)
 
     def set_param(self, name: str, value: float) -> None:
-        self.conn.mav.param_set_send(self.id, 1, name.encode(), value, ml.MAV_PARAM_TYPE_REAL32)
+        kind = self.param_types.get(name, ml.MAV_PARAM_TYPE_REAL32)
+        wire = param_to_wire(value, kind, self.param_bytewise)
+        self.conn.mav.param_set_send(self.id, 1, name.encode(), wire, kind)
 
     def close(self) -> None:
         self.conn.close()

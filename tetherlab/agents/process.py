@@ -39,12 +39,13 @@ from ..backends import Backend, TimeMode
 from ..backends.ardupilot.param_check import ParamCheck
 from ..backends.ardupilot.params import read_parm
 from ..backends.builtin import Builtin
+from ..backends.px4.airframe import PX4_BOOT_PARAMS, PX4_OPTIONAL_PARAMS
 from ..bus import messages as m
 from ..bus.keys import agent_key, agent_summary_key, ended_key, mission_key, world_key
 from ..bus.session import declare_presence, declare_publisher, newest_samples
 from ..mavlink import mavlink2 as ml
 from ..mavlink.ack import CommandAck
-from ..mavlink.dialects import dialect_of_heartbeat
+from ..mavlink.dialects import PX4, dialect_of_heartbeat
 from ..runtime.sched import ask_fifo, back_to_normal, freeze_start_up_objects
 from ..runtime.serve import BusyReporter
 from ..runtime.shell import ProcessShell
@@ -507,6 +508,7 @@ class Agent(ProcessShell):
         if self.hb is None:
             raise AgentFailed(f"no HEARTBEAT from system {self.id} on {self.mavlink_url}")
         self.dialect = dialect_of_heartbeat(self.hb.autopilot)
+        self.autopilot.param_bytewise = self.dialect.param_bytewise
         if self.wall_clock:  # LOCAL_POSITION_NED at twice the agent rate
             self._command(
                 ml.MAV_CMD_SET_MESSAGE_INTERVAL,
@@ -542,21 +544,36 @@ class Agent(ProcessShell):
         self.autopilot.set_param(name, value)
 
     def _check_params(self, timeout_s: float = 5.0) -> None:
-        """An ArduCopter must run with every parameter of `params_file` (ParamCheck): a
-        vehicle of another firmware, tetherlab's own autopilot or one without GUID_OPTIONS is
-        not checked; one that differs refuses the flight, naming each parameter."""
+        """The vehicle must run with every parameter of `params_file` (ParamCheck): an
+        ArduCopter's (a .parm file: tetherlab's own autopilot, or one without GUID_OPTIONS,
+        is not checked) or a PX4 board's (a .params file: PX4's own suffix); a file of the
+        other firmware is skipped, saying so. One that differs refuses the flight, naming
+        each parameter."""
         if not self.required_params:
             return
-        if not self.dialect.checks_parameters:
+        px4_file = self.params_file.suffix == ".params"
+        firmware = "PX4" if px4_file else "ArduCopter"
+        if px4_file != (self.dialect is PX4):
             self.params_report = {"checked": 0, "skipped": f"a {self.dialect.name} vehicle"}
             return
-        check = ParamCheck(self, self.required_params, self.write_params)
-        skipped = check.not_an_ardupilot(timeout_s)
-        if skipped:
-            self.params_report = {"checked": 0, "skipped": skipped}
-            return
-        if self.wall_clock:  # an ArduCopter flown elsewhere: its acceleration path's lag
-            self.autopilot_lag_s = self.cfg.scenario.ardupilot.autopilot_lag_s
+        if px4_file:
+            # a board takes these at boot: the run names them, never writes them
+            check = ParamCheck(
+                self,
+                self.required_params,
+                self.write_params,
+                names=lambda n: (n,),
+                never_write={n: "set it, then reboot the board" for n in PX4_BOOT_PARAMS},
+                may_lack=PX4_OPTIONAL_PARAMS,
+            )
+        else:
+            check = ParamCheck(self, self.required_params, self.write_params)
+            skipped = check.not_an_ardupilot(timeout_s)
+            if skipped:
+                self.params_report = {"checked": 0, "skipped": skipped}
+                return
+            if self.wall_clock:  # an ArduCopter flown elsewhere: its acceleration path's lag
+                self.autopilot_lag_s = self.cfg.scenario.ardupilot.autopilot_lag_s
         checked, written, problems = check.compare(timeout_s)
         self.params_report = {
             "checked": checked,
@@ -569,7 +586,7 @@ class Agent(ProcessShell):
                 "" if self.write_params else "; set them, or pass --write-params to tetherlab run"
             )
             raise AgentFailed(
-                f"ArduCopter parameters of system {self.id} are not what the run needs "
+                f"{firmware} parameters of system {self.id} are not what the run needs "
                 f"({self.params_file}): {'; '.join(problems)}{hint}"
             )
 

@@ -257,6 +257,26 @@ class AutopilotSummary(_Record):
         return out
 
 
+class RoundTrip(_Record):
+    """Wall ms from a HIL_SENSOR to its HIL_ACTUATOR_CONTROLS (backends/px4/link.py)."""
+
+    p50: NonNegative
+    p99: NonNegative
+    max: NonNegative
+    of: Count
+
+
+class HitlLink(_Record):
+    """A HITL board's serial link (backends/px4_hitl/serial_link.py figures)."""
+
+    model_config = ConfigDict(extra="allow")
+    device: Text
+    late_frames: Count = 0
+    to_board_bytes_s: NonNegative = 0.0
+    from_board_bytes_s: NonNegative = 0.0
+    closed: Text | None = None
+
+
 class WorldSummary(_Record):
     """The world's summary as it ends (world/process.py `summary`)."""
 
@@ -273,6 +293,8 @@ class WorldSummary(_Record):
     bus_intruders: dict[Word, Any] | None = None
     dropped_samples: dict[Word, Count] | None = None  # malformed agent states, missions
     scheduling: Text | None = None  # what the world's loop got (sched.py)
+    px4_round_trip_ms: dict[Word, RoundTrip | None] | None = None  # PX4, SITL or HITL
+    px4_hitl: dict[Word, HitlLink] | None = None  # HITL boards, by UAV
 
 
 class StationSummary(_Record):

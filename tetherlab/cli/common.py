@@ -56,14 +56,20 @@ def _serve(name: str, make) -> int:
     or why it stopped (exit 1). Bad input still ends with exit 2 in main()."""
     from ..runtime.serve import serve
 
+    body = make()
     try:
-        summary = serve(make())
+        summary = serve(body)
     except (ConfigError, UsageError):
         raise
     except Exception as err:  # noqa: BLE001 - say why the process stopped, no traceback
         print(
             f"tetherlab {name}: stopped: {type(err).__name__}: {err}{_where(err)}", file=sys.stderr
         )
+        # what it did until then (a world stopped by a board that stopped answering): its
+        # figures belong in the run's record all the same
+        last = getattr(body, "last_summary", None)
+        if last is not None:
+            announce("SUMMARY", last)
         return 1
     announce("SUMMARY", summary)
     return 0

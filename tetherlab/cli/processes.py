@@ -219,8 +219,9 @@ def add_commands(sub) -> None:
     ag.add_argument(
         "--params",
         metavar="FILE",
-        help="ArduCopter parameters the flight needs (NAME VALUE lines): checked after "
-        "connecting, refusing to fly if one is missing or differs (not an ArduCopter: skipped)",
+        help="parameters the flight needs (NAME VALUE lines; FILE.parm an ArduCopter's, "
+        "FILE.params a PX4's): checked after connecting, refusing to fly if one is missing or "
+        "differs (a vehicle of the other firmware: skipped)",
     )
     ag.add_argument(
         "--write-params",

@@ -126,6 +126,9 @@ class Dialect:
     # ArduCopter's parameters the agents' acceleration targets depend on are checked by name
     # (profiles/ardupilot/*.parm); another firmware's are not
     checks_parameters: bool
+    # PX4 sends an integer parameter's bytes in PARAM_VALUE's float (MAVLink's
+    # PARAM_ENCODE_BYTEWISE); ArduPilot sends its value as a float (PARAM_ENCODE_C_CAST)
+    param_bytewise: bool
     # The built-in autopilot's flight, as the firmware flies it:
     boot_behaviour: str  # its mode at boot
     # the take-off's altitude when the command gives none: (parameter, its units per metre)
@@ -185,6 +188,7 @@ ARDUPILOT = Dialect(
     takeoff_by_command=True,
     takeoff_alt_amsl=False,
     checks_parameters=True,
+    param_bytewise=False,
     boot_behaviour="stabilize",
     takeoff_alt_param=("PILOT_TKOFF_ALT", 100.0),  # cm
     mission_item0_is_home=True,
@@ -205,6 +209,7 @@ PX4 = Dialect(
     takeoff_by_command=False,
     takeoff_alt_amsl=True,
     checks_parameters=False,
+    param_bytewise=True,
     boot_behaviour="hold",
     takeoff_alt_param=("MIS_TAKEOFF_ALT", 1.0),
     mission_item0_is_home=False,

@@ -154,6 +154,7 @@ class World(ProcessShell):
             self.sensors,
             lambda step, body, **detail: self._event(step, "fault", body, **detail),
         )
+        self.last_summary: dict | None = None  # run()'s, also when it raised (cli/common.py)
         self.over_reason: str | None = None  # the ground station's word that the run is over
         # (step, monotonic wall time) of the agents' recent ticks, and the one the run ended
         # at: the figures' end
@@ -491,7 +492,7 @@ class World(ProcessShell):
         finally:
             end = self.step_wall1 or time.monotonic()
             wall = end - (self.step_wall0 if self.step_wall0 is not None else wall0)
-            summary = self.summary(wall)
+            summary = self.last_summary = self.summary(wall)
             if self.record is not None:
                 announce("BUSY", {"what": "stopping: the record"})
                 self.record.close(summary)

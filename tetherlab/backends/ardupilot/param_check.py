@@ -39,8 +39,23 @@ class ParamClient(Protocol):
 
 
 class ParamCheck:
-    def __init__(self, client: ParamClient, required: dict[str, float], write: bool):
+    """`names`: every name a parameter has had (ArduPilot's renames by default); parameters
+    in `never_write` are only checked (a PX4 board's SYS_HITL takes effect at its boot);
+    those in `may_lack` may be missing (the switch of a module a build may not have)."""
+
+    def __init__(
+        self,
+        client: ParamClient,
+        required: dict[str, float],
+        write: bool,
+        names=names_of,
+        never_write: dict[str, str] | None = None,
+        may_lack: frozenset[str] = frozenset(),
+    ):
         self.client, self.required, self.write = client, required, write
+        self.names_of = names
+        self.never_write = never_write or {}  # name -> what to do instead
+        self.may_lack = may_lack
 
     def not_an_ardupilot(self, timeout_s: float) -> str | None:
         """Why the vehicle is not checked (tetherlab's own autopilot, one without
@@ -83,32 +98,37 @@ class ParamCheck:
         """(parameters checked, those written, the problems left: each missing or different
         one, as a sentence)."""
         values = self.client.param_values
-        names = {canon: names_of(canon) for canon in self.required}
+        names = {canon: self.names_of(canon) for canon in self.required}
         self.read([n for ns in names.values() for n in ns], timeout_s)
         found = {canon: next((n for n in ns if n in values), None) for canon, ns in names.items()}
-        missing = [c for c, n in found.items() if n is None]
+        missing = [c for c, n in found.items() if n is None and c not in self.may_lack]
         differ = {
             n: (values[n], self.required[c])
             for c, n in found.items()
             if n is not None and not same_value(self.required[c], values[n])
         }
         written = []
-        if differ and self.write:
-            for name, (_, want) in differ.items():
+        writable = {n: v for n, v in differ.items() if n not in self.never_write}
+        if writable and self.write:
+            for name, (_, want) in writable.items():
                 values.pop(name, None)
                 self.client.set_param(name, want)
             self.client.wait(
                 lambda: all(
-                    n in values and same_value(w, values[n]) for n, (_, w) in differ.items()
+                    n in values and same_value(w, values[n]) for n, (_, w) in writable.items()
                 ),
                 timeout_s,
             )
-            written = sorted(differ)
+            written = sorted(writable)
             differ = {
-                n: (values.get(n, float("nan")), w)
-                for n, (_, w) in differ.items()
-                if not same_value(w, values.get(n, float("nan")))
+                n: (values.get(n, float("nan")), w) if n in writable else (got, w)
+                for n, (got, w) in differ.items()
+                if n not in writable or not same_value(w, values.get(n, float("nan")))
             }
         problems = [" or ".join(names[c]) + ": no such parameter" for c in missing]
-        problems += [f"{n} = {got:g}, the run needs {want:g}" for n, (got, want) in differ.items()]
+        problems += [
+            f"{n} = {got:g}, the run needs {want:g}"
+            + (f" ({self.never_write[n]})" if n in self.never_write else "")
+            for n, (got, want) in differ.items()
+        ]
         return len(found), written, problems

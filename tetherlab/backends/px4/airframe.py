@@ -12,6 +12,10 @@ PX4_MODEL = "tetherlab"  # PX4_SIM_MODEL: the airframe px4_rootfs writes (22000_
 PX4_AIRFRAME_ID = 22000
 PX4_BASE_AIRFRAME = "10016_none_iris"  # PX4's quad-X for an external simulator
 PX4_PARAMS = PROFILE_DIR / "px4"
+# what PX4 takes only at its boot: a board's are checked, never written by the run
+PX4_BOOT_PARAMS = ("SYS_HITL", "SYS_AUTOSTART", "MAV_SYS_ID")
+# switches of modules a PX4 build may not have (absent: off): a board may lack them
+PX4_OPTIONAL_PARAMS = frozenset({"IMU_GYRO_FFT_EN"})
 
 
 def read_px4_params(path: Path) -> dict[str, float]:

@@ -12,11 +12,18 @@ import sys
 
 from ...scenario import ConfigError
 from ..base import AgentProfile, Backend, TimeMode
-from ..px4 import px4_overrides
+from ..px4 import px4_overrides, px4_params
 from .budget import LinkBudget, hitl_budget
 from .section import Px4HitlSection, parse_device
 
-__all__ = ["Px4Hitl", "link_budgets"]
+__all__ = ["Px4Hitl", "board_params", "link_budgets"]
+
+
+def board_params(cfg, uav: int) -> dict[str, float]:
+    """What UAV I's board must run with: PX4 SITL's airframe and parameters for the UAV
+    profile (backends/px4/airframe.py), and HIL mode (SYS_HITL = 1: sensors from HIL_SENSOR,
+    outputs as HIL_ACTUATOR_CONTROLS)."""
+    return px4_params(cfg, uav) | {"SYS_HITL": 1.0}
 
 
 class Px4Hitl(Backend):
@@ -26,9 +33,11 @@ class Px4Hitl(Backend):
     # the world
     agent = AgentProfile(lockstep_time=TimeMode.REALTIME)
     args_usage = "DEVICE[@BAUD],..."
+    takes_write_params = True
 
-    def __init__(self, devices: list[str]):
+    def __init__(self, devices: list[str], write_params: bool = False):
         self.devices = devices
+        self.write_params = write_params
 
     @classmethod
     def parse(cls, args, n_uavs, write_params):
@@ -48,7 +57,7 @@ class Px4Hitl(Backend):
                     f"--autopilot px4-hitl: {dev}: no such device (a board's USB port is "
                     "/dev/ttyACM<k>, a USB-serial adapter /dev/ttyUSB<k>)"
                 )
-        return cls(specs)
+        return cls(specs, write_params)
 
     @staticmethod
     def driver():
@@ -84,7 +93,17 @@ class Px4Hitl(Backend):
         # what the first minute prints: each board's link budget
         for u, budget in link_budgets(cfg).items():
             print(f"UAV {u} link budget: " + "; ".join(budget.lines()), file=sys.stderr)
+        # what each board must run with, for its agent's parameter check: the airframe the
+        # world simulates (as PX4 SITL's, airframe.py) and HIL mode
+        for u in range(1, cfg.n_uavs + 1):
+            lines = [f"# UAV {u}'s board, written by the run: checked by its agent"]
+            lines += [f"{k} {v:g}" for k, v in board_params(cfg, u).items()]
+            (out / f"board{u}.params").write_text("\n".join(lines) + "\n")
         return {}
+
+    def agent_args(self, uav, out):
+        args = ["--backend", self.kind, "--params", out / f"board{uav}.params"]
+        return args + (["--write-params"] if self.write_params else [])
 
     def gcs_args(self):
         return ["--no-tlog"]  # the boards' MAVLink is routed by the world (gcs_port)

@@ -34,6 +34,7 @@ class Px4Hitl(Px4Sitl):
         self.hitl = h
         self.devices = {u: parse_device(h.devices[u - 1], h.baud) for u in uavs}
         self.late_frames = dict.fromkeys(uavs, 0)
+        self.stepping = False  # the world's first frame has been applied
 
     @property
     def compile_group(self) -> str:
@@ -82,13 +83,26 @@ class Px4Hitl(Px4Sitl):
                     f"{self.hitl.board_timeout_s})"
                 )
 
+    # ---- until the world steps ---------------------------------------------------------
+    # A board runs on: it needs its sensors all the time, not only while it boots. Until the
+    # world's first step (the start-up barrier waits for the agents too) every board, booted
+    # or not, gets the vehicle at rest at its rate (the pre-roll's); the world's time then
+    # starts where the pre-roll's ended.
+
     def serve(self) -> None:
         self._check_boards()
         super().serve()
+        if not self.stepping:
+            for u in self.offset_us:
+                self._preroll(u)
 
     def start_frame(self, clock) -> None:
         self._check_boards()
-        super().start_frame(clock)
+        if self.stepping:
+            super().start_frame(clock)
+        else:
+            for u in self.uavs:
+                self._preroll(u)
 
     def missing_text(self, uavs) -> str:
         booting = [u for u in uavs if u not in self.offset_us]
@@ -107,6 +121,10 @@ class Px4Hitl(Px4Sitl):
     # ---- the frame ----------------------------------------------------------------------
 
     def apply(self, step, rotor_cmd, tension_n) -> None:
+        if not self.stepping:  # the first step: the world's time from the pre-roll's end
+            self.stepping = True
+            for u in self.offset_us:
+                self.offset_us[u] = self.preroll_us[u]
         super().apply(step, rotor_cmd, tension_n)
         now = time.monotonic()
         late = self.hitl.late_after_s

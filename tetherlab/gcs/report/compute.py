@@ -475,4 +475,16 @@ def run_health(run: dict) -> dict:
         "agent_scheduling": sorted({a.scheduling for a in s.agents.values() if a.scheduling})
         if realtime
         else None,
+        # PX4 (SITL or HITL boards): HIL_SENSOR to HIL_ACTUATOR_CONTROLS, wall ms, by UAV
+        "px4_round_trip_ms": {
+            u: {"p50": rt.p50, "p99": rt.p99}
+            for u, rt in sorted((world.px4_round_trip_ms or {}).items())
+            if rt is not None
+        }
+        if world
+        else {},
+        # HITL: frames flown on board outputs older than px4_hitl.late_after_s, by UAV
+        "hitl_late_frames": {u: link.late_frames for u, link in sorted(world.px4_hitl.items())}
+        if world and world.px4_hitl
+        else None,
     }

@@ -5,6 +5,12 @@ from __future__ import annotations
 from .plots import PLOTS
 
 
+def per_uav(d: dict) -> str:
+    """A count per UAV: the total, and each UAV's when there are any."""
+    total = sum(d.values())
+    return f"{total} ({', '.join(f'UAV {u}: {k}' for u, k in d.items())})" if total else "0"
+
+
 def health_line(h: dict | None) -> str:
     if not h:
         return "Loop health: not recorded (no process summaries in run.json)."
@@ -12,15 +18,11 @@ def health_line(h: dict | None) -> str:
     def count(v):
         return "—" if v is None else str(v)
 
-    def per(d: dict) -> str:
-        total = sum(d.values())
-        return f"{total} ({', '.join(f'UAV {u}: {k}' for u, k in d.items())})" if total else "0"
-
     return (
         f"Loop health: {h['lockstep_timeouts']} lockstep timeouts, "
         f"{count(h['deadline_misses'])} deadline misses, {count(h['stalls'])} stalls; "
-        f"clocks skipped by the autopilots {per(h['skipped_clocks'])}; ticks the agents "
-        f"passed over {per(h['missed_ticks'])}; agent tick jitter p99 "
+        f"clocks skipped by the autopilots {per_uav(h['skipped_clocks'])}; ticks the agents "
+        f"passed over {per_uav(h['missed_ticks'])}; agent tick jitter p99 "
         + (
             "n/a (a realtime figure)."
             if h["agent_jitter_ms_p99"] is None
@@ -32,7 +34,23 @@ def health_line(h: dict | None) -> str:
             if h.get("agent_scheduling")
             else ""
         )
+        + _px4_line(h)
     )
+
+
+def _px4_line(h: dict) -> str:
+    """PX4's round trips (SITL or HITL) and a HITL run's late frames, where there are."""
+    out = ""
+    rts = h.get("px4_round_trip_ms") or {}
+    if rts:
+        out += (
+            " PX4 round trip HIL_SENSOR to HIL_ACTUATOR_CONTROLS p50 / p99: "
+            + ", ".join(f"UAV {u} {v['p50']:.2f} / {v['p99']:.2f} ms" for u, v in rts.items())
+            + "."
+        )
+    if h.get("hitl_late_frames") is not None:
+        out += f" Frames flown on late board outputs: {per_uav(h['hitl_late_frames'])}."
+    return out
 
 
 def _lag_line(lags: dict | None) -> str:

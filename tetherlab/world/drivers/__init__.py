@@ -6,8 +6,9 @@ The world's own:
 
 And each backend's (tetherlab/backends/<kind>/driver.py, `Backend.driver()`): `hosted`
 (the built-in autopilots stepped in the world's process), `ardupilot` (ArduCopter SITL
-through its JSON physics backend), `px4` (PX4 SITL through its simulator interface), and
-any a registered plugin brings.
+through its JSON physics backend), `px4` (PX4 SITL through its simulator interface),
+`px4_hitl` (PX4 boards on serial links, the same interface), and any a registered plugin
+brings.
 
 The world loop calls each driver's hooks (base.py) and never asks which kind it has
 (docs/world.md, "Vehicle drivers"; docs/backends.md, adding one).
