@@ -1,10 +1,14 @@
-"""pymavlink, imported once for MAVLink 2 (MAVLINK20 must be set before pymavlink loads)."""
+"""pymavlink, imported once for MAVLink 2 (MAVLINK20 must be set before pymavlink loads),
+with ArduPilot's dialect (common.xml and ardupilotmega.xml: what both firmwares speak) for
+mavutil's connections too: mavutil's own default, "all", loads every dialect pymavlink has
+in both versions at import (about 0.1 s of CPU in every process)."""
 
 from __future__ import annotations
 
 import os
 
 os.environ.setdefault("MAVLINK20", "1")
+os.environ.setdefault("MAVLINK_DIALECT", "ardupilotmega")
 
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2  # noqa: E402

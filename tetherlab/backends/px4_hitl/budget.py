@@ -13,8 +13,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ...mavlink import mavlink2 as ml
-
 UART_BITS_PER_BYTE = 10  # 8N1
 MAVLINK2_OVERHEAD_BYTES = 12  # header 10, checksum 2 (unsigned)
 
@@ -117,6 +115,8 @@ def hitl_budget(
     """The streams of one board's link in a HITL run: the world's sensors, the board's
     actuator outputs, the agent's setpoints (routed over the same link) and an allowance for
     the rest of what the board's MAVLink sends on it (its telemetry)."""
+    from ...mavlink import mavlink2 as ml  # pymavlink: only where a budget is made
+
     s = (
         Stream(
             "HIL_SENSOR",
