@@ -1,7 +1,7 @@
 """pymavlink, imported once for MAVLink 2 (MAVLINK20 must be set before pymavlink loads),
 with ArduPilot's dialect (common.xml and ardupilotmega.xml: what both firmwares speak) for
 mavutil's connections too: mavutil's own default, "all", loads every dialect pymavlink has
-in both versions at import (about 0.1 s of CPU in every process)."""
+in both versions at import (tens of ms of CPU in every process)."""
 
 from __future__ import annotations
 
