@@ -124,6 +124,7 @@ class SerialLink:
                 link.port.close()
             except (serial.SerialException, OSError):
                 pass
+        self.sel.close()
         self.capture.close()
 
     # ---- the world's side ---------------------------------------------------------------
