@@ -128,14 +128,22 @@ def test_a_px4_board_s_check_writes_what_takes_effect_and_names_what_needs_a_reb
 
     board = _Copter({"SYS_HITL": 0.0, "COM_RC_IN_MODE": 0.0, "MAV_SYS_ID": 1.0})
     need = {"SYS_HITL": 1.0, "COM_RC_IN_MODE": 4.0, "MAV_SYS_ID": 1.0, "IMU_GYRO_FFT_EN": 0.0}
+    need["HIL_ACT_FUNC1"] = 101.0
     check = ParamCheck(
         board,
         need,
         write=True,
         names=lambda n: (n,),
         never_write={"SYS_HITL": "reboot it"},
-        may_lack=frozenset({"IMU_GYRO_FFT_EN"}),  # this board has no FFT module: fine
+        # this board has no FFT module and no HIL outputs (a SITL build): fine
+        may_lack=frozenset({"IMU_GYRO_FFT_EN", "HIL_ACT_FUNC1"}),
     )
     checked, written, problems = check.compare(5.0)
-    assert (checked, written) == (4, ["COM_RC_IN_MODE"]) and board.sets == ["COM_RC_IN_MODE"]
+    assert (checked, written) == (5, ["COM_RC_IN_MODE"]) and board.sets == ["COM_RC_IN_MODE"]
     assert problems == ["SYS_HITL = 0, the run needs 1 (reboot it)"]
+    # one it may lack but has is checked all the same
+    board.store["HIL_ACT_FUNC1"] = 0.0
+    _, _, problems = ParamCheck(
+        board, need, write=False, names=lambda n: (n,), may_lack=frozenset({"HIL_ACT_FUNC1"})
+    ).compare(5.0)
+    assert "HIL_ACT_FUNC1 = 0, the run needs 101" in problems

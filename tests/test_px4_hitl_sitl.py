@@ -62,7 +62,7 @@ def boards(tmp_path: Path, path: Path, n: int, params: dict | None = None):
     """n PX4 SITL 'boards' behind relays: ({uav: device}, {uav: relay Proc}). Each set up
     as a board for HITL is (SYS_HITL = 1, the run's airframe), `params` over that."""
     base = free_px4_base(n)
-    params = {"SYS_HITL": 1, **(params or {})}
+    params = {"SYS_HITL": 1, **(params or {})}  # (a SITL build has no HIL_ACT_FUNC<k>)
     cfg = load_config(path, {f"px4.params.{k}": v for k, v in params.items()})
     relays, px4s, devices = {}, [], {}
     try:

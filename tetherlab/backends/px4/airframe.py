@@ -14,8 +14,9 @@ PX4_BASE_AIRFRAME = "10016_none_iris"  # PX4's quad-X for an external simulator
 PX4_PARAMS = PROFILE_DIR / "px4"
 # what PX4 takes only at its boot: a board's are checked, never written by the run
 PX4_BOOT_PARAMS = ("SYS_HITL", "SYS_AUTOSTART", "MAV_SYS_ID")
-# switches of modules a PX4 build may not have (absent: off): a board may lack them
-PX4_OPTIONAL_PARAMS = frozenset({"IMU_GYRO_FFT_EN"})
+# what a PX4 build may not have: a module's switch (absent: off), the HIL outputs' functions
+# (a SITL build has no HIL outputs); checked where the vehicle has them
+PX4_OPTIONAL_PARAMS = frozenset({"IMU_GYRO_FFT_EN", *(f"HIL_ACT_FUNC{k}" for k in range(1, 5))})
 
 
 def read_px4_params(path: Path) -> dict[str, float]:

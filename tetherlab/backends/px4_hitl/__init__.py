@@ -19,11 +19,16 @@ from .section import Px4HitlSection, parse_device
 __all__ = ["Px4Hitl", "board_params", "link_budgets"]
 
 
+# HIL outputs 1-4 are motors 1-4 (PX4's HIL Quadcopter X airframe, 1001_rc_quad_x.hil, sets
+# these: without them a board in HIL mode sends no thrust)
+HIL_MOTORS = {f"HIL_ACT_FUNC{k}": 100.0 + k for k in range(1, 5)}
+
+
 def board_params(cfg, uav: int) -> dict[str, float]:
     """What UAV I's board must run with: PX4 SITL's airframe and parameters for the UAV
-    profile (backends/px4/airframe.py), and HIL mode (SYS_HITL = 1: sensors from HIL_SENSOR,
-    outputs as HIL_ACTUATOR_CONTROLS)."""
-    return px4_params(cfg, uav) | {"SYS_HITL": 1.0}
+    profile (backends/px4/airframe.py), HIL mode (SYS_HITL = 1: sensors from HIL_SENSOR,
+    outputs as HIL_ACTUATOR_CONTROLS) and the motors on the HIL outputs."""
+    return px4_params(cfg, uav) | {"SYS_HITL": 1.0} | HIL_MOTORS
 
 
 class Px4Hitl(Backend):
