@@ -118,6 +118,12 @@ def get(kind: str) -> type[Backend]:
     return known[kind]
 
 
+def _usage(kind: str, backend: type[Backend]) -> str:
+    """`--autopilot`'s form of a kind, as the command line writes it (a hyphen for _)."""
+    name = kind.replace("_", "-")
+    return f"{name}:{backend.args_usage}" if backend.args_usage else name
+
+
 def parse_autopilot(spec: str | None, n_uavs: int, write_params: bool = False) -> Backend:
     """`--autopilot KIND[:ARGS]` (builtin | ardupilot:PATH | px4:PATH |
     px4-hitl:DEVICE[@BAUD],... | mavlink:URL,...)."""
@@ -127,10 +133,10 @@ def parse_autopilot(spec: str | None, n_uavs: int, write_params: bool = False) -
     # hyphen that ArduPilot's and PX4's tools use too (px4-hitl)
     backend = known.get(kind) or known.get(kind.replace("-", "_"))
     if write_params and not (backend and backend.takes_write_params):
-        takes = [f"{k}:{b.args_usage}" for k, b in known.items() if b.takes_write_params]
+        takes = [_usage(k, b) for k, b in known.items() if b.takes_write_params]
         raise ConfigError(f"--write-params: only with --autopilot {' or '.join(takes)}")
     if backend is None or (backend.args_usage and not rest):
-        usage = ", ".join(f"{k}:{b.args_usage}" if b.args_usage else k for k, b in known.items())
+        usage = ", ".join(_usage(k, b) for k, b in known.items())
         raise ConfigError(f"--autopilot {spec!r}: expected {usage}")
     return backend.parse(rest, n_uavs, write_params)
 

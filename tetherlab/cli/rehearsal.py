@@ -367,13 +367,17 @@ def add_commands(sub) -> None:
         metavar="KIND",
         help="builtin (default); ardupilot:PATH (an arducopter SITL binary, one per UAV); "
         "px4:BUILD (a px4_sitl_default build, one PX4 SITL per UAV); "
+        "px4-hitl:DEVICE[@BAUD],... (PX4 boards in HITL on serial links, one per UAV; "
+        "--realtime only: docs/hitl.md); "
         "mavlink:URL,... (autopilots already running, one per UAV; no world)",
     )
     r.add_argument(
         "--write-params",
         action="store_true",
         help="mavlink: set the GUIDED parameters an ArduCopter needs to track "
-        "(tetherlab/profiles/ardupilot/guided.parm) instead of refusing to fly it",
+        "(tetherlab/profiles/ardupilot/guided.parm) instead of refusing to fly it; "
+        "px4-hitl: set the board parameters that differ from the run's board<I>.params "
+        "(those PX4 takes at boot are only named)",
     )
     r.add_argument(
         "--no-plots",
