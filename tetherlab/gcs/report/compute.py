@@ -452,6 +452,11 @@ def _measured_as_truth(files: _RunFiles, n: int) -> dict:
     return out
 
 
+def _uav_order(item) -> int:
+    """A summary's (UAV as text, value) by the UAV's number (10 after 9)."""
+    return int(item[0]) if item[0].isdigit() else 0
+
+
 def run_health(run: dict) -> dict:
     """How well the loop held, from every process's summary in run.json (read by its schema,
     as the verdict reads them): the figures are worth what these are (a realtime run whose
@@ -478,13 +483,15 @@ def run_health(run: dict) -> dict:
         # PX4 (SITL or HITL boards): HIL_SENSOR to HIL_ACTUATOR_CONTROLS, wall ms, by UAV
         "px4_round_trip_ms": {
             u: {"p50": rt.p50, "p99": rt.p99}
-            for u, rt in sorted((world.px4_round_trip_ms or {}).items())
+            for u, rt in sorted((world.px4_round_trip_ms or {}).items(), key=_uav_order)
             if rt is not None
         }
         if world
         else {},
         # HITL: frames flown on board outputs older than px4_hitl.late_after_s, by UAV
-        "hitl_late_frames": {u: link.late_frames for u, link in sorted(world.px4_hitl.items())}
+        "hitl_late_frames": {
+            u: link.late_frames for u, link in sorted(world.px4_hitl.items(), key=_uav_order)
+        }
         if world and world.px4_hitl
         else None,
     }
