@@ -159,10 +159,10 @@ def run_sweep_dask(
             for f in finished:
                 k = pending.pop(f)
                 r = runs[k]
-                if f.status == "finished" and f.result()["tar"] is None:
+                got = f.result() if f.status == "finished" else None  # one transfer
+                if got is not None and got["tar"] is None:
                     continue  # stopped before it began: a resume runs it
-                if f.status == "finished":
-                    got = f.result()
+                if got is not None:
                     _unpack(got["tar"], r, out)
                     res = result_of(r, out, got["code"], bool(stopped))
                     where = got["worker"]
