@@ -8,7 +8,9 @@ what `--autopilot px4-hitl:` opens). PX4 SITL connects its simulator link to tcp
 (the relay listens, as an agent does). Both go down the one serial line to the world, as a
 board's USB carries its HIL messages and its MAVLink together; what the world writes is
 split back: the simulator's messages (HIL_SENSOR, HIL_GPS, HIL_STATE_QUATERNION) to PX4's
-TCP link, the rest (the agent's, routed by the world) to PX4's MAVLink port.
+TCP link, the rest (the agent's, routed by the world) to PX4's MAVLink port. With
+--mavlink-pty, PX4's MAVLink goes to a second pty of its own instead (a board's TELEM2 with a
+companion computer on it), named `mavlink_device` on the READY line.
 
 Each direction is throttled to the baud rate's bytes a second (8N1: baud / 10), as a UART
 carries them. The simulator's bytes are never dropped; a MAVLink datagram of PX4's that finds
@@ -73,6 +75,7 @@ def main() -> int:
     ap.add_argument("--sim-port", type=int, required=True)
     ap.add_argument("--mavlink-port", type=int, required=True)
     ap.add_argument("--baud", type=int, default=921600)
+    ap.add_argument("--mavlink-pty", action="store_true", help="PX4's MAVLink on a pty of its own")
     args = ap.parse_args()
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
     rate = args.baud / 10.0
@@ -81,16 +84,29 @@ def main() -> int:
     listener = socket.create_server(("127.0.0.1", args.sim_port))
     udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     udp.bind(("127.0.0.1", args.mavlink_port))
-    print("READY " + json.dumps({"device": os.ttyname(slave)}), flush=True)
+    ready = {"device": os.ttyname(slave)}
+    telem = None  # the second port's master, with --mavlink-pty
+    if args.mavlink_pty:
+        telem, telem_slave = os.openpty()
+        tty.setraw(telem)
+        ready["mavlink_device"] = os.ttyname(telem_slave)
+    print("READY " + json.dumps(ready), flush=True)
     to_world, to_board = Throttle(rate), Throttle(rate)
+    to_companion = Throttle(rate)  # PX4's MAVLink on the second port
+    companion = ml.MAVLink(None)
+    companion.robust_parsing = True
     parser = ml.MAVLink(None)
     parser.robust_parsing = True
     sim: socket.socket | None = None
     px4_mavlink = None  # PX4's onboard link's address, from its first datagram
     while True:
-        waits = [w for w in (to_world.wait_s(), to_board.wait_s()) if w is not None]
+        waits = [t.wait_s() for t in (to_world, to_board, to_companion)]
+        waits = [w for w in waits if w is not None]
         r, _, _ = select.select(
-            [listener, udp, master] + ([sim] if sim else []), [], [], min(waits, default=0.5)
+            [listener, udp, master] + [x for x in (sim, telem) if x is not None],
+            [],
+            [],
+            min(waits, default=0.5),
         )
         if listener in r:
             if sim is not None:
@@ -106,10 +122,15 @@ def main() -> int:
                 to_world.queue += data
         if udp in r:
             data, px4_mavlink = udp.recvfrom(65536)
-            if len(to_world.queue) > QUEUE_S * rate:
-                to_world.dropped += 1
+            line = to_companion if telem is not None else to_world
+            if len(line.queue) > QUEUE_S * rate:
+                line.dropped += 1
             else:
-                to_world.queue += data
+                line.queue += data
+        if telem is not None and telem in r:
+            for msg in companion.parse_buffer(os.read(telem, 65536)) or []:
+                if msg.get_type() != "BAD_DATA" and px4_mavlink is not None:
+                    udp.sendto(bytes(msg.get_msgbuf()), px4_mavlink)
         if master in r:
             try:
                 to_board.queue += os.read(master, 65536)
@@ -118,6 +139,9 @@ def main() -> int:
         out = to_world.take()
         if out:
             os.write(master, out)
+        out = to_companion.take()
+        if out and telem is not None:
+            os.write(telem, out)
         out = to_board.take()
         if out:
             for msg in parser.parse_buffer(out) or []:

@@ -292,9 +292,30 @@ def test_the_hitl_driver_over_a_pty_against_the_recorded_board(tmp_path):
         os.close(slave)
     summary = json.loads((rec / "world_summary.json").read_text())
     link = summary["px4_hitl"]["1"]
-    assert link["device"] == dev and link["routed_to_agent"] >= 1 and link["routed_to_board"] == 1
+    assert link["device"] == dev and link["routed_from_board"] >= 1 and link["routed_to_board"] == 1
     # every frame after the board went quiet flew on old outputs: late
     assert link["late_frames"] >= 0.5 * 250 * 0.8
     rt = summary["px4_round_trip_ms"]["1"]
     assert rt["of"] >= 400 and 0 < rt["p50"] <= rt["p99"] < 1000
     assert (rec / "truth.csv").stat().st_size > 0
+
+
+def test_the_agents_reach_their_boards_through_the_world_or_on_a_port_of_their_own(tmp_path):
+    from tetherlab.backends.px4_hitl import Px4Hitl
+    from tetherlab.scenario import ConfigError
+
+    path, _ = scenario(tmp_path, "\n[px4_hitl]\nagent_port_base = 15540\n")
+    cfg = load_config(path)
+    assert Px4Hitl.mavlink_url(cfg, 2) == "udpin:127.0.0.1:15541"  # routed by the world
+    own = ["/dev/ttyUSB0,921600", "/dev/ttyUSB1,921600", "/dev/ttyUSB2,921600"]
+    cfg = load_config(path, {"px4_hitl.agent_mavlink": own, "px4_hitl.devices": ["/dev/null"] * 3})
+    assert Px4Hitl.mavlink_url(cfg, 3) == "/dev/ttyUSB2,921600"  # TELEM2's companion
+    Px4Hitl(["/dev/null"] * 3).check(cfg)
+    # without the agents' setpoints the board's link carries less
+    from tetherlab.backends.px4_hitl import link_budgets
+
+    routed = link_budgets(load_config(path, {"px4_hitl.devices": ["/dev/null"] * 3}))[1]
+    assert link_budgets(cfg)[1].need_bytes_s("to the board") < routed.need_bytes_s("to the board")
+    two = load_config(path, {"px4_hitl.agent_mavlink": own[:2], "px4_hitl.devices": ["x"] * 3})
+    with pytest.raises(ConfigError, match=r"agent_mavlink: 2 URL\(s\) for the scenario's 3"):
+        Px4Hitl(["x"] * 3).check(two)

@@ -58,7 +58,7 @@ def _free_udp_block(count: int) -> int:
 
 
 @contextmanager
-def boards(tmp_path: Path, path: Path, n: int, params: dict | None = None):
+def boards(tmp_path: Path, path: Path, n: int, params: dict | None = None, telem=False):
     """n PX4 SITL 'boards' behind relays: ({uav: device}, {uav: relay Proc}). Each set up
     as a board for HITL is (SYS_HITL = 1, the run's airframe), `params` over that."""
     base = free_px4_base(n)
@@ -70,9 +70,13 @@ def boards(tmp_path: Path, path: Path, n: int, params: dict | None = None):
             k = base + u - 1
             relays[u] = Proc(
                 [sys.executable, str(RELAY), "--sim-port", str(port_for(u, base)),
-                 "--mavlink-port", str(PX4_OFFBOARD_PORT + k), "--baud", "921600"]
+                 "--mavlink-port", str(PX4_OFFBOARD_PORT + k), "--baud", "921600",
+                 *(["--mavlink-pty"] if telem else [])]
             )  # fmt: skip
-            devices[u] = relays[u].json_line("READY ", timeout=30)["device"]
+            ready = relays[u].json_line("READY ", timeout=30)
+            devices[u] = ready["device"]
+            if telem:
+                devices[f"telem{u}"] = ready["mavlink_device"]
         for u in range(1, n + 1):
             cwd = tmp_path / f"board{u}"
             cwd.mkdir(parents=True)
@@ -103,8 +107,9 @@ def boards(tmp_path: Path, path: Path, n: int, params: dict | None = None):
 
 
 def _hitl_run(tmp_path, path, devices, out, *extra):
-    agent_base = _free_udp_block(len(devices))
-    spec = ",".join(f"{devices[u]}@921600" for u in sorted(devices))
+    uavs = sorted(u for u in devices if isinstance(u, int))
+    agent_base = _free_udp_block(len(uavs))
+    spec = ",".join(f"{devices[u]}@921600" for u in uavs)
     return tetherlab(
         "run", path, "--realtime", "--autopilot", f"px4-hitl:{spec}",
         "--set", f"px4_hitl.agent_port_base={agent_base}", "--set", "px4_hitl.gcs_port=0",
@@ -186,3 +191,22 @@ def test_a_board_whose_parameters_differ_is_refused_naming_them_or_written(tmp_p
             assert run.p.wait(timeout=600) == 1
     why = json.loads((out2 / "run.json").read_text())["reason"]
     assert "COM_RC_IN_MODE" not in why and "SYS_HITL = 0, the run needs 1" in why, why
+
+
+def test_the_agent_on_a_second_port_of_its_board_flies_it(tmp_path):
+    """A companion computer on the board's TELEM2: the agent's MAVLink on a pty of its own
+    (px4_hitl.agent_mavlink, pymavlink's serial connection), the world routing none of it."""
+    path, _ = scenario(tmp_path, base="single.toml")
+    out = tmp_path / "run"
+    with boards(tmp_path, path, 1, telem=True) as (devices, _relays):
+        own = json.dumps([f"{devices['telem1']},921600"])
+        with _hitl_run(
+            tmp_path, path, devices, out, "--set", f"px4_hitl.agent_mavlink={own}"
+        ) as run:
+            assert run.p.wait(timeout=1800) == 0, "".join(run.stderr)[-3000:]
+    info = json.loads((out / "run.json").read_text())
+    assert info["status"] == "completed", info["reason"]
+    report = json.loads((out / "report.json").read_text())
+    assert report["uavs"][0]["mean_error_m"] < 0.1
+    link = json.loads((out / "world_summary.json").read_text())["px4_hitl"]["1"]
+    assert link["routed_from_board"] == 0 and link["routed_to_board"] == 0  # none through it

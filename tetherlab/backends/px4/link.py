@@ -17,7 +17,6 @@ import selectors
 import socket
 import threading
 import time
-from array import array
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -40,7 +39,9 @@ class RoundTrips:
 
     def __init__(self):
         self.sent: deque = deque(maxlen=ROUND_TRIP_SENDS)  # (time_usec, wall s), oldest first
-        self.samples_ms = array("d")  # 8 bytes each: an hour at 250 Hz is 7 MB
+        # a list, not an array: the world's status reads it while the receiver appends (an
+        # array exporting its buffer to numpy refuses to grow: BufferError)
+        self.samples_ms: list[float] = []
 
     def on_sensor(self, time_usec: int, wall: float) -> None:
         self.sent.append((time_usec, wall))

@@ -89,6 +89,12 @@ class Px4Hitl(Backend):
         return px4_overrides(cfg, h.sensor_rate_hz) | {"px4_hitl.devices": list(self.devices)}
 
     def check(self, cfg):
+        own = cfg.scenario.px4_hitl.agent_mavlink
+        if own and len(own) != cfg.n_uavs:
+            raise ConfigError(
+                f"px4_hitl.agent_mavlink: {len(own)} URL(s) for the scenario's {cfg.n_uavs} "
+                "UAV(s); give one per UAV, in UAV order, or none (the agents through the world)"
+            )
         for u, budget in link_budgets(cfg).items():
             why = budget.refusal()
             if why:
@@ -115,9 +121,12 @@ class Px4Hitl(Backend):
 
     @classmethod
     def mavlink_url(cls, cfg, uav):
+        h = cfg.scenario.px4_hitl
+        if h.agent_mavlink:  # a port of the board's own (a companion computer's)
+            return h.agent_mavlink[uav - 1]
         # the world routes the board's MAVLink to udp agent_port_base + I - 1 (PX4's
         # offboard convention: the agent listens)
-        return f"udpin:127.0.0.1:{cfg.scenario.px4_hitl.agent_port_base + uav - 1}"
+        return f"udpin:127.0.0.1:{h.agent_port_base + uav - 1}"
 
 
 def link_budgets(cfg) -> dict[int, LinkBudget]:
@@ -134,7 +143,7 @@ def link_budgets(cfg) -> dict[int, LinkBudget]:
             sensor_rate_hz=h.sensor_rate_hz,
             gnss_rate_hz=max(gnss, default=0.0),
             actuator_rate_hz=h.actuator_rate_hz,
-            agent_rate_hz=sc.agent.rate_hz,
+            agent_rate_hz=0.0 if h.agent_mavlink else sc.agent.rate_hz,  # on their own port
             board_stream_bytes_s=h.board_stream_bytes_s,
         )
     return out

@@ -46,7 +46,7 @@ class Px4Hitl(Px4Sitl):
             self.devices,
             self.port.cond,
             self.port.drop,
-            agent_port_base=h.agent_port_base,
+            agent_port_base=None if h.agent_mavlink else h.agent_port_base,
             gcs_port=h.gcs_port,
         )
         rec = self.port.record_dir
@@ -58,7 +58,9 @@ class Px4Hitl(Px4Sitl):
                 u: {
                     "device": dev,
                     "baud": baud,
-                    "agent": f"udp:127.0.0.1:{self.hitl.agent_port_base + u - 1}",
+                    "agent": self.hitl.agent_mavlink[u - 1]
+                    if self.hitl.agent_mavlink
+                    else f"udp:127.0.0.1:{self.hitl.agent_port_base + u - 1}",
                 }
                 for u, (dev, baud) in self.devices.items()
             }

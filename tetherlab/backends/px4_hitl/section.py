@@ -49,6 +49,10 @@ class Px4HitlSection(_Strict):
     # ... and to a ground station (QGroundControl listens on 14550) on udp 127.0.0.1:gcs_port,
     # every board's messages (their system ids tell them apart); 0: none
     gcs_port: Port = 14550
+    # Or each agent on a port of its board's own, as a companion computer on TELEM2: UAV I's
+    # MAVLink URL in UAV order (pymavlink's: "/dev/ttyUSB0,921600", "udpin:0.0.0.0:14540");
+    # the world then routes nothing to the agents. Empty: through the world, as above
+    agent_mavlink: list[str] = []
 
 
 def parse_device(spec: str, default_baud: int) -> tuple[str, int]:

@@ -6,8 +6,10 @@ The simulator's messages are PX4 SITL's (backends/px4/hil.py): HIL_SENSOR and HI
 board, HIL_ACTUATOR_CONTROLS back. Everything else the board sends is routed, as its raw
 frames, to UAV I's agent on udp 127.0.0.1:agent_port_base + I - 1 (and to a ground station on
 gcs_port), and what comes back on that socket is written to the board: the agent's MAVLink
-reaches the board through the world. One receiver thread reads every serial link and every
-route; the world's thread writes the simulator's messages; a lock per link keeps frames whole.
+reaches the board through the world (unless the agents are on ports of their own, [px4_hitl]
+agent_mavlink: then only a station is routed). One receiver thread reads every serial link
+and every route; the world's thread writes the simulator's messages; a lock per link keeps
+frames whole.
 Bytes each way are counted for the link budget's measured side.
 
 The link's interface is the SITL link's (backends/px4/link.py Px4Link): `peers`, `restarted`,
@@ -45,12 +47,12 @@ class BoardLink:
     baud: int
     port: serial.Serial
     route: socket.socket  # to and from the agent (and the ground station)
-    agent_addr: tuple[str, int]
+    agent_addr: tuple[str, int] | None  # None: the agent is on a port of its own
     gcs_addr: tuple[str, int] | None
     write_lock: threading.Lock = field(default_factory=threading.Lock)
     bytes_out: int = 0  # to the board
     bytes_in: int = 0  # from the board
-    routed_out: int = 0  # messages of the board routed to the agent
+    routed_out: int = 0  # messages of the board routed (to the agent, the station)
     routed_in: int = 0  # datagrams of the agent (or station) written to the board
     error: str | None = None  # why the link closed
     opened_wall: float = field(default_factory=time.monotonic)
@@ -63,7 +65,7 @@ class SerialLink:
         cond: threading.Condition,
         drop,
         *,
-        agent_port_base: int,
+        agent_port_base: int | None,
         gcs_port: int,
     ):
         self.cond, self.drop = cond, drop
@@ -96,7 +98,7 @@ class SerialLink:
             baud,
             port,
             route,
-            ("127.0.0.1", agent_port_base + u - 1),
+            ("127.0.0.1", agent_port_base + u - 1) if agent_port_base is not None else None,
             ("127.0.0.1", gcs_port) if gcs_port else None,
         )
         p = self.peers[u]
@@ -194,10 +196,9 @@ class SerialLink:
             if on_px4_message(p, msg, self.cond, self.drop):
                 continue
             raw = bytes(msg.get_msgbuf())
-            link.routed_out += 1
-            for addr in (link.agent_addr, link.gcs_addr):
-                if addr is None:
-                    continue
+            routes = [a for a in (link.agent_addr, link.gcs_addr) if a is not None]
+            link.routed_out += bool(routes)
+            for addr in routes:
                 try:
                     link.route.sendto(raw, addr)
                 except OSError:
@@ -226,7 +227,7 @@ class SerialLink:
             "baud": link.baud,
             "to_board_bytes_s": round(link.bytes_out / s, 1),
             "from_board_bytes_s": round(link.bytes_in / s, 1),
-            "routed_to_agent": link.routed_out,
+            "routed_from_board": link.routed_out,
             "routed_to_board": link.routed_in,
             "closed": link.error,
         }
