@@ -13,6 +13,7 @@ import socket
 import time
 import tty
 
+import numpy as np
 import pytest
 from procs import scenario, tetherlab
 
@@ -89,7 +90,7 @@ def test_the_link_budget_at_921600_baud():
     )
     b = hitl_budget(sensor_rate_hz=250, **kw)
     assert b.capacity_bytes_s == 92160
-    to = 250 * 77 + 10 * 51 + 10 * 65 + 2 * 21
+    to = 250 * 77 + 10 * 51 + 10 * 65 + 1 * 21  # the agent's HEARTBEAT at 1 Hz
     assert b.need_bytes_s(TO_BOARD) == to
     assert b.need_bytes_s(FROM_BOARD) == 200 * 93 + 20000
     assert b.refusal() is None and b.over() == []
@@ -106,16 +107,29 @@ def test_round_trips_match_a_sensor_s_time_or_else_the_oldest_unanswered():
     rt = RoundTrips()
     rt.on_sensor(4000, 10.000)
     rt.on_sensor(8000, 10.004)
-    rt.on_answer(4000, 10.003)  # SITL: the answer carries the sensor's time
-    rt.on_answer(8000, 10.0045)
-    assert rt.samples_ms == pytest.approx([3.0, 0.5])
+    rt.on_answer(4000, 10.003)  # SITL: the answer carries the sensor's time: 3 ms
+    rt.on_answer(8000, 10.0045)  # 0.5 ms
+    assert rt.n == 2
     rt.on_answer(8000, 10.006)  # a second answer to the same: nothing left to match
-    assert len(rt.samples_ms) == 2
+    assert rt.n == 2
     rt.on_sensor(12000, 10.008)
     rt.on_sensor(16000, 10.012)
-    rt.on_answer(123456789, 10.013)  # a board's own clock: from the oldest unanswered
-    assert rt.samples_ms[-1] == pytest.approx(5.0)
-    assert rt.summary()["of"] == 3 and rt.summary()["max"] == pytest.approx(5.0)
+    rt.on_answer(123456789, 10.013)  # a board's own clock: from the oldest unanswered, 5 ms
+    s = rt.summary()
+    assert s["of"] == 3 and s["max"] == pytest.approx(5.0)
+    assert s["p50"] == pytest.approx(3.0, rel=0.005)  # the middle of 0.5, 3 and 5
+
+
+def test_the_round_trips_percentiles_are_numpy_s_within_their_bins():
+    rng = np.random.default_rng(7)
+    ms = rng.lognormal(mean=0.0, sigma=1.0, size=20000)  # 1 ms typical, a long tail
+    rt = RoundTrips()
+    for x in ms:
+        rt.add(float(x))
+    s = rt.summary()
+    p50, p99 = np.percentile(ms, [50, 99])
+    assert s["p50"] == pytest.approx(p50, rel=0.005) and s["p99"] == pytest.approx(p99, rel=0.005)
+    assert s["max"] == pytest.approx(ms.max(), abs=1e-3) and s["of"] == ms.size
 
 
 def test_lockstep_and_a_budget_that_does_not_fit_are_refused(run_cli, tmp_path):

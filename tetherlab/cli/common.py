@@ -56,8 +56,9 @@ def _serve(name: str, make) -> int:
     or why it stopped (exit 1). Bad input still ends with exit 2 in main()."""
     from ..runtime.serve import serve
 
-    body = make()
+    body = None
     try:
+        body = make()
         summary = serve(body)
     except (ConfigError, UsageError):
         raise

@@ -111,23 +111,34 @@ def _compile_lock_path(group: str) -> Path:
 
 
 @contextmanager
+def _group_lock(group: str, what: str, wait: bool):
+    """The compile lock of `group` (flock: a process that dies holding it releases it):
+    yields True once held, or False at once when another holds it and `wait` is False;
+    waiting says so on BUSY lines, as a compile does."""
+    with open(_compile_lock_path(group), "a") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            if not wait:
+                yield False
+                return
+            with busy_while(f"waiting for another process compiling {what}"):
+                fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield True
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
+@contextmanager
 def compile_turn(group: str, what: str):
     """One process at a time compiles a group of numba's kernels: one that starts while
     another compiles them waits for it (on BUSY lines, as a compile does) and then loads what
     the other wrote to the cache, instead of compiling the same kernels beside it. On a fresh
     install several worlds starting at once (a sweep's jobs, the test suite's workers) each
-    paid tens of seconds of CPU for the same compile. The lock is the kernel's (flock): a
-    process that dies holding it releases it."""
-    with open(_compile_lock_path(group), "a") as f:
-        try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            with busy_while(f"waiting for another process compiling {what}"):
-                fcntl.flock(f, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(f, fcntl.LOCK_UN)
+    paid tens of seconds of CPU for the same compile."""
+    with _group_lock(group, what, wait=True):
+        yield
 
 
 def compile_in_turns(groups: list[tuple[str, str, Callable[[], None]]]) -> None:
@@ -138,16 +149,11 @@ def compile_in_turns(groups: list[tuple[str, str, Callable[[], None]]]) -> None:
     waiting for all of the other's."""
     later = []
     for group, what, compile_ in groups:
-        with open(_compile_lock_path(group), "a") as f:
-            try:
-                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                later.append((group, what, compile_))
-                continue
-            try:
+        with _group_lock(group, what, wait=False) as held:
+            if held:
                 compile_()
-            finally:
-                fcntl.flock(f, fcntl.LOCK_UN)
+            else:
+                later.append((group, what, compile_))
     for group, what, compile_ in later:
         with compile_turn(group, what):
             compile_()

@@ -13,6 +13,7 @@ closes: one PX4 process per UAV per run.
 from __future__ import annotations
 
 import logging
+import math
 import selectors
 import socket
 import threading
@@ -30,6 +31,13 @@ CAPTURE_MESSAGES = 4000  # per UAV and direction: a sample of the exchange, not 
 ROUND_TRIP_SENDS = 64  # HIL_SENSOR sends kept to match their answers against
 
 
+# The round trips' histogram: geometric bins of 0.5 % from 1 µs to 10 s (3232 of them), so
+# that the world's once-a-second summary costs the same in the first minute as in the tenth
+# hour, and the memory is fixed; a percentile is its bin's geometric middle (within 0.25 %).
+RT_LO_MS, RT_HI_MS, RT_BIN = 1e-3, 1e4, 1.005
+RT_BINS = math.ceil(math.log(RT_HI_MS / RT_LO_MS) / math.log(RT_BIN))
+
+
 class RoundTrips:
     """The wall time from a HIL_SENSOR sent to its HIL_ACTUATOR_CONTROLS: the answer that
     carries its time_usec (PX4 SITL, whose clock is the sensors'), or else (a board on its
@@ -39,12 +47,18 @@ class RoundTrips:
 
     def __init__(self):
         self.sent: deque = deque(maxlen=ROUND_TRIP_SENDS)  # (time_usec, wall s), oldest first
-        # a list, not an array: the world's status reads it while the receiver appends (an
-        # array exporting its buffer to numpy refuses to grow: BufferError)
-        self.samples_ms: list[float] = []
+        self.counts = np.zeros(RT_BINS, dtype=np.int64)
+        self.n = 0
+        self.max_ms = 0.0
 
     def on_sensor(self, time_usec: int, wall: float) -> None:
         self.sent.append((time_usec, wall))
+
+    def add(self, ms: float) -> None:
+        k = int(math.log(max(ms, RT_LO_MS) / RT_LO_MS) / math.log(RT_BIN))
+        self.counts[min(k, RT_BINS - 1)] += 1
+        self.n += 1
+        self.max_ms = max(self.max_ms, ms)
 
     def on_answer(self, time_usec: int, wall: float) -> None:
         sent = self.sent
@@ -52,25 +66,29 @@ class RoundTrips:
             return
         for k, (t, w) in enumerate(sent):
             if t == time_usec:
-                self.samples_ms.append((wall - w) * 1e3)
+                self.add((wall - w) * 1e3)
                 for _ in range(k + 1):
                     sent.popleft()
                 return
         if time_usec < sent[0][0]:
             return  # the answer to a sensor message already matched or dropped
-        self.samples_ms.append((wall - sent[0][1]) * 1e3)  # no sensor of its time: the board's
+        self.add((wall - sent[0][1]) * 1e3)  # no sensor of its time: the board's clock
         sent.clear()
 
     def summary(self) -> dict | None:
-        x = np.asarray(self.samples_ms)
-        if not x.size:
+        if not self.n:
             return None
-        p50, p99 = np.percentile(x, [50, 99])
+        cum = np.cumsum(self.counts)
+
+        def at(q: float) -> float:
+            k = int(np.searchsorted(cum, q * self.n))  # the first bin holding the q-th
+            return RT_LO_MS * RT_BIN ** (k + 0.5)
+
         return {
-            "p50": round(float(p50), 3),
-            "p99": round(float(p99), 3),
-            "max": round(float(x.max()), 3),
-            "of": int(x.size),
+            "p50": round(at(0.5), 3),
+            "p99": round(at(0.99), 3),
+            "max": round(self.max_ms, 3),
+            "of": self.n,
         }
 
 

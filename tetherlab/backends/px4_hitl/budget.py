@@ -142,7 +142,7 @@ def hitl_budget(
         Stream(
             "HEARTBEAT",
             TO_BOARD,
-            2.0,  # the agent's and the world's, 1 Hz each
+            1.0 if agent_rate_hz else 0.0,  # the agent's, 1 Hz (the world sends none)
             frame_bytes(ml.MAVLink_heartbeat_message),
             None,
         ),

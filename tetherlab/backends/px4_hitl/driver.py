@@ -136,12 +136,8 @@ class Px4Hitl(Px4Sitl):
 
     def summary(self) -> dict:
         out = super().summary()
-        link = self.link
-        out["px4_hitl"] = {
-            u: {
-                **(link.figures(u) if link else {}),
-                "late_frames": self.late_frames[u],
+        if self.link is not None:  # (a link that never opened has no figures)
+            out["px4_hitl"] = {
+                u: {**self.link.figures(u), "late_frames": self.late_frames[u]} for u in self.uavs
             }
-            for u in self.uavs
-        }
         return out

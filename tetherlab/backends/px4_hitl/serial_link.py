@@ -18,6 +18,7 @@ The link's interface is the SITL link's (backends/px4/link.py Px4Link): `peers`,
 
 from __future__ import annotations
 
+import errno
 import logging
 import os
 import selectors
@@ -87,8 +88,14 @@ class SerialLink:
         try:
             port = serial.Serial(device, baud, timeout=0, write_timeout=WRITE_TIMEOUT_S)
         except (serial.SerialException, OSError, ValueError) as err:
+            hint = (
+                " (a user not in the dialout group may not open it: docs/hitl.md)"
+                if getattr(err, "errno", None) == errno.EACCES
+                else ""
+            )
             raise BoardLinkError(
-                f"UAV {u}: cannot open the board's serial device {device} at {baud} baud ({err})"
+                f"UAV {u}: cannot open the board's serial device {device} at {baud} baud "
+                f"({err}){hint}"
             ) from err
         route = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         route.bind(("127.0.0.1", 0))
