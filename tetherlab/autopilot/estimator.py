@@ -138,24 +138,51 @@ def _imu_step(
 @njit(cache=True)
 def _kf_update(x, P, z, r_diag, first):
     """Kalman update with z measuring x[first:first+3] (noise variances r_diag), Joseph form:
-    P <- (I - K H) P (I - K H)^T + K R K^T."""
-    S = np.empty((3, 3))
+    P <- (I - K H) P (I - K H)^T + K R K^T. Written out: the innovation's covariance S is
+    3×3, symmetric and positive definite (P's block plus the noise), and is inverted by its
+    adjugate. numba's np.linalg.inv and @ call LAPACK and BLAS, whose overhead on matrices
+    this small was most of the update's time and half the estimator's compile
+    (docs/vehicle-loop.md)."""
+    f = first
+    s00, s01, s02 = P[f, f] + r_diag[0], P[f, f + 1], P[f, f + 2]
+    s10, s11, s12 = P[f + 1, f], P[f + 1, f + 1] + r_diag[1], P[f + 1, f + 2]
+    s20, s21, s22 = P[f + 2, f], P[f + 2, f + 1], P[f + 2, f + 2] + r_diag[2]
+    Si = np.empty((3, 3))  # S^-1 = adj(S) / det(S)
+    Si[0, 0], Si[0, 1] = s11 * s22 - s12 * s21, s02 * s21 - s01 * s22
+    Si[0, 2], Si[1, 0] = s01 * s12 - s02 * s11, s12 * s20 - s10 * s22
+    Si[1, 1], Si[1, 2] = s00 * s22 - s02 * s20, s02 * s10 - s00 * s12
+    Si[2, 0], Si[2, 1] = s10 * s21 - s11 * s20, s01 * s20 - s00 * s21
+    Si[2, 2] = s00 * s11 - s01 * s10
+    det = s00 * Si[0, 0] + s01 * Si[1, 0] + s02 * Si[2, 0]
     for i in range(3):
         for j in range(3):
-            S[i, j] = P[first + i, first + j]
-        S[i, i] += r_diag[i]
-    PHt = P[:, first : first + 3].copy()
-    K = PHt @ np.linalg.inv(S)
-    y = np.empty(3)
-    for i in range(3):
-        y[i] = z[i] - x[first + i]
-    x += K @ y
-    IKH = np.eye(6)
+            Si[i, j] /= det
+    K = np.empty((6, 3))  # P H^T S^-1
     for i in range(6):
         for j in range(3):
-            IKH[i, first + j] -= K[i, j]
-    Rm = np.diag(r_diag)
-    P[:, :] = IKH @ P @ IKH.T + K @ Rm @ K.T
+            K[i, j] = P[i, f] * Si[0, j] + P[i, f + 1] * Si[1, j] + P[i, f + 2] * Si[2, j]
+    y0, y1, y2 = z[0] - x[f], z[1] - x[f + 1], z[2] - x[f + 2]
+    for i in range(6):
+        x[i] += K[i, 0] * y0 + K[i, 1] * y1 + K[i, 2] * y2
+    A = np.eye(6)  # I - K H
+    for i in range(6):
+        for j in range(3):
+            A[i, f + j] -= K[i, j]
+    AP = np.zeros((6, 6))
+    for i in range(6):
+        for k in range(6):
+            a = A[i, k]
+            if a != 0.0:
+                for j in range(6):
+                    AP[i, j] += a * P[k, j]
+    for i in range(6):
+        for j in range(6):
+            v = 0.0
+            for k in range(6):
+                v += AP[i, k] * A[j, k]
+            for k in range(3):
+                v += K[i, k] * r_diag[k] * K[j, k]
+            P[i, j] = v
 
 
 _NO_VECTOR = np.zeros(3)
