@@ -148,6 +148,36 @@ def _ground(z_contact, vel, mass, G, out):
 
 
 @njit(cache=True)
+def solve_in_place(A, b):
+    """b <- A⁻¹ b for a symmetric positive definite A (the tethers' Delassus operator),
+    destroying A's lower triangle: Cholesky, A = L Lᵀ, then two triangular solves, written
+    out. numba's np.linalg.solve calls LAPACK, whose overhead on the handful of tethers of
+    a formation was most of a solve's time (docs/vehicle-loop.md)."""
+    n = b.shape[0]
+    for j in range(n):
+        d = A[j, j]
+        for k in range(j):
+            d -= A[j, k] * A[j, k]
+        d = math.sqrt(d)
+        A[j, j] = d
+        for i in range(j + 1, n):
+            v = A[i, j]
+            for k in range(j):
+                v -= A[i, k] * A[j, k]
+            A[i, j] = v / d
+    for i in range(n):  # L y = b
+        v = b[i]
+        for k in range(i):
+            v -= A[i, k] * b[k]
+        b[i] = v / A[i, i]
+    for i in range(n - 1, -1, -1):  # Lᵀ x = y
+        v = b[i]
+        for k in range(i + 1, n):
+            v -= A[k, i] * b[k]
+        b[i] = v / A[i, i]
+
+
+@njit(cache=True)
 def solve_unilateral(K, q, basis):
     """The tethers' complementarity problem, exactly: μ ≥ 0, w = K μ + q ≥ 0, μ·w = 0
     (μ_i = -λ_i, a taut tether's pull; w_i its length's acceleration beyond the constraint's,
@@ -169,9 +199,9 @@ def solve_unilateral(K, q, basis):
                 rhs[a] = -q[idx[a]]
                 for b in range(idx.shape[0]):
                     sub[a, b] = K[idx[a], idx[b]]
-            sol = np.linalg.solve(sub, rhs)
+            solve_in_place(sub, rhs)
             for a in range(idx.shape[0]):
-                mu[idx[a]] = sol[a]
+                mu[idx[a]] = rhs[a]
         flip = -1
         for i in range(n):
             if basis[i]:
@@ -804,7 +834,8 @@ def engage_tethers(y, n, U, G, engaged, tension_prev, dropped_out, engaged_out, 
                 K[ai, ai] += 1.0 / U[i, U_MASS]
                 if _tied(U, G, i):
                     K[ai, ai] += _turn_term(y, n, U, i, q[i, 0], q[i, 1], q[i, 2])
-        p = np.linalg.solve(K, rhs)
+        solve_in_place(K, rhs)
+        p = rhs
         worst = -1
         for ai in range(ne):
             if p[ai] < -1e-12 and (worst < 0 or p[ai] < p[worst]):
