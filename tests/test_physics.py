@@ -430,6 +430,24 @@ def _enumerated_lcp(K, q):
     return found
 
 
+def test_the_tethers_systems_are_solved_as_lapack_solves_them():
+    """kernels.solve_in_place (a written-out Cholesky) against numpy's LAPACK solve, on
+    symmetric positive definite systems of one to 64 rows, Delassus-like (a rank-3 part from
+    the payload plus each body's own inverse mass) and badly scaled ones."""
+    from tetherlab.world.kernels import solve_in_place
+
+    rng = np.random.default_rng(5)
+    for n in (1, 2, 3, 4, 7, 16, 64):
+        d = rng.normal(size=(n, 3))
+        for diag in (rng.uniform(0.5, 2.0, n), rng.uniform(1e-4, 1e4, n)):
+            a = 4.0 * d @ d.T / 0.5 + np.diag(diag)
+            b = rng.normal(size=n)
+            x = b.copy()
+            solve_in_place(a.copy(), x)
+            np.testing.assert_allclose(x, np.linalg.solve(a, b), rtol=1e-9, atol=1e-12)
+            np.testing.assert_allclose(a @ x, b, rtol=1e-9, atol=1e-9)
+
+
 def test_the_taut_set_is_the_exact_complementarity_solution():
     """Issue 13: the unilateral tethers' tensions against enumeration of every taut set, on
     random states of 2-6 tethers (random geometry, masses and free accelerations, K = A M⁻¹
