@@ -333,3 +333,32 @@ def test_the_agents_reach_their_boards_through_the_world_or_on_a_port_of_their_o
     two = load_config(path, {"px4_hitl.agent_mavlink": own[:2], "px4_hitl.devices": ["x"] * 3})
     with pytest.raises(ConfigError, match=r"agent_mavlink: 2 URL\(s\) for the scenario's 3"):
         Px4Hitl(["x"] * 3).check(two)
+
+
+def test_a_board_whose_link_closed_is_named_before_boards_that_went_quiet_since():
+    """The relay test's race: writing to a board whose link had closed held the world's
+    thread up to the write timeout, and another board, without sensors meanwhile, went
+    quiet. The run named the quiet one; the cause is the closed link, whichever UAV it is."""
+    from types import SimpleNamespace as NS
+
+    from tetherlab.backends.px4_hitl.driver import BoardStopped, Px4Hitl
+
+    stale = time.monotonic() - 5.0
+    board = NS(
+        uavs=[1, 2],
+        devices={1: ("/dev/ttyACM0", 921600), 2: ("/dev/ttyACM1", 921600)},
+        offset_us={1: 0, 2: 0},
+        hitl=NS(board_timeout_s=1.0),
+        link=NS(
+            peers={
+                1: NS(closed=False, actuator_wall=stale),
+                2: NS(closed=True, actuator_wall=stale),
+            },
+            links={2: NS(error="writing to it failed: [Errno 5] Input/output error")},
+        ),
+    )
+    with pytest.raises(BoardStopped, match=r"UAV 2's board on /dev/ttyACM1 stopped: its link"):
+        Px4Hitl._check_boards(board)
+    board.link.peers[2].closed = False  # no link closed: the quiet board, by its timeout
+    with pytest.raises(BoardStopped, match=r"UAV 1's board on /dev/ttyACM0 stopped answering"):
+        Px4Hitl._check_boards(board)

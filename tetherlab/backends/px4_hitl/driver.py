@@ -69,15 +69,18 @@ class Px4Hitl(Px4Sitl):
     # ---- a board that stops -------------------------------------------------------------
 
     def _check_boards(self) -> None:
+        # a closed link first, of any board: writing to it may have held the world's thread
+        # (up to the write timeout), and the other boards' silence since is its consequence
+        for u in self.uavs:
+            if self.link.peers[u].closed:
+                raise BoardStopped(
+                    f"UAV {u}'s board on {self.devices[u][0]} stopped: its link closed "
+                    f"({self.link.links[u].error})"
+                )
         now = time.monotonic()
         for u in self.uavs:
             p = self.link.peers[u]
             dev = self.devices[u][0]
-            if p.closed:
-                raise BoardStopped(
-                    f"UAV {u}'s board on {dev} stopped: its link closed "
-                    f"({self.link.links[u].error})"
-                )
             if u in self.offset_us and now - p.actuator_wall > self.hitl.board_timeout_s:
                 raise BoardStopped(
                     f"UAV {u}'s board on {dev} stopped answering: no HIL_ACTUATOR_CONTROLS "
