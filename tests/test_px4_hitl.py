@@ -130,6 +130,12 @@ def test_the_round_trips_percentiles_are_numpy_s_within_their_bins():
     p50, p99 = np.percentile(ms, [50, 99])
     assert s["p50"] == pytest.approx(p50, rel=0.005) and s["p99"] == pytest.approx(p99, rel=0.005)
     assert s["max"] == pytest.approx(ms.max(), abs=1e-3) and s["of"] == ms.size
+    one = RoundTrips()  # every sample the same: no percentile above the largest
+    for _ in range(100):
+        one.add(3.0)  # its bin's middle is 3.0034
+    s = one.summary()
+    assert s["p50"] <= s["max"] and s["p99"] <= s["max"] == 3.0
+    assert s["p50"] == pytest.approx(3.0, rel=0.005)
 
 
 def test_lockstep_and_a_budget_that_does_not_fit_are_refused(run_cli, tmp_path):
@@ -336,8 +342,8 @@ def test_the_agents_reach_their_boards_through_the_world_or_on_a_port_of_their_o
 
 
 def test_a_board_whose_link_closed_is_named_before_boards_that_went_quiet_since():
-    """The relay test's race: writing to a board whose link had closed held the world's
-    thread up to the write timeout, and another board, without sensors meanwhile, went
+    """The relay test's race: writing to a board whose link is closing can hold the world's
+    thread up to the write timeout, and another board, without sensors meanwhile, goes
     quiet. The run named the quiet one; the cause is the closed link, whichever UAV it is."""
     from types import SimpleNamespace as NS
 

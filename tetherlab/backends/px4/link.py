@@ -33,7 +33,7 @@ ROUND_TRIP_SENDS = 64  # HIL_SENSOR sends kept to match their answers against
 
 # The round trips' histogram: geometric bins of 0.5 % from 1 µs to 10 s (3232 of them), so
 # that the world's once-a-second summary costs the same in the first minute as in the tenth
-# hour, and the memory is fixed; a percentile is its bin's geometric middle (within 0.25 %).
+# hour, and the memory is fixed; a percentile is its bin's geometric middle.
 RT_LO_MS, RT_HI_MS, RT_BIN = 1e-3, 1e4, 1.005
 RT_BINS = math.ceil(math.log(RT_HI_MS / RT_LO_MS) / math.log(RT_BIN))
 
@@ -82,7 +82,8 @@ class RoundTrips:
 
         def at(q: float) -> float:
             k = int(np.searchsorted(cum, q * self.n))  # the first bin holding the q-th
-            return RT_LO_MS * RT_BIN ** (k + 0.5)
+            # its middle, but never above the largest sample (a percentile of one bin)
+            return min(RT_LO_MS * RT_BIN ** (k + 0.5), self.max_ms)
 
         return {
             "p50": round(at(0.5), 3),
