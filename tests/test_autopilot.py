@@ -235,3 +235,79 @@ def test_the_compiled_cascade_is_its_laws_one_after_the_other():
             assert thrust == pytest.approx(f, rel=1e-12)
             np.testing.assert_allclose(out, tau, rtol=1e-10, atol=1e-12)
             np.testing.assert_array_equal(fast.integ, ref.integ)
+
+
+def _set_estimate_row(rows, i, t, rng, t_pos):
+    """A moving estimate in row i of EstimatorRows `rows`, the same for every row asked."""
+    rows.x[i] = rng.normal(0.0, 0.3, 6) + [0.0, 0.0, 1.0, 0.0, 0.0, 0.0]
+    q = rng.normal(0.0, 0.05, 4) + [1.0, 0.0, 0.0, 0.0]
+    rows.q[i] = q / np.linalg.norm(q)
+    rows.rates[i] = rng.normal(0.0, 0.2, 3)
+    rows.t_pos[i], rows.imu_count[i], rows.fix_type[i] = t_pos, 500, 6
+
+
+def test_a_standing_setpoint_flies_as_the_python_step_would():
+    # Row 0 takes the rows' compiled step whenever its setpoint stands; row 1 is the
+    # independent reference, Vehicle.update on every frame. Same estimates, same requests:
+    # the same command, integrator and state, to the last bit, through a new target, a
+    # yaw-rate target (which never stands), an estimate gone stale (the EKF failsafe) and
+    # the landing after it.
+    from tetherlab.autopilot.control import ControlRows
+    from tetherlab.autopilot.estimator import EstimatorRows
+
+    ctl, er = ControlRows(2), EstimatorRows(2)
+    fast, ref = (
+        Vehicle(PX4, 1.2, [0.01, 0.01, 0.02], 25.0, Params(), control_row=(ctl, i)) for i in (0, 1)
+    )
+    for v in (fast, ref):
+        v.start_airborne(-2.0)
+    rng_a, rng_b = np.random.default_rng(7), np.random.default_rng(7)
+    dt, flown, t_pos = 0.005, 0, 0.0
+    for frame in range(1200):
+        t = frame * dt
+        if t < 4.0:
+            t_pos = t  # fixes arrive; from 4 s on none does (EK_LOSS_S later: failsafe)
+        _set_estimate_row(er, 0, t, rng_a, t_pos)
+        _set_estimate_row(er, 1, t, rng_b, t_pos)
+        for v in (fast, ref):  # requests, as MAVLink brings them
+            if frame == 300:
+                assert v.set_target(Target(t, pos=np.array([0.5, -0.2, 1.5]))) is None
+            if frame == 500:
+                assert v.set_target(Target(t, pos=np.array([0.0, 0.3, 1.2]), yaw=0.4)) is None
+            if frame == 600:
+                assert v.set_target(Target(t, pos=np.array([0.1, 0.3, 1.2]), yaw_rate=0.2)) is None
+            if frame == 700:
+                assert v.set_target(Target(t, pos=np.array([0.1, 0.0, 1.0]))) is None
+        ctl.standing[1] = False  # the reference: snapshot only, always the Python step
+        ctl.step_rows(np.array([0, 1]), frame, t, dt, er)
+        snap = Estimate(
+            t, ctl.est_pv[1, :3].copy(), ctl.est_pv[1, 3:].copy(), ctl.est_quat[1].copy(),
+            ctl.est_rates[1].copy(), bool(ctl.est_healthy[1]), bool(ctl.est_attitude_ok[1]),
+            int(ctl.est_fix_type[1]),
+        )  # fmt: skip
+        assert snap.healthy == (t - t_pos <= Params()["EK_LOSS_S"])
+        want = ref.update(snap, dt)
+        if ctl.flown[0]:
+            flown += 1
+            fast.flew_standing(t, float(ctl.thrust_n[0]))
+            got_thrust, got_torque = float(ctl.thrust_n[0]), ctl.torque_nm[0]
+        else:
+            snap0 = Estimate(
+                t, ctl.est_pv[0, :3].copy(), ctl.est_pv[0, 3:].copy(), ctl.est_quat[0].copy(),
+                ctl.est_rates[0].copy(), bool(ctl.est_healthy[0]), bool(ctl.est_attitude_ok[0]),
+                int(ctl.est_fix_type[0]),
+            )  # fmt: skip
+            got = fast.update(snap0, dt)
+            got_thrust, got_torque = got.thrust_n, got.torque_nm
+        assert got_thrust == want.thrust_n, frame
+        if want.torque_nm is not None:
+            assert np.array_equal(got_torque, want.torque_nm), frame
+        assert np.array_equal(ctl.integ[0], ctl.integ[1]), frame
+        assert (fast.behaviour, fast.landed_state, fast.armed) == (
+            ref.behaviour,
+            ref.landed_state,
+            ref.armed,
+        ), frame
+    assert ref.behaviour == "land"  # the failsafe came, in both
+    # most frames were the compiled step's; a yaw rate, the failsafe and the landing not
+    assert 700 < flown < 1100, flown

@@ -25,6 +25,7 @@ from numba import njit
 
 from ..model.frames_kernels import euler_zyx
 from ..model.tension import GRAVITY_M_S2
+from .estimator import ATTITUDE_OK_IMU_SAMPLES, EstimatorRows
 
 G = GRAVITY_M_S2
 
@@ -223,6 +224,97 @@ def vec3(v) -> np.ndarray:
     return _UNUSED3 if v is None else np.ascontiguousarray(v, dtype=np.float64)
 
 
+class ControlRows:
+    """The control state of several built-in autopilots, a row each (the world's hosted
+    ones; a lone autopilot's is one row): each Vehicle's gains, limits and integrator are
+    views of its row, and so is its standing setpoint, the one its mode keeps flying until
+    something happens (docs/vehicle-loop.md, "Standing setpoints"). `step_rows` runs the
+    control step of every row whose setpoint stands in one compiled call, and takes a
+    snapshot of every row's estimate, the one that step (or the Python one) flew on."""
+
+    def __init__(self, n: int):
+        self.gains = np.tile(PositionLoop().gains, (n, 1))
+        self.integ = np.zeros((n, 3))
+        self.max_tilt_rad = np.zeros(n)
+        self.mass_kg = np.ones(n)
+        self.thrust_max_n = np.ones(n)
+        self.inertia = np.ones((n, 3))
+        self.k3 = np.zeros((n, 3))
+        self.k4 = np.zeros((n, 3))
+        self.ek_loss_s = np.zeros(n)  # EK_LOSS_S: a standing setpoint needs a fresh fix
+        # the standing setpoint (FROM_* start level, ENU setpoints, yaw); standing False: the
+        # Python control step decides this row's next frame
+        self.standing = np.zeros(n, dtype=np.bool_)
+        self.start = np.zeros(n, dtype=np.int64)
+        self.pos_sp = np.zeros((n, 3))
+        self.vel_sp = np.zeros((n, 3))
+        self.acc_sp = np.zeros((n, 3))
+        self.vel_ff = np.zeros((n, 3))
+        self.acc_ff = np.zeros((n, 3))
+        self.yaw_sp = np.zeros(n)
+        # what step_rows did: the frame it stepped, whether the standing setpoint was flown
+        # (then thrust and torque are the command), the estimate it took
+        self.stepped_frame = np.full(n, -1, dtype=np.int64)
+        self.flown = np.zeros(n, dtype=np.bool_)
+        self.thrust_n = np.zeros(n)
+        self.torque_nm = np.zeros((n, 3))
+        self.est_pv = np.zeros((n, 6))  # [p, v] ENU
+        self.est_quat = np.zeros((n, 4))
+        self.est_rates = np.zeros((n, 3))
+        self.est_healthy = np.zeros(n, dtype=np.bool_)
+        self.est_attitude_ok = np.zeros(n, dtype=np.bool_)
+        self.est_fix_type = np.zeros(n, dtype=np.int64)
+
+    def step_rows(self, rows: np.ndarray, frame: int, t_s: float, dt: float, est) -> None:
+        """The control step of frame `frame` at t_s for `rows`, on the estimator rows `est`
+        (estimator.EstimatorRows)."""
+        _step_rows(
+            rows, frame, t_s, dt, est.x, est.q, est.rates, est.t_pos, est.imu_count,
+            est.fix_type, self.ek_loss_s, self.standing, self.start, self.pos_sp, self.vel_sp,
+            self.acc_sp, self.vel_ff, self.acc_ff, self.yaw_sp, self.gains, self.integ,
+            self.max_tilt_rad, self.mass_kg, self.thrust_max_n, self.inertia, self.k3, self.k4,
+            self.stepped_frame, self.flown, self.thrust_n, self.torque_nm, self.est_pv,
+            self.est_quat, self.est_rates, self.est_healthy, self.est_attitude_ok,
+            self.est_fix_type,
+        )  # fmt: skip
+
+
+@njit(cache=True)
+def _step_rows(
+    rows, frame, t_s, dt, x, q, rates, t_pos, imu_count, fix_type, ek_loss_s, standing, start,
+    pos_sp, vel_sp, acc_sp, vel_ff, acc_ff, yaw_sp, gains, integ, max_tilt_rad, mass_kg,
+    thrust_max_n, inertia, k3, k4, stepped_frame, flown, thrust_out, torque_out, est_pv,
+    est_quat, est_rates, est_healthy, est_attitude_ok, est_fix_type,
+):  # fmt: skip
+    """ControlRows.step_rows: for each row, the estimate's snapshot (what
+    Estimator.estimate gives at t_s), then, if its setpoint stands and the position estimate
+    is healthy, the cascade on it (the same law, on the same numbers, as the Python step's
+    call)."""
+    attitude = np.zeros(3)  # a standing setpoint never starts from an attitude
+    for k in range(rows.shape[0]):
+        i = rows[k]
+        for c in range(6):
+            est_pv[i, c] = x[i, c]
+        for c in range(4):
+            est_quat[i, c] = q[i, c]
+        for c in range(3):
+            est_rates[i, c] = rates[i, c]
+        # no fix yet: t_pos is NaN, and a comparison with NaN is False
+        healthy = t_s - t_pos[i] <= ek_loss_s[i]
+        est_healthy[i] = healthy
+        est_attitude_ok[i] = imu_count[i] > ATTITUDE_OK_IMU_SAMPLES
+        est_fix_type[i] = fix_type[i]
+        stepped_frame[i] = frame
+        flown[i] = standing[i] and healthy
+        if flown[i]:
+            thrust_out[i] = cascade(
+                start[i], est_pv[i, :3], est_pv[i, 3:], est_quat[i], est_rates[i], pos_sp[i],
+                vel_sp[i], acc_sp[i], vel_ff[i], acc_ff[i], yaw_sp[i], attitude, gains[i],
+                integ[i], max_tilt_rad[i], mass_kg[i], thrust_max_n[i], inertia[i], k3[i],
+                k4[i], dt, torque_out[i],
+            )  # fmt: skip
+
+
 def compile_kernels() -> None:
     """Compile (or load from numba's cache) what a control step calls: the cascade (every
     start level is one compilation) and the velocity loop an attitude target's climb rate
@@ -234,3 +326,4 @@ def compile_kernels() -> None:
         20.0, np.ones(3), z, z, 0.01, np.zeros(3),
     )  # fmt: skip
     loop.acceleration_setpoint(z, z, z, 0.01)
+    ControlRows(1).step_rows(np.zeros(1, dtype=np.int64), 0, 0.0, 0.01, EstimatorRows(1))

@@ -41,6 +41,7 @@ ACC_LP_CLIP_M_S2 = 20.0
 MOTION_CAPTURE_SIGMA_M = 0.001  # what the filter takes a motion-capture position's σ for
 GNSS_VELOCITY_SIGMA_M_S = 0.1  # and a GNSS velocity's
 FIX_3D = m.FIX_3D  # a fix that positions (GPS_FIX_TYPE), as the kernels read it
+ATTITUDE_OK_IMU_SAMPLES = 100  # IMU samples before the attitude estimate counts as settled
 
 
 @njit(cache=True)
@@ -456,7 +457,7 @@ class Estimator:
             self.q.copy(),
             self.rates.copy(),
             healthy,
-            int(r.imu_count[i]) > 100,
+            int(r.imu_count[i]) > ATTITUDE_OK_IMU_SAMPLES,
             int(r.fix_type[i]),
         )
 

@@ -16,10 +16,13 @@ from __future__ import annotations
 import threading
 from collections import deque
 
+import numpy as np
+
 from ..bus import messages as m
 from ..bus.keys import agent_key
 from ..bus.session import on_departure
 from ..scenario import Config
+from .control import ControlRows
 from .estimator import EstimatorRows, imu_rows, position_rows
 from .process import Autopilot
 
@@ -58,6 +61,7 @@ class AutopilotHost:
     def __init__(self, cfg: Config, uavs: list[int], *, run: str, gate_agents: bool, cond=None):
         self.queue = _Queue(cond or threading.Condition())
         self.est_rows = EstimatorRows(len(uavs))  # every estimator's state: a row each
+        self.ctl_rows = ControlRows(len(uavs))  # and every vehicle's control state
         self.aps = {
             u: Autopilot(
                 cfg,
@@ -66,10 +70,12 @@ class AutopilotHost:
                 gate_agent=gate_agents,
                 inbox=_Tagged(self.queue, u),
                 estimator_row=(self.est_rows, k),
+                control_row=(self.ctl_rows, k),
             )
             for k, u in enumerate(uavs)
         }
         self.rate = cfg.scenario.world.physics_rate_hz
+        self.dt = 1.0 / cfg.scenario.world.control_rate_hz
         self.run_name = run
         self.gate_agents = gate_agents
         self.subs: list = []
@@ -130,7 +136,13 @@ class AutopilotHost:
 
     def on_clock(self, clock: m.Clock) -> None:
         """The frame's Clock to every autopilot: answered now, or (gated) once its agent
-        has released the step, while `serve` handles what arrives."""
+        has released the step, while `serve` handles what arrives. Those that answer now
+        take their control step together, in one compiled call (control.ControlRows)."""
+        now = [ap.ctl_row for ap in self.aps.values() if ap.answers_now(clock)]
+        if now:
+            self.ctl_rows.step_rows(
+                np.array(now), clock.frame, clock.time_s, self.dt, self.est_rows
+            )
         for ap in self.aps.values():
             ap.on_sample("clock", clock)
 

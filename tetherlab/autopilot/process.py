@@ -26,12 +26,13 @@ from ..model import frames
 from ..runtime.serve import busy_while, compile_turn
 from ..runtime.shell import ProcessShell
 from ..scenario import Config, ConfigError, uav_port
+from .control import ControlRows
 from .control import compile_kernels as compile_control_kernels
-from .estimator import MOTION_CAPTURE_SIGMA_M, Estimator, EstimatorRows
+from .estimator import MOTION_CAPTURE_SIGMA_M, Estimate, Estimator, EstimatorRows
 from .estimator import compile_kernels as compile_estimator_kernels
 from .link import Link, Peer
 from .mission import MissionService, legs_of
-from .modes import SEV_INFO, SEV_WARNING, Target
+from .modes import SEV_INFO, SEV_WARNING, Output, Target
 from .params import scenario_params
 from .telemetry import BUILDERS, TelemetryFrame
 from .vehicle import Vehicle
@@ -127,6 +128,7 @@ class Autopilot(ProcessShell):
         gate_agent: bool = False,
         inbox=None,
         estimator_row: tuple[EstimatorRows, int] | None = None,
+        control_row: tuple[ControlRows, int] | None = None,
     ):
         sc = cfg.scenario
         ap = sc.autopilot
@@ -151,8 +153,16 @@ class Autopilot(ProcessShell):
         # a host's autopilots: rows of one set of arrays, stepped together (host.py)
         self.est = Estimator(self.params, *(estimator_row or ()))
         self.vehicle = Vehicle(
-            self.dialect, cfg.uav.mass_kg, cfg.uav.inertia_kg_m2, cfg.uav.thrust_max_n, self.params
+            self.dialect,
+            cfg.uav.mass_kg,
+            cfg.uav.inertia_kg_m2,
+            cfg.uav.thrust_max_n,
+            self.params,
+            control_row,
         )
+        self.vehicle.estimate_source = self._est
+        self.ctl, self.ctl_row = self.vehicle.rows, self.vehicle.row
+        self._ctl_rows = np.array([self.ctl_row])  # step_rows' argument for this one
         if sc.initial.kind == "airborne":
             self.vehicle.start_airborne(sc.world.ground.height_m)
         self.dt = 1.0 / sc.world.control_rate_hz
@@ -215,6 +225,7 @@ class Autopilot(ProcessShell):
         # world's inbox by a call when the world hosts it (autopilot/host.py)
         self.send_command = lambda cmd: None
         self.clock_est = None
+        self.stepped = False  # a control step has taken a snapshot of the estimate
         self._sender: tuple[int, int] | None = None  # who sent the message being handled
         self.boot_wall = time.time()
 
@@ -300,17 +311,26 @@ class Autopilot(ProcessShell):
             self.last_gnss = msg
 
     def on_clock(self, clock: m.Clock) -> None:
-        if clock.frame == self.frame and self.last_cmd is not None:
-            # the world re-announces a frame (its start-up barrier): the same answer again,
-            # not a second control step (lockstep runs must not depend on how often)
-            self.send_command(self.last_cmd)
-            return
-        if clock.frame < self.frame and clock.frame != 0:
+        if not self.steps_on(clock):
+            if clock.frame == self.frame and self.last_cmd is not None:
+                # the world re-announces a frame (its start-up barrier): the same answer
+                # again, not a second control step (lockstep runs must not depend on how often)
+                self.send_command(self.last_cmd)
             return
         self.frame = clock.frame
         self.t = clock.time_s
-        est = self.clock_est = self.est.estimate(self.t)
-        out = self.vehicle.update(est, self.dt)
+        ctl, k = self.ctl, self.ctl_row
+        if ctl.stepped_frame[k] != clock.frame:  # not stepped with the others (host.py)
+            ctl.step_rows(self._ctl_rows, clock.frame, self.t, self.dt, self.est.rows)
+        ctl.stepped_frame[k] = -1  # taken: a frame number seen again is stepped again
+        self.clock_est = None  # built from the step's snapshot if anyone asks (_est)
+        self.stepped = True
+        if ctl.flown[k]:  # the standing setpoint, flown by the compiled step
+            thrust = float(ctl.thrust_n[k])
+            self.vehicle.flew_standing(self.t, thrust)
+            out = Output(True, thrust, ctl.torque_nm[k])
+        else:
+            out = self.vehicle.update(self._est(), self.dt)
         if out.armed and out.thrust_n > 0:
             wrench = np.empty(4)  # [thrust, torques]; not np.array([t, *torque]): 3 µs
             wrench[0], wrench[1:] = out.thrust_n, out.torque_nm
@@ -324,7 +344,7 @@ class Autopilot(ProcessShell):
             self.vehicle.reached.clear()
             self._mission_current(None)
         # telemetry first: it is on its way to the agent before the world can go on
-        self._telemetry(est)
+        self._telemetry()
         for sev, text in self.vehicle.texts:
             self.statustext(sev, text)
         self.vehicle.texts.clear()
@@ -332,10 +352,36 @@ class Autopilot(ProcessShell):
         self.send_command(cmd)
         self.counters["frames"] += 1
 
+    def steps_on(self, clock: m.Clock) -> bool:
+        """Whether `clock` is answered by a control step (not a frame answered already)."""
+        if clock.frame == self.frame and self.last_cmd is not None:
+            return False
+        return not (clock.frame < self.frame and clock.frame != 0)
+
+    def answers_now(self, clock: m.Clock) -> bool:
+        """Whether `clock`, given now, is answered at once by a control step."""
+        return self._gate_open(clock) and self.steps_on(clock)
+
     def _est(self):
-        """The estimate of the last control step: what MAVLink requests act on. (The live
-        estimator may already hold samples of the next frame, depending on arrival timing.)"""
-        return self.clock_est if self.clock_est is not None else self.est.estimate(self.t)
+        """The estimate of the last control step: what MAVLink requests act on (the
+        snapshot the step took: the live estimator may already hold samples of the next
+        frame, depending on arrival timing); before any step, the live one."""
+        if self.clock_est is None:
+            if not self.stepped:
+                return self.est.estimate(self.t)
+            c, k = self.ctl, self.ctl_row
+            pv = c.est_pv[k]
+            self.clock_est = Estimate(
+                self.t,
+                pv[:3].copy(),
+                pv[3:].copy(),
+                c.est_quat[k].copy(),
+                c.est_rates[k].copy(),
+                bool(c.est_healthy[k]),
+                bool(c.est_attitude_ok[k]),
+                int(c.est_fix_type[k]),
+            )
+        return self.clock_est
 
     # ---- the agent gate (lockstep with the onboard computer) -----------------------------
 
@@ -373,7 +419,7 @@ class Autopilot(ProcessShell):
     def statustext(self, severity: int, text: str) -> None:
         self.link.send(ml.MAVLink_statustext_message(severity, text.encode()[:50]))
 
-    def _telemetry(self, est) -> None:
+    def _telemetry(self) -> None:
         """Each client's streams at its own rates (a TCP client is like a serial port of
         ArduPilot's: what one asks for changes nobody else's); a message due for several
         is built once."""
@@ -401,6 +447,7 @@ class Autopilot(ProcessShell):
                 (next_due[n] for n, interval in peer.intervals.items() if interval > 0),
                 default=math.inf,
             )
+        est = self._est()
         with self.link.batch():
             for name, peers in due.items():
                 msg = self.build(name, est)

@@ -22,6 +22,7 @@ from .control import (
     FROM_ATTITUDE,
     FROM_POSITION,
     FROM_VELOCITY,
+    ControlRows,
     G,
     PositionLoop,
     cascade,
@@ -43,24 +44,47 @@ from .modes import (
     Target,
 )
 
+_LAZY = object()  # last_est: the estimate of the last step, built when first asked for
+
 
 class Vehicle:
     """One built-in autopilot's flight logic: its state (armed, mode, home, target, mission),
-    the requests a MAVLink command makes, and `update`, the control step."""
+    the requests a MAVLink command makes, and `update`, the control step.
+
+    Standing setpoints. Holding a position (LOITER, or GUIDED / OFFBOARD on a position
+    target), a mode's step is the same every frame until a request, a failsafe or one of
+    its timers changes it: `update` then leaves the setpoint standing in its control row
+    (control.ControlRows), and the rows' compiled step flies it, frame after frame, for
+    every UAV at once, without calling `update` again (`flew_standing` keeps the state
+    `update` would have). Every request takes the setpoint down (`_changed`), and so does an
+    unhealthy position estimate (the failsafe's check runs in the compiled step)."""
 
     def __init__(
-        self, dialect: Dialect, mass_kg: float, inertia_kg_m2, thrust_max_n: float, params
+        self,
+        dialect: Dialect,
+        mass_kg: float,
+        inertia_kg_m2,
+        thrust_max_n: float,
+        params,
+        control_row: tuple[ControlRows, int] | None = None,
     ):
         self.dialect = dialect
-        self.mass = float(mass_kg)
-        self.inertia = np.asarray(inertia_kg_m2, float)
-        self.thrust_max = float(thrust_max_n)
         self.params = params
+        self.rows, self.row = control_row or (ControlRows(1), 0)
+        r, k = self.rows, self.row
+        self.mass = r.mass_kg[k] = float(mass_kg)
+        r.inertia[k] = inertia_kg_m2
+        self.inertia = r.inertia[k]
+        self.thrust_max = r.thrust_max_n[k] = float(thrust_max_n)
+        # the estimate requests act on: the last step's (Autopilot sets the source of a
+        # standing step's, built only if asked for)
+        self._last_est = None
+        self.estimate_source = None
         self.armed = False
         self.mode: FlightMode = MODES[dialect.boot_behaviour](self)
         self.custom_mode = dialect.custom_mode(self.behaviour)
         self.landed_state = ON_GROUND
-        self.loop = PositionLoop()
+        self.loop = PositionLoop(gains=r.gains[k], integ=r.integ[k])  # views of the row
         self.target: Target | None = None
         self.hold_pos: np.ndarray | None = None
         self.hold_yaw = 0.0
@@ -73,7 +97,6 @@ class Vehicle:
         self.est_lost_since: float | None = None
         self.low_thrust_since: float | None = None
         self.last_thrust = 0.0
-        self.last_est: Estimate | None = None
         self.awaiting_estimate = False  # airborne start, before the first good estimate
         self.ground_z = 0.0
         self.legs: list[Leg] = []  # AUTO: what is left of the mission, the current first
@@ -83,10 +106,48 @@ class Vehicle:
         self.setpoint = None  # the last (pos, vel, acc, yaw) flown, ENU, for feedback
         self.set_gains()
 
+    @property
+    def last_est(self) -> Estimate | None:
+        if self._last_est is _LAZY:
+            self._last_est = self.estimate_source()
+        return self._last_est
+
+    @last_est.setter
+    def last_est(self, est: Estimate | None) -> None:
+        self._last_est = est
+
+    def _changed(self) -> None:
+        """A request or a parameter changed what the next step flies: no setpoint stands."""
+        self.rows.standing[self.row] = False
+
+    def _stands(self, step: Setpoint) -> bool:
+        """Whether this step's setpoint is what the mode flies every step from now on, until
+        a request, a failsafe or a timer changes it: holding a position in the air (LOITER;
+        GUIDED / OFFBOARD on a position target, which never times out, or on none while no
+        target went stale), with no yaw rate to integrate and no attitude target."""
+        if self.landed_state != IN_AIR or step.att is not None:
+            return False
+        if self.behaviour == "hold":
+            return True
+        if self.behaviour != "offboard":
+            return False
+        tgt = self.target
+        if tgt is None:
+            return self.stale_since is None
+        return tgt.pos is not None and tgt.att_quat is None and tgt.yaw_rate is None
+
+    def flew_standing(self, t_s: float, thrust_n: float) -> None:
+        """The rows' compiled step flew this vehicle's standing setpoint at t_s: what
+        `update` would have kept of that step."""
+        self.t = t_s
+        self._last_est = _LAZY
+        self.last_thrust = thrust_n
+
     def start_airborne(self, ground_z_m: float) -> None:
         """Boot flying (the paper's simulation starts in the air): armed, in the offboard
         mode, holding where the first good estimate puts it, home on the ground below. Until
         that estimate, hover level on the model's thrust."""
+        self._changed()
         self.armed = True
         self.behaviour = "offboard"
         self.custom_mode = self.dialect.custom_mode("offboard")
@@ -109,6 +170,7 @@ class Vehicle:
     def set_gains(self) -> None:
         """The control laws' gains and limits from the parameter table (again after every
         PARAM_SET)."""
+        self._changed()
         p = self.params
         self.loop.gains[:] = [
             p["PSC_POSXY_P"],
@@ -122,9 +184,12 @@ class Vehicle:
             p["WPNAV_SPEED_DN"] / 100,
             p["WPNAV_ACCEL"] / 100,
         ]
-        self.k3 = np.array([p["ATC_RAT_RLL_K3"], p["ATC_RAT_PIT_K3"], p["ATC_RAT_YAW_K3"]])
-        self.k4 = np.array([p["ATC_ANG_RLL_K4"], p["ATC_ANG_PIT_K4"], p["ATC_ANG_YAW_K4"]])
-        self.max_tilt_rad = math.radians(p["ANGLE_MAX"] / 100)
+        r, k = self.rows, self.row
+        r.k3[k] = (p["ATC_RAT_RLL_K3"], p["ATC_RAT_PIT_K3"], p["ATC_RAT_YAW_K3"])
+        r.k4[k] = (p["ATC_ANG_RLL_K4"], p["ATC_ANG_PIT_K4"], p["ATC_ANG_YAW_K4"])
+        self.k3, self.k4 = r.k3[k], r.k4[k]
+        self.max_tilt_rad = r.max_tilt_rad[k] = math.radians(p["ANGLE_MAX"] / 100)
+        r.ek_loss_s[k] = p["EK_LOSS_S"]
 
     @property
     def flying(self) -> bool:
@@ -141,6 +206,7 @@ class Vehicle:
     @behaviour.setter
     def behaviour(self, behaviour: str) -> None:
         """The mode switched without a request's side effects (GUIDED after its take-off)."""
+        self._changed()
         self.mode = MODES[behaviour](self)
 
     # ---- requests (each returns None if accepted, else the reason) ----------------------
@@ -161,6 +227,7 @@ class Vehicle:
         self.mode.enter(est)
 
     def set_mode(self, custom_mode: int) -> str | None:
+        self._changed()
         behaviour = self.dialect.behaviour(custom_mode)
         if behaviour is None:
             return f"mode {self.dialect.mode_name(custom_mode)} not supported"
@@ -176,6 +243,7 @@ class Vehicle:
 
     def load_mission(self, legs: list[Leg]) -> None:
         """The legs AUTO flies from now (a new mission, or a new current item)."""
+        self._changed()
         self.legs = list(legs)
         self.leg_arrived_t = None
         self.mission_seq = legs[0].seq if legs else None
@@ -184,6 +252,7 @@ class Vehicle:
 
     def reposition(self, pos_enu: np.ndarray) -> str | None:
         """DO_REPOSITION: go to and hold a position (ArduPilot: in GUIDED; PX4: AUTO.LOITER)."""
+        self._changed()
         if not self.flying:
             return "Reposition: not flying"
         if self.dialect.reposition_in_offboard:
@@ -197,6 +266,7 @@ class Vehicle:
         return reason
 
     def arm(self, est: Estimate, force: bool = False) -> str | None:
+        self._changed()
         if self.armed:
             return None
         if not force and self.params["ARMING_CHECK"]:
@@ -221,6 +291,7 @@ class Vehicle:
         return self.home is not None and est.pos_enu_m[2] - self.home[2] > 0.5
 
     def disarm(self, force: bool = False) -> str | None:
+        self._changed()
         if self.flying and not force:
             return "Disarm: still flying (land first or force)"
         self.armed = False
@@ -231,6 +302,7 @@ class Vehicle:
 
     def takeoff(self, alt_rel_m: float | None) -> str | None:
         """Climb alt_rel_m above home (None: the dialect's default altitude)."""
+        self._changed()
         if not self.armed:
             return "Takeoff: not armed"
         # ArduCopter takes off in GUIDED, on the command
@@ -257,6 +329,7 @@ class Vehicle:
         return None
 
     def land(self) -> str | None:
+        self._changed()
         if not self.armed:
             return "Land: not armed"
         self.enter("land")
@@ -265,6 +338,7 @@ class Vehicle:
 
     def set_target(self, tgt: Target) -> str | None:
         """A SET_POSITION_TARGET / SET_ATTITUDE_TARGET setpoint (already in ENU)."""
+        self._changed()
         for name in ("pos", "vel", "acc", "att_quat"):
             v = getattr(tgt, name)
             if v is not None and not np.all(np.isfinite(v)):
@@ -341,13 +415,33 @@ class Vehicle:
                 return Output(True, 0.0, np.zeros(3))
         pos = est.pos_enu_m
         sp = Setpoint(pos=self.hold_pos if self.hold_pos is not None else pos, yaw=self.hold_yaw)
-        step = self.mode.run(est, dt, sp)
+        mode = self.mode
+        step = mode.run(est, dt, sp)
         if isinstance(step, Output):
             return step
         self.setpoint = (step.pos, step.vel, step.acc, step.yaw)
+        # a step that switched the mode (a take-off done) is not what the new mode flies
+        self._leave_standing(step if self.mode is mode else None)
         return self._cascade(
             est, step.pos, step.vel, step.acc, step.vel_ff, step.att, step.yaw, dt, step.acc_ff
         )
+
+    def _leave_standing(self, step: Setpoint | None) -> None:
+        """This step's setpoint into the control row, standing if it `_stands` (the start
+        level as _cascade picks it: an acceleration before a velocity before a position)."""
+        r, k = self.rows, self.row
+        r.standing[k] = stands = step is not None and self._stands(step)
+        if not stands:
+            return
+        if step.acc is not None:
+            r.start[k] = FROM_ACCELERATION
+        elif step.vel is not None:
+            r.start[k] = FROM_VELOCITY
+        else:
+            r.start[k] = FROM_POSITION
+        r.pos_sp[k], r.vel_sp[k], r.acc_sp[k] = vec3(step.pos), vec3(step.vel), vec3(step.acc)
+        r.vel_ff[k], r.acc_ff[k] = vec3(step.vel_ff), vec3(step.acc_ff)
+        r.yaw_sp[k] = float(step.yaw)
 
     # ---- what the modes share ---------------------------------------------------------
 
