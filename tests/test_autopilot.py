@@ -249,65 +249,78 @@ def _set_estimate_row(rows, i, t, rng, t_pos):
 def test_a_standing_setpoint_flies_as_the_python_step_would():
     # Row 0 takes the rows' compiled step whenever its setpoint stands; row 1 is the
     # independent reference, Vehicle.update on every frame. Same estimates, same requests:
-    # the same command, integrator and state, to the last bit, through a new target, a
-    # yaw-rate target (which never stands), an estimate gone stale (the EKF failsafe) and
-    # the landing after it.
+    # the same command, integrator and state, to the last bit, through position targets, a
+    # yaw-rate target (which never stands), an acceleration and a velocity target (standing
+    # until GUID_TIMEOUT, their hold position following the estimate), an estimate gone
+    # stale (the EKF failsafe) and the landing after it.
     from tetherlab.autopilot.control import ControlRows
     from tetherlab.autopilot.estimator import EstimatorRows
 
+    params = Params({"GUID_TIMEOUT": 1.0, "FS_GUID_LAND_S": 0.0})
     ctl, er = ControlRows(2), EstimatorRows(2)
     fast, ref = (
-        Vehicle(PX4, 1.2, [0.01, 0.01, 0.02], 25.0, Params(), control_row=(ctl, i)) for i in (0, 1)
+        Vehicle(PX4, 1.2, [0.01, 0.01, 0.02], 25.0, params, control_row=(ctl, i)) for i in (0, 1)
     )
     for v in (fast, ref):
         v.start_airborne(-2.0)
+    requests = {
+        300: Target(0.0, pos=np.array([0.5, -0.2, 1.5])),
+        500: Target(0.0, pos=np.array([0.0, 0.3, 1.2]), yaw=0.4),
+        600: Target(0.0, pos=np.array([0.1, 0.3, 1.2]), yaw_rate=0.2),
+        700: Target(0.0, pos=np.array([0.1, 0.0, 1.0])),
+        800: Target(0.0, acc=np.array([0.2, -0.1, 0.05])),  # times out at frame 1000
+        1100: Target(0.0, vel=np.array([0.3, 0.0, -0.1])),  # times out at frame 1300
+    }
     rng_a, rng_b = np.random.default_rng(7), np.random.default_rng(7)
     dt, flown, t_pos = 0.005, 0, 0.0
-    for frame in range(1200):
+    for frame in range(1700):
         t = frame * dt
-        if t < 4.0:
-            t_pos = t  # fixes arrive; from 4 s on none does (EK_LOSS_S later: failsafe)
+        if t < 7.0:
+            t_pos = t  # fixes arrive; from 7 s on none does (EK_LOSS_S later: failsafe)
         _set_estimate_row(er, 0, t, rng_a, t_pos)
         _set_estimate_row(er, 1, t, rng_b, t_pos)
-        for v in (fast, ref):  # requests, as MAVLink brings them
-            if frame == 300:
-                assert v.set_target(Target(t, pos=np.array([0.5, -0.2, 1.5]))) is None
-            if frame == 500:
-                assert v.set_target(Target(t, pos=np.array([0.0, 0.3, 1.2]), yaw=0.4)) is None
-            if frame == 600:
-                assert v.set_target(Target(t, pos=np.array([0.1, 0.3, 1.2]), yaw_rate=0.2)) is None
-            if frame == 700:
-                assert v.set_target(Target(t, pos=np.array([0.1, 0.0, 1.0]))) is None
+        if frame in requests:  # as MAVLink brings them, stamped now
+            for v in (fast, ref):
+                tgt = requests[frame]
+                assert (
+                    v.set_target(Target(t, tgt.pos, tgt.vel, tgt.acc, tgt.yaw, tgt.yaw_rate))
+                    is None
+                )
         ctl.standing[1] = False  # the reference: snapshot only, always the Python step
         ctl.step_rows(np.array([0, 1]), frame, t, dt, er)
-        snap = Estimate(
-            t, ctl.est_pv[1, :3].copy(), ctl.est_pv[1, 3:].copy(), ctl.est_quat[1].copy(),
-            ctl.est_rates[1].copy(), bool(ctl.est_healthy[1]), bool(ctl.est_attitude_ok[1]),
-            int(ctl.est_fix_type[1]),
-        )  # fmt: skip
-        assert snap.healthy == (t - t_pos <= Params()["EK_LOSS_S"])
-        want = ref.update(snap, dt)
+        snaps = [
+            Estimate(
+                t,
+                ctl.est_pv[i, :3].copy(),
+                ctl.est_pv[i, 3:].copy(),
+                ctl.est_quat[i].copy(),
+                ctl.est_rates[i].copy(),
+                bool(ctl.est_healthy[i]),
+                bool(ctl.est_attitude_ok[i]),
+                int(ctl.est_fix_type[i]),
+            )  # fmt: skip
+            for i in (0, 1)
+        ]
+        assert snaps[1].healthy == (t - t_pos <= params["EK_LOSS_S"])
+        want = ref.update(snaps[1], dt)
         if ctl.flown[0]:
             flown += 1
             fast.flew_standing(t, float(ctl.thrust_n[0]))
             got_thrust, got_torque = float(ctl.thrust_n[0]), ctl.torque_nm[0]
         else:
-            snap0 = Estimate(
-                t, ctl.est_pv[0, :3].copy(), ctl.est_pv[0, 3:].copy(), ctl.est_quat[0].copy(),
-                ctl.est_rates[0].copy(), bool(ctl.est_healthy[0]), bool(ctl.est_attitude_ok[0]),
-                int(ctl.est_fix_type[0]),
-            )  # fmt: skip
-            got = fast.update(snap0, dt)
+            got = fast.update(snaps[0], dt)
             got_thrust, got_torque = got.thrust_n, got.torque_nm
         assert got_thrust == want.thrust_n, frame
         if want.torque_nm is not None:
             assert np.array_equal(got_torque, want.torque_nm), frame
         assert np.array_equal(ctl.integ[0], ctl.integ[1]), frame
-        assert (fast.behaviour, fast.landed_state, fast.armed) == (
-            ref.behaviour,
-            ref.landed_state,
-            ref.armed,
-        ), frame
-    assert ref.behaviour == "land"  # the failsafe came, in both
+        state = lambda v: (v.behaviour, v.landed_state, v.armed, v.stale_since, v.hold_yaw)  # noqa: E731
+        assert state(fast) == state(ref), frame
+        if frame % 7 == 0:  # (asking resolves it: not every frame, so that both ways run)
+            assert np.array_equal(fast.hold_pos, ref.hold_pos), frame
+    texts = [text for _, text in ref.texts]
+    assert [text for _, text in fast.texts] == texts
+    assert texts.count("Guided timeout: braking, holding") == 2  # the two timeouts, in both
+    assert ref.behaviour == "land"  # and the failsafe
     # most frames were the compiled step's; a yaw rate, the failsafe and the landing not
-    assert 700 < flown < 1100, flown
+    assert 1000 < flown < 1500, flown

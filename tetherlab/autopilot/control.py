@@ -252,6 +252,14 @@ class ControlRows:
         self.vel_ff = np.zeros((n, 3))
         self.acc_ff = np.zeros((n, 3))
         self.yaw_sp = np.zeros(n)
+        # it stands while t - since_s <= limit_s (an offboard velocity or acceleration
+        # target's GUID_TIMEOUT; inf: for good)
+        self.since_s = np.zeros(n)
+        self.limit_s = np.full(n, np.inf)
+        # the hold position follows the estimate (as offboard's velocity and acceleration
+        # targets have it): each step flown writes its estimated position here
+        self.hold_follows = np.zeros(n, dtype=np.bool_)
+        self.hold_pos = np.zeros((n, 3))
         # what step_rows did: the frame it stepped, whether the standing setpoint was flown
         # (then thrust and torque are the command), the estimate it took
         self.stepped_frame = np.full(n, -1, dtype=np.int64)
@@ -271,7 +279,8 @@ class ControlRows:
         _step_rows(
             rows, frame, t_s, dt, est.x, est.q, est.rates, est.t_pos, est.imu_count,
             est.fix_type, self.ek_loss_s, self.standing, self.start, self.pos_sp, self.vel_sp,
-            self.acc_sp, self.vel_ff, self.acc_ff, self.yaw_sp, self.gains, self.integ,
+            self.acc_sp, self.vel_ff, self.acc_ff, self.yaw_sp, self.since_s, self.limit_s,
+            self.hold_follows, self.hold_pos, self.gains, self.integ,
             self.max_tilt_rad, self.mass_kg, self.thrust_max_n, self.inertia, self.k3, self.k4,
             self.stepped_frame, self.flown, self.thrust_n, self.torque_nm, self.est_pv,
             self.est_quat, self.est_rates, self.est_healthy, self.est_attitude_ok,
@@ -282,14 +291,15 @@ class ControlRows:
 @njit(cache=True)
 def _step_rows(
     rows, frame, t_s, dt, x, q, rates, t_pos, imu_count, fix_type, ek_loss_s, standing, start,
-    pos_sp, vel_sp, acc_sp, vel_ff, acc_ff, yaw_sp, gains, integ, max_tilt_rad, mass_kg,
+    pos_sp, vel_sp, acc_sp, vel_ff, acc_ff, yaw_sp, since_s, limit_s, hold_follows, hold_pos,
+    gains, integ, max_tilt_rad, mass_kg,
     thrust_max_n, inertia, k3, k4, stepped_frame, flown, thrust_out, torque_out, est_pv,
     est_quat, est_rates, est_healthy, est_attitude_ok, est_fix_type,
 ):  # fmt: skip
     """ControlRows.step_rows: for each row, the estimate's snapshot (what
-    Estimator.estimate gives at t_s), then, if its setpoint stands and the position estimate
-    is healthy, the cascade on it (the same law, on the same numbers, as the Python step's
-    call)."""
+    Estimator.estimate gives at t_s), then, if its setpoint stands, has not timed out and
+    the position estimate is healthy, the cascade on it (the same law, on the same numbers,
+    as the Python step's call)."""
     attitude = np.zeros(3)  # a standing setpoint never starts from an attitude
     for k in range(rows.shape[0]):
         i = rows[k]
@@ -305,8 +315,11 @@ def _step_rows(
         est_attitude_ok[i] = imu_count[i] > ATTITUDE_OK_IMU_SAMPLES
         est_fix_type[i] = fix_type[i]
         stepped_frame[i] = frame
-        flown[i] = standing[i] and healthy
+        flown[i] = standing[i] and healthy and not t_s - since_s[i] > limit_s[i]
         if flown[i]:
+            if hold_follows[i]:
+                for c in range(3):
+                    hold_pos[i, c] = x[i, c]
             thrust_out[i] = cascade(
                 start[i], est_pv[i, :3], est_pv[i, 3:], est_quat[i], est_rates[i], pos_sp[i],
                 vel_sp[i], acc_sp[i], vel_ff[i], acc_ff[i], yaw_sp[i], attitude, gains[i],

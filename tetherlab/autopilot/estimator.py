@@ -465,38 +465,53 @@ class Estimator:
 # ---- every UAV of one sensor's sample at once (the world's hosted autopilots) --------------
 
 
-def imu_rows(estimators: list[Estimator], rows: EstimatorRows, columns, sample_rows, t_s):
-    """Estimator k takes row sample_rows[k] of an IMU sample's columns (world/sensors.py
-    Samples) at t_s, all in one compiled call."""
+def imu_rows(
+    estimators: list[Estimator], rows: EstimatorRows, columns, sample_rows, t_s, est_rows=None
+):
+    """Estimator k (row est_rows[k] of `rows`: by default its own) takes row sample_rows[k]
+    of an IMU sample's columns (world/sensors.py Samples) at t_s, all in one compiled call."""
     accel, mag = columns["accel_flu_m_s2"], columns["mag_flu_gauss"]
     first = rows.first
+    if est_rows is None:
+        est_rows = np.array([e.row for e in estimators])
+    sample_rows = np.asarray(sample_rows)
     count = _imu_samples(
-        np.array([e.row for e in estimators]), np.array(sample_rows), t_s, rows.q,
-        rows.gyro_bias, rows.rates, rows.x, rows.P, rows.acc_world_lp, rows.prev_vel,
-        rows.t_imu, rows.imu_count, rows.gains, columns["gyro_flu_rad_s"], accel, mag,
-        EARTH_FIELD_ENU_GAUSS, first,
+        est_rows, sample_rows, t_s, rows.q, rows.gyro_bias, rows.rates, rows.x, rows.P,
+        rows.acc_world_lp, rows.prev_vel, rows.t_imu, rows.imu_count, rows.gains,
+        columns["gyro_flu_rad_s"], accel, mag, EARTH_FIELD_ENU_GAUSS, first,
     )  # fmt: skip
     for k in first[:count].tolist():
         j = sample_rows[k]
         estimators[k].first_imu(accel[j], mag[j], t_s)
 
 
-def position_rows(estimators, rows: EstimatorRows, stream: str, columns, sample_rows, t_s):
-    """Estimator k takes row sample_rows[k] of a position sample at t_s (motion capture's
-    poses: position and attitude, σ MOTION_CAPTURE_SIGMA_M; a GNSS fix: position,
-    velocity, accuracies, fix type), all in one compiled call."""
+_MOCAP_COLUMNS: dict[int, tuple] = {}  # by rows: motion capture's constant accuracy columns
+
+
+def position_rows(
+    estimators, rows: EstimatorRows, stream: str, columns, sample_rows, t_s, est_rows=None
+):
+    """Estimator k (row est_rows[k] of `rows`: by default its own) takes row sample_rows[k]
+    of a position sample at t_s (motion capture's poses: position and attitude, σ
+    MOTION_CAPTURE_SIGMA_M; a GNSS fix: position, velocity, accuracies, fix type), all in
+    one compiled call."""
     pos = columns["pos_enu_m"]
     n = pos.shape[0]
     mocap = stream == "optitrack"
     if mocap:
-        sigma = np.full(n, MOTION_CAPTURE_SIGMA_M)
-        gnss = (sigma, sigma, np.full(n, m.FIX_3D), pos)  # no velocity: unread
+        const = _MOCAP_COLUMNS.get(n)
+        if const is None:
+            sigma = np.full(n, MOTION_CAPTURE_SIGMA_M)
+            const = _MOCAP_COLUMNS[n] = (sigma, sigma, np.full(n, m.FIX_3D))
+        gnss = (*const, pos)  # no velocity: unread
         quat = columns["quat"]
     else:
         gnss = (columns["h_acc_m"], columns["v_acc_m"], columns["fix_type"], columns["vel_enu_m_s"])
         quat = pos  # no attitude: unread
+    if est_rows is None:
+        est_rows = np.array([e.row for e in estimators])
     _position_samples(
-        np.array([e.row for e in estimators]), np.array(sample_rows), t_s, rows.x, rows.P,
+        est_rows, np.asarray(sample_rows), t_s, rows.x, rows.P,
         rows.q, rows.t_pos, rows.have_pos, rows.fix_type, pos, gnss[0], gnss[1], gnss[2],
         not mocap, gnss[3], GNSS_VELOCITY_SIGMA_M_S**2, mocap, quat,
     )  # fmt: skip

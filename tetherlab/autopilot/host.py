@@ -79,6 +79,7 @@ class AutopilotHost:
         self.run_name = run
         self.gate_agents = gate_agents
         self.subs: list = []
+        self._routes: dict[tuple, tuple] = {}  # on_samples': (stream, rows) -> _route's
 
     @property
     def uavs(self) -> list[int]:
@@ -119,20 +120,35 @@ class AutopilotHost:
     def on_samples(self, stream: str, samples, rows: list[int]) -> None:
         """A sensor's sample (world/sensors.py Samples) for the UAVs at `rows` (UAV - 1), as
         the world measured it (no encoding on the way)."""
-        aps = [self.aps[j + 1] for j in rows]
+        key = (stream, tuple(rows))
+        route = self._routes.get(key)
+        if route is None:
+            if len(self._routes) > 256:  # dropouts make many subsets: keep the recent ones
+                self._routes.clear()
+            route = self._routes[key] = self._route(stream, rows)
+        aps, ests, est_rows, sample_rows = route
         t_s = samples.step / self.rate
         if stream == "imu":
-            imu_rows([ap.est for ap in aps], self.est_rows, samples.columns, rows, t_s)
+            imu_rows(ests, self.est_rows, samples.columns, sample_rows, t_s, est_rows)
             return
         if stream in ("rtk", "gps"):  # what GPS_RAW_INT reports
             for ap, j in zip(aps, rows, strict=True):
                 ap.last_gnss = samples.message(j)
-        fixed = [
-            (ap.est, j) for ap, j in zip(aps, rows, strict=True) if ap.position_source == stream
-        ]
-        if fixed:
-            ests, mine = zip(*fixed, strict=True)
-            position_rows(list(ests), self.est_rows, stream, samples.columns, list(mine), t_s)
+        if ests:
+            position_rows(ests, self.est_rows, stream, samples.columns, sample_rows, t_s, est_rows)
+
+    def _route(self, stream: str, rows: list[int]) -> tuple:
+        """Who of `rows` takes a sample of `stream`, as on_samples hands it on: the
+        autopilots, the estimators (all for the IMU; those that position on it otherwise),
+        their rows in EstimatorRows and in the sample."""
+        aps = [self.aps[j + 1] for j in rows]
+        taking = [
+            (ap, j) for ap, j in zip(aps, rows, strict=True)
+            if stream == "imu" or ap.position_source == stream
+        ]  # fmt: skip
+        ests = [ap.est for ap, _ in taking]
+        est_rows = np.array([e.row for e in ests], dtype=np.int64)
+        return aps, ests, est_rows, np.array([j for _, j in taking], dtype=np.int64)
 
     def on_clock(self, clock: m.Clock) -> None:
         """The frame's Clock to every autopilot: answered now, or (gated) once its agent

@@ -45,6 +45,7 @@ from .modes import (
 )
 
 _LAZY = object()  # last_est: the estimate of the last step, built when first asked for
+_ROW = object()  # hold_pos: the control row's, where the rows' step left it
 
 
 class Vehicle:
@@ -86,7 +87,8 @@ class Vehicle:
         self.landed_state = ON_GROUND
         self.loop = PositionLoop(gains=r.gains[k], integ=r.integ[k])  # views of the row
         self.target: Target | None = None
-        self.hold_pos: np.ndarray | None = None
+        self._hold_pos: np.ndarray | None = None
+        self._hold_follows = False  # the standing setpoint's hold position follows the estimate
         self.hold_yaw = 0.0
         self.home: np.ndarray | None = None
         self.takeoff_z: float | None = None
@@ -116,15 +118,26 @@ class Vehicle:
     def last_est(self, est: Estimate | None) -> None:
         self._last_est = est
 
+    @property
+    def hold_pos(self) -> np.ndarray | None:
+        if self._hold_pos is _ROW:  # the last step flown by the rows left it there
+            self._hold_pos = self.rows.hold_pos[self.row].copy()
+        return self._hold_pos
+
+    @hold_pos.setter
+    def hold_pos(self, pos: np.ndarray | None) -> None:
+        self._hold_pos = pos
+
     def _changed(self) -> None:
         """A request or a parameter changed what the next step flies: no setpoint stands."""
         self.rows.standing[self.row] = False
 
     def _stands(self, step: Setpoint) -> bool:
         """Whether this step's setpoint is what the mode flies every step from now on, until
-        a request, a failsafe or a timer changes it: holding a position in the air (LOITER;
-        GUIDED / OFFBOARD on a position target, which never times out, or on none while no
-        target went stale), with no yaw rate to integrate and no attitude target."""
+        a request, a failsafe or a timer changes it: in the air, LOITER, or GUIDED / OFFBOARD
+        on a position, velocity or acceleration target (the last two until GUID_TIMEOUT) or
+        on none while no target went stale; with no yaw rate to integrate and no attitude
+        target."""
         if self.landed_state != IN_AIR or step.att is not None:
             return False
         if self.behaviour == "hold":
@@ -134,7 +147,7 @@ class Vehicle:
         tgt = self.target
         if tgt is None:
             return self.stale_since is None
-        return tgt.pos is not None and tgt.att_quat is None and tgt.yaw_rate is None
+        return tgt.att_quat is None and tgt.yaw_rate is None
 
     def flew_standing(self, t_s: float, thrust_n: float) -> None:
         """The rows' compiled step flew this vehicle's standing setpoint at t_s: what
@@ -142,6 +155,8 @@ class Vehicle:
         self.t = t_s
         self._last_est = _LAZY
         self.last_thrust = thrust_n
+        if self._hold_follows:
+            self._hold_pos = _ROW
 
     def start_airborne(self, ground_z_m: float) -> None:
         """Boot flying (the paper's simulation starts in the air): armed, in the offboard
@@ -431,8 +446,18 @@ class Vehicle:
         level as _cascade picks it: an acceleration before a velocity before a position)."""
         r, k = self.rows, self.row
         r.standing[k] = stands = step is not None and self._stands(step)
+        self._hold_follows = False
         if not stands:
             return
+        tgt = self.target
+        # Offboard's timeout of a target without a position (modes.py), and its hold
+        # position, which such a target moves to the estimate at every step
+        timing = tgt is not None and tgt.times_out
+        r.since_s[k] = tgt.t_s if timing else 0.0
+        r.limit_s[k] = float(self.params["GUID_TIMEOUT"]) if timing else math.inf
+        self._hold_follows = r.hold_follows[k] = (
+            tgt is not None and tgt.pos is None and (tgt.vel is not None or tgt.acc is not None)
+        )
         if step.acc is not None:
             r.start[k] = FROM_ACCELERATION
         elif step.vel is not None:

@@ -292,8 +292,11 @@ class World(ProcessShell):
             theirs = rows if len(mine) == self.n else [j for j in rows if j in mine]
             if theirs:
                 taken += d.on_samples(stream, samples, theirs)
+        if len(taken) == len(rows):  # every row had its taker (a hosted autopilot's IMU)
+            return
         if taken:
-            rows = [j for j in rows if j not in taken]
+            taken_set = set(taken)
+            rows = [j for j in rows if j not in taken_set]
         for j, data in zip(rows, samples.encoded(rows), strict=True):
             pubs[(stream, j + 1)].put(data)
 
