@@ -315,3 +315,37 @@ def test_a_gnss_receiver_that_loses_lock_reports_no_fix():
     # about 1,300 outages: their share's σ about 4 %
     assert len(lost) / len(out) == pytest.approx(p_start / (p_start + p_end), rel=0.12)
     assert all(msg.satellites < 4 and msg.h_acc_m > 1000 for msg in lost)
+
+
+def test_the_compiled_keep_is_the_dropout_the_outage_chain_and_the_faults():
+    # _keep against the same rules in numpy, on random draws: a row is given when the
+    # dropout keeps it and neither an outage (a two-state chain per row) nor a fault has
+    # it; the outage chain moves on every sample's draw.
+    from tetherlab.world.sensors import _keep
+
+    rng = np.random.default_rng(3)
+    n, p_drop, p_start, p_end = 7, 0.2, 0.1, 0.3
+    out_ref = np.zeros(n, bool)
+    out = out_ref.copy()
+    for _ in range(500):
+        u_drop, u_out = rng.random(n), rng.random(n)
+        faulted = rng.random(n) < 0.1
+        out_ref = np.where(out_ref, u_out >= p_end, u_out < p_start)
+        lost = out_ref | faulted
+        want = (u_drop >= p_drop) & ~lost
+        given = np.empty(n, bool)
+        count, n_lost, lost_kept = _keep(u_drop, p_drop, u_out, out, p_start, p_end, faulted, given)
+        assert np.array_equal(out, out_ref) and np.array_equal(given, want)
+        assert (count, n_lost, lost_kept) == (
+            want.sum(),
+            lost.sum(),
+            (lost & (u_drop >= p_drop)).sum(),
+        )
+    # without outages (no draws for them): only the dropout and the faults
+    given, none = np.empty(n, bool), np.zeros(n, bool)
+    u_drop = rng.random(n)
+    assert (
+        _keep(u_drop, p_drop, np.zeros(0), none, p_start, p_end, none, given)[0]
+        == (u_drop >= p_drop).sum()
+    )
+    assert np.array_equal(given, u_drop >= p_drop) and not none.any()

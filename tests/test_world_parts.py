@@ -1,5 +1,6 @@
 """The world's parts apart from its frame loop, without a process: the fault injector
-(world/fault_injector.py) and the record it writes with --record (world/record.py)."""
+(world/fault_injector.py), the record it writes with --record (world/record.py) and its truth
+row (world/truth.py)."""
 
 import json
 from types import SimpleNamespace
@@ -69,3 +70,25 @@ def test_the_record_holds_truth_rows_events_and_the_summary(tmp_path):
     assert json.loads(event)["kind"] == "liftoff"
     end = json.loads((tmp_path / "rec/world_summary.json").read_text())
     assert end["stop_reason"] == "signal SIGINT"
+
+
+def test_the_compiled_truth_row_is_the_message_s_values():
+    # world/truth.py's row against messages.Truth.values() on the same numbers, bit for
+    # bit, with the thrust the message is given (each rotor's maximum times its speed
+    # squared, summed): the bus and truth.csv carry the same numbers either way
+    from tetherlab.bus import messages as m
+    from tetherlab.world import truth
+
+    rng = np.random.default_rng(5)
+    for n in (1, 3, 16):
+        pos, vel, omega = (rng.normal(0, 3, (n, 3)) for _ in range(3))
+        quat = rng.normal(0, 1, (n, 4))
+        speed, tmax = rng.random((n, 4)), rng.uniform(5, 40, n)
+        tension = rng.uniform(0, 30, n)
+        pp, pv, wind = (rng.normal(0, 2, 3) for _ in range(3))
+        out = np.empty(truth.row_length(n))
+        truth.values_into(pos, vel, quat, omega, speed, tmax, tension, pp, pv, wind, out)
+        thrust = (tmax[:, None] * speed**2).sum(axis=1)
+        msg = m.Truth(7, pos, vel, quat, omega, tension, thrust, pp, pv, wind)
+        assert np.array_equal(out, msg.values())
+        assert m.Truth.encode_values(7, n, out) == msg.encode()

@@ -375,12 +375,17 @@ class Truth(Message):
 
     def encode(self, values: np.ndarray | None = None) -> bytes:
         """`values`: this message's values(), if the caller has them already."""
-        n = self.tension_n.shape[0]
-        body = (self.values() if values is None else values).astype("<f8")
+        values = self.values() if values is None else values
+        return self.encode_values(self.step, self.tension_n.shape[0], values)
+
+    @classmethod
+    def encode_values(cls, step: int, n: int, values: np.ndarray) -> bytes:
+        """The message of `n` UAVs at `step` whose values() are `values`, without the
+        message (the world's truth rows: world/truth.py)."""
         return (
-            _HEADER.pack(SCHEMA_VERSION, self.TYPE_ID)
-            + self._HEAD.pack(self.step, n)
-            + body.tobytes()
+            _HEADER.pack(SCHEMA_VERSION, cls.TYPE_ID)
+            + cls._HEAD.pack(step, n)
+            + values.astype("<f8").tobytes()
         )
 
     @classmethod

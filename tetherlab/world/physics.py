@@ -388,6 +388,12 @@ class Physics:
         self._no_impulse = np.zeros(n)
         for a in (self._none_n, self._none_bodies, self._no_impulse):
             a.flags.writeable = False
+        # evaluate's, reused the same way (apart from step's: a step's outputs stay valid)
+        self._dy = np.empty_like(state.y)
+        self._eval = ph.StepOutputs(
+            np.zeros(n), np.zeros((n + 1, 3)), np.zeros(n + 1), self._none_n, self._none_n,
+            self._none_bodies, self._no_impulse,
+        )  # fmt: skip
         self._outputs = ph.StepOutputs(
             self._tension,
             self._accel,
@@ -439,10 +445,9 @@ class Physics:
         return self._outputs
 
     def evaluate(self, rotor_cmd: np.ndarray, wind_m_s=None, force_n=None) -> ph.StepOutputs:
-        """Tensions, accelerations and contacts at the current state (no step)."""
-        p, s = self.p, self.state
-        dy = np.empty_like(s.y)
-        t, a, c = np.zeros(p.n), np.zeros((p.n + 1, 3)), np.zeros(p.n + 1)
+        """Tensions, accelerations and contacts at the current state (no step), valid until
+        the next call (copy what you keep)."""
+        p, s, out = self.p, self.state, self._eval
         ph.derivative(
             s.y,
             p.n,
@@ -452,15 +457,12 @@ class Physics:
             self._per_body(wind_m_s),
             self._no_force if force_n is None else force_n,
             s.engaged,
-            dy,
-            t,
-            a,
-            c,
+            self._dy,
+            out.tension_n,
+            out.accel_m_s2,
+            out.contact_n,
         )
-        # no step: nothing dropped, engaged or flipped (shared, read-only)
-        return ph.StepOutputs(
-            t, a, c, self._none_n, self._none_n, self._none_bodies, self._no_impulse
-        )
+        return out  # no step: nothing dropped, engaged or flipped (shared, read-only)
 
     def break_tether(self, i: int) -> None:
         """Tether i (0-based) parts for good: slack now, and never taut again (a line of

@@ -39,6 +39,7 @@ from ..runtime.shell import ProcessShell
 from ..scenario import Config
 from . import drivers as vehicle_drivers
 from . import kernels as ph
+from . import truth
 from .drivers import Counters, WorldPort, assign
 from .environment import Environment
 from .fault_injector import FaultInjector
@@ -144,6 +145,7 @@ class World(ProcessShell):
         # the wind, turbulence, disturbance and timed forces the bodies meet
         self.env = Environment(cfg, n, self.rate, self.frame_steps, self.seed, self.hold_pos)
         self.truth_every = max(1, self.rate // w.truth_rate_hz)
+        self._truth_values = np.empty(truth.row_length(n))  # each truth row, reused
         self.tick_steps = self.rate // sc.agent.rate_hz
         self.events: list[dict] = []
         # the faults the world injects (a tether that breaks, a sensor that stops), timed
@@ -216,6 +218,7 @@ class World(ProcessShell):
     def _compile_sensors(self) -> None:
         with busy_while("compiling the sensors"):
             compile_sensor_kernels()
+            truth.compile_kernels()
 
     def _next_output_step(self, step: int) -> int:
         """The next step after which the world has something to do: a sensor's sample or
@@ -301,22 +304,21 @@ class World(ProcessShell):
             pubs[(stream, j + 1)].put(data)
 
     def _truth(self, step: int, tension, wind) -> None:
-        s = self.physics.state
-        thrust = self.params.rotor_thrust_max_n[:, None] * s.rotor_speed**2
-        msg = m.Truth(
-            step,
+        s, values = self.physics.state, self._truth_values  # once, for the bus and the record
+        truth.values_into(
             s.uav_pos_m,
             s.uav_vel_m_s,
             s.uav_quat,
             s.uav_omega_rad_s,
+            s.rotor_speed,
+            self.params.rotor_thrust_max_n,
             tension,
-            thrust.sum(axis=1),
             s.payload_pos_m,
             s.payload_vel_m_s,
             wind[-1],  # the wind at the payload
+            values,
         )
-        values = msg.values()  # once, for the bus and the record
-        self.pubs.truth.put(msg.encode(values))
+        self.pubs.truth.put(m.Truth.encode_values(step, self.n, values))
         if self.record is not None:
             self.record.truth_row(step, values)
 

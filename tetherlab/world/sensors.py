@@ -42,17 +42,27 @@ class Samples:
     dropout, not lost to an outage or a fault). A message object is made only for a
     consumer that takes one (`message`); the bus's encodings come from the columns."""
 
-    __slots__ = ("kind", "step", "columns", "given")
+    __slots__ = ("kind", "step", "columns", "given", "_rows")
 
-    def __init__(self, kind: type[m.Message], step: int, columns: dict, given: np.ndarray):
+    def __init__(
+        self,
+        kind: type[m.Message],
+        step: int,
+        columns: dict,
+        given: np.ndarray,
+        rows: list[int] | None = None,
+    ):
         self.kind, self.step, self.columns, self.given = kind, step, columns, given
+        self._rows = rows  # given_rows, if the sensor knows them already
 
     @property
     def per_uav(self) -> bool:
         return self.kind.PER_UAV
 
     def given_rows(self) -> list[int]:
-        return np.flatnonzero(self.given).tolist()
+        if self._rows is None:
+            self._rows = np.flatnonzero(self.given).tolist()
+        return self._rows
 
     def message(self, j: int) -> m.Message:
         """Row j as the sensor's message (a vector field a view of its row, a scalar a
@@ -110,6 +120,28 @@ def _imu_measure(
 
 
 @njit(cache=True)
+def _keep(u_drop, p_drop, u_out, out, p_start, p_end, faulted, given):
+    """Which rows a sample gives (into `given`), and how many: each row kept by the dropout
+    (u_drop >= p_drop), and not lost. A row is lost to an outage (`out`, per row, updated in
+    place when u_out has its draws: an outage starts with p_start a sample and ends with
+    p_end) or to a fault (`faulted`). Returns (rows given, rows lost, rows lost and kept by
+    the dropout): a sensor that reports while it cannot measure (NO_SIGNAL) gives those."""
+    n = given.shape[0]
+    count = lost_count = lost_kept = 0
+    outages = u_out.shape[0] == n
+    for i in range(n):
+        if outages:
+            out[i] = u_out[i] >= p_end if out[i] else u_out[i] < p_start
+        kept = u_drop[i] >= p_drop
+        lost = (outages and out[i]) or faulted[i]
+        given[i] = kept and not lost
+        count += given[i]
+        lost_count += lost
+        lost_kept += lost and kept
+    return count, lost_count, lost_kept
+
+
+@njit(cache=True)
 def _saturate(x, limit):
     return min(max(x, -limit), limit)
 
@@ -140,6 +172,8 @@ def compile_kernels() -> None:
     q, v, z = np.tile([1.0, 0.0, 0.0, 0.0], (1, 1)), np.zeros((1, 3)), np.zeros((5, 1, 3))
     _imu_measure(q, v, v, v, v, z, GRAVITY_VEC_M_S2, EARTH_FIELD_ENU_GAUSS, 0.0, 0.0, 0.0, 0.0, 0.0)
     _pose_measure(v, q, z, 0.0, 0.0)
+    b = np.zeros(1, dtype=np.bool_)
+    _keep(np.zeros(1), 0.0, np.zeros(0), b, 0.0, 0.0, b, b.copy())
 
 
 def gauss_markov(x, decay, z):
@@ -181,6 +215,9 @@ class Sensor:
         # after an outage is the run's without it
         self.faulted: set[int] = set()
         self.faulted_samples: dict[int, int] = {}
+        self._no_draws = np.zeros(0)  # u_out without outages
+        self._none_faulted = np.zeros(self.rows, dtype=bool)
+        self._all_rows = list(range(self.rows))
 
     def sample(self, snap: Snapshot) -> None:
         """Measure (if due), queue for publication after the latency, dropping some."""
@@ -191,30 +228,46 @@ class Sensor:
         self.next_step = -(-k * p // r)
         columns = self.measure(snap)
         rows = self.rows
-        given = self.rng.random(rows) >= self.profile.dropout_prob
-        lost = None
+        # the draws, in this order: the dropout's, then the outage's (a profile with them)
+        u_drop = self.rng.random(rows)
+        u_out = self._no_draws
         if self.p_outage_start > 0:
             if self.out is None:
                 self.out = np.zeros(rows, dtype=bool)
-            u = self.rng.random(rows)
-            self.out = np.where(self.out, u >= self.p_outage_end, u < self.p_outage_start)
-            lost = self.out
+            u_out = self.rng.random(rows)
+        faulted = self._none_faulted
         if self.faulted and self.kind.PER_UAV:
             faulted = np.zeros(rows, dtype=bool)
             for uav in self.faulted:
                 if 1 <= uav <= rows:
                     self.faulted_samples[uav] = self.faulted_samples.get(uav, 0) + 1
                     faulted[uav - 1] = True
-            lost = faulted if lost is None else lost | faulted
-        if lost is not None and lost.any():
-            if self.NO_SIGNAL is None:
-                given &= ~lost
-            else:
-                for name, value in self.NO_SIGNAL.items():
-                    columns[name][lost] = value
-        if given.any():
+        out = self.out if self.out is not None else self._none_faulted
+        given = np.empty(rows, dtype=bool)
+        count, lost, lost_kept = _keep(
+            u_drop,
+            self.profile.dropout_prob,
+            u_out,
+            out,
+            self.p_outage_start,
+            self.p_outage_end,
+            faulted,
+            given,
+        )
+        if lost and self.NO_SIGNAL is not None:
+            # it reports NO_FIX: the rows lost are given all the same (if the dropout kept them)
+            lost_rows = self.out | faulted if self.out is not None else faulted
+            for name, value in self.NO_SIGNAL.items():
+                columns[name][lost_rows] = value
+            given |= lost_rows & (u_drop >= self.profile.dropout_prob)
+            count += lost_kept
+        if count:
+            known = list(self._all_rows) if count == rows else None  # every row given
             self.queue.append(
-                (snap.step + self.latency_steps, Samples(self.kind, snap.step, columns, given))
+                (
+                    snap.step + self.latency_steps,
+                    Samples(self.kind, snap.step, columns, given, known),
+                )
             )
 
     @property
