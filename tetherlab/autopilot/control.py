@@ -264,8 +264,8 @@ class ControlRows:
         # (then thrust and torque are the command), the estimate it took
         self.stepped_frame = np.full(n, -1, dtype=np.int64)
         self.flown = np.zeros(n, dtype=np.bool_)
-        self.thrust_n = np.zeros(n)
-        self.torque_nm = np.zeros((n, 3))
+        self.wrench = np.zeros((n, 4))  # [thrust N, body torques N m]: the command
+        self.thrust_n, self.torque_nm = self.wrench[:, 0], self.wrench[:, 1:]
         self.est_pv = np.zeros((n, 6))  # [p, v] ENU
         self.est_quat = np.zeros((n, 4))
         self.est_rates = np.zeros((n, 3))
@@ -282,7 +282,7 @@ class ControlRows:
             self.acc_sp, self.vel_ff, self.acc_ff, self.yaw_sp, self.since_s, self.limit_s,
             self.hold_follows, self.hold_pos, self.gains, self.integ,
             self.max_tilt_rad, self.mass_kg, self.thrust_max_n, self.inertia, self.k3, self.k4,
-            self.stepped_frame, self.flown, self.thrust_n, self.torque_nm, self.est_pv,
+            self.stepped_frame, self.flown, self.wrench, self.est_pv,
             self.est_quat, self.est_rates, self.est_healthy, self.est_attitude_ok,
             self.est_fix_type,
         )  # fmt: skip
@@ -293,7 +293,7 @@ def _step_rows(
     rows, frame, t_s, dt, x, q, rates, t_pos, imu_count, fix_type, ek_loss_s, standing, start,
     pos_sp, vel_sp, acc_sp, vel_ff, acc_ff, yaw_sp, since_s, limit_s, hold_follows, hold_pos,
     gains, integ, max_tilt_rad, mass_kg,
-    thrust_max_n, inertia, k3, k4, stepped_frame, flown, thrust_out, torque_out, est_pv,
+    thrust_max_n, inertia, k3, k4, stepped_frame, flown, wrench, est_pv,
     est_quat, est_rates, est_healthy, est_attitude_ok, est_fix_type,
 ):  # fmt: skip
     """ControlRows.step_rows: for each row, the estimate's snapshot (what
@@ -320,11 +320,11 @@ def _step_rows(
             if hold_follows[i]:
                 for c in range(3):
                     hold_pos[i, c] = x[i, c]
-            thrust_out[i] = cascade(
+            wrench[i, 0] = cascade(
                 start[i], est_pv[i, :3], est_pv[i, 3:], est_quat[i], est_rates[i], pos_sp[i],
                 vel_sp[i], acc_sp[i], vel_ff[i], acc_ff[i], yaw_sp[i], attitude, gains[i],
                 integ[i], max_tilt_rad[i], mass_kg[i], thrust_max_n[i], inertia[i], k3[i],
-                k4[i], dt, torque_out[i],
+                k4[i], dt, wrench[i, 1:],
             )  # fmt: skip
 
 

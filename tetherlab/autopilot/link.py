@@ -145,6 +145,7 @@ class Link:
             self.enc.signing.link_id = 0
             self.enc.signing.timestamp = self.signing.now()
         self.peers: list[Peer] = []
+        self.peers_added = 0  # counts every peer added: a reader of clients() sees new ones
         self.lock = threading.Lock()
         self._socks: list[socket.socket] = []
         self._closing = False
@@ -174,6 +175,7 @@ class Link:
             peer = Peer(f"udp:{host}:{port}", lambda d, s=s, a=addr: s.sendto(d, a), self.signing)
             with self.lock:
                 self.peers.append(peer)
+                self.peers_added += 1
             threading.Thread(target=self._udp_reader, args=(s, peer, addr), daemon=True).start()
 
     def close(self) -> None:
@@ -202,6 +204,7 @@ class Link:
             peer = Peer(f"tcp:{addr[0]}:{addr[1]}", TcpOut(conn), self.signing)
             with self.lock:
                 self.peers.append(peer)
+                self.peers_added += 1
             self.inbox.put(("peer_open", peer, b""))
             threading.Thread(target=self._tcp_reader, args=(conn, peer), daemon=True).start()
 

@@ -32,7 +32,7 @@ from .estimator import MOTION_CAPTURE_SIGMA_M, Estimate, Estimator, EstimatorRow
 from .estimator import compile_kernels as compile_estimator_kernels
 from .link import Link, Peer
 from .mission import MissionService, legs_of
-from .modes import SEV_INFO, SEV_WARNING, Output, Target
+from .modes import SEV_INFO, SEV_WARNING, Target
 from .params import scenario_params
 from .telemetry import BUILDERS, TelemetryFrame
 from .vehicle import Vehicle
@@ -226,6 +226,10 @@ class Autopilot(ProcessShell):
         self.send_command = lambda cmd: None
         self.clock_est = None
         self.stepped = False  # a control step has taken a snapshot of the estimate
+        # the earliest sim time a stream is due for a client (-inf: look), as of when
+        # link.peers_added was _peers_seen
+        self._telemetry_due = -math.inf
+        self._peers_seen = 0
         self._sender: tuple[int, int] | None = None  # who sent the message being handled
         self.boot_wall = time.time()
 
@@ -326,14 +330,16 @@ class Autopilot(ProcessShell):
         self.clock_est = None  # built from the step's snapshot if anyone asks (_est)
         self.stepped = True
         if ctl.flown[k]:  # the standing setpoint, flown by the compiled step
-            thrust = float(ctl.thrust_n[k])
+            wrench = ctl.wrench[k].copy()  # [thrust, torques]
+            thrust = float(wrench[0])
             self.vehicle.flew_standing(self.t, thrust)
-            out = Output(True, thrust, ctl.torque_nm[k])
         else:
             out = self.vehicle.update(self._est(), self.dt)
-        if out.armed and out.thrust_n > 0:
-            wrench = np.empty(4)  # [thrust, torques]; not np.array([t, *torque]): 3 µs
-            wrench[0], wrench[1:] = out.thrust_n, out.torque_nm
+            thrust = out.thrust_n if out.armed else 0.0
+            if thrust > 0:
+                wrench = np.empty(4)  # not np.array([t, *torque]): 3 µs
+                wrench[0], wrench[1:] = out.thrust_n, out.torque_nm
+        if thrust > 0:
             cmd = m.ActuatorCommand(self.id, clock.frame, m.ACT_WRENCH, wrench)
         else:
             cmd = m.ActuatorCommand(self.id, clock.frame, m.ACT_ROTOR, np.zeros(4))
@@ -424,9 +430,15 @@ class Autopilot(ProcessShell):
         ArduPilot's: what one asks for changes nobody else's); a message due for several
         is built once."""
         t = self.t
+        # most frames nothing is due for anyone (streams run at 1-50 Hz): known without
+        # looking at the clients, until one is added or a stream's interval set
+        if t < self._telemetry_due and self.link.peers_added == self._peers_seen:
+            return
+        self._peers_seen = self.link.peers_added
         peers = self.link.clients()
-        if all(t < peer.first_due for peer in peers):
-            return  # most frames: nothing is due for anyone (streams run at 1-50 Hz)
+        self._telemetry_due = min((peer.first_due for peer in peers), default=math.inf)
+        if t < self._telemetry_due:
+            return
         due: dict[str, list] = {}
         for peer in peers:
             if peer.intervals is None:  # a new client: the default streams
@@ -447,6 +459,7 @@ class Autopilot(ProcessShell):
                 (next_due[n] for n, interval in peer.intervals.items() if interval > 0),
                 default=math.inf,
             )
+        self._telemetry_due = min(peer.first_due for peer in peers)
         est = self._est()
         with self.link.batch():
             for name, peers in due.items():
@@ -454,14 +467,13 @@ class Autopilot(ProcessShell):
                 if msg is not None:
                     self.link.send(msg, only=peers)
 
-    @staticmethod
-    def _default_streams(peer: Peer) -> None:
+    def _default_streams(self, peer: Peer) -> None:
         """Due at once, then on multiples of each interval from sim time 0, whenever the
         client connected: in lockstep a client that connects one frame later (wall-clock
         timing) hears the same frames' telemetry."""
         peer.intervals = dict(DEFAULT_INTERVALS)
         peer.next_due = dict.fromkeys(DEFAULT_INTERVALS, 0.0)
-        peer.first_due = -math.inf
+        peer.first_due = self._telemetry_due = -math.inf
 
     def _set_interval(self, peer: Peer, name: str, interval_s: float) -> None:
         """One client's stream: interval_s > 0, or -1 (off)."""
@@ -469,7 +481,8 @@ class Autopilot(ProcessShell):
             self._default_streams(peer)
         peer.intervals[name] = interval_s
         peer.next_due[name] = self.t
-        peer.first_due = -math.inf  # the next frame looks at every stream again
+        # the next frame looks at every stream again
+        peer.first_due = self._telemetry_due = -math.inf
 
     def heartbeat(self):
         v = self.vehicle
