@@ -642,28 +642,54 @@ def _normalise_quats(y, n):
             y[o + a] /= nn
 
 
+class StepWork:
+    """A step's temporaries, made once per Physics (a step made them anew: about a tenth of
+    its time): RK4's stages and the state between them (rows of `stages`), and the outputs
+    of the derivatives whose outputs nobody reads."""
+
+    def __init__(self, n: int, state_size: int):
+        self.stages = np.empty((5, state_size))  # k1, k2, k3, k4, the stage's state
+        self.tension = np.empty(n)
+        self.accel = np.empty((n + 1, 3))
+        self.contact = np.empty(n + 1)
+
+    def args(self) -> tuple:
+        return self.stages, self.tension, self.accel, self.contact
+
+
 @njit(cache=True)
-def step_rk4(y, dt, n, U, G, c_cmd, wind, f_ext, engaged, tension, accel, contact_n):
-    """Advance y by dt (classic RK4). Outputs are those of the state at the step's start."""
-    k1 = np.empty_like(y)
-    k2 = np.empty_like(y)
-    k3 = np.empty_like(y)
-    k4 = np.empty_like(y)
-    t_s = np.empty(n)
-    a_s = np.empty((n + 1, 3))
-    c_s = np.empty(n + 1)
+def step_rk4(
+    y, dt, n, U, G, c_cmd, wind, f_ext, engaged, tension, accel, contact_n, stages, t_s, a_s, c_s
+):
+    """Advance y by dt (classic RK4). Outputs are those of the state at the step's start.
+    `stages` (5, len(y)), t_s, a_s, c_s: StepWork's temporaries. Each stage's state and the
+    sum are the array expressions' operations in their order (y + (dt / 2) k1; y + dt / 6
+    (((k1 + 2 k2) + 2 k3) + k4)), element by element."""
+    k1, k2, k3, k4, ys = stages[0], stages[1], stages[2], stages[3], stages[4]
+    m = y.shape[0]
     derivative(y, n, U, G, c_cmd, wind, f_ext, engaged, k1, tension, accel, contact_n)
-    derivative(y + 0.5 * dt * k1, n, U, G, c_cmd, wind, f_ext, engaged, k2, t_s, a_s, c_s)
-    derivative(y + 0.5 * dt * k2, n, U, G, c_cmd, wind, f_ext, engaged, k3, t_s, a_s, c_s)
-    derivative(y + dt * k3, n, U, G, c_cmd, wind, f_ext, engaged, k4, t_s, a_s, c_s)
-    y += dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    h = 0.5 * dt
+    for j in range(m):
+        ys[j] = y[j] + h * k1[j]
+    derivative(ys, n, U, G, c_cmd, wind, f_ext, engaged, k2, t_s, a_s, c_s)
+    for j in range(m):
+        ys[j] = y[j] + h * k2[j]
+    derivative(ys, n, U, G, c_cmd, wind, f_ext, engaged, k3, t_s, a_s, c_s)
+    for j in range(m):
+        ys[j] = y[j] + dt * k3[j]
+    derivative(ys, n, U, G, c_cmd, wind, f_ext, engaged, k4, t_s, a_s, c_s)
+    h6 = dt / 6.0
+    for j in range(m):
+        y[j] += h6 * (((k1[j] + 2.0 * k2[j]) + 2.0 * k3[j]) + k4[j])
     _normalise_quats(y, n)
 
 
 @njit(cache=True)
-def step_euler(y, dt, n, U, G, c_cmd, wind, f_ext, engaged, tension, accel, contact_n):
+def step_euler(
+    y, dt, n, U, G, c_cmd, wind, f_ext, engaged, tension, accel, contact_n, stages, t_s, a_s, c_s
+):
     """Advance y by dt, semi-implicit Euler: velocities first, positions with the new ones."""
-    k1 = np.empty_like(y)
+    k1 = stages[0]
     derivative(y, n, U, G, c_cmd, wind, f_ext, engaged, k1, tension, accel, contact_n)
     # velocity-like parts: vel, omega, rotor, payload vel, the lines' nodes' velocities
     nodes = (y.shape[0] - (17 * n + 6)) // 2
@@ -681,9 +707,9 @@ def step_euler(y, dt, n, U, G, c_cmd, wind, f_ext, engaged, tension, accel, cont
         f_ext,
         engaged,
         k1,
-        np.empty(n),
-        np.empty((n + 1, 3)),
-        np.empty(n + 1),
+        t_s,
+        a_s,
+        c_s,
     )
     y[0 : 3 * n] += dt * k1[0 : 3 * n]
     y[6 * n : 10 * n] += dt * k1[6 * n : 10 * n]
@@ -693,11 +719,11 @@ def step_euler(y, dt, n, U, G, c_cmd, wind, f_ext, engaged, tension, accel, cont
 
 
 @njit(cache=True)
-def _one_step(rk4, y, dt, n, U, G, c_cmd, wind, f_ext, engaged, tension, accel, contact_n):
+def _one_step(rk4, y, dt, n, U, G, c_cmd, wind, f_ext, engaged, tension, accel, contact_n, *work):
     if rk4:
-        step_rk4(y, dt, n, U, G, c_cmd, wind, f_ext, engaged, tension, accel, contact_n)
+        step_rk4(y, dt, n, U, G, c_cmd, wind, f_ext, engaged, tension, accel, contact_n, *work)
     else:
-        step_euler(y, dt, n, U, G, c_cmd, wind, f_ext, engaged, tension, accel, contact_n)
+        step_euler(y, dt, n, U, G, c_cmd, wind, f_ext, engaged, tension, accel, contact_n, *work)
 
 
 @njit(cache=True)
@@ -720,6 +746,10 @@ def step_and_engage(
     in_contact,
     flipped,
     impulse,
+    stages,
+    t_s,
+    a_s,
+    c_s,
 ):
     """One step (RK4 if rk4, else semi-implicit Euler), then the tethers' discrete modes: one
     compiled call per physics step. Returns how
@@ -732,20 +762,24 @@ def step_and_engage(
         # modes: a line's slack is its segments' own
         sub = int(G[G_SUBSTEPS])
         h = dt / sub
-        t_s, a_s, c_s = np.empty(n), np.empty((n + 1, 3)), np.empty(n + 1)
+        work = (stages, t_s, a_s, c_s)
         for k in range(sub):
             if k == 0:
                 _one_step(
-                    rk4, y, h, n, U, G, c_cmd, wind, f_ext, engaged, tension, accel, contact_n
-                )
+                    rk4, y, h, n, U, G, c_cmd, wind, f_ext, engaged, tension, accel, contact_n,
+                    *work,
+                )  # fmt: skip
             else:
-                _one_step(rk4, y, h, n, U, G, c_cmd, wind, f_ext, engaged, t_s, a_s, c_s)
+                _one_step(rk4, y, h, n, U, G, c_cmd, wind, f_ext, engaged, t_s, a_s, c_s, *work)
         for i in range(n):
             dropped[i] = False
             engaged_now[i] = False
             impulse[i] = 0.0
     else:
-        _one_step(rk4, y, dt, n, U, G, c_cmd, wind, f_ext, engaged, tension, accel, contact_n)
+        _one_step(
+            rk4, y, dt, n, U, G, c_cmd, wind, f_ext, engaged, tension, accel, contact_n, stages,
+            t_s, a_s, c_s,
+        )  # fmt: skip
         engage_tethers(y, n, U, G, engaged, tension, dropped, engaged_now, impulse)
     changes = 0
     for i in range(n):

@@ -388,6 +388,7 @@ class Physics:
         self._no_impulse = np.zeros(n)
         for a in (self._none_n, self._none_bodies, self._no_impulse):
             a.flags.writeable = False
+        self._work = ph.StepWork(n, state.y.shape[0]).args()  # a step's temporaries
         # evaluate's, reused the same way (apart from step's: a step's outputs stay valid)
         self._dy = np.empty_like(state.y)
         self._eval = ph.StepOutputs(
@@ -440,6 +441,7 @@ class Physics:
             self._in_contact,
             self._flipped,
             self._impulse,
+            *self._work,
         )
         self.step_count += self.steps_done
         return self._outputs
