@@ -228,7 +228,7 @@ class ControlRows:
     """The control state of several built-in autopilots, a row each (the world's hosted
     ones; a lone autopilot's is one row): each Vehicle's gains, limits and integrator are
     views of its row, and so is its standing setpoint, the one its mode keeps flying until
-    something happens (docs/vehicle-loop.md, "Standing setpoints"). `step_rows` runs the
+    something happens (docs/autopilot.md, "Standing setpoints"). `step_rows` runs the
     control step of every row whose setpoint stands in one compiled call, and takes a
     snapshot of every row's estimate, the one that step (or the Python one) flew on."""
 
@@ -277,24 +277,28 @@ class ControlRows:
         """The control step of frame `frame` at t_s for `rows`, on the estimator rows `est`
         (estimator.EstimatorRows)."""
         _step_rows(
-            rows, frame, t_s, dt, est.x, est.q, est.rates, est.t_pos, est.imu_count,
-            est.fix_type, self.ek_loss_s, self.standing, self.start, self.pos_sp, self.vel_sp,
-            self.acc_sp, self.vel_ff, self.acc_ff, self.yaw_sp, self.since_s, self.limit_s,
-            self.hold_follows, self.hold_pos, self.gains, self.integ,
-            self.max_tilt_rad, self.mass_kg, self.thrust_max_n, self.inertia, self.k3, self.k4,
-            self.stepped_frame, self.flown, self.wrench, self.est_pv,
-            self.est_quat, self.est_rates, self.est_healthy, self.est_attitude_ok,
+            rows, frame, t_s, dt,
+            est.x, est.q, est.rates, est.t_pos, est.imu_count, est.fix_type,
+            self.ek_loss_s, self.standing, self.start, self.pos_sp, self.vel_sp, self.acc_sp,
+            self.vel_ff, self.acc_ff, self.yaw_sp, self.since_s, self.limit_s,
+            self.hold_follows, self.hold_pos,
+            self.gains, self.integ, self.max_tilt_rad, self.mass_kg, self.thrust_max_n,
+            self.inertia, self.k3, self.k4,
+            self.stepped_frame, self.flown, self.wrench,
+            self.est_pv, self.est_quat, self.est_rates, self.est_healthy, self.est_attitude_ok,
             self.est_fix_type,
         )  # fmt: skip
 
 
 @njit(cache=True)
 def _step_rows(
-    rows, frame, t_s, dt, x, q, rates, t_pos, imu_count, fix_type, ek_loss_s, standing, start,
-    pos_sp, vel_sp, acc_sp, vel_ff, acc_ff, yaw_sp, since_s, limit_s, hold_follows, hold_pos,
-    gains, integ, max_tilt_rad, mass_kg,
-    thrust_max_n, inertia, k3, k4, stepped_frame, flown, wrench, est_pv,
-    est_quat, est_rates, est_healthy, est_attitude_ok, est_fix_type,
+    rows, frame, t_s, dt,
+    x, q, rates, t_pos, imu_count, fix_type,
+    ek_loss_s, standing, start, pos_sp, vel_sp, acc_sp, vel_ff, acc_ff, yaw_sp, since_s,
+    limit_s, hold_follows, hold_pos,
+    gains, integ, max_tilt_rad, mass_kg, thrust_max_n, inertia, k3, k4,
+    stepped_frame, flown, wrench,
+    est_pv, est_quat, est_rates, est_healthy, est_attitude_ok, est_fix_type,
 ):  # fmt: skip
     """ControlRows.step_rows: for each row, the estimate's snapshot (what
     Estimator.estimate gives at t_s), then, if its setpoint stands, has not timed out and

@@ -52,13 +52,14 @@ class Vehicle:
     """One built-in autopilot's flight logic: its state (armed, mode, home, target, mission),
     the requests a MAVLink command makes, and `update`, the control step.
 
-    Standing setpoints. Holding a position (LOITER, or GUIDED / OFFBOARD on a position
-    target), a mode's step is the same every frame until a request, a failsafe or one of
-    its timers changes it: `update` then leaves the setpoint standing in its control row
-    (control.ControlRows), and the rows' compiled step flies it, frame after frame, for
-    every UAV at once, without calling `update` again (`flew_standing` keeps the state
-    `update` would have). Every request takes the setpoint down (`_changed`), and so does an
-    unhealthy position estimate (the failsafe's check runs in the compiled step)."""
+    Standing setpoints. In the air in LOITER, or in GUIDED / OFFBOARD on a position,
+    velocity or acceleration target (or none), a mode's step is the same every frame until a
+    request, a failsafe or one of its timers changes it: `update` then leaves the setpoint
+    standing in its control row (control.ControlRows), and the rows' compiled step flies it,
+    frame after frame, for every UAV at once, without calling `update` again
+    (`flew_standing` keeps the state `update` would have). Every request takes the setpoint
+    down (`_changed`), and so do an unhealthy position estimate and a target's GUID_TIMEOUT
+    (the compiled step checks both as `update` would)."""
 
     def __init__(
         self,
@@ -110,8 +111,8 @@ class Vehicle:
 
     @property
     def last_est(self) -> Estimate | None:
-        if self._last_est is _LAZY:
-            self._last_est = self.estimate_source()
+        if self._last_est is _LAZY:  # (a Vehicle with no source has none to give)
+            self._last_est = self.estimate_source() if self.estimate_source else None
         return self._last_est
 
     @last_est.setter
