@@ -34,7 +34,7 @@ class HermiteCubic:
         extra = (1,) * (self.y.ndim - 1)  # broadcast the per-time factors over y's shape
         h, s = np.reshape(h, h.shape + extra), np.reshape(s, s.shape + extra)
         y0, y1, m0, m1 = self.y[k], self.y[k + 1], self.dy[k] * h, self.dy[k + 1] * h
-        return _derivative(nu, s, s**2, s**3, y0, y1, m0, m1, h)
+        return _derivative(nu, s, s**2, _cubes(s) if nu == 0 else None, y0, y1, m0, m1, h)
 
     def at(self, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(y, y', y'') at one time: what three calls of `self(t_s, nu)` give, bit for bit
@@ -46,9 +46,17 @@ class HermiteCubic:
         t0 = float(knots[k])
         h = float(knots[k + 1]) - t0
         s = (t - t0) / h
-        s2, s3 = s * s, s**3  # as numpy takes s**2 (a square) and s**3 (pow) of an array
+        s2, s3 = s * s, s**3  # as `__call__` takes them: a square, and the C library's pow
         y0, y1, m0, m1 = self.y[k], self.y[k + 1], self.dy[k] * h, self.dy[k + 1] * h
         return tuple(_derivative(nu, s, s2, s3, y0, y1, m0, m1, h) for nu in (0, 1, 2))
+
+
+def _cubes(s: np.ndarray) -> np.ndarray:
+    """s³ of each element by the C library's pow, as `at` takes it of a Python float. numpy's
+    own power of an array is SIMD code on some CPUs (AVX-512: about one result in twenty
+    differs in its last bit), which would make a plan's values depend on the machine and
+    differ from `at`'s."""
+    return np.array([x**3 for x in s.ravel().tolist()]).reshape(s.shape)
 
 
 def _derivative(nu: int, s, s2, s3, y0, y1, m0, m1, h):
