@@ -154,13 +154,17 @@ class AutopilotHost:
         """The frame's Clock to every autopilot: answered now, or (gated) once its agent
         has released the step, while `serve` handles what arrives. Those that answer now
         take their control step together, in one compiled call (control.ControlRows)."""
-        now = [ap.ctl_row for ap in self.aps.values() if ap.answers_now(clock)]
+        now = [ap for ap in self.aps.values() if ap.answers_now(clock)]
         if now:
-            self.ctl_rows.step_rows(
-                np.array(now), clock.frame, clock.time_s, self.dt, self.est_rows
-            )
+            rows = np.array([ap.ctl_row for ap in now])
+            self.ctl_rows.step_rows(rows, clock.frame, clock.time_s, self.dt, self.est_rows)
         for ap in self.aps.values():
-            ap.on_sample("clock", clock)
+            if now and ap is now[0]:  # answers now: no clock held for it
+                now.pop(0)
+                ap.pending_clock = None
+                ap.on_clock(clock)
+            else:
+                ap.on_sample("clock", clock)
 
     def serve(self) -> None:
         """Handle every queued item (MAVLink, agent states), in arrival order."""

@@ -34,6 +34,12 @@ class HostedAutopilots(CommandDriver):
         self.host.on_samples(stream, samples, rows)
         return rows if stream == "imu" else []  # only an autopilot reads IMU: no one on the bus
 
+    def take(self, uav, msg) -> None:
+        """A hosted autopilot's command: made by a call on the world's thread, the only one
+        that reads `latest`, for a frame announced to it. The checks and the lock that a
+        command arriving from another process needs are not needed."""
+        self.latest[uav] = msg
+
     def start_frame(self, clock) -> None:
         # on the frame's wall time, with the MAVLink that arrived since the last frame
         self.host.serve()
