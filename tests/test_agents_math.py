@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from tetherlab.agents.control import Pid, eso_output_feedback
-from tetherlab.agents.observer import EsoGains, FixedTimeEso, sig
+from tetherlab.agents.observer import EsoGains, FixedTimeEso, _bisect_error, sig
 
 PERIOD = 0.1
 CONST = np.array([0.8, -0.5, -4.9])  # a tether pulling down and sideways, per unit mass
@@ -105,6 +105,43 @@ def test_implicit_scheme_does_not_chatter():
     explicit = ripple(ExplicitEso(EsoGains(), PERIOD))
     assert implicit < 0.1  # m/s²
     assert explicit > 1.0  # chatters by about γ31 T = 5 m/s², or diverges
+
+
+def _plain_bisection(w, T, g1, a1, g2, a2, g3, a3, sign_branch):
+    """The observer's inclusion solved by all 60 bisections, as first written."""
+    out = []
+    for wk in w.tolist():
+        target = abs(wk) - T**3 * g3 if sign_branch else abs(wk)
+        lo, hi = 0.0, max(target, 0.0)
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            f = mid + T * g1 * mid**a1 + T * T * g2 * mid**a2
+            if not sign_branch:
+                f += T**3 * g3 * mid**a3
+            lo, hi = (mid, hi) if f < target else (lo, mid)
+        e = 0.5 * (lo + hi) if target > 0 else 0.0
+        out.append(e if wk > 0 else (-e if wk < 0 else 0.0))
+    return np.array(out)
+
+
+def test_the_early_stopping_bisection_is_the_full_one_bit_for_bit():
+    rng = np.random.default_rng(3)
+    solved = 0  # cases with an e+ other than 0 (not the sliding case)
+    for trial in range(3000):
+        w = rng.standard_normal(3) * 10.0 ** rng.uniform(-9, 1, 3)
+        if trial % 10 == 0:
+            w[rng.integers(3)] = 0.0
+        T = 0.1 + 1e-3 * rng.standard_normal()
+        g1, g2, g3 = rng.uniform(1, 60, 3)
+        a1 = rng.uniform(0.5, 1.0)
+        a2, a3 = 2 * a1 - 1, rng.uniform(1.0, 1.5)
+        sign_branch = bool(rng.random() < 0.5)
+        got = np.empty(3)
+        _bisect_error(w, T, g1, a1, g2, a2, g3, a3, sign_branch, got)
+        want = _plain_bisection(w, T, g1, a1, g2, a2, g3, a3, sign_branch)
+        assert np.array_equal(got, want) and np.array_equal(np.signbit(got), np.signbit(want))
+        solved += bool(np.any(want != 0.0))
+    assert solved > 1500
 
 
 def test_compensation_removes_the_tether_offset():

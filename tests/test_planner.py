@@ -133,6 +133,13 @@ def test_paper_figure_eight_plan():
     t_mid = (plan.t_s[k] + plan.t_s[k + 1]) / 2  # between samples: second-order close
     r, v, a = plan.uav_reference(t_mid, traj.sample([t_mid]))
     np.testing.assert_allclose(r, (plan.uav_pos_m[k] + plan.uav_pos_m[k + 1]) / 2, atol=1e-4)
+    # an agent's own row (uav_reference_row) is the formation's row, bit for bit
+    for t in (plan.t_s[k], t_mid, plan.t_s[-1] - 1e-3):
+        whole = plan.uav_reference(t, traj.sample([t]))
+        for i in range(plan.tension_n.shape[1]):
+            row = plan.uav_reference_row(t, traj.sample([t]), i)
+            for got, want in zip(row, whole, strict=True):
+                assert np.array_equal(got, want[i]), (t, i)
 
 
 def test_a_shorter_horizon_plans_the_same_samples():
@@ -316,3 +323,8 @@ def test_the_plan_s_cubic_is_scipy_s_spline_between_and_beyond_the_samples():
     for x in at[::5]:
         for nu, got in enumerate(cubic.at(x)):
             assert np.array_equal(got, cubic(x, nu)), (x, nu)
+        # and one UAV's row of it, in Python floats (an agent's own reference)
+        whole = cubic.at(x)
+        for i in range(4):
+            for nu, got in enumerate(cubic.row_at(x, i)):
+                assert np.array_equal(np.array(got), whole[nu][i]), (x, i, nu)

@@ -72,10 +72,13 @@ class EsoGains:
 
 def _bisect_error(w, T, g1, a1, g2, a2, g3, a3, sign_branch, e_out):
     """Per axis, |e+| by 60 bisections on the increasing left side (0 at 0). Plain Python:
-    0.06-0.1 ms a tick here, bit for bit what the numba kernel it replaced gave (20,000
-    random cases), and an agent no longer pays about a second of CPU at each start to
-    import numba and load a compiled kernel."""
+    an agent does not pay about a second of CPU at each start to import numba and load a
+    compiled kernel. Bit for bit what the numba kernel it replaced gave (20,000 random
+    cases). The gains' products are taken once, grouped as `T * g1 * mid**a1` groups them,
+    and the bisection stops once its midpoint is one of its ends: from there no step can
+    change it (the last ones, on adjacent floats, gave the same result)."""
     c3 = T**3 * g3
+    k1, k2 = T * g1, T * T * g2
     for k in range(w.shape[0]):
         wk = float(w[k])
         mag = abs(wk)
@@ -83,13 +86,16 @@ def _bisect_error(w, T, g1, a1, g2, a2, g3, a3, sign_branch, e_out):
         lo, hi = 0.0, max(target, 0.0)
         for _ in range(60):
             mid = 0.5 * (lo + hi)
-            f = mid + T * g1 * mid**a1 + T * T * g2 * mid**a2
+            f = mid + k1 * mid**a1 + k2 * mid**a2
             if not sign_branch:
                 f += c3 * mid**a3
+            settled = mid == lo or mid == hi
             if f < target:
                 lo = mid
             else:
                 hi = mid
+            if settled:
+                break
         e = 0.5 * (lo + hi) if target > 0 else 0.0
         e_out[k] = e if wk > 0 else (-e if wk < 0 else 0.0)
 

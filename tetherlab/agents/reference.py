@@ -30,9 +30,7 @@ class UavReference:
             s = self.direct.sample([tau_s])
             return s.pos_m[0], s.vel_m_s[0], s.acc_m_s2[0]
         tau_s = float(min(max(tau_s, 0.0), self.plan.t_s[-1]))
-        r, v, a = self.plan.uav_reference(tau_s, self.payload.sample([tau_s]))
-        i = self.uav - 1
-        return r[i], v[i], a[i]
+        return self.plan.uav_reference_row(tau_s, self.payload.sample([tau_s]), self.uav - 1)
 
 
 # Planned beyond the mission's last tracked instant, so that the spline's end conditions

@@ -272,22 +272,25 @@ class ControlRows:
         self.est_healthy = np.zeros(n, dtype=np.bool_)
         self.est_attitude_ok = np.zeros(n, dtype=np.bool_)
         self.est_fix_type = np.zeros(n, dtype=np.int64)
+        self._est = None  # the estimator rows step_rows's arguments were gathered for
 
     def step_rows(self, rows: np.ndarray, frame: int, t_s: float, dt: float, est) -> None:
         """The control step of frame `frame` at t_s for `rows`, on the estimator rows `est`
         (estimator.EstimatorRows)."""
-        _step_rows(
-            rows, frame, t_s, dt,
-            est.x, est.q, est.rates, est.t_pos, est.imu_count, est.fix_type,
-            self.ek_loss_s, self.standing, self.start, self.pos_sp, self.vel_sp, self.acc_sp,
-            self.vel_ff, self.acc_ff, self.yaw_sp, self.since_s, self.limit_s,
-            self.hold_follows, self.hold_pos,
-            self.gains, self.integ, self.max_tilt_rad, self.mass_kg, self.thrust_max_n,
-            self.inertia, self.k3, self.k4,
-            self.stepped_frame, self.flown, self.wrench,
-            self.est_pv, self.est_quat, self.est_rates, self.est_healthy, self.est_attitude_ok,
-            self.est_fix_type,
-        )  # fmt: skip
+        if est is not self._est:  # the arrays, gathered once (their look-up cost a µs)
+            self._est = est
+            self._est_args = (est.x, est.q, est.rates, est.t_pos, est.imu_count, est.fix_type)
+            self._own_args = (
+                self.ek_loss_s, self.standing, self.start, self.pos_sp, self.vel_sp,
+                self.acc_sp, self.vel_ff, self.acc_ff, self.yaw_sp, self.since_s,
+                self.limit_s, self.hold_follows, self.hold_pos,
+                self.gains, self.integ, self.max_tilt_rad, self.mass_kg, self.thrust_max_n,
+                self.inertia, self.k3, self.k4,
+                self.stepped_frame, self.flown, self.wrench,
+                self.est_pv, self.est_quat, self.est_rates, self.est_healthy,
+                self.est_attitude_ok, self.est_fix_type,
+            )  # fmt: skip
+        _step_rows(rows, frame, t_s, dt, *self._est_args, *self._own_args)
 
 
 @njit(cache=True)

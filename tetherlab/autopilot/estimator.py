@@ -342,6 +342,12 @@ class EstimatorRows:
         self.fix_type = np.zeros(n, dtype=np.int64)
         self.gains = np.zeros((n, 3))  # AHRS_KP, AHRS_KI, EK_ACC_NOISE (Estimator.set_gains)
         self.first = np.empty(n, dtype=np.int64)  # scratch: rows of a first IMU sample
+        # what imu_rows and position_rows hand their kernels, gathered once
+        self.imu_args = (
+            self.q, self.gyro_bias, self.rates, self.x, self.P, self.acc_world_lp,
+            self.prev_vel, self.t_imu, self.imu_count, self.gains,
+        )  # fmt: skip
+        self.position_args = (self.x, self.P, self.q, self.t_pos, self.have_pos, self.fix_type)
 
 
 class Estimator:
@@ -476,8 +482,7 @@ def imu_rows(
         est_rows = np.array([e.row for e in estimators])
     sample_rows = np.asarray(sample_rows)
     count = _imu_samples(
-        est_rows, sample_rows, t_s, rows.q, rows.gyro_bias, rows.rates, rows.x, rows.P,
-        rows.acc_world_lp, rows.prev_vel, rows.t_imu, rows.imu_count, rows.gains,
+        est_rows, sample_rows, t_s, *rows.imu_args,
         columns["gyro_flu_rad_s"], accel, mag, EARTH_FIELD_ENU_GAUSS, first,
     )  # fmt: skip
     for k in first[:count].tolist():
@@ -511,7 +516,7 @@ def position_rows(
     if est_rows is None:
         est_rows = np.array([e.row for e in estimators])
     _position_samples(
-        est_rows, np.asarray(sample_rows), t_s, rows.x, rows.P,
-        rows.q, rows.t_pos, rows.have_pos, rows.fix_type, pos, gnss[0], gnss[1], gnss[2],
+        est_rows, np.asarray(sample_rows), t_s, *rows.position_args,
+        pos, gnss[0], gnss[1], gnss[2],
         not mocap, gnss[3], GNSS_VELOCITY_SIGMA_M_S**2, mocap, quat,
     )  # fmt: skip

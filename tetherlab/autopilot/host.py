@@ -80,6 +80,7 @@ class AutopilotHost:
         self.gate_agents = gate_agents
         self.subs: list = []
         self._routes: dict[tuple, tuple] = {}  # on_samples': (stream, rows) -> _route's
+        self._every_row = np.array([ap.ctl_row for ap in self.aps.values()], dtype=np.int64)
 
     @property
     def uavs(self) -> list[int]:
@@ -156,7 +157,11 @@ class AutopilotHost:
         take their control step together, in one compiled call (control.ControlRows)."""
         now = [ap for ap in self.aps.values() if ap.answers_now(clock)]
         if now:
-            rows = np.array([ap.ctl_row for ap in now])
+            rows = (
+                self._every_row
+                if len(now) == len(self.aps)
+                else np.array([ap.ctl_row for ap in now])
+            )
             self.ctl_rows.step_rows(rows, clock.frame, clock.time_s, self.dt, self.est_rows)
         for ap in self.aps.values():
             if now and ap is now[0]:  # answers now: no clock held for it

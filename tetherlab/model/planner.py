@@ -120,6 +120,20 @@ class Plan:
             payload_ref.acc_m_s2[0] + L * ddq,
         )
 
+    def uav_reference_row(self, t_s: float, payload_ref: TrajectorySample, i: int) -> tuple:
+        """Row i of `uav_reference` (UAV i + 1's r_id, ṙ_id, r̈_id, each (3,)), bit for bit,
+        without the other UAVs' rows: what an agent samples at each tick."""
+        L = float(self.tether_length_m[i])
+        q, dq, ddq = self._q_spline.row_at(t_s, i)
+        p, v, a = (
+            x[0].tolist() for x in (payload_ref.pos_m, payload_ref.vel_m_s, payload_ref.acc_m_s2)
+        )
+        return (
+            np.array([p[k] + L * q[k] for k in range(3)]),
+            np.array([v[k] + L * dq[k] for k in range(3)]),
+            np.array([a[k] + L * ddq[k] for k in range(3)]),
+        )
+
 
 class _Sample:
     """Objective and constraints of one sample, with analytic gradients.

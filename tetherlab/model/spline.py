@@ -50,6 +50,29 @@ class HermiteCubic:
         y0, y1, m0, m1 = self.y[k], self.y[k + 1], self.dy[k] * h, self.dy[k + 1] * h
         return tuple(_derivative(nu, s, s2, s3, y0, y1, m0, m1, h) for nu in (0, 1, 2))
 
+    def row_at(self, t_s: float, i: int) -> tuple[list[float], list[float], list[float]]:
+        """(y, y', y'') of row i of a value (y[:, i], one row of y's second axis) at one
+        time, as Python floats: `at(t_s)`'s row i bit for bit (the same operations, in the
+        same order, on the same numbers), at a tenth of its cost (a UAV's own reference is
+        one row of the formation's; numpy's small-array calls were most of a tick's)."""
+        t, knots = float(t_s), self.t
+        k = min(max(int(np.searchsorted(knots, t, side="right")) - 1, 0), knots.shape[0] - 2)
+        t0 = float(knots[k])
+        h = float(knots[k + 1]) - t0
+        s = (t - t0) / h
+        s2, s3 = s * s, s**3
+        y0, y1 = self.y[k, i].tolist(), self.y[k + 1, i].tolist()
+        m0 = [d * h for d in self.dy[k, i].tolist()]
+        m1 = [d * h for d in self.dy[k + 1, i].tolist()]
+        c0, c1, c2, c3 = 2 * s3 - 3 * s2 + 1, s3 - 2 * s2 + s, -2 * s3 + 3 * s2, s3 - s2
+        d0, d1, d2 = 6 * s2 - 6 * s, 3 * s2 - 4 * s + 1, 3 * s2 - 2 * s
+        e0, e1, e2, hh = 12 * s - 6, 6 * s - 4, 6 * s - 2, h * h
+        rows = range(len(y0))
+        pos = [c0 * y0[a] + c1 * m0[a] + c2 * y1[a] + c3 * m1[a] for a in rows]
+        vel = [(d0 * (y0[a] - y1[a]) + d1 * m0[a] + d2 * m1[a]) / h for a in rows]
+        acc = [(e0 * (y0[a] - y1[a]) + e1 * m0[a] + e2 * m1[a]) / hh for a in rows]
+        return pos, vel, acc
+
 
 def _cubes(s: np.ndarray) -> np.ndarray:
     """s³ of each element by the C library's pow, as `at` takes it of a Python float. numpy's

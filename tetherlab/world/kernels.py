@@ -928,6 +928,26 @@ def mix_into(wrench, rows, count, mix_inv, rotor_thrust_max_n, rotor_cmd):
             rotor_cmd[i, r] = math.sqrt(min(max(f / rotor_thrust_max_n[i], 0.0), 1.0))
 
 
+@njit(cache=True)
+def all_finite(a):
+    """Whether every element of the 1-D array `a` is finite (the world checks its state
+    every frame: a numpy reduction costs more than the loop)."""
+    for k in range(a.shape[0]):
+        if not math.isfinite(a[k]):
+            return False
+    return True
+
+
+@njit(cache=True)
+def any_at_least(a, limit):
+    """Whether any element of the 2-D array `a` is `limit` or more."""
+    for i in range(a.shape[0]):
+        for j in range(a.shape[1]):
+            if a[i, j] >= limit:
+                return True
+    return False
+
+
 @dataclass
 class StepOutputs:
     """What one step reports about the state at its start."""

@@ -404,10 +404,28 @@ class Physics:
             self._flipped,
             self._impulse,
         )
+        # step's arguments around the inputs: the same arrays every call (built once: a
+        # step is a few µs, and looking them up was a third of it)
+        s = state
+        self._head = (self._rk4, s.y, p.dt_s, p.n, p.U, p.G)
+        self._tail = (
+            s.engaged,
+            self._tension,
+            self._accel,
+            self._contact,
+            self._dropped,
+            self._engaged_now,
+            self._in_contact,
+            self._flipped,
+            self._impulse,
+            *self._work,
+        )
 
     def _per_body(self, wind_m_s) -> np.ndarray:
         """The wind at each body, (N + 1, 3) ENU m/s (UAVs, then the payload), from one
         vector for all or one per body."""
+        if type(wind_m_s) is np.ndarray and wind_m_s.ndim == 2 and wind_m_s.dtype == float:
+            return wind_m_s  # the world's (its environment gives one per body)
         w = 0.0 if wind_m_s is None else np.asarray(wind_m_s, dtype=float)
         if np.ndim(w) == 2:
             return w
@@ -420,28 +438,13 @@ class Physics:
         """`steps` steps with the inputs held (one by default), fewer if something changes
         (a tether's mode, a ground contact): the outputs of the last one, and `steps_done`
         says how many. wind_m_s: one ENU vector for all bodies or one per body (N + 1, 3)."""
-        p, s = self.p, self.state
         self.steps_done, self._outputs.changes = ph.steps_and_engage(
             steps,
-            self._rk4,
-            s.y,
-            p.dt_s,
-            p.n,
-            p.U,
-            p.G,
+            *self._head,
             rotor_cmd,
             self._per_body(wind_m_s),
             self._no_force if force_n is None else force_n,
-            s.engaged,
-            self._tension,
-            self._accel,
-            self._contact,
-            self._dropped,
-            self._engaged_now,
-            self._in_contact,
-            self._flipped,
-            self._impulse,
-            *self._work,
+            *self._tail,
         )
         self.step_count += self.steps_done
         return self._outputs

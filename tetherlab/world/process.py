@@ -107,6 +107,7 @@ class World(ProcessShell):
             ([cfg.imu] if cfg.imu else []) + list(cfg.position_sensors) + list(cfg.payload_sensors)
         )
         self.sensors = make_sensors(profiles, self.rate, n, self.seed)
+        self._snapshot: Snapshot | None = None  # what the sensors see (_sample_sensors)
         self.hold_pos = self.physics.state.uav_pos_m.copy()
         self.counters = Counters()
         self.saturated_steps = np.zeros(self.n, dtype=np.int64)  # per UAV, a rotor at full
@@ -206,6 +207,8 @@ class World(ProcessShell):
             trial.evaluate(self.rotor_cmd)
         p = self.params
         with busy_while("compiling the physics", 2, 3):
+            ph.all_finite(trial.state.y)
+            ph.any_at_least(self.rotor_cmd, ROTOR_FULL)
             ph.mix_into(
                 np.zeros((1, 4)),
                 np.zeros(1, np.int64),
@@ -266,15 +269,18 @@ class World(ProcessShell):
             accel = None
             if any(x.needs_accel for x in due):
                 accel = self.physics.evaluate(self.rotor_cmd, wind, force).accel_m_s2[: self.n]
-            snap = Snapshot(
-                step,
-                s.uav_pos_m,
-                s.uav_vel_m_s,
-                s.uav_quat,
-                s.uav_omega_rad_s,
-                accel,
-                s.payload_pos_m,
-            )
+            snap = self._snapshot  # views into the state: only the step and accel change
+            if snap is None:
+                snap = self._snapshot = Snapshot(
+                    step,
+                    s.uav_pos_m,
+                    s.uav_vel_m_s,
+                    s.uav_quat,
+                    s.uav_omega_rad_s,
+                    accel,
+                    s.payload_pos_m,
+                )
+            snap.step, snap.uav_accel_m_s2 = step, accel
             for x in due:
                 x.sample(snap)
         for x in self.sensors:
@@ -567,7 +573,7 @@ class World(ProcessShell):
                 d.apply(step, self.rotor_cmd, tension)
             # a rotor at its full command: the thrust asked for is more than it gives (the
             # truth's thrust, clipped, cannot show it)
-            if self.rotor_cmd.max() >= ROTOR_FULL:  # rare: one reduction a frame otherwise
+            if ph.any_at_least(self.rotor_cmd, ROTOR_FULL):  # rare
                 full = (self.rotor_cmd >= ROTOR_FULL).any(axis=1)
                 self.saturated_steps += full * self.frame_steps
             frame_end = step + self.frame_steps
@@ -710,8 +716,5 @@ class World(ProcessShell):
             self.record.flush(summary)
 
     def _check_finite(self, step: int) -> None:
-        # a non-finite value makes the sum non-finite (inf - inf is nan): one reduction a
-        # frame, and the exact test only then (huge finite values can overflow a sum)
-        y = self.physics.state.y
-        if not math.isfinite(y.sum()) and not np.isfinite(y).all():
+        if not ph.all_finite(self.physics.state.y):
             raise FloatingPointError(f"the state became non-finite at step {step}")

@@ -94,19 +94,20 @@ def _to_body(q, v):
 
 @njit(cache=True)
 def _imu_measure(
-    quat, accel_w, omega_b, accel_bias, gyro_bias, z, g_vec, field, wa, wg, sa, sg, sm
+    quat, accel_w, omega_b, accel_bias, gyro_bias, z, g_vec, field, wa, wg, sa, sg, sm, out
 ):
     """Every UAV's specific force R^T (a - g) (the tether's pull included, as an
     accelerometer reads it), body rate and magnetic field, with their biases (first
     walked by z[0:2] scaled by wa, wg) and the white noise z[2:5] scaled by the densities
     sa, sg, sm, each saturated at the full scale of a MEMS IMU (bus/messages.py: a snatch
-    load or a touchdown reads ±16 g, as on a vehicle). Compiled: it runs every IMU sample."""
+    load or a touchdown reads ±16 g, as on a vehicle). Into out[0], out[1], out[2].
+    Compiled: it runs every IMU sample."""
     n = quat.shape[0]
     for i in range(n):
         for k in range(3):
             accel_bias[i, k] += wa * z[0, i, k]
             gyro_bias[i, k] += wg * z[1, i, k]
-    acc, gyr, mag = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
+    acc, gyr, mag = out[0], out[1], out[2]
     for i in range(n):
         f = _to_body(quat[i], accel_w[i] - g_vec)
         b = _to_body(quat[i], field)
@@ -116,7 +117,6 @@ def _imu_measure(
                 omega_b[i, k] + gyro_bias[i, k] + sg * z[3, i, k], IMU_GYRO_RANGE_RAD_S
             )
             mag[i, k] = _saturate(b[k] + sm * z[4, i, k], IMU_MAG_RANGE_GAUSS)
-    return acc, gyr, mag
 
 
 @njit(cache=True)
@@ -147,11 +147,10 @@ def _saturate(x, limit):
 
 
 @njit(cache=True)
-def _pose_measure(pos, quat, z, s_pos, s_att):
+def _pose_measure(pos, quat, z, s_pos, s_att, p_out, q_out):
     """Motion-capture poses: position plus white noise z[0] * s_pos, attitude rotated by a
-    small random body rotation (rotation vector z[1] * s_att)."""
+    small random body rotation (rotation vector z[1] * s_att), into p_out and q_out."""
     n = pos.shape[0]
-    p_out, q_out = np.empty((n, 3)), np.empty((n, 4))
     for i in range(n):
         r0, r1, r2 = s_att * z[1, i, 0], s_att * z[1, i, 1], s_att * z[1, i, 2]
         angle = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
@@ -164,14 +163,16 @@ def _pose_measure(pos, quat, z, s_pos, s_att):
         q_out[i, 3] = w1 * z2 + x1 * y2 - y1 * x2 + z1 * c
         for k in range(3):
             p_out[i, k] = pos[i, k] + s_pos * z[0, i, k]
-    return p_out, q_out
 
 
 def compile_kernels() -> None:
     """Compile (or load from numba's cache) the measurement kernels, on dummy data."""
     q, v, z = np.tile([1.0, 0.0, 0.0, 0.0], (1, 1)), np.zeros((1, 3)), np.zeros((5, 1, 3))
-    _imu_measure(q, v, v, v, v, z, GRAVITY_VEC_M_S2, EARTH_FIELD_ENU_GAUSS, 0.0, 0.0, 0.0, 0.0, 0.0)
-    _pose_measure(v, q, z, 0.0, 0.0)
+    _imu_measure(
+        q, v, v, v, v, z, GRAVITY_VEC_M_S2, EARTH_FIELD_ENU_GAUSS, 0.0, 0.0, 0.0, 0.0, 0.0,
+        np.empty((3, 1, 3)),
+    )  # fmt: skip
+    _pose_measure(v, q, z, 0.0, 0.0, np.empty((1, 3)), np.empty((1, 4)))
     b = np.zeros(1, dtype=np.bool_)
     _keep(np.zeros(1), 0.0, np.zeros(0), b, 0.0, 0.0, b, b.copy())
 
@@ -218,6 +219,7 @@ class Sensor:
         self._no_draws = np.zeros(0)  # u_out without outages
         self._none_faulted = np.zeros(self.rows, dtype=bool)
         self._all_rows = list(range(self.rows))
+        self._u_drop, self._u_out = np.empty(self.rows), np.empty(self.rows)  # used at once
 
     def sample(self, snap: Snapshot) -> None:
         """Measure (if due), queue for publication after the latency, dropping some."""
@@ -229,12 +231,12 @@ class Sensor:
         columns = self.measure(snap)
         rows = self.rows
         # the draws, in this order: the dropout's, then the outage's (a profile with them)
-        u_drop = self.rng.random(rows)
+        u_drop = self.rng.random(out=self._u_drop)  # into buffers: the same numbers
         u_out = self._no_draws
         if self.p_outage_start > 0:
             if self.out is None:
                 self.out = np.zeros(rows, dtype=bool)
-            u_out = self.rng.random(rows)
+            u_out = self.rng.random(out=self._u_out)
         faulted = self._none_faulted
         if self.faulted and self.kind.PER_UAV:
             faulted = np.zeros(rows, dtype=bool)
@@ -296,14 +298,16 @@ class ImuSensor(Sensor):
         super().__init__(profile, physics_rate_hz, n_uavs, rng)
         self.accel_bias = rng.normal(0.0, profile.accel_bias_m_s2, (n_uavs, 3))
         self.gyro_bias = rng.normal(0.0, profile.gyro_bias_rad_s, (n_uavs, 3))
+        self._z = np.empty((5, n_uavs, 3))  # a sample's draws, used at once
 
     def measure(self, snap: Snapshot) -> dict[str, np.ndarray]:
         p = self.profile
         sq = np.sqrt(self.dt_s)
         # one draw per sample, in this order: accel and gyro bias walks, then accel, gyro
-        # and magnetometer white noise
-        z = self.rng.standard_normal((5, self.n, 3))
-        acc, gyr, mag = _imu_measure(
+        # and magnetometer white noise (into a buffer: the same numbers)
+        z = self.rng.standard_normal(out=self._z)
+        out = np.empty((3, self.n, 3))  # a sample's own: it may wait in the queue
+        _imu_measure(
             snap.uav_quat,
             snap.uav_accel_m_s2,
             snap.uav_omega_rad_s,
@@ -317,19 +321,24 @@ class ImuSensor(Sensor):
             p.accel_noise_m_s2,
             p.gyro_noise_rad_s,
             p.mag_noise_gauss,
+            out,
         )
-        return {"accel_flu_m_s2": acc, "gyro_flu_rad_s": gyr, "mag_flu_gauss": mag}
+        return {"accel_flu_m_s2": out[0], "gyro_flu_rad_s": out[1], "mag_flu_gauss": out[2]}
 
 
 class OptiTrackSensor(Sensor):
     stream = "optitrack"
     kind = m.Pose
+    _z = None  # a sample's draws, used at once
 
     def measure(self, snap: Snapshot) -> dict[str, np.ndarray]:
         p = self.profile
-        z = self.rng.standard_normal((2, self.n, 3))  # position, then attitude noise
-        pos, quat = _pose_measure(
-            snap.uav_pos_m, snap.uav_quat, z, p.position_noise_m, p.attitude_noise_rad
+        if self._z is None:
+            self._z = np.empty((2, self.n, 3))
+        z = self.rng.standard_normal(out=self._z)  # position, then attitude noise
+        pos, quat = np.empty((self.n, 3)), np.empty((self.n, 4))
+        _pose_measure(
+            snap.uav_pos_m, snap.uav_quat, z, p.position_noise_m, p.attitude_noise_rad, pos, quat
         )
         return {"pos_enu_m": pos, "quat": quat}
 
@@ -470,9 +479,13 @@ class UwbSensor(Sensor):
     def rows(self) -> int:
         return 1  # the payload
 
+    def __init__(self, profile, physics_rate_hz, n_uavs, rng):
+        super().__init__(profile, physics_rate_hz, n_uavs, rng)
+        h, v = profile.noise_m
+        self.sigma_m = np.array([h, h, v])
+
     def measure(self, snap: Snapshot) -> dict[str, np.ndarray]:
-        h, v = self.profile.noise_m
-        pos = snap.payload_pos_m + self.rng.normal(0.0, 1.0, 3) * np.array([h, h, v])
+        pos = snap.payload_pos_m + self.rng.normal(0.0, 1.0, 3) * self.sigma_m
         return {"pos_enu_m": pos[None, :]}
 
 
