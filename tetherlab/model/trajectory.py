@@ -39,9 +39,10 @@ class Sinusoid:
         t = np.atleast_1d(np.asarray(t_s, dtype=float))[:, None]
         arg = self.omega_rad_s * t + self.phase_rad
         a, w = self.amplitude_m, self.omega_rad_s
+        sin = np.sin(arg)  # once for the position and the acceleration
         return TrajectorySample(
             t[:, 0],
-            self.offset_m + a * np.sin(arg),
+            self.offset_m + a * sin,
             a * w * np.cos(arg),
-            -a * w**2 * np.sin(arg),
+            -a * w**2 * sin,
         )
