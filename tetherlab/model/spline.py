@@ -53,8 +53,9 @@ class HermiteCubic:
     def row_at(self, t_s: float, i: int) -> tuple[list[float], list[float], list[float]]:
         """(y, y', y'') of row i of a value (y[:, i], one row of y's second axis) at one
         time, as Python floats: `at(t_s)`'s row i bit for bit (the same operations, in the
-        same order, on the same numbers), at a tenth of its cost (a UAV's own reference is
-        one row of the formation's; numpy's small-array calls were most of a tick's)."""
+        same order, on the same numbers). An agent's own reference is one row of the
+        formation's: this takes under half the time of `at`, whose numpy calls on small
+        arrays cost more than their arithmetic."""
         t, knots = float(t_s), self.t
         k = min(max(int(np.searchsorted(knots, t, side="right")) - 1, 0), knots.shape[0] - 2)
         t0 = float(knots[k])

@@ -404,8 +404,8 @@ class Physics:
             self._flipped,
             self._impulse,
         )
-        # step's arguments around the inputs: the same arrays every call (built once: a
-        # step is a few µs, and looking them up was a third of it)
+        # step's arguments around the inputs: the same arrays every call, gathered once
+        # (looking them up cost about 1.5 µs a call, a step's compute 4-5 µs at N = 3)
         s = state
         self._head = (self._rk4, s.y, p.dt_s, p.n, p.U, p.G)
         self._tail = (
