@@ -71,7 +71,7 @@ class EsoGains:
 
 
 def _bisect_error(w, T, g1, a1, g2, a2, g3, a3, sign_branch, e_out):
-    """Per axis, |e+| by 60 bisections on the increasing left side (0 at 0). Plain Python:
+    """Per axis, |e+| by at most 60 bisections on the increasing left side (0 at 0). Plain Python:
     an agent does not pay about a second of CPU at each start to import numba and load a
     compiled kernel. Bit for bit what the numba kernel it replaced gave (20,000 random
     cases). The gains' products are taken once, grouped as `T * g1 * mid**a1` groups them,
