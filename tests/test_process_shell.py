@@ -2,6 +2,8 @@
 on the bus, the first stop reason kept, the wake-ups of a stop, the dropped samples counted
 into the summary, and the world's last word stopping a body."""
 
+import subprocess
+import sys
 import time
 from types import SimpleNamespace
 
@@ -176,3 +178,42 @@ def test_two_starts_compile_different_groups_side_by_side(tmp_path, monkeypatch)
         assert said[0] == ("BUSY", {"what": "waiting for another process compiling the physics"})
     waiter.join(timeout=30)
     assert order == ["autopilot", "physics"]
+
+
+# A body stopped by a burst of signals, as a killed launcher's children get them: the first
+# handler's stop holds a lock (as Event.set holds its condition's) when the next signal
+# comes, and one more comes after the body has ended, before its summary is out.
+_BURST = """
+import os, signal, threading, time
+from tetherlab.runtime.serve import serve
+
+class Body:
+    def __init__(self):
+        self.lock, self.reasons, self.done = threading.Lock(), [], threading.Event()
+
+    def stop(self, reason):
+        with self.lock:
+            self.reasons.append(reason)
+            os.kill(os.getpid(), signal.SIGTERM)  # the burst's next, while the lock is held
+            time.sleep(0.05)
+        self.done.set()
+
+    def run(self, ready):
+        os.kill(os.getpid(), signal.SIGTERM)
+        self.done.wait(10)
+        return {"reasons": self.reasons}
+
+summary = serve(Body())
+os.kill(os.getpid(), signal.SIGTERM)  # the burst's last, after the body ended
+time.sleep(0.1)
+print("SUMMARY", summary["reasons"], flush=True)
+"""
+
+
+@pytest.mark.process
+def test_a_burst_of_signals_stops_a_body_once_and_its_summary_is_still_written():
+    done = subprocess.run(
+        [sys.executable, "-c", _BURST], capture_output=True, text=True, timeout=30
+    )
+    assert done.returncode == 0, (done.returncode, done.stderr[-2000:])
+    assert done.stdout.strip() == "SUMMARY ['signal SIGTERM']"

@@ -160,12 +160,20 @@ def compile_in_turns(groups: list[tuple[str, str, Callable[[], None]]]) -> None:
 
 
 def serve(process) -> dict:
+    """Run a process body; the first SIGINT or SIGTERM stops it. A later one is the same
+    stop and does nothing: the children of a killed launcher get its death signal once for
+    each of its threads that ends (PR_SET_PDEATHSIG), a burst of them. A handler entered
+    again while its first call held the stop's lock waited for itself for good, and one
+    that came after `run` had put the default handlers back ended the process before its
+    last words (its SUMMARY). So the handlers stay until the process ends."""
+    signalled: list[int] = []
+
     def handle(signum, _frame):
+        if signalled:
+            return
+        signalled.append(signum)
         process.stop(f"signal {signal.Signals(signum).name}")
 
-    old = {s: signal.signal(s, handle) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        return process.run(lambda info: announce("READY", info))
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, handle)
+    return process.run(lambda info: announce("READY", info))
