@@ -181,8 +181,8 @@ def test_two_starts_compile_different_groups_side_by_side(tmp_path, monkeypatch)
 
 
 # A body stopped by a burst of signals, as a killed launcher's children get them: the first
-# handler's stop holds a lock (as Event.set holds its condition's) when the next signal
-# comes, and one more comes after the body has ended, before its summary is out.
+# one's stop holds a lock (as Event.set holds its condition's) when the next signal comes, and
+# one more comes after the body has ended, before its summary is out.
 _BURST = """
 import os, signal, threading, time
 from tetherlab.runtime.serve import serve
@@ -194,8 +194,9 @@ class Body:
     def stop(self, reason):
         with self.lock:
             self.reasons.append(reason)
-            os.kill(os.getpid(), signal.SIGTERM)  # the burst's next, while the lock is held
-            time.sleep(0.05)
+            if len(self.reasons) == 1:
+                os.kill(os.getpid(), signal.SIGTERM)  # the burst's next, the lock held
+                time.sleep(0.05)
         self.done.set()
 
     def run(self, ready):
@@ -205,15 +206,18 @@ class Body:
 
 summary = serve(Body())
 os.kill(os.getpid(), signal.SIGTERM)  # the burst's last, after the body ended
-time.sleep(0.1)
-print("SUMMARY", summary["reasons"], flush=True)
+limit = time.monotonic() + 10
+while len(summary["reasons"]) < 3 and time.monotonic() < limit:
+    time.sleep(0.01)
+print("SUMMARY", sorted(set(summary["reasons"])), len(summary["reasons"]), flush=True)
 """
 
 
 @pytest.mark.process
-def test_a_burst_of_signals_stops_a_body_once_and_its_summary_is_still_written():
+def test_a_burst_of_signals_neither_hangs_a_body_nor_cuts_its_summary():
     done = subprocess.run(
         [sys.executable, "-c", _BURST], capture_output=True, text=True, timeout=30
     )
     assert done.returncode == 0, (done.returncode, done.stderr[-2000:])
-    assert done.stdout.strip() == "SUMMARY ['signal SIGTERM']"
+    # every signal reached stop, off the signal's frame: the two of the burst and the last
+    assert done.stdout.strip() == "SUMMARY ['signal SIGTERM'] 3"

@@ -15,9 +15,10 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import signal
 import sys
 import threading
+
+from ..runtime.signals import on_signals
 
 
 def zenohd_path() -> str | None:
@@ -52,8 +53,7 @@ def main(endpoint: str) -> None:
     import zenoh
 
     done = threading.Event()
-    for s in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(s, lambda *_: done.set())
+    on_signals(lambda _signum: done.set())
     conf = {
         "mode": "router",
         "listen": {"endpoints": [endpoint]},

@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 from ..runtime.serve import announce
+from ..runtime.signals import on_signals
 from ..scenario import load_config, parse_faults, parse_overrides, set_args
 from .common import (
     UsageError,
@@ -286,8 +287,7 @@ def cmd_sitl(args) -> int:
         raise UsageError(f"--duration {args.duration}: must be positive")
     sets = set_args(over)  # the children's too
     group = ProcessGroup(Path(args.logs) if args.logs else None)
-    for s in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(s, lambda *_: group.stopping.set())
+    on_signals(lambda _signum: group.stopping.set())
     if args.dialect:
         sets += ["--set", f"autopilot.dialect={json.dumps(args.dialect)}"]
     # the world steps every UAV's built-in autopilot in its own process (autopilot/host.py)

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import signal
 import sys
 import threading
 from pathlib import Path
 from urllib.parse import quote
 
+from ..runtime.signals import on_signals
 from .common import UsageError, _add_set, _links, _load, _serve
 
 EXTRA = "the view's libraries are an extra: pip install -e '.[view]'"
@@ -64,8 +64,7 @@ def _serve_until_interrupted(stream, args) -> None:
     done = threading.Event()
     # its own handlers: a shell's background job inherits SIGINT ignored, and a service
     # manager stops with SIGTERM
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: done.set())
+    on_signals(lambda _signum: done.set())
     done.wait()
 
 

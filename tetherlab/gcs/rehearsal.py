@@ -36,6 +36,7 @@ from ..backends import Backend
 from ..backends.builtin import Builtin
 from ..runtime.files import Reserve, disk_full_note, write_atomic
 from ..runtime.launcher import ProcessGroup, tetherlab_argv
+from ..runtime.signals import on_signals
 from ..scenario import (
     Config,
     ConfigError,
@@ -240,7 +241,7 @@ def rehearse(
         interrupted.append(signal.Signals(signum).name)
         group.stopping.set()
 
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    old = on_signals(lambda signum: on_signal(signum, None))
     while pending:  # what came before these handlers were in place
         on_signal(pending.pop(0), None)
     cfg_args = [str(cfg.path), *set_args(cfg.overrides)]

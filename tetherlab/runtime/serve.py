@@ -27,6 +27,8 @@ from collections.abc import Callable
 from contextlib import contextmanager
 from pathlib import Path
 
+from .signals import on_signals
+
 CONTROL_FD_ENV = "TETHERLAB_CONTROL_FD"
 _lock = threading.Lock()
 _stream = None
@@ -160,20 +162,9 @@ def compile_in_turns(groups: list[tuple[str, str, Callable[[], None]]]) -> None:
 
 
 def serve(process) -> dict:
-    """Run a process body; the first SIGINT or SIGTERM stops it. A later one is the same
-    stop and does nothing: the children of a killed launcher get its death signal once for
-    each of its threads that ends (PR_SET_PDEATHSIG), a burst of them. A handler entered
-    again while its first call held the stop's lock waited for itself for good, and one
-    that came after `run` had put the default handlers back ended the process before its
-    last words (its SUMMARY). So the handlers stay until the process ends."""
-    signalled: list[int] = []
-
-    def handle(signum, _frame):
-        if signalled:
-            return
-        signalled.append(signum)
-        process.stop(f"signal {signal.Signals(signum).name}")
-
-    for s in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(s, handle)
+    """Run a process body; SIGINT or SIGTERM stops it (its first reason is kept). The
+    handlers act off the signal's frame (signals.py) and stay until the process ends: the
+    children of a killed launcher get a burst of signals, and one that came after the
+    default handlers were back ended a process before its last words (its SUMMARY)."""
+    on_signals(lambda signum: process.stop(f"signal {signal.Signals(signum).name}"))
     return process.run(lambda info: announce("READY", info))
