@@ -349,3 +349,50 @@ def test_the_compiled_keep_is_the_dropout_the_outage_chain_and_the_faults():
         == (u_drop >= p_drop).sum()
     )
     assert np.array_equal(given, u_drop >= p_drop) and not none.any()
+
+
+def test_the_imu_lane_gives_the_estimators_what_the_general_path_gives():
+    """An IMU with no latency that the hosted autopilots take whole goes straight into
+    their estimators in one compiled call (backends/builtin/imu.py). Every estimator row,
+    the sensor's biases, outage state and generator must end where the general path (the
+    sample's record, then imu_rows) ends, bit for bit: through dropouts, outages, a tilt
+    that changes each step, and the first sample's levelling, which comes late for UAV 2
+    (it reads free fall at first)."""
+    from tetherlab.autopilot.estimator import Estimator, EstimatorRows, imu_rows
+    from tetherlab.autopilot.params import Params
+    from tetherlab.backends.builtin.imu import ImuLane
+
+    prof = load_sensor_profile(PROFILE_DIR / "sensor" / "imu.toml").model_copy(
+        update={"rate_hz": 200, "dropout_prob": 0.2, "outage_per_s": 2.0, "outage_mean_s": 0.05}
+    )
+    general, lane_sensor = (make_sensors([prof], RATE, N, 5)[0] for _ in range(2))
+    params = Params()
+    rows_a, rows_b = EstimatorRows(N), EstimatorRows(N)
+    ests_a = [Estimator(params, rows_a, k) for k in range(N)]
+    ests_b = [Estimator(params, rows_b, k) for k in range(N)]
+    lane = ImuLane(lane_sensor, rows_b, ests_b, RATE)
+    rng = np.random.default_rng(2)
+    taken = 0
+    for step in range(4000):
+        quat = np.array([quat_from_euler(*rng.normal(0.0, 0.1, 3)) for _ in range(N)])
+        accel = rng.normal(0.0, 0.5, (N, 3))
+        if step < 300:  # UAV 2 in free fall: its estimator waits to level
+            accel[1] = [0.0, 0.0, -9.81]
+        snap = snapshot(step, quat=quat, accel=accel)
+        if step < general.next_step:
+            continue
+        general.sample(snap)
+        for s in general.pop_due(step):
+            given = s.given_rows()
+            taken += len(given)
+            imu_rows([ests_a[j] for j in given], rows_a, s.columns, given, step / RATE)
+        lane(snap)
+        assert lane_sensor.next_step == general.next_step
+    assert 0.7 * 800 * N < taken < 0.85 * 800 * N  # the dropout and the outages took some
+    assert rows_a.t_imu[1] > rows_a.t_imu[0] - 0.01 and not np.isnan(rows_a.t_imu).any()
+    for name in ("q", "gyro_bias", "rates", "x", "P", "acc_world_lp", "prev_vel", "t_imu"):
+        np.testing.assert_array_equal(getattr(rows_b, name), getattr(rows_a, name), err_msg=name)
+    np.testing.assert_array_equal(rows_b.imu_count, rows_a.imu_count)
+    for name in ("accel_bias", "gyro_bias", "out"):
+        np.testing.assert_array_equal(getattr(lane_sensor, name), getattr(general, name))
+    assert lane_sensor.rng.random() == general.rng.random()  # the same draws, no more

@@ -140,6 +140,13 @@ class World(ProcessShell):
                 )
         # each driver's rows of a sensor sample (UAV - 1)
         self.driver_rows = [(d, frozenset(u - 1 for u in d.uavs)) for d in self.drivers]
+        # a sensor one driver takes whole, off the bus: its lane (Driver.sensor_lane)
+        self._lanes = {}
+        for x in self.sensors:
+            for d, mine in self.driver_rows:
+                lane = d.sensor_lane(x) if len(mine) == x.rows else None
+                if lane is not None:
+                    self._lanes[x] = lane
         self.counters.lockstep_timeouts = {u: 0 for d in self.drivers if d.answers for u in d.uavs}
         self.rotor_cmd = self.physics.hover_command()
         self._warm_up()
@@ -281,8 +288,13 @@ class World(ProcessShell):
                     s.payload_pos_m,
                 )
             snap.step, snap.uav_accel_m_s2 = step, accel
+            lanes = self._lanes
             for x in due:
-                x.sample(snap)
+                lane = lanes.get(x)
+                if lane is not None and not x.faulted:
+                    lane(snap)
+                else:
+                    x.sample(snap)
         for x in self.sensors:
             if x.queue and x.queue[0][0] <= step:
                 for samples in x.pop_due(step):

@@ -225,18 +225,10 @@ class Sensor:
         """Measure (if due), queue for publication after the latency, dropping some."""
         if snap.step < self.next_step:
             return
-        r, p = self.rate_hz, self.physics_rate_hz
-        k = (snap.step * r) // p + 1  # the next sample's index: due at ceil(k p / r)
-        self.next_step = -(-k * p // r)
+        self.advance(snap.step)
         columns = self.measure(snap)
         rows = self.rows
-        # the draws, in this order: the dropout's, then the outage's (a profile with them)
-        u_drop = self.rng.random(out=self._u_drop)  # into buffers: the same numbers
-        u_out = self._no_draws
-        if self.p_outage_start > 0:
-            if self.out is None:
-                self.out = np.zeros(rows, dtype=bool)
-            u_out = self.rng.random(out=self._u_out)
+        u_drop, u_out, out = self.keep_draws()
         faulted = self._none_faulted
         if self.faulted and self.kind.PER_UAV:
             faulted = np.zeros(rows, dtype=bool)
@@ -244,7 +236,6 @@ class Sensor:
                 if 1 <= uav <= rows:
                     self.faulted_samples[uav] = self.faulted_samples.get(uav, 0) + 1
                     faulted[uav - 1] = True
-        out = self.out if self.out is not None else self._none_faulted
         given = np.empty(rows, dtype=bool)
         count, lost, lost_kept = _keep(
             u_drop,
@@ -271,6 +262,24 @@ class Sensor:
                     Samples(self.kind, snap.step, columns, given, known),
                 )
             )
+
+    def advance(self, step: int) -> None:
+        """The sample of `step` is taken: the next one is due where step * rate //
+        physics_rate next changes."""
+        r, p = self.rate_hz, self.physics_rate_hz
+        k = (step * r) // p + 1  # the next sample's index: due at ceil(k p / r)
+        self.next_step = -(-k * p // r)
+
+    def keep_draws(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A sample's draws after its measurement, in this order: the dropout's, then the
+        outage's (a profile with them); and the rows' outage state. `_keep`'s arguments."""
+        u_drop = self.rng.random(out=self._u_drop)  # into buffers: the same numbers
+        u_out = self._no_draws
+        if self.p_outage_start > 0:
+            if self.out is None:
+                self.out = np.zeros(self.rows, dtype=bool)
+            u_out = self.rng.random(out=self._u_out)
+        return u_drop, u_out, self.out if self.out is not None else self._none_faulted
 
     @property
     def rows(self) -> int:
@@ -299,21 +308,8 @@ class ImuSensor(Sensor):
         self.accel_bias = rng.normal(0.0, profile.accel_bias_m_s2, (n_uavs, 3))
         self.gyro_bias = rng.normal(0.0, profile.gyro_bias_rad_s, (n_uavs, 3))
         self._z = np.empty((5, n_uavs, 3))  # a sample's draws, used at once
-
-    def measure(self, snap: Snapshot) -> dict[str, np.ndarray]:
-        p = self.profile
-        sq = np.sqrt(self.dt_s)
-        # one draw per sample, in this order: accel and gyro bias walks, then accel, gyro
-        # and magnetometer white noise (into a buffer: the same numbers)
-        z = self.rng.standard_normal(out=self._z)
-        out = np.empty((3, self.n, 3))  # a sample's own: it may wait in the queue
-        _imu_measure(
-            snap.uav_quat,
-            snap.uav_accel_m_s2,
-            snap.uav_omega_rad_s,
-            self.accel_bias,
-            self.gyro_bias,
-            z,
+        p, sq = profile, np.sqrt(self.dt_s)
+        self._constants = (
             GRAVITY_VEC_M_S2,
             EARTH_FIELD_ENU_GAUSS,
             float(p.accel_bias_walk_m_s2_sqrt_s * sq),
@@ -321,9 +317,27 @@ class ImuSensor(Sensor):
             p.accel_noise_m_s2,
             p.gyro_noise_rad_s,
             p.mag_noise_gauss,
-            out,
         )
+
+    def measure(self, snap: Snapshot) -> dict[str, np.ndarray]:
+        out = np.empty((3, self.n, 3))  # a sample's own: it may wait in the queue
+        _imu_measure(*self.measure_inputs(snap), out)
         return {"accel_flu_m_s2": out[0], "gyro_flu_rad_s": out[1], "mag_flu_gauss": out[2]}
+
+    def measure_inputs(self, snap: Snapshot) -> tuple:
+        """`_imu_measure`'s arguments but its output, with the sample's draws: one per
+        sample, in this order: accel and gyro bias walks, then accel, gyro and
+        magnetometer white noise (into a buffer: the same numbers)."""
+        z = self.rng.standard_normal(out=self._z)
+        return (
+            snap.uav_quat,
+            snap.uav_accel_m_s2,
+            snap.uav_omega_rad_s,
+            self.accel_bias,
+            self.gyro_bias,
+            z,
+            *self._constants,
+        )
 
 
 class OptiTrackSensor(Sensor):

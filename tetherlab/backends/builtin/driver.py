@@ -8,6 +8,8 @@ from __future__ import annotations
 from ...autopilot.host import AutopilotHost
 from ...autopilot.process import compile_kernels
 from ...world.drivers.commands import CommandDriver
+from ...world.sensors import ImuSensor
+from . import imu
 
 
 class HostedAutopilots(CommandDriver):
@@ -23,6 +25,7 @@ class HostedAutopilots(CommandDriver):
 
     def warm_up(self) -> None:
         compile_kernels()
+        imu.compile_kernels()
 
     def open(self, session) -> None:
         self.host.start(session, self.take)
@@ -33,6 +36,14 @@ class HostedAutopilots(CommandDriver):
     def on_samples(self, stream, samples, rows) -> list[int]:
         self.host.on_samples(stream, samples, rows)
         return rows if stream == "imu" else []  # only an autopilot reads IMU: no one on the bus
+
+    def sensor_lane(self, sensor):
+        """An IMU with no latency goes straight into the estimators (imu.py)."""
+        every = list(range(1, sensor.rows + 1))
+        if not isinstance(sensor, ImuSensor) or sensor.latency_steps or sorted(self.uavs) != every:
+            return None
+        estimators = [self.host.aps[u].est for u in every]
+        return imu.ImuLane(sensor, self.host.est_rows, estimators, self.port.rate_hz)
 
     def take(self, uav, msg) -> None:
         """A hosted autopilot's command: made by a call on the world's thread, the only one

@@ -108,6 +108,13 @@ class Driver:
         there reads them). By default each row's message to `on_sample`."""
         return [j for j in rows if self.on_sample(j + 1, stream, samples.message(j))]
 
+    def sensor_lane(self, sensor) -> Callable | None:
+        """For a sensor every row of which this driver takes (the world asks a driver of
+        every UAV) and nobody on the bus reads: `take(snapshot)`, which samples it and hands
+        the sample on in one go, in place of the sample's record and `on_samples`; or None.
+        The world takes the general path while a fault holds the sensor."""
+        return None
+
     def on_sample(self, uav: int, stream: str, msg) -> bool:
         """A sensor sample of `uav` as the world measured it; True when it needs not go on
         the bus (nobody there reads it)."""
