@@ -156,18 +156,29 @@ class AutopilotHost:
         has released the step, while `serve` handles what arrives. Those that answer now
         take their control step together, in one compiled call (control.ControlRows)."""
         now = [ap for ap in self.aps.values() if ap.answers_now(clock)]
+        frame, t_s = clock.frame, clock.time_s
         if now:
+            ctl = self.ctl_rows
             rows = (
                 self._every_row
                 if len(now) == len(self.aps)
                 else np.array([ap.ctl_row for ap in now])
             )
-            self.ctl_rows.step_rows(rows, clock.frame, clock.time_s, self.dt, self.est_rows)
+            ctl.step_rows(rows, frame, t_s, self.dt, self.est_rows)
+            ctl.stepped_frame[rows] = -1  # taken (Autopilot.on_clock)
+            flown = ctl.flown.tolist()
+            # the frame's wrenches, read once: each command holds its row of this copy
+            wrench = ctl.wrench.copy()
+            thrust = wrench[:, 0].tolist()
         for ap in self.aps.values():
             if now and ap is now[0]:  # answers now: no clock held for it
                 now.pop(0)
                 ap.pending_clock = None
-                ap.on_clock(clock)
+                k = ap.ctl_row
+                if flown[k]:
+                    ap.answer(frame, t_s, wrench[k], thrust[k])
+                else:
+                    ap.answer(frame, t_s, None, 0.0)
             else:
                 ap.on_sample("clock", clock)
 

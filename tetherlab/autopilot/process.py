@@ -321,18 +321,29 @@ class Autopilot(ProcessShell):
                 # again, not a second control step (lockstep runs must not depend on how often)
                 self.send_command(self.last_cmd)
             return
-        self.frame = clock.frame
-        self.t = clock.time_s
         ctl, k = self.ctl, self.ctl_row
+        t_s = clock.time_s
         if ctl.stepped_frame[k] != clock.frame:  # not stepped with the others (host.py)
-            ctl.step_rows(self._ctl_rows, clock.frame, self.t, self.dt, self.est.rows)
+            ctl.step_rows(self._ctl_rows, clock.frame, t_s, self.dt, self.est.rows)
         ctl.stepped_frame[k] = -1  # taken: a frame number seen again is stepped again
+        if ctl.flown[k]:
+            wrench = ctl.wrench[k].copy()
+            self.answer(clock.frame, t_s, wrench, float(wrench[0]))
+        else:
+            self.answer(clock.frame, t_s, None, 0.0)
+
+    def answer(self, frame: int, t_s: float, standing, thrust: float) -> None:
+        """Frame `frame`'s command at t_s, its control row stepped (ControlRows.step_rows):
+        `standing` is the wrench [thrust, torques] the compiled step flew for the standing
+        setpoint (an array of the command's own; `thrust` its first), or None when
+        `Vehicle.update` decides (any other mode, or the setpoint taken down)."""
+        self.frame = frame
+        self.t = t_s
         self.clock_est = None  # built from the step's snapshot if anyone asks (_est)
         self.stepped = True
-        if ctl.flown[k]:  # the standing setpoint, flown by the compiled step
-            wrench = ctl.wrench[k].copy()  # [thrust, torques]
-            thrust = float(wrench[0])
-            self.vehicle.flew_standing(self.t, thrust)
+        if standing is not None:  # the standing setpoint, flown by the compiled step
+            wrench = standing
+            self.vehicle.flew_standing(t_s, thrust)
         else:
             out = self.vehicle.update(self._est(), self.dt)
             thrust = out.thrust_n if out.armed else 0.0
@@ -340,9 +351,9 @@ class Autopilot(ProcessShell):
                 wrench = np.empty(4)  # not np.array([t, *torque]): 3 µs
                 wrench[0], wrench[1:] = out.thrust_n, out.torque_nm
         if thrust > 0:
-            cmd = m.ActuatorCommand(self.id, clock.frame, m.ACT_WRENCH, wrench)
+            cmd = m.ActuatorCommand(self.id, frame, m.ACT_WRENCH, wrench)
         else:
-            cmd = m.ActuatorCommand(self.id, clock.frame, m.ACT_ROTOR, np.zeros(4))
+            cmd = m.ActuatorCommand(self.id, frame, m.ACT_ROTOR, np.zeros(4))
         self.mission.tick(self.t)
         if self.vehicle.reached:
             for seq in self.vehicle.reached:
