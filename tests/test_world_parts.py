@@ -6,6 +6,7 @@ import json
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 
 from tetherlab.bus.records import truth_columns
 from tetherlab.world.fault_injector import FaultInjector
@@ -52,6 +53,7 @@ def test_world_faults_start_and_end_at_their_frames_timed_from_tracking():
     ]
 
 
+@pytest.mark.process  # truth.csv's writer is a process of its own
 def test_the_record_holds_truth_rows_events_and_the_summary(tmp_path):
     n = 2
     rec = WorldRecord(tmp_path / "rec", n, RATE_HZ)
@@ -92,3 +94,57 @@ def test_the_compiled_truth_row_is_the_message_s_values():
         msg = m.Truth(7, pos, vel, quat, omega, tension, thrust, pp, pv, wind)
         assert np.array_equal(out, msg.values())
         assert m.Truth.encode_values(7, n, out) == msg.encode()
+
+
+@pytest.mark.process
+def test_truth_rows_written_by_their_own_process_are_the_world_s_text(tmp_path):
+    """truth.csv's rows leave the world as binary and are written as text by
+    world/truth_file.py: the text must be what "%.10g" of the same numbers gives in the
+    world (the format before the writer was a process), for values of every magnitude,
+    sign and the non-finite ones, and every row sent must be there once the record closes."""
+    from tetherlab.world.truth_file import row_format
+
+    n = 3
+    width = len(truth_columns(n)) - 2
+    rng = np.random.default_rng(4)
+    rows = [rng.normal(0.0, 1.0, width) * 10.0 ** rng.integers(-12, 12, width) for _ in range(400)]
+    rows[7][:3] = [np.inf, -np.inf, np.nan]
+    rows[8][:2] = [0.0, -0.0]
+    rec = WorldRecord(tmp_path / "rec", n, RATE_HZ)
+    for k, values in enumerate(rows):
+        rec.truth_row(5 * k, values)
+    rec.close({"sim_time_s": 2.0})
+    fmt = row_format(width)
+    want = [fmt % (5 * k / RATE_HZ, 5 * k, *values.tolist()) for k, values in enumerate(rows)]
+    lines = (tmp_path / "rec/truth.csv").read_text().splitlines(keepends=True)
+    assert lines[0].rstrip("\n").split(",") == truth_columns(n)
+    assert lines[1:] == want
+
+
+@pytest.mark.process
+def test_truth_rows_sent_before_the_world_dies_are_written(tmp_path):
+    """A world killed mid-run (its end of the pipe closed without a word): what it sent is
+    on disk once the writer sees the end, and a row it cut short is named, not written."""
+    import os
+    import struct
+    import subprocess
+    import sys
+
+    path = tmp_path / "truth.csv"
+    path.write_text("header\n")
+    writer = subprocess.Popen(
+        [sys.executable, "-P", "-m", "tetherlab.world.truth_file", str(path), "1000", "2"],
+        stdin=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        start_new_session=True,
+    )
+    fd = writer.stdin.fileno()
+    for step in range(3):
+        os.write(fd, struct.pack("<q2d", step, 0.5 * step, -step))
+    os.write(fd, struct.pack("<q2d", 3, 1.0, 2.0)[:12])  # the kill falls mid-row
+    os.close(fd)
+    writer.stdin = None  # closed above, as a dying process's descriptors are
+    _, err = writer.communicate(timeout=30)
+    assert writer.returncode == 0
+    assert path.read_text().splitlines() == ["header", "0,0,0,0", "0.001,1,0.5,-1", "0.002,2,1,-2"]
+    assert "the last row was cut short (12 bytes)" in err.decode()

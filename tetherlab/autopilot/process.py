@@ -335,8 +335,9 @@ class Autopilot(ProcessShell):
     def answer(self, frame: int, t_s: float, standing, thrust: float) -> None:
         """Frame `frame`'s command at t_s, its control row stepped (ControlRows.step_rows):
         `standing` is the wrench [thrust, torques] the compiled step flew for the standing
-        setpoint (an array of the command's own; `thrust` its first), or None when
-        `Vehicle.update` decides (any other mode, or the setpoint taken down)."""
+        setpoint (an array nothing writes again: the command holds it; `thrust` its first),
+        or None when `Vehicle.update` decides (any other mode, or the setpoint taken
+        down)."""
         self.frame = frame
         self.t = t_s
         self.clock_est = None  # built from the step's snapshot if anyone asks (_est)
