@@ -389,7 +389,8 @@ def test_the_imu_lane_gives_the_estimators_what_the_general_path_gives():
         lane(snap)
         assert lane_sensor.next_step == general.next_step
     assert 0.7 * 800 * N < taken < 0.85 * 800 * N  # the dropout and the outages took some
-    assert rows_a.t_imu[1] > rows_a.t_imu[0] - 0.01 and not np.isnan(rows_a.t_imu).any()
+    # UAV 2 levelled late (its first 300 steps, about 60 samples, read free fall), yet it did
+    assert not np.isnan(rows_a.t_imu).any() and rows_a.imu_count[1] < rows_a.imu_count[0] - 30
     for name in ("q", "gyro_bias", "rates", "x", "P", "acc_world_lp", "prev_vel", "t_imu"):
         np.testing.assert_array_equal(getattr(rows_b, name), getattr(rows_a, name), err_msg=name)
     np.testing.assert_array_equal(rows_b.imu_count, rows_a.imu_count)

@@ -21,7 +21,6 @@ _STEP = struct.Struct("<q")  # a row's step before its values (truth_file.py)
 class WorldRecord:
     def __init__(self, record_dir: Path, n_uavs: int, rate_hz: int):
         self.dir = record_dir
-        self.rate_hz = rate_hz
         record_dir.mkdir(parents=True, exist_ok=True)
         header = truth_columns(n_uavs)
         path = record_dir / "truth.csv"

@@ -67,9 +67,8 @@ class ImuLane:
         self.given = np.empty(n, dtype=np.bool_)
         self.est_of = np.array([e.row for e in estimators], dtype=np.int64)
         self.idx, self.src = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
-        # _keep's constants around the draws: the dropout's probability; the outages' start
-        # and end probabilities, and no row faulted
-        self._p_drop = (sensor.profile.dropout_prob,)
+        self.p_drop = sensor.profile.dropout_prob
+        # the outages' start and end probabilities, and no row faulted (_keep's)
         self._outage = (sensor.p_outage_start, sensor.p_outage_end, sensor._none_faulted)
 
     def __call__(self, snap: Snapshot) -> None:
@@ -80,7 +79,7 @@ class ImuLane:
         t_s = snap.step / self.rate
         out, r = self.out, self.rows
         count = _imu_into_rows(
-            *inputs, out, u_drop, *self._p_drop, u_out, outage, *self._outage,
+            *inputs, out, u_drop, self.p_drop, u_out, outage, *self._outage,
             self.given, self.est_of, self.idx, self.src, t_s, *r.imu_args,
             EARTH_FIELD_ENU_GAUSS, r.first,
         )  # fmt: skip
