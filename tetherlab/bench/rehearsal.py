@@ -5,8 +5,9 @@ scenarios with 8, 16 and 32 UAVs (tetherlab/scenario/scale.py), and the agents' 
 in realtime (each tick's wall interval against the median interval, p50 and p99 over every agent's
 ticks) with the world's deadline misses and the realtime run's verdict. Each real-time factor
 counts the world's stepping from its first step to the run's end (docs/gcs.md). Runs on ports
-and a run name of its own, so it can share the machine with a user's run. Targets (issue 11):
-RTF 10 / 4 / 2 at N = 3 / 8 / 16, jitter p99 under 5 ms, no miss."""
+and a run name of its own, so it can share the machine with a user's run. Targets on a
+2-core machine: RTF 25 / 10 / 5 at N = 3 / 8 / 16 (N = 32: it runs), jitter p99 under 5 ms
+with no deadline miss (docs/bench.md; where they stand: docs/vehicle-loop.md)."""
 
 from __future__ import annotations
 
