@@ -221,3 +221,28 @@ def test_a_burst_of_signals_neither_hangs_a_body_nor_cuts_its_summary():
     assert done.returncode == 0, (done.returncode, done.stderr[-2000:])
     # every signal reached stop, off the signal's frame: the two of the burst and the last
     assert done.stdout.strip() == "SUMMARY ['signal SIGTERM'] 3"
+
+
+def test_signal_handlers_put_back_leave_no_thread_behind():
+    """on_signals' relay acts on every signal that came, off the signal's frame; `restore`
+    puts the old handlers back and ends its thread (a rehearsal installs them per call: the
+    bench's five rehearsals left five idle threads before)."""
+    import os
+    import signal
+    import threading
+
+    from tetherlab.runtime.signals import on_signals
+
+    def relays() -> int:
+        return sum(t.name == "signals" and t.is_alive() for t in threading.enumerate())
+
+    before, old = relays(), signal.getsignal(signal.SIGUSR1)
+    came, acted = [], threading.Event()
+    restore = on_signals(lambda s: (came.append(s), acted.set()), signals=(signal.SIGUSR1,))
+    assert relays() == before + 1
+    os.kill(os.getpid(), signal.SIGUSR1)
+    assert acted.wait(10)
+    restore()
+    assert came == [signal.SIGUSR1]
+    assert signal.getsignal(signal.SIGUSR1) is old
+    assert relays() == before

@@ -241,7 +241,7 @@ def rehearse(
         interrupted.append(signal.Signals(signum).name)
         group.stopping.set()
 
-    old = on_signals(lambda signum: on_signal(signum, None))
+    restore_signals = on_signals(lambda signum: on_signal(signum, None))
     while pending:  # what came before these handlers were in place
         on_signal(pending.pop(0), None)
     cfg_args = [str(cfg.path), *set_args(cfg.overrides)]
@@ -295,8 +295,7 @@ def rehearse(
         reason = f"interrupted ({', '.join(interrupted)})" if interrupted else str(err)
     finally:
         group.stop_all()
-        for s, h in old.items():
-            signal.signal(s, h)
+        restore_signals()
         if progress is not None:
             progress.done()
     summaries = {name: group.summary(c, timeout_s=2.0) for name, c in children.items()}

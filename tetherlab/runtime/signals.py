@@ -19,14 +19,25 @@ from collections.abc import Callable
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
-def on_signals(action: Callable[[int], None], signals=STOP_SIGNALS) -> dict:
-    """`action(signum)` for each of `signals` that comes, on a thread of its own; the
-    handlers they replace, for a caller that puts them back."""
+def on_signals(action: Callable[[int], None], signals=STOP_SIGNALS) -> Callable[[], None]:
+    """`action(signum)` for each of `signals` that comes, on a thread of its own. Returns
+    `restore`: the handlers they replaced put back, and the thread ended once it has acted
+    on every signal that came before (a caller that installs them once per call, as a
+    rehearsal does, leaves no thread behind)."""
     came: queue.SimpleQueue = queue.SimpleQueue()
 
     def relay() -> None:
-        while True:
-            action(came.get())
+        while (signum := came.get()) is not None:
+            action(signum)
 
-    threading.Thread(target=relay, name="signals", daemon=True).start()
-    return {s: signal.signal(s, lambda signum, _frame: came.put(signum)) for s in signals}
+    thread = threading.Thread(target=relay, name="signals", daemon=True)
+    thread.start()
+    old = {s: signal.signal(s, lambda signum, _frame: came.put(signum)) for s in signals}
+
+    def restore() -> None:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+        came.put(None)
+        thread.join()
+
+    return restore
