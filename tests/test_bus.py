@@ -134,6 +134,41 @@ def test_random_garbage_never_raises_anything_else():
                 pass
 
 
+def test_a_gate_takes_exactly_the_states_the_decoder_takes():
+    """A lockstep gate reads only (uav, release_step, mav_sent) of each agent state
+    (AgentStatus.gate_of, no message made). It must refuse what `decode` refuses, with the
+    same reason, and read the same fields from what it takes: a state with a NaN field, an
+    unknown phase or the wrong length must not open a gate the decoder would keep shut."""
+    rng = np.random.default_rng(5)
+    unknown = np.full(3, np.nan)  # before the first fix: NaN is allowed, not ±inf
+    good = m.AgentStatus(2, 3, 1000, 1100, 42, np.array([1.0, 2.0, 3.0]), unknown, *[
+        rng.normal(size=3) for _ in range(4)
+    ]).encode()  # fmt: skip
+    doubles = range(2 + struct.calcsize("<BBQQQ"), len(good), 8)  # after the five integers
+    cases = [good, good[:-1], good + b"\x00", bytes([9]) + good[1:]]
+    cases.append(good[:2] + bytes([len(m.PHASES)]) + good[3:])  # phase out of range
+    for at in doubles:
+        for bad in (np.nan, np.inf, -np.inf, 1e300):
+            cases.append(good[:at] + struct.pack("<d", bad) + good[at + 8 :])
+    for _ in range(300):  # bytes flipped anywhere
+        b = bytearray(good)
+        b[rng.integers(len(b))] ^= 1 << rng.integers(8)
+        cases.append(bytes(b))
+    taken = refused = 0
+    for data in cases:
+        try:
+            msg = m.AgentStatus.decode(data)
+        except m.DecodeError as err:
+            with pytest.raises(m.DecodeError) as gate_err:
+                m.AgentStatus.gate_of(data)
+            assert str(gate_err.value) == str(err)
+            refused += 1
+        else:
+            assert m.AgentStatus.gate_of(data) == (msg.uav, msg.release_step, msg.mav_sent)
+            taken += 1
+    assert taken > 50 and refused > 50  # both sides exercised
+
+
 def test_keys():
     assert world_key("r1", "imu", 2) == "tetherlab/r1/world/2/imu"
     assert actuator_key("r1", 3) == "tetherlab/r1/autopilot/3/actuators"

@@ -405,12 +405,12 @@ class Autopilot(ProcessShell):
 
     def on_agent(self, data: bytes) -> None:
         try:
-            st = m.AgentStatus.decode(data)
+            uav, release_step, mav_sent = m.AgentStatus.gate_of(data)
         except m.DecodeError as err:
             self.drop("agent state", err)
             return
-        if st.uav == self.id:
-            self.gate = (st.release_step, st.mav_sent)
+        if uav == self.id:
+            self.gate = (release_step, mav_sent)
 
     def on_agent_gone(self) -> None:
         """The agent's process is gone (its presence token ended: killed, crashed, or done):

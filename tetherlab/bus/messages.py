@@ -29,7 +29,7 @@ MAX_TIME_MS = 2**32  # MAVLink's time_boot_ms (49.7 days): a later clock is not 
 
 
 def _floats_ok(values) -> bool:
-    return all(math.isfinite(v) for v in values)
+    return all(map(math.isfinite, values))
 
 
 @dataclass(frozen=True)
@@ -89,7 +89,10 @@ class Message:
         return out
 
     @classmethod
-    def decode(cls, data: bytes):
+    def unpack_checked(cls, data: bytes) -> tuple:
+        """The message's raw values, in LAYOUT order, checked as `decode` checks them before
+        it makes the message (header, size, finite values): for a reader that wants a few
+        fields of every message, not the message."""
         data = bytes(data)
         _check_header(data, cls.TYPE_ID)
         if len(data) != _HEADER.size + cls._struct.size:
@@ -97,19 +100,22 @@ class Message:
                 f"{cls.__name__}: {len(data)} bytes, expected {_HEADER.size + cls._struct.size}"
             )
         raw = cls._struct.unpack_from(data, _HEADER.size)
-        out, i = {}, 0
+        i = 0
         for name, code, k in cls.LAYOUT:
-            if k > 1:
+            if code == "d":
                 vals = raw[i : i + k]
-                unknown = name in cls.MAY_BE_UNKNOWN and all(v != v for v in vals)
-                if code == "d" and not unknown and not _floats_ok(vals):
+                unknown = k > 1 and name in cls.MAY_BE_UNKNOWN and all(v != v for v in vals)
+                if not unknown and not _floats_ok(vals):
                     raise DecodeError(f"{cls.__name__}.{name}: non-finite value")
-                out[name] = np.array(vals)
-            else:
-                v = raw[i]
-                if code == "d" and not math.isfinite(v):
-                    raise DecodeError(f"{cls.__name__}.{name}: non-finite value")
-                out[name] = v
+            i += k
+        return raw
+
+    @classmethod
+    def decode(cls, data: bytes):
+        raw = cls.unpack_checked(data)
+        out, i = {}, 0
+        for name, _, k in cls.LAYOUT:
+            out[name] = np.array(raw[i : i + k]) if k > 1 else raw[i]
             i += k
         msg = cls(**out)
         msg.check()
@@ -465,6 +471,15 @@ class AgentStatus(Message):
         if msg.phase >= len(PHASES):
             raise DecodeError(f"AgentStatus.phase {msg.phase}: unknown")
         return msg
+
+    @classmethod
+    def gate_of(cls, data: bytes) -> tuple[int, int, int]:
+        """(uav, release_step, mav_sent) of a state that `decode` would take, without the
+        message: what a lockstep gate reads of every state, on the world's critical path."""
+        uav, phase, _, release_step, mav_sent = cls.unpack_checked(data)[:5]
+        if phase >= len(PHASES):
+            raise DecodeError(f"AgentStatus.phase {phase}: unknown")
+        return uav, release_step, mav_sent
 
 
 def field_names(cls) -> list[str]:

@@ -421,13 +421,13 @@ class World(ProcessShell):
     def _agent_state(self, uav: int, payload: bytes) -> None:
         """An agent's state: the step it has released (its first says it is up)."""
         try:
-            st = m.AgentStatus.decode(payload)
+            of_uav, release_step, _ = m.AgentStatus.gate_of(payload)
         except m.DecodeError as err:
             self.drop(f"agent{uav} state", err)
             return
-        if st.uav == uav:
+        if of_uav == uav:
             with self.port.cond:
-                self.port.agent_release[uav] = st.release_step
+                self.port.agent_release[uav] = release_step
                 self.port.cond.notify_all()
 
     def _agent_gone(self, uav: int) -> None:
