@@ -30,6 +30,7 @@ import os
 import signal
 import sys
 import time
+from collections.abc import Callable
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -172,7 +173,7 @@ class Agent(ProcessShell):
         self.subscriptions: list[str] = []
         self.mission: dict | None = None
         self.position_ring = None  # the position stream's ring buffer (not with wall_clock)
-        self.position_later: list[bytes] = []  # taken from it, published after the last tick
+        self.position_later: list[tuple] = []  # (arrival step, sample) published after the tick
         self.pos: np.ndarray | None = None  # latest measured position, ENU
         self.pos_stamp: int | None = None  # when it was measured (world step, or boot ms)
         self.vel: np.ndarray | None = None  # measured velocity (GNSS) for the PID baseline
@@ -189,6 +190,9 @@ class Agent(ProcessShell):
         }
         self.stats = FlightStats()  # its summary's figures of the flight
         self.tracking = False
+        # work for the next tick that needs nothing it brings, done once the state has
+        # released the world (`_next_tick`): off the path the world waits on
+        self.ahead: Callable[[int], None] | None = None
         self.tick_started = 0.0  # wall time at which the current tick was taken
         self.mission_late_s: float | None = None  # lockstep, sim time running: see _fly
         self.scheduling = "normal"  # what the flight got (realtime: sched.ask_fifo)
@@ -296,10 +300,12 @@ class Agent(ProcessShell):
             return
         held, later = self.position_later, []
         while (sample := self.position_ring.try_recv()) is not None:
-            data = sample.payload.to_bytes()
             # a faulty link decides every sample's fate as it comes, read or not (decoding
-            # each costs ~30 µs: only an agent with link faults does it)
-            held.append(self._through_link(data) if self.link_windows else data)
+            # each costs ~30 µs: only an agent with link faults does it); otherwise only
+            # the sample read is copied out of the bus's buffer
+            held.append(
+                self._through_link(sample.payload.to_bytes()) if self.link_windows else sample
+            )
         latency = self.position_latency_steps
         while held:  # newest first; an older one only if the newer is unusable
             item = held.pop()
@@ -308,7 +314,7 @@ class Agent(ProcessShell):
             if isinstance(item, tuple):  # through the link: (arrival step, message)
                 arrival, msg = item
             else:
-                msg = self._decode_position(item)
+                msg = self._decode_position(item.payload.to_bytes())
                 if msg is None:
                     continue
                 arrival = msg.step + latency
@@ -370,6 +376,8 @@ class Agent(ProcessShell):
         self.target_sent = False
         target = self.step + self.tick_steps
         self._publish_state(target)
+        if self.ahead is not None:  # while the world steps to the tick
+            self.ahead(target)
         passed_over = self.ticks.passed_over
         self.step = self.ticks.wait(self.step, target, lambda: self.stopped, self._idle)
         if self.tracking:  # a tracking tick the agent was late for: counted
@@ -841,12 +849,21 @@ class Agent(ProcessShell):
         )
         used_stamp = None
         last_fresh_s = self.t
+        # the reference is a function of the tick's step alone: the next tick's is sampled
+        # while the world steps to it (a late realtime tick samples its own)
+        ahead: list = [None, None]  # [step, (r_d, v_d, a_d)]
+
+        def sample_ahead(step: int) -> None:
+            ahead[:] = step, self.ref.sample(step / self.rate - track_at)
+
+        self.ahead = sample_ahead
         while True:
             tau = self.t - track_at
             if tau > track_s + 1e-9:
                 self.stats.regain_position(self.t)  # a loss to the end lasted to it
+                self.ahead = None
                 return
-            rd, vd, ad = self.ref.sample(tau)
+            rd, vd, ad = ahead[1] if ahead[0] == self.step else self.ref.sample(tau)
             r = self.pos.copy()
             law.tick()
             fresh = self.pos_stamp != used_stamp
