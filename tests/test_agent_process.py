@@ -54,6 +54,24 @@ def test_agent_takes_off_tracks_its_circle_and_lands(tmp_path, dialect):
     assert phases == ["mission", "takeoff", "formation", "track", "land", "done"]
     assert any(e["kind"] == "touchdown" for e in report["events"])
     assert (out / "vehicle1.tlog").stat().st_size > 1000
+    # the ground station's 10 Hz ATTITUDE: on the frames at multiples of 0.1 s of sim time,
+    # one every 100 ms (a sum of 0.1 s steps, rounded up, once fired a frame late)
+    boot_ms = _tlog_times(out / "vehicle1.tlog", "ATTITUDE")
+    assert len(boot_ms) > 200
+    assert {b - a for a, b in zip(boot_ms, boot_ms[1:], strict=False)} == {100}
+    assert all(t % 100 == 0 for t in boot_ms)
+
+
+def _tlog_times(tlog, kind: str) -> list[int]:
+    """time_boot_ms of every `kind` message in a .tlog."""
+    from tetherlab.mavlink import mavutil
+
+    reader = mavutil.mavlink_connection(str(tlog))
+    times = []
+    while (msg := reader.recv_match(type=kind)) is not None:
+        times.append(msg.time_boot_ms)
+    reader.close()
+    return times
 
 
 def test_run_flies_autopilots_already_running_elsewhere(tmp_path):

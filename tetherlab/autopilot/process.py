@@ -37,6 +37,9 @@ from .params import scenario_params
 from .telemetry import BUILDERS, TelemetryFrame
 from .vehicle import Vehicle
 
+# A stream due at a multiple of its interval is sent on the frame at that sim time: a frame's
+# time (step / rate) and the multiple (sums of 0.1 s) are both rounded, either way.
+DUE_SLACK_S = 1e-9
 # Default stream intervals, s of sim time (ArduPilot SITL streams about these to a GCS).
 DEFAULT_INTERVALS = {
     "HEARTBEAT": 1.0,
@@ -441,7 +444,7 @@ class Autopilot(ProcessShell):
         """Each client's streams at its own rates (a TCP client is like a serial port of
         ArduPilot's: what one asks for changes nobody else's); a message due for several
         is built once."""
-        t = self.t
+        t = self.t + DUE_SLACK_S
         # most frames nothing is due for anyone (streams run at 1-50 Hz): known without
         # looking at the clients, until one is added or a stream's interval set
         if t < self._telemetry_due and self.link.peers_added == self._peers_seen:
@@ -535,7 +538,9 @@ class Autopilot(ProcessShell):
         builder = BUILDERS.get(name)
         if builder is None:
             return None
-        return builder(self, est, TelemetryFrame(int(self.t * 1000), self._ned(est)))
+        # t is step / rate, rounded: a whole ms must not read as the one before
+        boot_ms = int((self.t + DUE_SLACK_S) * 1000)
+        return builder(self, est, TelemetryFrame(boot_ms, self._ned(est)))
 
     # ---- MAVLink in ---------------------------------------------------------------------
 
