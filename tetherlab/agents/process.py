@@ -30,7 +30,6 @@ import os
 import signal
 import sys
 import time
-from collections.abc import Callable
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -173,7 +172,7 @@ class Agent(ProcessShell):
         self.subscriptions: list[str] = []
         self.mission: dict | None = None
         self.position_ring = None  # the position stream's ring buffer (not with wall_clock)
-        self.position_later: list[tuple] = []  # (arrival step, sample) published after the tick
+        self.position_later: list[tuple] = []  # (arrival step, message) read after its tick
         self.pos: np.ndarray | None = None  # latest measured position, ENU
         self.pos_stamp: int | None = None  # when it was measured (world step, or boot ms)
         self.vel: np.ndarray | None = None  # measured velocity (GNSS) for the PID baseline
@@ -190,9 +189,6 @@ class Agent(ProcessShell):
         }
         self.stats = FlightStats()  # its summary's figures of the flight
         self.tracking = False
-        # work for the next tick that needs nothing it brings, done once the state has
-        # released the world (`_next_tick`): off the path the world waits on
-        self.ahead: Callable[[int], None] | None = None
         self.tick_started = 0.0  # wall time at which the current tick was taken
         self.mission_late_s: float | None = None  # lockstep, sim time running: see _fly
         self.scheduling = "normal"  # what the flight got (realtime: sched.ask_fifo)
@@ -376,8 +372,6 @@ class Agent(ProcessShell):
         self.target_sent = False
         target = self.step + self.tick_steps
         self._publish_state(target)
-        if self.ahead is not None:  # while the world steps to the tick
-            self.ahead(target)
         passed_over = self.ticks.passed_over
         self.step = self.ticks.wait(self.step, target, lambda: self.stopped, self._idle)
         if self.tracking:  # a tracking tick the agent was late for: counted
@@ -849,21 +843,12 @@ class Agent(ProcessShell):
         )
         used_stamp = None
         last_fresh_s = self.t
-        # the reference is a function of the tick's step alone: the next tick's is sampled
-        # while the world steps to it (a late realtime tick samples its own)
-        ahead: list = [None, None]  # [step, (r_d, v_d, a_d)]
-
-        def sample_ahead(step: int) -> None:
-            ahead[:] = step, self.ref.sample(step / self.rate - track_at)
-
-        self.ahead = sample_ahead
         while True:
             tau = self.t - track_at
             if tau > track_s + 1e-9:
                 self.stats.regain_position(self.t)  # a loss to the end lasted to it
-                self.ahead = None
                 return
-            rd, vd, ad = ahead[1] if ahead[0] == self.step else self.ref.sample(tau)
+            rd, vd, ad = self.ref.sample(tau)
             r = self.pos.copy()
             law.tick()
             fresh = self.pos_stamp != used_stamp
