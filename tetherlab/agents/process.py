@@ -172,7 +172,7 @@ class Agent(ProcessShell):
         self.subscriptions: list[str] = []
         self.mission: dict | None = None
         self.position_ring = None  # the position stream's ring buffer (not with wall_clock)
-        self.position_later: list[tuple] = []  # (arrival step, message) read after its tick
+        self.position_later: list[tuple] = []  # (arrival step, message) published after the tick
         self.pos: np.ndarray | None = None  # latest measured position, ENU
         self.pos_stamp: int | None = None  # when it was measured (world step, or boot ms)
         self.vel: np.ndarray | None = None  # measured velocity (GNSS) for the PID baseline
