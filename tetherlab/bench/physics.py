@@ -71,7 +71,7 @@ def _world_rtf(seconds: float = 20.0) -> float:
     return world.run()["real_time_factor"]
 
 
-def _world_frame_us(n: int, seconds: float = 20.0) -> float:
+def world_frame_us(n: int, seconds: float = 20.0) -> float:
     """µs of wall time a frame, the world alone with hosted autopilots, on ports of its own."""
     from ..runtime.ports import own_run_ports
     from ..scenario import load_config
@@ -105,7 +105,7 @@ def run() -> dict:
         print(f"step N=3, {k}-segment lines: {us:.2f} µs", file=sys.stderr)
     rtf = _world_rtf()
     print(f"world RTF N=3: {rtf:.1f}", file=sys.stderr)
-    frame = {n: _world_frame_us(n) for n in (3, 8, 16)}
+    frame = {n: world_frame_us(n) for n in (3, 8, 16)}
     for n, us in frame.items():
         print(f"world frame, hosted autopilots, N={n}: {us:.0f} µs", file=sys.stderr)
     return {

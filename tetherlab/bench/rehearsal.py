@@ -7,7 +7,10 @@ ticks) with the world's deadline misses and the realtime run's verdict. Each rea
 counts the world's stepping from its first step to the run's end (docs/gcs.md). Runs on ports
 and a run name of its own, so it can share the machine with a user's run. Targets on a
 2-core machine: RTF 25 / 10 / 5 at N = 3 / 8 / 16 (N = 32: it runs), jitter p99 under 5 ms
-with no deadline miss (docs/bench.md; where they stand: docs/vehicle-loop.md)."""
+with no deadline miss (docs/bench.md; where they stand: docs/vehicle-loop.md). Around them,
+the world alone at N = 3 (µs a frame, `bench physics`' figure) before the first rehearsal
+and after the last: how fast the machine was while the figures were taken (a shared machine's
+speed moves, and the real-time factors with it)."""
 
 from __future__ import annotations
 
@@ -21,6 +24,9 @@ from ..gcs.rehearsal import rehearse, resolve
 from ..runtime.ports import own_run_ports
 from ..scenario.scale import symmetric_scenario
 from . import BenchFailed
+from .physics import world_frame_us
+
+MACHINE_CHECK_S = 10.0  # sim time of the world alone before and after
 
 DESCRIPTION = (
     "rehearsals: lockstep real-time factor at N = 3 (simulation.toml), 8, 16, 32; realtime agent "
@@ -41,8 +47,14 @@ def _rehearse(path: Path, n: int, out: Path, mode: str, track_s: float) -> dict:
     return info
 
 
+def _machine_check(when: str) -> float:
+    us = world_frame_us(3, MACHINE_CHECK_S)
+    print(f"world alone, N = 3, {when}: {us:.0f} µs a frame", file=sys.stderr)
+    return round(us, 1)
+
+
 def run() -> dict:
-    out = {}
+    out = {"world_frame_us_n3_before": _machine_check("before")}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         simulation = SIMULATION
@@ -69,4 +81,5 @@ def run() -> dict:
 
         judged = build_report(tmp / "realtime", plots=False)
         out["realtime_status"], out["realtime_reason"] = judged["status"], judged["reason"]
+    out["world_frame_us_n3_after"] = _machine_check("after")
     return out
