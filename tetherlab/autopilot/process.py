@@ -40,6 +40,7 @@ from .vehicle import Vehicle
 # A stream due at a multiple of its interval is sent on the frame at that sim time: a frame's
 # time (step / rate) and the multiple (sums of 0.1 s) are both rounded, either way.
 DUE_SLACK_S = 1e-9
+
 # Default stream intervals, s of sim time (ArduPilot SITL streams about these to a GCS).
 DEFAULT_INTERVALS = {
     "HEARTBEAT": 1.0,

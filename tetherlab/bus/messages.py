@@ -465,11 +465,15 @@ class AgentStatus(Message):
     xi_est_m_s2: np.ndarray  # ξ̂ of eq. 35: the tether's pull and disturbances per unit mass
     accel_cmd_m_s2: np.ndarray  # u of eq. 34 / 37, sent as the acceleration target
 
+    @staticmethod
+    def _check_phase(phase: int) -> None:
+        if phase >= len(PHASES):
+            raise DecodeError(f"AgentStatus.phase {phase}: unknown")
+
     @classmethod
     def decode(cls, data: bytes):
         msg = super().decode(data)
-        if msg.phase >= len(PHASES):
-            raise DecodeError(f"AgentStatus.phase {msg.phase}: unknown")
+        cls._check_phase(msg.phase)
         return msg
 
     @classmethod
@@ -477,8 +481,7 @@ class AgentStatus(Message):
         """(uav, release_step, mav_sent) of a state that `decode` would take, without the
         message: what a lockstep gate reads of every state, on the world's critical path."""
         uav, phase, _, release_step, mav_sent = cls.unpack_checked(data)[:5]
-        if phase >= len(PHASES):
-            raise DecodeError(f"AgentStatus.phase {phase}: unknown")
+        cls._check_phase(phase)
         return uav, release_step, mav_sent
 
 
