@@ -226,6 +226,36 @@ def test_realtime_is_paced(tmp_path):
     assert s["mode"] == "realtime" and s["real_time_factor"] < 1.05
 
 
+def test_a_realtime_world_that_falls_behind_says_when_and_by_how_much(tmp_path):
+    """A 20 kHz control loop (50 µs frames) no machine here holds in Python: every frame
+    starts late. The summary counts every late frame; the events name the first
+    LATE_FRAME_EVENTS of them with their lateness, each more than a control period, and the
+    ground station's schema takes them."""
+    from tetherlab.bus import schemas
+    from tetherlab.world.process import LATE_FRAME_EVENTS
+
+    extra = (
+        "\n[world]\nphysics_rate_hz = 20000\ncontrol_rate_hz = 20000\n"
+        "\n[world.scripted]\nuavs = [1, 2, 3]\n"
+    )
+    path, _ = scenario(tmp_path, extra)
+    rec = tmp_path / "rec"
+    with tetherlab("world", path, "--realtime", "--duration", 0.05, "--record", rec) as proc:
+        proc.wait_for("READY ")
+        s = proc.json_line("SUMMARY ")
+    assert s["deadline_misses"] > LATE_FRAME_EVENTS
+    lines = (rec / "world_events.jsonl").read_text().splitlines()
+    late = [
+        schemas.world_event(line.encode(), n_uavs=3, physics_rate_hz=20000)
+        for line in lines
+        if '"late_frame"' in line
+    ]
+    assert len(late) == LATE_FRAME_EVENTS
+    assert all(e["body"] == "world" and e["late_ms"] > 1000 / 20000 for e in late)
+    steps = [e["step"] for e in late]
+    assert steps == sorted(set(steps))  # each a frame of its own, in order
+
+
 def test_world_stops_cleanly_on_sigint_and_keeps_its_recording(tmp_path):
     path, _ = scenario(tmp_path, "\n[world.scripted]\nuavs = [1, 2, 3]\n")
     rec = tmp_path / "rec"

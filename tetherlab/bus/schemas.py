@@ -126,6 +126,14 @@ class AutopilotRestart(_WorldEvent):
     what: Text
 
 
+class LateFrame(_WorldEvent):
+    """A realtime frame started more than a control period after its wall time."""
+
+    kind: Literal["late_frame"]
+    late_ms: Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+    BODIES: ClassVar[tuple[str, ...]] = ("world",)
+
+
 WORLD_EVENTS: dict[str, type[_WorldEvent]] = {
     "tether_slack": TetherSlack,
     "tether_taut": TetherTaut,
@@ -133,6 +141,7 @@ WORLD_EVENTS: dict[str, type[_WorldEvent]] = {
     "liftoff": Contact,
     "fault": FaultEvent,
     "autopilot_restart": AutopilotRestart,
+    "late_frame": LateFrame,
 }
 
 

@@ -51,6 +51,7 @@ from .sensors import compile_kernels as compile_sensor_kernels
 
 log = logging.getLogger("tetherlab.world")
 STALL_S = 0.25
+LATE_FRAME_EVENTS = 20  # a realtime run's first late frames, each an event (the rest counted)
 ROTOR_FULL = 1.0 - 1e-9  # a rotor command this high is at full speed
 
 
@@ -656,6 +657,8 @@ class World(ProcessShell):
             time.sleep(-lag)
         elif lag > 1.0 / self.cfg.scenario.world.control_rate_hz:
             self.counters.deadline_misses += 1
+            if self.counters.deadline_misses <= LATE_FRAME_EVENTS:  # when, and by how much
+                self._event(step, "late_frame", "world", late_ms=round(lag * 1e3, 3))
             if lag > STALL_S:
                 self.counters.stalls += 1
                 self.wall0 += lag
