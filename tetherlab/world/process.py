@@ -551,10 +551,12 @@ class World(ProcessShell):
         if not lockstep:  # a realtime loop's deadlines: no full collection's pause
             freeze_start_up_objects()
         self.step_wall0 = time.monotonic()
-        self.wall0 = self.step_wall0  # the pacing base (moves forward after a stall)
         # after the barrier, so that every process is listening to the first samples
         self._sample_sensors(0, wind, force)
         self._truth(0, tension, wind)
+        # the pacing base (moves forward after a stall): frame 0 is due once its first
+        # samples are out, whose first calls cost a few ms more than any later ones
+        self.wall0 = time.monotonic()
         last_status = time.monotonic()
         frame = 0
         drivers = self.drivers
