@@ -227,15 +227,15 @@ def test_realtime_is_paced(tmp_path):
 
 
 def test_a_realtime_world_that_falls_behind_says_when_and_by_how_much(tmp_path):
-    """A 20 kHz control loop (50 µs frames) no machine here holds in Python: every frame
-    starts late. The summary counts every late frame; the events name the first
+    """A 100 kHz control loop (10 µs frames, less than the clock's announcement alone
+    takes): every frame starts late. The summary counts every late frame; the events name the first
     LATE_FRAME_EVENTS of them with their lateness, each more than a control period, and the
     ground station's schema takes them."""
     from tetherlab.bus import schemas
     from tetherlab.world.process import LATE_FRAME_EVENTS
 
     extra = (
-        "\n[world]\nphysics_rate_hz = 20000\ncontrol_rate_hz = 20000\n"
+        "\n[world]\nphysics_rate_hz = 100000\ncontrol_rate_hz = 100000\n"
         "\n[world.scripted]\nuavs = [1, 2, 3]\n"
     )
     path, _ = scenario(tmp_path, extra)
@@ -246,12 +246,12 @@ def test_a_realtime_world_that_falls_behind_says_when_and_by_how_much(tmp_path):
     assert s["deadline_misses"] > LATE_FRAME_EVENTS
     lines = (rec / "world_events.jsonl").read_text().splitlines()
     late = [
-        schemas.world_event(line.encode(), n_uavs=3, physics_rate_hz=20000)
+        schemas.world_event(line.encode(), n_uavs=3, physics_rate_hz=100_000)
         for line in lines
         if '"late_frame"' in line
     ]
     assert len(late) == LATE_FRAME_EVENTS
-    assert all(e["body"] == "world" and e["late_ms"] > 1000 / 20000 for e in late)
+    assert all(e["body"] == "world" and e["late_ms"] > 1000 / 100_000 for e in late)
     steps = [e["step"] for e in late]
     assert steps == sorted(set(steps))  # each a frame of its own, in order
 
