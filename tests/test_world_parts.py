@@ -140,8 +140,8 @@ def test_truth_rows_sent_before_the_world_dies_are_written(tmp_path):
     )
     fd = writer.stdin.fileno()
     for step in range(3):
-        os.write(fd, struct.pack("<q2d", step, 0.5 * step, -step))
-    os.write(fd, struct.pack("<q2d", 3, 1.0, 2.0)[:12])  # the kill falls mid-row
+        os.write(fd, struct.pack("=q2d", step, 0.5 * step, -step))
+    os.write(fd, struct.pack("=q2d", 3, 1.0, 2.0)[:12])  # the kill falls mid-row
     os.close(fd)
     writer.stdin = None  # closed above, as a dying process's descriptors are
     _, err = writer.communicate(timeout=30)

@@ -15,7 +15,7 @@ from pathlib import Path
 from ..bus.records import truth_columns
 from ..runtime.files import write_atomic
 
-_STEP = struct.Struct("<q")  # a row's step before its values (truth_file.py)
+_STEP = struct.Struct("=q")  # a row's step before its values; native, as tobytes() is
 
 
 class WorldRecord:

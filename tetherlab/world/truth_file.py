@@ -1,10 +1,10 @@
 """truth.csv's rows written by a process of their own (`python -m tetherlab.world.truth_file
 PATH RATE_HZ WIDTH`), off the world's thread: formatting a row (61 values at N = 3 with
 "%.10g") took about 30 µs of the world's loop, 6 % of a rehearsal's. The world sends each
-row as its step (int64) and WIDTH float64 values on this process's stdin
-(world/record.py); this appends it to PATH as text, the world's own format, and ends at
-the end of its input, however the world ended (a kill -9 too): what reached the pipe is
-written. It flushes twice a second and at the end."""
+row as its step (int64) and WIDTH float64 values, in the machine's byte order, on this
+process's stdin (world/record.py); this appends it to PATH as text, the world's own format,
+and ends at the end of its input, however the world ended (a kill -9 too): what reached the
+pipe is written. It flushes twice a second and at the end."""
 
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ def row_format(width: int) -> str:
 def write_rows(fd: int, out, rate_hz: int, width: int) -> int:
     """Rows read from `fd` until its end, to the text file `out`. Returns the bytes of a
     last row the input cut short (0: none)."""
-    row = struct.Struct(f"<q{width}d")
+    row = struct.Struct(f"=q{width}d")  # native: the world's tobytes(), on this machine
     fmt = row_format(width)
     pending = b""
     flushed = time.monotonic()
