@@ -41,8 +41,7 @@ def test_agent_takes_off_tracks_its_circle_and_lands(tmp_path, dialect):
         [
             f"tetherlab/{run_name}/gcs/0/mission",
             f"tetherlab/{run_name}/world/0/ended",
-            f"tetherlab/{run_name}/world/1/tick",
-            f"tetherlab/{run_name}/world/1/optitrack",
+            f"tetherlab/{run_name}/world/1/tick",  # its position samples come with it
         ]
     )
     report = json.loads((out / "report.json").read_text())
@@ -131,23 +130,17 @@ class _Payload:
         return self.b
 
 
-class _Ring:  # the position stream's ring buffer on the bus (zenoh's try_recv)
-    def __init__(self):
-        self.samples = []
-
-    def add(self, *payloads):
-        self.samples += [types.SimpleNamespace(payload=_Payload(p)) for p in payloads]
-
-    def try_recv(self):
-        return self.samples.pop(0) if self.samples else None
+def _hand_over(agent, *samples):
+    """Samples as the world hands them over with a tick (m.Tick), the oldest first."""
+    agent.ticks.samples += samples
 
 
 def test_a_tick_reads_the_newest_sample_published_before_it(tmp_path):
-    """In lockstep the world steps on after a tick before the agent reads it, so the ring
-    can hold samples published after the tick: they wait for the next one. The world
-    publishes a sample measured at step k at k + the profile's latency (OptiTrack: 5 ms, 5
-    steps at 1 kHz); the tick at step 100 must see what had arrived before it, as if read
-    in arrival order, and no sample may be lost."""
+    """A tick brings the samples published since the last one (m.Tick); the agent reads
+    the newest usable one. The world publishes a sample measured at step k at k + the
+    profile's latency (OptiTrack: 5 ms, 5 steps at 1 kHz), so the tick at step 100 sees
+    what was published before it. (A sample a faulty link delays beyond its tick waits for
+    the tick of its arrival: test_faults.py's link burst.)"""
     from tetherlab.agents.process import Agent
     from tetherlab.bus import messages as m
 
@@ -158,15 +151,18 @@ def test_a_tick_reads_the_newest_sample_published_before_it(tmp_path):
     def pose(step):
         return m.Pose(1, step, np.array([step, 0.0, 0.0]), np.array([1.0, 0, 0, 0])).encode()
 
-    agent.position_ring = ring = _Ring()
-    ring.add(pose(87), pose(95), pose(96), pose(103))  # published at 92, 100, 101, 108
+    _hand_over(agent, pose(87), pose(95))  # published at 92 and 100
     agent._read_position(100)  # at the tick of step 100
-    assert agent.pos[0] == 95
-    ring.add(pose(112))  # published at 117; 96 and 103 came after the last tick
-    agent._read_position(105)
-    assert agent.pos[0] == 96
-    agent._read_position(120)
-    assert agent.pos[0] == 112 and agent.position_later == []
+    assert agent.pos[0] == 95 and agent.ticks.samples == []
+    agent._read_position(200)  # a tick that brought nothing keeps the one in hand
+    assert (agent.pos[0], agent.pos_stamp) == (95, 95)
+    # garbage, then an older sample than the one in hand (a stale duplicate): neither is read
+    _hand_over(agent, pose(90), b"\x01\x03garbage")
+    agent._read_position(300)
+    assert agent.pos_stamp == 95 and agent.dropped == {"optitrack": 1}
+    _hand_over(agent, pose(196), pose(295))
+    agent._read_position(300)
+    assert agent.pos_stamp == 295 and agent.position_later == []
 
 
 def test_an_agent_started_before_its_autopilot_waits_for_it(tmp_path):

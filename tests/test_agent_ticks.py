@@ -25,8 +25,9 @@ def _source(realtime=False):
     return ticks, inbox, drops
 
 
-def _tick(step, world=WORLD, sent_ns=0):
-    return m.Clock(step // 10, step, RATE_HZ, world, sent_unix_ns=sent_ns).encode()
+def _tick(step, world=WORLD, sent_ns=0, samples=()):
+    clock = m.Clock(step // 10, step, RATE_HZ, world, sent_unix_ns=sent_ns)
+    return m.Tick(clock, tuple(samples)).encode()
 
 
 def test_the_first_tick_at_the_target_or_later_ends_the_wait():
@@ -53,9 +54,41 @@ def test_a_malformed_tick_and_another_worlds_are_dropped_and_named():
 def test_realtime_goes_on_from_the_newest_tick_and_counts_those_passed_over():
     ticks, inbox, _ = _source(realtime=True)
     for step in (200, 300, 400, 500):  # the agent was late: three more came meanwhile
-        inbox.put((0, _tick(step)))
+        inbox.put((0, _tick(step, samples=[b"s%d" % step])))
     assert ticks.wait(100, 200, stopped=lambda: False, idle=lambda: None) == 500
     assert ticks.passed_over == 3 and inbox.empty()
+    # a tick passed over still brought its samples: none is lost, the oldest first
+    assert ticks.take_samples() == [b"s200", b"s300", b"s400", b"s500"]
+    assert ticks.take_samples() == []
+
+
+def test_every_tick_taken_hands_over_its_samples_and_a_dropped_one_none():
+    ticks, inbox, drops = _source()
+    inbox.put((0, _tick(100, samples=[b"a", b"b"])))  # before the target: taken all the same
+    inbox.put((0, _tick(200, world=WORLD ^ 1, samples=[b"forged"])))
+    inbox.put((0, _tick(200, samples=[b"c"])))
+    assert ticks.wait(100, 200, stopped=lambda: False, idle=lambda: None) == 200
+    assert ticks.take_samples() == [b"a", b"b", b"c"] and len(drops) == 1
+
+
+def test_a_tick_s_encoding_is_refused_where_it_does_not_add_up():
+    """Each sample is counted and sized: a cut, padded or miscounted tick is refused whole
+    (its samples are not guessed at), with the reason."""
+    good = _tick(200, samples=[b"abc", b"de"])
+    assert m.Tick.decode(good).samples == (b"abc", b"de")
+    for bad, why in (
+        (good[:-1], "sample 2 of 2 truncated"),
+        (good + b"\x00", "1 bytes after its 2 samples"),
+        (good[:-4], "truncated at sample 2 of 2"),
+        (good[:10], "shorter than its clock and count"),
+        (m.Clock(20, 200, RATE_HZ, WORLD).encode(), "message type 1, expected 9"),
+    ):
+        try:
+            m.Tick.decode(bad)
+        except m.DecodeError as err:
+            assert why in str(err), (why, str(err))
+        else:
+            raise AssertionError(f"taken: {why}")
 
 
 def test_a_wait_idles_while_nothing_comes_and_ends_at_a_stop():

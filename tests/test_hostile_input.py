@@ -97,7 +97,7 @@ def test_mavlink_clients_that_come_and_go_leak_no_descriptor(tmp_path):
 
 
 def test_an_agent_counts_the_bad_samples_it_drops(tmp_path):
-    from test_agent_process import _Payload, _Ring
+    from test_agent_process import _hand_over, _Payload
 
     from tetherlab.agents.process import Agent
 
@@ -105,19 +105,19 @@ def test_an_agent_counts_the_bad_samples_it_drops(tmp_path):
     agent = Agent(load_config(path), 1)  # no socket before run()
     assert agent.ticks.take((0, b"")) is None  # a bad tick (inbox items: arrival ns, bytes)
     sent = m.Clock(1, 10, 1000, agent.cfg.world_id, sent_unix_ns=5_000_000)
-    assert agent.ticks.take((7_500_000, sent.encode())).step == 10
+    assert agent.ticks.take((7_500_000, m.Tick(sent).encode())).step == 10
     assert agent.ticks.receive_lag.summary()["p50"] == 2.5  # ms, from the world's stamp
     # a tick of a world of another scenario on the same run name and endpoint
-    assert agent.ticks.take((0, m.Clock(2, 20, 1000, agent.cfg.world_id ^ 1).encode())) is None
+    other = m.Tick(m.Clock(2, 20, 1000, agent.cfg.world_id ^ 1))
+    assert agent.ticks.take((0, other.encode())) is None
     # measured at step 3, published at 3 + the profile's 5 ms latency: before the tick at 10
     good = m.Pose(1, 3, np.array([1.0, 2.0, 3.0]), np.array([1.0, 0, 0, 0])).encode()
     # the newest sample is garbage: dropped, counted, and the one before it is read
-    agent.position_ring = ring = _Ring()
-    ring.add(good, b"\x01\x03garbage")
+    _hand_over(agent, good, b"\x01\x03garbage")
     agent._read_position(10)
     assert agent.pos.tolist() == [1.0, 2.0, 3.0]
     agent.pos = None
-    ring.add(b"\x01\x03garbage")
+    _hand_over(agent, b"\x01\x03garbage")
     agent._read_position(20)
     agent._on_mission(_Payload(b"[" * 3000 + b"]" * 3000))
     assert agent.dropped == {"optitrack": 2, "tick": 2, "mission": 1}

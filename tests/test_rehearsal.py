@@ -227,7 +227,8 @@ def test_outdoor_flies_from_take_off_to_landing(tmp_path):
 
 def test_agents_never_subscribe_to_payload_or_truth(tmp_path):
     """Zenoh itself says which keys have a subscriber: publishers of truth, UWB and another
-    UAV's sensor must find none while agent 1 runs; its own sensor stream must find one."""
+    UAV's sensor and tick must find none while agent 1 runs; its own tick, which brings its
+    position samples, must find one."""
     path = _config(tmp_path, "simulation.toml")
     cfg = load_config(path)
     run, endpoint = cfg.scenario.bus.run, cfg.scenario.bus.world_endpoint
@@ -235,7 +236,7 @@ def test_agents_never_subscribe_to_payload_or_truth(tmp_path):
         pubs = {
             name: session.declare_publisher(world_key(run, *key))
             for name, key in {
-                "own optitrack": ("optitrack", 1),
+                "own tick": ("tick", 1),
                 "truth": ("truth",),
                 "uwb": ("uwb",),
                 "uav2 optitrack": ("optitrack", 2),
@@ -247,7 +248,7 @@ def test_agents_never_subscribe_to_payload_or_truth(tmp_path):
             with tetherlab("agent", path, "--id", 1) as agent:
                 agent.json_line("READY ")
                 limit = time.monotonic() + 30
-                while not pubs["own optitrack"].matching_status.matching:
+                while not pubs["own tick"].matching_status.matching:
                     assert time.monotonic() < limit, "the agent's subscription never showed"
                     time.sleep(0.05)
                 for name in ("truth", "uwb", "uav2 optitrack", "uav2 tick"):

@@ -42,7 +42,7 @@ from ..backends.builtin import Builtin
 from ..backends.px4.airframe import PX4_BOOT_PARAMS, PX4_OPTIONAL_PARAMS
 from ..bus import messages as m
 from ..bus.keys import agent_key, agent_summary_key, ended_key, mission_key, world_key
-from ..bus.session import declare_presence, declare_publisher, newest_samples
+from ..bus.session import declare_presence, declare_publisher
 from ..mavlink import mavlink2 as ml
 from ..mavlink.ack import CommandAck
 from ..mavlink.dialects import PX4, dialect_of_heartbeat
@@ -63,9 +63,6 @@ ACC_ONLY = (0b111 << 0) | (0b111 << 3) | (1 << 10) | (1 << 11)
 POS_ONLY = (0b111 << 3) | (0b111 << 6) | (1 << 10) | (1 << 11)
 # velocity targets (zero in _target): "stay", in any frame, before the local origin is known
 VEL_ONLY = (0b111 << 0) | (0b111 << 6) | (1 << 10) | (1 << 11)
-# Position samples kept between two ticks: 64 at 10 Hz covers a 640 Hz stream (OptiTrack
-# runs at 120 Hz, RTK at 10-20 Hz); older ones are dropped unread.
-POSITION_RING = 64
 IN_AIR = 2  # MAV_LANDED_STATE_IN_AIR
 MAVLINK_POSITION_SIGMA_M = 0.01  # a vehicle's own estimate: of RTK's order (not published)
 
@@ -117,16 +114,7 @@ class Agent(ProcessShell):
         # on board: plans now, before READY, saying how far it is (the launcher's start-up
         # timeout follows that progress, not the clock)
         self.ref = reference_for(cfg, uav_id, BusyReporter("planning"))
-        kinds = [p.kind for p in cfg.position_sensors]
-        src = a.position_source
-        if src == "auto":
-            src = next(k for k in ("optitrack", "rtk", "gps") if k in kinds)
-        elif src != "mavlink" and src not in kinds:
-            raise ConfigError(
-                f"{cfg.path}: key 'agent.position_source' = {src!r}: the scenario's "
-                f"sensors carry {sorted(kinds)}"
-            )
-        self.source = src
+        self.source = src = cfg.agent_position_source
         self.position_latency_steps = next(
             (p.latency_steps(self.rate) for p in cfg.position_sensors if p.kind == src), 0
         )
@@ -171,8 +159,8 @@ class Agent(ProcessShell):
         self.accel_max = (a.accel_max_xy_m_s2, a.accel_max_z_m_s2)
         self.subscriptions: list[str] = []
         self.mission: dict | None = None
-        self.position_ring = None  # the position stream's ring buffer (not with wall_clock)
-        self.position_later: list[tuple] = []  # (arrival step, message) published after the tick
+        # samples that came with a tick but arrive later (a faulty link): (arrival step, message)
+        self.position_later: list[tuple] = []
         self.pos: np.ndarray | None = None  # latest measured position, ENU
         self.pos_stamp: int | None = None  # when it was measured (world step, or boot ms)
         self.vel: np.ndarray | None = None  # measured velocity (GNSS) for the PID baseline
@@ -289,19 +277,14 @@ class Agent(ProcessShell):
         """The newest usable position sample that the world published up to the tick's
         `step`, as an onboard computer reads the latest motion-capture frame or fix at its
         10 Hz tick. A sample measured at step k is published at k + the profile's latency,
-        before any tick of a later step; one published after this tick (in lockstep the
-        world steps on after a tick, before this agent has read it) waits for the next
-        tick. So which sample a tick sees is what had arrived before it, and fixed."""
-        if self.position_ring is None:
-            return
+        and the world hands it over with the first tick after that (m.Tick): so which
+        sample a tick sees is what had been published before it, and fixed. A faulty link
+        may deliver a sample later than its tick: it waits for the tick of its arrival."""
         held, later = self.position_later, []
-        while (sample := self.position_ring.try_recv()) is not None:
+        for data in self.ticks.take_samples() if not self.wall_clock else ():
             # a faulty link decides every sample's fate as it comes, read or not (decoding
-            # each costs ~30 µs: only an agent with link faults does it); otherwise only
-            # the sample read is copied out of the bus's buffer
-            held.append(
-                self._through_link(sample.payload.to_bytes()) if self.link_windows else sample
-            )
+            # each costs ~30 µs: only an agent with link faults does it)
+            held.append(self._through_link(data) if self.link_windows else data)
         latency = self.position_latency_steps
         while held:  # newest first; an older one only if the newer is unusable
             item = held.pop()
@@ -310,7 +293,7 @@ class Agent(ProcessShell):
             if isinstance(item, tuple):  # through the link: (arrival step, message)
                 arrival, msg = item
             else:
-                msg = self._decode_position(item.payload.to_bytes())
+                msg = self._decode_position(item)
                 if msg is None:
                     continue
                 arrival = msg.step + latency
@@ -616,9 +599,8 @@ class Agent(ProcessShell):
         if not self.wall_clock:  # a world to wait on: its end is this flight's too
             self.subscriptions.append(ended_key(self.run_name))
             subs.append(self.follow_world(session))
-            # UAV I's own tick, and its position stream into a ring buffer filled on the
-            # bus's receive thread: the 120 Hz samples an agent does not read cost it no
-            # Python call, no thread hop and no decode (no IMU: the autopilot's business)
+            # UAV I's own tick, which brings the samples of its position stream published
+            # since the last one (m.Tick; no IMU: the autopilot's business)
             subs.append(
                 self._subscribe(
                     session,
@@ -626,12 +608,6 @@ class Agent(ProcessShell):
                     lambda s: put((time.time_ns(), s.payload.to_bytes())),
                 )
             )
-            self.position_ring = self._subscribe(
-                session,
-                world_key(self.run_name, self.source, self.id),
-                newest_samples(POSITION_RING),
-            )
-            subs.append(self.position_ring)
         self._publish_state(0)  # the gate: nothing past step 0 without this agent
         self._connect()
         self._check_params()

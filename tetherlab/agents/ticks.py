@@ -21,10 +21,12 @@ Stopped = Callable[[], bool]
 
 
 class WorldTicks:
-    """The world's ticks of one UAV. `world_id` is the scenario's: a tick of another world
-    (another scenario on the same run name) is dropped and said to be, as a malformed one
-    is (`drop(stream, why)`). `realtime`: the world waits for no agent, so a tick waited for
-    is followed by every newer one that has come meanwhile (`catch_up`)."""
+    """The world's ticks of one UAV (m.Tick). `world_id` is the scenario's: a tick of
+    another world (another scenario on the same run name) is dropped and said to be, as a
+    malformed one is (`drop(stream, why)`). `realtime`: the world waits for no agent, so a
+    tick waited for is followed by every newer one that has come meanwhile (`catch_up`).
+    The position samples each tick taken carries, passed over or not, wait in `samples`
+    (oldest first) for the agent to read (`take_samples`)."""
 
     def __init__(
         self,
@@ -43,22 +45,30 @@ class WorldTicks:
         self.tick_steps = tick_steps
         self.receive_lag = m.ReceiveLag("world tick")
         self.passed_over = 0  # realtime: ticks gone by while the agent was late
+        self.samples: list[bytes] = []
 
     def start(self) -> None:
         """The world's clock needs no start: its ticks say their step."""
 
     def take(self, item: tuple[int, bytes]) -> m.Clock | None:
-        """One inbox item decoded: its tick, or None (dropped)."""
+        """One inbox item decoded: its tick's clock, or None (dropped, with its samples)."""
         received, data = item
         try:
-            tick = m.Clock.decode(data)
-            if tick.world != self.world_id:
-                raise m.DecodeError(self.other_world(tick))
-            self.receive_lag.add(tick.sent_unix_ns, received)
-            return tick
+            tick = m.Tick.decode(data)
+            clock = tick.clock
+            if clock.world != self.world_id:
+                raise m.DecodeError(self.other_world(clock))
+            self.receive_lag.add(clock.sent_unix_ns, received)
+            self.samples += tick.samples
+            return clock
         except m.DecodeError as err:
             self.drop("tick", err)
             return None
+
+    def take_samples(self) -> list[bytes]:
+        """The position samples the ticks taken so far carried, oldest first; then none."""
+        out, self.samples = self.samples, []
+        return out
 
     def wait(self, step: int, target: int, stopped: Stopped, idle: Idle) -> int:
         """The step of the first tick at `target` or later (realtime: the newest that has

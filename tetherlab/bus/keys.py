@@ -12,7 +12,7 @@ PREFIX = "tetherlab"
 # stream -> message type name, for the docs and for tools that list the key space
 STREAMS = {
     "clock": "Clock",
-    "tick": "Clock",  # world/<i>/tick: the clock at the agents' rate, for agent i
+    "tick": "Tick",  # world/<i>/tick: the clock at the agents' rate, with UAV i's positions
     "truth": "Truth",
     "uwb": "PayloadPosition",
     "events": "JSON",

@@ -1,9 +1,10 @@
 """Typed bus messages and their binary encoding.
 
 Every message starts with a 2-byte header: schema version (SCHEMA_VERSION) and a type id.
-The body is little-endian struct data: fixed layouts, plus one counted variable section for
-Truth (N UAVs). Vectors are in the world frame ENU (body FLU for the IMU), SI units; `step`
-is the world's physics step at which the quantity was measured (time = step / physics rate).
+The body is little-endian struct data: fixed layouts, plus a counted variable section for
+Truth (N UAVs) and for Tick (the samples it carries). Vectors are in the world frame ENU (body
+FLU for the IMU), SI units; `step` is the world's physics step at which the quantity was
+measured (time = step / physics rate).
 """
 
 from __future__ import annotations
@@ -16,8 +17,9 @@ from typing import ClassVar
 
 import numpy as np
 
-# 2: Clock carries its world's scenario digest; 3: and its send time; 4: GnssFix its satellites
-SCHEMA_VERSION = 4
+# 2: Clock carries its world's scenario digest; 3: and its send time; 4: GnssFix its satellites;
+# 5: an agent's tick is a Tick, its clock with its UAV's position samples
+SCHEMA_VERSION = 5
 _HEADER = struct.Struct("<BB")
 
 
@@ -182,6 +184,70 @@ class Clock(Message):
             raise DecodeError(
                 f"Clock.step = {self.step}: {self.time_s:.4g} s, beyond MAVLink's time_boot_ms"
             )
+
+
+@dataclass(frozen=True)
+class Tick(Message):
+    """Agent I's tick (world/I/tick): the world's Clock at the agents' rate, with the samples
+    of UAV I's position stream that the world published since its previous tick, oldest
+    first, each as the stream encodes it. An onboard computer reads, at its tick, what its
+    network buffer holds of a 120 Hz stream: handed over with the tick, those samples cost
+    one bus delivery a tick instead of one each (docs/bus.md). The stream itself is still
+    published, for anyone else who reads it."""
+
+    TYPE_ID = 9
+    clock: Clock
+    samples: tuple = ()  # bytes, each one sample's encoding
+
+    _COUNT = struct.Struct("<H")  # the samples, then each one's length before it
+    MAX_SAMPLES = 2**16 - 1
+
+    @classmethod
+    def encode_parts(cls, clock: Clock, samples) -> bytes:
+        """The encoding of Tick(clock, samples) without the message (the world makes one a
+        tick for every UAV)."""
+        return cls.encode_clock(clock) + cls.encode_samples(samples)
+
+    @classmethod
+    def encode_clock(cls, clock: Clock) -> bytes:
+        """A tick's first part, the same for every UAV's tick of a step."""
+        head = _HEADER.pack(SCHEMA_VERSION, cls.TYPE_ID)
+        return head + Clock._struct.pack(*(getattr(clock, n) for n, _, _ in Clock.LAYOUT))
+
+    @classmethod
+    def encode_samples(cls, samples) -> bytes:
+        if len(samples) > cls.MAX_SAMPLES:
+            raise ValueError(f"Tick: {len(samples)} samples, at most {cls.MAX_SAMPLES}")
+        count = cls._COUNT.pack
+        return count(len(samples)) + b"".join(count(len(x)) + x for x in samples)
+
+    def encode(self) -> bytes:
+        return self.encode_parts(self.clock, self.samples)
+
+    @classmethod
+    def decode(cls, data: bytes):
+        data = bytes(data)
+        _check_header(data, cls.TYPE_ID)
+        at = _HEADER.size + Clock._struct.size
+        if len(data) < at + cls._COUNT.size:
+            raise DecodeError(f"Tick: {len(data)} bytes, shorter than its clock and count")
+        clock = Clock(*Clock._struct.unpack_from(data, _HEADER.size))
+        clock.check()
+        (count,) = cls._COUNT.unpack_from(data, at)
+        at += cls._COUNT.size
+        samples = []
+        for k in range(count):
+            if len(data) < at + cls._COUNT.size:
+                raise DecodeError(f"Tick: truncated at sample {k + 1} of {count}")
+            (size,) = cls._COUNT.unpack_from(data, at)
+            at += cls._COUNT.size
+            if len(data) < at + size:
+                raise DecodeError(f"Tick: sample {k + 1} of {count} truncated")
+            samples.append(data[at : at + size])
+            at += size
+        if at != len(data):
+            raise DecodeError(f"Tick: {len(data) - at} bytes after its {count} samples")
+        return cls(clock, tuple(samples))
 
 
 class ReceiveLag:

@@ -25,6 +25,7 @@ from .fields import (
     Angle,
     AngularFrequencyVec,
     Coefficient,
+    ConfigError,
     DirectionVec,
     Duration,
     Force,
@@ -521,6 +522,22 @@ class Config:
     @property
     def n_uavs(self) -> int:
         return self.scenario.uav.count
+
+    @functools.cached_property
+    def agent_position_source(self) -> str:
+        """The stream an agent positions on ([agent] position_source; "auto": motion capture,
+        else RTK, else GPS, whichever the scenario carries): the world hands it to agent I
+        with its ticks. "mavlink": the vehicle's own estimate, no stream of the world."""
+        kinds = [p.kind for p in self.position_sensors]
+        src = self.scenario.agent.position_source
+        if src == "auto":
+            return next(k for k in ("optitrack", "rtk", "gps") if k in kinds)
+        if src != "mavlink" and src not in kinds:
+            raise ConfigError(
+                f"{self.path}: key 'agent.position_source' = {src!r}: the scenario's "
+                f"sensors carry {sorted(kinds)}"
+            )
+        return src
 
     @functools.cached_property  # a frozen config: once (an agent checks every tick's)
     def world_id(self) -> int:

@@ -170,6 +170,10 @@ class World(ProcessShell):
         # (step, monotonic wall time) of the agents' recent ticks, and the one the run ended
         # at: the figures' end
         self.tick_walls: deque[tuple[int, float]] = deque(maxlen=4096)
+        # the stream the agents position on, and per UAV its samples published since the
+        # last tick: they go out with the next one (m.Tick)
+        self.tick_stream = cfg.agent_position_source
+        self.since_tick: list[list[bytes]] = [[] for _ in range(n)]
         self.run_end: tuple[int, float] | None = None
         self._stepping_ends = threading.Event()  # at a stop, or when the run is over
         self.scheduling = "normal"  # what _ask_priority got
@@ -319,8 +323,11 @@ class World(ProcessShell):
         if taken:
             taken_set = set(taken)
             rows = [j for j in rows if j not in taken_set]
+        held = self.since_tick if stream == self.tick_stream else None
         for j, data in zip(rows, samples.encoded(rows), strict=True):
             pubs[(stream, j + 1)].put(data)
+            if held is not None:
+                held[j].append(data)
 
     def _truth(self, step: int, tension, wind) -> None:
         s, values = self.physics.state, self._truth_values  # once, for the bus and the record
@@ -666,11 +673,13 @@ class World(ProcessShell):
                 self.wall0 += lag
 
     def _tick(self, clock: m.Clock) -> None:
-        """Agent I's tick on world/I/tick: its period begins."""
+        """Agent I's tick on world/I/tick: its period begins, with the samples of its
+        position stream published since its last tick."""
         self.tick_walls.append((clock.step, time.monotonic()))
-        tick = clock.stamped().encode()
-        for pub in self.pubs.ticks:
-            pub.put(tick)
+        head, tail = m.Tick.encode_clock(clock.stamped()), m.Tick.encode_samples
+        for pub, held in zip(self.pubs.ticks, self.since_tick, strict=True):
+            pub.put(head + tail(held))
+            held.clear()
 
     def _announce(self, clock: m.Clock) -> None:
         """The frame's Clock to every driver, then to observers (world/0/clock): a driver
