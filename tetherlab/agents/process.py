@@ -608,6 +608,11 @@ class Agent(ProcessShell):
                     lambda s: put((time.time_ns(), s.payload.to_bytes())),
                 )
             )
+        if self.realtime or self.wall_clock:  # from here on its period is the wall clock's
+            # before its first state, which lets a realtime world start: a full collection
+            # takes an agent about 30 ms of CPU, and three of them at once on two cores
+            # made the world's first frames late
+            freeze_start_up_objects()
         self._publish_state(0)  # the gate: nothing past step 0 without this agent
         self._connect()
         self._check_params()
@@ -623,8 +628,7 @@ class Agent(ProcessShell):
                     "subscriptions": self.subscriptions,
                 }
             )
-        if self.realtime or self.wall_clock:  # from here on its period is the wall clock's
-            freeze_start_up_objects()
+        if self.realtime or self.wall_clock:
             self.scheduling = ask_fifo(self.cfg.scenario.agent.realtime_priority)
         try:
             self._fly()
