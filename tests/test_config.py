@@ -453,3 +453,22 @@ def test_an_instance_of_a_run_without_px4_is_not_refused_for_px4_s_ports(tmp_pat
     assert moved.scenario.bus.world_endpoint.endswith(":7451")
     with pytest.raises(ConfigError, match="PX4 instances 12..14, but PX4 moves its offboard"):
         Px4(tmp_path / "px4").overrides(moved)
+
+
+def test_the_agents_position_source_is_named_where_it_is_wrong():
+    """[agent] position_source: "auto" takes motion capture, else RTK, else GPS; a stream
+    the scenario does not carry, or "auto" with no position sensor, is refused naming the
+    key (an agent and the world, which hands that stream over with the ticks, share it)."""
+    path = CONFIGS / "simulation.toml"
+    assert load_config(path).agent_position_source == "optitrack"
+    assert load_config(path, {"sensors.position": ["gps", "rtk"]}).agent_position_source == "rtk"
+    assert load_config(path, {"agent.position_source": "mavlink"}).agent_position_source == (
+        "mavlink"
+    )
+    for sets, needle in (
+        ({"agent.position_source": "gps"}, "the scenario's sensors carry ['optitrack']"),
+        ({"sensors.position": []}, "sensors.position is empty"),
+    ):
+        with pytest.raises(ConfigError) as err:
+            load_config(path, sets).agent_position_source
+        assert "key 'agent.position_source'" in str(err.value) and needle in str(err.value)

@@ -531,8 +531,14 @@ class Config:
         kinds = [p.kind for p in self.position_sensors]
         src = self.scenario.agent.position_source
         if src == "auto":
-            return next(k for k in ("optitrack", "rtk", "gps") if k in kinds)
-        if src != "mavlink" and src not in kinds:
+            src = next((k for k in ("optitrack", "rtk", "gps") if k in kinds), None)
+            if src is None:
+                raise ConfigError(
+                    f"{self.path}: key 'agent.position_source' = 'auto': the scenario's "
+                    "sensors.position is empty; give it a sensor, or position the agents "
+                    "on their vehicles' own estimate ('mavlink')"
+                )
+        elif src != "mavlink" and src not in kinds:
             raise ConfigError(
                 f"{self.path}: key 'agent.position_source' = {src!r}: the scenario's "
                 f"sensors carry {sorted(kinds)}"

@@ -36,7 +36,7 @@ from ..bus.session import intruder_counts, on_departure
 from ..runtime.sched import ask_fifo, ask_nice, freeze_start_up_objects
 from ..runtime.serve import announce, busy_while, compile_in_turns
 from ..runtime.shell import ProcessShell
-from ..scenario import Config
+from ..scenario import Config, ConfigError
 from . import drivers as vehicle_drivers
 from . import kernels as ph
 from . import truth
@@ -172,7 +172,10 @@ class World(ProcessShell):
         self.tick_walls: deque[tuple[int, float]] = deque(maxlen=4096)
         # the stream the agents position on, and per UAV its samples published since the
         # last tick: they go out with the next one (m.Tick)
-        self.tick_stream = cfg.agent_position_source
+        try:
+            self.tick_stream: str | None = cfg.agent_position_source
+        except ConfigError:  # no agent can fly this scenario; each says why, not the world
+            self.tick_stream = None
         self.since_tick: list[list[bytes]] = [[] for _ in range(n)]
         self.run_end: tuple[int, float] | None = None
         self._stepping_ends = threading.Event()  # at a stop, or when the run is over
