@@ -470,5 +470,5 @@ def test_the_agents_position_source_is_named_where_it_is_wrong():
         ({"sensors.position": []}, "sensors.position is empty"),
     ):
         with pytest.raises(ConfigError) as err:
-            load_config(path, sets).agent_position_source
+            _ = load_config(path, sets).agent_position_source
         assert "key 'agent.position_source'" in str(err.value) and needle in str(err.value)
