@@ -7,6 +7,7 @@ import sys
 import threading
 import time
 
+import pytest
 from procs import free_mavlink_base, scenario, tetherlab
 from test_run_lifecycle import _pids_of
 
@@ -141,3 +142,24 @@ def test_a_child_that_says_what_it_is_closing_gets_its_grace_from_its_last_line(
     assert a.proc.returncode == 0 and group.summary(a) == {"ok": True}
     assert b.proc.returncode == -signal.SIGKILL
     assert group.killed_at_stop == ["stuck"]
+
+
+def test_a_child_that_fails_before_it_is_ready_is_named_with_its_reason(tmp_path):
+    """A child's control pipe ends as it exits, and its log (where its reason is) is read a
+    moment later: the launcher waits for the log's end before it says why, every time (an
+    agent that could not reach its autopilot failed a run as "exited with code 1 before it
+    was ready", its reason lost)."""
+    from tetherlab.runtime.launcher import LaunchError, ProcessGroup
+
+    failing = "import sys\nsys.stderr.write('stopped: the reason, in full\\n')\nsys.exit(1)\n"
+    for k in range(8):  # the race went the wrong way at the first try more often than not
+        group = ProcessGroup(tmp_path / f"logs{k}")
+        try:
+            child = group.start("failing", [sys.executable, "-c", failing])
+            with pytest.raises(LaunchError) as err:
+                group.wait_ready(child, idle_s=60)
+        finally:
+            group.stop_all()
+        assert str(err.value) == (
+            "failing exited with code 1 before it was ready: stopped: the reason, in full"
+        )

@@ -35,6 +35,7 @@ PR_SET_PDEATHSIG = 1
 # a starting child with no sign of progress for this long is stuck ([world] startup_idle_s)
 IDLE_S = 120.0
 FOLLOW_S = 0.05  # how often a child's log is read for new lines
+LAST_WORDS_S = 1.0  # at most, per pump, for an exited child's last words to be read
 STOP_MOST_S = 120.0  # the longest a stopping child is waited for, lines or not
 PROTOCOL = {"READY", "BUSY", "STEPPING", "SUMMARY"}  # tetherlab.runtime.serve's lines in a log
 
@@ -298,6 +299,12 @@ class ProcessGroup:
         return ""
 
     def _why(self, child: Child) -> str:
+        if child.proc.poll() is not None:
+            # exited: its last words (its reason) are read, bounded (a grandchild may hold
+            # the control pipe); the log's follower takes a FOLLOW_S or two after the exit,
+            # which the control pipe's end may beat
+            for pump in child.pumps:
+                pump.join(timeout=LAST_WORDS_S)
         tail = "".join(child.tail[-8:]).strip()
         if tail:
             return f": {tail}"
@@ -343,8 +350,6 @@ class ProcessGroup:
 
     def describe_exit(self, child: Child) -> str:
         code = child.proc.returncode
-        for pump in child.pumps:  # its last words are read (bounded: a grandchild may hold on)
-            pump.join(timeout=0.5)
         return f"{child.name} exited with code {code}{self._signal(code)}{self._why(child)}"
 
     def stop_all(self, timeout_s: float = 10.0, most_s: float = STOP_MOST_S) -> None:
