@@ -246,7 +246,10 @@ def test_agents_never_subscribe_to_payload_or_truth(tmp_path):
         with tetherlab("autopilot", path, "--id", 1) as ap:
             ap.json_line("READY ")
             with tetherlab("agent", path, "--id", 1) as agent:
-                agent.json_line("READY ")
+                ready = agent.json_line("READY ")
+                # its own tick, which the autopilot's world/1/* matches too: the agent says
+                assert world_key(run, "tick", 1) in ready["subscriptions"]
+                assert world_key(run, "optitrack", 1) not in ready["subscriptions"]
                 limit = time.monotonic() + 30
                 while not pubs["own tick"].matching_status.matching:
                     assert time.monotonic() < limit, "the agent's subscription never showed"

@@ -211,8 +211,7 @@ class Tick(Message):
     @classmethod
     def encode_clock(cls, clock: Clock) -> bytes:
         """A tick's first part, the same for every UAV's tick of a step."""
-        head = _HEADER.pack(SCHEMA_VERSION, cls.TYPE_ID)
-        return head + Clock._struct.pack(*(getattr(clock, n) for n, _, _ in Clock.LAYOUT))
+        return _HEADER.pack(SCHEMA_VERSION, cls.TYPE_ID) + clock.encode()[_HEADER.size :]
 
     @classmethod
     def encode_samples(cls, samples) -> bytes:
