@@ -382,8 +382,9 @@ class AgentSection(_Strict):
     # pymavlink connection string of UAV I's autopilot; {port} is 5760 + 10 (I - 1) (or the
     # autopilot's tcp_base_port + 10 (I - 1)).
     mavlink_url: str = "tcp:127.0.0.1:{port}"
-    # Where the agent's own position comes from: the world's stream of that sensor ("auto":
-    # the scenario's motion capture, RTK or GPS, in that order), or "mavlink": the autopilot's
+    # Where the agent's own position comes from: the world's stream of that sensor, whose
+    # samples come with the agent's ticks ("auto": the scenario's motion capture, RTK or GPS,
+    # in that order; refused with no position sensor), or "mavlink": the autopilot's
     # LOCAL_POSITION_NED (a real vehicle; the agent then keeps wall-clock time).
     position_source: Literal["auto", "optitrack", "rtk", "gps", "mavlink"] = "auto"
     # Sim time the autopilot may take to accept the offboard mode and arming (ArduPilot
