@@ -78,8 +78,12 @@ def test_a_client_of_the_view_s_stream_receives_every_uav_s_pose_while_it_flies(
     from rerun.chunk import RrdReader
 
     tmp, _, run = flown
-    shown = run["summaries"]["view"]["truth_frames_shown"]
-    assert shown > 10
+    view = run["summaries"]["view"]
+    shown = view["truth_frames_shown"]
+    # a few while it flew, never more than it heard nor than its rate allows in its wall
+    # time: how many depends on how fast this machine ran the lockstep run, not on the run
+    assert 2 <= shown <= view["truth_samples_heard"]
+    assert shown <= view["rate_hz"] * view["wall_time_s"] + 2
     summary = str(RrdReader(tmp / "live.rrd").store().summary())
     rows = {}
     for line in summary.splitlines():

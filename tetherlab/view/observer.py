@@ -196,6 +196,7 @@ class LiveView(ProcessShell):
         return {
             **ShellSummary.as_dict(self.shell_summary),
             "truth_frames_shown": self.frames,
+            "rate_hz": self.rate_hz,
             "truth_samples_heard": self.heard,
             "agent_samples": self.agent_samples,
             "events": self.events,
