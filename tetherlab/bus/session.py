@@ -120,8 +120,15 @@ def session_config(
             "listen": {"endpoints": [world_endpoint if listen else _ephemeral(world_endpoint)]},
             "connect": {"endpoints": [] if listen else [world_endpoint]},
         }
+    # No shared memory: nothing here puts an SHM buffer, and Zenoh's implicit copy of
+    # payloads over 3 kB into it cost the process's first few such puts 7-10 ms of CPU on the
+    # calling thread (a realtime world's second status, at N = 16: a late frame every run;
+    # docs/bus.md)
+    conf["transport"] = {"shared_memory": {"enabled": False}}
     if security is not None:
-        conf.update(security.zenoh_config(via_router=bool(router)))
+        secured = security.zenoh_config(via_router=bool(router))
+        conf["transport"].update(secured.pop("transport"))
+        conf.update(secured)
     return zenoh.Config.from_json5(json.dumps(conf))
 
 
