@@ -105,18 +105,19 @@ def test_realtime_rehearsal_flies_on_the_wall_clock(tmp_path):
     assert uav["mean_error_m"] < 0.1
     summaries = json.loads((out / "run.json").read_text())["summaries"]
     assert summaries["agent1"]["tick_interval_ms_median"] == pytest.approx(100.0, abs=5.0)
-    # the world asked for SCHED_FIFO ([world] realtime_priority = 10) and says what it got:
+    # the world asked for SCHED_FIFO ([world] realtime_priority = 49) and says what it got:
     # what a process of this machine's is granted
     probe = "import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))"
     granted = subprocess.run([sys.executable, "-c", probe], capture_output=True).returncode == 0
     scheduling = summaries["world"]["scheduling"]
-    # and the agent for its flight, below the world ([agent] realtime_priority = 5)
+    # and the agent for its flight, below the world (the one agent at [agent]
+    # realtime_priority = 1)
     agent = summaries["agent1"]["scheduling"]
     if granted:
-        assert scheduling == "SCHED_FIFO 10" and agent == "SCHED_FIFO 5"
+        assert scheduling == "SCHED_FIFO 49" and agent == "SCHED_FIFO 1"
     else:
-        assert scheduling.startswith("normal (SCHED_FIFO 10 refused: "), scheduling
-        assert agent.startswith("normal (SCHED_FIFO 5 refused: "), agent
+        assert scheduling.startswith("normal (SCHED_FIFO 49 refused: "), scheduling
+        assert agent.startswith("normal (SCHED_FIFO 1 refused: "), agent
     text = (out / "report.md").read_text()
     assert f"The world ran at {scheduling}." in text and f"The agents ran at {agent}." in text
 

@@ -28,3 +28,21 @@ def test_a_thread_that_ended_after_the_listing_is_no_refusal(monkeypatch):
 
 def test_zero_asks_nothing():
     assert sched.ask_nice(0) == "normal" and sched.ask_fifo(0) == "normal"
+
+
+def test_each_agent_has_a_fifo_level_of_its_own_below_the_world_where_there_is_room():
+    # the defaults: the world at 49, the last agent at 1
+    levels = [sched.agent_fifo_priority(1, 49, 16, i) for i in range(1, 17)]
+    assert levels == list(range(16, 0, -1))  # agent 1 highest, one level each
+    assert sched.agent_fifo_priority(1, 49, 1, 1) == 1
+    # more agents than the 48 levels below the world: shared evenly, in order, none above
+    many = [sched.agent_fifo_priority(1, 49, 64, i) for i in range(1, 65)]
+    assert many == sorted(many, reverse=True) and set(many) == set(range(1, 49))
+    assert max(many.count(v) for v in set(many)) == 2
+    # a scenario's own levels: the world at 10, the agents from 5: five levels for three
+    # agents and for sixteen
+    assert [sched.agent_fifo_priority(5, 10, 3, i) for i in (1, 2, 3)] == [7, 6, 5]
+    assert {sched.agent_fifo_priority(5, 10, 16, i) for i in range(1, 17)} == {5, 6, 7, 8, 9}
+    # a world that asks no FIFO leaves the agents the range up to 99
+    assert sched.agent_fifo_priority(90, 0, 16, 1) == 99
+    assert sched.agent_fifo_priority(0, 49, 16, 1) == 0  # 0: no FIFO

@@ -98,6 +98,18 @@ def test_a_long_start_up_is_not_a_stall(monkeypatch):
         watch.check()
 
 
+def test_the_agents_scheduling_is_said_once_a_kind_their_levels_a_range():
+    from tetherlab.gcs.report.compute import scheduling_kinds
+
+    refused = "normal (SCHED_FIFO {} refused: Operation not permitted)"
+    got = [f"SCHED_FIFO {k}" for k in (16, 3, 9)] + [refused.format(k) for k in (2, 12)]
+    assert scheduling_kinds([*got, "normal", None, "SCHED_FIFO 7"]) == sorted(
+        ["SCHED_FIFO 3-16", refused.format("2-12"), "normal"]
+    )
+    assert scheduling_kinds(["SCHED_FIFO 5"] * 3) == ["SCHED_FIFO 5"]
+    assert scheduling_kinds([]) == []
+
+
 def test_the_report_says_how_well_the_loop_held():
     """A realtime run with skipped clocks, deadline misses and late ticks says so in its
     report (issue 16: such a run once reported none of it), from every process's summary."""
@@ -118,13 +130,13 @@ def test_the_report_says_how_well_the_loop_held():
                 "uav": 1,
                 "jitter_ms_p99": 11.2,
                 "missed_ticks": 2,
-                "scheduling": "SCHED_FIFO 5",
+                "scheduling": "SCHED_FIFO 2",
             },
             "agent2": {
                 "uav": 2,
                 "jitter_ms_p99": 13.0,
                 "missed_ticks": 0,
-                "scheduling": "SCHED_FIFO 5",
+                "scheduling": "SCHED_FIFO 1",
             },
             "gcs": {},
         },
@@ -138,13 +150,13 @@ def test_the_report_says_how_well_the_loop_held():
         "agent_jitter_ms_p99": 13.0,
         "missed_ticks": {"1": 2, "2": 0},
         "world_scheduling": "normal (SCHED_FIFO 10 refused: Operation not permitted)",
-        "agent_scheduling": ["SCHED_FIFO 5"],
+        "agent_scheduling": ["SCHED_FIFO 1-2"],  # a level each (runtime/sched.py)
         "px4_round_trip_ms": {},  # no PX4 flew
         "hitl_late_frames": None,  # no board in the loop
     }
     line = health_line(h)
     assert "The world ran at normal (SCHED_FIFO 10 refused: Operation not permitted)." in line
-    assert "The agents ran at SCHED_FIFO 5." in line
+    assert "The agents ran at SCHED_FIFO 1-2." in line
     assert "3 lockstep timeouts, 58 deadline misses, 1 stalls" in line
     assert "1651 (UAV 1: 803, UAV 2: 848, UAV 3: 0)" in line and "p99 13.00 ms" in line
     assert "not recorded" in health_line(None)

@@ -46,7 +46,12 @@ from ..bus.session import declare_presence, declare_publisher
 from ..mavlink import mavlink2 as ml
 from ..mavlink.ack import CommandAck
 from ..mavlink.dialects import PX4, dialect_of_heartbeat
-from ..runtime.sched import ask_fifo, back_to_normal, freeze_start_up_objects
+from ..runtime.sched import (
+    agent_fifo_priority,
+    ask_fifo,
+    back_to_normal,
+    freeze_start_up_objects,
+)
 from ..runtime.serve import BusyReporter
 from ..runtime.shell import ProcessShell
 from ..scenario import Config, ConfigError, uav_port
@@ -629,7 +634,15 @@ class Agent(ProcessShell):
                 }
             )
         if self.realtime or self.wall_clock:
-            self.scheduling = ask_fifo(self.cfg.scenario.agent.realtime_priority)
+            sc = self.cfg.scenario
+            self.scheduling = ask_fifo(
+                agent_fifo_priority(
+                    sc.agent.realtime_priority,
+                    sc.world.realtime_priority,
+                    self.cfg.n_uavs,
+                    self.id,
+                )
+            )
         try:
             self._fly()
             self.phase = m.PHASE["done"]

@@ -44,6 +44,22 @@ def ask_fifo(priority: int) -> str:
     return f"SCHED_FIFO {priority}"
 
 
+def agent_fifo_priority(base: int, world: int, n_uavs: int, uav: int) -> int:
+    """Agent `uav`'s (1..n_uavs) SCHED_FIFO priority: a level of its own from `base` up,
+    agent 1 highest, all below the world's `world` (0: the world asks none, 99 the top), as
+    many levels as there are agents where the range has them and shared evenly where not.
+    Why levels of their own: the agents' ticks come at the same instant, and Linux runs the
+    threads of one level in the order they woke, a new order each tick, so an agent's tick
+    intervals varied by as much as the whole queue's wait. In a fixed order each agent's
+    wait is nearly the same every tick (docs/vehicle-loop.md); the wait itself is its
+    receive lag in the report. 0 (`base`): no FIFO."""
+    if base == 0:
+        return 0
+    top = world - 1 if world > base else 99
+    levels = max(1, min(n_uavs, top - base + 1))
+    return base + (n_uavs - uav) * levels // n_uavs
+
+
 def ask_nice(nice: int) -> str:
     """This nice value for every thread of this process (Linux: nice is a thread's, and a
     new thread takes its creator's), if Linux grants it; 0 asks nothing."""

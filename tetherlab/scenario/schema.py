@@ -177,8 +177,9 @@ class WorldSection(_Strict):
     # never), as a flight stack's loop does; refused (not root, no CAP_SYS_NICE) the run
     # goes on at normal priority and world_summary.json says why. Measured here: 97-152
     # frames over a control period late in 30 s of tracking at normal priority, 2 with it.
-    # The agents' [agent] realtime_priority (5) is below it.
-    realtime_priority: Annotated[int, Field(ge=0, le=99)] = 10
+    # 49: below the kernel's interrupt threads (50), with room below it for a level per
+    # agent ([agent] realtime_priority).
+    realtime_priority: Annotated[int, Field(ge=0, le=99)] = 49
     # lockstep mode: the world's threads ask for this nice value (-20..19; 0: leave it).
     # Nothing has a deadline there, but the world's loop is the run's pace (its thread busy
     # about 90 % of a rehearsal's wall time with three UAVs, waiting on the agents the rest),
@@ -397,13 +398,16 @@ class AgentSection(_Strict):
     # onboard computer boots before its autopilot; containers start in any order).
     connect_timeout_s: Duration = 120.0
     # realtime mode (and a vehicle elsewhere, on the wall clock): from its flight's start to
-    # its landing the agent's threads ask Linux for SCHED_FIFO at this priority (0: never),
-    # below the world's [world] realtime_priority: above every normal process, so its tick
-    # is not queued behind the ground station or a build, and below the world, whose frames
-    # have a 5 ms deadline (above it, three agents' ticks held world frames 5-8 ms late).
-    # Measured here: agent tick jitter p99 9.6-12.8 ms at normal priority, 2.8-4.6 ms with
-    # it (docs/vehicle-loop.md).
-    realtime_priority: Annotated[int, Field(ge=0, le=99)] = 5
+    # its landing the agent's threads ask Linux for SCHED_FIFO (0: never), the last agent
+    # at this priority and each other one a level of its own above it, agent 1 highest, all
+    # below the world's [world] realtime_priority (shared evenly where there are more
+    # agents than levels): above every normal process, so a tick is not queued behind the
+    # ground station or a build; below the world, whose frames have a 5 ms deadline (above
+    # it, three agents' ticks held world frames 5-8 ms late); a level each, so the agents
+    # take a tick they all get at once in the same order every tick. Measured here: agent
+    # tick jitter p99 9.6-12.8 ms at normal priority, 2.8-4.6 ms with it at N = 3; at
+    # N = 16 13.7 ms at one shared level, 4.6 ms with a level each (docs/vehicle-loop.md).
+    realtime_priority: Annotated[int, Field(ge=0, le=99)] = 1
     # While tracking, no new position for this long (an outage, a link down) and the agent
     # sends no more targets until one comes: then the autopilot's own failsafe acts (its
     # GUIDED timeout, PX4's offboard loss), not a command from a guessed position.

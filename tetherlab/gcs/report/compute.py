@@ -15,6 +15,7 @@ the true tension that it matches best (least RMS difference, 0-2 s)."""
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -457,6 +458,27 @@ def _uav_order(item) -> int:
     return int(item[0]) if item[0].isdigit() else 0
 
 
+def scheduling_kinds(got: list[str | None]) -> list[str]:
+    """What the agents' flights got, one entry per kind: their SCHED_FIFO levels (an agent
+    has its own, runtime/sched.py) as one range, "SCHED_FIFO 1-16", granted or refused."""
+    levels: dict[str, list[int]] = {}
+    for g in filter(None, got):
+        match = _FIFO_LEVEL.search(g)
+        kind = g if match is None else g[: match.start(1)] + "\0" + g[match.end(1) :]
+        levels.setdefault(kind, []).extend([] if match is None else [int(match[1])])
+    out = []
+    for kind, lv in levels.items():
+        if not lv:
+            out.append(kind)
+        else:
+            span = str(lv[0]) if min(lv) == max(lv) else f"{min(lv)}-{max(lv)}"
+            out.append(kind.replace("\0", span))
+    return sorted(out)
+
+
+_FIFO_LEVEL = re.compile(r"SCHED_FIFO (\d+)")
+
+
 def run_health(run: dict) -> dict:
     """How well the loop held, from every process's summary in run.json (read by its schema,
     as the verdict reads them): the figures are worth what these are (a realtime run whose
@@ -477,7 +499,7 @@ def run_health(run: dict) -> dict:
         "missed_ticks": {str(u): a.missed_ticks or 0 for u, a in sorted(s.agents.items())},
         "world_scheduling": world.scheduling if world else None,
         # what each agent's flight got ([agent] realtime_priority), one entry per kind
-        "agent_scheduling": sorted({a.scheduling for a in s.agents.values() if a.scheduling})
+        "agent_scheduling": scheduling_kinds([a.scheduling for a in s.agents.values()])
         if realtime
         else None,
         # PX4 (SITL or HITL boards): HIL_SENSOR to HIL_ACTUATOR_CONTROLS, wall ms, by UAV
