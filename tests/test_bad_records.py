@@ -1,15 +1,19 @@
 """Records that do not fit their schema (issue 31, item 2): a forged world event, status or
 agent summary on the bus is dropped and counted by the ground station, never recorded; and
 `tetherlab report` reads a run directory whose files hold such a record (or a torn last
-line, from a killed run) by skipping it and naming file and line, never with a traceback."""
+line, from a killed run) by skipping it and naming file and line, never with a traceback.
+And what the station records of an agent does not depend on when its first put came."""
 
+import csv
 import io
 import json
 import time
 
+import numpy as np
 import pytest
 from procs import REPO, scenario, stop_station_once_recorded, tetherlab
 
+from tetherlab.bus import messages as m
 from tetherlab.bus.keys import agent_summary_key, world_key
 from tetherlab.bus.records import AGENT_COLUMNS, truth_columns
 from tetherlab.bus.session import declare_publisher, open_session
@@ -281,3 +285,30 @@ def test_a_torn_last_line_is_skipped_and_said_so(run_cli, tmp_path):
     assert all("torn last line" in r["why"] for r in records)
     assert report["skipped_records"]["unfit"] == {}  # a kill's trace, not bad data
     assert report["sim_time_s"] == 20.0  # not the torn 20.1
+
+
+def _state(phase: str, step: int) -> bytes:
+    nan = np.full(3, np.nan)
+    pos = nan if phase == "start" else np.array([0.3, 0.0, 0.1])
+    return m.AgentStatus(1, m.PHASE[phase], step, step, 0, pos, *[nan] * 5).encode()
+
+
+def test_an_agent_s_record_is_the_same_whether_or_not_its_ready_state_was_heard(tmp_path):
+    """The state an agent puts as its session opens (step 0, "start") reaches the station
+    in some runs and not in others: its record (agent1.csv, its phase events) must not
+    depend on it. Its next state, the wait for the mission at step 0, is repeated until
+    heard, and the record starts there."""
+    later = [_state("mission", 0), _state("mission", 0), _state("takeoff", 100)]
+    records = []
+    for k, states in enumerate(([_state("start", 0), *later], later)):
+        gs = _station(tmp_path)
+        gs.agent_csv = {1: csv.writer(rows := io.StringIO())}
+        for s in states:
+            gs._handle("agent", s)
+        records.append((rows.getvalue(), gs.events_file.getvalue()))
+        assert [r.split(",")[:3] for r in rows.getvalue().splitlines()] == [
+            ["0.0", "0", "mission"],
+            ["0.1", "100", "takeoff"],
+        ], k
+    assert records[0] == records[1]
+    assert '"phase": "start"' not in records[0][1] and '"phase": "mission"' in records[0][1]

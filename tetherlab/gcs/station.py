@@ -198,6 +198,12 @@ class GroundStation(ProcessShell):
             return
         if not 1 <= st.uav <= self.n:
             return
+        if st.step == 0 and st.phase == m.PHASE["start"]:
+            # the state of its READY, put as its session opened: heard in some runs and not
+            # in others (the routes to this station may not have reached the agent yet), so
+            # neither a row nor an event. Its next state, at step 0 too, is repeated until
+            # the mission comes.
+            return
         key = (st.step, st.phase, st.release_step)
         if key == self.last_row.get(st.uav):
             return  # the agent repeats its state while it waits
