@@ -406,7 +406,8 @@ class AgentSection(_Strict):
     # it, three agents' ticks held world frames 5-8 ms late); a level each, so the agents
     # take a tick they all get at once in the same order every tick. Measured here: agent
     # tick jitter p99 9.6-12.8 ms at normal priority, 2.8-4.6 ms with it at N = 3; at
-    # N = 16 13.7 ms at one shared level, 4.6 ms with a level each (docs/vehicle-loop.md).
+    # N = 16 the median agent's 8.4-12.6 ms at one shared level, 3.0-4.1 ms with a level
+    # each (docs/vehicle-loop.md).
     realtime_priority: Annotated[int, Field(ge=0, le=99)] = 1
     # While tracking, no new position for this long (an outage, a link down) and the agent
     # sends no more targets until one comes: then the autopilot's own failsafe acts (its
