@@ -3,7 +3,8 @@ stepped in its process, each agent and the ground station in its own): the real-
 in lockstep (world sim time over its wall time) of simulation.toml and of generated
 scenarios with 8, 16 and 32 UAVs (tetherlab/scenario/scale.py), and the agents' loop jitter
 in realtime (each tick's wall interval against the median interval, p50 and p99 over every agent's
-ticks) with the world's deadline misses and the realtime run's verdict. Each real-time factor
+ticks), the world's deadline misses and the realtime run's verdict, at N = 3 and 16. Each
+real-time factor
 counts the world's stepping from its first step to the run's end (docs/gcs.md). Runs on ports
 and a run name of its own, so it can share the machine with a user's run. Targets on a
 2-core machine: RTF 25 / 10 / 5 at N = 3 / 8 / 16 (N = 32: it runs), jitter p99 under 5 ms
@@ -30,7 +31,7 @@ MACHINE_CHECK_S = 10.0  # sim time of the world alone before and after
 
 DESCRIPTION = (
     "rehearsals: lockstep real-time factor at N = 3 (simulation.toml), 8, 16, 32; realtime agent "
-    "jitter (ms) and deadline misses"
+    "jitter (ms) and deadline misses at N = 3 and 16"
 )
 SIMULATION = Path(__file__).parents[2] / "configs" / "simulation.toml"
 TRACK_S = 30.0  # simulation.toml
@@ -71,15 +72,32 @@ def run() -> dict:
                 print(f"  {err}", file=sys.stderr)
                 out[f"real_time_factor_n{n}"] = None
                 out[f"failed_n{n}"] = str(err)
-        info = _rehearse(simulation, 3, tmp / "realtime", "realtime", TRACK_S)
-        agents = [s for name, s in info["summaries"].items() if name.startswith("agent") and s]
-        out["agent_jitter_ms_p50"] = float(np.mean([s["jitter_ms_p50"] for s in agents]))
-        out["agent_jitter_ms_p99"] = float(np.max([s["jitter_ms_p99"] for s in agents]))
-        out["deadline_misses"] = (info["summaries"].get("world") or {}).get("deadline_misses")
-        # the run's verdict: a realtime run that fell behind the clock is degraded
-        from ..gcs.report import build_report
-
-        judged = build_report(tmp / "realtime", plots=False)
-        out["realtime_status"], out["realtime_reason"] = judged["status"], judged["reason"]
+        out |= _realtime(simulation, 3, tmp / "realtime", TRACK_S, "")
+        path = symmetric_scenario(16, SCALE_TRACK_S, tmp / "n16")
+        try:
+            out |= _realtime(path, 16, tmp / "realtime-n16", SCALE_TRACK_S, "_n16")
+        except RuntimeError as err:  # as the lockstep N = 8, 16, 32: said, not fatal
+            print(f"  {err}", file=sys.stderr)
+            out["realtime_status_n16"], out["realtime_reason_n16"] = "failed", str(err)
     out["world_frame_us_n3_after"] = _machine_check("after")
     return out
+
+
+def _realtime(path: Path, n: int, run_dir: Path, track_s: float, suffix: str) -> dict:
+    """A realtime rehearsal's loop figures, keys ending in `suffix`: the agents' jitter (p50
+    their mean, p99 the worst agent's and the median agent's), the world's deadline misses
+    and the run's verdict (one that fell behind the clock is degraded)."""
+    from ..gcs.report import build_report
+
+    info = _rehearse(path, n, run_dir, "realtime", track_s)
+    agents = [s for name, s in info["summaries"].items() if name.startswith("agent") and s]
+    p99 = [s["jitter_ms_p99"] for s in agents]
+    judged = build_report(run_dir, plots=False)
+    return {
+        f"agent_jitter_ms_p50{suffix}": float(np.mean([s["jitter_ms_p50"] for s in agents])),
+        f"agent_jitter_ms_p99{suffix}": float(np.max(p99)),
+        f"agent_jitter_ms_p99_median{suffix}": float(np.median(p99)),
+        f"deadline_misses{suffix}": (info["summaries"].get("world") or {}).get("deadline_misses"),
+        f"realtime_status{suffix}": judged["status"],
+        f"realtime_reason{suffix}": judged["reason"],
+    }
