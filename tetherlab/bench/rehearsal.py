@@ -4,8 +4,8 @@ in lockstep (world sim time over its wall time) of simulation.toml and of genera
 scenarios with 8, 16 and 32 UAVs (tetherlab/scenario/scale.py), and the agents' loop jitter
 in realtime (each tick's wall interval against the median interval, p50 and p99 over every agent's
 ticks), the world's deadline misses and the realtime run's verdict, at N = 3 and 16. Each
-real-time factor
-counts the world's stepping from its first step to the run's end (docs/gcs.md). Runs on ports
+real-time factor counts the world's stepping from its first step to the run's end
+(docs/gcs.md). Runs on ports
 and a run name of its own, so it can share the machine with a user's run. Targets on a
 2-core machine: RTF 25 / 10 / 5 at N = 3 / 8 / 16 (N = 32: it runs), jitter p99 under 5 ms
 with no deadline miss (docs/bench.md; where they stand: docs/vehicle-loop.md). Around them,
