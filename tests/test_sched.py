@@ -46,3 +46,5 @@ def test_each_agent_has_a_fifo_level_of_its_own_below_the_world_where_there_is_r
     # a world that asks no FIFO leaves the agents the range up to 99
     assert sched.agent_fifo_priority(90, 0, 16, 1) == 99
     assert sched.agent_fifo_priority(0, 49, 16, 1) == 0  # 0: no FIFO
+    # agents asked at or above the world: as given, never raised further above it
+    assert {sched.agent_fifo_priority(5, k, 16, i) for k in (3, 5) for i in (1, 16)} == {5}

@@ -52,10 +52,13 @@ def agent_fifo_priority(base: int, world: int, n_uavs: int, uav: int) -> int:
     threads of one level in the order they woke, a new order each tick, so an agent's tick
     intervals varied by as much as the whole queue's wait. In a fixed order each agent's
     wait is nearly the same every tick (docs/vehicle-loop.md); the wait itself is its
-    receive lag in the report. 0 (`base`): no FIFO."""
+    receive lag in the report. 0 (`base`): no FIFO. A world asked at or below `base` leaves
+    no level between: every agent at `base`, as given."""
     if base == 0:
         return 0
-    top = world - 1 if world > base else 99
+    if 0 < world <= base:
+        return base
+    top = world - 1 if world else 99
     levels = max(1, min(n_uavs, top - base + 1))
     return base + (n_uavs - uav) * levels // n_uavs
 
