@@ -304,13 +304,17 @@ def test_the_report_says_how_late_each_process_heard_the_world(simulation):
     _, _, tmp = simulation
     for k in (1, 2):  # from the files: another test drops the wall-clock figures it was given
         lags = json.loads((tmp / f"run{k}" / "report.json").read_text())["receive_lag_ms"]
+        run = json.loads((tmp / f"run{k}" / "run.json").read_text())
+        stepping_s = run["summaries"]["world"]["wall_time_s"]
         assert set(lags) == {"agent1", "agent2", "agent3", "gcs"}
         for name, lag in lags.items():
             assert 0.0 <= lag["p50"] <= lag["p99"] <= lag["max"], name
-            # agents: a tick per 0.1 s of sim time; the status: once a second of wall time,
-            # however fast the run went
-            assert lag["samples"] >= (300 if name.startswith("agent") else 2), name
             assert lag["of"] == ("world tick" if name.startswith("agent") else "world status")
+        # agents: a tick per 0.1 s of sim time; the status: every 1.0-1.5 s of the world's
+        # wall time (mid-way between ticks, a frame's time or so late), as many as this
+        # machine's speed made
+        assert all(lags[f"agent{i}"]["samples"] >= 300 for i in (1, 2, 3))
+        assert (stepping_s - 0.5) // 1.5 <= lags["gcs"]["samples"] <= stepping_s // 1.0 + 1
     md = (tmp / "run1" / "report.md").read_text()
     assert "Receive lag of the world's messages" in md and "agent3 " in md
 
