@@ -203,14 +203,9 @@ class Tick(Message):
     MAX_SAMPLES = 2**16 - 1
 
     @classmethod
-    def encode_parts(cls, clock: Clock, samples) -> bytes:
-        """The encoding of Tick(clock, samples) without the message (the world makes one a
-        tick for every UAV)."""
-        return cls.encode_clock(clock) + cls.encode_samples(samples)
-
-    @classmethod
     def encode_clock(cls, clock: Clock) -> bytes:
-        """A tick's first part, the same for every UAV's tick of a step."""
+        """A tick's first part, the same for every UAV's tick of a step (the world encodes
+        it once a step, then each UAV's samples: `encode_samples`)."""
         return _HEADER.pack(SCHEMA_VERSION, cls.TYPE_ID) + clock.encode()[_HEADER.size :]
 
     @classmethod
@@ -221,7 +216,7 @@ class Tick(Message):
         return count(len(samples)) + b"".join(count(len(x)) + x for x in samples)
 
     def encode(self) -> bytes:
-        return self.encode_parts(self.clock, self.samples)
+        return self.encode_clock(self.clock) + self.encode_samples(self.samples)
 
     @classmethod
     def decode(cls, data: bytes):

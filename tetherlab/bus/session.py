@@ -121,9 +121,9 @@ def session_config(
             "connect": {"endpoints": [] if listen else [world_endpoint]},
         }
     # No shared memory: nothing here puts an SHM buffer, and Zenoh's implicit copy of
-    # payloads over 3 kB into it cost the process's first few such puts 7-10 ms of CPU on the
-    # calling thread (a realtime world's second status, at N = 16: a late frame every run;
-    # docs/bus.md)
+    # payloads over 3 kB into it cost one of the process's first such puts 7-10 ms of CPU
+    # on the calling thread (a realtime world's second status at N = 16: a late frame in
+    # most runs; docs/bus.md)
     conf["transport"] = {"shared_memory": {"enabled": False}}
     if security is not None:
         secured = security.zenoh_config(via_router=bool(router))
