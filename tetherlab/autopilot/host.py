@@ -81,14 +81,18 @@ class AutopilotHost:
         self.subs: list = []
         self._routes: dict[tuple, tuple] = {}  # on_samples': (stream, rows) -> _route's
         self._every_row = np.array([ap.ctl_row for ap in self.aps.values()], dtype=np.int64)
+        self._stand = None  # start's
 
     @property
     def uavs(self) -> list[int]:
         return list(self.aps)
 
-    def start(self, session, take_command) -> None:
+    def start(self, session, take_command, stand=None) -> None:
         """Open every MAVLink endpoint; `take_command(uav, ActuatorCommand)` gets each
-        answer."""
+        answer, `stand(rows, frame, wrench)` the frame's standing answers (the rows whose
+        autopilot answered by `answer_standing`: their command is wrench[row]); with no
+        `stand`, every answer is a command."""
+        self._stand = stand
         for u, ap in self.aps.items():
             ap.send_command = lambda cmd, u=u: take_command(u, cmd)
             ap.link.start()
@@ -170,17 +174,24 @@ class AutopilotHost:
             # the frame's wrenches, read once: each command holds its row of this copy
             wrench = ctl.wrench.copy()
             thrust = wrench[:, 0].tolist()
+        standing = []  # rows answered by the standing wrench, with nothing else due
+        stand = self._stand
         for ap in self.aps.values():
             if now and ap is now[0]:  # answers now: no clock held for it
                 now.pop(0)
                 ap.pending_clock = None
                 k = ap.ctl_row
                 if flown[k]:
-                    ap.answer(frame, t_s, wrench[k], thrust[k])
+                    if stand is not None and ap.answer_standing(frame, t_s, thrust[k]):
+                        standing.append(k)
+                    else:
+                        ap.answer(frame, t_s, wrench[k], thrust[k])
                 else:
                     ap.answer(frame, t_s, None, 0.0)
             else:
                 ap.on_sample("clock", clock)
+        if standing:
+            stand(standing, frame, wrench)
 
     def serve(self) -> None:
         """Handle every queued item (MAVLink, agent states), in arrival order."""

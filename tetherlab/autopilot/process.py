@@ -42,6 +42,9 @@ from .vehicle import Vehicle
 DUE_SLACK_S = 1e-9
 
 # Default stream intervals, s of sim time (ArduPilot SITL streams about these to a GCS).
+# Autopilot.last_cmd of a frame answered by `answer_standing`: its host's driver holds it
+STANDING = m.ActuatorCommand(0, -1, m.ACT_WRENCH, np.zeros(4))
+
 DEFAULT_INTERVALS = {
     "HEARTBEAT": 1.0,
     "SYS_STATUS": 1.0,
@@ -320,9 +323,10 @@ class Autopilot(ProcessShell):
 
     def on_clock(self, clock: m.Clock) -> None:
         if not self.steps_on(clock):
-            if clock.frame == self.frame and self.last_cmd is not None:
+            if clock.frame == self.frame and self.last_cmd not in (None, STANDING):
                 # the world re-announces a frame (its start-up barrier): the same answer
-                # again, not a second control step (lockstep runs must not depend on how often)
+                # again, not a second control step (lockstep runs must not depend on how often;
+                # a standing answer is held by the host's driver as it is)
                 self.send_command(self.last_cmd)
             return
         ctl, k = self.ctl, self.ctl_row
@@ -373,6 +377,31 @@ class Autopilot(ProcessShell):
         self.last_cmd = cmd
         self.send_command(cmd)
         self.counters["frames"] += 1
+
+    def answer_standing(self, frame: int, t_s: float, thrust: float) -> bool:
+        """Frame `frame`'s answer at t_s when the compiled step flew the standing setpoint
+        (`answer` with `standing`) and nothing else falls due on this frame: no mission
+        upload to chase, no item reached, no text, no telemetry. Then `answer`'s command
+        would be the row's wrench, which the host's driver flies from the rows it is handed
+        (backends/builtin/driver.py): no command object is made. False, with nothing done,
+        when something is due: call `answer`."""
+        v = self.vehicle
+        if (
+            t_s + DUE_SLACK_S >= self._telemetry_due
+            or self.link.peers_added != self._peers_seen
+            or self.mission.upload is not None
+            or v.reached
+            or v.texts
+        ):
+            return False
+        self.frame = frame
+        self.t = t_s
+        self.clock_est = None
+        self.stepped = True
+        v.flew_standing(t_s, thrust)
+        self.last_cmd = STANDING
+        self.counters["frames"] += 1
+        return True
 
     def steps_on(self, clock: m.Clock) -> bool:
         """Whether `clock` is answered by a control step (not a frame answered already)."""

@@ -5,8 +5,12 @@ frame. The world hands each its samples and Clock by a call; its command comes b
 
 from __future__ import annotations
 
+import numpy as np
+
 from ...autopilot.host import AutopilotHost
 from ...autopilot.process import compile_kernels
+from ...bus import messages as m
+from ...world import kernels as ph
 from ...world.drivers.commands import CommandDriver
 from ...world.sensors import ImuSensor
 from . import imu
@@ -20,6 +24,14 @@ class HostedAutopilots(CommandDriver):
         self.host = AutopilotHost(
             port.cfg, self.uavs, run=port.run, gate_agents=port.gate_agents, cond=port.cond
         )
+        # The standing answers (AutopilotHost.on_clock): row k (UAV self.uavs[k]) answered
+        # frame standing_frame[k] with wrench standing_wrench[k], newer than any command of
+        # it in `latest`; -1: its newest answer is in `latest`.
+        n = len(self.uavs)
+        self._row_of = {u: k for k, u in enumerate(self.uavs)}
+        self._standing_frame = np.full(n, -1, dtype=np.int64)
+        self._standing_wrench = np.zeros((n, 4))
+        self._world_rows = np.array([u - 1 for u in self.uavs], dtype=np.int64)
 
     compile_group = "autopilot"  # the same kernels as a `tetherlab autopilot` process's
 
@@ -28,7 +40,7 @@ class HostedAutopilots(CommandDriver):
         imu.compile_kernels()
 
     def open(self, session) -> None:
-        self.host.start(session, self.take)
+        self.host.start(session, self.take, self.stand)
 
     def ready_info(self) -> dict:
         return {"autopilots": self.host.ready_info()}
@@ -50,6 +62,55 @@ class HostedAutopilots(CommandDriver):
         that reads `latest`, for a frame announced to it. The checks and the lock that a
         command arriving from another process needs are not needed."""
         self.latest[uav] = msg
+        self._standing_frame[self._row_of[uav]] = -1
+
+    def stand(self, rows: list[int], frame: int, wrench: np.ndarray) -> None:
+        """The autopilots of `rows` answered `frame` with their standing wrench (rows of
+        `wrench`): flown as the commands they stand for, without one made."""
+        if len(rows) == len(self.uavs):
+            self._standing_frame[:] = frame
+            self._standing_wrench[:] = wrench
+        else:
+            self._standing_frame[rows] = frame
+            self._standing_wrench[rows] = wrench[rows]
+
+    def missing(self, frame, lockstep):
+        if not lockstep:
+            return []
+        latest, standing = self.latest, self._standing_frame
+        return [
+            u
+            for k, u in enumerate(self.uavs)
+            if standing[k] < frame and (u not in latest or latest[u].frame < frame)
+        ]
+
+    def apply(self, step, rotor_cmd, tension_n) -> None:
+        standing = self._standing_frame >= 0
+        if not standing.any():
+            super().apply(step, rotor_cmd, tension_n)
+            return
+        p = self.port.physics.p
+        if standing.all():  # the usual frame: every row's standing wrench, one call
+            n = len(self.uavs)
+            w = self._standing_wrench
+            ph.mix_into(w, self._world_rows, n, p.mix_inv, p.rotor_thrust_max_n, rotor_cmd)
+            return
+        k = 0  # as CommandDriver.apply, the standing rows' wrenches with the commands'
+        for row, u in enumerate(self.uavs):
+            if standing[row]:
+                self._wrench[k] = self._standing_wrench[row]
+            else:
+                c = self.latest.get(u)
+                if c is None:
+                    continue
+                if c.kind == m.ACT_ROTOR:
+                    rotor_cmd[u - 1] = c.values
+                    continue
+                self._wrench[k] = c.values
+            self._rows[k] = u - 1
+            k += 1
+        if k:
+            ph.mix_into(self._wrench, self._rows, k, p.mix_inv, p.rotor_thrust_max_n, rotor_cmd)
 
     def start_frame(self, clock) -> None:
         # on the frame's wall time, with the MAVLink that arrived since the last frame
