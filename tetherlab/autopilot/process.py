@@ -41,10 +41,10 @@ from .vehicle import Vehicle
 # time (step / rate) and the multiple (sums of 0.1 s) are both rounded, either way.
 DUE_SLACK_S = 1e-9
 
-# Default stream intervals, s of sim time (ArduPilot SITL streams about these to a GCS).
 # Autopilot.last_cmd of a frame answered by `answer_standing`: its host's driver holds it
 STANDING = m.ActuatorCommand(0, -1, m.ACT_WRENCH, np.zeros(4))
 
+# Default stream intervals, s of sim time (ArduPilot SITL streams about these to a GCS).
 DEFAULT_INTERVALS = {
     "HEARTBEAT": 1.0,
     "SYS_STATUS": 1.0,
@@ -323,11 +323,12 @@ class Autopilot(ProcessShell):
 
     def on_clock(self, clock: m.Clock) -> None:
         if not self.steps_on(clock):
-            if clock.frame == self.frame and self.last_cmd not in (None, STANDING):
+            cmd = self.last_cmd
+            if clock.frame == self.frame and cmd is not None and cmd is not STANDING:
                 # the world re-announces a frame (its start-up barrier): the same answer
                 # again, not a second control step (lockstep runs must not depend on how often;
                 # a standing answer is held by the host's driver as it is)
-                self.send_command(self.last_cmd)
+                self.send_command(cmd)
             return
         ctl, k = self.ctl, self.ctl_row
         t_s = clock.time_s
