@@ -98,10 +98,7 @@ def test_a_frame_of_standing_rows_and_commands_is_mixed_as_commands_alone():
     ref = CommandDriver(port, uavs)
     hosted = object.__new__(HostedAutopilots)  # its autopilots are not needed here
     CommandDriver.__init__(hosted, port, uavs)
-    hosted._row_of = {u: k for k, u in enumerate(uavs)}
-    hosted._standing_frame = np.full(n, -1, dtype=np.int64)
-    hosted._standing_wrench = np.zeros((n, 4))
-    hosted._world_rows = np.array([u - 1 for u in uavs], dtype=np.int64)
+    hosted._init_standing()
     rng = np.random.default_rng(4)
     wrench = np.column_stack([rng.uniform(5, 15, n), rng.normal(0, 0.2, (n, 3))])
     rotor = np.array([0.3, 0.4, 0.5, 0.6])
@@ -133,3 +130,14 @@ def test_a_frame_of_standing_rows_and_commands_is_mixed_as_commands_alone():
     hosted.apply(0, got, None)
     np.testing.assert_array_equal(got, want)
     assert hosted.missing(frame, True) == [] and hosted.missing(frame + 1, True) == uavs
+    # a command after a frame stood whole: that row is flown by its command again
+    for d in (ref, hosted):
+        d.frame = frame + 1
+        d.take(5, m.ActuatorCommand(5, frame + 1, m.ACT_ROTOR, rotor.copy()))
+    for u in (2, 3, 4, 6):
+        ref.take(u, m.ActuatorCommand(u, frame, m.ACT_WRENCH, wrench[uavs.index(u)].copy()))
+    ref.apply(0, want, None)
+    hosted.apply(0, got, None)
+    np.testing.assert_array_equal(got, want)
+    assert (got[4] == rotor).all()
+    assert hosted.missing(frame + 1, True) == ref.missing(frame + 1, True) == [2, 3, 4, 6]

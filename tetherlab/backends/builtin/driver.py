@@ -24,14 +24,19 @@ class HostedAutopilots(CommandDriver):
         self.host = AutopilotHost(
             port.cfg, self.uavs, run=port.run, gate_agents=port.gate_agents, cond=port.cond
         )
-        # The standing answers (AutopilotHost.on_clock): row k (UAV self.uavs[k]) answered
-        # frame standing_frame[k] with wrench standing_wrench[k], newer than any command of
-        # it in `latest`; -1: its newest answer is in `latest`.
+        self._init_standing()
+
+    def _init_standing(self) -> None:
+        """The standing answers (AutopilotHost.on_clock): row k (UAV self.uavs[k]) answered
+        frame standing_frame[k] with wrench standing_wrench[k], newer than any command of it
+        in `latest`; -1: its newest answer is in `latest`."""
         n = len(self.uavs)
         self._row_of = {u: k for k, u in enumerate(self.uavs)}
         self._standing_frame = np.full(n, -1, dtype=np.int64)
         self._standing_wrench = np.zeros((n, 4))
         self._world_rows = np.array([u - 1 for u in self.uavs], dtype=np.int64)
+        self._n_standing = 0  # rows with standing_frame >= 0
+        self._all_stood = -1  # the frame every row last answered standing (-1: since changed)
 
     compile_group = "autopilot"  # the same kernels as a `tetherlab autopilot` process's
 
@@ -62,7 +67,11 @@ class HostedAutopilots(CommandDriver):
         that reads `latest`, for a frame announced to it. The checks and the lock that a
         command arriving from another process needs are not needed."""
         self.latest[uav] = msg
-        self._standing_frame[self._row_of[uav]] = -1
+        row = self._row_of[uav]
+        if self._standing_frame[row] >= 0:
+            self._standing_frame[row] = -1
+            self._n_standing -= 1
+            self._all_stood = -1
 
     def stand(self, rows: list[int], frame: int, wrench: np.ndarray) -> None:
         """The autopilots of `rows` answered `frame` with their standing wrench (rows of
@@ -70,12 +79,15 @@ class HostedAutopilots(CommandDriver):
         if len(rows) == len(self.uavs):
             self._standing_frame[:] = frame
             self._standing_wrench[:] = wrench
+            self._n_standing, self._all_stood = len(rows), frame
         else:
             self._standing_frame[rows] = frame
             self._standing_wrench[rows] = wrench[rows]
+            self._n_standing = int(np.count_nonzero(self._standing_frame >= 0))
+            self._all_stood = -1
 
     def missing(self, frame, lockstep):
-        if not lockstep:
+        if not lockstep or self._all_stood >= frame:
             return []
         latest, standing = self.latest, self._standing_frame
         return [
@@ -85,16 +97,16 @@ class HostedAutopilots(CommandDriver):
         ]
 
     def apply(self, step, rotor_cmd, tension_n) -> None:
-        standing = self._standing_frame >= 0
-        if not standing.any():
+        n = self._n_standing
+        if n == 0:
             super().apply(step, rotor_cmd, tension_n)
             return
         p = self.port.physics.p
-        if standing.all():  # the usual frame: every row's standing wrench, one call
-            n = len(self.uavs)
+        if n == len(self.uavs):  # the usual frame: every row's standing wrench, one call
             w = self._standing_wrench
             ph.mix_into(w, self._world_rows, n, p.mix_inv, p.rotor_thrust_max_n, rotor_cmd)
             return
+        standing = self._standing_frame >= 0
         k = 0  # as CommandDriver.apply, the standing rows' wrenches with the commands'
         for row, u in enumerate(self.uavs):
             if standing[row]:
