@@ -526,6 +526,37 @@ def test_steps_held_in_one_call_are_the_single_steps_and_stop_at_a_change():
     assert changes_seen >= 2  # went slack, and taut again
 
 
+def test_the_derivative_at_the_end_of_held_steps_is_evaluate_s_there():
+    """Physics.step(..., evaluate_end=True), which the world asks for when an IMU samples
+    where the steps end: its `evaluated` is what `evaluate` gives at the state the steps
+    ended in, bit for bit, through slack and taut tethers; none after a call that a change
+    ended early (the IMU is not due there) or that was not asked."""
+    # the payload's drag and a push on UAV 2: every input of the derivative counts
+    p, s = formation(3, 30.0, ground=False, payload_drag_area_m2=0.05)
+    s.payload_vel_m_s[:] = [0.3, -0.2, 4.0]  # thrown up: slack, then taut again
+    held, ref = Physics(p, s.copy()), Physics(p, s.copy())
+    cmd = held.hover_command()
+    wind = np.array([1.0, -0.5, 0.2])
+    force = np.zeros((4, 3))
+    force[1] = [0.4, 0.0, -0.3]
+    compared = early = 0
+    while held.step_count < 2000:
+        held.step(cmd, wind, force, steps=7, evaluate_end=True)
+        ref.state.y[:], ref.state.engaged[:] = held.state.y, held.state.engaged
+        if held.steps_done < 7:
+            assert held.evaluated is None
+            early += 1
+            continue
+        want = ref.evaluate(cmd, wind, force)
+        got = held.evaluated
+        for name in ("tension_n", "accel_m_s2", "contact_n"):
+            np.testing.assert_array_equal(getattr(got, name), getattr(want, name), err_msg=name)
+        compared += 1
+    held.step(cmd, wind, force, steps=3)
+    assert held.evaluated is None
+    assert early >= 2 and compared > 200
+
+
 def test_rotor_drag_carries_a_hovering_uav_downwind_at_its_rate():
     """Rotor drag (`rotor_drag_per_s` k: blade flapping and induced drag, linear in the air
     velocity in the rotor plane): a level UAV at hover thrust in a steady wind w, body drag

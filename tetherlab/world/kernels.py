@@ -795,16 +795,26 @@ def step_and_engage(
 
 
 @njit(cache=True)
-def steps_and_engage(k_steps, *step_args):
+def steps_and_engage(k_steps, evaluate_end, end_out, *step_args):
     """Up to k_steps steps with the inputs held (`step_and_engage(*step_args)` each), ending
     early after a step in which something changed, so that its flags are seen at that step:
     one compiled call for the steps between the world's outputs (a sensor sample, a truth
-    row). Returns (steps done, changes of the last step)."""
+    row). Returns (steps done, changes of the last step). `evaluate_end`: once all k_steps
+    are done, `derivative` at the state they end in, with the same inputs, into `end_out`
+    (dy, tension, accel, contact): what an IMU sampled there reads, in the same call."""
+    done, changes = k_steps, 0
     for k in range(k_steps):
         changes = step_and_engage(*step_args)
         if changes:
-            return k + 1, changes
-    return k_steps, 0
+            done = k + 1
+            break
+    if evaluate_end and done == k_steps:
+        derivative(
+            step_args[1], step_args[3], step_args[4], step_args[5], step_args[6],
+            step_args[7], step_args[8], step_args[9], end_out[0], end_out[1], end_out[2],
+            end_out[3],
+        )  # fmt: skip
+    return done, changes
 
 
 @njit(cache=True)

@@ -395,6 +395,9 @@ class Physics:
             np.zeros(n), np.zeros((n + 1, 3)), np.zeros(n + 1), self._none_n, self._none_n,
             self._none_bodies, self._no_impulse,
         )  # fmt: skip
+        ev = self._eval
+        self._eval_args = (self._dy, ev.tension_n, ev.accel_m_s2, ev.contact_n)
+        self.evaluated: ph.StepOutputs | None = None  # step's evaluate_end
         self._outputs = ph.StepOutputs(
             self._tension,
             self._accel,
@@ -433,13 +436,23 @@ class Physics:
         return self._wind
 
     def step(
-        self, rotor_cmd: np.ndarray, wind_m_s=None, force_n=None, steps: int = 1
+        self,
+        rotor_cmd: np.ndarray,
+        wind_m_s=None,
+        force_n=None,
+        steps: int = 1,
+        evaluate_end: bool = False,
     ) -> ph.StepOutputs:
         """`steps` steps with the inputs held (one by default), fewer if something changes
         (a tether's mode, a ground contact): the outputs of the last one, and `steps_done`
-        says how many. wind_m_s: one ENU vector for all bodies or one per body (N + 1, 3)."""
+        says how many. wind_m_s: one ENU vector for all bodies or one per body (N + 1, 3).
+        `evaluate_end`: if all `steps` were done, `evaluate`'s outputs at the state they end
+        in are made in the same compiled call, and `evaluated` (valid until the next step)
+        holds them; else `evaluated` is None."""
         self.steps_done, self._outputs.changes = ph.steps_and_engage(
             steps,
+            evaluate_end,
+            self._eval_args,
             *self._head,
             rotor_cmd,
             self._per_body(wind_m_s),
@@ -447,6 +460,7 @@ class Physics:
             *self._tail,
         )
         self.step_count += self.steps_done
+        self.evaluated = self._eval if evaluate_end and self.steps_done == steps else None
         return self._outputs
 
     def evaluate(self, rotor_cmd: np.ndarray, wind_m_s=None, force_n=None) -> ph.StepOutputs:

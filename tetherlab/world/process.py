@@ -108,6 +108,7 @@ class World(ProcessShell):
             ([cfg.imu] if cfg.imu else []) + list(cfg.position_sensors) + list(cfg.payload_sensors)
         )
         self.sensors = make_sensors(profiles, self.rate, n, self.seed)
+        self._accel_sensors = [x for x in self.sensors if x.needs_accel]
         self._snapshot: Snapshot | None = None  # what the sensors see (_sample_sensors)
         self.hold_pos = self.physics.state.uav_pos_m.copy()
         self.counters = Counters()
@@ -283,7 +284,10 @@ class World(ProcessShell):
         if due:
             accel = None
             if any(x.needs_accel for x in due):
-                accel = self.physics.evaluate(self.rotor_cmd, wind, force).accel_m_s2[: self.n]
+                ev = self.physics.evaluated  # made with the step to here, when it was asked
+                if ev is None:
+                    ev = self.physics.evaluate(self.rotor_cmd, wind, force)
+                accel = ev.accel_m_s2[: self.n]
             snap = self._snapshot  # views into the state: only the step and accel change
             if snap is None:
                 snap = self._snapshot = Snapshot(
@@ -608,7 +612,10 @@ class World(ProcessShell):
                 # one compiled call up to the next step with an output or new inputs: the
                 # same steps, in the same order, as one call each
                 upto = min(frame_end, self._next_output_step(step), self.env.next_change(step))
-                out = self.physics.step(self.rotor_cmd, wind, force, upto - step)
+                # an IMU due where the steps end reads the derivative there: made in the
+                # same compiled call, not in one of its own (a cold call costs a few µs)
+                accel_due = any(x.next_step <= upto for x in self._accel_sensors)
+                out = self.physics.step(self.rotor_cmd, wind, force, upto - step, accel_due)
                 step += self.physics.steps_done
                 if out.changes:
                     self._mode_events(step, out)
