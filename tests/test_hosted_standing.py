@@ -51,6 +51,11 @@ def _hover_with_a_client(monkeypatch, standing: bool):
     def ready(_info):  # before the first frame: UAV 2's TCP endpoint is listening
         port = ports["autopilot.tcp_base_port"] + 10
         client.append(mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=255))
+        # the world steps 1.5 s of sim in tens of ms: it starts once UAV 2 has its client
+        # (the accept thread's "peer_open" notifies the world's condition)
+        link = next(d for d in world.drivers if d.kind == "hosted").host.aps[2].link
+        with world.port.cond:
+            assert world.port.cond.wait_for(lambda: link.peers_added > 0, timeout=30.0)
 
     summary = world.run(ready=ready)
     heard = 0
