@@ -265,3 +265,29 @@ def test_in_lockstep_a_tick_s_mavlink_goes_out_after_the_state_that_counts_it(tm
     # PX4's offboard link: the backend names it, from [px4] instance_base
     px4 = Agent(load_config(path, {"px4.instance_base": 3}), 1, backend=backends.get("px4"))
     assert px4.mavlink_url == "udpin:127.0.0.1:14543"
+
+
+def test_the_tracking_reference_is_sampled_before_the_ticks(tmp_path):
+    """`_reference_table`: the reference of every tick the tracking takes, keyed by its step,
+    bit for bit what `sample` gives at that tick's τ. A tick it missed would be sampled in
+    the tick (the report the same, the tick slower), so the table must reach the last
+    tracked tick: τ up to track_s."""
+    from tetherlab.agents.process import Agent
+
+    path, _ = scenario(tmp_path, base="single.toml")
+    agent = Agent(load_config(path), 1)
+    track_at, track_s = 8.0, 20.0
+    agent.step = 7 * agent.tick_steps + int(track_at * agent.rate)  # a tick, 0.7 s on
+    table = agent._reference_table(track_at, track_s)
+    ticks = []
+    step = agent.step
+    while step / agent.rate - track_at <= track_s + 1e-9:  # as `_track` ends
+        ticks.append(step)
+        step += agent.tick_steps
+    assert ticks[-1] / agent.rate - track_at == pytest.approx(track_s)
+    assert set(ticks) <= set(table) and len(table) <= len(ticks) + 1
+    for s in ticks:
+        for got, want in zip(table[s], agent.ref.sample(s / agent.rate - track_at), strict=True):
+            assert np.array_equal(got, want)
+    agent.time_mode = TimeMode.WALL_CLOCK  # no step grid: each tick samples for itself
+    assert agent._reference_table(track_at, track_s) == {}

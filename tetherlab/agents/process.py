@@ -821,6 +821,20 @@ class Agent(ProcessShell):
         its latency later (the command model's delay)."""
         return (self.pos_stamp + self.position_latency_steps) / self.rate - track_at
 
+    def _reference_table(self, track_at: float, track_s: float) -> dict:
+        """The reference at each step the tracking's ticks will come at (from this one, a
+        tick apart), keyed by the step: the same samples as at each tick, with the same τ,
+        made in one go, before the first: inside a tick, among the other processes' work,
+        a sample costs several times as much (docs/agents.md). On the wall clock the ticks
+        fall on no step grid: none."""
+        if self.wall_clock:
+            return {}
+        end = int((track_at + track_s) * self.rate) + self.tick_steps  # past the last tick
+        return {
+            s: self.ref.sample(s / self.rate - track_at)
+            for s in range(self.step, end, self.tick_steps)
+        }
+
     def _track(self, track_at: float, track_s: float) -> None:
         law = TrackingLaw(
             self.controller,
@@ -836,12 +850,14 @@ class Agent(ProcessShell):
         )
         used_stamp = None
         last_fresh_s = self.t
+        ref_at_step = self._reference_table(track_at, track_s)
         while True:
             tau = self.t - track_at
             if tau > track_s + 1e-9:
                 self.stats.regain_position(self.t)  # a loss to the end lasted to it
                 return
-            rd, vd, ad = self.ref.sample(tau)
+            ref = ref_at_step.pop(self.step, None)
+            rd, vd, ad = ref if ref is not None else self.ref.sample(tau)
             r = self.pos.copy()
             law.tick()
             fresh = self.pos_stamp != used_stamp
