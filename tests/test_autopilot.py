@@ -305,7 +305,7 @@ def test_a_standing_setpoint_flies_as_the_python_step_would():
         want = ref.update(snaps[1], dt)
         if ctl.flown[0]:
             flown += 1
-            fast.flew_standing(t, float(ctl.thrust_n[0]))
+            fast.flew_standing(t)
             got_thrust, got_torque = float(ctl.thrust_n[0]), ctl.torque_nm[0]
         else:
             got = fast.update(snaps[0], dt)
@@ -324,3 +324,87 @@ def test_a_standing_setpoint_flies_as_the_python_step_would():
     assert ref.behaviour == "land"  # and the failsafe
     # most frames were the compiled step's; a yaw rate, the failsafe and the landing not
     assert 1000 < flown < 1500, flown
+
+
+def test_a_landing_descends_and_touches_down_as_the_python_step_would():
+    # LAND (ArduPilot's) from a hover: row 0 flies the descent in the rows' compiled step,
+    # row 1, the reference, by Vehicle.update every frame. The same estimates, sinking to the
+    # ground and then still on it: the same command, integrator, setpoint (what
+    # POSITION_TARGET_LOCAL_NED reports), thrust and low-thrust timer, to the last bit,
+    # through the touchdown (low thrust, not sinking, for a second: disarmed, the same frame).
+    from tetherlab.autopilot.control import ControlRows
+    from tetherlab.autopilot.estimator import EstimatorRows
+
+    params = Params({})
+    ctl, er = ControlRows(2), EstimatorRows(2)
+    fast, ref = (
+        Vehicle(ARDUPILOT, 1.2, [0.01, 0.01, 0.02], 25.0, params, control_row=(ctl, i))
+        for i in (0, 1)
+    )
+    for v in (fast, ref):
+        v.start_airborne(0.0)
+    rng = np.random.default_rng(11)
+    dt, land_frame, flown, descending, prev = 0.005, 200, 0, 0, None
+    fast.estimate_source = lambda: prev  # the estimate a request acts on: the last step's
+    for frame in range(1800):
+        t = frame * dt
+        since = max(t - land_frame * dt, 0.0)
+        z = max(1.0 - 0.5 * since, 0.0)
+        vz = -0.5 if 0.0 < z < 1.0 else 0.0
+        x = np.array([0.1, -0.2, z, 0.0, 0.0, vz]) + rng.normal(0.0, [0.02] * 5 + [0.01])
+        if 4.0 <= since < 4.8 and frame % 40 == 0:
+            x[5] = -0.105  # a bump on the ground, just sinking: the touchdown's timer restarts
+        q = rng.normal(0.0, 0.01, 4) + [1.0, 0.0, 0.0, 0.0]
+        rates = rng.normal(0.0, 0.05, 3)
+        for i in (0, 1):
+            er.x[i], er.q[i], er.rates[i] = x, q / np.linalg.norm(q), rates
+            er.t_pos[i], er.imu_count[i], er.fix_type[i] = t, 500, 6
+        if frame == land_frame:
+            for v in (fast, ref):
+                assert v.set_mode(ARDUPILOT.custom_mode("land")) is None
+        ctl.standing[1] = False  # the reference: snapshot only, always the Python step
+        ctl.step_rows(np.array([0, 1]), frame, t, dt, er)
+        snaps = [
+            Estimate(
+                t,
+                ctl.est_pv[i, :3].copy(),
+                ctl.est_pv[i, 3:].copy(),
+                ctl.est_quat[i].copy(),
+                ctl.est_rates[i].copy(),
+                bool(ctl.est_healthy[i]),
+                bool(ctl.est_attitude_ok[i]),
+                int(ctl.est_fix_type[i]),
+            )  # fmt: skip
+            for i in (0, 1)
+        ]
+        prev = snaps[0]
+        want = ref.update(snaps[1], dt)
+        if ctl.flown[0]:
+            fast.flew_standing(t)
+            got_thrust, got_torque = float(ctl.thrust_n[0]), ctl.torque_nm[0]
+        else:
+            got = fast.update(snaps[0], dt)
+            got_thrust, got_torque = got.thrust_n, got.torque_nm
+        assert got_thrust == want.thrust_n, frame
+        if want.torque_nm is not None:
+            assert np.array_equal(got_torque, want.torque_nm), frame
+        assert np.array_equal(ctl.integ[0], ctl.integ[1]), frame
+        state = lambda v: (  # noqa: E731
+            v.behaviour,
+            v.landed_state,
+            v.armed,
+            v.last_thrust,
+            v.low_thrust_since,
+        )
+        assert state(fast) == state(ref), frame
+        if frame % 5 == 0:  # (asking builds it from the row: not every frame)
+            for a, b in zip(fast.setpoint, ref.setpoint, strict=True):
+                assert (a is None and b is None) or np.array_equal(a, b), frame
+        if ref.landed_state == LANDING:
+            descending += 1
+            flown += bool(ctl.flown[0])
+    texts = [text for _, text in ref.texts]
+    assert [text for _, text in fast.texts] == texts
+    assert "Land complete" in texts and not ref.armed and ref.landed_state == ON_GROUND
+    # the descent's frames were the compiled step's, but its first (the request's)
+    assert flown == descending - 1 and descending > 600, (flown, descending)

@@ -35,6 +35,7 @@ FROM_POSITION, FROM_VELOCITY, FROM_ACCELERATION, FROM_ATTITUDE = 0, 1, 2, 3
 # PositionLoop.gains, in this order
 KP_XY, KV_XY, KI_XY, KP_Z, KV_Z, KI_Z, V_XY_MAX, V_UP_MAX, V_DN_MAX, A_XY_MAX = range(10)
 INTEGRATOR_LIMIT_M_S2 = 4.0  # anti-windup of the velocity loop's integrator, per axis
+TOUCHDOWN_S = 1.0  # LAND: this long at low thrust, not sinking, is a touchdown
 
 
 @njit(cache=True)
@@ -260,6 +261,16 @@ class ControlRows:
         # targets have it): each step flown writes its estimated position here
         self.hold_follows = np.zeros(n, dtype=np.bool_)
         self.hold_pos = np.zeros((n, 3))
+        # LAND's descent (modes.Land): its velocity setpoint is made at each step from the
+        # estimate, over the hold position (x, y), P gain PSC_POSXY_P, down at LAND_SPEED;
+        # and its touchdown: low thrust and not sinking for over TOUCHDOWN_S, timed from
+        # low_since (NaN: not low), ends the standing (the Python step touches down)
+        self.descends = np.zeros(n, dtype=np.bool_)
+        self.descend_over = np.zeros((n, 2))
+        self.descent_kp = np.zeros(n)
+        self.descent_vz = np.zeros(n)
+        self.low_since = np.full(n, np.nan)
+        self.last_thrust_n = np.zeros(n)  # the last step's thrust (Python's or the rows')
         # what step_rows did: the frame it stepped, whether the standing setpoint was flown
         # (then thrust and torque are the command), the estimate it took
         self.stepped_frame = np.full(n, -1, dtype=np.int64)
@@ -284,6 +295,8 @@ class ControlRows:
                 self.ek_loss_s, self.standing, self.start, self.pos_sp, self.vel_sp,
                 self.acc_sp, self.vel_ff, self.acc_ff, self.yaw_sp, self.since_s,
                 self.limit_s, self.hold_follows, self.hold_pos,
+                self.descends, self.descend_over, self.descent_kp, self.descent_vz,
+                self.low_since, self.last_thrust_n,
                 self.gains, self.integ, self.max_tilt_rad, self.mass_kg, self.thrust_max_n,
                 self.inertia, self.k3, self.k4,
                 self.stepped_frame, self.flown, self.wrench,
@@ -299,6 +312,7 @@ def _step_rows(
     x, q, rates, t_pos, imu_count, fix_type,
     ek_loss_s, standing, start, pos_sp, vel_sp, acc_sp, vel_ff, acc_ff, yaw_sp, since_s,
     limit_s, hold_follows, hold_pos,
+    descends, descend_over, descent_kp, descent_vz, low_since, last_thrust_n,
     gains, integ, max_tilt_rad, mass_kg, thrust_max_n, inertia, k3, k4,
     stepped_frame, flown, wrench,
     est_pv, est_quat, est_rates, est_healthy, est_attitude_ok, est_fix_type,
@@ -306,7 +320,10 @@ def _step_rows(
     """ControlRows.step_rows: for each row, the estimate's snapshot (what
     Estimator.estimate gives at t_s), then, if its setpoint stands, has not timed out and
     the position estimate is healthy, the cascade on it (the same law, on the same numbers,
-    as the Python step's call)."""
+    as the Python step's call). A descent's row first does what LAND's Python step does
+    before its cascade (Land.run, Vehicle.touched_down and descent_velocity), in its
+    order and arithmetic; at its touchdown it does not fly, and the Python step touches
+    down."""
     attitude = np.zeros(3)  # a standing setpoint never starts from an attitude
     for k in range(rows.shape[0]):
         i = rows[k]
@@ -323,6 +340,20 @@ def _step_rows(
         est_fix_type[i] = fix_type[i]
         stepped_frame[i] = frame
         flown[i] = standing[i] and healthy and not t_s - since_s[i] > limit_s[i]
+        if flown[i] and descends[i]:
+            sinking = est_pv[i, 5] < -0.1
+            low = last_thrust_n[i] < 0.6 * mass_kg[i] * G
+            if not sinking and low:
+                if math.isnan(low_since[i]):
+                    low_since[i] = t_s
+                if t_s - low_since[i] > TOUCHDOWN_S:
+                    flown[i] = False  # touched down: the Python step's
+            else:
+                low_since[i] = math.nan
+            if flown[i]:
+                vel_sp[i, 0] = descent_kp[i] * (descend_over[i, 0] - est_pv[i, 0])
+                vel_sp[i, 1] = descent_kp[i] * (descend_over[i, 1] - est_pv[i, 1])
+                vel_sp[i, 2] = descent_vz[i]
         if flown[i]:
             if hold_follows[i]:
                 for c in range(3):
@@ -333,6 +364,7 @@ def _step_rows(
                 integ[i], max_tilt_rad[i], mass_kg[i], thrust_max_n[i], inertia[i], k3[i],
                 k4[i], dt, wrench[i, 1:],
             )  # fmt: skip
+            last_thrust_n[i] = wrench[i, 0]
 
 
 def compile_kernels() -> None:

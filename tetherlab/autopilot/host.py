@@ -182,7 +182,7 @@ class AutopilotHost:
                 ap.pending_clock = None
                 k = ap.ctl_row
                 if flown[k]:
-                    if stand is not None and ap.answer_standing(frame, t_s, thrust[k]):
+                    if stand is not None and ap.answer_standing(frame, t_s):
                         standing.append(k)
                     else:
                         ap.answer(frame, t_s, wrench[k], thrust[k])

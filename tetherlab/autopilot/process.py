@@ -353,7 +353,7 @@ class Autopilot(ProcessShell):
         self.stepped = True
         if standing is not None:  # the standing setpoint, flown by the compiled step
             wrench = standing
-            self.vehicle.flew_standing(t_s, thrust)
+            self.vehicle.flew_standing(t_s)
         else:
             out = self.vehicle.update(self._est(), self.dt)
             thrust = out.thrust_n if out.armed else 0.0
@@ -379,7 +379,7 @@ class Autopilot(ProcessShell):
         self.send_command(cmd)
         self.counters["frames"] += 1
 
-    def answer_standing(self, frame: int, t_s: float, thrust: float) -> bool:
+    def answer_standing(self, frame: int, t_s: float) -> bool:
         """Frame `frame`'s answer at t_s when the compiled step flew the standing setpoint
         (`answer` with `standing`) and nothing else falls due on this frame: no mission
         upload to chase, no item reached, no text, no telemetry. Then `answer`'s command
@@ -399,7 +399,7 @@ class Autopilot(ProcessShell):
         self.t = t_s
         self.clock_est = None
         self.stepped = True
-        v.flew_standing(t_s, thrust)
+        v.flew_standing(t_s)
         self.last_cmd = STANDING
         self.counters["frames"] += 1
         return True

@@ -22,6 +22,7 @@ from .control import (
     FROM_ATTITUDE,
     FROM_POSITION,
     FROM_VELOCITY,
+    TOUCHDOWN_S,
     ControlRows,
     G,
     PositionLoop,
@@ -59,7 +60,9 @@ class Vehicle:
     frame after frame, for every UAV at once, without calling `update` again
     (`flew_standing` keeps the state `update` would have). Every request takes the setpoint
     down (`_changed`), and so do an unhealthy position estimate and a target's GUID_TIMEOUT
-    (the compiled step checks both as `update` would)."""
+    (the compiled step checks both as `update` would). LAND's descent stands as well: the
+    compiled step makes its velocity setpoint from the estimate at each step and times its
+    touchdown, and leaves the touchdown's frame to `update`."""
 
     def __init__(
         self,
@@ -98,15 +101,14 @@ class Vehicle:
         self.armed_t = 0.0
         self.stale_since: float | None = None
         self.est_lost_since: float | None = None
-        self.low_thrust_since: float | None = None
-        self.last_thrust = 0.0
         self.awaiting_estimate = False  # airborne start, before the first good estimate
         self.ground_z = 0.0
         self.legs: list[Leg] = []  # AUTO: what is left of the mission, the current first
         self.leg_arrived_t: float | None = None  # when the current waypoint was reached
         self.reached: list[int] = []  # mission items reached since the telemetry looked
         self.mission_seq: int | None = None  # the item flown now (MISSION_CURRENT)
-        self.setpoint = None  # the last (pos, vel, acc, yaw) flown, ENU, for feedback
+        self._setpoint = None  # the last (pos, vel, acc, yaw) flown, ENU, for feedback
+        self._setpoint_follows = False  # a descent's: the rows' step makes it every step
         self.set_gains()
 
     @property
@@ -129,6 +131,37 @@ class Vehicle:
     def hold_pos(self, pos: np.ndarray | None) -> None:
         self._hold_pos = pos
 
+    @property
+    def setpoint(self) -> tuple | None:
+        """The last (pos, vel, acc, yaw) flown, ENU, for feedback."""
+        if self._setpoint is _ROW:  # a descent the rows' step flew: its velocity there
+            r, k = self.rows, self.row
+            self._setpoint = (None, r.vel_sp[k].copy(), None, float(r.yaw_sp[k]))
+        return self._setpoint
+
+    @setpoint.setter
+    def setpoint(self, sp: tuple | None) -> None:
+        self._setpoint = sp
+
+    # the thrust of the last step and the start of a spell of low thrust (NaN: none), in
+    # the control row: LAND's touchdown times them whichever step flies it
+    @property
+    def last_thrust(self) -> float:
+        return float(self.rows.last_thrust_n[self.row])
+
+    @last_thrust.setter
+    def last_thrust(self, thrust_n: float) -> None:
+        self.rows.last_thrust_n[self.row] = thrust_n
+
+    @property
+    def low_thrust_since(self) -> float | None:
+        t = float(self.rows.low_since[self.row])
+        return None if math.isnan(t) else t
+
+    @low_thrust_since.setter
+    def low_thrust_since(self, t_s: float | None) -> None:
+        self.rows.low_since[self.row] = math.nan if t_s is None else t_s
+
     def _changed(self) -> None:
         """A request or a parameter changed what the next step flies: no setpoint stands."""
         self.rows.standing[self.row] = False
@@ -138,8 +171,13 @@ class Vehicle:
         a request, a failsafe or a timer changes it: in the air, LOITER, or GUIDED / OFFBOARD
         on a position, velocity or acceleration target (the last two until GUID_TIMEOUT) or
         on none while no target went stale; with no yaw rate to integrate and no attitude
-        target."""
-        if self.landed_state != IN_AIR or step.att is not None:
+        target. Or LAND's descent over its hold position, the rows' step making its velocity
+        setpoint at each step and timing its touchdown as Land.run would."""
+        if step.att is not None:
+            return False
+        if self.behaviour == "land":
+            return self.landed_state == LANDING and self.hold_pos is not None
+        if self.landed_state != IN_AIR:
             return False
         if self.behaviour == "hold":
             return True
@@ -150,14 +188,15 @@ class Vehicle:
             return self.stale_since is None
         return tgt.att_quat is None and tgt.yaw_rate is None
 
-    def flew_standing(self, t_s: float, thrust_n: float) -> None:
+    def flew_standing(self, t_s: float) -> None:
         """The rows' compiled step flew this vehicle's standing setpoint at t_s: what
         `update` would have kept of that step."""
         self.t = t_s
         self._last_est = _LAZY
-        self.last_thrust = thrust_n
         if self._hold_follows:
             self._hold_pos = _ROW
+        if self._setpoint_follows:
+            self._setpoint = _ROW
 
     def start_airborne(self, ground_z_m: float) -> None:
         """Boot flying (the paper's simulation starts in the air): armed, in the offboard
@@ -447,9 +486,15 @@ class Vehicle:
         level as _cascade picks it: an acceleration before a velocity before a position)."""
         r, k = self.rows, self.row
         r.standing[k] = stands = step is not None and self._stands(step)
-        self._hold_follows = False
+        self._hold_follows = self._setpoint_follows = False
         if not stands:
             return
+        descends = r.descends[k] = self._setpoint_follows = self.behaviour == "land"
+        if descends:  # Land.run's descent_velocity, its numbers as it takes them
+            p = self.params
+            r.descend_over[k] = self.hold_pos[:2]
+            r.descent_kp[k] = p["PSC_POSXY_P"]
+            r.descent_vz[k] = -p["LAND_SPEED"] / 100
         tgt = self.target
         # Offboard's timeout of a target without a position (modes.py), and its hold
         # position, which such a target moves to the estimate at every step
@@ -565,6 +610,6 @@ class Vehicle:
         if not sinking and low:
             if self.low_thrust_since is None:
                 self.low_thrust_since = self.t
-            return self.t - self.low_thrust_since > 1.0
+            return self.t - self.low_thrust_since > TOUCHDOWN_S
         self.low_thrust_since = None
         return False
