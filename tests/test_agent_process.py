@@ -268,24 +268,27 @@ def test_in_lockstep_a_tick_s_mavlink_goes_out_after_the_state_that_counts_it(tm
 
 
 def test_the_tracking_reference_is_sampled_before_the_ticks(tmp_path):
-    """`_reference_table`: the reference of every tick the tracking takes, keyed by its step,
-    bit for bit what `sample` gives at that tick's τ. A tick it missed would be sampled in
-    the tick (the report the same, the tick slower), so the table must reach the last
-    tracked tick: τ up to track_s."""
+    """`_reference_table`, made when the mission comes: the reference of every tick the
+    tracking takes, keyed by its step, bit for bit what `sample` gives at that tick's τ, and
+    none of the ticks before it. A tick it missed would be sampled in the tick (the report
+    the same, the tick slower), so it must reach the last tracked tick: τ up to track_s."""
     from tetherlab.agents.process import Agent
 
     path, _ = scenario(tmp_path, base="single.toml")
     agent = Agent(load_config(path), 1)
     track_at, track_s = 8.0, 20.0
-    agent.step = 7 * agent.tick_steps + int(track_at * agent.rate)  # a tick, 0.7 s on
+    agent.step = 3 * agent.tick_steps  # the mission's tick, well before the tracking's
     table = agent._reference_table(track_at, track_s)
     ticks = []
     step = agent.step
     while step / agent.rate - track_at <= track_s + 1e-9:  # as `_track` ends
-        ticks.append(step)
+        if step / agent.rate + 1e-9 >= track_at:  # as the formation's ticks end
+            ticks.append(step)
         step += agent.tick_steps
+    assert ticks[0] / agent.rate == pytest.approx(track_at)
     assert ticks[-1] / agent.rate - track_at == pytest.approx(track_s)
     assert set(ticks) <= set(table) and len(table) <= len(ticks) + 1
+    assert min(table) == ticks[0]
     for s in ticks:
         for got, want in zip(table[s], agent.ref.sample(s / agent.rate - track_at), strict=True):
             assert np.array_equal(got, want)

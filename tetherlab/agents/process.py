@@ -119,6 +119,7 @@ class Agent(ProcessShell):
         # on board: plans now, before READY, saying how far it is (the launcher's start-up
         # timeout follows that progress, not the clock)
         self.ref = reference_for(cfg, uav_id, BusyReporter("planning"))
+        self.ref_at_step: dict = {}  # the tracking's reference, tick by tick (the mission's)
         self.source = src = cfg.agent_position_source
         self.position_latency_steps = next(
             (p.latency_steps(self.rate) for p in cfg.position_sensors if p.kind == src), 0
@@ -729,6 +730,8 @@ class Agent(ProcessShell):
                 f"plan.duration_s = {self.cfg.scenario.plan.duration_s} s): give the agent "
                 "the ground station's mission.track_s"
             )
+        # every tracking tick's reference, made now, before the flight: not in its ticks
+        self.ref_at_step = self._reference_table(track_at, track_s)
         self._wait_for_position()
         start, _, _ = self.ref.sample(0.0)
         airborne = self.armed and self.autopilot.landed_state in (None, IN_AIR)
@@ -822,17 +825,19 @@ class Agent(ProcessShell):
         return (self.pos_stamp + self.position_latency_steps) / self.rate - track_at
 
     def _reference_table(self, track_at: float, track_s: float) -> dict:
-        """The reference at each step the tracking's ticks will come at (from this one, a
-        tick apart), keyed by the step: the same samples as at each tick, with the same τ,
-        made in one go, before the first: inside a tick, among the other processes' work,
-        a sample costs several times as much (docs/agents.md). On the wall clock the ticks
-        fall on no step grid: none."""
+        """The reference at each step the tracking's ticks will come at (a tick apart from
+        this one, from the first at track_at on), keyed by the step: the same samples as at
+        each tick, with the same τ, made in one go: inside a tick, among the other processes'
+        work, a sample costs several times as much (docs/agents.md), and a realtime tick
+        has its deadline. On the wall clock the ticks fall on no step grid: none."""
         if self.wall_clock:
             return {}
+        first = self.step
+        while first / self.rate + 1e-9 < track_at:  # as the formation's ticks end
+            first += self.tick_steps
         end = int((track_at + track_s) * self.rate) + self.tick_steps  # past the last tick
         return {
-            s: self.ref.sample(s / self.rate - track_at)
-            for s in range(self.step, end, self.tick_steps)
+            s: self.ref.sample(s / self.rate - track_at) for s in range(first, end, self.tick_steps)
         }
 
     def _track(self, track_at: float, track_s: float) -> None:
@@ -850,7 +855,7 @@ class Agent(ProcessShell):
         )
         used_stamp = None
         last_fresh_s = self.t
-        ref_at_step = self._reference_table(track_at, track_s)
+        ref_at_step = self.ref_at_step
         while True:
             tau = self.t - track_at
             if tau > track_s + 1e-9:
