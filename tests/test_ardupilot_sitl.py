@@ -58,8 +58,10 @@ def test_simulation_flown_by_arducopter(tmp_path):
         assert params["checked"] == len(set(_param_names(wanted))) and params["written"] == []
         assert info["summaries"]["gcs"]["tlog_messages"][f"vehicle{i}"] > 1000
     # SITL framed at the world's 800 Hz (SIM_RATE_HZ) and ArduCopter's loop held its 400 Hz
-    # (its dataflash log's performance records, after boot)
-    assert world["frames"] / world["sim_time_s"] == pytest.approx(800, rel=1e-3)
+    # (its dataflash log's performance records, after boot); the frames count to the stop,
+    # stepped_s (sim_time_s ends at the run's end, a few frames before)
+    assert world["frames"] / world["stepped_s"] == pytest.approx(800, rel=1e-3)
+    assert world["sim_time_s"] <= world["stepped_s"]
     log = mavutil.mavlink_connection(str(next((out / "ardupilot1" / "logs").glob("*.BIN"))))
     rates = []
     while (pm := log.recv_match(type="PM")) is not None:

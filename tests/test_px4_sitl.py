@@ -50,8 +50,10 @@ def test_simulation_flown_by_px4(tmp_path):
     world = json.loads((out / "world_summary.json").read_text())
     assert world["px4_uavs"] == [1, 2, 3] and world["lockstep_timeouts"] == {"1": 0, "2": 0, "3": 0}
     assert set(world["px4_connections"].values()) == {1}  # no PX4 restarted
-    # PX4 framed at its 250 Hz, each answering every frame of the flight
-    assert world["frames"] / world["sim_time_s"] == pytest.approx(250, rel=1e-3)
+    # PX4 framed at its 250 Hz, each answering every frame of the flight (the frames count
+    # to the stop, stepped_s; sim_time_s ends at the run's end, a few frames before)
+    assert world["frames"] / world["stepped_s"] == pytest.approx(250, rel=1e-3)
+    assert world["sim_time_s"] <= world["stepped_s"]
     assert min(world["px4_actuator_messages"].values()) >= world["frames"] - 1
     for i in (1, 2, 3):  # PX4's own log, in the run directory, and its ground-station link's
         assert any((out / f"px4{i}" / "log").rglob("*.ulg"))
