@@ -246,6 +246,41 @@ def _set_estimate_row(rows, i, t, rng, t_pos):
     rows.t_pos[i], rows.imu_count[i], rows.fix_type[i] = t_pos, 500, 6
 
 
+def _step_fast_and_ref(ctl, er, fast, ref, frame, t, dt):
+    """One frame of two vehicles on the same estimates (rows of `er`): `fast` on control row
+    0, flown by the rows' compiled step whenever its setpoint stands, and `ref` on row 1,
+    the reference, by Vehicle.update on every frame. Their commands and integrators must be
+    the same to the last bit. The rows' snapshots, and whether row 0's step was compiled."""
+    ctl.standing[1] = False  # the reference: snapshot only, always the Python step
+    ctl.step_rows(np.array([0, 1]), frame, t, dt, er)
+    snaps = [
+        Estimate(
+            t,
+            ctl.est_pv[i, :3].copy(),
+            ctl.est_pv[i, 3:].copy(),
+            ctl.est_quat[i].copy(),
+            ctl.est_rates[i].copy(),
+            bool(ctl.est_healthy[i]),
+            bool(ctl.est_attitude_ok[i]),
+            int(ctl.est_fix_type[i]),
+        )
+        for i in (0, 1)
+    ]
+    want = ref.update(snaps[1], dt)
+    flew = bool(ctl.flown[0])
+    if flew:
+        fast.flew_standing(t)
+        got_thrust, got_torque = float(ctl.thrust_n[0]), ctl.torque_nm[0]
+    else:
+        got = fast.update(snaps[0], dt)
+        got_thrust, got_torque = got.thrust_n, got.torque_nm
+    assert got_thrust == want.thrust_n, frame
+    if want.torque_nm is not None:
+        assert np.array_equal(got_torque, want.torque_nm), frame
+    assert np.array_equal(ctl.integ[0], ctl.integ[1]), frame
+    return snaps, flew
+
+
 def test_a_standing_setpoint_flies_as_the_python_step_would():
     # Row 0 takes the rows' compiled step whenever its setpoint stands; row 1 is the
     # independent reference, Vehicle.update on every frame. Same estimates, same requests:
@@ -286,34 +321,9 @@ def test_a_standing_setpoint_flies_as_the_python_step_would():
                     v.set_target(Target(t, tgt.pos, tgt.vel, tgt.acc, tgt.yaw, tgt.yaw_rate))
                     is None
                 )
-        ctl.standing[1] = False  # the reference: snapshot only, always the Python step
-        ctl.step_rows(np.array([0, 1]), frame, t, dt, er)
-        snaps = [
-            Estimate(
-                t,
-                ctl.est_pv[i, :3].copy(),
-                ctl.est_pv[i, 3:].copy(),
-                ctl.est_quat[i].copy(),
-                ctl.est_rates[i].copy(),
-                bool(ctl.est_healthy[i]),
-                bool(ctl.est_attitude_ok[i]),
-                int(ctl.est_fix_type[i]),
-            )  # fmt: skip
-            for i in (0, 1)
-        ]
+        snaps, flew = _step_fast_and_ref(ctl, er, fast, ref, frame, t, dt)
+        flown += flew
         assert snaps[1].healthy == (t - t_pos <= params["EK_LOSS_S"])
-        want = ref.update(snaps[1], dt)
-        if ctl.flown[0]:
-            flown += 1
-            fast.flew_standing(t)
-            got_thrust, got_torque = float(ctl.thrust_n[0]), ctl.torque_nm[0]
-        else:
-            got = fast.update(snaps[0], dt)
-            got_thrust, got_torque = got.thrust_n, got.torque_nm
-        assert got_thrust == want.thrust_n, frame
-        if want.torque_nm is not None:
-            assert np.array_equal(got_torque, want.torque_nm), frame
-        assert np.array_equal(ctl.integ[0], ctl.integ[1]), frame
         state = lambda v: (v.behaviour, v.landed_state, v.armed, v.stale_since, v.hold_yaw)  # noqa: E731
         assert state(fast) == state(ref), frame
         if frame % 7 == 0:  # (asking resolves it: not every frame, so that both ways run)
@@ -362,33 +372,8 @@ def test_a_landing_descends_and_touches_down_as_the_python_step_would():
         if frame == land_frame:
             for v in (fast, ref):
                 assert v.set_mode(ARDUPILOT.custom_mode("land")) is None
-        ctl.standing[1] = False  # the reference: snapshot only, always the Python step
-        ctl.step_rows(np.array([0, 1]), frame, t, dt, er)
-        snaps = [
-            Estimate(
-                t,
-                ctl.est_pv[i, :3].copy(),
-                ctl.est_pv[i, 3:].copy(),
-                ctl.est_quat[i].copy(),
-                ctl.est_rates[i].copy(),
-                bool(ctl.est_healthy[i]),
-                bool(ctl.est_attitude_ok[i]),
-                int(ctl.est_fix_type[i]),
-            )  # fmt: skip
-            for i in (0, 1)
-        ]
+        snaps, flew = _step_fast_and_ref(ctl, er, fast, ref, frame, t, dt)
         prev = snaps[0]
-        want = ref.update(snaps[1], dt)
-        if ctl.flown[0]:
-            fast.flew_standing(t)
-            got_thrust, got_torque = float(ctl.thrust_n[0]), ctl.torque_nm[0]
-        else:
-            got = fast.update(snaps[0], dt)
-            got_thrust, got_torque = got.thrust_n, got.torque_nm
-        assert got_thrust == want.thrust_n, frame
-        if want.torque_nm is not None:
-            assert np.array_equal(got_torque, want.torque_nm), frame
-        assert np.array_equal(ctl.integ[0], ctl.integ[1]), frame
         state = lambda v: (  # noqa: E731
             v.behaviour,
             v.landed_state,
@@ -402,7 +387,7 @@ def test_a_landing_descends_and_touches_down_as_the_python_step_would():
                 assert (a is None and b is None) or np.array_equal(a, b), frame
         if ref.landed_state == LANDING:
             descending += 1
-            flown += bool(ctl.flown[0])
+            flown += flew
     texts = [text for _, text in ref.texts]
     assert [text for _, text in fast.texts] == texts
     assert "Land complete" in texts and not ref.armed and ref.landed_state == ON_GROUND
