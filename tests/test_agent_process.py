@@ -292,5 +292,8 @@ def test_the_tracking_reference_is_sampled_before_the_ticks(tmp_path):
     for s in ticks:
         for got, want in zip(table[s], agent.ref.sample(s / agent.rate - track_at), strict=True):
             assert np.array_equal(got, want)
-    agent.time_mode = TimeMode.WALL_CLOCK  # no step grid: each tick samples for itself
-    assert agent._reference_table(track_at, track_s) == {}
+    # realtime (no world waiting for the tick: no burst of work at the mission) and the wall
+    # clock (no step grid): each tick samples for itself
+    for mode in (TimeMode.REALTIME, TimeMode.WALL_CLOCK):
+        agent.time_mode = mode
+        assert agent._reference_table(track_at, track_s) == {}

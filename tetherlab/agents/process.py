@@ -827,10 +827,12 @@ class Agent(ProcessShell):
     def _reference_table(self, track_at: float, track_s: float) -> dict:
         """The reference at each step the tracking's ticks will come at (a tick apart from
         this one, from the first at track_at on), keyed by the step: the same samples as at
-        each tick, with the same τ, made in one go: inside a tick, among the other processes'
-        work, a sample costs several times as much (docs/agents.md), and a realtime tick
-        has its deadline. On the wall clock the ticks fall on no step grid: none."""
-        if self.wall_clock:
+        each tick, with the same τ, made in one go. Lockstep only, where the world waits for
+        each tick's work: inside a tick, among the other processes' work, a sample costs
+        several times as much (docs/agents.md). In realtime a tick's cost sets no speed, and
+        the table's burst of work at the mission would fall in the world's realtime frames;
+        on the wall clock the ticks fall on no step grid. None then."""
+        if self.wall_clock or self.realtime:
             return {}
         first = self.step
         while first / self.rate + 1e-9 < track_at:  # as the formation's ticks end
