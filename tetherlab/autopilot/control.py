@@ -35,7 +35,11 @@ FROM_POSITION, FROM_VELOCITY, FROM_ACCELERATION, FROM_ATTITUDE = 0, 1, 2, 3
 # PositionLoop.gains, in this order
 KP_XY, KV_XY, KI_XY, KP_Z, KV_Z, KI_Z, V_XY_MAX, V_UP_MAX, V_DN_MAX, A_XY_MAX = range(10)
 INTEGRATOR_LIMIT_M_S2 = 4.0  # anti-windup of the velocity loop's integrator, per axis
-TOUCHDOWN_S = 1.0  # LAND: this long at low thrust, not sinking, is a touchdown
+# LAND's touchdown: TOUCHDOWN_S at a thrust under TOUCHDOWN_THRUST_OF_WEIGHT of the weight,
+# not sinking faster than TOUCHDOWN_SINK_M_S (Land.run and the rows' step alike)
+TOUCHDOWN_S = 1.0
+TOUCHDOWN_THRUST_OF_WEIGHT = 0.6
+TOUCHDOWN_SINK_M_S = 0.1
 
 
 @njit(cache=True)
@@ -263,8 +267,8 @@ class ControlRows:
         self.hold_pos = np.zeros((n, 3))
         # LAND's descent (modes.Land): its velocity setpoint is made at each step from the
         # estimate, over the hold position (x, y), P gain PSC_POSXY_P, down at LAND_SPEED;
-        # and its touchdown: low thrust and not sinking for over TOUCHDOWN_S, timed from
-        # low_since (NaN: not low), ends the standing (the Python step touches down)
+        # and its touchdown (low thrust, not sinking, for over TOUCHDOWN_S, timed from
+        # low_since; NaN: not low) ends the standing (the Python step touches down)
         self.descends = np.zeros(n, dtype=np.bool_)
         self.descend_over = np.zeros((n, 2))
         self.descent_kp = np.zeros(n)
@@ -341,8 +345,8 @@ def _step_rows(
         stepped_frame[i] = frame
         flown[i] = standing[i] and healthy and not t_s - since_s[i] > limit_s[i]
         if flown[i] and descends[i]:
-            sinking = est_pv[i, 5] < -0.1
-            low = last_thrust_n[i] < 0.6 * mass_kg[i] * G
+            sinking = est_pv[i, 5] < -TOUCHDOWN_SINK_M_S
+            low = last_thrust_n[i] < TOUCHDOWN_THRUST_OF_WEIGHT * mass_kg[i] * G
             if not sinking and low:
                 if math.isnan(low_since[i]):
                     low_since[i] = t_s

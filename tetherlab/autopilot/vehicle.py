@@ -23,6 +23,8 @@ from .control import (
     FROM_POSITION,
     FROM_VELOCITY,
     TOUCHDOWN_S,
+    TOUCHDOWN_SINK_M_S,
+    TOUCHDOWN_THRUST_OF_WEIGHT,
     ControlRows,
     G,
     PositionLoop,
@@ -605,8 +607,8 @@ class Vehicle:
 
     def touched_down(self, vel) -> bool:
         """Descending was asked for but the UAV no longer sinks and needs little thrust."""
-        sinking = vel[2] < -0.1
-        low = self.last_thrust < 0.6 * self.mass * G
+        sinking = vel[2] < -TOUCHDOWN_SINK_M_S
+        low = self.last_thrust < TOUCHDOWN_THRUST_OF_WEIGHT * self.mass * G
         if not sinking and low:
             if self.low_thrust_since is None:
                 self.low_thrust_since = self.t
